@@ -1,0 +1,92 @@
+//! Bus latency and throughput: one publisher, nine subscribers (the nine supervised children).
+
+use std::time::{Duration, Instant};
+
+use botronka_bus::{Bus, Delivery, Event, RangeReading, RuntimeState, Source, Subscriber};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use tokio::runtime::Runtime;
+use tokio::sync::mpsc;
+
+const SUBSCRIBERS: usize = 9;
+
+fn reading() -> Event {
+    Event::DistanceMeasured {
+        reading: RangeReading::Measured { cm: 42.0 },
+    }
+}
+
+/// Spawns nine subscribers that report every envelope's arrival on `arrivals`.
+fn spawn_subscribers(runtime: &Runtime, bus: &Bus) -> mpsc::UnboundedReceiver<u64> {
+    let (arrived, arrivals) = mpsc::unbounded_channel();
+    for _ in 0..SUBSCRIBERS {
+        let mut subscriber: Subscriber = bus.subscribe("bench");
+        let arrived = arrived.clone();
+        runtime.spawn(async move {
+            while let Some(delivery) = subscriber.recv().await {
+                if let Delivery::Event(envelope) = delivery {
+                    let _ = arrived.send(envelope.seq);
+                }
+            }
+        });
+    }
+    arrivals
+}
+
+/// Time from `publish` until all nine subscribers hold the envelope.
+fn latency(c: &mut Criterion) {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let bus = Bus::new(1024, RuntimeState::default());
+    let mut arrivals = spawn_subscribers(&runtime, &bus);
+    c.bench_function("bus/latency_publish_to_9_subscribers", |b| {
+        b.iter_custom(|iterations| {
+            runtime.block_on(async {
+                let mut total = Duration::ZERO;
+                for _ in 0..iterations {
+                    #[allow(clippy::disallowed_methods)] // wall-clock timing is the point of a benchmark
+                    let start = Instant::now();
+                    bus.publish(Source::Range, reading());
+                    for _ in 0..SUBSCRIBERS {
+                        arrivals.recv().await.expect("subscribers alive");
+                    }
+                    total += start.elapsed();
+                }
+                total
+            })
+        });
+    });
+}
+
+/// Envelopes per second through the bus with nine subscribers draining.
+fn throughput(c: &mut Criterion) {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let mut group = c.benchmark_group("bus/throughput_9_subscribers");
+    for batch in [1_000u64] {
+        let bus = Bus::new(8192, RuntimeState::default());
+        let mut arrivals = spawn_subscribers(&runtime, &bus);
+        group.throughput(Throughput::Elements(batch));
+        group.bench_with_input(BenchmarkId::from_parameter(batch), &batch, |b, &batch| {
+            b.iter(|| {
+                runtime.block_on(async {
+                    for _ in 0..batch {
+                        bus.publish(Source::Range, reading());
+                    }
+                    for _ in 0..batch * SUBSCRIBERS as u64 {
+                        arrivals.recv().await.expect("subscribers alive");
+                    }
+                })
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, latency, throughput);
+criterion_main!(benches);

@@ -1,0 +1,47 @@
+//! The envelope every event travels in.
+
+use std::fmt;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::event::{Event, Source};
+
+/// Version of the envelope and event JSON; recordings carry it on every line.
+pub const SCHEMA_VERSION: u16 = 1;
+
+/// Identifies one conversation turn, from end of speech to the reply; stale results are dropped by it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct TurnId(pub u64);
+
+impl fmt::Display for TurnId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "turn {}", self.0)
+    }
+}
+
+/// One published event with its ordering and timing facts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Envelope {
+    /// [`SCHEMA_VERSION`] of the writer.
+    pub schema: u16,
+    /// Publication order, from 1, without gaps.
+    pub seq: u64,
+    /// Monotonic (tokio) time since the bus started, in microseconds.
+    pub mono_us: u64,
+    /// Wall-clock time of publication, in milliseconds since the Unix epoch (for humans and logs only).
+    pub wall_ms: u64,
+    pub source: Source,
+    /// The conversation turn this event belongs to, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn: Option<TurnId>,
+    pub event: Event,
+}
+
+impl Envelope {
+    /// Monotonic time since the bus started.
+    pub fn since_start(&self) -> Duration {
+        Duration::from_micros(self.mono_us)
+    }
+}

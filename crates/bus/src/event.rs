@@ -1,0 +1,510 @@
+//! The one `Event` enum every actor speaks, and its typed payloads.
+//!
+//! Facts are past tense (`DistanceMeasured`), commands imperative (`Say`, `Stop`, `Beep`).
+//! Each variant names the message of the original it replaces; see the table in the crate docs.
+//! Frames and PCM never ride the bus: audio clips stay inside the audio crate, frames inside perception.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::trust::Trust;
+
+/// Every message on the broadcast bus.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Event {
+    // --- perception ---
+    /// A front range reading (original `distance_cm`).
+    DistanceMeasured { reading: RangeReading },
+    /// Who is in view (original `vision_identity`).
+    IdentityObserved(Identity),
+    /// The camera or the face engine failed on this tick (original `vision_error`).
+    VisionFailed { error: String },
+    /// A request to change the people database (original `vision_register_request`, plus promote/demote/forget).
+    PeopleRequested(PeopleRequest),
+    /// The answer to a `PeopleRequested` (original `vision_register_result`).
+    PeopleAnswered(PeopleAnswer),
+
+    // --- audio ---
+    /// The microphone opened for a normal recording (original `audio_listening_started`).
+    ListeningStarted,
+    /// The normal recording ended, with or without speech (original `audio_listening_finished`).
+    ListeningFinished,
+    /// A recording held speech; the clip goes to STT inside the audio crate (original `audio_utterance`).
+    UtteranceRecorded { duration_ms: u32 },
+    /// A wake probe held speech (original `audio_wake_candidate`).
+    WakeCandidateRecorded { duration_ms: u32 },
+    /// A wake phrase was heard; the mic may open without a face for `window_s` (original `audio_wake_detected`).
+    WakePhraseDetected { text: String, window_s: f64, stt_ms: u32 },
+    /// Recording failed (original `audio_error`).
+    AudioFailed { error: String },
+    /// Speech became text (original `stt_text`).
+    UtteranceTranscribed { text: String, stt_ms: u32 },
+    /// Speech could not become text (original `stt_error`).
+    TranscriptionFailed { error: String },
+
+    // --- cognition ---
+    /// The agent started or stopped waiting on the LLM (original `llm_thinking`).
+    LlmThinkingChanged { thinking: bool },
+    /// The agent decided a reply (original `agent_reply`).
+    ReplyDecided(Reply),
+    /// The agent failed on a turn (original `agent_error`).
+    AgentFailed { error: String },
+
+    // --- speech ---
+    /// Speak this (original `tts_request`).
+    Say(Speech),
+    /// Playback of a phrase began (original `tts_started`).
+    SpeechStarted(Speech),
+    /// Playback of a phrase ended (original `tts_finished`).
+    SpeechFinished(Speech),
+    /// Synthesis or playback failed (original `tts_error`).
+    SpeechFailed { speech: Speech, error: String },
+
+    // --- motion and sound ---
+    /// Stop the wheels now; anyone may ask (the stop half of the original `motion_command`).
+    /// Every other motion travels on actuation's authorised channel, never on this bus.
+    Stop { reason: StopReason },
+    /// The wheels started or stopped moving (original `motion_state`).
+    MotionChanged { moving: bool },
+    /// Play a buzzer pattern (original `buzzer_countdown`).
+    Beep { pattern: BeepPattern },
+    /// The buzzer started or stopped sounding (original `buzzer_state`).
+    BuzzerChanged { active: bool },
+
+    // --- system ---
+    /// A supervised child started (first start and every restart).
+    ActorStarted { child: Source },
+    /// A supervised child returned an error or panicked.
+    ActorFailed {
+        child: Source,
+        error: String,
+        panicked: bool,
+    },
+    /// A failed child is started again after `after_ms` of backoff.
+    ActorRestarted { child: Source, restart: u32, after_ms: u64 },
+    /// A non-critical child exceeded its restart intensity; the robot runs without it.
+    DegradedEntered { mode: DegradedMode },
+    /// The child of a degraded mode has run stably again.
+    DegradedLeft { mode: DegradedMode },
+    /// The process is shutting down.
+    ShutdownStarted { reason: String },
+}
+
+impl Event {
+    /// The serialised `type` tag, as used in recordings and scenario `expect` lines.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Event::DistanceMeasured { .. } => "distance_measured",
+            Event::IdentityObserved(_) => "identity_observed",
+            Event::VisionFailed { .. } => "vision_failed",
+            Event::PeopleRequested(_) => "people_requested",
+            Event::PeopleAnswered(_) => "people_answered",
+            Event::ListeningStarted => "listening_started",
+            Event::ListeningFinished => "listening_finished",
+            Event::UtteranceRecorded { .. } => "utterance_recorded",
+            Event::WakeCandidateRecorded { .. } => "wake_candidate_recorded",
+            Event::WakePhraseDetected { .. } => "wake_phrase_detected",
+            Event::AudioFailed { .. } => "audio_failed",
+            Event::UtteranceTranscribed { .. } => "utterance_transcribed",
+            Event::TranscriptionFailed { .. } => "transcription_failed",
+            Event::LlmThinkingChanged { .. } => "llm_thinking_changed",
+            Event::ReplyDecided(_) => "reply_decided",
+            Event::AgentFailed { .. } => "agent_failed",
+            Event::Say(_) => "say",
+            Event::SpeechStarted(_) => "speech_started",
+            Event::SpeechFinished(_) => "speech_finished",
+            Event::SpeechFailed { .. } => "speech_failed",
+            Event::Stop { .. } => "stop",
+            Event::MotionChanged { .. } => "motion_changed",
+            Event::Beep { .. } => "beep",
+            Event::BuzzerChanged { .. } => "buzzer_changed",
+            Event::ActorStarted { .. } => "actor_started",
+            Event::ActorFailed { .. } => "actor_failed",
+            Event::ActorRestarted { .. } => "actor_restarted",
+            Event::DegradedEntered { .. } => "degraded_entered",
+            Event::DegradedLeft { .. } => "degraded_left",
+            Event::ShutdownStarted { .. } => "shutdown_started",
+        }
+    }
+
+    /// Every `type` tag, for parsers that accept an event name.
+    pub const TYPE_NAMES: &'static [&'static str] = &[
+        "distance_measured",
+        "identity_observed",
+        "vision_failed",
+        "people_requested",
+        "people_answered",
+        "listening_started",
+        "listening_finished",
+        "utterance_recorded",
+        "wake_candidate_recorded",
+        "wake_phrase_detected",
+        "audio_failed",
+        "utterance_transcribed",
+        "transcription_failed",
+        "llm_thinking_changed",
+        "reply_decided",
+        "agent_failed",
+        "say",
+        "speech_started",
+        "speech_finished",
+        "speech_failed",
+        "stop",
+        "motion_changed",
+        "beep",
+        "buzzer_changed",
+        "actor_started",
+        "actor_failed",
+        "actor_restarted",
+        "degraded_entered",
+        "degraded_left",
+        "shutdown_started",
+    ];
+}
+
+/// Who published an envelope: one of the nine supervised activities, or the runtime around them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    Vision,
+    Range,
+    AudioIo,
+    Stt,
+    Agent,
+    Tts,
+    Motion,
+    Display,
+    Buzzer,
+    Supervisor,
+    Simulator,
+    Console,
+}
+
+impl Source {
+    /// The nine supervised activities, in start order (the original's registration order, motion last).
+    pub const CHILDREN: [Source; 9] = [
+        Source::Range,
+        Source::Buzzer,
+        Source::Display,
+        Source::Vision,
+        Source::AudioIo,
+        Source::Stt,
+        Source::Agent,
+        Source::Tts,
+        Source::Motion,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Vision => "vision",
+            Source::Range => "range",
+            Source::AudioIo => "audio_io",
+            Source::Stt => "stt",
+            Source::Agent => "agent",
+            Source::Tts => "tts",
+            Source::Motion => "motion",
+            Source::Display => "display",
+            Source::Buzzer => "buzzer",
+            Source::Supervisor => "supervisor",
+            Source::Simulator => "simulator",
+            Source::Console => "console",
+        }
+    }
+
+    /// Parses a name as printed by [`Source::name`].
+    pub fn from_name(name: &str) -> Option<Source> {
+        Source::ALL.into_iter().find(|source| source.name() == name)
+    }
+
+    const ALL: [Source; 12] = [
+        Source::Vision,
+        Source::Range,
+        Source::AudioIo,
+        Source::Stt,
+        Source::Agent,
+        Source::Tts,
+        Source::Motion,
+        Source::Display,
+        Source::Buzzer,
+        Source::Supervisor,
+        Source::Simulator,
+        Source::Console,
+    ];
+}
+
+impl fmt::Display for Source {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The named ways the robot keeps working without one of its non-critical children.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DegradedMode {
+    /// Vision is down: everyone is UNKNOWN, so motion is locked.
+    NoVision,
+    /// Microphone or STT is down: the robot cannot be spoken to.
+    NoHearing,
+    /// TTS is down: replies are logged and shown, not spoken.
+    NoVoice,
+    /// The agent is down: nothing is decided, only stop requests act.
+    NoAgent,
+    /// The display is down: emotions are not shown.
+    NoDisplay,
+    /// The buzzer is down: patterns are not played.
+    NoBuzzer,
+}
+
+impl DegradedMode {
+    pub fn describe(self) -> &'static str {
+        match self {
+            DegradedMode::NoVision => "no vision: everyone is UNKNOWN, motion locked",
+            DegradedMode::NoHearing => "no hearing: the robot cannot be spoken to",
+            DegradedMode::NoVoice => "no voice: replies are not spoken",
+            DegradedMode::NoAgent => "no agent: only stop requests act",
+            DegradedMode::NoDisplay => "no display: emotions are not shown",
+            DegradedMode::NoBuzzer => "no buzzer: patterns are not played",
+        }
+    }
+}
+
+/// One reading of the front range finder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum RangeReading {
+    /// An echo came back from `cm` away.
+    Measured { cm: f32 },
+    /// An echo rose but came back later than the range limit: nothing within `max_cm`.
+    BeyondRange { max_cm: f32 },
+    /// No usable echo: the sensor or its wiring is faulty.
+    Fault { reason: String },
+}
+
+impl RangeReading {
+    /// The distance in cm, counting "beyond range" as the range limit; `None` for a fault.
+    pub fn cm(&self) -> Option<f32> {
+        match self {
+            RangeReading::Measured { cm } => Some(*cm),
+            RangeReading::BeyondRange { max_cm } => Some(*max_cm),
+            RangeReading::Fault { .. } => None,
+        }
+    }
+}
+
+/// Who vision sees now (the original's `vision_identity` payload, with every face).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Identity {
+    /// A face is in view (or held for the presence hold).
+    pub face_present: bool,
+    /// Every face in the frame, largest first.
+    pub faces: Vec<Face>,
+    /// The primary (largest) face's stable name; `None` while unknown or not yet stable.
+    pub name: Option<String>,
+    /// The primary face's trust; `Unknown` unless its name is stable.
+    pub trust: Trust,
+    /// The original's 0–100 confidence score; 0 for UNKNOWN.
+    pub trust_score: u8,
+    /// The primary face's match quality in the embedder's own measure.
+    pub similarity: f32,
+    /// The stability gate passed for the primary face.
+    pub stable: bool,
+    /// Seconds since the reported name was last seen stably.
+    pub seconds_since_last_seen: Option<f64>,
+    /// Seconds since any OWNER was last seen stably.
+    pub seconds_since_owner_seen: Option<f64>,
+}
+
+impl Identity {
+    /// Nobody in view.
+    pub fn nobody() -> Identity {
+        Identity {
+            face_present: false,
+            faces: Vec::new(),
+            name: None,
+            trust: Trust::Unknown,
+            trust_score: 0,
+            similarity: 0.0,
+            stable: false,
+            seconds_since_last_seen: None,
+            seconds_since_owner_seen: None,
+        }
+    }
+}
+
+/// One detected face.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Face {
+    /// `[x, y, w, h]` in frame pixels.
+    pub bbox: [i32; 4],
+    pub name: Option<String>,
+    pub trust: Trust,
+    /// Distance to the best database match, in the embedder's measure.
+    pub distance: Option<f32>,
+}
+
+/// A typed change to the people database; perception is its only writer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PeopleRequest {
+    pub request_id: u64,
+    pub action: PeopleAction,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "action", rename_all = "snake_case")]
+pub enum PeopleAction {
+    /// Enrol the designated face under `name` with `trust`.
+    Register { name: String, trust: Trust },
+    /// Change the trust of an existing person.
+    SetTrust { name: String, trust: Trust },
+    /// Remove a person.
+    Forget { name: String },
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PeopleAnswer {
+    pub request_id: u64,
+    pub outcome: PeopleOutcome,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "outcome", rename_all = "snake_case")]
+pub enum PeopleOutcome {
+    Done {
+        name: String,
+        trust: Option<Trust>,
+        samples: Option<u32>,
+    },
+    Refused {
+        reason: String,
+    },
+}
+
+/// How the agent reached a decision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Route {
+    /// A fast-path rule matched.
+    Fast,
+    /// The LLM decided.
+    Llm,
+    /// No rule matched and the LLM was unavailable or unusable.
+    Fallback,
+}
+
+/// What the agent decided to say and do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecisionKind {
+    Chat,
+    Command,
+}
+
+/// The agent's decision (the LLM's JSON schema, also produced by the fast path).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    #[serde(rename = "type")]
+    pub kind: DecisionKind,
+    pub speak: String,
+    pub command: Option<String>,
+    pub requires_trust: u8,
+}
+
+/// The agent's reply to one turn (original `agent_reply`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    pub user_text: String,
+    pub route: Route,
+    pub decision: Decision,
+    /// The policy gate's verdict on the decision's command.
+    pub allowed: bool,
+    /// Why the policy refused, spoken to the user.
+    pub refusal: Option<String>,
+}
+
+/// A phrase to speak, being spoken or spoken.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Speech {
+    pub text: String,
+    pub kind: SpeechKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpeechKind {
+    /// The agent's answer to a turn.
+    Reply,
+    /// Speech while the LLM thinks.
+    Filler,
+    /// A greeting for someone who came into view.
+    Greeting,
+    /// The start-up announcement.
+    Startup,
+    /// A cached fallback when a stage missed its deadline.
+    Fallback,
+}
+
+/// Why someone asked the wheels to stop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// A person said stop (or the console did).
+    Command,
+    /// An obstacle or a doubtful range reading.
+    Obstacle,
+    /// A critical child failed beyond its restart intensity.
+    Escalation,
+    /// The process is shutting down.
+    Shutdown,
+}
+
+/// Buzzer patterns of the original (seed §12.1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "pattern", rename_all = "snake_case")]
+pub enum BeepPattern {
+    /// On for `on_s`, then off.
+    Chirp { on_s: f64 },
+    /// Three short chirps.
+    Stuck,
+    /// Two long tones.
+    Error,
+    /// Six very short chirps: something is closer than the warning distance.
+    TooClose,
+    /// `steps` chirps `interval_s` apart (registration countdown; 1 step at 0.05 s acknowledges a wake phrase).
+    Countdown { steps: u32, interval_s: f64 },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_match_the_serialised_tag() {
+        let samples = [
+            Event::ListeningStarted,
+            Event::Stop {
+                reason: StopReason::Command,
+            },
+            Event::ActorStarted { child: Source::Vision },
+            Event::DistanceMeasured {
+                reading: RangeReading::Measured { cm: 12.5 },
+            },
+            Event::IdentityObserved(Identity::nobody()),
+        ];
+        for event in samples {
+            let json = serde_json::to_value(&event).expect("events serialise");
+            assert_eq!(json["type"], event.type_name());
+            assert!(Event::TYPE_NAMES.contains(&event.type_name()));
+        }
+    }
+
+    #[test]
+    fn source_names_round_trip() {
+        for source in Source::ALL {
+            assert_eq!(Source::from_name(source.name()), Some(source));
+            assert_eq!(serde_json::to_value(source).expect("serialises"), source.name());
+        }
+    }
+}

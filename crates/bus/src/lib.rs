@@ -1,0 +1,58 @@
+//! Botronka's typed bus: events, envelopes, the runtime state and the pure logic the actors share.
+//!
+//! This crate has no hardware and no I/O besides the optional recording file. Every other crate
+//! depends on it; it depends on none of them.
+//!
+//! # The bus
+//!
+//! [`Bus::publish`] stamps an [`Envelope`] (sequence number, monotonic and wall time, source, turn),
+//! applies it to the [`RuntimeState`] reducer, updates the state `watch`, and only then broadcasts
+//! it. A receiver that sees envelope n therefore always reads a state at least as new as n.
+//! [`Subscriber::recv`] turns `Lagged` into [`Delivery::Resync`] with the current state, so a slow
+//! consumer loses old events but never the truth.
+//!
+//! # Messages of the original
+//!
+//! | original (seed §2.2) | here |
+//! |---|---|
+//! | `distance_cm` | [`Event::DistanceMeasured`] (measured, beyond range, or fault) |
+//! | `vision_identity` | [`Event::IdentityObserved`] (every face) |
+//! | `vision_error` | [`Event::VisionFailed`] |
+//! | `vision_register_request` | [`Event::PeopleRequested`] (register, set trust, forget) |
+//! | `vision_register_result` | [`Event::PeopleAnswered`] |
+//! | `audio_listening_started` / `_finished` | [`Event::ListeningStarted`] / [`Event::ListeningFinished`] |
+//! | `audio_utterance` | [`Event::UtteranceRecorded`] (the PCM stays inside the audio crate) |
+//! | `audio_wake_candidate` | [`Event::WakeCandidateRecorded`] |
+//! | `audio_wake_detected` | [`Event::WakePhraseDetected`] |
+//! | `audio_error` | [`Event::AudioFailed`] |
+//! | `stt_text` / `stt_error` | [`Event::UtteranceTranscribed`] / [`Event::TranscriptionFailed`] |
+//! | `llm_thinking` | [`Event::LlmThinkingChanged`] |
+//! | `agent_reply` / `agent_error` | [`Event::ReplyDecided`] / [`Event::AgentFailed`] |
+//! | `tts_request` | [`Event::Say`] |
+//! | `tts_started` / `tts_finished` / `tts_error` | [`Event::SpeechStarted`] / [`Event::SpeechFinished`] / [`Event::SpeechFailed`] |
+//! | `motion_command` | [`Event::Stop`] for stop; every other motion goes on actuation's authorised channel, never here |
+//! | `motion_state` | [`Event::MotionChanged`] |
+//! | `buzzer_countdown` | [`Event::Beep`] (every pattern) |
+//! | `buzzer_state` | [`Event::BuzzerChanged`] |
+//!
+//! System events have no original: [`Event::ActorStarted`], [`Event::ActorFailed`],
+//! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],
+//! [`Event::ShutdownStarted`].
+
+mod bus;
+pub mod config;
+mod envelope;
+mod event;
+mod record;
+mod state;
+mod trust;
+
+pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
+pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
+pub use event::{
+    BeepPattern, Decision, DecisionKind, DegradedMode, Event, Face, Identity, PeopleAction, PeopleAnswer,
+    PeopleOutcome, PeopleRequest, RangeReading, Reply, Route, Source, Speech, SpeechKind, StopReason,
+};
+pub use record::{Recorder, RecordingError, read_recording};
+pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
+pub use trust::{Trust, UnknownTrust};

@@ -1,0 +1,134 @@
+//! Recording the bus as JSON lines, and reading a recording back.
+//!
+//! Format: one [`Envelope`] per line, in publication order, each carrying its `schema` version.
+//! The writer runs on its own thread so a slow disk never delays a publisher.
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crate::envelope::{Envelope, SCHEMA_VERSION};
+
+const FLUSH_WHEN_IDLE: Duration = Duration::from_millis(200);
+
+/// Writes envelopes to a JSON-lines file from a background thread.
+#[derive(Debug)]
+pub struct Recorder {
+    lines: mpsc::Sender<Arc<Envelope>>,
+    writer: JoinHandle<io::Result<u64>>,
+    path: PathBuf,
+}
+
+/// Why a recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("cannot create recording {path}: {source}")]
+    Create { path: PathBuf, source: io::Error },
+    #[error("cannot write recording {path}: {source}")]
+    Write { path: PathBuf, source: io::Error },
+    #[error("cannot read recording {path}: {source}")]
+    Read { path: PathBuf, source: io::Error },
+    #[error("{path} line {line}: expected a bus envelope as JSON: {source}")]
+    Malformed {
+        path: PathBuf,
+        line: usize,
+        source: serde_json::Error,
+    },
+    #[error("{path} line {line}: schema version {found} is not supported (expected {SCHEMA_VERSION})")]
+    Version { path: PathBuf, line: usize, found: u16 },
+}
+
+impl Recorder {
+    /// Creates (or truncates) `path` and starts the writer thread.
+    pub fn create(path: &Path) -> Result<Recorder, RecordingError> {
+        let file = File::create(path).map_err(|source| RecordingError::Create {
+            path: path.to_owned(),
+            source,
+        })?;
+        let (lines, incoming) = mpsc::channel::<Arc<Envelope>>();
+        let writer = std::thread::Builder::new()
+            .name("bus-recorder".into())
+            .spawn(move || write_lines(BufWriter::new(file), &incoming))
+            .map_err(|source| RecordingError::Create {
+                path: path.to_owned(),
+                source,
+            })?;
+        Ok(Recorder {
+            lines,
+            writer,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Queues one envelope; never blocks.
+    pub fn write(&self, envelope: &Arc<Envelope>) {
+        // The writer only stops early on an I/O error, which `finish` reports.
+        let _ = self.lines.send(Arc::clone(envelope));
+    }
+
+    /// Flushes everything queued and returns the number of envelopes written.
+    pub fn finish(self) -> Result<u64, RecordingError> {
+        let Recorder { lines, writer, path } = self;
+        drop(lines);
+        let written = writer
+            .join()
+            .unwrap_or_else(|_| Err(io::Error::other("recorder thread panicked")));
+        written.map_err(|source| RecordingError::Write { path, source })
+    }
+}
+
+fn write_lines(mut out: BufWriter<File>, incoming: &mpsc::Receiver<Arc<Envelope>>) -> io::Result<u64> {
+    let mut written = 0;
+    loop {
+        match incoming.recv_timeout(FLUSH_WHEN_IDLE) {
+            Ok(envelope) => {
+                serde_json::to_writer(&mut out, envelope.as_ref())?;
+                out.write_all(b"\n")?;
+                written += 1;
+            }
+            // A quiet bus flushes, so a crash loses at most the last moments.
+            Err(mpsc::RecvTimeoutError::Timeout) => out.flush()?,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    out.flush()?;
+    out.get_ref().sync_data()?;
+    Ok(written)
+}
+
+/// Reads a whole recording, rejecting the first line that is not a supported envelope.
+pub fn read_recording(path: &Path) -> Result<Vec<Envelope>, RecordingError> {
+    let file = File::open(path).map_err(|source| RecordingError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut envelopes = Vec::new();
+    for (index, line) in BufReader::new(file).lines().enumerate() {
+        let line_no = index + 1;
+        let line = line.map_err(|source| RecordingError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let envelope: Envelope = serde_json::from_str(&line).map_err(|source| RecordingError::Malformed {
+            path: path.to_owned(),
+            line: line_no,
+            source,
+        })?;
+        if envelope.schema != SCHEMA_VERSION {
+            return Err(RecordingError::Version {
+                path: path.to_owned(),
+                line: line_no,
+                found: envelope.schema,
+            });
+        }
+        envelopes.push(envelope);
+    }
+    Ok(envelopes)
+}

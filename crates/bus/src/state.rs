@@ -1,0 +1,297 @@
+//! The runtime state: one reducer over the events, one truth for every actor.
+//!
+//! [`RuntimeState::apply`] is the only writer; the [`Bus`](crate::Bus) calls it for every envelope
+//! *before* broadcasting, and publishes the result on a `watch`. Everything that depends on time
+//! takes `now` (monotonic time since the bus started) as an argument, so the rules are pure.
+//!
+//! Changes from the original (seed §3, §19):
+//! - `mic_muted` is derived from the flags that mute it, so it can never outlive them.
+//! - A TTS error ends SPEAKING like a finished phrase (seed §19.11).
+//! - An agent error, or an agent that never answers within `thinking_timeout`, ends THINKING (seed §19.12).
+//! - Asking whether the mic may open changes nothing (seed §19.16), and a thinking LLM keeps it closed.
+//! - A failed child's flags are cleared: a crashed TTS cannot keep the mic muted, a crashed vision
+//!   cannot leave a trusted person "in view", a crashed motion actor has stopped its wheels.
+//! - Without vision (degraded), everyone is UNKNOWN.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::envelope::{Envelope, TurnId};
+use crate::event::{DegradedMode, Event, Identity, RangeReading, Source};
+use crate::trust::Trust;
+
+/// The conversation mode (seed §3.1).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum AudioMode {
+    #[default]
+    Idle,
+    Engaged,
+    Listening,
+    Thinking,
+    Speaking,
+}
+
+/// Time limits the reducer enforces.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateLimits {
+    /// THINKING without an answer for this long counts as over (the turn deadline has passed).
+    pub thinking_timeout: Duration,
+}
+
+impl Default for StateLimits {
+    fn default() -> StateLimits {
+        StateLimits {
+            thinking_timeout: Duration::from_secs(15),
+        }
+    }
+}
+
+/// A range reading and when it was published.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimedRange {
+    pub reading: RangeReading,
+    pub at: Duration,
+}
+
+/// What every actor agrees on (seed §3.1).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RuntimeState {
+    /// Sequence number of the last envelope applied.
+    pub seq: u64,
+    pub face_present: bool,
+    /// Stable name of the primary face.
+    pub person: Option<String>,
+    pub trust: Trust,
+    pub range: Option<TimedRange>,
+    pub mode: AudioMode,
+    /// When `mode` last changed.
+    pub mode_since: Duration,
+    pub tts_playing: bool,
+    pub llm_thinking: bool,
+    /// When `llm_thinking` last became true.
+    pub llm_thinking_since: Duration,
+    pub moving: bool,
+    pub buzzer_active: bool,
+    /// End of the wake window, if one was opened.
+    pub wake_until: Option<Duration>,
+    /// The newest conversation turn.
+    pub turn: Option<TurnId>,
+    pub degraded: BTreeSet<DegradedMode>,
+    pub limits: StateLimits,
+}
+
+/// `duration_s` of a wake event that is missing or not a number counts as this (seed §3.2).
+const MALFORMED_WAKE_WINDOW: Duration = Duration::from_secs(10);
+/// The shortest wake window (seed §3.2).
+const MIN_WAKE_WINDOW: Duration = Duration::from_millis(500);
+
+impl RuntimeState {
+    pub fn new(limits: StateLimits) -> RuntimeState {
+        RuntimeState {
+            limits,
+            ..RuntimeState::default()
+        }
+    }
+
+    /// The mic is muted while anything that makes noise or moves is active.
+    pub fn mic_muted(&self) -> bool {
+        self.tts_playing || self.moving || self.buzzer_active
+    }
+
+    pub fn wake_active(&self, now: Duration) -> bool {
+        self.wake_until.is_some_and(|until| now < until)
+    }
+
+    /// The LLM is thinking and has not yet overrun the turn deadline.
+    pub fn llm_busy(&self, now: Duration) -> bool {
+        self.llm_thinking && now.saturating_sub(self.llm_thinking_since) < self.limits.thinking_timeout
+    }
+
+    /// The mode as it stands at `now`, with expired windows and timeouts taken into account.
+    pub fn mode_at(&self, now: Duration) -> AudioMode {
+        match self.mode {
+            AudioMode::Engaged if !self.face_present && !self.wake_active(now) => AudioMode::Idle,
+            AudioMode::Thinking if now.saturating_sub(self.mode_since) >= self.limits.thinking_timeout => {
+                self.resting_mode(now)
+            }
+            mode => mode,
+        }
+    }
+
+    /// Normal listening may start (seed §3.3, without its side effect, and closed while the LLM thinks).
+    pub fn can_open_mic(&self, now: Duration) -> bool {
+        (self.face_present || self.wake_active(now))
+            && !self.mic_muted()
+            && !self.llm_busy(now)
+            && matches!(self.mode_at(now), AudioMode::Idle | AudioMode::Engaged)
+    }
+
+    /// A short wake probe may run (seed §5.4; the wake-listening switch is the audio actor's).
+    pub fn can_probe_wake(&self, now: Duration) -> bool {
+        !self.face_present
+            && !self.wake_active(now)
+            && !self.mic_muted()
+            && !self.llm_busy(now)
+            && matches!(self.mode_at(now), AudioMode::Idle | AudioMode::Engaged)
+    }
+
+    /// Applies one envelope. Never fails: a payload that makes no sense is ignored.
+    pub fn apply(&mut self, envelope: &Envelope) {
+        let now = envelope.since_start();
+        self.seq = envelope.seq;
+        match &envelope.event {
+            Event::DistanceMeasured { reading } => {
+                self.range = Some(TimedRange {
+                    reading: reading.clone(),
+                    at: now,
+                });
+            }
+            Event::IdentityObserved(identity) => self.observe(identity, now),
+            Event::ListeningStarted => self.set_mode(AudioMode::Listening, now),
+            Event::ListeningFinished => {
+                if self.mode == AudioMode::Listening {
+                    self.settle(now);
+                }
+            }
+            Event::UtteranceRecorded { .. } => self.turn = envelope.turn.or(self.turn),
+            Event::UtteranceTranscribed { .. } => {
+                self.turn = envelope.turn.or(self.turn);
+                self.set_mode(AudioMode::Thinking, now);
+            }
+            Event::LlmThinkingChanged { thinking } => {
+                if *thinking && !self.llm_thinking {
+                    self.llm_thinking_since = now;
+                }
+                self.llm_thinking = *thinking;
+            }
+            Event::AgentFailed { .. } => self.end_thinking(now),
+            Event::SpeechStarted(_) => {
+                self.tts_playing = true;
+                self.set_mode(AudioMode::Speaking, now);
+            }
+            Event::SpeechFinished(_) | Event::SpeechFailed { .. } => self.end_speaking(now),
+            Event::WakePhraseDetected { window_s, .. } => {
+                let window = Duration::try_from_secs_f64(*window_s).unwrap_or(MALFORMED_WAKE_WINDOW);
+                self.wake_until = Some(now + window.max(MIN_WAKE_WINDOW));
+                if self.mode == AudioMode::Idle {
+                    self.set_mode(AudioMode::Engaged, now);
+                }
+            }
+            Event::MotionChanged { moving } => self.moving = *moving,
+            Event::BuzzerChanged { active } => self.buzzer_active = *active,
+            Event::ActorFailed { child, .. } => self.child_failed(*child, now),
+            Event::DegradedEntered { mode } => {
+                self.degraded.insert(*mode);
+                if *mode == DegradedMode::NoVision {
+                    self.forget_identity();
+                }
+            }
+            Event::DegradedLeft { mode } => {
+                self.degraded.remove(mode);
+            }
+            Event::VisionFailed { .. }
+            | Event::PeopleRequested(_)
+            | Event::PeopleAnswered(_)
+            | Event::WakeCandidateRecorded { .. }
+            | Event::AudioFailed { .. }
+            | Event::TranscriptionFailed { .. }
+            | Event::ReplyDecided(_)
+            | Event::Say(_)
+            | Event::Stop { .. }
+            | Event::Beep { .. }
+            | Event::ActorStarted { .. }
+            | Event::ActorRestarted { .. }
+            | Event::ShutdownStarted { .. } => {}
+        }
+    }
+
+    fn observe(&mut self, identity: &Identity, now: Duration) {
+        self.face_present = identity.face_present;
+        if identity.face_present && !self.degraded.contains(&DegradedMode::NoVision) {
+            self.person = identity.name.clone();
+            self.trust = identity.trust;
+        } else {
+            self.person = None;
+            self.trust = Trust::Unknown;
+        }
+        if identity.face_present {
+            if self.mode == AudioMode::Idle {
+                self.set_mode(AudioMode::Engaged, now);
+            }
+        } else if self.mode != AudioMode::Speaking {
+            self.settle(now);
+        }
+    }
+
+    /// Clears what a failed child owned: its work has ended with it.
+    fn child_failed(&mut self, child: Source, now: Duration) {
+        match child {
+            Source::Vision => {
+                self.face_present = false;
+                self.forget_identity();
+                if self.mode != AudioMode::Speaking {
+                    self.settle(now);
+                }
+            }
+            Source::Range => self.range = None,
+            Source::AudioIo => {
+                if self.mode == AudioMode::Listening {
+                    self.settle(now);
+                }
+            }
+            Source::Agent => {
+                self.llm_thinking = false;
+                self.end_thinking(now);
+            }
+            Source::Tts => self.end_speaking(now),
+            Source::Motion => self.moving = false,
+            Source::Buzzer => self.buzzer_active = false,
+            Source::Stt | Source::Display | Source::Supervisor | Source::Simulator | Source::Console => {}
+        }
+    }
+
+    fn forget_identity(&mut self) {
+        self.person = None;
+        self.trust = Trust::Unknown;
+    }
+
+    fn end_thinking(&mut self, now: Duration) {
+        self.llm_thinking = false;
+        if self.mode == AudioMode::Thinking {
+            self.settle(now);
+        }
+    }
+
+    fn end_speaking(&mut self, now: Duration) {
+        self.tts_playing = false;
+        if self.mode == AudioMode::Speaking {
+            self.settle(now);
+        }
+    }
+
+    /// Leaves a busy mode for the one the flags imply.
+    fn settle(&mut self, now: Duration) {
+        let mode = self.resting_mode(now);
+        self.set_mode(mode, now);
+    }
+
+    fn resting_mode(&self, now: Duration) -> AudioMode {
+        if self.llm_busy(now) {
+            AudioMode::Thinking
+        } else if self.face_present || self.wake_active(now) {
+            AudioMode::Engaged
+        } else {
+            AudioMode::Idle
+        }
+    }
+
+    fn set_mode(&mut self, mode: AudioMode, now: Duration) {
+        if self.mode != mode {
+            self.mode = mode;
+            self.mode_since = now;
+        }
+    }
+}

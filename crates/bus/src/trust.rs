@@ -1,0 +1,103 @@
+//! Trust levels: UNKNOWN < GUEST < FRIEND < OWNER.
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// How far the robot trusts the person in front of it.
+///
+/// Serialised in upper case (`"FRIEND"`); parsed case-insensitively, so the original's mixed-case
+/// `"Guest"`/`"Friend"` files read back (seed §4.5) and "FRIEND" is not mistaken for UNKNOWN (seed §19.27).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Trust {
+    #[default]
+    Unknown = 0,
+    Guest = 1,
+    Friend = 2,
+    Owner = 3,
+}
+
+impl Trust {
+    pub const ALL: [Trust; 4] = [Trust::Unknown, Trust::Guest, Trust::Friend, Trust::Owner];
+
+    pub fn level(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_level(level: u8) -> Option<Trust> {
+        Trust::ALL.get(usize::from(level)).copied()
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Trust::Unknown => "UNKNOWN",
+            Trust::Guest => "GUEST",
+            Trust::Friend => "FRIEND",
+            Trust::Owner => "OWNER",
+        }
+    }
+}
+
+impl fmt::Display for Trust {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A trust level that is not one of the four names.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown trust level {0:?}: expected one of unknown, guest, friend, owner")]
+pub struct UnknownTrust(pub String);
+
+impl FromStr for Trust {
+    type Err = UnknownTrust;
+
+    fn from_str(text: &str) -> Result<Trust, UnknownTrust> {
+        Trust::ALL
+            .into_iter()
+            .find(|trust| trust.as_str().eq_ignore_ascii_case(text.trim()))
+            .ok_or_else(|| UnknownTrust(text.to_owned()))
+    }
+}
+
+impl Serialize for Trust {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for Trust {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Trust, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_any_case_and_the_originals_spellings() {
+        assert_eq!("Guest".parse(), Ok(Trust::Guest));
+        assert_eq!("FRIEND".parse(), Ok(Trust::Friend));
+        assert_eq!(" owner ".parse(), Ok(Trust::Owner));
+        assert_eq!("unknown".parse(), Ok(Trust::Unknown));
+        assert!("superuser".parse::<Trust>().is_err());
+    }
+
+    #[test]
+    fn orders_by_level() {
+        assert!(Trust::Unknown < Trust::Guest && Trust::Guest < Trust::Friend && Trust::Friend < Trust::Owner);
+        assert_eq!(Trust::from_level(2), Some(Trust::Friend));
+        assert_eq!(Trust::from_level(4), None);
+    }
+
+    #[test]
+    fn serialises_upper_case() {
+        assert_eq!(serde_json::to_string(&Trust::Friend).expect("serialises"), "\"FRIEND\"");
+        let parsed: Trust = serde_json::from_str("\"Friend\"").expect("parses");
+        assert_eq!(parsed, Trust::Friend);
+    }
+}

@@ -1,0 +1,161 @@
+//! Ordering, lag and recording guarantees of the bus.
+
+use std::time::Duration;
+
+use botronka_bus::{
+    Bus, Delivery, Event, Identity, RangeReading, Recorder, RuntimeState, Source, Trust, read_recording,
+};
+
+fn reading(cm: f32) -> Event {
+    Event::DistanceMeasured {
+        reading: RangeReading::Measured { cm },
+    }
+}
+
+#[tokio::test]
+async fn a_receiver_of_envelope_n_sees_the_state_after_n() {
+    let bus = Bus::new(4096, RuntimeState::default());
+    let mut subscriber = bus.subscribe("test");
+    let publisher = {
+        let bus = bus.clone();
+        tokio::spawn(async move {
+            for i in 0..2000u16 {
+                bus.publish(Source::Range, reading(f32::from(i)));
+                if i % 64 == 0 {
+                    tokio::task::yield_now().await;
+                }
+            }
+        })
+    };
+    let mut received = 0;
+    while received < 2000 {
+        match subscriber.recv().await.expect("bus open") {
+            Delivery::Event(envelope) => {
+                assert!(
+                    subscriber.state().seq >= envelope.seq,
+                    "state lags envelope {}",
+                    envelope.seq
+                );
+                received += 1;
+            }
+            Delivery::Resync { .. } => panic!("capacity 4096 cannot lag 2000 envelopes"),
+        }
+    }
+    publisher.await.expect("publisher ran");
+}
+
+#[tokio::test]
+async fn sequence_numbers_are_gapless_across_publishers() {
+    let bus = Bus::new(8192, RuntimeState::default());
+    let mut subscriber = bus.subscribe("test");
+    let tasks: Vec<_> = (0..4)
+        .map(|_| {
+            let bus = bus.clone();
+            tokio::spawn(async move {
+                for _ in 0..500 {
+                    bus.publish(Source::Range, reading(1.0));
+                }
+            })
+        })
+        .collect();
+    for task in tasks {
+        task.await.expect("publisher ran");
+    }
+    for expected in 1..=2000 {
+        let Some(Delivery::Event(envelope)) = subscriber.recv().await else {
+            panic!("expected an event")
+        };
+        assert_eq!(envelope.seq, expected);
+    }
+}
+
+/// A flood with one consumer that never reads: the fast consumer still gets every envelope, the slow
+/// one is told how much it missed and resyncs to the right state.
+#[tokio::test]
+async fn a_slow_consumer_never_delays_others_nor_corrupts_state() {
+    let bus = Bus::new(64, RuntimeState::default());
+    let mut fast = bus.subscribe("fast");
+    let mut slow = bus.subscribe("slow");
+    let consumer = tokio::spawn(async move {
+        let mut last_seq = 0;
+        while last_seq < 10_000 {
+            match fast.recv().await.expect("bus open") {
+                Delivery::Event(envelope) => {
+                    assert_eq!(envelope.seq, last_seq + 1, "the fast consumer misses nothing");
+                    last_seq = envelope.seq;
+                }
+                Delivery::Resync { .. } => panic!("the fast consumer never lags"),
+            }
+        }
+        last_seq
+    });
+    for i in 0..10_000u16 {
+        bus.publish(Source::Range, reading(f32::from(i)));
+        if i % 32 == 0 {
+            tokio::task::yield_now().await;
+        }
+    }
+    bus.publish(
+        Source::Vision,
+        Event::IdentityObserved(Identity {
+            face_present: true,
+            name: Some("anna".into()),
+            trust: Trust::Friend,
+            ..Identity::nobody()
+        }),
+    );
+    assert_eq!(
+        tokio::time::timeout(Duration::from_secs(10), consumer)
+            .await
+            .expect("in time")
+            .expect("ran"),
+        10_000
+    );
+
+    let Some(Delivery::Resync { missed, state }) = slow.recv().await else {
+        panic!("the slow consumer lags")
+    };
+    assert!(missed > 9_000, "missed {missed}");
+    assert_eq!(slow.missed(), missed);
+    assert_eq!(state.trust, Trust::Friend, "the resync state is the latest truth");
+    assert_eq!(state.range.expect("a reading").reading.cm(), Some(9_999.0));
+    assert_eq!(state.seq, 10_001);
+}
+
+#[tokio::test]
+async fn a_recording_reads_back_identically() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("bus.jsonl");
+    let bus = Bus::new(64, RuntimeState::default());
+    bus.record_to(Recorder::create(&path).expect("recorder"));
+    let turn = bus.next_turn();
+    let published = vec![
+        bus.publish(Source::Range, reading(12.5)),
+        bus.publish_in(
+            Source::Stt,
+            Some(turn),
+            Event::UtteranceTranscribed {
+                text: "stop".into(),
+                stt_ms: 640,
+            },
+        ),
+        bus.publish(Source::Supervisor, Event::ActorStarted { child: Source::Motion }),
+    ];
+    let written = bus.stop_recording().expect("was recording").finish().expect("flushed");
+    assert_eq!(written, 3);
+    let read = read_recording(&path).expect("readable");
+    let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();
+    assert_eq!(read, expected);
+}
+
+#[test]
+fn a_malformed_recording_names_the_line() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("bad.jsonl");
+    std::fs::write(&path, "{\"schema\":1}\n").expect("written");
+    let error = read_recording(&path).expect_err("malformed").to_string();
+    assert!(
+        error.contains("line 1") && error.contains("expected a bus envelope"),
+        "{error}"
+    );
+}

@@ -1,0 +1,386 @@
+//! Paused-time tests of every state-store rule (seed §3), through the real bus.
+
+use std::time::Duration;
+
+use botronka_bus::{
+    AudioMode, Bus, DegradedMode, Event, Identity, RangeReading, RuntimeState, Source, Speech, SpeechKind, StateLimits,
+    Trust,
+};
+use tokio::time::advance;
+
+fn bus() -> Bus {
+    Bus::new(
+        64,
+        RuntimeState::new(StateLimits {
+            thinking_timeout: Duration::from_secs(15),
+        }),
+    )
+}
+
+fn seen(name: Option<&str>, trust: Trust) -> Event {
+    Event::IdentityObserved(Identity {
+        face_present: true,
+        name: name.map(str::to_owned),
+        trust,
+        stable: name.is_some(),
+        ..Identity::nobody()
+    })
+}
+
+fn nobody() -> Event {
+    Event::IdentityObserved(Identity::nobody())
+}
+
+fn speech(text: &str) -> Speech {
+    Speech {
+        text: text.into(),
+        kind: SpeechKind::Reply,
+    }
+}
+
+fn can_open(bus: &Bus) -> bool {
+    bus.snapshot().can_open_mic(bus.since_start())
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_face_engages_and_opens_the_mic() {
+    let bus = bus();
+    assert!(!can_open(&bus), "nobody in view, no wake: closed");
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    let state = bus.snapshot();
+    assert_eq!(state.mode, AudioMode::Engaged);
+    assert_eq!((state.person.as_deref(), state.trust), (Some("anna"), Trust::Friend));
+    assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn losing_the_face_drops_identity_and_returns_to_idle() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
+    bus.publish(Source::Vision, nobody());
+    let state = bus.snapshot();
+    assert_eq!(state.mode, AudioMode::Idle);
+    assert_eq!((state.person, state.trust), (None, Trust::Unknown));
+    assert!(!can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_wake_window_opens_the_mic_without_a_face_to_the_millisecond() {
+    let bus = bus();
+    bus.publish(
+        Source::Stt,
+        Event::WakePhraseDetected {
+            text: "hello botronka".into(),
+            window_s: 13.0,
+            stt_ms: 900,
+        },
+    );
+    assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
+    assert!(can_open(&bus));
+    advance(Duration::from_millis(12_999)).await;
+    assert!(can_open(&bus), "still inside the window");
+    assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Engaged);
+    advance(Duration::from_millis(1)).await;
+    assert!(!can_open(&bus), "the window has closed");
+    assert_eq!(
+        bus.snapshot().mode_at(bus.since_start()),
+        AudioMode::Idle,
+        "expired ENGAGED reads as IDLE"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn wake_windows_are_at_least_half_a_second_and_nonsense_counts_as_ten() {
+    let bus = bus();
+    bus.publish(
+        Source::Stt,
+        Event::WakePhraseDetected {
+            text: "hi botronka".into(),
+            window_s: 0.1,
+            stt_ms: 0,
+        },
+    );
+    advance(Duration::from_millis(499)).await;
+    assert!(can_open(&bus));
+    advance(Duration::from_millis(1)).await;
+    assert!(!can_open(&bus));
+
+    bus.publish(
+        Source::Stt,
+        Event::WakePhraseDetected {
+            text: "hi botronka".into(),
+            window_s: -3.0,
+            stt_ms: 0,
+        },
+    );
+    advance(Duration::from_millis(9_999)).await;
+    assert!(can_open(&bus));
+    advance(Duration::from_millis(1)).await;
+    assert!(!can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn losing_the_face_inside_the_wake_window_stays_engaged() {
+    let bus = bus();
+    bus.publish(
+        Source::Stt,
+        Event::WakePhraseDetected {
+            text: "hello botronka".into(),
+            window_s: 13.0,
+            stt_ms: 0,
+        },
+    );
+    bus.publish(Source::Vision, seen(None, Trust::Unknown));
+    bus.publish(Source::Vision, nobody());
+    assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_turn_goes_listening_thinking_speaking_and_back() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::AudioIo, Event::ListeningStarted);
+    assert_eq!(bus.snapshot().mode, AudioMode::Listening);
+    assert!(!can_open(&bus), "already listening");
+    bus.publish(Source::AudioIo, Event::ListeningFinished);
+    assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
+    let turn = bus.next_turn();
+    bus.publish_in(
+        Source::Stt,
+        Some(turn),
+        Event::UtteranceTranscribed {
+            text: "hello".into(),
+            stt_ms: 700,
+        },
+    );
+    let state = bus.snapshot();
+    assert_eq!((state.mode, state.turn), (AudioMode::Thinking, Some(turn)));
+    assert!(!can_open(&bus), "thinking: closed");
+    bus.publish_in(Source::Tts, Some(turn), Event::SpeechStarted(speech("Hi!")));
+    let state = bus.snapshot();
+    assert_eq!(state.mode, AudioMode::Speaking);
+    assert!(state.mic_muted() && state.tts_playing);
+    bus.publish_in(Source::Tts, Some(turn), Event::SpeechFinished(speech("Hi!")));
+    let state = bus.snapshot();
+    assert_eq!(state.mode, AudioMode::Engaged);
+    assert!(!state.mic_muted());
+    assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_tts_error_unmutes_and_returns_to_listening() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Hi!")));
+    bus.publish(
+        Source::Tts,
+        Event::SpeechFailed {
+            speech: speech("Hi!"),
+            error: "aplay: device busy".into(),
+        },
+    );
+    let state = bus.snapshot();
+    assert!(!state.tts_playing && !state.mic_muted());
+    assert_eq!(state.mode, AudioMode::Engaged);
+    assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_crashed_tts_child_cannot_keep_the_mic_muted() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Hi!")));
+    bus.publish(
+        Source::Supervisor,
+        Event::ActorFailed {
+            child: Source::Tts,
+            error: "panicked".into(),
+            panicked: true,
+        },
+    );
+    assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_agent_error_ends_thinking() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(
+        Source::Stt,
+        Event::UtteranceTranscribed {
+            text: "tell me a joke".into(),
+            stt_ms: 700,
+        },
+    );
+    bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
+    assert!(!can_open(&bus));
+    bus.publish(
+        Source::Agent,
+        Event::AgentFailed {
+            error: "connection refused".into(),
+        },
+    );
+    let state = bus.snapshot();
+    assert!(!state.llm_thinking);
+    assert_eq!(state.mode, AudioMode::Engaged);
+    assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn thinking_without_an_answer_expires_at_the_turn_deadline() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(
+        Source::Stt,
+        Event::UtteranceTranscribed {
+            text: "tell me a joke".into(),
+            stt_ms: 700,
+        },
+    );
+    bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
+    advance(Duration::from_millis(14_999)).await;
+    assert!(!can_open(&bus), "the LLM still has time");
+    advance(Duration::from_millis(1)).await;
+    assert!(can_open(&bus), "a hung agent cannot keep the robot deaf");
+    assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Engaged);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_filler_ending_while_the_llm_thinks_stays_thinking() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(
+        Source::Stt,
+        Event::UtteranceTranscribed {
+            text: "tell me a joke".into(),
+            stt_ms: 700,
+        },
+    );
+    bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
+    let filler = Speech {
+        text: "Let me think.".into(),
+        kind: SpeechKind::Filler,
+    };
+    bus.publish(Source::Tts, Event::SpeechStarted(filler.clone()));
+    bus.publish(Source::Tts, Event::SpeechFinished(filler));
+    assert_eq!(bus.snapshot().mode, AudioMode::Thinking);
+    assert!(!can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn listening_finished_does_not_override_speaking() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::AudioIo, Event::ListeningStarted);
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Hello.")));
+    bus.publish(Source::AudioIo, Event::ListeningFinished);
+    assert_eq!(bus.snapshot().mode, AudioMode::Speaking);
+}
+
+#[tokio::test(start_paused = true)]
+async fn motion_and_buzzer_mute_exactly_while_active() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    assert!(bus.snapshot().mic_muted() && !can_open(&bus));
+    bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
+    bus.publish(Source::Motion, Event::MotionChanged { moving: false });
+    assert!(bus.snapshot().mic_muted(), "the buzzer still sounds");
+    bus.publish(Source::Buzzer, Event::BuzzerChanged { active: false });
+    assert!(!bus.snapshot().mic_muted() && can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn crashed_motion_and_buzzer_children_release_their_mute() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
+    for child in [Source::Motion, Source::Buzzer] {
+        bus.publish(
+            Source::Supervisor,
+            Event::ActorFailed {
+                child,
+                error: "boom".into(),
+                panicked: true,
+            },
+        );
+    }
+    assert!(!bus.snapshot().mic_muted());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_crashed_vision_child_leaves_nobody_trusted_in_view() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
+    bus.publish(
+        Source::Supervisor,
+        Event::ActorFailed {
+            child: Source::Vision,
+            error: "camera".into(),
+            panicked: false,
+        },
+    );
+    let state = bus.snapshot();
+    assert!(!state.face_present);
+    assert_eq!((state.person, state.trust), (None, Trust::Unknown));
+}
+
+#[tokio::test(start_paused = true)]
+async fn without_vision_everyone_is_unknown() {
+    let bus = bus();
+    bus.publish(
+        Source::Supervisor,
+        Event::DegradedEntered {
+            mode: DegradedMode::NoVision,
+        },
+    );
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
+    assert_eq!(bus.snapshot().trust, Trust::Unknown);
+    bus.publish(
+        Source::Supervisor,
+        Event::DegradedLeft {
+            mode: DegradedMode::NoVision,
+        },
+    );
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
+    assert_eq!(bus.snapshot().trust, Trust::Owner);
+}
+
+#[tokio::test(start_paused = true)]
+async fn wake_probes_run_only_when_nobody_is_in_view_and_all_is_quiet() {
+    let bus = bus();
+    let probe = |bus: &Bus| bus.snapshot().can_probe_wake(bus.since_start());
+    assert!(probe(&bus));
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Botronka is waking up")));
+    assert!(!probe(&bus), "speaking");
+    bus.publish(Source::Tts, Event::SpeechFinished(speech("Botronka is waking up")));
+    assert!(probe(&bus));
+    bus.publish(Source::Vision, seen(None, Trust::Unknown));
+    assert!(!probe(&bus), "a face is in view");
+    bus.publish(Source::Vision, nobody());
+    bus.publish(
+        Source::Stt,
+        Event::WakePhraseDetected {
+            text: "hello botronka".into(),
+            window_s: 13.0,
+            stt_ms: 0,
+        },
+    );
+    assert!(!probe(&bus), "already awake");
+}
+
+#[tokio::test(start_paused = true)]
+async fn distance_readings_are_stored_with_their_time() {
+    let bus = bus();
+    advance(Duration::from_millis(250)).await;
+    bus.publish(
+        Source::Range,
+        Event::DistanceMeasured {
+            reading: RangeReading::Measured { cm: 42.0 },
+        },
+    );
+    let range = bus.snapshot().range.expect("a reading");
+    assert_eq!(range.reading.cm(), Some(42.0));
+    assert_eq!(range.at, Duration::from_millis(250));
+}

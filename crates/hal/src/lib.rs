@@ -1,0 +1,28 @@
+//! Botronka's hardware layer: narrow device traits, their simulations, and the `SimWorld`.
+//!
+//! Real drivers are named after their part and sit behind the `rpi` feature; simulations are named
+//! `SimXxx` and are always compiled, so the simulator is the same program with a different HAL.
+//! Motor drivers (L298N, stepper) live in `botronka-actuation`, the only crate that touches motor pins;
+//! this crate holds the traits they implement.
+//!
+//! | trait | real driver (issue) | simulation |
+//! |---|---|---|
+//! | [`Wheels`] | `L298nWheels` in actuation (motion issue) | [`sim::SimWheels`] moves the `SimWorld` robot |
+//! | [`RangeFinder`] | `HcSr04` (motion issue) | [`sim::SimRangeFinder`] measures the `SimWorld` obstacle |
+//!
+//! Cameras, microphones, speakers, the display and the buzzer get their traits with the issues that
+//! build their actors.
+
+mod range;
+pub mod sim;
+mod wheels;
+
+pub use range::RangeFinder;
+pub use wheels::{WheelCommand, Wheels};
+
+/// A device could not do what it was asked.
+#[derive(Debug, thiserror::Error)]
+pub enum HalError {
+    #[error("{device}: {reason}")]
+    Device { device: &'static str, reason: String },
+}

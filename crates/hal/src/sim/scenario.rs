@@ -1,0 +1,488 @@
+//! Scenario files: a timeline of world changes and faults, and `expect` lines checked against the bus.
+//!
+//! ```text
+//! # comments and blank lines are ignored
+//! duration 12 s
+//! at 2 s: person "obama" appears
+//! at 3 s: says "move forward"
+//! at 4 s: obstacle at 60 cm closing at 10 cm/s
+//! at 7 s: obstacle cleared
+//! at 5 s: person "obama" leaves
+//! at 6 s: crash vision
+//! expect by 6 s: wheels stopped
+//! expect by 7 s: actor vision restarted
+//! expect never: degraded no_vision
+//! ```
+//!
+//! Times are `<number> s` or `<number> ms`. Expectation predicates are listed in [`Check`].
+
+use std::fmt;
+use std::time::Duration;
+
+use botronka_bus::{DegradedMode, Envelope, Event, Source};
+
+/// A parsed scenario.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    /// Where it came from, for messages.
+    pub origin: String,
+    /// How long the simulation runs.
+    pub duration: Duration,
+    /// World changes and faults, in time order.
+    pub timeline: Vec<Step>,
+    pub expectations: Vec<Expectation>,
+}
+
+/// One timed line of the timeline.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub at: Duration,
+    /// 1-based line in the scenario file.
+    pub line: usize,
+    pub change: WorldChange,
+}
+
+/// What happens in the world (or to the runtime) at a step.
+#[derive(Clone, Debug, PartialEq)]
+pub enum WorldChange {
+    PersonAppears {
+        name: String,
+    },
+    PersonLeaves {
+        name: String,
+    },
+    Says {
+        text: String,
+    },
+    Obstacle {
+        distance_cm: f32,
+        closing_cm_per_s: f32,
+    },
+    ObstacleCleared,
+    /// Fault injection: the child panics.
+    Crash {
+        child: Source,
+    },
+}
+
+impl fmt::Display for WorldChange {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            WorldChange::PersonAppears { name } => write!(f, "person {name:?} appears"),
+            WorldChange::PersonLeaves { name } => write!(f, "person {name:?} leaves"),
+            WorldChange::Says { text } => write!(f, "says {text:?}"),
+            WorldChange::Obstacle {
+                distance_cm,
+                closing_cm_per_s,
+            } => {
+                write!(f, "obstacle at {distance_cm} cm closing at {closing_cm_per_s} cm/s")
+            }
+            WorldChange::ObstacleCleared => f.write_str("obstacle cleared"),
+            WorldChange::Crash { child } => write!(f, "crash {child}"),
+        }
+    }
+}
+
+/// A claim about the recorded bus.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Expectation {
+    pub line: usize,
+    /// The line as written, for the report.
+    pub text: String,
+    pub when: When,
+    pub check: Check,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum When {
+    /// A matching envelope is published no later than this.
+    By(Duration),
+    /// No matching envelope is ever published.
+    Never,
+}
+
+/// What an expectation looks for in an envelope.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Check {
+    /// `event <type>`: any event of that type.
+    Event(&'static str),
+    /// `actor <child> started|failed|restarted`.
+    Actor { child: Source, what: ActorFact },
+    /// `degraded <mode>` / `recovered <mode>`.
+    Degraded { mode: DegradedMode, entered: bool },
+    /// `wheels moving` / `wheels stopped`.
+    Wheels { moving: bool },
+    /// `distance below <n> cm`: a measurement closer than n.
+    DistanceBelow(f32),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActorFact {
+    Started,
+    Failed,
+    Restarted,
+}
+
+impl Check {
+    pub fn matches(&self, event: &Event) -> bool {
+        match (self, event) {
+            (Check::Event(name), event) => event.type_name() == *name,
+            (
+                Check::Actor {
+                    child,
+                    what: ActorFact::Started,
+                },
+                Event::ActorStarted { child: c },
+            )
+            | (
+                Check::Actor {
+                    child,
+                    what: ActorFact::Failed,
+                },
+                Event::ActorFailed { child: c, .. },
+            )
+            | (
+                Check::Actor {
+                    child,
+                    what: ActorFact::Restarted,
+                },
+                Event::ActorRestarted { child: c, .. },
+            ) => child == c,
+            (Check::Degraded { mode, entered: true }, Event::DegradedEntered { mode: m })
+            | (Check::Degraded { mode, entered: false }, Event::DegradedLeft { mode: m }) => mode == m,
+            (Check::Wheels { moving }, Event::MotionChanged { moving: m }) => moving == m,
+            (Check::DistanceBelow(limit), Event::DistanceMeasured { reading }) => {
+                matches!(reading, botronka_bus::RangeReading::Measured { cm } if cm < limit)
+            }
+            _ => false,
+        }
+    }
+}
+
+impl Expectation {
+    /// Checks the expectation against a recording; `Err` says what was seen instead.
+    pub fn verify(&self, recording: &[Envelope]) -> Result<(), String> {
+        let first = recording.iter().find(|envelope| self.check.matches(&envelope.event));
+        match (self.when, first) {
+            (When::By(deadline), Some(envelope)) if envelope.since_start() <= deadline => Ok(()),
+            (When::By(_), Some(envelope)) => Err(format!(
+                "first seen only at {:.3} s",
+                envelope.since_start().as_secs_f64()
+            )),
+            (When::By(_), None) => Err("never seen".into()),
+            (When::Never, None) => Ok(()),
+            (When::Never, Some(envelope)) => Err(format!(
+                "seen at {:.3} s (seq {})",
+                envelope.since_start().as_secs_f64(),
+                envelope.seq
+            )),
+        }
+    }
+}
+
+/// A scenario line that could not be understood.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{origin} line {line}: {problem}")]
+pub struct ScenarioError {
+    pub origin: String,
+    pub line: usize,
+    pub problem: String,
+}
+
+/// Simulated time after the last timed line when no `duration` is given.
+const TAIL: Duration = Duration::from_secs(2);
+
+impl Scenario {
+    /// Parses a scenario; `origin` names the file in errors.
+    pub fn parse(origin: &str, text: &str) -> Result<Scenario, ScenarioError> {
+        let mut duration = None;
+        let mut timeline = Vec::new();
+        let mut expectations = Vec::new();
+        for (index, raw) in text.lines().enumerate() {
+            let line = index + 1;
+            let fail = |problem: String| ScenarioError {
+                origin: origin.to_owned(),
+                line,
+                problem,
+            };
+            let content = raw.split_once('#').map_or(raw, |(before, _)| before).trim();
+            if content.is_empty() {
+                continue;
+            }
+            if let Some(rest) = content.strip_prefix("duration ") {
+                duration = Some(parse_time(rest).map_err(fail)?);
+            } else if let Some(rest) = content.strip_prefix("at ") {
+                let (time, change) = rest.split_once(':').ok_or_else(|| fail(expected_timed_line()))?;
+                let at = parse_time(time).map_err(fail)?;
+                timeline.push(Step {
+                    at,
+                    line,
+                    change: parse_change(change.trim()).map_err(fail)?,
+                });
+            } else {
+                let claim = content.strip_prefix("expect ").unwrap_or(content).trim();
+                let (when, check) = parse_claim(claim).map_err(fail)?;
+                expectations.push(Expectation {
+                    line,
+                    text: content.to_owned(),
+                    when,
+                    check,
+                });
+            }
+        }
+        timeline.sort_by_key(|step| step.at);
+        let last = timeline
+            .iter()
+            .map(|step| step.at)
+            .chain(expectations.iter().filter_map(|e| match e.when {
+                When::By(at) => Some(at),
+                When::Never => None,
+            }))
+            .max()
+            .unwrap_or_default();
+        Ok(Scenario {
+            origin: origin.to_owned(),
+            duration: duration.unwrap_or(last + TAIL),
+            timeline,
+            expectations,
+        })
+    }
+}
+
+fn expected_timed_line() -> String {
+    "expected `at <time>: <change>`, `expect by <time>: <check>`, `expect never: <check>` or `duration <time>`".into()
+}
+
+/// `2 s`, `2.5s`, `500 ms`.
+fn parse_time(text: &str) -> Result<Duration, String> {
+    let text = text.trim();
+    let split = text
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(text.len());
+    let (number, unit) = text.split_at(split);
+    let scale = match unit.trim() {
+        "s" => 1.0,
+        "ms" => 0.001,
+        _ => {
+            return Err(format!(
+                "time {text:?}: expected a number of seconds or milliseconds, such as `2 s` or `500 ms`"
+            ));
+        }
+    };
+    number
+        .parse::<f64>()
+        .ok()
+        .and_then(|value| Duration::try_from_secs_f64(value * scale).ok())
+        .ok_or_else(|| format!("time {text:?}: expected a non-negative number before the unit"))
+}
+
+fn parse_change(text: &str) -> Result<WorldChange, String> {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    match words.as_slice() {
+        ["person", .., "appears"] => Ok(WorldChange::PersonAppears { name: quoted(text)? }),
+        ["person", .., "leaves"] => Ok(WorldChange::PersonLeaves { name: quoted(text)? }),
+        ["says", ..] => Ok(WorldChange::Says { text: quoted(text)? }),
+        ["obstacle", "cleared"] => Ok(WorldChange::ObstacleCleared),
+        ["obstacle", "at", distance, "cm"] => Ok(WorldChange::Obstacle {
+            distance_cm: number(distance, "obstacle distance")?,
+            closing_cm_per_s: 0.0,
+        }),
+        ["obstacle", "at", distance, "cm", "closing", "at", speed, "cm/s"] => Ok(WorldChange::Obstacle {
+            distance_cm: number(distance, "obstacle distance")?,
+            closing_cm_per_s: number(speed, "closing speed")?,
+        }),
+        ["crash", child] => Ok(WorldChange::Crash {
+            child: child_named(child)?,
+        }),
+        _ => Err(format!(
+            "{text:?}: expected `person \"NAME\" appears|leaves`, `says \"TEXT\"`, \
+             `obstacle at N cm [closing at N cm/s]`, `obstacle cleared` or `crash CHILD`"
+        )),
+    }
+}
+
+fn parse_claim(text: &str) -> Result<(When, Check), String> {
+    let (when, check) = text.split_once(':').ok_or_else(expected_timed_line)?;
+    let when = match when.trim() {
+        "never" => When::Never,
+        other => When::By(parse_time(other.strip_prefix("by ").ok_or_else(expected_timed_line)?)?),
+    };
+    let words: Vec<&str> = check.split_whitespace().collect();
+    let check = match words.as_slice() {
+        ["event", name] => Check::Event(Event::TYPE_NAMES.iter().find(|known| *known == name).ok_or_else(|| {
+            format!(
+                "unknown event type {name:?}: expected one of {}",
+                Event::TYPE_NAMES.join(", ")
+            )
+        })?),
+        ["actor", child, fact] => Check::Actor {
+            child: child_named(child)?,
+            what: match *fact {
+                "started" => ActorFact::Started,
+                "failed" => ActorFact::Failed,
+                "restarted" => ActorFact::Restarted,
+                other => return Err(format!("actor fact {other:?}: expected started, failed or restarted")),
+            },
+        },
+        ["degraded", mode] => Check::Degraded {
+            mode: mode_named(mode)?,
+            entered: true,
+        },
+        ["recovered", mode] => Check::Degraded {
+            mode: mode_named(mode)?,
+            entered: false,
+        },
+        ["wheels", "moving"] => Check::Wheels { moving: true },
+        ["wheels", "stopped"] => Check::Wheels { moving: false },
+        ["distance", "below", limit, "cm"] => Check::DistanceBelow(number(limit, "distance")?),
+        _ => {
+            return Err(format!(
+                "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
+                 `recovered MODE`, `wheels moving|stopped` or `distance below N cm`",
+                check.trim()
+            ));
+        }
+    };
+    Ok((when, check))
+}
+
+fn quoted(text: &str) -> Result<String, String> {
+    let start = text
+        .find('"')
+        .ok_or_else(|| format!("{text:?}: expected a quoted name or text"))?;
+    let rest = &text[start + 1..];
+    let end = rest
+        .find('"')
+        .ok_or_else(|| format!("{text:?}: the quote is not closed"))?;
+    let inner = rest[..end].trim();
+    if inner.is_empty() {
+        return Err(format!("{text:?}: the quotes are empty"));
+    }
+    Ok(inner.to_owned())
+}
+
+fn number(text: &str, what: &str) -> Result<f32, String> {
+    text.parse::<f32>()
+        .ok()
+        .filter(|value| value.is_finite() && *value >= 0.0)
+        .ok_or_else(|| format!("{what} {text:?}: expected a non-negative number"))
+}
+
+fn child_named(name: &str) -> Result<Source, String> {
+    Source::from_name(name)
+        .filter(|source| Source::CHILDREN.contains(source))
+        .ok_or_else(|| {
+            let names: Vec<&str> = Source::CHILDREN.iter().map(|child| child.name()).collect();
+            format!("child {name:?}: expected one of {}", names.join(", "))
+        })
+}
+
+fn mode_named(name: &str) -> Result<DegradedMode, String> {
+    serde_json::from_value(serde_json::Value::String(name.to_owned())).map_err(|_| {
+        format!("degraded mode {name:?}: expected no_vision, no_hearing, no_voice, no_agent, no_display or no_buzzer")
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = r#"
+        # a comment
+        at 2 s: person "obama" appears
+        at 3 s: says "move forward"   # trailing comment
+        at 4 s: obstacle at 60 cm closing at 10 cm/s
+        at 500 ms: crash vision
+        expect by 6 s: wheels stopped
+        by 7.5s: actor vision restarted
+        expect never: degraded no_vision
+        expect by 1 s: event actor_started
+    "#;
+
+    #[test]
+    fn parses_timeline_and_expectations() {
+        let scenario = Scenario::parse("example", EXAMPLE).expect("parses");
+        let changes: Vec<_> = scenario
+            .timeline
+            .iter()
+            .map(|step| (step.at, step.change.clone()))
+            .collect();
+        assert_eq!(
+            changes,
+            vec![
+                (Duration::from_millis(500), WorldChange::Crash { child: Source::Vision }),
+                (
+                    Duration::from_secs(2),
+                    WorldChange::PersonAppears { name: "obama".into() }
+                ),
+                (
+                    Duration::from_secs(3),
+                    WorldChange::Says {
+                        text: "move forward".into()
+                    }
+                ),
+                (
+                    Duration::from_secs(4),
+                    WorldChange::Obstacle {
+                        distance_cm: 60.0,
+                        closing_cm_per_s: 10.0
+                    }
+                ),
+            ]
+        );
+        let checks: Vec<_> = scenario
+            .expectations
+            .iter()
+            .map(|e| (e.when, e.check.clone()))
+            .collect();
+        assert_eq!(
+            checks,
+            vec![
+                (When::By(Duration::from_secs(6)), Check::Wheels { moving: false }),
+                (
+                    When::By(Duration::from_millis(7500)),
+                    Check::Actor {
+                        child: Source::Vision,
+                        what: ActorFact::Restarted
+                    }
+                ),
+                (
+                    When::Never,
+                    Check::Degraded {
+                        mode: DegradedMode::NoVision,
+                        entered: true
+                    }
+                ),
+                (When::By(Duration::from_secs(1)), Check::Event("actor_started")),
+            ]
+        );
+        assert_eq!(
+            scenario.duration,
+            Duration::from_millis(9500),
+            "last time plus the tail"
+        );
+    }
+
+    #[test]
+    fn errors_name_the_line_and_what_was_expected() {
+        let cases = [
+            ("at 2 s: person obama appears", "line 1", "quoted"),
+            ("at two s: says \"hi\"", "line 1", "seconds or milliseconds"),
+            ("at . s: says \"hi\"", "line 1", "non-negative number"),
+            ("\n\nat 2 s: dance", "line 3", "expected `person"),
+            (
+                "expect by 2 s: actor kitchen started",
+                "line 1",
+                "expected one of range",
+            ),
+            ("expect by 2 s: event teleported", "line 1", "unknown event type"),
+            ("expect soon: wheels stopped", "line 1", "expected `at <time>"),
+            ("at 2 minutes: says \"hi\"", "line 1", "seconds or milliseconds"),
+        ];
+        for (text, line, expected) in cases {
+            let error = Scenario::parse("bad.scenario", text).expect_err(text).to_string();
+            assert!(error.starts_with(&format!("bad.scenario {line}:")), "{error}");
+            assert!(error.contains(expected), "{text:?} gave {error}");
+        }
+    }
+}

@@ -1,0 +1,488 @@
+//! The simulated world: a pure function of tokio time.
+//!
+//! The robot's pose is integrated from timestamped wheel commands; the range is computed at the moment
+//! the range finder reads it (with the configured sensor period, noise and dropped readings); people
+//! in view and utterances come from the scenario timeline. Nothing advances on its own, so the world
+//! is exact under paused time and in real time alike.
+
+use std::f32::consts::PI;
+use std::sync::{Mutex, PoisonError};
+use std::time::Duration;
+
+use botronka_bus::RangeReading;
+use serde::Deserialize;
+use tokio::time::Instant;
+
+use crate::sim::scenario::{Step, WorldChange};
+use crate::wheels::WheelCommand;
+
+/// Physical parameters of the simulated robot and its sensor (`[sim]` in the config).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Real driving speed of the simulated robot, cm/s.
+    pub speed_cm_per_s: f32,
+    /// Spin rate when turning in place, degrees/s.
+    pub turn_deg_per_s: f32,
+    /// Time from a stop command until the wheels stand still.
+    pub stop_latency_s: f64,
+    /// The range finder measures once per period; reads in between return the last measurement.
+    pub sensor_period_s: f64,
+    /// Uniform noise added to each measurement, ± cm.
+    pub sensor_noise_cm: f32,
+    /// Fraction of measurements that get no echo (reported as a fault).
+    pub sensor_drop_rate: f64,
+    /// Beyond this the sensor reports "beyond range".
+    pub max_distance_cm: f32,
+    /// Half-angle of the ultrasonic beam, degrees.
+    pub beam_half_angle_deg: f32,
+    /// Seed of the sensor noise, so every run of a scenario is the same.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> SimConfig {
+        SimConfig {
+            speed_cm_per_s: 25.0,
+            turn_deg_per_s: 90.0,
+            stop_latency_s: 0.05,
+            sensor_period_s: 0.1,
+            sensor_noise_cm: 1.0,
+            sensor_drop_rate: 0.05,
+            max_distance_cm: 300.0,
+            beam_half_angle_deg: 15.0,
+            seed: 7,
+        }
+    }
+}
+
+impl botronka_bus::config::Validate for SimConfig {
+    fn validate(&self, check: &mut botronka_bus::config::Checker) {
+        check.range("speed_cm_per_s", self.speed_cm_per_s, 0.0..=200.0);
+        check.range("turn_deg_per_s", self.turn_deg_per_s, 0.0..=720.0);
+        check.range("stop_latency_s", self.stop_latency_s, 0.0..=2.0);
+        check.range("sensor_period_s", self.sensor_period_s, 0.01..=2.0);
+        check.range("sensor_noise_cm", self.sensor_noise_cm, 0.0..=50.0);
+        check.range("sensor_drop_rate", self.sensor_drop_rate, 0.0..=1.0);
+        check.range("max_distance_cm", self.max_distance_cm, 10.0..=1000.0);
+        check.range("beam_half_angle_deg", self.beam_half_angle_deg, 1.0..=90.0);
+    }
+}
+
+/// Where the robot is: position in cm from where it started, heading in degrees (0 = initial heading).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    pub x_cm: f32,
+    pub y_cm: f32,
+    pub heading_deg: f32,
+}
+
+impl Pose {
+    const START: Pose = Pose {
+        x_cm: 0.0,
+        y_cm: 0.0,
+        heading_deg: 0.0,
+    };
+
+    fn advanced(self, command: WheelCommand, seconds: f32, config: &SimConfig) -> Pose {
+        let (dx, dy) = heading_vector(self.heading_deg);
+        let step = config.speed_cm_per_s * seconds;
+        match command {
+            WheelCommand::Forward => Pose {
+                x_cm: self.x_cm + dx * step,
+                y_cm: self.y_cm + dy * step,
+                ..self
+            },
+            WheelCommand::Backward => Pose {
+                x_cm: self.x_cm - dx * step,
+                y_cm: self.y_cm - dy * step,
+                ..self
+            },
+            WheelCommand::SpinLeft => Pose {
+                heading_deg: self.heading_deg + config.turn_deg_per_s * seconds,
+                ..self
+            },
+            WheelCommand::SpinRight => Pose {
+                heading_deg: self.heading_deg - config.turn_deg_per_s * seconds,
+                ..self
+            },
+            WheelCommand::Stop => self,
+        }
+    }
+}
+
+fn heading_vector(heading_deg: f32) -> (f32, f32) {
+    let radians = heading_deg * PI / 180.0;
+    (radians.cos(), radians.sin())
+}
+
+/// An obstacle placed by the scenario: a point that starts `distance_cm` ahead of the robot and
+/// moves towards where the robot stood at `closing_cm_per_s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Obstacle {
+    since: Duration,
+    x_cm: f32,
+    y_cm: f32,
+    /// Unit vector of the obstacle's travel.
+    towards: (f32, f32),
+    closing_cm_per_s: f32,
+}
+
+impl Obstacle {
+    fn position_at(&self, t: Duration) -> (f32, f32) {
+        let travelled = self.closing_cm_per_s * t.saturating_sub(self.since).as_secs_f32();
+        (
+            self.x_cm + self.towards.0 * travelled,
+            self.y_cm + self.towards.1 * travelled,
+        )
+    }
+}
+
+/// The shortest distance an ultrasonic sensor reports.
+const MIN_RANGE_CM: f32 = 2.0;
+
+/// The simulated world shared by the simulated devices.
+#[derive(Debug)]
+pub struct SimWorld {
+    started: Instant,
+    config: SimConfig,
+    timeline: Vec<Step>,
+    /// Wheel commands in time order, as (time since start, command).
+    wheel_log: Mutex<Vec<(Duration, WheelCommand)>>,
+}
+
+impl SimWorld {
+    /// A world whose clock starts at `started` (the bus's start) and follows `timeline`.
+    pub fn new(started: Instant, config: SimConfig, timeline: Vec<Step>) -> SimWorld {
+        SimWorld {
+            started,
+            config,
+            timeline,
+            wheel_log: Mutex::new(Vec::new()),
+        }
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Time since the world started.
+    pub fn now(&self) -> Duration {
+        self.started.elapsed()
+    }
+
+    /// Records a wheel command at the current time.
+    pub fn command_wheels(&self, command: WheelCommand) {
+        let at = self.now();
+        self.wheel_log
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .push((at, command));
+    }
+
+    /// Every wheel command so far.
+    pub fn wheel_log(&self) -> Vec<(Duration, WheelCommand)> {
+        self.wheel_log.lock().unwrap_or_else(PoisonError::into_inner).clone()
+    }
+
+    /// The wheels are turning at `t` (a stop takes `stop_latency_s` to take hold).
+    pub fn moving_at(&self, t: Duration) -> bool {
+        self.segments_until(t)
+            .last()
+            .is_some_and(|segment| segment.command != WheelCommand::Stop)
+    }
+
+    /// The robot's pose at `t`, integrated from the wheel commands.
+    pub fn pose_at(&self, t: Duration) -> Pose {
+        self.segments_until(t).iter().fold(Pose::START, |pose, segment| {
+            let seconds = segment.until.saturating_sub(segment.from).as_secs_f32();
+            pose.advanced(segment.command, seconds, &self.config)
+        })
+    }
+
+    /// Piecewise-constant wheel motion up to `t`, with the stop latency applied.
+    fn segments_until(&self, t: Duration) -> Vec<Segment> {
+        let log = self.wheel_log.lock().unwrap_or_else(PoisonError::into_inner);
+        let latency = Duration::try_from_secs_f64(self.config.stop_latency_s).unwrap_or_default();
+        let mut segments: Vec<Segment> = Vec::new();
+        for &(at, command) in log.iter() {
+            // Stopping coasts for the latency; starting takes hold at once.
+            let effective = if command == WheelCommand::Stop {
+                at + latency
+            } else {
+                at
+            };
+            if effective > t {
+                break;
+            }
+            if let Some(last) = segments.last_mut() {
+                last.until = effective.max(last.from);
+            }
+            segments.push(Segment {
+                from: effective,
+                until: t,
+                command,
+            });
+        }
+        segments
+    }
+
+    /// The obstacle in place at `t`, if any.
+    fn obstacle_at(&self, t: Duration) -> Option<Obstacle> {
+        let mut obstacle = None;
+        for step in self.timeline.iter().take_while(|step| step.at <= t) {
+            match step.change {
+                WorldChange::Obstacle {
+                    distance_cm,
+                    closing_cm_per_s,
+                } => {
+                    let pose = self.pose_at(step.at);
+                    let (dx, dy) = heading_vector(pose.heading_deg);
+                    obstacle = Some(Obstacle {
+                        since: step.at,
+                        x_cm: pose.x_cm + dx * distance_cm,
+                        y_cm: pose.y_cm + dy * distance_cm,
+                        towards: (-dx, -dy),
+                        closing_cm_per_s,
+                    });
+                }
+                WorldChange::ObstacleCleared => obstacle = None,
+                _ => {}
+            }
+        }
+        obstacle
+    }
+
+    /// The true distance to the obstacle at `t` along the sensor's beam, without sensor effects.
+    pub fn true_distance_at(&self, t: Duration) -> Option<f32> {
+        let obstacle = self.obstacle_at(t)?;
+        let pose = self.pose_at(t);
+        let (ox, oy) = obstacle.position_at(t);
+        let (rx, ry) = (ox - pose.x_cm, oy - pose.y_cm);
+        let distance = (rx * rx + ry * ry).sqrt();
+        let bearing = ry.atan2(rx) * 180.0 / PI;
+        let off_axis = (bearing - pose.heading_deg + 180.0).rem_euclid(360.0) - 180.0;
+        (off_axis.abs() <= self.config.beam_half_angle_deg).then_some(distance.max(MIN_RANGE_CM))
+    }
+
+    /// What the range finder reads at `t`: the measurement of the latest sensor period.
+    pub fn range_at(&self, t: Duration) -> RangeReading {
+        let period = self.config.sensor_period_s.max(0.001);
+        let index = (t.as_secs_f64() / period).floor() as u64;
+        let measured_at = Duration::from_secs_f64(index as f64 * period);
+        let draw = Draw::new(self.config.seed, index);
+        if draw.unit(0) < self.config.sensor_drop_rate {
+            return RangeReading::Fault {
+                reason: "no echo".into(),
+            };
+        }
+        let max_cm = self.config.max_distance_cm;
+        match self.true_distance_at(measured_at) {
+            Some(distance) => {
+                let noise = (draw.unit(1) as f32 * 2.0 - 1.0) * self.config.sensor_noise_cm;
+                let cm = (distance + noise).max(MIN_RANGE_CM);
+                if cm > max_cm {
+                    RangeReading::BeyondRange { max_cm }
+                } else {
+                    RangeReading::Measured { cm }
+                }
+            }
+            None => RangeReading::BeyondRange { max_cm },
+        }
+    }
+
+    /// Names of the people in view at `t`, in the order they appeared.
+    pub fn people_at(&self, t: Duration) -> Vec<String> {
+        let mut people: Vec<String> = Vec::new();
+        for step in self.timeline.iter().take_while(|step| step.at <= t) {
+            match &step.change {
+                WorldChange::PersonAppears { name } if !people.contains(name) => people.push(name.clone()),
+                WorldChange::PersonLeaves { name } => people.retain(|person| person != name),
+                _ => {}
+            }
+        }
+        people
+    }
+
+    /// Utterances that started in `(after, until]`.
+    pub fn utterances_between(&self, after: Duration, until: Duration) -> Vec<&str> {
+        self.timeline
+            .iter()
+            .filter(|step| step.at > after && step.at <= until)
+            .filter_map(|step| match &step.change {
+                WorldChange::Says { text } => Some(text.as_str()),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Segment {
+    from: Duration,
+    until: Duration,
+    command: WheelCommand,
+}
+
+/// Deterministic pseudo-random numbers per (seed, sensor period): the same reading every time it is asked.
+struct Draw {
+    seed: u64,
+    index: u64,
+}
+
+impl Draw {
+    fn new(seed: u64, index: u64) -> Draw {
+        Draw { seed, index }
+    }
+
+    /// A number in [0, 1) for the `stream`-th draw of this period.
+    fn unit(&self, stream: u64) -> f64 {
+        let mixed = splitmix64(self.seed ^ splitmix64(self.index.wrapping_mul(2).wrapping_add(stream)));
+        (mixed >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::time::advance;
+
+    fn quiet() -> SimConfig {
+        SimConfig {
+            sensor_noise_cm: 0.0,
+            sensor_drop_rate: 0.0,
+            stop_latency_s: 0.0,
+            ..SimConfig::default()
+        }
+    }
+
+    fn obstacle(at_s: u64, distance_cm: f32, closing_cm_per_s: f32) -> Step {
+        Step {
+            at: Duration::from_secs(at_s),
+            line: 0,
+            change: WorldChange::Obstacle {
+                distance_cm,
+                closing_cm_per_s,
+            },
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn driving_forward_integrates_the_pose() {
+        let world = SimWorld::new(Instant::now(), quiet(), Vec::new());
+        world.command_wheels(WheelCommand::Forward);
+        advance(Duration::from_secs(2)).await;
+        world.command_wheels(WheelCommand::Stop);
+        advance(Duration::from_secs(1)).await;
+        let pose = world.pose_at(world.now());
+        assert!((pose.x_cm - 50.0).abs() < 1e-3, "{pose:?}");
+        assert!(!world.moving_at(world.now()));
+        assert!(world.moving_at(Duration::from_secs(1)));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_stop_coasts_for_the_stop_latency() {
+        let config = SimConfig {
+            stop_latency_s: 0.2,
+            ..quiet()
+        };
+        let world = SimWorld::new(Instant::now(), config, Vec::new());
+        world.command_wheels(WheelCommand::Forward);
+        advance(Duration::from_secs(1)).await;
+        world.command_wheels(WheelCommand::Stop);
+        assert!(world.moving_at(Duration::from_millis(1_199)));
+        assert!(!world.moving_at(Duration::from_millis(1_200)));
+        assert!((world.pose_at(Duration::from_secs(5)).x_cm - 30.0).abs() < 1e-3);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_range_closes_as_robot_and_obstacle_approach() {
+        let world = SimWorld::new(Instant::now(), quiet(), vec![obstacle(1, 100.0, 10.0)]);
+        assert_eq!(
+            world.range_at(Duration::from_millis(500)),
+            RangeReading::BeyondRange { max_cm: 300.0 }
+        );
+        advance(Duration::from_secs(2)).await;
+        assert_eq!(world.true_distance_at(world.now()), Some(90.0));
+        world.command_wheels(WheelCommand::Forward);
+        advance(Duration::from_secs(1)).await;
+        // The obstacle closed 10 cm and the robot drove 25 cm.
+        assert!((world.true_distance_at(world.now()).expect("in the beam") - 55.0).abs() < 1e-3);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn turning_away_takes_the_obstacle_out_of_the_beam() {
+        let world = SimWorld::new(Instant::now(), quiet(), vec![obstacle(0, 50.0, 0.0)]);
+        world.command_wheels(WheelCommand::SpinLeft);
+        advance(Duration::from_secs(1)).await;
+        assert_eq!(world.true_distance_at(world.now()), None);
+    }
+
+    #[test]
+    fn readings_are_noisy_drop_sometimes_and_repeat_within_a_period() {
+        let config = SimConfig {
+            sensor_noise_cm: 1.0,
+            sensor_drop_rate: 0.05,
+            ..SimConfig::default()
+        };
+        let world = SimWorld::new(Instant::now(), config, vec![obstacle(0, 100.0, 0.0)]);
+        let readings: Vec<RangeReading> = (0..2000)
+            .map(|i| world.range_at(Duration::from_millis(i * 100 + 50)))
+            .collect();
+        let drops = readings
+            .iter()
+            .filter(|r| matches!(r, RangeReading::Fault { .. }))
+            .count();
+        assert!((50..=150).contains(&drops), "about 5 % dropped, got {drops}");
+        assert!(
+            readings
+                .iter()
+                .filter_map(RangeReading::cm)
+                .all(|cm| (99.0..=101.0).contains(&cm))
+        );
+        assert_eq!(
+            world.range_at(Duration::from_millis(110)),
+            world.range_at(Duration::from_millis(190))
+        );
+    }
+
+    #[test]
+    fn people_come_and_go_with_the_timeline() {
+        let step = |at_s, change| Step {
+            at: Duration::from_secs(at_s),
+            line: 0,
+            change,
+        };
+        let timeline = vec![
+            step(1, WorldChange::PersonAppears { name: "obama".into() }),
+            step(2, WorldChange::PersonAppears { name: "biden".into() }),
+            step(3, WorldChange::PersonLeaves { name: "obama".into() }),
+            step(
+                4,
+                WorldChange::Says {
+                    text: "move forward".into(),
+                },
+            ),
+        ];
+        let world = SimWorld::new(Instant::now(), quiet(), timeline);
+        assert!(world.people_at(Duration::ZERO).is_empty());
+        assert_eq!(world.people_at(Duration::from_secs(2)), ["obama", "biden"]);
+        assert_eq!(world.people_at(Duration::from_secs(3)), ["biden"]);
+        assert_eq!(
+            world.utterances_between(Duration::from_secs(3), Duration::from_secs(4)),
+            ["move forward"]
+        );
+        assert!(
+            world
+                .utterances_between(Duration::from_secs(4), Duration::from_secs(9))
+                .is_empty()
+        );
+    }
+}
