@@ -1,1 +1,242 @@
-//! placeholder
+//! Actuation: the only crate that drives motor pins.
+//!
+//! Child run by the supervisor:
+//!
+//! | child | entry | inputs | outputs |
+//! |---|---|---|---|
+//! | `motion` | [`run_motion`] | authorised motion plans (a private `mpsc`, never the bus), `Stop` from anyone, the range `watch` | `MotionChanged`, the wheel and steering pins |
+//!
+//! Timing rules and their keys (motion issue, seed §9):
+//! - a plan older than `motion.command_ttl_s` on arrival is dropped;
+//! - a drive lasts its stated duration, `motion.move_duration_s` / `motion.turn_duration_s` by default,
+//!   never more than `motion.max_drive_s`;
+//! - the deadman stops the wheels when the loop has not refreshed it within `motion.deadman_s`;
+//! - forward motion stops at `motion.stop_distance_cm` + `motion.cm_per_s` × sensor period, and when the
+//!   reading is older than `motion.stale_after_s` or faulty;
+//! - follow mode pulses `motion.follow_pulse_s`, re-plans every `motion.follow_replan_s`, holds within
+//!   `motion.follow_tolerance_cm`;
+//! - the steering coils are released after `steering.release_after_s` idle.
+//!
+//! Failure behaviour: critical. The wheels are owned by a [`StopOnDrop`] guard, so a returning or
+//! panicking motion task stops them; when the child exceeds its restart intensity the supervisor stops
+//! the motors and exits non-zero.
+//!
+//! Built so far: the stop guard and a motion child that holds the wheels stopped. The motion grammar,
+//! authorised plans, interlock and the L298N/stepper drivers come with the motion issue.
+#![deny(clippy::unwrap_used)]
+
+use botronka_bus::config::{Checker, Validate};
+use botronka_bus::{ActorContext, Source};
+use botronka_hal::{HalError, WheelCommand, Wheels};
+use serde::{Deserialize, Serialize};
+
+/// `[actuation]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuationConfig {
+    pub wheels: WheelPins,
+    pub steering: SteeringConfig,
+    pub motion: MotionConfig,
+}
+
+/// `[actuation.wheels]`: L298N inputs (seed §9.1); ENA/ENB are tied high.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelPins {
+    pub in1: u8,
+    pub in2: u8,
+    pub in3: u8,
+    pub in4: u8,
+}
+
+/// `[actuation.steering]`: two L9110S boards driven as one bipolar stepper.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SteeringConfig {
+    pub ia1: u8,
+    pub ia2: u8,
+    pub ib1: u8,
+    pub ib2: u8,
+    pub invert: bool,
+    pub steps_per_90: u32,
+    pub step_delay_s: f64,
+    pub release_after_s: f64,
+}
+
+/// `[actuation.motion]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionConfig {
+    pub move_duration_s: f64,
+    pub turn_duration_s: f64,
+    pub max_drive_s: f64,
+    pub cm_per_s: f64,
+    pub loop_s: f64,
+    pub command_ttl_s: f64,
+    pub deadman_s: f64,
+    pub stop_distance_cm: f64,
+    pub stale_after_s: f64,
+    pub follow_tolerance_cm: f64,
+    pub follow_pulse_s: f64,
+    pub follow_replan_s: f64,
+    /// Log motion instead of driving pins (bench testing).
+    pub dry_run: bool,
+}
+
+impl Validate for ActuationConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.section("wheels", &self.wheels);
+        check.section("steering", &self.steering);
+        check.section("motion", &self.motion);
+    }
+}
+
+fn distinct_pins(check: &mut Checker, pins: &[(&str, u8)]) {
+    for (index, &(key, pin)) in pins.iter().enumerate() {
+        check.range(key, pin, 0..=27);
+        if let Some((other, _)) = pins[..index].iter().find(|(_, earlier)| *earlier == pin) {
+            check.reject(key, format!("{pin} is also {other}: expected a pin of its own"));
+        }
+    }
+}
+
+impl Validate for WheelPins {
+    fn validate(&self, check: &mut Checker) {
+        distinct_pins(
+            check,
+            &[
+                ("in1", self.in1),
+                ("in2", self.in2),
+                ("in3", self.in3),
+                ("in4", self.in4),
+            ],
+        );
+    }
+}
+
+impl Validate for SteeringConfig {
+    fn validate(&self, check: &mut Checker) {
+        distinct_pins(
+            check,
+            &[
+                ("ia1", self.ia1),
+                ("ia2", self.ia2),
+                ("ib1", self.ib1),
+                ("ib2", self.ib2),
+            ],
+        );
+        check.range("steps_per_90", self.steps_per_90, 1..=2000);
+        check.range("step_delay_s", self.step_delay_s, 0.001..=0.1);
+        check.range("release_after_s", self.release_after_s, 0.0..=60.0);
+    }
+}
+
+impl Validate for MotionConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("max_drive_s", self.max_drive_s, 0.1..=30.0);
+        check.range(
+            "move_duration_s",
+            self.move_duration_s,
+            0.05..=self.max_drive_s.max(0.1),
+        );
+        check.range(
+            "turn_duration_s",
+            self.turn_duration_s,
+            0.05..=self.max_drive_s.max(0.1),
+        );
+        check.range("cm_per_s", self.cm_per_s, 1.0..=200.0);
+        check.range("loop_s", self.loop_s, 0.01..=0.2);
+        check.range("command_ttl_s", self.command_ttl_s, 0.05..=5.0);
+        check.range("deadman_s", self.deadman_s, 0.05..=2.0);
+        check.range("stop_distance_cm", self.stop_distance_cm, 5.0..=200.0);
+        check.range("stale_after_s", self.stale_after_s, 0.05..=5.0);
+        check.range("follow_tolerance_cm", self.follow_tolerance_cm, 0.5..=100.0);
+        check.range("follow_pulse_s", self.follow_pulse_s, 0.05..=5.0);
+        check.range("follow_replan_s", self.follow_replan_s, 0.05..=5.0);
+    }
+}
+
+/// Owns the wheels and stops them when dropped: on return, on panic, on abort.
+pub struct StopOnDrop {
+    wheels: Box<dyn Wheels>,
+}
+
+impl std::fmt::Debug for StopOnDrop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StopOnDrop").finish_non_exhaustive()
+    }
+}
+
+impl StopOnDrop {
+    pub fn new(wheels: Box<dyn Wheels>) -> StopOnDrop {
+        StopOnDrop { wheels }
+    }
+
+    pub fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
+        self.wheels.drive(command)
+    }
+}
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        if let Err(error) = self.wheels.drive(WheelCommand::Stop) {
+            tracing::error!(%error, "could not stop the wheels");
+        }
+    }
+}
+
+/// Why the motion child stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum MotionError {
+    #[error("wheels: {0}")]
+    Wheels(#[from] HalError),
+}
+
+/// The motion child: holds the wheels stopped until shutdown (see the crate docs).
+pub async fn run_motion(ctx: ActorContext, _config: &MotionConfig, wheels: Box<dyn Wheels>) -> Result<(), MotionError> {
+    let mut wheels = StopOnDrop::new(wheels);
+    wheels.drive(WheelCommand::Stop)?;
+    ctx.idle_until_shutdown(
+        Source::Motion,
+        "no motion plans in this build yet: the wheels stay stopped",
+    )
+    .await;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+
+    #[derive(Clone, Default)]
+    struct Log(Arc<Mutex<Vec<WheelCommand>>>);
+
+    impl Wheels for Log {
+        fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
+            self.0
+                .lock()
+                .map_err(|_| HalError::Device {
+                    device: "log",
+                    reason: "poisoned".into(),
+                })?
+                .push(command);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_panic_while_driving_stops_the_wheels() {
+        let log = Log::default();
+        let wheels = log.clone();
+        let outcome = std::thread::spawn(move || {
+            let mut guard = StopOnDrop::new(Box::new(wheels));
+            guard.drive(WheelCommand::Forward).expect("drives");
+            panic!("injected fault mid-drive");
+        })
+        .join();
+        assert!(outcome.is_err(), "the thread panicked");
+        let commands = log.0.lock().expect("not poisoned").clone();
+        assert_eq!(commands, [WheelCommand::Forward, WheelCommand::Stop]);
+    }
+}

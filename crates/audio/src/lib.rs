@@ -1,1 +1,266 @@
-//! placeholder
+//! Audio: the microphone and VAD, the wake phrase, speech to text, text to speech and playback.
+//!
+//! Children run by the supervisor:
+//!
+//! | child | entry | inputs | outputs |
+//! |---|---|---|---|
+//! | `audio_io` | [`run_audio_io`] | microphone, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded`, `WakeCandidateRecorded`, `AudioFailed`, `Say` (greetings) |
+//! | `stt` | [`run_stt`] | clips from `audio_io` (in-crate channel, never the bus) | `UtteranceTranscribed`, `TranscriptionFailed`, `WakePhraseDetected`, `Beep` (wake acknowledgement) |
+//! | `tts` | [`run_tts`] | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
+//!
+//! Timing rules and their keys (seed §5, §6, §10):
+//! - VAD: `vad.frame_ms` frames, `vad.pre_roll_ms`, end of speech after `vad.silence_ms`, at least
+//!   `vad.min_speech_ms` of speech, recordings at most `vad.max_record_s`, no-speech give-up after `vad.min_open_s`;
+//! - listening loop polls every `listen.poll_s`, rests `listen.cooldown_s` after a recording;
+//! - greetings `greeting.delay_s` after a face arrives, again only after `greeting.idle_s` without a face,
+//!   then the mic is held open `greeting.min_open_s`;
+//! - wake probes every `wake.poll_s` when nobody is in view, each `wake.min_open_s`–`wake.max_record_s`;
+//!   a detected phrase opens the mic for `wake.window_s` + STT time; candidates older than
+//!   `wake.candidate_max_age_s` are dropped;
+//! - TTS playback times out after the clip's duration + 2 s.
+//!
+//! Failure behaviour: `audio_io` and `stt` degrade to `no_hearing`, `tts` to `no_voice`; the state store
+//! unmutes the mic when `tts` fails.
+//!
+//! Built so far: configuration. Capture, VAD, whisper and Piper come with the voice issue; until then
+//! the three children publish nothing.
+
+use botronka_bus::config::{Checker, Validate};
+use botronka_bus::{ActorContext, Source};
+use serde::{Deserialize, Serialize};
+
+/// `[audio]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AudioConfig {
+    pub capture: CaptureConfig,
+    pub vad: VadConfig,
+    pub listen: ListenConfig,
+    pub greeting: GreetingConfig,
+    pub wake: WakeConfig,
+    pub stt: SttConfig,
+    pub tts: TtsConfig,
+}
+
+/// `[audio.capture]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    /// ALSA device name; empty for the default device.
+    pub device: String,
+    /// Sample rate everything downstream works at, Hz.
+    pub sample_rate: u32,
+}
+
+/// `[audio.vad]` (seed §5.6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VadConfig {
+    pub frame_ms: u32,
+    /// webrtc-vad aggressiveness, 0 (least) to 3 (most).
+    pub aggressiveness: u8,
+    pub silence_ms: u32,
+    pub min_speech_ms: u32,
+    pub min_open_s: f64,
+    pub pre_roll_ms: u32,
+    pub max_record_s: f64,
+}
+
+/// `[audio.listen]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ListenConfig {
+    pub poll_s: f64,
+    pub cooldown_s: f64,
+}
+
+/// `[audio.greeting]` (seed §5.2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GreetingConfig {
+    pub idle_s: f64,
+    pub delay_s: f64,
+    pub min_open_s: f64,
+    /// `{name}` is replaced by the person's name.
+    pub known_template: String,
+    pub unknown_text: String,
+}
+
+/// `[audio.wake]` (seed §5.4, §5.5, §6.4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WakeConfig {
+    pub enabled: bool,
+    pub poll_s: f64,
+    pub min_open_s: f64,
+    pub max_record_s: f64,
+    pub window_s: f64,
+    pub candidate_max_age_s: f64,
+    /// The robot's names, matched fuzzily.
+    pub names: Vec<String>,
+    /// Minimum similarity of a heard word to a name.
+    pub name_similarity: f64,
+    pub phrases: Vec<String>,
+}
+
+/// `[audio.stt]` (seed §6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SttConfig {
+    /// whisper.cpp ggml model, in `paths.models_dir`.
+    pub model: String,
+    pub language: String,
+    /// Decoder threads; 0 = cores − 1, at least 1.
+    pub threads: u32,
+    /// Teaches the model the robot's name.
+    pub initial_prompt: String,
+    /// Shorter transcripts are dropped.
+    pub min_text_chars: u32,
+    pub timeout_s: f64,
+}
+
+/// `[audio.tts]` (seed §10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TtsConfig {
+    /// Piper voice (`.onnx`, with its `.onnx.json` beside it), in `paths.models_dir`.
+    pub voice: String,
+    /// `cpal` or `aplay`.
+    pub player: String,
+    pub startup_announcement: bool,
+    pub startup_text: String,
+    /// Synthesised at start-up so they play at once.
+    pub phrases: Vec<String>,
+    pub synthesis_timeout_s: f64,
+}
+
+impl Validate for AudioConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.section("capture", &self.capture);
+        check.section("vad", &self.vad);
+        check.section("listen", &self.listen);
+        check.section("greeting", &self.greeting);
+        check.section("wake", &self.wake);
+        check.section("stt", &self.stt);
+        check.section("tts", &self.tts);
+    }
+}
+
+impl Validate for CaptureConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.require("sample_rate", self.sample_rate == 16_000, || {
+            format!(
+                "{} is not supported: expected 16000 (whisper and webrtc-vad work at 16 kHz)",
+                self.sample_rate
+            )
+        });
+    }
+}
+
+impl Validate for VadConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.require("frame_ms", matches!(self.frame_ms, 10 | 20 | 30), || {
+            format!(
+                "{} is not a webrtc-vad frame length: expected 10, 20 or 30",
+                self.frame_ms
+            )
+        });
+        check.range("aggressiveness", self.aggressiveness, 0..=3);
+        check.range("silence_ms", self.silence_ms, 100..=5_000);
+        check.range("min_speech_ms", self.min_speech_ms, 30..=5_000);
+        check.range("min_open_s", self.min_open_s, 0.2..=30.0);
+        check.range("pre_roll_ms", self.pre_roll_ms, 0..=2_000);
+        check.range("max_record_s", self.max_record_s, 0.2..=60.0);
+    }
+}
+
+impl Validate for ListenConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("poll_s", self.poll_s, 0.01..=5.0);
+        check.range("cooldown_s", self.cooldown_s, 0.0..=5.0);
+    }
+}
+
+impl Validate for GreetingConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("idle_s", self.idle_s, 0.0..=3600.0);
+        check.range("delay_s", self.delay_s, 0.0..=30.0);
+        check.range("min_open_s", self.min_open_s, 0.0..=60.0);
+        check.require("known_template", self.known_template.contains("{name}"), || {
+            format!(
+                "{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"",
+                self.known_template
+            )
+        });
+        check.require("unknown_text", !self.unknown_text.trim().is_empty(), || {
+            "is empty: expected a phrase".into()
+        });
+    }
+}
+
+impl Validate for WakeConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("poll_s", self.poll_s, 0.01..=5.0);
+        check.range("min_open_s", self.min_open_s, 0.4..=10.0);
+        check.range("max_record_s", self.max_record_s, 0.6..=10.0);
+        check.range("window_s", self.window_s, 0.5..=120.0);
+        check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
+        check.require("names", !self.names.is_empty(), || {
+            "is empty: expected at least the robot's name".into()
+        });
+        check.range("name_similarity", self.name_similarity, 0.5..=1.0);
+        check.require("phrases", !self.phrases.is_empty(), || {
+            "is empty: expected at least one wake phrase".into()
+        });
+    }
+}
+
+impl Validate for SttConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.require("model", !self.model.trim().is_empty(), || {
+            "is empty: expected a ggml model file".into()
+        });
+        check.require("language", self.language.len() == 2, || {
+            format!(
+                "{:?}: expected a two-letter language code such as \"en\"",
+                self.language
+            )
+        });
+        check.range("threads", self.threads, 0..=64);
+        check.range("min_text_chars", self.min_text_chars, 0..=100);
+        check.range("timeout_s", self.timeout_s, 1.0..=120.0);
+    }
+}
+
+impl Validate for TtsConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.require("player", matches!(self.player.as_str(), "cpal" | "aplay"), || {
+            format!("{:?} is not a player: expected cpal or aplay", self.player)
+        });
+        check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
+    }
+}
+
+/// The microphone child. Publishes nothing yet (see the crate docs).
+pub async fn run_audio_io(ctx: ActorContext, _config: &AudioConfig) -> Result<(), std::convert::Infallible> {
+    ctx.idle_until_shutdown(
+        Source::AudioIo,
+        "no microphone pipeline in this build yet: the robot cannot hear",
+    )
+    .await;
+    Ok(())
+}
+
+/// The speech-to-text child. Publishes nothing yet (see the crate docs).
+pub async fn run_stt(ctx: ActorContext, _config: &SttConfig) -> Result<(), std::convert::Infallible> {
+    ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build yet")
+        .await;
+    Ok(())
+}
+
+/// The text-to-speech child. Publishes nothing yet (see the crate docs).
+pub async fn run_tts(ctx: ActorContext, _config: &TtsConfig) -> Result<(), std::convert::Infallible> {
+    ctx.idle_until_shutdown(Source::Tts, "no voice in this build yet: replies are not spoken")
+        .await;
+    Ok(())
+}

@@ -2,7 +2,7 @@
 
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, PoisonError, mpsc};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use tokio::sync::{broadcast, watch};
@@ -10,7 +10,6 @@ use tokio::time::Instant;
 
 use crate::envelope::{Envelope, SCHEMA_VERSION, TurnId};
 use crate::event::{Event, Source};
-use crate::record::Recorder;
 use crate::state::RuntimeState;
 
 /// Envelopes a subscriber may fall behind by before it lags (default of `bus.capacity`).
@@ -33,7 +32,8 @@ struct Shared {
 
 struct Publishing {
     seq: u64,
-    recorder: Option<Recorder>,
+    /// Receivers that must see every envelope (recorder, simulator): unbounded, so they never lag.
+    taps: Vec<mpsc::Sender<Arc<Envelope>>>,
 }
 
 impl fmt::Debug for Bus {
@@ -54,7 +54,10 @@ impl Bus {
                 started: Instant::now(),
                 events,
                 state,
-                publishing: Mutex::new(Publishing { seq: 0, recorder: None }),
+                publishing: Mutex::new(Publishing {
+                    seq: 0,
+                    taps: Vec::new(),
+                }),
                 next_turn: AtomicU64::new(1),
             }),
         }
@@ -90,9 +93,7 @@ impl Bus {
             event,
         });
         self.shared.state.send_modify(|state| state.apply(&envelope));
-        if let Some(recorder) = &publishing.recorder {
-            recorder.write(&envelope);
-        }
+        publishing.taps.retain(|tap| tap.send(Arc::clone(&envelope)).is_ok());
         // No receiver is not an error: events are facts, published whether or not anyone listens.
         let _ = self.shared.events.send(Arc::clone(&envelope));
         envelope
@@ -123,16 +124,27 @@ impl Bus {
         self.shared.state.borrow().clone()
     }
 
-    /// Writes every envelope published from now on to `recorder`, in publication order.
-    pub fn record_to(&self, recorder: Recorder) {
-        let mut publishing = self.shared.publishing.lock().unwrap_or_else(PoisonError::into_inner);
-        publishing.recorder = Some(recorder);
+    /// A receiver of every envelope published from now on, in order, that never lags.
+    /// Meant for whole-run consumers (recorder, simulator report) on their own thread or after the run.
+    pub fn tap(&self) -> mpsc::Receiver<Arc<Envelope>> {
+        let (sender, receiver) = mpsc::channel();
+        self.shared
+            .publishing
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .taps
+            .push(sender);
+        receiver
     }
 
-    /// Stops recording and hands the recorder back so its owner can finish the file.
-    pub fn stop_recording(&self) -> Option<Recorder> {
-        let mut publishing = self.shared.publishing.lock().unwrap_or_else(PoisonError::into_inner);
-        publishing.recorder.take()
+    /// Ends every tap: their receivers drain what was published and then report disconnection.
+    pub fn close_taps(&self) {
+        self.shared
+            .publishing
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .taps
+            .clear();
     }
 }
 

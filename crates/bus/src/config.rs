@@ -5,6 +5,52 @@
 
 use std::fmt;
 use std::ops::RangeInclusive;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Where the robot keeps its models and data (`[paths]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Paths {
+    /// Every model file; `BOTRONKA_MODELS` overrides it for every subcommand.
+    pub models_dir: PathBuf,
+    /// Captures, caches and other state.
+    pub data_dir: PathBuf,
+    /// The people database (names, embeddings, trust).
+    pub people_db: PathBuf,
+}
+
+/// A model file that is not where the configuration says.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("model {file} not found; searched {searched} (set paths.models_dir or BOTRONKA_MODELS)")]
+pub struct MissingModel {
+    pub file: String,
+    pub searched: String,
+}
+
+impl Paths {
+    /// The path of model `file`: absolute paths are taken as they are, others are looked up in `models_dir`.
+    pub fn model(&self, file: &str) -> Result<PathBuf, MissingModel> {
+        let candidate = Path::new(file);
+        let (path, searched) = if candidate.is_absolute() {
+            (
+                candidate.to_owned(),
+                candidate.parent().unwrap_or(candidate).display().to_string(),
+            )
+        } else {
+            (self.models_dir.join(candidate), self.models_dir.display().to_string())
+        };
+        if path.is_file() {
+            Ok(path)
+        } else {
+            Err(MissingModel {
+                file: file.to_owned(),
+                searched,
+            })
+        }
+    }
+}
 
 /// One rejected configuration value.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -85,6 +131,24 @@ impl Checker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_model_names_the_file_and_the_folder_searched() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        std::fs::write(dir.path().join("present.bin"), b"weights").expect("written");
+        let paths = Paths {
+            models_dir: dir.path().to_owned(),
+            data_dir: dir.path().into(),
+            people_db: "p.json".into(),
+        };
+        assert_eq!(paths.model("present.bin"), Ok(dir.path().join("present.bin")));
+        let error = paths.model("ggml-tiny.en.bin").expect_err("missing").to_string();
+        assert!(
+            error.starts_with("model ggml-tiny.en.bin not found; searched "),
+            "{error}"
+        );
+        assert!(error.contains(&dir.path().display().to_string()), "{error}");
+    }
 
     struct Motion {
         max_drive_s: f64,

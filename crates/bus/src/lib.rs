@@ -56,3 +56,19 @@ pub use event::{
 pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
 pub use trust::{Trust, UnknownTrust};
+
+/// What every actor entry point receives from the supervisor.
+#[derive(Clone, Debug)]
+pub struct ActorContext {
+    pub bus: Bus,
+    /// Cancelled when the process shuts down; an actor returns `Ok(())` promptly after.
+    pub shutdown: tokio_util::sync::CancellationToken,
+}
+
+impl ActorContext {
+    /// For a child whose behaviour is not built yet: says so once, then waits for shutdown.
+    pub async fn idle_until_shutdown(&self, child: Source, missing: &str) {
+        tracing::info!(%child, "{missing}");
+        self.shutdown.cancelled().await;
+    }
+}

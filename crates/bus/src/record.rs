@@ -15,10 +15,9 @@ use crate::envelope::{Envelope, SCHEMA_VERSION};
 
 const FLUSH_WHEN_IDLE: Duration = Duration::from_millis(200);
 
-/// Writes envelopes to a JSON-lines file from a background thread.
+/// Writes the envelopes of a bus tap to a JSON-lines file from a background thread.
 #[derive(Debug)]
 pub struct Recorder {
-    lines: mpsc::Sender<Arc<Envelope>>,
     writer: JoinHandle<io::Result<u64>>,
     path: PathBuf,
 }
@@ -43,41 +42,36 @@ pub enum RecordingError {
 }
 
 impl Recorder {
-    /// Creates (or truncates) `path` and starts the writer thread.
-    pub fn create(path: &Path) -> Result<Recorder, RecordingError> {
+    /// Creates (or truncates) `path` and writes everything `tap` receives (see [`Bus::tap`](crate::Bus::tap)).
+    pub fn start(path: &Path, tap: mpsc::Receiver<Arc<Envelope>>) -> Result<Recorder, RecordingError> {
         let file = File::create(path).map_err(|source| RecordingError::Create {
             path: path.to_owned(),
             source,
         })?;
-        let (lines, incoming) = mpsc::channel::<Arc<Envelope>>();
         let writer = std::thread::Builder::new()
             .name("bus-recorder".into())
-            .spawn(move || write_lines(BufWriter::new(file), &incoming))
+            .spawn(move || write_lines(BufWriter::new(file), &tap))
             .map_err(|source| RecordingError::Create {
                 path: path.to_owned(),
                 source,
             })?;
         Ok(Recorder {
-            lines,
             writer,
             path: path.to_owned(),
         })
     }
 
-    /// Queues one envelope; never blocks.
-    pub fn write(&self, envelope: &Arc<Envelope>) {
-        // The writer only stops early on an I/O error, which `finish` reports.
-        let _ = self.lines.send(Arc::clone(envelope));
-    }
-
-    /// Flushes everything queued and returns the number of envelopes written.
+    /// Waits until the tap is closed ([`Bus::close_taps`](crate::Bus::close_taps)) and everything is on disk;
+    /// returns the number of envelopes written.
     pub fn finish(self) -> Result<u64, RecordingError> {
-        let Recorder { lines, writer, path } = self;
-        drop(lines);
-        let written = writer
+        let written = self
+            .writer
             .join()
             .unwrap_or_else(|_| Err(io::Error::other("recorder thread panicked")));
-        written.map_err(|source| RecordingError::Write { path, source })
+        written.map_err(|source| RecordingError::Write {
+            path: self.path,
+            source,
+        })
     }
 }
 

@@ -127,7 +127,7 @@ async fn a_recording_reads_back_identically() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("bus.jsonl");
     let bus = Bus::new(64, RuntimeState::default());
-    bus.record_to(Recorder::create(&path).expect("recorder"));
+    let recorder = Recorder::start(&path, bus.tap()).expect("recorder");
     let turn = bus.next_turn();
     let published = vec![
         bus.publish(Source::Range, reading(12.5)),
@@ -141,7 +141,8 @@ async fn a_recording_reads_back_identically() {
         ),
         bus.publish(Source::Supervisor, Event::ActorStarted { child: Source::Motion }),
     ];
-    let written = bus.stop_recording().expect("was recording").finish().expect("flushed");
+    bus.close_taps();
+    let written = recorder.finish().expect("flushed");
     assert_eq!(written, 3);
     let read = read_recording(&path).expect("readable");
     let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();

@@ -1,1 +1,108 @@
-//! placeholder
+//! Feedback: the OLED face and the buzzer.
+//!
+//! Children run by the supervisor:
+//!
+//! | child | entry | inputs | outputs |
+//! |---|---|---|---|
+//! | `display` | [`run_display`] | state `watch`, `IdentityObserved`, `DistanceMeasured`, audio and error events | the emotion on the OLED |
+//! | `buzzer` | [`run_buzzer`] | `Beep`, `DistanceMeasured` (too close) | `BuzzerChanged` |
+//!
+//! Timing rules and their keys (seed §11, §12):
+//! - LONELY after `display.lonely_after_s` without a face; STUCK after `display.stuck_after_s` below
+//!   `display.stuck_distance_cm`; GREETING shown at least `display.greeting_show_s`; SLEEPY after
+//!   `display.sleepy_after_s` idle;
+//! - the too-close pattern plays below `buzzer.too_close_cm`, never blocking the bus.
+//!
+//! Failure behaviour: degrade to `no_display` / `no_buzzer`; the state store clears `buzzer_active`
+//! when the buzzer child fails.
+//!
+//! Built so far: configuration. The emotion machine, SSD1306 driver and buzzer patterns come with the
+//! motion and feedback issue.
+
+use botronka_bus::config::{Checker, Validate};
+use botronka_bus::{ActorContext, Source};
+use serde::{Deserialize, Serialize};
+
+/// `[feedback]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeedbackConfig {
+    pub display: DisplayConfig,
+    pub buzzer: BuzzerConfig,
+}
+
+/// `[feedback.display]` (seed §1.3 `oled` and `behavior`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisplayConfig {
+    pub i2c_bus: u8,
+    pub address: u8,
+    pub width: u32,
+    pub height: u32,
+    pub lonely_after_s: f64,
+    pub stuck_distance_cm: f32,
+    pub stuck_after_s: f64,
+    pub greeting_show_s: f64,
+    pub sleepy_after_s: f64,
+}
+
+/// `[feedback.buzzer]` (seed §12).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BuzzerConfig {
+    /// BCM pin of the active buzzer (never a PWM pin: 12, 13, 18, 19 include motor inputs).
+    pub pin: u8,
+    pub too_close_cm: f32,
+}
+
+impl Validate for FeedbackConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.section("display", &self.display);
+        check.section("buzzer", &self.buzzer);
+    }
+}
+
+impl Validate for DisplayConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("i2c_bus", self.i2c_bus, 0..=22);
+        check.range("address", self.address, 0x03..=0x77);
+        check.require("width", self.width == 128, || {
+            format!("{}: expected 128 (SSD1306)", self.width)
+        });
+        check.require("height", matches!(self.height, 32 | 64), || {
+            format!("{}: expected 32 or 64", self.height)
+        });
+        check.range("lonely_after_s", self.lonely_after_s, 1.0..=3600.0);
+        check.range("stuck_distance_cm", self.stuck_distance_cm, 2.0..=300.0);
+        check.range("stuck_after_s", self.stuck_after_s, 0.0..=60.0);
+        check.range("greeting_show_s", self.greeting_show_s, 0.0..=30.0);
+        check.range("sleepy_after_s", self.sleepy_after_s, 1.0..=86_400.0);
+    }
+}
+
+impl Validate for BuzzerConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("pin", self.pin, 0..=27);
+        check.require("pin", !matches!(self.pin, 12 | 13 | 18 | 19), || {
+            format!(
+                "{} is a hardware PWM pin shared with the motors: expected another pin",
+                self.pin
+            )
+        });
+        check.range("too_close_cm", self.too_close_cm, 2.0..=300.0);
+    }
+}
+
+/// The display child. Shows nothing yet (see the crate docs).
+pub async fn run_display(ctx: ActorContext, _config: &DisplayConfig) -> Result<(), std::convert::Infallible> {
+    ctx.idle_until_shutdown(Source::Display, "no display in this build yet: emotions are not shown")
+        .await;
+    Ok(())
+}
+
+/// The buzzer child. Plays nothing yet (see the crate docs).
+pub async fn run_buzzer(ctx: ActorContext, _config: &BuzzerConfig) -> Result<(), std::convert::Infallible> {
+    ctx.idle_until_shutdown(Source::Buzzer, "no buzzer in this build yet: patterns are not played")
+        .await;
+    Ok(())
+}

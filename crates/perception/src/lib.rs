@@ -1,1 +1,42 @@
-//! placeholder
+//! Perception: who is in front of the robot (vision) and how far the way ahead is clear (range).
+//!
+//! Children run by the supervisor:
+//!
+//! | child | entry | inputs | outputs |
+//! |---|---|---|---|
+//! | `range` | [`range::run`] | a [`RangeFinder`](botronka_hal::RangeFinder) | `DistanceMeasured` every `perception.range.sensor_period_s` |
+//! | `vision` | [`vision::run`] | a camera, the people database, `PeopleRequested` | `IdentityObserved`, `VisionFailed`, `PeopleAnswered` |
+//!
+//! Timing rules and their keys:
+//! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up;
+//! - vision (perception issue): detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
+//!   stability gate `vision.stable_k` of `vision.stable_window`, presence hold `vision.presence_hold_s`,
+//!   database reload every `vision.reload_every_s`, enrolment `vision.enroll_*`.
+//!
+//! Failure behaviour: each child returns an error (or panics) and is restarted by the supervisor;
+//! `range` is critical (motion stops and the process exits when it cannot be kept running), `vision`
+//! degrades to `no_vision` (everyone UNKNOWN, motion locked).
+//!
+//! Built so far: the range loop. The vision actor, the HC-SR04 driver with median filtering and the
+//! health monitor come with the vision and motion issues; until then `vision::run` publishes nothing.
+
+use botronka_bus::config::{Checker, Validate};
+use serde::{Deserialize, Serialize};
+
+pub mod range;
+pub mod vision;
+
+/// `[perception]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerceptionConfig {
+    pub vision: vision::VisionConfig,
+    pub range: range::RangeConfig,
+}
+
+impl Validate for PerceptionConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.section("vision", &self.vision);
+        check.section("range", &self.range);
+    }
+}

@@ -10,14 +10,14 @@ use std::sync::{Mutex, PoisonError};
 use std::time::Duration;
 
 use botronka_bus::RangeReading;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use tokio::time::Instant;
 
 use crate::sim::scenario::{Step, WorldChange};
 use crate::wheels::WheelCommand;
 
 /// Physical parameters of the simulated robot and its sensor (`[sim]` in the config).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// Real driving speed of the simulated robot, cm/s.

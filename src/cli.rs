@@ -1,0 +1,148 @@
+//! The command line. Logs go to stderr; stdout carries only command output.
+//!
+//! Exit codes: 0 success, 1 failure (the output says why), 2 usage error, 78 bad configuration.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+use botronka_hal::sim::Scenario;
+use clap::{Parser, Subcommand};
+use tokio_util::sync::CancellationToken;
+
+use crate::settings::{Environ, LogFormat, Settings, load};
+
+/// Exit code for a configuration that cannot be used (sysexits' EX_CONFIG; systemd does not restart on it).
+pub const EXIT_CONFIG: u8 = 78;
+
+#[derive(Debug, Parser)]
+#[command(name = "botronka", version, about = "Companion robot runtime for the Raspberry Pi 5")]
+struct Cli {
+    /// Configuration file merged over the defaults (else BOTRONKA_CONFIG, else /etc/botronka/botronka.toml).
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Log format on stderr (overrides log.format).
+    #[arg(long, global = true, value_enum)]
+    log_format: Option<LogFormat>,
+    /// Write every bus envelope to FILE as JSON lines.
+    #[arg(long, global = true, value_name = "FILE")]
+    record: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the robot on its hardware, as configured.
+    Run,
+    /// Run the robot in a simulated world.
+    Sim {
+        /// Scenario file (default: the built-in scenario).
+        #[arg(long, value_name = "FILE")]
+        scenario: Option<PathBuf>,
+    },
+    /// Print the merged configuration and the files merged, or the errors.
+    CheckConfig,
+}
+
+/// Parses the command line, runs the command, and returns its exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let loaded = match load(cli.config.as_deref(), &Environ::current()) {
+        Ok(loaded) => loaded,
+        Err(error) => {
+            eprintln!("botronka: {error}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let settings = Arc::new(loaded.settings.clone());
+    crate::logging::init(cli.log_format.unwrap_or(settings.log.format), &settings.log.filter);
+    let outcome = match cli.command {
+        Command::CheckConfig => print_config(&loaded),
+        Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
+        Command::Run => run_robot(&settings),
+    };
+    match outcome {
+        Ok(code) => code,
+        Err(error) => {
+            eprintln!("botronka: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn print_config(loaded: &crate::settings::Loaded) -> anyhow::Result<ExitCode> {
+    let mut out = String::from("# defaults: built in (config/default.toml)\n");
+    for file in &loaded.files {
+        out.push_str(&format!("# merged file: {}\n", file.display()));
+    }
+    for key in &loaded.env_keys {
+        out.push_str(&format!("# from the environment: {key}\n"));
+    }
+    out.push_str(&toml::to_string(&loaded.settings).context("cannot print the configuration as TOML")?);
+    print_stdout(&out);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn simulate(settings: Arc<Settings>, scenario: Option<&Path>, record: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let scenario = match scenario {
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("cannot read scenario {}", path.display()))?;
+            Scenario::parse(&path.display().to_string(), &text)?
+        }
+        None => Scenario::parse("built-in", crate::sim::BUILTIN_SCENARIO)?,
+    };
+    let report = runtime()?.block_on(async {
+        let interrupt = CancellationToken::new();
+        tokio::spawn(cancel_on_signal(interrupt.clone()));
+        crate::sim::run(settings, &scenario, record, interrupt).await
+    })?;
+    print_stdout(&report.render());
+    Ok(if report.passed() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+fn run_robot(_settings: &Settings) -> anyhow::Result<ExitCode> {
+    anyhow::bail!(
+        "this build has no hardware drivers yet: the wheels, range finder, camera, audio, display and buzzer \
+         drivers arrive with their issues; run `botronka sim` to use the simulated robot"
+    )
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Cancels `token` on SIGINT or SIGTERM.
+async fn cancel_on_signal(token: CancellationToken) {
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(error) => {
+                tracing::warn!(%error, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        () = terminate => {}
+    }
+    tracing::info!("signal received; shutting down");
+    token.cancel();
+}
+
+#[allow(clippy::print_stdout)] // stdout is where command output goes
+fn print_stdout(text: &str) {
+    print!("{text}");
+}

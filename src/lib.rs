@@ -1,0 +1,11 @@
+//! The `botronka` binary's library: settings, supervisor, wiring, simulator and command line.
+//!
+//! `main.rs` only calls [`cli::main`]; everything else lives here so the integration tests in
+//! `tests/` can drive the same code.
+
+pub mod app;
+pub mod cli;
+pub mod logging;
+pub mod settings;
+pub mod sim;
+pub mod supervisor;

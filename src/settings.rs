@@ -1,0 +1,376 @@
+//! Loading the configuration: defaults, one file, environment variables, validation.
+//!
+//! Layers, later ones winning:
+//! 1. `config/default.toml`, compiled in: every key, with its comment;
+//! 2. the file given by `--config FILE`, else `BOTRONKA_CONFIG`, else `/etc/botronka/botronka.toml`
+//!    when it exists;
+//! 3. `BOTRONKA__SECTION__KEY` variables (double underscores, so `BOTRONKA_MODELS` and friends are
+//!    not read as keys);
+//! 4. `BOTRONKA_MODELS`, which sets `paths.models_dir` for every subcommand.
+//!
+//! A key that is not in the defaults, a value of the wrong type, or a value out of range is an error
+//! naming the key; the binary exits with code 78 on any of them.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use botronka_actuation::ActuationConfig;
+use botronka_audio::AudioConfig;
+use botronka_bus::config::{Checker, ConfigIssue, Paths, Validate};
+use botronka_cognition::CognitionConfig;
+use botronka_feedback::FeedbackConfig;
+use botronka_hal::sim::SimConfig;
+use botronka_perception::PerceptionConfig;
+use config::{Config, Environment, File, FileFormat, Value, ValueKind};
+use serde::{Deserialize, Serialize};
+
+use crate::supervisor::SupervisorConfig;
+
+/// The defaults, with every key the robot knows.
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// Read when neither `--config` nor `BOTRONKA_CONFIG` is given, if it exists.
+pub const SYSTEM_CONFIG: &str = "/etc/botronka/botronka.toml";
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    pub paths: Paths,
+    pub log: LogConfig,
+    pub bus: BusConfig,
+    pub supervisor: SupervisorConfig,
+    pub perception: PerceptionConfig,
+    pub audio: AudioConfig,
+    pub cognition: CognitionConfig,
+    pub actuation: ActuationConfig,
+    pub feedback: FeedbackConfig,
+    pub sim: SimConfig,
+}
+
+/// `[log]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// `tracing` filter directives, overridden by `RUST_LOG`.
+    pub filter: String,
+    /// `auto` (journald under systemd, else human), `human`, `json` or `journald`.
+    pub format: LogFormat,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum LogFormat {
+    Auto,
+    Human,
+    Json,
+    Journald,
+}
+
+/// `[bus]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// Envelopes a subscriber may fall behind by before it must resync.
+    pub capacity: usize,
+}
+
+impl Validate for BusConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("capacity", self.capacity, 16..=1_048_576);
+    }
+}
+
+impl Validate for Settings {
+    fn validate(&self, check: &mut Checker) {
+        check.section("bus", &self.bus);
+        check.section("supervisor", &self.supervisor);
+        check.section("perception", &self.perception);
+        check.section("audio", &self.audio);
+        check.section("cognition", &self.cognition);
+        check.section("actuation", &self.actuation);
+        check.section("feedback", &self.feedback);
+        check.section("sim", &self.sim);
+    }
+}
+
+/// Where the settings came from.
+#[derive(Clone, Debug)]
+pub struct Loaded {
+    pub settings: Settings,
+    /// Files merged over the defaults, in order.
+    pub files: Vec<PathBuf>,
+    /// Keys set from the environment.
+    pub env_keys: Vec<String>,
+}
+
+/// Why the configuration was rejected.
+#[derive(Debug)]
+pub enum SettingsError {
+    /// The file named by `--config` or `BOTRONKA_CONFIG` does not exist.
+    MissingFile(PathBuf),
+    /// A file or variable could not be parsed or has a value of the wrong type.
+    Parse(String),
+    /// Keys unknown or values out of range.
+    Invalid(Vec<ConfigIssue>),
+}
+
+impl fmt::Display for SettingsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SettingsError::MissingFile(path) => write!(f, "config file {} does not exist", path.display()),
+            SettingsError::Parse(message) => write!(f, "{message}"),
+            SettingsError::Invalid(issues) => {
+                write!(f, "invalid configuration:")?;
+                for issue in issues {
+                    write!(f, "\n  {issue}")?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for SettingsError {}
+
+/// The environment the loader reads, passed in so tests never depend on the real one (nor on `/etc`).
+#[derive(Clone, Debug, Default)]
+pub struct Environ {
+    vars: Vec<(String, String)>,
+    /// The system-wide file to fall back on; `None` in tests.
+    system_config: Option<PathBuf>,
+}
+
+impl Environ {
+    /// The process environment, with [`SYSTEM_CONFIG`] as the fallback file.
+    pub fn current() -> Environ {
+        Environ {
+            vars: std::env::vars().collect(),
+            system_config: Some(PathBuf::from(SYSTEM_CONFIG)),
+        }
+    }
+
+    /// Just these variables, and no system file.
+    pub fn from_pairs<const N: usize>(pairs: [(&str, &str); N]) -> Environ {
+        let vars = pairs
+            .iter()
+            .map(|(key, value)| ((*key).to_owned(), (*value).to_owned()))
+            .collect();
+        Environ {
+            vars,
+            system_config: None,
+        }
+    }
+
+    fn get(&self, key: &str) -> Option<&str> {
+        self.vars
+            .iter()
+            .find(|(name, _)| name == key)
+            .map(|(_, value)| value.as_str())
+    }
+}
+
+/// Loads and validates the configuration; `explicit` is `--config FILE`.
+pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, SettingsError> {
+    let defaults = File::from_str(DEFAULT_TOML, FileFormat::Toml);
+    let known = keys_of(
+        &Config::builder()
+            .add_source(defaults.clone())
+            .build()
+            .map_err(parse_error)?,
+    );
+
+    let mut builder = Config::builder().add_source(defaults);
+    let mut files = Vec::new();
+    let chosen = explicit
+        .map(Path::to_owned)
+        .or_else(|| environ.get("BOTRONKA_CONFIG").map(PathBuf::from));
+    match chosen {
+        Some(path) if !path.is_file() => return Err(SettingsError::MissingFile(path)),
+        Some(path) => files.push(path),
+        None => files.extend(environ.system_config.iter().filter(|path| path.is_file()).cloned()),
+    }
+    for file in &files {
+        builder = builder.add_source(File::from(file.as_path()).format(FileFormat::Toml).required(true));
+    }
+    let env_source = Environment::with_prefix("BOTRONKA")
+        .prefix_separator("__")
+        .separator("__")
+        .try_parsing(true)
+        .source(Some(environ.vars.iter().cloned().collect()));
+    let env_keys = keys_of(
+        &Config::builder()
+            .add_source(env_source.clone())
+            .build()
+            .map_err(parse_error)?,
+    );
+    builder = builder.add_source(env_source);
+    if let Some(models) = environ.get("BOTRONKA_MODELS") {
+        builder = builder.set_override("paths.models_dir", models).map_err(parse_error)?;
+    }
+    let merged = builder.build().map_err(parse_error)?;
+
+    let mut issues: Vec<ConfigIssue> = keys_of(&merged)
+        .difference(&known)
+        .map(|key| ConfigIssue {
+            key: key.clone(),
+            problem: "unknown key: not a setting of Botronka".into(),
+        })
+        .collect();
+    if !issues.is_empty() {
+        return Err(SettingsError::Invalid(issues));
+    }
+    let settings: Settings = merged.try_deserialize().map_err(parse_error)?;
+    let mut check = Checker::new();
+    settings.validate(&mut check);
+    issues = check.into_issues();
+    if !issues.is_empty() {
+        return Err(SettingsError::Invalid(issues));
+    }
+    Ok(Loaded {
+        settings,
+        files,
+        env_keys: env_keys.into_iter().collect(),
+    })
+}
+
+fn parse_error(error: config::ConfigError) -> SettingsError {
+    SettingsError::Parse(error.to_string())
+}
+
+/// Every leaf key of a config, dotted.
+fn keys_of(config: &Config) -> BTreeSet<String> {
+    let mut keys = BTreeSet::new();
+    if let Ok(table) = config.cache.clone().into_table() {
+        for (key, value) in table {
+            collect_keys(&key, &value, &mut keys);
+        }
+    }
+    keys
+}
+
+fn collect_keys(prefix: &str, value: &Value, keys: &mut BTreeSet<String>) {
+    match &value.kind {
+        ValueKind::Table(table) => {
+            for (key, child) in table {
+                collect_keys(&format!("{prefix}.{key}"), child, keys);
+            }
+        }
+        _ => {
+            keys.insert(prefix.to_owned());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &tempfile::TempDir, text: &str) -> PathBuf {
+        let path = dir.path().join("botronka.toml");
+        std::fs::write(&path, text).expect("written");
+        path
+    }
+
+    #[test]
+    fn the_defaults_are_valid_and_hold_the_originals_values() {
+        let loaded = load(None, &Environ::default()).expect("defaults load");
+        let settings = loaded.settings;
+        assert_eq!(settings.actuation.wheels.in1, 5);
+        assert_eq!(settings.perception.range.trigger_pin, 24);
+        assert_eq!(settings.feedback.buzzer.pin, 17);
+        assert_eq!(settings.feedback.display.address, 0x3C);
+        assert_eq!(settings.audio.vad.silence_ms, 700);
+        assert_eq!(settings.perception.vision.stable_k, 3);
+        assert_eq!(settings.actuation.motion.max_drive_s, 5.0);
+        assert_eq!(settings.paths.models_dir, PathBuf::from("/var/lib/botronka/models"));
+    }
+
+    #[test]
+    fn a_file_overrides_the_defaults_key_by_key() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[actuation.motion]\nmax_drive_s = 3.0\n");
+        let loaded = load(Some(&path), &Environ::default()).expect("loads");
+        assert_eq!(loaded.settings.actuation.motion.max_drive_s, 3.0);
+        assert_eq!(
+            loaded.settings.actuation.motion.move_duration_s, 0.8,
+            "untouched keys keep their defaults"
+        );
+        assert_eq!(loaded.files, [path]);
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_by_name() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[actuation.motion]\nmax_speed = 3.0\n[camera]\nfps = 10\n");
+        let error = load(Some(&path), &Environ::default())
+            .expect_err("unknown keys")
+            .to_string();
+        assert!(error.contains("actuation.motion.max_speed: unknown key"), "{error}");
+        assert!(error.contains("camera.fps: unknown key"), "{error}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key_and_the_range() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(
+            &dir,
+            "[actuation.motion]\nmax_drive_s = 100.0\n[audio.vad]\naggressiveness = 7\n",
+        );
+        let error = load(Some(&path), &Environ::default())
+            .expect_err("out of range")
+            .to_string();
+        assert!(
+            error.contains("actuation.motion.max_drive_s: 100 is out of range: expected 0.1 to 30"),
+            "{error}"
+        );
+        assert!(
+            error.contains("audio.vad.aggressiveness: 7 is out of range: expected 0 to 3"),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn wrong_types_name_the_key() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[actuation.motion]\nmax_drive_s = \"fast\"\n");
+        let error = load(Some(&path), &Environ::default())
+            .expect_err("wrong type")
+            .to_string();
+        assert!(error.contains("max_drive_s"), "{error}");
+    }
+
+    #[test]
+    fn a_missing_explicit_file_is_an_error() {
+        let error = load(Some(Path::new("/nonexistent/botronka.toml")), &Environ::default()).expect_err("missing");
+        assert_eq!(
+            error.to_string(),
+            "config file /nonexistent/botronka.toml does not exist"
+        );
+    }
+
+    #[test]
+    fn environment_variables_override_files_and_models_dir() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[actuation.motion]\nmax_drive_s = 3.0\n");
+        let environ = Environ::from_pairs([
+            ("BOTRONKA_CONFIG", path.to_str().expect("utf-8")),
+            ("BOTRONKA__ACTUATION__MOTION__MAX_DRIVE_S", "4"),
+            ("BOTRONKA_MODELS", "../shared/models"),
+            ("BOTRONKA_REQUIRE_REAL", "1"),
+        ]);
+        let loaded = load(None, &environ).expect("loads");
+        assert_eq!(loaded.settings.actuation.motion.max_drive_s, 4.0);
+        assert_eq!(loaded.settings.paths.models_dir, PathBuf::from("../shared/models"));
+        assert_eq!(loaded.files, [path]);
+        assert_eq!(loaded.env_keys, ["actuation.motion.max_drive_s"]);
+    }
+
+    #[test]
+    fn an_unknown_environment_key_is_rejected() {
+        let environ = Environ::from_pairs([("BOTRONKA__MOTION__MAX_DRIVE_S", "4")]);
+        let error = load(None, &environ).expect_err("unknown").to_string();
+        assert!(error.contains("motion.max_drive_s: unknown key"), "{error}");
+    }
+}

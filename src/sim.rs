@@ -1,0 +1,261 @@
+//! `botronka sim`: the same children with the simulated HAL, driven by a scenario.
+//!
+//! The world is a pure function of tokio time, so the same run works in real time (`botronka sim`)
+//! and under paused time (the scenario tests). The report is measured from the recorded bus.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use botronka_bus::{Bus, Envelope, Event, Recorder, Source};
+use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
+use tokio::time::{MissedTickBehavior, sleep_until};
+use tokio_util::sync::CancellationToken;
+
+use crate::app::{Devices, children, initial_state};
+use crate::settings::Settings;
+use crate::supervisor::{Exit, Supervisor};
+
+/// The scenario `botronka sim` runs without `--scenario`; it grows with each capability.
+pub const BUILTIN_SCENARIO: &str = include_str!("builtin.scenario");
+
+/// Runs `scenario` to its end (or until `interrupt` is cancelled) and reports on it.
+pub async fn run(
+    settings: Arc<Settings>,
+    scenario: &Scenario,
+    record: Option<&Path>,
+    interrupt: CancellationToken,
+) -> anyhow::Result<SimReport> {
+    let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
+    let tap = bus.tap();
+    let recorder = record.map(|path| Recorder::start(path, bus.tap())).transpose()?;
+    let world = Arc::new(SimWorld::new(
+        bus.started(),
+        settings.sim.clone(),
+        scenario.timeline.clone(),
+    ));
+    let devices = Devices::simulated(&world);
+    let shutdown = CancellationToken::new();
+    let supervisor = children(&settings, &devices).into_iter().fold(
+        Supervisor::new(
+            bus.clone(),
+            settings.supervisor.clone(),
+            shutdown.clone(),
+            Arc::clone(&devices.safe_stop),
+        ),
+        Supervisor::child,
+    );
+    let faults = supervisor.fault_injector();
+    let mut supervised = tokio::spawn(supervisor.run());
+    tracing::info!(scenario = %scenario.origin, seconds = scenario.duration.as_secs_f64(), "simulation started");
+
+    let timeline = async {
+        for step in &scenario.timeline {
+            sleep_until(bus.started() + step.at).await;
+            tracing::info!(target: "world", "world at {:.3} s: {}", step.at.as_secs_f64(), step.change);
+            if let WorldChange::Crash { child } = step.change {
+                faults.crash(child);
+            }
+        }
+        sleep_until(bus.started() + scenario.duration).await;
+    };
+    let mut early_exit = None;
+    tokio::select! {
+        () = timeline => {}
+        () = log_world(&world) => {}
+        () = interrupt.cancelled() => tracing::warn!("interrupted"),
+        exit = &mut supervised => early_exit = Some(exit?),
+    }
+    let exit = match early_exit {
+        Some(exit) => exit,
+        None => {
+            bus.publish(
+                Source::Simulator,
+                Event::ShutdownStarted {
+                    reason: "scenario finished".into(),
+                },
+            );
+            shutdown.cancel();
+            supervised.await?
+        }
+    };
+    bus.close_taps();
+    if let Some(recorder) = recorder {
+        recorder.finish()?;
+    }
+    let recording: Vec<Envelope> = tap.try_iter().map(|envelope| envelope.as_ref().clone()).collect();
+    Ok(SimReport::measure(scenario, &recording, exit, bus.since_start()))
+}
+
+/// A line per simulated second describing the world, for the live log.
+async fn log_world(world: &SimWorld) {
+    let mut every_second = tokio::time::interval(Duration::from_secs(1));
+    every_second.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    loop {
+        every_second.tick().await;
+        let now = world.now();
+        let pose = world.pose_at(now);
+        let distance = world
+            .true_distance_at(now)
+            .map_or_else(|| "clear".to_owned(), |cm| format!("{cm:.1} cm"));
+        tracing::info!(
+            target: "world",
+            "world at {:.3} s: robot at ({:.1}, {:.1}) cm heading {:.0}°{}, obstacle {distance}, people in view {:?}",
+            now.as_secs_f64(),
+            pose.x_cm,
+            pose.y_cm,
+            pose.heading_deg,
+            if world.moving_at(now) { " moving" } else { "" },
+            world.people_at(now),
+        );
+    }
+}
+
+/// What a simulation run did, measured from the bus.
+#[derive(Debug)]
+pub struct SimReport {
+    pub origin: String,
+    pub simulated: Duration,
+    pub exit: Exit,
+    pub expectations: Vec<ExpectationResult>,
+    pub facts: Vec<String>,
+}
+
+#[derive(Debug)]
+pub struct ExpectationResult {
+    pub line: usize,
+    pub text: String,
+    pub outcome: Result<(), String>,
+}
+
+impl SimReport {
+    fn measure(scenario: &Scenario, recording: &[Envelope], exit: Exit, simulated: Duration) -> SimReport {
+        let expectations = scenario
+            .expectations
+            .iter()
+            .map(|expectation| ExpectationResult {
+                line: expectation.line,
+                text: expectation.text.clone(),
+                outcome: expectation.verify(recording),
+            })
+            .collect();
+        SimReport {
+            origin: scenario.origin.clone(),
+            simulated,
+            exit,
+            expectations,
+            facts: facts(recording),
+        }
+    }
+
+    /// Every expectation held and no critical child escalated.
+    pub fn passed(&self) -> bool {
+        self.exit == Exit::Shutdown && self.expectations.iter().all(|e| e.outcome.is_ok())
+    }
+
+    /// The summary printed on stdout.
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "scenario {} ({:.1} s simulated)",
+            self.origin,
+            self.simulated.as_secs_f64()
+        );
+        for fact in &self.facts {
+            let _ = writeln!(out, "  {fact}");
+        }
+        if let Exit::Escalated { child } = self.exit {
+            let _ = writeln!(out, "  escalated: critical child {child} kept failing; motors stopped");
+        }
+        let failed = self.expectations.iter().filter(|e| e.outcome.is_err()).count();
+        let _ = writeln!(
+            out,
+            "expectations: {} held, {failed} failed",
+            self.expectations.len() - failed
+        );
+        for expectation in &self.expectations {
+            match &expectation.outcome {
+                Ok(()) => {
+                    let _ = writeln!(out, "  ok    line {}: {}", expectation.line, expectation.text);
+                }
+                Err(why) => {
+                    let _ = writeln!(out, "  FAIL  line {}: {} ({why})", expectation.line, expectation.text);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Facts measured from the recording, one line each.
+fn facts(recording: &[Envelope]) -> Vec<String> {
+    let mut by_type: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut started: BTreeMap<Source, usize> = BTreeMap::new();
+    let mut failed: BTreeMap<Source, usize> = BTreeMap::new();
+    let mut degraded = Vec::new();
+    let (mut readings, mut faults, mut closest) = (0usize, 0usize, f32::INFINITY);
+    let (mut moving_since, mut moving_for) = (None, Duration::ZERO);
+    for envelope in recording {
+        *by_type.entry(envelope.event.type_name()).or_default() += 1;
+        match &envelope.event {
+            Event::ActorStarted { child } => *started.entry(*child).or_default() += 1,
+            Event::ActorFailed { child, .. } => *failed.entry(*child).or_default() += 1,
+            Event::DegradedEntered { mode } => degraded.push(format!("{mode:?} at {:.1} s", envelope_s(envelope))),
+            Event::DistanceMeasured { reading } => {
+                readings += 1;
+                match reading.cm() {
+                    Some(cm) => closest = closest.min(cm),
+                    None => faults += 1,
+                }
+            }
+            Event::MotionChanged { moving: true } => moving_since = moving_since.or(Some(envelope.since_start())),
+            Event::MotionChanged { moving: false } => {
+                if let Some(since) = moving_since.take() {
+                    moving_for += envelope.since_start().saturating_sub(since);
+                }
+            }
+            _ => {}
+        }
+    }
+    let list = |counts: &BTreeMap<Source, usize>| {
+        counts
+            .iter()
+            .map(|(child, n)| format!("{child} ×{n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut facts = vec![format!(
+        "bus: {} envelopes ({})",
+        recording.len(),
+        by_type
+            .iter()
+            .map(|(name, n)| format!("{name} {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )];
+    facts.push(format!("children started: {}", list(&started)));
+    facts.push(if failed.is_empty() {
+        "failures: none".into()
+    } else {
+        format!("failures: {}", list(&failed))
+    });
+    facts.push(if degraded.is_empty() {
+        "degraded: never".into()
+    } else {
+        format!("degraded: {}", degraded.join(", "))
+    });
+    facts.push(if closest.is_finite() {
+        format!("range: {readings} readings, closest {closest:.1} cm, {faults} faults")
+    } else {
+        format!("range: {readings} readings, none measured, {faults} faults")
+    });
+    facts.push(format!("wheels: moved for {:.2} s", moving_for.as_secs_f64()));
+    facts
+}
+
+fn envelope_s(envelope: &Envelope) -> f64 {
+    envelope.since_start().as_secs_f64()
+}

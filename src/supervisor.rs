@@ -1,0 +1,709 @@
+//! The supervisor: starts the nine children, restarts them when they fail, and escalates.
+//!
+//! Modelled on Erlang/OTP's one-for-one supervisor:
+//!
+//! ```text
+//!            start ──▶ running ──(error | panic | early return)──▶ failed
+//!              ▲                                                     │
+//!              │            backoff(consecutive failures)            │
+//!              └──────────────── restarting ◀────────────────────────┤
+//!                                                                    │ more than max_restarts
+//!                                                                    ▼ failures within window_s
+//!                                critical child: Stop, safe-stop hook, shut everything down, exit non-zero
+//!                                other child: enter its degraded mode, keep restarting at the backoff cap;
+//!                                             leave it once the child has run window_s without failing
+//! ```
+//!
+//! Backoff: `backoff_initial_s × backoff_factor^(n−1)`, capped at `backoff_max_s`, where n counts the
+//! failures since the child last ran for a whole `window_s`. Every transition is published on the bus.
+#![deny(clippy::unwrap_used)]
+
+use std::collections::VecDeque;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use botronka_bus::config::{Checker, Validate};
+use botronka_bus::{ActorContext, Bus, DegradedMode, Event, Source, StopReason};
+use serde::{Deserialize, Serialize};
+use tokio::sync::broadcast;
+use tokio::task::{JoinError, JoinSet};
+use tokio::time::{Instant, sleep, sleep_until};
+use tokio_util::sync::CancellationToken;
+
+/// `[supervisor]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Restarts allowed within `window_s` before escalating.
+    pub max_restarts: u32,
+    pub window_s: f64,
+    pub backoff_initial_s: f64,
+    pub backoff_max_s: f64,
+    pub backoff_factor: f64,
+    /// How long children get to finish after shutdown is requested.
+    pub shutdown_grace_s: f64,
+}
+
+impl Validate for SupervisorConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("max_restarts", self.max_restarts, 0..=100);
+        check.range("window_s", self.window_s, 1.0..=3600.0);
+        check.range("backoff_initial_s", self.backoff_initial_s, 0.0..=60.0);
+        check.range(
+            "backoff_max_s",
+            self.backoff_max_s,
+            self.backoff_initial_s.max(0.0)..=600.0,
+        );
+        check.range("backoff_factor", self.backoff_factor, 1.0..=10.0);
+        check.range("shutdown_grace_s", self.shutdown_grace_s, 0.0..=30.0);
+    }
+}
+
+impl SupervisorConfig {
+    /// The delay before the restart that follows the `consecutive`-th failure (1-based).
+    pub fn backoff(&self, consecutive: u32) -> Duration {
+        let exponent = i32::try_from(consecutive.saturating_sub(1)).unwrap_or(i32::MAX);
+        let seconds = (self.backoff_initial_s * self.backoff_factor.powi(exponent)).min(self.backoff_max_s);
+        Duration::try_from_secs_f64(seconds).unwrap_or(Duration::ZERO)
+    }
+
+    fn window(&self) -> Duration {
+        Duration::from_secs_f64(self.window_s)
+    }
+}
+
+/// What a child's entry point returns.
+pub type ChildFuture = Pin<Box<dyn Future<Output = Result<(), ChildError>> + Send>>;
+/// Why a child failed.
+pub type ChildError = Box<dyn std::error::Error + Send + Sync>;
+/// Builds a fresh run of a child; called again for every restart.
+pub type ChildStart = Arc<dyn Fn(ActorContext) -> ChildFuture + Send + Sync>;
+
+/// One supervised child.
+#[derive(Clone)]
+pub struct ChildSpec {
+    pub id: Source,
+    /// Exceeding the restart intensity stops the motors and the process.
+    pub critical: bool,
+    /// The mode the robot runs in while this non-critical child is beyond its intensity.
+    pub degraded: Option<DegradedMode>,
+    pub start: ChildStart,
+}
+
+impl std::fmt::Debug for ChildSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ChildSpec")
+            .field("id", &self.id)
+            .field("critical", &self.critical)
+            .field("degraded", &self.degraded)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ChildSpec {
+    /// A child whose entry is an async function returning any error type.
+    pub fn new<F, Fut, E>(id: Source, start: F) -> ChildSpec
+    where
+        F: Fn(ActorContext) -> Fut + Send + Sync + 'static,
+        Fut: Future<Output = Result<(), E>> + Send + 'static,
+        E: Into<ChildError> + 'static,
+    {
+        ChildSpec {
+            id,
+            critical: false,
+            degraded: None,
+            start: Arc::new(move |ctx| {
+                let run = start(ctx);
+                Box::pin(async move { run.await.map_err(Into::into) })
+            }),
+        }
+    }
+
+    pub fn critical(self) -> ChildSpec {
+        ChildSpec { critical: true, ..self }
+    }
+
+    pub fn degrades_to(self, mode: DegradedMode) -> ChildSpec {
+        ChildSpec {
+            degraded: Some(mode),
+            ..self
+        }
+    }
+}
+
+/// How the supervisor ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Exit {
+    /// Shutdown was requested and every child stopped.
+    Shutdown,
+    /// A critical child failed beyond its restart intensity.
+    Escalated { child: Source },
+}
+
+/// Makes a running child panic on request (the simulator's `crash` lines, fault-injection tests).
+#[derive(Clone, Debug)]
+pub struct FaultInjector {
+    crashes: broadcast::Sender<Source>,
+}
+
+impl FaultInjector {
+    pub fn crash(&self, child: Source) {
+        // Nobody running under that name is not an error: there is simply nothing to crash.
+        let _ = self.crashes.send(child);
+    }
+}
+
+/// Called once when a critical child escalates, before shutdown: stops the motors by the shortest path.
+pub type SafeStop = Arc<dyn Fn() + Send + Sync>;
+
+/// Runs children until shutdown or escalation.
+pub struct Supervisor {
+    bus: Bus,
+    config: SupervisorConfig,
+    children: Vec<ChildSpec>,
+    shutdown: CancellationToken,
+    safe_stop: SafeStop,
+    crashes: broadcast::Sender<Source>,
+}
+
+impl std::fmt::Debug for Supervisor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Supervisor")
+            .field("children", &self.children)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Supervisor {
+    /// `shutdown` ends the run when cancelled; `safe_stop` runs on escalation.
+    pub fn new(bus: Bus, config: SupervisorConfig, shutdown: CancellationToken, safe_stop: SafeStop) -> Supervisor {
+        let (crashes, _) = broadcast::channel(16);
+        Supervisor {
+            bus,
+            config,
+            children: Vec::new(),
+            shutdown,
+            safe_stop,
+            crashes,
+        }
+    }
+
+    pub fn child(mut self, spec: ChildSpec) -> Supervisor {
+        self.children.push(spec);
+        self
+    }
+
+    pub fn fault_injector(&self) -> FaultInjector {
+        FaultInjector {
+            crashes: self.crashes.clone(),
+        }
+    }
+
+    /// Starts every child in order and supervises them until shutdown or escalation.
+    pub async fn run(self) -> Exit {
+        let Supervisor {
+            bus,
+            config,
+            children,
+            shutdown,
+            safe_stop,
+            crashes,
+        } = self;
+        let mut monitors = JoinSet::new();
+        for spec in children {
+            let monitor = Monitor {
+                bus: bus.clone(),
+                config: config.clone(),
+                shutdown: shutdown.clone(),
+                crashes: crashes.subscribe(),
+                spec,
+            };
+            monitors.spawn(monitor.run());
+        }
+        let mut exit = Exit::Shutdown;
+        while let Some(joined) = monitors.join_next().await {
+            match joined {
+                Ok(Some(child)) if exit == Exit::Shutdown => {
+                    tracing::error!(%child, "critical child failed beyond its restart intensity; stopping the motors");
+                    bus.publish(
+                        Source::Supervisor,
+                        Event::Stop {
+                            reason: StopReason::Escalation,
+                        },
+                    );
+                    safe_stop();
+                    bus.publish(
+                        Source::Supervisor,
+                        Event::ShutdownStarted {
+                            reason: format!("critical child {child} kept failing"),
+                        },
+                    );
+                    shutdown.cancel();
+                    exit = Exit::Escalated { child };
+                }
+                Ok(_) => {}
+                Err(error) => tracing::error!(%error, "a child monitor itself failed"),
+            }
+        }
+        exit
+    }
+}
+
+/// Supervises one child.
+struct Monitor {
+    bus: Bus,
+    config: SupervisorConfig,
+    shutdown: CancellationToken,
+    crashes: broadcast::Receiver<Source>,
+    spec: ChildSpec,
+}
+
+enum Outcome {
+    Failed { error: String, panicked: bool },
+    Stopped,
+}
+
+impl Monitor {
+    /// Returns the child's id when it escalates, `None` after a normal shutdown.
+    async fn run(mut self) -> Option<Source> {
+        let child = self.spec.id;
+        let window = self.config.window();
+        let mut failures: VecDeque<Instant> = VecDeque::new();
+        let mut consecutive = 0u32;
+        let mut restarts = 0u32;
+        let mut degraded = false;
+        loop {
+            self.bus.publish(Source::Supervisor, Event::ActorStarted { child });
+            let started = Instant::now();
+            match self.run_once(started, &mut degraded).await {
+                Outcome::Stopped => return None,
+                Outcome::Failed { error, panicked } => {
+                    tracing::warn!(%child, panicked, %error, "child failed");
+                    self.bus
+                        .publish(Source::Supervisor, Event::ActorFailed { child, error, panicked });
+                }
+            }
+            let now = Instant::now();
+            if now.duration_since(started) >= window {
+                consecutive = 0;
+            }
+            consecutive += 1;
+            failures.push_back(now);
+            while failures.front().is_some_and(|&at| now.duration_since(at) >= window) {
+                failures.pop_front();
+            }
+            if failures.len() > self.config.max_restarts as usize {
+                if self.spec.critical {
+                    return Some(child);
+                }
+                if let (Some(mode), false) = (self.spec.degraded, degraded) {
+                    degraded = true;
+                    tracing::warn!(%child, mode = mode.describe(), "entering degraded mode");
+                    self.bus.publish(Source::Supervisor, Event::DegradedEntered { mode });
+                }
+            }
+            let delay = self.config.backoff(consecutive);
+            tokio::select! {
+                () = sleep(delay) => {}
+                () = self.shutdown.cancelled() => return None,
+            }
+            restarts += 1;
+            let after_ms = u64::try_from(delay.as_millis()).unwrap_or(u64::MAX);
+            self.bus.publish(
+                Source::Supervisor,
+                Event::ActorRestarted {
+                    child,
+                    restart: restarts,
+                    after_ms,
+                },
+            );
+        }
+    }
+
+    /// One run of the child, until it ends or shutdown; leaves degraded mode once it has run stably.
+    async fn run_once(&mut self, started: Instant, degraded: &mut bool) -> Outcome {
+        let child = self.spec.id;
+        let token = self.shutdown.child_token();
+        let ctx = ActorContext {
+            bus: self.bus.clone(),
+            shutdown: token.clone(),
+        };
+        let run = (self.spec.start)(ctx);
+        let mut crashes = self.crashes.resubscribe();
+        let mut task = tokio::spawn(async move {
+            tokio::select! {
+                result = run => result,
+                () = crash_requested(&mut crashes, child) => panic!("injected fault: {child} crashed on request"),
+            }
+        });
+        let stable_at = started + self.config.window();
+        loop {
+            tokio::select! {
+                joined = &mut task => return self.outcome(joined),
+                () = self.shutdown.cancelled() => {
+                    let grace = Duration::from_secs_f64(self.config.shutdown_grace_s);
+                    if tokio::time::timeout(grace, &mut task).await.is_err() {
+                        tracing::warn!(%child, "did not stop within the shutdown grace; aborting");
+                        task.abort();
+                    }
+                    return Outcome::Stopped;
+                }
+                () = sleep_until(stable_at), if *degraded => {
+                    *degraded = false;
+                    if let Some(mode) = self.spec.degraded {
+                        tracing::info!(%child, "leaving degraded mode");
+                        self.bus.publish(Source::Supervisor, Event::DegradedLeft { mode });
+                    }
+                }
+            }
+        }
+    }
+
+    fn outcome(&self, joined: Result<Result<(), ChildError>, JoinError>) -> Outcome {
+        match joined {
+            Ok(Ok(())) if self.shutdown.is_cancelled() => Outcome::Stopped,
+            Ok(Ok(())) => Outcome::Failed {
+                error: "returned before shutdown".into(),
+                panicked: false,
+            },
+            Ok(Err(error)) => Outcome::Failed {
+                error: error.to_string(),
+                panicked: false,
+            },
+            Err(join) => Outcome::Failed {
+                error: panic_message(join),
+                panicked: true,
+            },
+        }
+    }
+}
+
+async fn crash_requested(crashes: &mut broadcast::Receiver<Source>, child: Source) {
+    loop {
+        match crashes.recv().await {
+            Ok(target) if target == child => return,
+            Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => {}
+            Err(broadcast::error::RecvError::Closed) => std::future::pending::<()>().await,
+        }
+    }
+}
+
+fn panic_message(join: JoinError) -> String {
+    if !join.is_panic() {
+        return join.to_string();
+    }
+    let payload = join.into_panic();
+    payload
+        .downcast_ref::<&str>()
+        .map(|text| (*text).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panicked".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicU32, Ordering};
+
+    use botronka_testkit::test_bus;
+
+    fn config() -> SupervisorConfig {
+        SupervisorConfig {
+            max_restarts: 3,
+            window_s: 10.0,
+            backoff_initial_s: 0.1,
+            backoff_max_s: 1.0,
+            backoff_factor: 2.0,
+            shutdown_grace_s: 0.5,
+        }
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("boom")]
+    struct Boom;
+
+    /// A child that runs until shutdown.
+    fn steady(id: Source) -> ChildSpec {
+        ChildSpec::new(id, |ctx: ActorContext| async move {
+            ctx.shutdown.cancelled().await;
+            Ok::<(), Boom>(())
+        })
+    }
+
+    /// A child that panics as soon as it starts, every time.
+    fn panicking(id: Source) -> ChildSpec {
+        ChildSpec::new(id, |_ctx: ActorContext| async move {
+            tokio::task::yield_now().await;
+            panic!("injected panic");
+            #[allow(unreachable_code)]
+            Ok::<(), Boom>(())
+        })
+    }
+
+    fn no_safe_stop() -> SafeStop {
+        Arc::new(|| {})
+    }
+
+    fn events(tap: &std::sync::mpsc::Receiver<Arc<botronka_bus::Envelope>>) -> Vec<Arc<botronka_bus::Envelope>> {
+        tap.try_iter().collect()
+    }
+
+    #[test]
+    fn backoff_doubles_and_caps() {
+        let delays: Vec<u128> = (1..=6).map(|n| config().backoff(n).as_millis()).collect();
+        assert_eq!(delays, [100, 200, 400, 800, 1000, 1000]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn restarts_follow_the_backoff_exactly() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let config = SupervisorConfig {
+            max_restarts: 100,
+            ..config()
+        };
+        let supervisor = Supervisor::new(bus.clone(), config, shutdown.clone(), no_safe_stop())
+            .child(panicking(Source::Display).degrades_to(DegradedMode::NoDisplay));
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_millis(3_550)).await;
+        shutdown.cancel();
+        assert_eq!(run.await.expect("joined"), Exit::Shutdown);
+
+        let all = events(&tap);
+        let failed: Vec<u64> = all
+            .iter()
+            .filter(|e| matches!(e.event, Event::ActorFailed { panicked: true, .. }))
+            .map(|e| e.mono_us / 1000)
+            .collect();
+        let restarted: Vec<(u64, u64)> = all
+            .iter()
+            .filter_map(|e| match e.event {
+                Event::ActorRestarted { after_ms, .. } => Some((e.mono_us / 1000, after_ms)),
+                _ => None,
+            })
+            .collect();
+        // Fails at once each time; restarts after 100, 200, 400, 800, then 1000 ms (the cap).
+        assert_eq!(failed, [0, 100, 300, 700, 1500, 2500, 3500]);
+        assert_eq!(
+            restarted,
+            [
+                (100, 100),
+                (300, 200),
+                (700, 400),
+                (1500, 800),
+                (2500, 1000),
+                (3500, 1000)
+            ]
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_child_panicking_repeatedly_never_stops_the_others() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let ticks = Arc::new(AtomicU32::new(0));
+        let counter = Arc::clone(&ticks);
+        let ticking = ChildSpec::new(Source::Range, move |ctx: ActorContext| {
+            let counter = Arc::clone(&counter);
+            async move {
+                let mut interval = tokio::time::interval(Duration::from_millis(100));
+                loop {
+                    tokio::select! {
+                        () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
+                        _ = interval.tick() => { counter.fetch_add(1, Ordering::SeqCst); }
+                    }
+                }
+            }
+        });
+        let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop())
+            .child(ticking)
+            .child(panicking(Source::Vision).degrades_to(DegradedMode::NoVision));
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_millis(5_050)).await;
+        shutdown.cancel();
+        assert_eq!(run.await.expect("joined"), Exit::Shutdown);
+
+        assert_eq!(
+            ticks.load(Ordering::SeqCst),
+            51,
+            "the healthy child ticked every 100 ms throughout"
+        );
+        let all = events(&tap);
+        let failures = all
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e.event,
+                    Event::ActorFailed {
+                        child: Source::Vision,
+                        ..
+                    }
+                )
+            })
+            .count();
+        assert!(failures >= 6, "vision kept failing and restarting: {failures}");
+        assert!(!all.iter().any(|e| matches!(
+            e.event,
+            Event::ActorFailed {
+                child: Source::Range,
+                ..
+            }
+        )));
+        let degraded_at: Vec<u64> = all
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e.event,
+                    Event::DegradedEntered {
+                        mode: DegradedMode::NoVision
+                    }
+                )
+            })
+            .map(|e| e.mono_us / 1000)
+            .collect();
+        assert_eq!(
+            degraded_at,
+            [700],
+            "the 4th failure within the window exceeds max_restarts 3"
+        );
+        assert_eq!(bus.snapshot().degraded.len(), 1);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_critical_child_beyond_its_intensity_stops_the_motors_and_escalates() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let stopped = Arc::new(AtomicU32::new(0));
+        let safe_stop: SafeStop = {
+            let stopped = Arc::clone(&stopped);
+            Arc::new(move || {
+                stopped.fetch_add(1, Ordering::SeqCst);
+            })
+        };
+        let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), safe_stop)
+            .child(steady(Source::Display))
+            .child(panicking(Source::Motion).critical());
+        let exit = supervisor.run().await;
+        assert_eq!(exit, Exit::Escalated { child: Source::Motion });
+        assert_eq!(stopped.load(Ordering::SeqCst), 1);
+        assert!(shutdown.is_cancelled(), "everything else was shut down");
+        let all = events(&tap);
+        let stop = all.iter().find(|e| {
+            matches!(
+                e.event,
+                Event::Stop {
+                    reason: StopReason::Escalation
+                }
+            )
+        });
+        assert_eq!(
+            stop.map(|e| e.mono_us / 1000),
+            Some(700),
+            "failures at 0, 100, 300, 700 ms"
+        );
+        assert!(all.iter().any(|e| matches!(e.event, Event::ShutdownStarted { .. })));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn degraded_mode_is_left_once_the_child_runs_stably() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let starts = Arc::new(AtomicU32::new(0));
+        let counter = Arc::clone(&starts);
+        // Fails four times at once, then recovers.
+        let flaky = ChildSpec::new(Source::Tts, move |ctx: ActorContext| {
+            let attempt = counter.fetch_add(1, Ordering::SeqCst);
+            async move {
+                if attempt < 4 {
+                    return Err(Boom);
+                }
+                ctx.shutdown.cancelled().await;
+                Ok(())
+            }
+        })
+        .degrades_to(DegradedMode::NoVoice);
+        let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(flaky);
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_secs(20)).await;
+        shutdown.cancel();
+        run.await.expect("joined");
+        let all = events(&tap);
+        let at = |wanted: fn(&Event) -> bool| all.iter().find(|e| wanted(&e.event)).map(|e| e.mono_us / 1000);
+        assert_eq!(
+            at(|e| matches!(
+                e,
+                Event::DegradedEntered {
+                    mode: DegradedMode::NoVoice
+                }
+            )),
+            Some(700)
+        );
+        // Restarted at 1500 ms after an 800 ms backoff, then stable for the 10 s window.
+        assert_eq!(
+            at(|e| matches!(
+                e,
+                Event::DegradedLeft {
+                    mode: DegradedMode::NoVoice
+                }
+            )),
+            Some(11_500)
+        );
+        assert!(bus.snapshot().degraded.is_empty());
+        assert!(
+            all.iter()
+                .any(|e| matches!(&e.event, Event::ActorFailed { error, panicked: false, .. } if error == "boom"))
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn an_injected_crash_is_a_real_panic_that_is_restarted() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let supervisor =
+            Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(steady(Source::Stt));
+        let faults = supervisor.fault_injector();
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        faults.crash(Source::Stt);
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        shutdown.cancel();
+        run.await.expect("joined");
+        let names: Vec<(&str, u64)> = events(&tap)
+            .iter()
+            .map(|e| (e.event.type_name(), e.mono_us / 1000))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                ("actor_started", 0),
+                ("actor_failed", 1000),
+                ("actor_restarted", 1100),
+                ("actor_started", 1100)
+            ]
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_child_that_ignores_shutdown_is_aborted_after_the_grace() {
+        let bus = test_bus();
+        let shutdown = CancellationToken::new();
+        let stubborn = ChildSpec::new(Source::Display, |_ctx: ActorContext| async move {
+            std::future::pending::<()>().await;
+            Ok::<(), Boom>(())
+        });
+        let supervisor = Supervisor::new(bus, config(), shutdown.clone(), no_safe_stop()).child(stubborn);
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        shutdown.cancel();
+        let before = Instant::now();
+        assert_eq!(run.await.expect("joined"), Exit::Shutdown);
+        assert_eq!(before.elapsed(), Duration::from_millis(500));
+    }
+}
