@@ -1,1 +1,374 @@
-fn main() {}
+//! `cargo xtask`: the workflows that are not plain cargo.
+//!
+//! - `cargo xtask sim [ARGS…]`: prepare what the simulator needs, then run `botronka sim` in release.
+//! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, real engines included.
+//! - `cargo xtask bench`: every benchmark.
+//!
+//! Preparation on a fresh Debian 12 machine: missing apt packages are named and installed (without
+//! asking when `CI=true` or `--yes`), registry packages go into a venv under `~/.cache/botronka`,
+//! models come from `BOTRONKA_MODELS` or `../shared/models`. Builds go to `~/.cache/botronka/target`
+//! so a fresh clone reuses compiled dependencies.
+
+// xtask's summary tables are its output.
+#![allow(clippy::print_stdout)]
+
+use std::collections::BTreeMap;
+use std::ffi::OsString;
+use std::io::{BufRead, BufReader, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "cargo xtask")]
+struct Cli {
+    #[command(subcommand)]
+    task: Task,
+}
+
+#[derive(Debug, Subcommand)]
+enum Task {
+    /// Prepare, then run the robot in simulation (release build); extra arguments go to `botronka sim`.
+    Sim {
+        /// Install missing apt packages without asking.
+        #[arg(long)]
+        yes: bool,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
+    },
+    /// Prepare, then run fmt, clippy and every test, real engines included.
+    Test {
+        /// Install missing apt packages without asking.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Run every benchmark.
+    Bench {
+        #[arg(long)]
+        yes: bool,
+    },
+}
+
+/// Debian packages the build and the real-engine tests need. Each capability issue adds its own.
+const APT_PACKAGES: &[&str] = &[];
+
+/// Registry packages installed into the cached venv (Piper, llama-server, …), added by the voice and
+/// cognition issues.
+const VENV_PACKAGES: &[&str] = &[];
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let root = workspace_root()?;
+    std::env::set_current_dir(&root).with_context(|| format!("cannot enter {}", root.display()))?;
+    let mut phases = Phases::default();
+    match cli.task {
+        Task::Sim { yes, args } => {
+            let env = prepare(&root, yes, &mut phases)?;
+            let mut command = cargo(&env);
+            command
+                .args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"])
+                .args(args);
+            let status = command.status().context("cannot run cargo")?;
+            std::process::exit(status.code().unwrap_or(1));
+        }
+        Task::Test { yes } => test(&root, yes, &mut phases),
+        Task::Bench { yes } => {
+            let env = prepare(&root, yes, &mut phases)?;
+            phases.run("bench", || {
+                run(cargo(&env).args(["bench", "--workspace", "--all-features"]))
+            })?;
+            phases.print();
+            Ok(())
+        }
+    }
+}
+
+fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
+    let env = prepare(root, yes, phases)?;
+    phases.run("fmt", || run(cargo(&env).args(["fmt", "--all", "--check"])))?;
+    phases.run("build", || {
+        run(cargo(&env).args([
+            "test",
+            "--workspace",
+            "--all-targets",
+            "--all-features",
+            "--no-run",
+            "--quiet",
+        ]))
+    })?;
+    phases.run("clippy", || {
+        run(cargo(&env).args([
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--all-features",
+            "--quiet",
+            "--",
+            "-D",
+            "warnings",
+        ]))
+    })?;
+    let fast = phases.run("tests", || {
+        run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"]))
+    })?;
+    // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`; run them per package so
+    // the summary can say how many each crate has. A missing engine fails under BOTRONKA_REQUIRE_REAL.
+    let real = phases.run("real-engine tests", || {
+        let mut counts = BTreeMap::new();
+        for package in workspace_packages(&env)? {
+            let passed = run_counting(cargo(&env).env("BOTRONKA_REQUIRE_REAL", "1").args([
+                "test",
+                "--quiet",
+                "--all-features",
+                "--package",
+                &package,
+                "--",
+                "--ignored",
+            ]))?;
+            counts.insert(package, passed);
+        }
+        Ok(counts)
+    })?;
+    phases.print();
+    println!("\nreal-engine tests run per crate:");
+    for (krate, count) in &real {
+        println!("  {krate:<24} {count}");
+    }
+    println!("\n{} passed, 0 failed", fast + real.values().sum::<u64>());
+    Ok(())
+}
+
+/// The environment every cargo command of a task runs with.
+struct Env {
+    models: PathBuf,
+    target_dir: PathBuf,
+}
+
+fn cargo(env: &Env) -> Command {
+    let mut command = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
+    command
+        .env("CARGO_TARGET_DIR", &env.target_dir)
+        .env("BOTRONKA_MODELS", &env.models)
+        // whisper.cpp must not use -march=native: this CPU advertises AMX it cannot run.
+        .env("GGML_NATIVE", "OFF");
+    command
+}
+
+fn prepare(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<Env> {
+    let cache = cache_dir()?;
+    phases.run("apt", || install_apt_packages(APT_PACKAGES, yes))?;
+    phases.run("venv", || prepare_venv(&cache.join("venv"), VENV_PACKAGES))?;
+    let models = find_models(root)?;
+    let target_dir = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| cache.join("target"), PathBuf::from);
+    eprintln!(
+        "xtask: models from {}, builds in {}",
+        models.display(),
+        target_dir.display()
+    );
+    Ok(Env { models, target_dir })
+}
+
+fn cache_dir() -> anyhow::Result<PathBuf> {
+    let home = std::env::var_os("HOME").context("HOME is not set: cannot find ~/.cache/botronka")?;
+    let cache = PathBuf::from(home).join(".cache/botronka");
+    std::fs::create_dir_all(&cache).with_context(|| format!("cannot create {}", cache.display()))?;
+    Ok(cache)
+}
+
+fn workspace_root() -> anyhow::Result<PathBuf> {
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    manifest
+        .parent()
+        .map(Path::to_owned)
+        .context("xtask is not inside the workspace")
+}
+
+/// `BOTRONKA_MODELS`, else `../shared/models` beside the checkout.
+fn find_models(root: &Path) -> anyhow::Result<PathBuf> {
+    let candidates: Vec<PathBuf> = match std::env::var_os("BOTRONKA_MODELS") {
+        Some(dir) => vec![PathBuf::from(dir)],
+        None => vec![root.join("../shared/models")],
+    };
+    for candidate in &candidates {
+        if candidate.is_dir() {
+            return candidate
+                .canonicalize()
+                .with_context(|| format!("cannot resolve {}", candidate.display()));
+        }
+    }
+    let searched: Vec<String> = candidates.iter().map(|c| c.display().to_string()).collect();
+    bail!(
+        "no models folder: searched {} (set BOTRONKA_MODELS)",
+        searched.join(", ")
+    )
+}
+
+fn install_apt_packages(packages: &[&str], yes: bool) -> anyhow::Result<()> {
+    let missing: Vec<&str> = packages
+        .iter()
+        .copied()
+        .filter(|package| !apt_installed(package))
+        .collect();
+    if missing.is_empty() {
+        eprintln!(
+            "xtask: apt packages present ({})",
+            if packages.is_empty() { "none needed" } else { "all" }
+        );
+        return Ok(());
+    }
+    eprintln!("xtask: missing apt packages: {}", missing.join(" "));
+    let unattended = yes || std::env::var("CI").is_ok_and(|ci| ci == "true");
+    if !unattended {
+        if !std::io::stdin().is_terminal() {
+            bail!(
+                "missing apt packages {}: rerun with --yes (or CI=true) to install them",
+                missing.join(" ")
+            );
+        }
+        eprint!("install them with apt-get? [y/N] ");
+        std::io::stderr().flush()?;
+        let mut answer = String::new();
+        std::io::stdin().read_line(&mut answer)?;
+        if !answer.trim().eq_ignore_ascii_case("y") {
+            bail!("missing apt packages {}: not installed", missing.join(" "));
+        }
+    }
+    let apt = |args: &[&str]| {
+        let mut command = if is_root() {
+            Command::new("apt-get")
+        } else {
+            let mut sudo = Command::new("sudo");
+            sudo.arg("apt-get");
+            sudo
+        };
+        run(command.args(args).env("DEBIAN_FRONTEND", "noninteractive"))
+    };
+    apt(&["update", "-qq"])?;
+    apt(&[&["install", "-y", "-qq", "--no-install-recommends"], missing.as_slice()].concat())
+}
+
+fn apt_installed(package: &str) -> bool {
+    Command::new("dpkg-query")
+        .args(["-W", "-f=${Status}", package])
+        .output()
+        .is_ok_and(|out| String::from_utf8_lossy(&out.stdout).contains("install ok installed"))
+}
+
+fn is_root() -> bool {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|out| String::from_utf8_lossy(&out.stdout).trim() == "0")
+}
+
+fn prepare_venv(venv: &Path, packages: &[&str]) -> anyhow::Result<()> {
+    if packages.is_empty() {
+        eprintln!("xtask: no registry packages needed yet");
+        return Ok(());
+    }
+    if !venv.join("bin/python").is_file() {
+        run(Command::new("python3").args(["-m", "venv"]).arg(venv))?;
+    }
+    run(Command::new(venv.join("bin/pip"))
+        .args(["install", "--quiet"])
+        .args(packages))
+}
+
+fn run(command: &mut Command) -> anyhow::Result<()> {
+    let shown = format!("{command:?}");
+    let status = command.status().with_context(|| format!("cannot start {shown}"))?;
+    if !status.success() {
+        bail!("{shown} failed ({status})");
+    }
+    Ok(())
+}
+
+/// Runs a `cargo test`, passing its output through, and returns the number of tests that passed.
+fn run_counting(command: &mut Command) -> anyhow::Result<u64> {
+    let shown = format!("{command:?}");
+    let mut child = command
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start {shown}"))?;
+    let stdout = child.stdout.take().context("no stdout")?;
+    let mut passed = 0;
+    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+        println!("{line}");
+        passed += passed_count(&line).unwrap_or(0);
+    }
+    let status = child.wait()?;
+    if !status.success() {
+        bail!("{shown} failed ({status})");
+    }
+    Ok(passed)
+}
+
+/// The workspace's packages, from `cargo metadata`.
+fn workspace_packages(env: &Env) -> anyhow::Result<Vec<String>> {
+    let output = cargo(env)
+        .args(["metadata", "--no-deps", "--format-version", "1"])
+        .output()?;
+    if !output.status.success() {
+        bail!("cargo metadata failed: {}", String::from_utf8_lossy(&output.stderr));
+    }
+    let metadata: serde_json::Value = serde_json::from_slice(&output.stdout).context("cargo metadata is not JSON")?;
+    let packages = metadata["packages"]
+        .as_array()
+        .context("cargo metadata has no packages")?;
+    Ok(packages
+        .iter()
+        .filter_map(|package| package["name"].as_str().map(str::to_owned))
+        .collect())
+}
+
+/// `test result: ok. 15 passed; 0 failed; …` → 15.
+fn passed_count(line: &str) -> Option<u64> {
+    let rest = line.strip_prefix("test result: ")?;
+    let (_, counts) = rest.split_once(". ")?;
+    counts.split_whitespace().next()?.parse().ok()
+}
+
+/// Wall time per phase, printed as a table at the end.
+#[derive(Default)]
+struct Phases {
+    done: Vec<(&'static str, Duration)>,
+}
+
+impl Phases {
+    fn run<T>(&mut self, name: &'static str, phase: impl FnOnce() -> anyhow::Result<T>) -> anyhow::Result<T> {
+        eprintln!("xtask: == {name} ==");
+        #[allow(clippy::disallowed_methods)] // wall-clock phase timing is what xtask reports
+        let started = Instant::now();
+        let outcome = phase();
+        self.done.push((name, started.elapsed()));
+        if outcome.is_err() {
+            self.print();
+        }
+        outcome.with_context(|| format!("phase {name} failed"))
+    }
+
+    fn print(&self) {
+        println!("\nphase                 wall time");
+        for (name, took) in &self.done {
+            println!("{name:<20} {:>8.1} s", took.as_secs_f64());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_passed_count() {
+        assert_eq!(
+            passed_count("test result: ok. 15 passed; 0 failed; 2 ignored"),
+            Some(15)
+        );
+        assert_eq!(passed_count("test result: FAILED. 3 passed; 1 failed"), Some(3));
+        assert_eq!(passed_count("running 3 tests"), None);
+    }
+}

@@ -68,23 +68,22 @@ fn throughput(c: &mut Criterion) {
         .build()
         .expect("runtime");
     let mut group = c.benchmark_group("bus/throughput_9_subscribers");
-    for batch in [1_000u64] {
-        let bus = Bus::new(8192, RuntimeState::default());
-        let mut arrivals = spawn_subscribers(&runtime, &bus);
-        group.throughput(Throughput::Elements(batch));
-        group.bench_with_input(BenchmarkId::from_parameter(batch), &batch, |b, &batch| {
-            b.iter(|| {
-                runtime.block_on(async {
-                    for _ in 0..batch {
-                        bus.publish(Source::Range, reading());
-                    }
-                    for _ in 0..batch * SUBSCRIBERS as u64 {
-                        arrivals.recv().await.expect("subscribers alive");
-                    }
-                })
-            });
+    const BATCH: u64 = 1_000;
+    let bus = Bus::new(8192, RuntimeState::default());
+    let mut arrivals = spawn_subscribers(&runtime, &bus);
+    group.throughput(Throughput::Elements(BATCH));
+    group.bench_function(BenchmarkId::from_parameter(BATCH), |b| {
+        b.iter(|| {
+            runtime.block_on(async {
+                for _ in 0..BATCH {
+                    bus.publish(Source::Range, reading());
+                }
+                for _ in 0..BATCH * SUBSCRIBERS as u64 {
+                    arrivals.recv().await.expect("subscribers alive");
+                }
+            })
         });
-    }
+    });
     group.finish();
 }
 

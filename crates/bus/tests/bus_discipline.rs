@@ -129,7 +129,7 @@ async fn a_recording_reads_back_identically() {
     let bus = Bus::new(64, RuntimeState::default());
     let recorder = Recorder::start(&path, bus.tap()).expect("recorder");
     let turn = bus.next_turn();
-    let published = vec![
+    let published = [
         bus.publish(Source::Range, reading(12.5)),
         bus.publish_in(
             Source::Stt,
