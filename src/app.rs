@@ -127,3 +127,36 @@ where
     })
     .degrades_to(mode)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use botronka_hal::sim::SimConfig;
+
+    #[test]
+    fn the_nine_children_start_in_order_with_motion_and_range_critical() {
+        let settings = Arc::new(
+            crate::settings::load(None, &crate::settings::Environ::default())
+                .expect("defaults load")
+                .settings,
+        );
+        let world = Arc::new(SimWorld::new(
+            tokio::time::Instant::now(),
+            SimConfig::default(),
+            Vec::new(),
+        ));
+        let children = children(&settings, &Devices::simulated(&world));
+        let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
+        assert_eq!(ids, Source::CHILDREN);
+        for child in &children {
+            let critical = matches!(child.id, Source::Motion | Source::Range);
+            assert_eq!(child.critical, critical, "{}", child.id);
+            assert_eq!(
+                child.degraded.is_none(),
+                critical,
+                "{} has a degraded mode unless critical",
+                child.id
+            );
+        }
+    }
+}

@@ -43,6 +43,7 @@ mod bus;
 pub mod config;
 mod envelope;
 mod event;
+pub mod motion;
 mod record;
 mod state;
 mod trust;

@@ -101,3 +101,19 @@ mod tests {
         assert_eq!(parsed, Trust::Friend);
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn parsing_never_panics_and_round_trips(text in "\\PC{0,12}") {
+            if let Ok(trust) = text.parse::<Trust>() {
+                prop_assert_eq!(trust.as_str().parse::<Trust>(), Ok(trust));
+                prop_assert!(trust.as_str().eq_ignore_ascii_case(text.trim()));
+            }
+        }
+    }
+}

@@ -486,3 +486,20 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Whatever the file holds, parsing returns a scenario or an error naming a line; it never panics.
+        #[test]
+        fn parsing_never_panics(text in "(at |expect |by |never|duration |[0-9. ]{0,6}(s|ms)?|: |person |\"[a-z ]{0,8}\"|obstacle |crash |wheels |actor |event |\n|[ -~]{0,12}){0,24}") {
+            match Scenario::parse("fuzz", &text) {
+                Ok(scenario) => prop_assert!(scenario.timeline.windows(2).all(|pair| pair[0].at <= pair[1].at)),
+                Err(error) => prop_assert!(error.line >= 1 && error.line <= text.lines().count()),
+            }
+        }
+    }
+}

@@ -1,0 +1,713 @@
+//! The motion grammar: an utterance (or an LLM command) becomes a [`MotionPlan`], or is not motion.
+//!
+//! An utterance is a motion request only when, after leading politeness and address words
+//! ("please", "botronka", "hey", "can you", "could you", "now", …), it
+//! - begins with a motion verb (move, go, drive, turn, rotate, spin, steer, pan, head, reverse,
+//!   back up, come back, follow, stop, halt, freeze, cancel), or
+//! - is a bare direction phrase (forward, backward, back, left, right, straight ahead) with at most a
+//!   duration or distance.
+//!
+//! "stop", "halt" or "freeze" anywhere is always a stop; "go ahead and <something>" is motion only if
+//! the something is.
+//! So "alright", "that's right", "I left my keys" and "copyright" are never motion (seed §19.3).
+//! Durations and distances accept digits and English number words ("two seconds", "half a second",
+//! "one and a half metres"), because whisper writes small numbers as words. Stated durations are
+//! capped at `max_drive_s`; distances become durations through `cm_per_s`.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+/// What the robot is asked to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionAction {
+    Forward,
+    Backward,
+    /// Turn left in place (steering to the left, wheels spinning).
+    Left,
+    Right,
+    /// Keep the distance to the person in front.
+    Follow,
+    Stop,
+    /// Steering only, the wheels stay still.
+    SteerLeft,
+    SteerRight,
+    SteerCenter,
+}
+
+impl MotionAction {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MotionAction::Forward => "forward",
+            MotionAction::Backward => "backward",
+            MotionAction::Left => "left",
+            MotionAction::Right => "right",
+            MotionAction::Follow => "follow",
+            MotionAction::Stop => "stop",
+            MotionAction::SteerLeft => "steer_left",
+            MotionAction::SteerRight => "steer_right",
+            MotionAction::SteerCenter => "steer_center",
+        }
+    }
+
+    /// The wheels turn for this action (steering-only and stop actions do not drive).
+    pub fn drives(self) -> bool {
+        matches!(
+            self,
+            MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right
+        )
+    }
+}
+
+impl fmt::Display for MotionAction {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A parsed motion request.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionPlan {
+    pub action: MotionAction,
+    /// The stated duration (or distance as time), after the cap; `None`: the action's default applies.
+    pub duration_s: Option<f64>,
+    /// Follow: the distance to keep; `None`: the distance when following starts.
+    pub follow_target_cm: Option<f64>,
+}
+
+impl MotionPlan {
+    pub fn stop() -> MotionPlan {
+        MotionPlan {
+            action: MotionAction::Stop,
+            duration_s: None,
+            follow_target_cm: None,
+        }
+    }
+}
+
+/// The limits the grammar applies (from `[actuation.motion]`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GrammarLimits {
+    /// No stated duration is longer.
+    pub max_drive_s: f64,
+    /// Driving speed, to turn distances into durations.
+    pub cm_per_s: f64,
+}
+
+impl Default for GrammarLimits {
+    fn default() -> GrammarLimits {
+        GrammarLimits {
+            max_drive_s: 5.0,
+            cm_per_s: 25.0,
+        }
+    }
+}
+
+/// Leading words that address or soften a request without changing it.
+const LEADING: &[&[&str]] = &[
+    &["please"],
+    &["botronka"],
+    &["biedronka"],
+    &["hey"],
+    &["hi"],
+    &["ok"],
+    &["okay"],
+    &["can", "you"],
+    &["could", "you"],
+    &["would", "you"],
+    &["will", "you"],
+    &["now"],
+    &["just"],
+];
+
+/// Parses `text` as a motion request.
+pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
+    let words = normalise(text);
+    // Stopping is always safe: "stop", "halt" or "freeze" anywhere is a stop ("no, stop!", "forward stop").
+    if words
+        .iter()
+        .any(|word| matches!(word.as_str(), "stop" | "halt" | "freeze"))
+    {
+        return Some(MotionPlan::stop());
+    }
+    let mut rest: &[String] = &words;
+    loop {
+        let before = rest.len();
+        for lead in LEADING {
+            if starts_with(rest, lead) {
+                rest = &rest[lead.len()..];
+            }
+        }
+        if rest.len() == before {
+            break;
+        }
+    }
+    // "go ahead and X" is motion only when X is.
+    if starts_with(rest, &["go", "ahead", "and"]) {
+        return parse_motion(&rest[3..].join(" "), limits);
+    }
+    let (verb, after) = split_verb(rest)?;
+    let clause = first_clause(after);
+    let quantity = find_quantity(clause);
+    match verb {
+        Verb::Stop => Some(MotionPlan::stop()),
+        Verb::Follow => Some(MotionPlan {
+            action: MotionAction::Follow,
+            duration_s: None,
+            follow_target_cm: quantity.and_then(Quantity::centimetres),
+        }),
+        Verb::Bare(action) => {
+            // A bare direction allows nothing but a duration or distance after it.
+            if !only_quantity(clause) || first_clause(after).len() != after.len() {
+                return None;
+            }
+            Some(plan(action, quantity, limits))
+        }
+        Verb::Drive => drive_direction(clause).map(|action| plan(action, quantity, limits)),
+        Verb::Turn => turn_direction(clause).map(|action| plan(action, quantity, limits)),
+        Verb::Steer => steer_direction(clause).map(|action| plan(action, None, limits)),
+        Verb::Head => steer_direction(clause)
+            .or_else(|| drive_direction(clause).filter(|a| matches!(a, MotionAction::Forward | MotionAction::Backward)))
+            .map(|action| plan(action, if action.drives() { quantity } else { None }, limits)),
+        Verb::Backward => {
+            if clause.iter().any(|word| is_direction(word)) && !only_quantity(clause) {
+                None
+            } else {
+                Some(plan(MotionAction::Backward, quantity, limits))
+            }
+        }
+    }
+}
+
+fn plan(action: MotionAction, quantity: Option<Quantity>, limits: GrammarLimits) -> MotionPlan {
+    let duration_s = match action {
+        MotionAction::Stop | MotionAction::SteerLeft | MotionAction::SteerRight | MotionAction::SteerCenter => None,
+        _ => quantity
+            .and_then(|quantity| quantity.seconds(limits.cm_per_s))
+            .map(|s| s.clamp(0.0, limits.max_drive_s)),
+    };
+    MotionPlan {
+        action,
+        duration_s,
+        follow_target_cm: None,
+    }
+}
+
+/// How an utterance starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Verb {
+    Stop,
+    Follow,
+    /// move, go, drive: the direction comes next.
+    Drive,
+    /// turn, rotate, spin.
+    Turn,
+    /// steer, pan.
+    Steer,
+    /// head: steering with left/right/centre, driving with forward/back.
+    Head,
+    /// reverse, back up, come back.
+    Backward,
+    /// A bare direction phrase.
+    Bare(MotionAction),
+}
+
+fn split_verb(words: &[String]) -> Option<(Verb, &[String])> {
+    let first = words.first()?.as_str();
+    let two = |second: &str| words.get(1).is_some_and(|word| word == second);
+    let verb = match first {
+        "stop" | "halt" | "freeze" | "cancel" => Verb::Stop,
+        "follow" => Verb::Follow,
+        "move" | "go" | "drive" => Verb::Drive,
+        "turn" | "rotate" | "spin" => Verb::Turn,
+        "steer" | "steering" | "pan" => Verb::Steer,
+        "center" | "centre"
+            if words[1..]
+                .iter()
+                .any(|word| matches!(word.as_str(), "head" | "steering" | "wheels")) =>
+        {
+            return Some((Verb::Steer, &words[..1]));
+        }
+        "head" => Verb::Head,
+        "reverse" => Verb::Backward,
+        "back" if two("up") => return Some((Verb::Backward, &words[2..])),
+        "come" if two("back") => return Some((Verb::Backward, &words[2..])),
+        "straight" if two("ahead") => return Some((Verb::Bare(MotionAction::Forward), &words[2..])),
+        "forward" | "forwards" => Verb::Bare(MotionAction::Forward),
+        "backward" | "backwards" | "back" => Verb::Bare(MotionAction::Backward),
+        "left" => Verb::Bare(MotionAction::Left),
+        "right" => Verb::Bare(MotionAction::Right),
+        _ => return None,
+    };
+    Some((verb, &words[1..]))
+}
+
+/// Words up to the first "and" or "then" ("move forward and turn left" moves forward), except the
+/// "and" of "and a half".
+fn first_clause(words: &[String]) -> &[String] {
+    let end = (0..words.len())
+        .find(|&i| {
+            let word = words[i].as_str();
+            word == "then" || (word == "and" && !starts_with(&words[i + 1..], &["a", "half"]))
+        })
+        .unwrap_or(words.len());
+    &words[..end]
+}
+
+fn is_direction(word: &str) -> bool {
+    matches!(
+        word,
+        "forward" | "forwards" | "ahead" | "straight" | "front" | "backward" | "backwards" | "back" | "left" | "right"
+    )
+}
+
+/// Filler words allowed between a verb and its direction ("go to the left", "move a bit forward").
+fn is_filler(word: &str) -> bool {
+    matches!(
+        word,
+        "to" | "the" | "a" | "bit" | "little" | "your" | "yourself" | "slowly" | "please" | "now" | "towards"
+    )
+}
+
+/// The first direction word of a clause, skipping fillers; anything else before it means no direction.
+fn first_direction(clause: &[String]) -> Option<&str> {
+    clause
+        .iter()
+        .map(String::as_str)
+        .find(|word| !is_filler(word))
+        .filter(|word| is_direction(word))
+}
+
+fn drive_direction(clause: &[String]) -> Option<MotionAction> {
+    match first_direction(clause)? {
+        "forward" | "forwards" | "ahead" | "straight" | "front" => Some(MotionAction::Forward),
+        "backward" | "backwards" | "back" => Some(MotionAction::Backward),
+        "left" => Some(MotionAction::Left),
+        "right" => Some(MotionAction::Right),
+        _ => None,
+    }
+}
+
+/// turn/rotate/spin: "turn left" drives; "turn the head left" steers.
+fn turn_direction(clause: &[String]) -> Option<MotionAction> {
+    let steering = clause
+        .iter()
+        .any(|word| matches!(word.as_str(), "head" | "steering" | "stepper" | "wheels"));
+    let direction = clause
+        .iter()
+        .map(String::as_str)
+        .find(|word| matches!(*word, "left" | "right"))?;
+    let filler_only = clause
+        .iter()
+        .map(String::as_str)
+        .take_while(|word| *word != direction)
+        .all(|word| is_filler(word) || matches!(word, "head" | "steering" | "stepper" | "wheels" | "your"));
+    if !filler_only {
+        return None;
+    }
+    Some(match (steering, direction) {
+        (true, "left") => MotionAction::SteerLeft,
+        (true, _) => MotionAction::SteerRight,
+        (false, "left") => MotionAction::Left,
+        (false, _) => MotionAction::Right,
+    })
+}
+
+fn steer_direction(clause: &[String]) -> Option<MotionAction> {
+    match clause.iter().map(String::as_str).find(|word| !is_filler(word))? {
+        "left" => Some(MotionAction::SteerLeft),
+        "right" => Some(MotionAction::SteerRight),
+        "center" | "centre" | "straight" | "middle" => Some(MotionAction::SteerCenter),
+        _ => None,
+    }
+}
+
+/// A stated amount: a duration or a distance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Quantity {
+    Seconds(f64),
+    Centimetres(f64),
+}
+
+impl Quantity {
+    fn seconds(self, cm_per_s: f64) -> Option<f64> {
+        match self {
+            Quantity::Seconds(seconds) => Some(seconds),
+            Quantity::Centimetres(cm) if cm_per_s > 0.0 => Some(cm / cm_per_s),
+            Quantity::Centimetres(_) => None,
+        }
+    }
+
+    fn centimetres(self) -> Option<f64> {
+        match self {
+            Quantity::Centimetres(cm) => Some(cm),
+            Quantity::Seconds(_) => None,
+        }
+    }
+}
+
+/// The clause holds nothing but a duration or distance (with "for"/"about" and fillers).
+fn only_quantity(clause: &[String]) -> bool {
+    let mut index = 0;
+    while index < clause.len() {
+        if let Some((_, used)) = read_quantity(&clause[index..]) {
+            index += used;
+            continue;
+        }
+        let word = clause[index].as_str();
+        if !(matches!(word, "for" | "about" | "around" | "roughly" | "another") || is_filler(word)) {
+            return false;
+        }
+        index += 1;
+    }
+    true
+}
+
+/// The first duration or distance in a clause.
+fn find_quantity(clause: &[String]) -> Option<Quantity> {
+    (0..clause.len()).find_map(|start| read_quantity(&clause[start..]).map(|(quantity, _)| quantity))
+}
+
+/// Reads "<number> <unit>" at the start of `words`; returns the quantity and the words used.
+fn read_quantity(words: &[String]) -> Option<(Quantity, usize)> {
+    let (value, used) = read_number(words)?;
+    let unit = words.get(used)?.as_str();
+    let quantity = match unit {
+        "s" | "sec" | "secs" | "second" | "seconds" => Quantity::Seconds(value),
+        "min" | "mins" | "minute" | "minutes" => Quantity::Seconds(value * 60.0),
+        "cm" | "centimeter" | "centimeters" | "centimetre" | "centimetres" => Quantity::Centimetres(value),
+        "m" | "meter" | "meters" | "metre" | "metres" => Quantity::Centimetres(value * 100.0),
+        "mm" | "millimeter" | "millimeters" | "millimetre" | "millimetres" => Quantity::Centimetres(value / 10.0),
+        _ => return None,
+    };
+    let mut used = used + 1;
+    // "one and a half metres" may also be said "one metre and a half".
+    if starts_with(&words[used..], &["and", "a", "half"]) {
+        let half = match quantity {
+            Quantity::Seconds(_) => Quantity::Seconds(value + 0.5),
+            Quantity::Centimetres(cm) => Quantity::Centimetres(cm + cm / value.max(f64::MIN_POSITIVE) * 0.5),
+        };
+        used += 3;
+        return Some((half, used));
+    }
+    Some((quantity, used))
+}
+
+/// Reads a number in digits or words: "2", "1.5", "two", "twenty five", "a", "half a", "one and a half".
+fn read_number(words: &[String]) -> Option<(f64, usize)> {
+    let first = words.first()?.as_str();
+    if let Ok(value) = first.parse::<f64>() {
+        return value
+            .is_finite()
+            .then_some((value, 1))
+            .filter(|(value, _)| *value >= 0.0)
+            .map(|(v, used)| and_a_half(words, used).map_or((v, used), |(extra, more)| (v + extra, used + more)));
+    }
+    if starts_with(words, &["half", "a"]) || starts_with(words, &["half", "an"]) {
+        return Some((0.5, 2));
+    }
+    if first == "half" {
+        return Some((0.5, 1));
+    }
+    if starts_with(words, &["a", "couple", "of"]) {
+        return Some((2.0, 3));
+    }
+    if first == "a" || first == "an" {
+        return Some((1.0, 1));
+    }
+    let mut value = word_value(first)?;
+    let mut used = 1;
+    // "twenty five", "one hundred".
+    if (20.0..100.0).contains(&value) && value % 10.0 == 0.0 {
+        if let Some(unit) = words
+            .get(used)
+            .and_then(|word| word_value(word))
+            .filter(|unit| *unit < 10.0)
+        {
+            value += unit;
+            used += 1;
+        }
+    }
+    if words.get(used).is_some_and(|word| word == "hundred") {
+        value *= 100.0;
+        used += 1;
+    }
+    if let Some((extra, more)) = and_a_half(words, used) {
+        value += extra;
+        used += more;
+    }
+    Some((value, used))
+}
+
+fn and_a_half(words: &[String], at: usize) -> Option<(f64, usize)> {
+    let rest = words.get(at..)?;
+    // Only when a unit follows, so "one and a half metres" is 1.5 but "one metre and a half" is read by the unit.
+    (starts_with(rest, &["and", "a", "half"]) && rest.len() > 3).then_some((0.5, 3))
+}
+
+fn word_value(word: &str) -> Option<f64> {
+    const WORDS: &[(&str, f64)] = &[
+        ("zero", 0.0),
+        ("one", 1.0),
+        ("two", 2.0),
+        ("three", 3.0),
+        ("four", 4.0),
+        ("five", 5.0),
+        ("six", 6.0),
+        ("seven", 7.0),
+        ("eight", 8.0),
+        ("nine", 9.0),
+        ("ten", 10.0),
+        ("eleven", 11.0),
+        ("twelve", 12.0),
+        ("thirteen", 13.0),
+        ("fourteen", 14.0),
+        ("fifteen", 15.0),
+        ("sixteen", 16.0),
+        ("seventeen", 17.0),
+        ("eighteen", 18.0),
+        ("nineteen", 19.0),
+        ("twenty", 20.0),
+        ("thirty", 30.0),
+        ("forty", 40.0),
+        ("fifty", 50.0),
+        ("sixty", 60.0),
+        ("seventy", 70.0),
+        ("eighty", 80.0),
+        ("ninety", 90.0),
+        ("hundred", 100.0),
+    ];
+    WORDS.iter().find(|(name, _)| *name == word).map(|(_, value)| *value)
+}
+
+fn starts_with(words: &[String], prefix: &[&str]) -> bool {
+    words.len() >= prefix.len() && words.iter().zip(prefix).all(|(word, wanted)| word == wanted)
+}
+
+/// Lower-case words, with numbers split from their units ("10cm" → "10 cm") and punctuation dropped
+/// (a decimal point between digits is kept).
+fn normalise(text: &str) -> Vec<String> {
+    let mut spaced = String::with_capacity(text.len() + 8);
+    let chars: Vec<char> = text.chars().collect();
+    for (index, &c) in chars.iter().enumerate() {
+        let previous = index.checked_sub(1).map(|i| chars[i]);
+        let next = chars.get(index + 1).copied();
+        if c.is_alphanumeric() || c == '\'' {
+            let boundary = previous.is_some_and(|p| p.is_ascii_digit() != c.is_ascii_digit() && p.is_alphanumeric());
+            if boundary {
+                spaced.push(' ');
+            }
+            spaced.extend(c.to_lowercase());
+        } else if c == '.' && previous.is_some_and(|p| p.is_ascii_digit()) && next.is_some_and(|n| n.is_ascii_digit()) {
+            spaced.push('.');
+        } else if c == '-' && previous.is_some_and(char::is_alphabetic) && next.is_some_and(char::is_alphabetic) {
+            // "twenty-five" → "twenty five"
+            spaced.push(' ');
+        } else {
+            spaced.push(' ');
+        }
+    }
+    spaced
+        .split_whitespace()
+        .map(|word| word.trim_matches('\'').to_owned())
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use MotionAction::*;
+
+    /// (action, duration_s, follow_target_cm)
+    type Parsed = (MotionAction, Option<f64>, Option<f64>);
+
+    fn parse(text: &str) -> Option<Parsed> {
+        parse_motion(text, GrammarLimits::default()).map(|plan| (plan.action, plan.duration_s, plan.follow_target_cm))
+    }
+
+    /// Every example of seed §9.2, with the corrected outcome where the original was wrong.
+    #[test]
+    fn the_originals_examples_with_corrected_outcomes() {
+        let table: &[(&str, Option<Parsed>)] = &[
+            ("", None),
+            ("move forward for 1.5s", Some((Forward, Some(1.5), None))),
+            ("forward 3secs", Some((Forward, Some(3.0), None))),
+            ("go forward 2 seconds", Some((Forward, Some(2.0), None))),
+            ("move forward for 2 minutes", Some((Forward, Some(5.0), None))),
+            ("stop", Some((Stop, None, None))),
+            ("halt", Some((Stop, None, None))),
+            ("cancel", Some((Stop, None, None))),
+            ("freeze", Some((Stop, None, None))),
+            ("forward stop", Some((Stop, None, None))),
+            ("stop beeping", Some((Stop, None, None))),
+            ("stopwatch", None),
+            ("follow me", Some((Follow, None, None))),
+            ("follow me at 50 cm", Some((Follow, None, Some(50.0)))),
+            ("follow me at 1 m", Some((Follow, None, Some(100.0)))),
+            ("follow me for 3 seconds", Some((Follow, None, None))),
+            ("steer left", Some((SteerLeft, None, None))),
+            ("steering center", Some((SteerCenter, None, None))),
+            ("center the head", Some((SteerCenter, None, None))),
+            ("pan right", Some((SteerRight, None, None))),
+            ("head left", Some((SteerLeft, None, None))),
+            // The original drove here: the head is the steering.
+            ("turn the head left", Some((SteerLeft, None, None))),
+            ("turn left", Some((Left, None, None))),
+            ("turn right", Some((Right, None, None))),
+            ("go left", Some((Left, None, None))),
+            // The original turned left: the first instruction wins.
+            ("move forward and turn left", Some((Forward, None, None))),
+            ("back left", None),
+            ("come back", Some((Backward, None, None))),
+            ("in front", None),
+            ("center", None),
+            ("rotate", None),
+            ("spin around", None),
+            ("dance", None),
+            ("drive for 3 minutes", None),
+            // The original ignored distances and drove 0.8 s.
+            ("move forward 10cm", Some((Forward, Some(0.4), None))),
+            // The original drove 100 s.
+            ("forward 100 seconds", Some((Forward, Some(5.0), None))),
+            ("forward 0 s", Some((Forward, Some(0.0), None))),
+        ];
+        for (text, expected) in table {
+            assert_eq!(parse(text), *expected, "{text:?}");
+        }
+    }
+
+    /// The original's trust bypass (seed §19.3): none of these is motion.
+    #[test]
+    fn words_inside_other_speech_are_not_motion() {
+        for text in [
+            "alright",
+            "alright then",
+            "that's right",
+            "I left my keys",
+            "copyright",
+            "go ahead and tell me a joke",
+            "roll forward",
+            "Hello, Botronka.",
+            "what is the right answer",
+            "I want to go home",
+            "the back door is open",
+            "turn off the lights",
+        ] {
+            assert_eq!(parse(text), None, "{text:?}");
+        }
+    }
+
+    #[test]
+    fn politeness_address_and_number_words() {
+        let table: &[(&str, Parsed)] = &[
+            ("please move forward", (Forward, None, None)),
+            ("Botronka, can you turn left for two seconds?", (Left, Some(2.0), None)),
+            ("hey botronka could you please go back", (Backward, None, None)),
+            ("straight ahead", (Forward, None, None)),
+            ("left", (Left, None, None)),
+            ("right for a second", (Right, Some(1.0), None)),
+            ("backward", (Backward, None, None)),
+            ("back", (Backward, None, None)),
+            ("reverse", (Backward, None, None)),
+            ("back up half a metre", (Backward, Some(2.0), None)),
+            ("forward half a second", (Forward, Some(0.5), None)),
+            ("move forward for two and a half seconds", (Forward, Some(2.5), None)),
+            ("drive forward one and a half metres", (Forward, Some(5.0), None)),
+            ("go forward twenty five centimetres", (Forward, Some(1.0), None)),
+            ("move forward a couple of seconds", (Forward, Some(2.0), None)),
+            ("go ahead", (Forward, None, None)),
+            ("go ahead and move forward", (Forward, None, None)),
+            ("Move forward for two seconds.", (Forward, Some(2.0), None)),
+            ("No, stop!", (Stop, None, None)),
+            ("move to the left", (Left, None, None)),
+        ];
+        for (text, expected) in table {
+            assert_eq!(parse(text), Some(*expected), "{text:?}");
+        }
+    }
+
+    #[test]
+    fn distances_use_the_calibrated_speed() {
+        let limits = GrammarLimits {
+            max_drive_s: 5.0,
+            cm_per_s: 40.0,
+        };
+        let plan = parse_motion("forward 1 m", limits).expect("motion");
+        assert_eq!(plan.duration_s, Some(2.5));
+    }
+}
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    const WORDS: &[&str] = &[
+        "please",
+        "botronka",
+        "move",
+        "go",
+        "turn",
+        "left",
+        "right",
+        "forward",
+        "back",
+        "up",
+        "come",
+        "follow",
+        "stop",
+        "and",
+        "then",
+        "for",
+        "two",
+        "half",
+        "a",
+        "one",
+        "seconds",
+        "s",
+        "cm",
+        "m",
+        "minutes",
+        "ahead",
+        "head",
+        "steer",
+        "center",
+        "1.5",
+        "100",
+        "-3",
+        "1e309",
+        "and a half",
+        "alright",
+        "keys",
+        "",
+    ];
+
+    proptest! {
+        #[test]
+        fn never_panics_on_any_text(text in "\\PC{0,40}") {
+            let _ = parse_motion(&text, GrammarLimits::default());
+        }
+
+        #[test]
+        fn durations_stay_within_the_cap(words in proptest::collection::vec(proptest::sample::select(WORDS), 0..10),
+                                         max in 0.1f64..30.0) {
+            let limits = GrammarLimits { max_drive_s: max, cm_per_s: 25.0 };
+            if let Some(plan) = parse_motion(&words.join(" "), limits) {
+                if let Some(duration) = plan.duration_s {
+                    prop_assert!((0.0..=max).contains(&duration), "{duration} for {words:?}");
+                }
+                if let Some(target) = plan.follow_target_cm {
+                    prop_assert!(target.is_finite() && target >= 0.0);
+                }
+            }
+        }
+
+        #[test]
+        fn stop_anywhere_is_a_stop(before in "[a-z ]{0,20}", after in "[a-z ]{0,20}") {
+            let text = format!("{before} stop {after}");
+            prop_assert_eq!(parse_motion(&text, GrammarLimits::default()).map(|p| p.action), Some(MotionAction::Stop));
+        }
+    }
+}
