@@ -114,21 +114,18 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     let fast = phases.run("tests", || {
         run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"]))
     })?;
-    // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`; run them per package so
-    // the summary can say how many each crate has. A missing engine fails under BOTRONKA_REQUIRE_REAL.
+    // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`. The test binaries are already
+    // built; run each with `--ignored` so the summary can say how many each crate has. A missing
+    // engine fails its test under BOTRONKA_REQUIRE_REAL.
     let real = phases.run("real-engine tests", || {
         let mut counts = BTreeMap::new();
-        for package in workspace_packages(&env)? {
-            let passed = run_counting(cargo(&env).env("BOTRONKA_REQUIRE_REAL", "1").args([
-                "test",
-                "--quiet",
-                "--all-features",
-                "--package",
-                &package,
-                "--",
-                "--ignored",
-            ]))?;
-            counts.insert(package, passed);
+        for binary in test_binaries(&env)? {
+            let mut command = Command::new(&binary.executable);
+            command
+                .current_dir(&binary.package_dir)
+                .env("BOTRONKA_REQUIRE_REAL", "1")
+                .args(["--ignored", "--quiet"]);
+            *counts.entry(binary.package).or_insert(0) += run_counting(&mut command)?;
         }
         Ok(counts)
     })?;
@@ -306,8 +303,8 @@ fn run_counting(command: &mut Command) -> anyhow::Result<u64> {
     Ok(passed)
 }
 
-/// The workspace's packages, from `cargo metadata`.
-fn workspace_packages(env: &Env) -> anyhow::Result<Vec<String>> {
+/// Package names by manifest path, from `cargo metadata`.
+fn package_names(env: &Env) -> anyhow::Result<BTreeMap<String, String>> {
     let output = cargo(env)
         .args(["metadata", "--no-deps", "--format-version", "1"])
         .output()?;
@@ -317,11 +314,69 @@ fn workspace_packages(env: &Env) -> anyhow::Result<Vec<String>> {
     let metadata: serde_json::Value = serde_json::from_slice(&output.stdout).context("cargo metadata is not JSON")?;
     let packages = metadata["packages"]
         .as_array()
-        .context("cargo metadata has no packages")?;
+        .context("cargo metadata lists no packages")?;
     Ok(packages
         .iter()
-        .filter_map(|package| package["name"].as_str().map(str::to_owned))
+        .filter_map(|package| {
+            Some((
+                package["manifest_path"].as_str()?.to_owned(),
+                package["name"].as_str()?.to_owned(),
+            ))
+        })
         .collect())
+}
+
+/// A compiled test binary and the package it belongs to.
+struct TestBinary {
+    package: String,
+    package_dir: PathBuf,
+    executable: PathBuf,
+}
+
+/// The workspace's test binaries, from cargo's build messages (builds nothing new after the build phase).
+fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
+    let output = cargo(env)
+        .args([
+            "test",
+            "--workspace",
+            "--all-targets",
+            "--all-features",
+            "--no-run",
+            "--message-format=json",
+        ])
+        .stderr(Stdio::inherit())
+        .output()?;
+    if !output.status.success() {
+        bail!("cargo test --no-run failed");
+    }
+    let names = package_names(env)?;
+    let mut binaries = Vec::new();
+    for line in output
+        .stdout
+        .split(|&byte| byte == b'\n')
+        .filter(|line| !line.is_empty())
+    {
+        let message: serde_json::Value =
+            serde_json::from_slice(line).context("cargo printed a line that is not JSON")?;
+        let (Some(executable), Some(manifest)) = (message["executable"].as_str(), message["manifest_path"].as_str())
+        else {
+            continue;
+        };
+        if message["profile"]["test"].as_bool() != Some(true) {
+            continue;
+        }
+        let package_dir = Path::new(manifest)
+            .parent()
+            .context("manifest without a folder")?
+            .to_owned();
+        let package = names.get(manifest).cloned().unwrap_or_else(|| manifest.to_owned());
+        binaries.push(TestBinary {
+            package,
+            package_dir,
+            executable: executable.into(),
+        });
+    }
+    Ok(binaries)
 }
 
 /// `test result: ok. 15 passed; 0 failed; …` → 15.
