@@ -1,14 +1,17 @@
 //! Wiring: the nine supervised children, built from the settings and a set of devices.
 
 use std::sync::Arc;
+use std::time::Duration;
 
-use botronka_actuation::run_motion;
+use botronka_actuation::{
+    L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
+};
 use botronka_audio::{run_audio_io, run_stt, run_tts};
 use botronka_bus::{ActorContext, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::run_agent;
 use botronka_feedback::{run_buzzer, run_display};
-use botronka_hal::sim::{SimRangeFinder, SimWheels, SimWorld};
-use botronka_hal::{HalError, RangeFinder, WheelCommand, Wheels};
+use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
+use botronka_hal::{HalError, RangeFinder};
 use botronka_perception::{range, vision};
 
 use crate::settings::Settings;
@@ -20,9 +23,9 @@ pub type Open<T> = Arc<dyn Fn() -> Result<T, HalError> + Send + Sync>;
 /// The hardware (or its simulation) the children drive.
 #[derive(Clone)]
 pub struct Devices {
-    pub wheels: Open<Box<dyn Wheels>>,
+    pub motion: Open<MotionDevices>,
     pub range_finder: Open<Box<dyn RangeFinder>>,
-    /// Stops the motors by the shortest path (escalation, `safe-stop`).
+    /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
 
@@ -32,19 +35,79 @@ impl std::fmt::Debug for Devices {
     }
 }
 
+/// How the simulated robot's wheels are wired, from `[actuation.wheels]`.
+pub fn wheel_wiring(settings: &Settings) -> WheelWiring {
+    let pins = &settings.actuation.wheels;
+    WheelWiring { in1: pins.in1, in2: pins.in2, in3: pins.in3, in4: pins.in4 }
+}
+
+/// Every motor pin: the four wheel inputs and the four steering inputs.
+pub fn motor_pins(settings: &Settings) -> [u8; 8] {
+    let (w, s) = (&settings.actuation.wheels, &settings.actuation.steering);
+    [w.in1, w.in2, w.in3, w.in4, s.ia1, s.ia2, s.ib1, s.ib2]
+}
+
 impl Devices {
-    /// Devices that live in the simulated world.
-    pub fn simulated(world: &Arc<SimWorld>) -> Devices {
-        let wheels_world = Arc::clone(world);
-        let range_world = Arc::clone(world);
-        let stop_world = Arc::clone(world);
+    /// The real motor drivers on pins of the simulated world, and the simulated range finder.
+    pub fn simulated(settings: &Settings, world: &Arc<SimWorld>) -> Devices {
+        let (motion_world, range_world, stop_world) = (Arc::clone(world), Arc::clone(world), Arc::clone(world));
+        let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
+        let pins = motor_pins(settings);
         Devices {
-            wheels: Arc::new(move || Ok(Box::new(SimWheels::new(Arc::clone(&wheels_world))) as Box<dyn Wheels>)),
+            motion: Arc::new(move || {
+                let pin = |number| SimPin::new(Arc::clone(&motion_world), number);
+                Ok(MotionDevices {
+                    wheels: Box::new(L298nWheels::new(
+                        pin(wheels.in1),
+                        pin(wheels.in2),
+                        pin(wheels.in3),
+                        pin(wheels.in4),
+                    )?),
+                    steering: Box::new(StepperSteering::new(
+                        pin(steering.ia1),
+                        pin(steering.ia2),
+                        pin(steering.ib1),
+                        pin(steering.ib2),
+                        steering.invert,
+                        steering.steps_per_90,
+                    )?),
+                })
+            }),
             range_finder: Arc::new(move || {
                 Ok(Box::new(SimRangeFinder::new(Arc::clone(&range_world))) as Box<dyn RangeFinder>)
             }),
-            safe_stop: Arc::new(move || stop_world.command_wheels(WheelCommand::Stop)),
+            safe_stop: Arc::new(move || {
+                for pin in pins {
+                    stop_world.set_pin(pin, false);
+                }
+            }),
         }
+    }
+}
+
+/// The motion shell's settings from the configuration.
+pub fn motion_settings(settings: &Settings) -> MotionSettings {
+    let motion = &settings.actuation.motion;
+    let seconds = Duration::from_secs_f64;
+    MotionSettings {
+        rules: MotionRules {
+            move_duration: seconds(motion.move_duration_s),
+            turn_duration: seconds(motion.turn_duration_s),
+            max_drive: seconds(motion.max_drive_s),
+            command_ttl: seconds(motion.command_ttl_s),
+            stop_distance_cm: motion.stop_distance_cm,
+            cm_per_s: motion.cm_per_s,
+            sensor_period: seconds(settings.perception.range.sensor_period_s),
+            stale_after: seconds(motion.stale_after_s),
+            follow_tolerance_cm: motion.follow_tolerance_cm,
+            follow_pulse: seconds(motion.follow_pulse_s),
+            follow_replan: seconds(motion.follow_replan_s),
+            follow_max: seconds(motion.follow_max_s),
+        },
+        loop_period: seconds(motion.loop_s),
+        deadman: seconds(motion.deadman_s),
+        step_delay: seconds(settings.actuation.steering.step_delay_s),
+        release_after: seconds(settings.actuation.steering.release_after_s),
     }
 }
 
@@ -55,28 +118,20 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
 }
 
 /// The nine children in start order: motion and the range finder are critical, the others degrade.
-pub fn children(settings: &Arc<Settings>, devices: &Devices) -> Vec<ChildSpec> {
+pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanReceiver) -> Vec<ChildSpec> {
     let range = {
         let (settings, open) = (Arc::clone(settings), Arc::clone(&devices.range_finder));
         ChildSpec::new(Source::Range, move |ctx: ActorContext| {
             let (settings, open) = (Arc::clone(&settings), Arc::clone(&open));
-            async move {
-                range::run(ctx, &settings.perception.range, open()?)
-                    .await
-                    .map_err(ChildError::from)
-            }
+            async move { range::run(ctx, &settings.perception.range, open()?).await.map_err(ChildError::from) }
         })
         .critical()
     };
     let motion = {
-        let (settings, open) = (Arc::clone(settings), Arc::clone(&devices.wheels));
+        let (motion, open, plans) = (motion_settings(settings), Arc::clone(&devices.motion), Arc::clone(plans));
         ChildSpec::new(Source::Motion, move |ctx: ActorContext| {
-            let (settings, open) = (Arc::clone(&settings), Arc::clone(&open));
-            async move {
-                run_motion(ctx, &settings.actuation.motion, open()?)
-                    .await
-                    .map_err(ChildError::from)
-            }
+            let (open, plans) = (Arc::clone(&open), Arc::clone(&plans));
+            async move { run_motion(ctx, &motion, open()?, plans).await.map_err(ChildError::from) }
         })
         .critical()
     };
@@ -85,12 +140,9 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices) -> Vec<ChildSpec> {
         child(settings, Source::Buzzer, DegradedMode::NoBuzzer, |ctx, s| async move {
             run_buzzer(ctx, &s.feedback.buzzer).await
         }),
-        child(
-            settings,
-            Source::Display,
-            DegradedMode::NoDisplay,
-            |ctx, s| async move { run_display(ctx, &s.feedback.display).await },
-        ),
+        child(settings, Source::Display, DegradedMode::NoDisplay, |ctx, s| async move {
+            run_display(ctx, &s.feedback.display).await
+        }),
         child(settings, Source::Vision, DegradedMode::NoVision, |ctx, s| async move {
             vision::run(ctx, &s.perception.vision).await
         }),
@@ -100,15 +152,14 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices) -> Vec<ChildSpec> {
             DegradedMode::NoHearing,
             |ctx, s| async move { run_audio_io(ctx, &s.audio).await },
         ),
-        child(settings, Source::Stt, DegradedMode::NoHearing, |ctx, s| async move {
-            run_stt(ctx, &s.audio.stt).await
-        }),
-        child(settings, Source::Agent, DegradedMode::NoAgent, |ctx, s| async move {
-            run_agent(ctx, &s.cognition).await
-        }),
-        child(settings, Source::Tts, DegradedMode::NoVoice, |ctx, s| async move {
-            run_tts(ctx, &s.audio.tts).await
-        }),
+        child(settings, Source::Stt, DegradedMode::NoHearing, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await }),
+        child(
+            settings,
+            Source::Agent,
+            DegradedMode::NoAgent,
+            |ctx, s| async move { run_agent(ctx, &s.cognition).await },
+        ),
+        child(settings, Source::Tts, DegradedMode::NoVoice, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await }),
         motion,
     ]
 }
@@ -136,27 +187,22 @@ mod tests {
     #[test]
     fn the_nine_children_start_in_order_with_motion_and_range_critical() {
         let settings = Arc::new(
-            crate::settings::load(None, &crate::settings::Environ::default())
-                .expect("defaults load")
-                .settings,
+            crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings,
         );
         let world = Arc::new(SimWorld::new(
             tokio::time::Instant::now(),
             SimConfig::default(),
+            wheel_wiring(&settings),
             Vec::new(),
         ));
-        let children = children(&settings, &Devices::simulated(&world));
+        let (_plans, receiver) = botronka_actuation::plan_channel();
+        let children = children(&settings, &Devices::simulated(&settings, &world), &receiver);
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
         assert_eq!(ids, Source::CHILDREN);
         for child in &children {
             let critical = matches!(child.id, Source::Motion | Source::Range);
             assert_eq!(child.critical, critical, "{}", child.id);
-            assert_eq!(
-                child.degraded.is_none(),
-                critical,
-                "{} has a degraded mode unless critical",
-                child.id
-            );
+            assert_eq!(child.degraded.is_none(), critical, "{} has a degraded mode unless critical", child.id);
         }
     }
 }

@@ -100,11 +100,7 @@ fn simulate(settings: Arc<Settings>, scenario: Option<&Path>, record: Option<&Pa
         crate::sim::run(settings, &scenario, record, interrupt).await
     })?;
     print_stdout(&report.render());
-    Ok(if report.passed() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
-    })
+    Ok(if report.passed() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 fn run_robot(_settings: &Settings) -> anyhow::Result<ExitCode> {
@@ -115,10 +111,7 @@ fn run_robot(_settings: &Settings) -> anyhow::Result<ExitCode> {
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")
 }
 
 /// Cancels `token` on SIGINT or SIGTERM.

@@ -25,9 +25,9 @@ pub fn init(format: LogFormat, filter: &str) {
                 installed
             }
         },
-        LogFormat::Json => registry
-            .with(tracing_subscriber::fmt::layer().json().with_writer(std::io::stderr))
-            .try_init(),
+        LogFormat::Json => {
+            registry.with(tracing_subscriber::fmt::layer().json().with_writer(std::io::stderr)).try_init()
+        }
         LogFormat::Human | LogFormat::Auto => registry.with(human()).try_init(),
     };
     // A subscriber already installed (tests calling into the CLI twice) keeps logging; nothing to do.
@@ -38,7 +38,5 @@ fn human<S>() -> impl tracing_subscriber::Layer<S>
 where
     S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
 {
-    tracing_subscriber::fmt::layer()
-        .with_writer(std::io::stderr)
-        .with_target(false)
+    tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false)
 }

@@ -145,47 +145,28 @@ pub struct Environ {
 impl Environ {
     /// The process environment, with [`SYSTEM_CONFIG`] as the fallback file.
     pub fn current() -> Environ {
-        Environ {
-            vars: std::env::vars().collect(),
-            system_config: Some(PathBuf::from(SYSTEM_CONFIG)),
-        }
+        Environ { vars: std::env::vars().collect(), system_config: Some(PathBuf::from(SYSTEM_CONFIG)) }
     }
 
     /// Just these variables, and no system file.
     pub fn from_pairs<const N: usize>(pairs: [(&str, &str); N]) -> Environ {
-        let vars = pairs
-            .iter()
-            .map(|(key, value)| ((*key).to_owned(), (*value).to_owned()))
-            .collect();
-        Environ {
-            vars,
-            system_config: None,
-        }
+        let vars = pairs.iter().map(|(key, value)| ((*key).to_owned(), (*value).to_owned())).collect();
+        Environ { vars, system_config: None }
     }
 
     fn get(&self, key: &str) -> Option<&str> {
-        self.vars
-            .iter()
-            .find(|(name, _)| name == key)
-            .map(|(_, value)| value.as_str())
+        self.vars.iter().find(|(name, _)| name == key).map(|(_, value)| value.as_str())
     }
 }
 
 /// Loads and validates the configuration; `explicit` is `--config FILE`.
 pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, SettingsError> {
     let defaults = File::from_str(DEFAULT_TOML, FileFormat::Toml);
-    let known = keys_of(
-        &Config::builder()
-            .add_source(defaults.clone())
-            .build()
-            .map_err(parse_error)?,
-    );
+    let known = keys_of(&Config::builder().add_source(defaults.clone()).build().map_err(parse_error)?);
 
     let mut builder = Config::builder().add_source(defaults);
     let mut files = Vec::new();
-    let chosen = explicit
-        .map(Path::to_owned)
-        .or_else(|| environ.get("BOTRONKA_CONFIG").map(PathBuf::from));
+    let chosen = explicit.map(Path::to_owned).or_else(|| environ.get("BOTRONKA_CONFIG").map(PathBuf::from));
     match chosen {
         Some(path) if !path.is_file() => return Err(SettingsError::MissingFile(path)),
         Some(path) => files.push(path),
@@ -199,12 +180,7 @@ pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, Settin
         .separator("__")
         .try_parsing(true)
         .source(Some(environ.vars.iter().cloned().collect()));
-    let env_keys = keys_of(
-        &Config::builder()
-            .add_source(env_source.clone())
-            .build()
-            .map_err(parse_error)?,
-    );
+    let env_keys = keys_of(&Config::builder().add_source(env_source.clone()).build().map_err(parse_error)?);
     builder = builder.add_source(env_source);
     if let Some(models) = environ.get("BOTRONKA_MODELS") {
         builder = builder.set_override("paths.models_dir", models).map_err(parse_error)?;
@@ -213,10 +189,7 @@ pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, Settin
 
     let mut issues: Vec<ConfigIssue> = keys_of(&merged)
         .difference(&known)
-        .map(|key| ConfigIssue {
-            key: key.clone(),
-            problem: "unknown key: not a setting of Botronka".into(),
-        })
+        .map(|key| ConfigIssue { key: key.clone(), problem: "unknown key: not a setting of Botronka".into() })
         .collect();
     if !issues.is_empty() {
         return Err(SettingsError::Invalid(issues));
@@ -228,11 +201,7 @@ pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, Settin
     if !issues.is_empty() {
         return Err(SettingsError::Invalid(issues));
     }
-    Ok(Loaded {
-        settings,
-        files,
-        env_keys: env_keys.into_iter().collect(),
-    })
+    Ok(Loaded { settings, files, env_keys: env_keys.into_iter().collect() })
 }
 
 fn parse_error(error: config::ConfigError) -> SettingsError {
@@ -293,10 +262,7 @@ mod tests {
         let path = write(&dir, "[actuation.motion]\nmax_drive_s = 3.0\n");
         let loaded = load(Some(&path), &Environ::default()).expect("loads");
         assert_eq!(loaded.settings.actuation.motion.max_drive_s, 3.0);
-        assert_eq!(
-            loaded.settings.actuation.motion.move_duration_s, 0.8,
-            "untouched keys keep their defaults"
-        );
+        assert_eq!(loaded.settings.actuation.motion.move_duration_s, 0.8, "untouched keys keep their defaults");
         assert_eq!(loaded.files, [path]);
     }
 
@@ -304,9 +270,7 @@ mod tests {
     fn unknown_keys_are_rejected_by_name() {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = write(&dir, "[actuation.motion]\nmax_speed = 3.0\n[camera]\nfps = 10\n");
-        let error = load(Some(&path), &Environ::default())
-            .expect_err("unknown keys")
-            .to_string();
+        let error = load(Some(&path), &Environ::default()).expect_err("unknown keys").to_string();
         assert!(error.contains("actuation.motion.max_speed: unknown key"), "{error}");
         assert!(error.contains("camera.fps: unknown key"), "{error}");
     }
@@ -314,40 +278,24 @@ mod tests {
     #[test]
     fn out_of_range_values_name_the_key_and_the_range() {
         let dir = tempfile::tempdir().expect("temp dir");
-        let path = write(
-            &dir,
-            "[actuation.motion]\nmax_drive_s = 100.0\n[audio.vad]\naggressiveness = 7\n",
-        );
-        let error = load(Some(&path), &Environ::default())
-            .expect_err("out of range")
-            .to_string();
-        assert!(
-            error.contains("actuation.motion.max_drive_s: 100 is out of range: expected 0.1 to 30"),
-            "{error}"
-        );
-        assert!(
-            error.contains("audio.vad.aggressiveness: 7 is out of range: expected 0 to 3"),
-            "{error}"
-        );
+        let path = write(&dir, "[actuation.motion]\nmax_drive_s = 100.0\n[audio.vad]\naggressiveness = 7\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("out of range").to_string();
+        assert!(error.contains("actuation.motion.max_drive_s: 100 is out of range: expected 0.1 to 30"), "{error}");
+        assert!(error.contains("audio.vad.aggressiveness: 7 is out of range: expected 0 to 3"), "{error}");
     }
 
     #[test]
     fn wrong_types_name_the_key() {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = write(&dir, "[actuation.motion]\nmax_drive_s = \"fast\"\n");
-        let error = load(Some(&path), &Environ::default())
-            .expect_err("wrong type")
-            .to_string();
+        let error = load(Some(&path), &Environ::default()).expect_err("wrong type").to_string();
         assert!(error.contains("max_drive_s"), "{error}");
     }
 
     #[test]
     fn a_missing_explicit_file_is_an_error() {
         let error = load(Some(Path::new("/nonexistent/botronka.toml")), &Environ::default()).expect_err("missing");
-        assert_eq!(
-            error.to_string(),
-            "config file /nonexistent/botronka.toml does not exist"
-        );
+        assert_eq!(error.to_string(), "config file /nonexistent/botronka.toml does not exist");
     }
 
     #[test]

@@ -9,12 +9,16 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_bus::{Bus, Envelope, Event, Recorder, Source};
+use botronka_actuation::plan_channel;
+use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
+use botronka_bus::{Bus, Envelope, Event, Recorder, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
+use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
 
-use crate::app::{Devices, children, initial_state};
+use crate::app::{Devices, children, initial_state, wheel_wiring};
 use crate::settings::Settings;
 use crate::supervisor::{Exit, Supervisor};
 
@@ -34,17 +38,14 @@ pub async fn run(
     let world = Arc::new(SimWorld::new(
         bus.started(),
         settings.sim.clone(),
+        wheel_wiring(&settings),
         scenario.timeline.clone(),
     ));
-    let devices = Devices::simulated(&world);
+    let devices = Devices::simulated(&settings, &world);
+    let (plans, plan_receiver) = plan_channel();
     let shutdown = CancellationToken::new();
-    let supervisor = children(&settings, &devices).into_iter().fold(
-        Supervisor::new(
-            bus.clone(),
-            settings.supervisor.clone(),
-            shutdown.clone(),
-            Arc::clone(&devices.safe_stop),
-        ),
+    let supervisor = children(&settings, &devices, &plan_receiver).into_iter().fold(
+        Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
         Supervisor::child,
     );
     let faults = supervisor.fault_injector();
@@ -55,8 +56,10 @@ pub async fn run(
         for step in &scenario.timeline {
             sleep_until(bus.started() + step.at).await;
             tracing::info!(target: "world", "world at {:.3} s: {}", step.at.as_secs_f64(), step.change);
-            if let WorldChange::Crash { child } = step.change {
-                faults.crash(child);
+            match &step.change {
+                WorldChange::Crash { child } => faults.crash(*child),
+                WorldChange::Command { text, trust } => operator_command(&bus, &settings, &plans, text, *trust).await,
+                _ => {}
             }
         }
         sleep_until(bus.started() + scenario.duration).await;
@@ -71,12 +74,7 @@ pub async fn run(
     let exit = match early_exit {
         Some(exit) => exit,
         None => {
-            bus.publish(
-                Source::Simulator,
-                Event::ShutdownStarted {
-                    reason: "scenario finished".into(),
-                },
-            );
+            bus.publish(Source::Simulator, Event::ShutdownStarted { reason: "scenario finished".into() });
             shutdown.cancel();
             supervised.await?
         }
@@ -89,6 +87,30 @@ pub async fn run(
     Ok(SimReport::measure(scenario, &recording, exit, bus.since_start()))
 }
 
+/// A console operator's command: parsed by the motion grammar, decided by the policy gate for the
+/// operator's trust, and handed to actuation like any authorised plan.
+async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<AuthorizedMotion>, text: &str, trust: Trust) {
+    let motion = &settings.actuation.motion;
+    let limits = GrammarLimits { max_drive_s: motion.max_drive_s, cm_per_s: motion.cm_per_s };
+    let Some(plan) = parse_motion(text, limits) else {
+        tracing::info!(text, "operator: not a motion command");
+        return;
+    };
+    let requester = Requester { person: None, trust };
+    let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
+    match authorize(plan, None, &requester, policy, None) {
+        Ok(authorized) => {
+            if plans.send(authorized).await.is_err() {
+                tracing::warn!("operator: the motion child is not listening");
+            }
+        }
+        Err(refusal) => {
+            tracing::info!(text, %refusal, "operator: refused");
+            bus.publish(Source::Console, Event::MotionRefused { action: plan.action, reason: refusal.reason });
+        }
+    }
+}
+
 /// A line per simulated second describing the world, for the live log.
 async fn log_world(world: &SimWorld) {
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
@@ -97,9 +119,7 @@ async fn log_world(world: &SimWorld) {
         every_second.tick().await;
         let now = world.now();
         let pose = world.pose_at(now);
-        let distance = world
-            .true_distance_at(now)
-            .map_or_else(|| "clear".to_owned(), |cm| format!("{cm:.1} cm"));
+        let distance = world.true_distance_at(now).map_or_else(|| "clear".to_owned(), |cm| format!("{cm:.1} cm"));
         tracing::info!(
             target: "world",
             "world at {:.3} s: robot at ({:.1}, {:.1}) cm heading {:.0}°{}, obstacle {distance}, people in view {:?}",
@@ -141,13 +161,7 @@ impl SimReport {
                 outcome: expectation.verify(recording),
             })
             .collect();
-        SimReport {
-            origin: scenario.origin.clone(),
-            simulated,
-            exit,
-            expectations,
-            facts: facts(recording),
-        }
+        SimReport { origin: scenario.origin.clone(), simulated, exit, expectations, facts: facts(recording) }
     }
 
     /// Every expectation held and no critical child escalated.
@@ -158,12 +172,7 @@ impl SimReport {
     /// The summary printed on stdout.
     pub fn render(&self) -> String {
         let mut out = String::new();
-        let _ = writeln!(
-            out,
-            "scenario {} ({:.1} s simulated)",
-            self.origin,
-            self.simulated.as_secs_f64()
-        );
+        let _ = writeln!(out, "scenario {} ({:.1} s simulated)", self.origin, self.simulated.as_secs_f64());
         for fact in &self.facts {
             let _ = writeln!(out, "  {fact}");
         }
@@ -171,11 +180,7 @@ impl SimReport {
             let _ = writeln!(out, "  escalated: critical child {child} kept failing; motors stopped");
         }
         let failed = self.expectations.iter().filter(|e| e.outcome.is_err()).count();
-        let _ = writeln!(
-            out,
-            "expectations: {} held, {failed} failed",
-            self.expectations.len() - failed
-        );
+        let _ = writeln!(out, "expectations: {} held, {failed} failed", self.expectations.len() - failed);
         for expectation in &self.expectations {
             match &expectation.outcome {
                 Ok(()) => {
@@ -221,27 +226,15 @@ fn facts(recording: &[Envelope]) -> Vec<String> {
         }
     }
     let list = |counts: &BTreeMap<Source, usize>| {
-        counts
-            .iter()
-            .map(|(child, n)| format!("{child} ×{n}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        counts.iter().map(|(child, n)| format!("{child} ×{n}")).collect::<Vec<_>>().join(", ")
     };
     let mut facts = vec![format!(
         "bus: {} envelopes ({})",
         recording.len(),
-        by_type
-            .iter()
-            .map(|(name, n)| format!("{name} {n}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        by_type.iter().map(|(name, n)| format!("{name} {n}")).collect::<Vec<_>>().join(", ")
     )];
     facts.push(format!("children started: {}", list(&started)));
-    facts.push(if failed.is_empty() {
-        "failures: none".into()
-    } else {
-        format!("failures: {}", list(&failed))
-    });
+    facts.push(if failed.is_empty() { "failures: none".into() } else { format!("failures: {}", list(&failed)) });
     facts.push(if degraded.is_empty() {
         "degraded: never".into()
     } else {

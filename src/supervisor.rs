@@ -51,11 +51,7 @@ impl Validate for SupervisorConfig {
         check.range("max_restarts", self.max_restarts, 0..=100);
         check.range("window_s", self.window_s, 1.0..=3600.0);
         check.range("backoff_initial_s", self.backoff_initial_s, 0.0..=60.0);
-        check.range(
-            "backoff_max_s",
-            self.backoff_max_s,
-            self.backoff_initial_s.max(0.0)..=600.0,
-        );
+        check.range("backoff_max_s", self.backoff_max_s, self.backoff_initial_s.max(0.0)..=600.0);
         check.range("backoff_factor", self.backoff_factor, 1.0..=10.0);
         check.range("shutdown_grace_s", self.shutdown_grace_s, 0.0..=30.0);
     }
@@ -126,10 +122,7 @@ impl ChildSpec {
     }
 
     pub fn degrades_to(self, mode: DegradedMode) -> ChildSpec {
-        ChildSpec {
-            degraded: Some(mode),
-            ..self
-        }
+        ChildSpec { degraded: Some(mode), ..self }
     }
 }
 
@@ -170,9 +163,7 @@ pub struct Supervisor {
 
 impl std::fmt::Debug for Supervisor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Supervisor")
-            .field("children", &self.children)
-            .finish_non_exhaustive()
+        f.debug_struct("Supervisor").field("children", &self.children).finish_non_exhaustive()
     }
 }
 
@@ -180,14 +171,7 @@ impl Supervisor {
     /// `shutdown` ends the run when cancelled; `safe_stop` runs on escalation.
     pub fn new(bus: Bus, config: SupervisorConfig, shutdown: CancellationToken, safe_stop: SafeStop) -> Supervisor {
         let (crashes, _) = broadcast::channel(16);
-        Supervisor {
-            bus,
-            config,
-            children: Vec::new(),
-            shutdown,
-            safe_stop,
-            crashes,
-        }
+        Supervisor { bus, config, children: Vec::new(), shutdown, safe_stop, crashes }
     }
 
     pub fn child(mut self, spec: ChildSpec) -> Supervisor {
@@ -196,21 +180,12 @@ impl Supervisor {
     }
 
     pub fn fault_injector(&self) -> FaultInjector {
-        FaultInjector {
-            crashes: self.crashes.clone(),
-        }
+        FaultInjector { crashes: self.crashes.clone() }
     }
 
     /// Starts every child in order and supervises them until shutdown or escalation.
     pub async fn run(self) -> Exit {
-        let Supervisor {
-            bus,
-            config,
-            children,
-            shutdown,
-            safe_stop,
-            crashes,
-        } = self;
+        let Supervisor { bus, config, children, shutdown, safe_stop, crashes } = self;
         let mut monitors = JoinSet::new();
         for spec in children {
             let monitor = Monitor {
@@ -227,18 +202,11 @@ impl Supervisor {
             match joined {
                 Ok(Some(child)) if exit == Exit::Shutdown => {
                     tracing::error!(%child, "critical child failed beyond its restart intensity; stopping the motors");
-                    bus.publish(
-                        Source::Supervisor,
-                        Event::Stop {
-                            reason: StopReason::Escalation,
-                        },
-                    );
+                    bus.publish(Source::Supervisor, Event::Stop { reason: StopReason::Escalation });
                     safe_stop();
                     bus.publish(
                         Source::Supervisor,
-                        Event::ShutdownStarted {
-                            reason: format!("critical child {child} kept failing"),
-                        },
+                        Event::ShutdownStarted { reason: format!("critical child {child} kept failing") },
                     );
                     shutdown.cancel();
                     exit = Exit::Escalated { child };
@@ -281,8 +249,7 @@ impl Monitor {
                 Outcome::Stopped => return None,
                 Outcome::Failed { error, panicked } => {
                     tracing::warn!(%child, panicked, %error, "child failed");
-                    self.bus
-                        .publish(Source::Supervisor, Event::ActorFailed { child, error, panicked });
+                    self.bus.publish(Source::Supervisor, Event::ActorFailed { child, error, panicked });
                 }
             }
             let now = Instant::now();
@@ -311,14 +278,7 @@ impl Monitor {
             }
             restarts += 1;
             let after_ms = u64::try_from(delay.as_millis()).unwrap_or(u64::MAX);
-            self.bus.publish(
-                Source::Supervisor,
-                Event::ActorRestarted {
-                    child,
-                    restart: restarts,
-                    after_ms,
-                },
-            );
+            self.bus.publish(Source::Supervisor, Event::ActorRestarted { child, restart: restarts, after_ms });
         }
     }
 
@@ -326,10 +286,7 @@ impl Monitor {
     async fn run_once(&mut self, started: Instant, degraded: &mut bool) -> Outcome {
         let child = self.spec.id;
         let token = self.shutdown.child_token();
-        let ctx = ActorContext {
-            bus: self.bus.clone(),
-            shutdown: token.clone(),
-        };
+        let ctx = ActorContext { bus: self.bus.clone(), shutdown: token.clone() };
         let run = (self.spec.start)(ctx);
         let mut crashes = self.crashes.resubscribe();
         let mut task = tokio::spawn(async move {
@@ -364,18 +321,9 @@ impl Monitor {
     fn outcome(&self, joined: Result<Result<(), ChildError>, JoinError>) -> Outcome {
         match joined {
             Ok(Ok(())) if self.shutdown.is_cancelled() => Outcome::Stopped,
-            Ok(Ok(())) => Outcome::Failed {
-                error: "returned before shutdown".into(),
-                panicked: false,
-            },
-            Ok(Err(error)) => Outcome::Failed {
-                error: error.to_string(),
-                panicked: false,
-            },
-            Err(join) => Outcome::Failed {
-                error: panic_message(join),
-                panicked: true,
-            },
+            Ok(Ok(())) => Outcome::Failed { error: "returned before shutdown".into(), panicked: false },
+            Ok(Err(error)) => Outcome::Failed { error: error.to_string(), panicked: false },
+            Err(join) => Outcome::Failed { error: panic_message(join), panicked: true },
         }
     }
 }
@@ -461,10 +409,7 @@ mod tests {
         let bus = test_bus();
         let tap = bus.tap();
         let shutdown = CancellationToken::new();
-        let config = SupervisorConfig {
-            max_restarts: 100,
-            ..config()
-        };
+        let config = SupervisorConfig { max_restarts: 100, ..config() };
         let supervisor = Supervisor::new(bus.clone(), config, shutdown.clone(), no_safe_stop())
             .child(panicking(Source::Display).degrades_to(DegradedMode::NoDisplay));
         let run = tokio::spawn(supervisor.run());
@@ -487,17 +432,7 @@ mod tests {
             .collect();
         // Fails at once each time; restarts after 100, 200, 400, 800, then 1000 ms (the cap).
         assert_eq!(failed, [0, 100, 300, 700, 1500, 2500, 3500]);
-        assert_eq!(
-            restarted,
-            [
-                (100, 100),
-                (300, 200),
-                (700, 400),
-                (1500, 800),
-                (2500, 1000),
-                (3500, 1000)
-            ]
-        );
+        assert_eq!(restarted, [(100, 100), (300, 200), (700, 400), (1500, 800), (2500, 1000), (3500, 1000)]);
     }
 
     #[tokio::test(start_paused = true)]
@@ -527,49 +462,18 @@ mod tests {
         shutdown.cancel();
         assert_eq!(run.await.expect("joined"), Exit::Shutdown);
 
-        assert_eq!(
-            ticks.load(Ordering::SeqCst),
-            51,
-            "the healthy child ticked every 100 ms throughout"
-        );
+        assert_eq!(ticks.load(Ordering::SeqCst), 51, "the healthy child ticked every 100 ms throughout");
         let all = events(&tap);
-        let failures = all
-            .iter()
-            .filter(|e| {
-                matches!(
-                    e.event,
-                    Event::ActorFailed {
-                        child: Source::Vision,
-                        ..
-                    }
-                )
-            })
-            .count();
+        let failures =
+            all.iter().filter(|e| matches!(e.event, Event::ActorFailed { child: Source::Vision, .. })).count();
         assert!(failures >= 6, "vision kept failing and restarting: {failures}");
-        assert!(!all.iter().any(|e| matches!(
-            e.event,
-            Event::ActorFailed {
-                child: Source::Range,
-                ..
-            }
-        )));
+        assert!(!all.iter().any(|e| matches!(e.event, Event::ActorFailed { child: Source::Range, .. })));
         let degraded_at: Vec<u64> = all
             .iter()
-            .filter(|e| {
-                matches!(
-                    e.event,
-                    Event::DegradedEntered {
-                        mode: DegradedMode::NoVision
-                    }
-                )
-            })
+            .filter(|e| matches!(e.event, Event::DegradedEntered { mode: DegradedMode::NoVision }))
             .map(|e| e.mono_us / 1000)
             .collect();
-        assert_eq!(
-            degraded_at,
-            [700],
-            "the 4th failure within the window exceeds max_restarts 3"
-        );
+        assert_eq!(degraded_at, [700], "the 4th failure within the window exceeds max_restarts 3");
         assert_eq!(bus.snapshot().degraded.len(), 1);
     }
 
@@ -593,19 +497,8 @@ mod tests {
         assert_eq!(stopped.load(Ordering::SeqCst), 1);
         assert!(shutdown.is_cancelled(), "everything else was shut down");
         let all = events(&tap);
-        let stop = all.iter().find(|e| {
-            matches!(
-                e.event,
-                Event::Stop {
-                    reason: StopReason::Escalation
-                }
-            )
-        });
-        assert_eq!(
-            stop.map(|e| e.mono_us / 1000),
-            Some(700),
-            "failures at 0, 100, 300, 700 ms"
-        );
+        let stop = all.iter().find(|e| matches!(e.event, Event::Stop { reason: StopReason::Escalation }));
+        assert_eq!(stop.map(|e| e.mono_us / 1000), Some(700), "failures at 0, 100, 300, 700 ms");
         assert!(all.iter().any(|e| matches!(e.event, Event::ShutdownStarted { .. })));
     }
 
@@ -635,25 +528,9 @@ mod tests {
         run.await.expect("joined");
         let all = events(&tap);
         let at = |wanted: fn(&Event) -> bool| all.iter().find(|e| wanted(&e.event)).map(|e| e.mono_us / 1000);
-        assert_eq!(
-            at(|e| matches!(
-                e,
-                Event::DegradedEntered {
-                    mode: DegradedMode::NoVoice
-                }
-            )),
-            Some(700)
-        );
+        assert_eq!(at(|e| matches!(e, Event::DegradedEntered { mode: DegradedMode::NoVoice })), Some(700));
         // Restarted at 1500 ms after an 800 ms backoff, then stable for the 10 s window.
-        assert_eq!(
-            at(|e| matches!(
-                e,
-                Event::DegradedLeft {
-                    mode: DegradedMode::NoVoice
-                }
-            )),
-            Some(11_500)
-        );
+        assert_eq!(at(|e| matches!(e, Event::DegradedLeft { mode: DegradedMode::NoVoice })), Some(11_500));
         assert!(bus.snapshot().degraded.is_empty());
         assert!(
             all.iter()
@@ -675,18 +552,10 @@ mod tests {
         tokio::time::sleep(Duration::from_secs(1)).await;
         shutdown.cancel();
         run.await.expect("joined");
-        let names: Vec<(&str, u64)> = events(&tap)
-            .iter()
-            .map(|e| (e.event.type_name(), e.mono_us / 1000))
-            .collect();
+        let names: Vec<(&str, u64)> = events(&tap).iter().map(|e| (e.event.type_name(), e.mono_us / 1000)).collect();
         assert_eq!(
             names,
-            [
-                ("actor_started", 0),
-                ("actor_failed", 1000),
-                ("actor_restarted", 1100),
-                ("actor_started", 1100)
-            ]
+            [("actor_started", 0), ("actor_failed", 1000), ("actor_restarted", 1100), ("actor_started", 1100)]
         );
     }
 

@@ -68,18 +68,14 @@ fn main() -> anyhow::Result<()> {
         Task::Sim { yes, args } => {
             let env = prepare(&root, yes, &mut phases)?;
             let mut command = cargo(&env);
-            command
-                .args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"])
-                .args(args);
+            command.args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"]).args(args);
             let status = command.status().context("cannot run cargo")?;
             std::process::exit(status.code().unwrap_or(1));
         }
         Task::Test { yes } => test(&root, yes, &mut phases),
         Task::Bench { yes } => {
             let env = prepare(&root, yes, &mut phases)?;
-            phases.run("bench", || {
-                run(cargo(&env).args(["bench", "--workspace", "--all-features"]))
-            })?;
+            phases.run("bench", || run(cargo(&env).args(["bench", "--workspace", "--all-features"])))?;
             phases.print();
             Ok(())
         }
@@ -90,14 +86,7 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     let env = prepare(root, yes, phases)?;
     phases.run("fmt", || run(cargo(&env).args(["fmt", "--all", "--check"])))?;
     phases.run("build", || {
-        run(cargo(&env).args([
-            "test",
-            "--workspace",
-            "--all-targets",
-            "--all-features",
-            "--no-run",
-            "--quiet",
-        ]))
+        run(cargo(&env).args(["test", "--workspace", "--all-targets", "--all-features", "--no-run", "--quiet"]))
     })?;
     phases.run("clippy", || {
         run(cargo(&env).args([
@@ -111,9 +100,8 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
             "warnings",
         ]))
     })?;
-    let fast = phases.run("tests", || {
-        run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"]))
-    })?;
+    let fast = phases
+        .run("tests", || run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"])))?;
     // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`. The test binaries are already
     // built; run each with `--ignored` so the summary can say how many each crate has. A missing
     // engine fails its test under BOTRONKA_REQUIRE_REAL.
@@ -121,10 +109,7 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
         let mut counts = BTreeMap::new();
         for binary in test_binaries(&env)? {
             let mut command = Command::new(&binary.executable);
-            command
-                .current_dir(&binary.package_dir)
-                .env("BOTRONKA_REQUIRE_REAL", "1")
-                .args(["--ignored", "--quiet"]);
+            command.current_dir(&binary.package_dir).env("BOTRONKA_REQUIRE_REAL", "1").args(["--ignored", "--quiet"]);
             *counts.entry(binary.package).or_insert(0) += run_counting(&mut command)?;
         }
         Ok(counts)
@@ -160,11 +145,7 @@ fn prepare(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<Env> {
     phases.run("venv", || prepare_venv(&cache.join("venv"), VENV_PACKAGES))?;
     let models = find_models(root)?;
     let target_dir = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| cache.join("target"), PathBuf::from);
-    eprintln!(
-        "xtask: models from {}, builds in {}",
-        models.display(),
-        target_dir.display()
-    );
+    eprintln!("xtask: models from {}, builds in {}", models.display(), target_dir.display());
     Ok(Env { models, target_dir })
 }
 
@@ -177,10 +158,7 @@ fn cache_dir() -> anyhow::Result<PathBuf> {
 
 fn workspace_root() -> anyhow::Result<PathBuf> {
     let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    manifest
-        .parent()
-        .map(Path::to_owned)
-        .context("xtask is not inside the workspace")
+    manifest.parent().map(Path::to_owned).context("xtask is not inside the workspace")
 }
 
 /// `BOTRONKA_MODELS`, else `../shared/models` beside the checkout.
@@ -191,39 +169,24 @@ fn find_models(root: &Path) -> anyhow::Result<PathBuf> {
     };
     for candidate in &candidates {
         if candidate.is_dir() {
-            return candidate
-                .canonicalize()
-                .with_context(|| format!("cannot resolve {}", candidate.display()));
+            return candidate.canonicalize().with_context(|| format!("cannot resolve {}", candidate.display()));
         }
     }
     let searched: Vec<String> = candidates.iter().map(|c| c.display().to_string()).collect();
-    bail!(
-        "no models folder: searched {} (set BOTRONKA_MODELS)",
-        searched.join(", ")
-    )
+    bail!("no models folder: searched {} (set BOTRONKA_MODELS)", searched.join(", "))
 }
 
 fn install_apt_packages(packages: &[&str], yes: bool) -> anyhow::Result<()> {
-    let missing: Vec<&str> = packages
-        .iter()
-        .copied()
-        .filter(|package| !apt_installed(package))
-        .collect();
+    let missing: Vec<&str> = packages.iter().copied().filter(|package| !apt_installed(package)).collect();
     if missing.is_empty() {
-        eprintln!(
-            "xtask: apt packages present ({})",
-            if packages.is_empty() { "none needed" } else { "all" }
-        );
+        eprintln!("xtask: apt packages present ({})", if packages.is_empty() { "none needed" } else { "all" });
         return Ok(());
     }
     eprintln!("xtask: missing apt packages: {}", missing.join(" "));
     let unattended = yes || std::env::var("CI").is_ok_and(|ci| ci == "true");
     if !unattended {
         if !std::io::stdin().is_terminal() {
-            bail!(
-                "missing apt packages {}: rerun with --yes (or CI=true) to install them",
-                missing.join(" ")
-            );
+            bail!("missing apt packages {}: rerun with --yes (or CI=true) to install them", missing.join(" "));
         }
         eprint!("install them with apt-get? [y/N] ");
         std::io::stderr().flush()?;
@@ -255,10 +218,7 @@ fn apt_installed(package: &str) -> bool {
 }
 
 fn is_root() -> bool {
-    Command::new("id")
-        .arg("-u")
-        .output()
-        .is_ok_and(|out| String::from_utf8_lossy(&out.stdout).trim() == "0")
+    Command::new("id").arg("-u").output().is_ok_and(|out| String::from_utf8_lossy(&out.stdout).trim() == "0")
 }
 
 fn prepare_venv(venv: &Path, packages: &[&str]) -> anyhow::Result<()> {
@@ -269,9 +229,7 @@ fn prepare_venv(venv: &Path, packages: &[&str]) -> anyhow::Result<()> {
     if !venv.join("bin/python").is_file() {
         run(Command::new("python3").args(["-m", "venv"]).arg(venv))?;
     }
-    run(Command::new(venv.join("bin/pip"))
-        .args(["install", "--quiet"])
-        .args(packages))
+    run(Command::new(venv.join("bin/pip")).args(["install", "--quiet"]).args(packages))
 }
 
 fn run(command: &mut Command) -> anyhow::Result<()> {
@@ -286,10 +244,7 @@ fn run(command: &mut Command) -> anyhow::Result<()> {
 /// Runs a `cargo test`, passing its output through, and returns the number of tests that passed.
 fn run_counting(command: &mut Command) -> anyhow::Result<u64> {
     let shown = format!("{command:?}");
-    let mut child = command
-        .stdout(Stdio::piped())
-        .spawn()
-        .with_context(|| format!("cannot start {shown}"))?;
+    let mut child = command.stdout(Stdio::piped()).spawn().with_context(|| format!("cannot start {shown}"))?;
     let stdout = child.stdout.take().context("no stdout")?;
     let mut passed = 0;
     for line in BufReader::new(stdout).lines().map_while(Result::ok) {
@@ -305,23 +260,16 @@ fn run_counting(command: &mut Command) -> anyhow::Result<u64> {
 
 /// Package names by manifest path, from `cargo metadata`.
 fn package_names(env: &Env) -> anyhow::Result<BTreeMap<String, String>> {
-    let output = cargo(env)
-        .args(["metadata", "--no-deps", "--format-version", "1"])
-        .output()?;
+    let output = cargo(env).args(["metadata", "--no-deps", "--format-version", "1"]).output()?;
     if !output.status.success() {
         bail!("cargo metadata failed: {}", String::from_utf8_lossy(&output.stderr));
     }
     let metadata: serde_json::Value = serde_json::from_slice(&output.stdout).context("cargo metadata is not JSON")?;
-    let packages = metadata["packages"]
-        .as_array()
-        .context("cargo metadata lists no packages")?;
+    let packages = metadata["packages"].as_array().context("cargo metadata lists no packages")?;
     Ok(packages
         .iter()
         .filter_map(|package| {
-            Some((
-                package["manifest_path"].as_str()?.to_owned(),
-                package["name"].as_str()?.to_owned(),
-            ))
+            Some((package["manifest_path"].as_str()?.to_owned(), package["name"].as_str()?.to_owned()))
         })
         .collect())
 }
@@ -336,14 +284,7 @@ struct TestBinary {
 /// The workspace's test binaries, from cargo's build messages (builds nothing new after the build phase).
 fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
     let output = cargo(env)
-        .args([
-            "test",
-            "--workspace",
-            "--all-targets",
-            "--all-features",
-            "--no-run",
-            "--message-format=json",
-        ])
+        .args(["test", "--workspace", "--all-targets", "--all-features", "--no-run", "--message-format=json"])
         .stderr(Stdio::inherit())
         .output()?;
     if !output.status.success() {
@@ -351,11 +292,7 @@ fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
     }
     let names = package_names(env)?;
     let mut binaries = Vec::new();
-    for line in output
-        .stdout
-        .split(|&byte| byte == b'\n')
-        .filter(|line| !line.is_empty())
-    {
+    for line in output.stdout.split(|&byte| byte == b'\n').filter(|line| !line.is_empty()) {
         let message: serde_json::Value =
             serde_json::from_slice(line).context("cargo printed a line that is not JSON")?;
         let (Some(executable), Some(manifest)) = (message["executable"].as_str(), message["manifest_path"].as_str())
@@ -365,16 +302,9 @@ fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
         if message["profile"]["test"].as_bool() != Some(true) {
             continue;
         }
-        let package_dir = Path::new(manifest)
-            .parent()
-            .context("manifest without a folder")?
-            .to_owned();
+        let package_dir = Path::new(manifest).parent().context("manifest without a folder")?.to_owned();
         let package = names.get(manifest).cloned().unwrap_or_else(|| manifest.to_owned());
-        binaries.push(TestBinary {
-            package,
-            package_dir,
-            executable: executable.into(),
-        });
+        binaries.push(TestBinary { package, package_dir, executable: executable.into() });
     }
     Ok(binaries)
 }
@@ -419,10 +349,7 @@ mod tests {
 
     #[test]
     fn reads_the_passed_count() {
-        assert_eq!(
-            passed_count("test result: ok. 15 passed; 0 failed; 2 ignored"),
-            Some(15)
-        );
+        assert_eq!(passed_count("test result: ok. 15 passed; 0 failed; 2 ignored"), Some(15));
         assert_eq!(passed_count("test result: FAILED. 3 passed; 1 failed"), Some(3));
         assert_eq!(passed_count("running 3 tests"), None);
     }

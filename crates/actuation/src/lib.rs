@@ -15,20 +15,29 @@
 //!   reading is older than `motion.stale_after_s` or faulty;
 //! - follow mode pulses `motion.follow_pulse_s`, re-plans every `motion.follow_replan_s`, holds within
 //!   `motion.follow_tolerance_cm`;
+//! - follow mode ends after `motion.follow_max_s` (the original never ended it);
 //! - the steering coils are released after `steering.release_after_s` idle.
 //!
 //! Failure behaviour: critical. The wheels are owned by a [`StopOnDrop`] guard, so a returning or
 //! panicking motion task stops them; when the child exceeds its restart intensity the supervisor stops
 //! the motors and exits non-zero.
 //!
-//! Built so far: the stop guard and a motion child that holds the wheels stopped. The motion grammar,
-//! authorised plans, interlock and the L298N/stepper drivers come with the motion issue.
+//! The pure state machine is [`MotionCore`] (its diagram is in `core.rs`); [`run_motion`] is the async
+//! shell around it; [`L298nWheels`] and [`StepperSteering`] drive the pins through `embedded-hal`, so
+//! the same drivers run on rppal pins on the robot and on `SimPin`s in the simulator.
 #![deny(clippy::unwrap_used)]
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Source};
 use botronka_hal::{HalError, WheelCommand, Wheels};
 use serde::{Deserialize, Serialize};
+
+mod core;
+mod drivers;
+mod shell;
+
+pub use core::{Input, MotionCore, MotionRules, Output};
+pub use drivers::{L298nWheels, StepperSteering};
+pub use shell::{MotionDevices, MotionSettings, PlanReceiver, plan_channel, run_motion};
 
 /// `[actuation]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,6 +88,8 @@ pub struct MotionConfig {
     pub follow_tolerance_cm: f64,
     pub follow_pulse_s: f64,
     pub follow_replan_s: f64,
+    /// Follow mode ends after this long; a fresh command continues it.
+    pub follow_max_s: f64,
     /// Log motion instead of driving pins (bench testing).
     pub dry_run: bool,
 }
@@ -102,29 +113,13 @@ fn distinct_pins(check: &mut Checker, pins: &[(&str, u8)]) {
 
 impl Validate for WheelPins {
     fn validate(&self, check: &mut Checker) {
-        distinct_pins(
-            check,
-            &[
-                ("in1", self.in1),
-                ("in2", self.in2),
-                ("in3", self.in3),
-                ("in4", self.in4),
-            ],
-        );
+        distinct_pins(check, &[("in1", self.in1), ("in2", self.in2), ("in3", self.in3), ("in4", self.in4)]);
     }
 }
 
 impl Validate for SteeringConfig {
     fn validate(&self, check: &mut Checker) {
-        distinct_pins(
-            check,
-            &[
-                ("ia1", self.ia1),
-                ("ia2", self.ia2),
-                ("ib1", self.ib1),
-                ("ib2", self.ib2),
-            ],
-        );
+        distinct_pins(check, &[("ia1", self.ia1), ("ia2", self.ia2), ("ib1", self.ib1), ("ib2", self.ib2)]);
         check.range("steps_per_90", self.steps_per_90, 1..=2000);
         check.range("step_delay_s", self.step_delay_s, 0.001..=0.1);
         check.range("release_after_s", self.release_after_s, 0.0..=60.0);
@@ -134,16 +129,8 @@ impl Validate for SteeringConfig {
 impl Validate for MotionConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("max_drive_s", self.max_drive_s, 0.1..=30.0);
-        check.range(
-            "move_duration_s",
-            self.move_duration_s,
-            0.05..=self.max_drive_s.max(0.1),
-        );
-        check.range(
-            "turn_duration_s",
-            self.turn_duration_s,
-            0.05..=self.max_drive_s.max(0.1),
-        );
+        check.range("move_duration_s", self.move_duration_s, 0.05..=self.max_drive_s.max(0.1));
+        check.range("turn_duration_s", self.turn_duration_s, 0.05..=self.max_drive_s.max(0.1));
         check.range("cm_per_s", self.cm_per_s, 1.0..=200.0);
         check.range("loop_s", self.loop_s, 0.01..=0.2);
         check.range("command_ttl_s", self.command_ttl_s, 0.05..=5.0);
@@ -153,6 +140,7 @@ impl Validate for MotionConfig {
         check.range("follow_tolerance_cm", self.follow_tolerance_cm, 0.5..=100.0);
         check.range("follow_pulse_s", self.follow_pulse_s, 0.05..=5.0);
         check.range("follow_replan_s", self.follow_replan_s, 0.05..=5.0);
+        check.range("follow_max_s", self.follow_max_s, 1.0..=3600.0);
     }
 }
 
@@ -192,18 +180,6 @@ pub enum MotionError {
     Wheels(#[from] HalError),
 }
 
-/// The motion child: holds the wheels stopped until shutdown (see the crate docs).
-pub async fn run_motion(ctx: ActorContext, _config: &MotionConfig, wheels: Box<dyn Wheels>) -> Result<(), MotionError> {
-    let mut wheels = StopOnDrop::new(wheels);
-    wheels.drive(WheelCommand::Stop)?;
-    ctx.idle_until_shutdown(
-        Source::Motion,
-        "no motion plans in this build yet: the wheels stay stopped",
-    )
-    .await;
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,13 +190,7 @@ mod tests {
 
     impl Wheels for Log {
         fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
-            self.0
-                .lock()
-                .map_err(|_| HalError::Device {
-                    device: "log",
-                    reason: "poisoned".into(),
-                })?
-                .push(command);
+            self.0.lock().map_err(|_| HalError::Device { device: "log", reason: "poisoned".into() })?.push(command);
             Ok(())
         }
     }

@@ -149,10 +149,7 @@ impl Validate for AudioConfig {
 impl Validate for CaptureConfig {
     fn validate(&self, check: &mut Checker) {
         check.require("sample_rate", self.sample_rate == 16_000, || {
-            format!(
-                "{} is not supported: expected 16000 (whisper and webrtc-vad work at 16 kHz)",
-                self.sample_rate
-            )
+            format!("{} is not supported: expected 16000 (whisper and webrtc-vad work at 16 kHz)", self.sample_rate)
         });
     }
 }
@@ -160,10 +157,7 @@ impl Validate for CaptureConfig {
 impl Validate for VadConfig {
     fn validate(&self, check: &mut Checker) {
         check.require("frame_ms", matches!(self.frame_ms, 10 | 20 | 30), || {
-            format!(
-                "{} is not a webrtc-vad frame length: expected 10, 20 or 30",
-                self.frame_ms
-            )
+            format!("{} is not a webrtc-vad frame length: expected 10, 20 or 30", self.frame_ms)
         });
         check.range("aggressiveness", self.aggressiveness, 0..=3);
         check.range("silence_ms", self.silence_ms, 100..=5_000);
@@ -187,14 +181,9 @@ impl Validate for GreetingConfig {
         check.range("delay_s", self.delay_s, 0.0..=30.0);
         check.range("min_open_s", self.min_open_s, 0.0..=60.0);
         check.require("known_template", self.known_template.contains("{name}"), || {
-            format!(
-                "{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"",
-                self.known_template
-            )
+            format!("{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"", self.known_template)
         });
-        check.require("unknown_text", !self.unknown_text.trim().is_empty(), || {
-            "is empty: expected a phrase".into()
-        });
+        check.require("unknown_text", !self.unknown_text.trim().is_empty(), || "is empty: expected a phrase".into());
     }
 }
 
@@ -205,26 +194,17 @@ impl Validate for WakeConfig {
         check.range("max_record_s", self.max_record_s, 0.6..=10.0);
         check.range("window_s", self.window_s, 0.5..=120.0);
         check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
-        check.require("names", !self.names.is_empty(), || {
-            "is empty: expected at least the robot's name".into()
-        });
+        check.require("names", !self.names.is_empty(), || "is empty: expected at least the robot's name".into());
         check.range("name_similarity", self.name_similarity, 0.5..=1.0);
-        check.require("phrases", !self.phrases.is_empty(), || {
-            "is empty: expected at least one wake phrase".into()
-        });
+        check.require("phrases", !self.phrases.is_empty(), || "is empty: expected at least one wake phrase".into());
     }
 }
 
 impl Validate for SttConfig {
     fn validate(&self, check: &mut Checker) {
-        check.require("model", !self.model.trim().is_empty(), || {
-            "is empty: expected a ggml model file".into()
-        });
+        check.require("model", !self.model.trim().is_empty(), || "is empty: expected a ggml model file".into());
         check.require("language", self.language.len() == 2, || {
-            format!(
-                "{:?}: expected a two-letter language code such as \"en\"",
-                self.language
-            )
+            format!("{:?}: expected a two-letter language code such as \"en\"", self.language)
         });
         check.range("threads", self.threads, 0..=64);
         check.range("min_text_chars", self.min_text_chars, 0..=100);
@@ -243,24 +223,18 @@ impl Validate for TtsConfig {
 
 /// The microphone child. Publishes nothing yet (see the crate docs).
 pub async fn run_audio_io(ctx: ActorContext, _config: &AudioConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(
-        Source::AudioIo,
-        "no microphone pipeline in this build yet: the robot cannot hear",
-    )
-    .await;
+    ctx.idle_until_shutdown(Source::AudioIo, "no microphone pipeline in this build yet: the robot cannot hear").await;
     Ok(())
 }
 
 /// The speech-to-text child. Publishes nothing yet (see the crate docs).
 pub async fn run_stt(ctx: ActorContext, _config: &SttConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build yet")
-        .await;
+    ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build yet").await;
     Ok(())
 }
 
 /// The text-to-speech child. Publishes nothing yet (see the crate docs).
 pub async fn run_tts(ctx: ActorContext, _config: &TtsConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Tts, "no voice in this build yet: replies are not spoken")
-        .await;
+    ctx.idle_until_shutdown(Source::Tts, "no voice in this build yet: replies are not spoken").await;
     Ok(())
 }

@@ -10,9 +10,7 @@ use tokio::sync::mpsc;
 const SUBSCRIBERS: usize = 9;
 
 fn reading() -> Event {
-    Event::DistanceMeasured {
-        reading: RangeReading::Measured { cm: 42.0 },
-    }
+    Event::DistanceMeasured { reading: RangeReading::Measured { cm: 42.0 } }
 }
 
 /// Spawns nine subscribers that report every envelope's arrival on `arrivals`.
@@ -34,11 +32,7 @@ fn spawn_subscribers(runtime: &Runtime, bus: &Bus) -> mpsc::UnboundedReceiver<u6
 
 /// Time from `publish` until all nine subscribers hold the envelope.
 fn latency(c: &mut Criterion) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("runtime");
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let bus = Bus::new(1024, RuntimeState::default());
     let mut arrivals = spawn_subscribers(&runtime, &bus);
     c.bench_function("bus/latency_publish_to_9_subscribers", |b| {
@@ -62,11 +56,7 @@ fn latency(c: &mut Criterion) {
 
 /// Envelopes per second through the bus with nine subscribers draining.
 fn throughput(c: &mut Criterion) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("runtime");
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let mut group = c.benchmark_group("bus/throughput_9_subscribers");
     const BATCH: u64 = 1_000;
     let bus = Bus::new(8192, RuntimeState::default());

@@ -38,9 +38,7 @@ struct Publishing {
 
 impl fmt::Debug for Bus {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("Bus")
-            .field("since_start", &self.since_start())
-            .finish_non_exhaustive()
+        f.debug_struct("Bus").field("since_start", &self.since_start()).finish_non_exhaustive()
     }
 }
 
@@ -54,10 +52,7 @@ impl Bus {
                 started: Instant::now(),
                 events,
                 state,
-                publishing: Mutex::new(Publishing {
-                    seq: 0,
-                    taps: Vec::new(),
-                }),
+                publishing: Mutex::new(Publishing { seq: 0, taps: Vec::new() }),
                 next_turn: AtomicU64::new(1),
             }),
         }
@@ -106,12 +101,7 @@ impl Bus {
 
     /// Receives every envelope published from now on.
     pub fn subscribe(&self, name: &'static str) -> Subscriber {
-        Subscriber {
-            name,
-            events: self.shared.events.subscribe(),
-            state: self.shared.state.subscribe(),
-            missed: 0,
-        }
+        Subscriber { name, events: self.shared.events.subscribe(), state: self.shared.state.subscribe(), missed: 0 }
     }
 
     /// The latest state, updated before each broadcast.
@@ -128,30 +118,18 @@ impl Bus {
     /// Meant for whole-run consumers (recorder, simulator report) on their own thread or after the run.
     pub fn tap(&self) -> mpsc::Receiver<Arc<Envelope>> {
         let (sender, receiver) = mpsc::channel();
-        self.shared
-            .publishing
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .taps
-            .push(sender);
+        self.shared.publishing.lock().unwrap_or_else(PoisonError::into_inner).taps.push(sender);
         receiver
     }
 
     /// Ends every tap: their receivers drain what was published and then report disconnection.
     pub fn close_taps(&self) {
-        self.shared
-            .publishing
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .taps
-            .clear();
+        self.shared.publishing.lock().unwrap_or_else(PoisonError::into_inner).taps.clear();
     }
 }
 
 fn wall_clock_ms() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |since| u64::try_from(since.as_millis()).unwrap_or(u64::MAX))
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |since| u64::try_from(since.as_millis()).unwrap_or(u64::MAX))
 }
 
 /// What a subscriber receives next.

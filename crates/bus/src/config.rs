@@ -34,21 +34,11 @@ impl Paths {
     pub fn model(&self, file: &str) -> Result<PathBuf, MissingModel> {
         let candidate = Path::new(file);
         let (path, searched) = if candidate.is_absolute() {
-            (
-                candidate.to_owned(),
-                candidate.parent().unwrap_or(candidate).display().to_string(),
-            )
+            (candidate.to_owned(), candidate.parent().unwrap_or(candidate).display().to_string())
         } else {
             (self.models_dir.join(candidate), self.models_dir.display().to_string())
         };
-        if path.is_file() {
-            Ok(path)
-        } else {
-            Err(MissingModel {
-                file: file.to_owned(),
-                searched,
-            })
-        }
+        if path.is_file() { Ok(path) } else { Err(MissingModel { file: file.to_owned(), searched }) }
     }
 }
 
@@ -97,11 +87,7 @@ impl Checker {
         T: PartialOrd + fmt::Display + Copy,
     {
         if !allowed.contains(&value) {
-            let problem = format!(
-                "{value} is out of range: expected {} to {}",
-                allowed.start(),
-                allowed.end()
-            );
+            let problem = format!("{value} is out of range: expected {} to {}", allowed.start(), allowed.end());
             self.reject(key, problem);
         }
     }
@@ -117,10 +103,7 @@ impl Checker {
     pub fn reject(&mut self, key: &str, problem: String) {
         let mut path = self.prefix.clone();
         path.push(key.to_owned());
-        self.issues.push(ConfigIssue {
-            key: path.join("."),
-            problem,
-        });
+        self.issues.push(ConfigIssue { key: path.join("."), problem });
     }
 
     pub fn into_issues(self) -> Vec<ConfigIssue> {
@@ -136,17 +119,11 @@ mod tests {
     fn a_missing_model_names_the_file_and_the_folder_searched() {
         let dir = tempfile::tempdir().expect("temp dir");
         std::fs::write(dir.path().join("present.bin"), b"weights").expect("written");
-        let paths = Paths {
-            models_dir: dir.path().to_owned(),
-            data_dir: dir.path().into(),
-            people_db: "p.json".into(),
-        };
+        let paths =
+            Paths { models_dir: dir.path().to_owned(), data_dir: dir.path().into(), people_db: "p.json".into() };
         assert_eq!(paths.model("present.bin"), Ok(dir.path().join("present.bin")));
         let error = paths.model("ggml-tiny.en.bin").expect_err("missing").to_string();
-        assert!(
-            error.starts_with("model ggml-tiny.en.bin not found; searched "),
-            "{error}"
-        );
+        assert!(error.starts_with("model ggml-tiny.en.bin not found; searched "), "{error}");
         assert!(error.contains(&dir.path().display().to_string()), "{error}");
     }
 
@@ -167,9 +144,6 @@ mod tests {
         check.section("motion", &Motion { max_drive_s: 5.0 });
         let issues = check.into_issues();
         assert_eq!(issues.len(), 1);
-        assert_eq!(
-            issues[0].to_string(),
-            "motion.max_drive_s: 100 is out of range: expected 0.1 to 30"
-        );
+        assert_eq!(issues[0].to_string(), "motion.max_drive_s: 100 is out of range: expected 0.1 to 30");
     }
 }

@@ -8,6 +8,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+use crate::motion::MotionAction;
 use crate::trust::Trust;
 
 /// Every message on the broadcast bus.
@@ -66,22 +67,23 @@ pub enum Event {
     /// Stop the wheels now; anyone may ask (the stop half of the original `motion_command`).
     /// Every other motion travels on actuation's authorised channel, never on this bus.
     Stop { reason: StopReason },
-    /// The wheels started or stopped moving (original `motion_state`).
+    /// The wheels or the steering started or stopped moving (original `motion_state`).
     MotionChanged { moving: bool },
+    /// A motion plan was refused or cut short: by the policy gate, the obstacle interlock, a stale or
+    /// faulty range reading, or because it arrived too late.
+    MotionRefused { action: MotionAction, reason: String },
     /// Play a buzzer pattern (original `buzzer_countdown`).
     Beep { pattern: BeepPattern },
     /// The buzzer started or stopped sounding (original `buzzer_state`).
     BuzzerChanged { active: bool },
+    /// The display shows a new emotion.
+    EmotionShown { emotion: Emotion },
 
     // --- system ---
     /// A supervised child started (first start and every restart).
     ActorStarted { child: Source },
     /// A supervised child returned an error or panicked.
-    ActorFailed {
-        child: Source,
-        error: String,
-        panicked: bool,
-    },
+    ActorFailed { child: Source, error: String, panicked: bool },
     /// A failed child is started again after `after_ms` of backoff.
     ActorRestarted { child: Source, restart: u32, after_ms: u64 },
     /// A non-critical child exceeded its restart intensity; the robot runs without it.
@@ -118,8 +120,10 @@ impl Event {
             Event::SpeechFailed { .. } => "speech_failed",
             Event::Stop { .. } => "stop",
             Event::MotionChanged { .. } => "motion_changed",
+            Event::MotionRefused { .. } => "motion_refused",
             Event::Beep { .. } => "beep",
             Event::BuzzerChanged { .. } => "buzzer_changed",
+            Event::EmotionShown { .. } => "emotion_shown",
             Event::ActorStarted { .. } => "actor_started",
             Event::ActorFailed { .. } => "actor_failed",
             Event::ActorRestarted { .. } => "actor_restarted",
@@ -153,8 +157,10 @@ impl Event {
         "speech_failed",
         "stop",
         "motion_changed",
+        "motion_refused",
         "beep",
         "buzzer_changed",
+        "emotion_shown",
         "actor_started",
         "actor_failed",
         "actor_restarted",
@@ -372,14 +378,8 @@ pub struct PeopleAnswer {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "outcome", rename_all = "snake_case")]
 pub enum PeopleOutcome {
-    Done {
-        name: String,
-        trust: Option<Trust>,
-        samples: Option<u32>,
-    },
-    Refused {
-        reason: String,
-    },
+    Done { name: String, trust: Option<Trust>, samples: Option<u32> },
+    Refused { reason: String },
 }
 
 /// How the agent reached a decision.
@@ -446,6 +446,54 @@ pub enum SpeechKind {
     Fallback,
 }
 
+/// What the OLED face shows (seed §11.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum Emotion {
+    Greeting,
+    Happy,
+    Suspicious,
+    Lonely,
+    Stuck,
+    Angry,
+    Sleepy,
+}
+
+impl Emotion {
+    pub const ALL: [Emotion; 7] = [
+        Emotion::Greeting,
+        Emotion::Happy,
+        Emotion::Suspicious,
+        Emotion::Lonely,
+        Emotion::Stuck,
+        Emotion::Angry,
+        Emotion::Sleepy,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Emotion::Greeting => "GREETING",
+            Emotion::Happy => "HAPPY",
+            Emotion::Suspicious => "SUSPICIOUS",
+            Emotion::Lonely => "LONELY",
+            Emotion::Stuck => "STUCK",
+            Emotion::Angry => "ANGRY",
+            Emotion::Sleepy => "SLEEPY",
+        }
+    }
+
+    /// Parses a name in any case.
+    pub fn from_name(name: &str) -> Option<Emotion> {
+        Emotion::ALL.into_iter().find(|emotion| emotion.as_str().eq_ignore_ascii_case(name))
+    }
+}
+
+impl fmt::Display for Emotion {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Why someone asked the wheels to stop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -458,6 +506,8 @@ pub enum StopReason {
     Escalation,
     /// The process is shutting down.
     Shutdown,
+    /// Something the motion actor relies on is in doubt: a missed message or a stalled loop.
+    Doubt,
 }
 
 /// Buzzer patterns of the original (seed §12.1).
@@ -484,13 +534,9 @@ mod tests {
     fn type_names_match_the_serialised_tag() {
         let samples = [
             Event::ListeningStarted,
-            Event::Stop {
-                reason: StopReason::Command,
-            },
+            Event::Stop { reason: StopReason::Command },
             Event::ActorStarted { child: Source::Vision },
-            Event::DistanceMeasured {
-                reading: RangeReading::Measured { cm: 12.5 },
-            },
+            Event::DistanceMeasured { reading: RangeReading::Measured { cm: 12.5 } },
             Event::IdentityObserved(Identity::nobody()),
         ];
         for event in samples {

@@ -35,6 +35,8 @@
 //! | `buzzer_countdown` | [`Event::Beep`] (every pattern) |
 //! | `buzzer_state` | [`Event::BuzzerChanged`] |
 //!
+//! New facts: [`Event::MotionRefused`] (policy gate, interlock, late plans) and [`Event::EmotionShown`].
+//!
 //! System events have no original: [`Event::ActorStarted`], [`Event::ActorFailed`],
 //! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],
 //! [`Event::ShutdownStarted`].
@@ -44,6 +46,7 @@ pub mod config;
 mod envelope;
 mod event;
 pub mod motion;
+pub mod policy;
 mod record;
 mod state;
 mod trust;
@@ -51,7 +54,7 @@ mod trust;
 pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
-    BeepPattern, Decision, DecisionKind, DegradedMode, Event, Face, Identity, PeopleAction, PeopleAnswer,
+    BeepPattern, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAction, PeopleAnswer,
     PeopleOutcome, PeopleRequest, RangeReading, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use record::{Recorder, RecordingError, read_recording};

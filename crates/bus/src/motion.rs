@@ -53,10 +53,7 @@ impl MotionAction {
 
     /// The wheels turn for this action (steering-only and stop actions do not drive).
     pub fn drives(self) -> bool {
-        matches!(
-            self,
-            MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right
-        )
+        matches!(self, MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right)
     }
 }
 
@@ -78,11 +75,7 @@ pub struct MotionPlan {
 
 impl MotionPlan {
     pub fn stop() -> MotionPlan {
-        MotionPlan {
-            action: MotionAction::Stop,
-            duration_s: None,
-            follow_target_cm: None,
-        }
+        MotionPlan { action: MotionAction::Stop, duration_s: None, follow_target_cm: None }
     }
 }
 
@@ -97,10 +90,7 @@ pub struct GrammarLimits {
 
 impl Default for GrammarLimits {
     fn default() -> GrammarLimits {
-        GrammarLimits {
-            max_drive_s: 5.0,
-            cm_per_s: 25.0,
-        }
+        GrammarLimits { max_drive_s: 5.0, cm_per_s: 25.0 }
     }
 }
 
@@ -125,10 +115,7 @@ const LEADING: &[&[&str]] = &[
 pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
     let words = normalise(text);
     // Stopping is always safe: "stop", "halt" or "freeze" anywhere is a stop ("no, stop!", "forward stop").
-    if words
-        .iter()
-        .any(|word| matches!(word.as_str(), "stop" | "halt" | "freeze"))
-    {
+    if words.iter().any(|word| matches!(word.as_str(), "stop" | "halt" | "freeze")) {
         return Some(MotionPlan::stop());
     }
     let mut rest: &[String] = &words;
@@ -183,15 +170,9 @@ pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
 fn plan(action: MotionAction, quantity: Option<Quantity>, limits: GrammarLimits) -> MotionPlan {
     let duration_s = match action {
         MotionAction::Stop | MotionAction::SteerLeft | MotionAction::SteerRight | MotionAction::SteerCenter => None,
-        _ => quantity
-            .and_then(|quantity| quantity.seconds(limits.cm_per_s))
-            .map(|s| s.clamp(0.0, limits.max_drive_s)),
+        _ => quantity.and_then(|quantity| quantity.seconds(limits.cm_per_s)).map(|s| s.clamp(0.0, limits.max_drive_s)),
     };
-    MotionPlan {
-        action,
-        duration_s,
-        follow_target_cm: None,
-    }
+    MotionPlan { action, duration_s, follow_target_cm: None }
 }
 
 /// How an utterance starts.
@@ -223,9 +204,7 @@ fn split_verb(words: &[String]) -> Option<(Verb, &[String])> {
         "turn" | "rotate" | "spin" => Verb::Turn,
         "steer" | "steering" | "pan" => Verb::Steer,
         "center" | "centre"
-            if words[1..]
-                .iter()
-                .any(|word| matches!(word.as_str(), "head" | "steering" | "wheels")) =>
+            if words[1..].iter().any(|word| matches!(word.as_str(), "head" | "steering" | "wheels")) =>
         {
             return Some((Verb::Steer, &words[..1]));
         }
@@ -272,11 +251,7 @@ fn is_filler(word: &str) -> bool {
 
 /// The first direction word of a clause, skipping fillers; anything else before it means no direction.
 fn first_direction(clause: &[String]) -> Option<&str> {
-    clause
-        .iter()
-        .map(String::as_str)
-        .find(|word| !is_filler(word))
-        .filter(|word| is_direction(word))
+    clause.iter().map(String::as_str).find(|word| !is_filler(word)).filter(|word| is_direction(word))
 }
 
 fn drive_direction(clause: &[String]) -> Option<MotionAction> {
@@ -291,13 +266,8 @@ fn drive_direction(clause: &[String]) -> Option<MotionAction> {
 
 /// turn/rotate/spin: "turn left" drives; "turn the head left" steers.
 fn turn_direction(clause: &[String]) -> Option<MotionAction> {
-    let steering = clause
-        .iter()
-        .any(|word| matches!(word.as_str(), "head" | "steering" | "stepper" | "wheels"));
-    let direction = clause
-        .iter()
-        .map(String::as_str)
-        .find(|word| matches!(*word, "left" | "right"))?;
+    let steering = clause.iter().any(|word| matches!(word.as_str(), "head" | "steering" | "stepper" | "wheels"));
+    let direction = clause.iter().map(String::as_str).find(|word| matches!(*word, "left" | "right"))?;
     let filler_only = clause
         .iter()
         .map(String::as_str)
@@ -420,11 +390,7 @@ fn read_number(words: &[String]) -> Option<(f64, usize)> {
     let mut used = 1;
     // "twenty five", "one hundred".
     if (20.0..100.0).contains(&value) && value % 10.0 == 0.0 {
-        if let Some(unit) = words
-            .get(used)
-            .and_then(|word| word_value(word))
-            .filter(|unit| *unit < 10.0)
-        {
+        if let Some(unit) = words.get(used).and_then(|word| word_value(word)).filter(|unit| *unit < 10.0) {
             value += unit;
             used += 1;
         }
@@ -508,11 +474,7 @@ fn normalise(text: &str) -> Vec<String> {
             spaced.push(' ');
         }
     }
-    spaced
-        .split_whitespace()
-        .map(|word| word.trim_matches('\'').to_owned())
-        .filter(|w| !w.is_empty())
-        .collect()
+    spaced.split_whitespace().map(|word| word.trim_matches('\'').to_owned()).filter(|w| !w.is_empty()).collect()
 }
 
 #[cfg(test)]
@@ -630,10 +592,7 @@ mod tests {
 
     #[test]
     fn distances_use_the_calibrated_speed() {
-        let limits = GrammarLimits {
-            max_drive_s: 5.0,
-            cm_per_s: 40.0,
-        };
+        let limits = GrammarLimits { max_drive_s: 5.0, cm_per_s: 40.0 };
         let plan = parse_motion("forward 1 m", limits).expect("motion");
         assert_eq!(plan.duration_s, Some(2.5));
     }

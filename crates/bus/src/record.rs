@@ -32,11 +32,7 @@ pub enum RecordingError {
     #[error("cannot read recording {path}: {source}")]
     Read { path: PathBuf, source: io::Error },
     #[error("{path} line {line}: expected a bus envelope as JSON: {source}")]
-    Malformed {
-        path: PathBuf,
-        line: usize,
-        source: serde_json::Error,
-    },
+    Malformed { path: PathBuf, line: usize, source: serde_json::Error },
     #[error("{path} line {line}: schema version {found} is not supported (expected {SCHEMA_VERSION})")]
     Version { path: PathBuf, line: usize, found: u16 },
 }
@@ -44,34 +40,19 @@ pub enum RecordingError {
 impl Recorder {
     /// Creates (or truncates) `path` and writes everything `tap` receives (see [`Bus::tap`](crate::Bus::tap)).
     pub fn start(path: &Path, tap: mpsc::Receiver<Arc<Envelope>>) -> Result<Recorder, RecordingError> {
-        let file = File::create(path).map_err(|source| RecordingError::Create {
-            path: path.to_owned(),
-            source,
-        })?;
+        let file = File::create(path).map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
         let writer = std::thread::Builder::new()
             .name("bus-recorder".into())
             .spawn(move || write_lines(BufWriter::new(file), &tap))
-            .map_err(|source| RecordingError::Create {
-                path: path.to_owned(),
-                source,
-            })?;
-        Ok(Recorder {
-            writer,
-            path: path.to_owned(),
-        })
+            .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
+        Ok(Recorder { writer, path: path.to_owned() })
     }
 
     /// Waits until the tap is closed ([`Bus::close_taps`](crate::Bus::close_taps)) and everything is on disk;
     /// returns the number of envelopes written.
     pub fn finish(self) -> Result<u64, RecordingError> {
-        let written = self
-            .writer
-            .join()
-            .unwrap_or_else(|_| Err(io::Error::other("recorder thread panicked")));
-        written.map_err(|source| RecordingError::Write {
-            path: self.path,
-            source,
-        })
+        let written = self.writer.join().unwrap_or_else(|_| Err(io::Error::other("recorder thread panicked")));
+        written.map_err(|source| RecordingError::Write { path: self.path, source })
     }
 }
 
@@ -96,17 +77,11 @@ fn write_lines(mut out: BufWriter<File>, incoming: &mpsc::Receiver<Arc<Envelope>
 
 /// Reads a whole recording, rejecting the first line that is not a supported envelope.
 pub fn read_recording(path: &Path) -> Result<Vec<Envelope>, RecordingError> {
-    let file = File::open(path).map_err(|source| RecordingError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let file = File::open(path).map_err(|source| RecordingError::Read { path: path.to_owned(), source })?;
     let mut envelopes = Vec::new();
     for (index, line) in BufReader::new(file).lines().enumerate() {
         let line_no = index + 1;
-        let line = line.map_err(|source| RecordingError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
+        let line = line.map_err(|source| RecordingError::Read { path: path.to_owned(), source })?;
         if line.trim().is_empty() {
             continue;
         }
@@ -116,11 +91,7 @@ pub fn read_recording(path: &Path) -> Result<Vec<Envelope>, RecordingError> {
             source,
         })?;
         if envelope.schema != SCHEMA_VERSION {
-            return Err(RecordingError::Version {
-                path: path.to_owned(),
-                line: line_no,
-                found: envelope.schema,
-            });
+            return Err(RecordingError::Version { path: path.to_owned(), line: line_no, found: envelope.schema });
         }
         envelopes.push(envelope);
     }

@@ -43,9 +43,7 @@ pub struct StateLimits {
 
 impl Default for StateLimits {
     fn default() -> StateLimits {
-        StateLimits {
-            thinking_timeout: Duration::from_secs(15),
-        }
+        StateLimits { thinking_timeout: Duration::from_secs(15) }
     }
 }
 
@@ -90,10 +88,7 @@ const MIN_WAKE_WINDOW: Duration = Duration::from_millis(500);
 
 impl RuntimeState {
     pub fn new(limits: StateLimits) -> RuntimeState {
-        RuntimeState {
-            limits,
-            ..RuntimeState::default()
-        }
+        RuntimeState { limits, ..RuntimeState::default() }
     }
 
     /// The mic is muted while anything that makes noise or moves is active.
@@ -144,10 +139,7 @@ impl RuntimeState {
         self.seq = envelope.seq;
         match &envelope.event {
             Event::DistanceMeasured { reading } => {
-                self.range = Some(TimedRange {
-                    reading: reading.clone(),
-                    at: now,
-                });
+                self.range = Some(TimedRange { reading: reading.clone(), at: now });
             }
             Event::IdentityObserved(identity) => self.observe(identity, now),
             Event::ListeningStarted => self.set_mode(AudioMode::Listening, now),
@@ -202,6 +194,8 @@ impl RuntimeState {
             | Event::Say(_)
             | Event::Stop { .. }
             | Event::Beep { .. }
+            | Event::MotionRefused { .. }
+            | Event::EmotionShown { .. }
             | Event::ActorStarted { .. }
             | Event::ActorRestarted { .. }
             | Event::ShutdownStarted { .. } => {}

@@ -7,9 +7,7 @@ use botronka_bus::{
 };
 
 fn reading(cm: f32) -> Event {
-    Event::DistanceMeasured {
-        reading: RangeReading::Measured { cm },
-    }
+    Event::DistanceMeasured { reading: RangeReading::Measured { cm } }
 }
 
 #[tokio::test]
@@ -31,11 +29,7 @@ async fn a_receiver_of_envelope_n_sees_the_state_after_n() {
     while received < 2000 {
         match subscriber.recv().await.expect("bus open") {
             Delivery::Event(envelope) => {
-                assert!(
-                    subscriber.state().seq >= envelope.seq,
-                    "state lags envelope {}",
-                    envelope.seq
-                );
+                assert!(subscriber.state().seq >= envelope.seq, "state lags envelope {}", envelope.seq);
                 received += 1;
             }
             Delivery::Resync { .. } => panic!("capacity 4096 cannot lag 2000 envelopes"),
@@ -62,9 +56,7 @@ async fn sequence_numbers_are_gapless_across_publishers() {
         task.await.expect("publisher ran");
     }
     for expected in 1..=2000 {
-        let Some(Delivery::Event(envelope)) = subscriber.recv().await else {
-            panic!("expected an event")
-        };
+        let Some(Delivery::Event(envelope)) = subscriber.recv().await else { panic!("expected an event") };
         assert_eq!(envelope.seq, expected);
     }
 }
@@ -104,17 +96,9 @@ async fn a_slow_consumer_never_delays_others_nor_corrupts_state() {
             ..Identity::nobody()
         }),
     );
-    assert_eq!(
-        tokio::time::timeout(Duration::from_secs(10), consumer)
-            .await
-            .expect("in time")
-            .expect("ran"),
-        10_000
-    );
+    assert_eq!(tokio::time::timeout(Duration::from_secs(10), consumer).await.expect("in time").expect("ran"), 10_000);
 
-    let Some(Delivery::Resync { missed, state }) = slow.recv().await else {
-        panic!("the slow consumer lags")
-    };
+    let Some(Delivery::Resync { missed, state }) = slow.recv().await else { panic!("the slow consumer lags") };
     assert!(missed > 9_000, "missed {missed}");
     assert_eq!(slow.missed(), missed);
     assert_eq!(state.trust, Trust::Friend, "the resync state is the latest truth");
@@ -131,14 +115,7 @@ async fn a_recording_reads_back_identically() {
     let turn = bus.next_turn();
     let published = [
         bus.publish(Source::Range, reading(12.5)),
-        bus.publish_in(
-            Source::Stt,
-            Some(turn),
-            Event::UtteranceTranscribed {
-                text: "stop".into(),
-                stt_ms: 640,
-            },
-        ),
+        bus.publish_in(Source::Stt, Some(turn), Event::UtteranceTranscribed { text: "stop".into(), stt_ms: 640 }),
         bus.publish(Source::Supervisor, Event::ActorStarted { child: Source::Motion }),
     ];
     bus.close_taps();
@@ -155,8 +132,5 @@ fn a_malformed_recording_names_the_line() {
     let path = dir.path().join("bad.jsonl");
     std::fs::write(&path, "{\"schema\":1}\n").expect("written");
     let error = read_recording(&path).expect_err("malformed").to_string();
-    assert!(
-        error.contains("line 1") && error.contains("expected a bus envelope"),
-        "{error}"
-    );
+    assert!(error.contains("line 1") && error.contains("expected a bus envelope"), "{error}");
 }

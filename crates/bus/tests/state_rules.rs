@@ -9,12 +9,7 @@ use botronka_bus::{
 use tokio::time::advance;
 
 fn bus() -> Bus {
-    Bus::new(
-        64,
-        RuntimeState::new(StateLimits {
-            thinking_timeout: Duration::from_secs(15),
-        }),
-    )
+    Bus::new(64, RuntimeState::new(StateLimits { thinking_timeout: Duration::from_secs(15) }))
 }
 
 fn seen(name: Option<&str>, trust: Trust) -> Event {
@@ -32,10 +27,7 @@ fn nobody() -> Event {
 }
 
 fn speech(text: &str) -> Speech {
-    Speech {
-        text: text.into(),
-        kind: SpeechKind::Reply,
-    }
+    Speech { text: text.into(), kind: SpeechKind::Reply }
 }
 
 fn can_open(bus: &Bus) -> bool {
@@ -67,14 +59,7 @@ async fn losing_the_face_drops_identity_and_returns_to_idle() {
 #[tokio::test(start_paused = true)]
 async fn the_wake_window_opens_the_mic_without_a_face_to_the_millisecond() {
     let bus = bus();
-    bus.publish(
-        Source::Stt,
-        Event::WakePhraseDetected {
-            text: "hello botronka".into(),
-            window_s: 13.0,
-            stt_ms: 900,
-        },
-    );
+    bus.publish(Source::Stt, Event::WakePhraseDetected { text: "hello botronka".into(), window_s: 13.0, stt_ms: 900 });
     assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
     assert!(can_open(&bus));
     advance(Duration::from_millis(12_999)).await;
@@ -82,37 +67,19 @@ async fn the_wake_window_opens_the_mic_without_a_face_to_the_millisecond() {
     assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Engaged);
     advance(Duration::from_millis(1)).await;
     assert!(!can_open(&bus), "the window has closed");
-    assert_eq!(
-        bus.snapshot().mode_at(bus.since_start()),
-        AudioMode::Idle,
-        "expired ENGAGED reads as IDLE"
-    );
+    assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Idle, "expired ENGAGED reads as IDLE");
 }
 
 #[tokio::test(start_paused = true)]
 async fn wake_windows_are_at_least_half_a_second_and_nonsense_counts_as_ten() {
     let bus = bus();
-    bus.publish(
-        Source::Stt,
-        Event::WakePhraseDetected {
-            text: "hi botronka".into(),
-            window_s: 0.1,
-            stt_ms: 0,
-        },
-    );
+    bus.publish(Source::Stt, Event::WakePhraseDetected { text: "hi botronka".into(), window_s: 0.1, stt_ms: 0 });
     advance(Duration::from_millis(499)).await;
     assert!(can_open(&bus));
     advance(Duration::from_millis(1)).await;
     assert!(!can_open(&bus));
 
-    bus.publish(
-        Source::Stt,
-        Event::WakePhraseDetected {
-            text: "hi botronka".into(),
-            window_s: -3.0,
-            stt_ms: 0,
-        },
-    );
+    bus.publish(Source::Stt, Event::WakePhraseDetected { text: "hi botronka".into(), window_s: -3.0, stt_ms: 0 });
     advance(Duration::from_millis(9_999)).await;
     assert!(can_open(&bus));
     advance(Duration::from_millis(1)).await;
@@ -122,14 +89,7 @@ async fn wake_windows_are_at_least_half_a_second_and_nonsense_counts_as_ten() {
 #[tokio::test(start_paused = true)]
 async fn losing_the_face_inside_the_wake_window_stays_engaged() {
     let bus = bus();
-    bus.publish(
-        Source::Stt,
-        Event::WakePhraseDetected {
-            text: "hello botronka".into(),
-            window_s: 13.0,
-            stt_ms: 0,
-        },
-    );
+    bus.publish(Source::Stt, Event::WakePhraseDetected { text: "hello botronka".into(), window_s: 13.0, stt_ms: 0 });
     bus.publish(Source::Vision, seen(None, Trust::Unknown));
     bus.publish(Source::Vision, nobody());
     assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
@@ -145,14 +105,7 @@ async fn a_turn_goes_listening_thinking_speaking_and_back() {
     bus.publish(Source::AudioIo, Event::ListeningFinished);
     assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
     let turn = bus.next_turn();
-    bus.publish_in(
-        Source::Stt,
-        Some(turn),
-        Event::UtteranceTranscribed {
-            text: "hello".into(),
-            stt_ms: 700,
-        },
-    );
+    bus.publish_in(Source::Stt, Some(turn), Event::UtteranceTranscribed { text: "hello".into(), stt_ms: 700 });
     let state = bus.snapshot();
     assert_eq!((state.mode, state.turn), (AudioMode::Thinking, Some(turn)));
     assert!(!can_open(&bus), "thinking: closed");
@@ -172,13 +125,7 @@ async fn a_tts_error_unmutes_and_returns_to_listening() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
     bus.publish(Source::Tts, Event::SpeechStarted(speech("Hi!")));
-    bus.publish(
-        Source::Tts,
-        Event::SpeechFailed {
-            speech: speech("Hi!"),
-            error: "aplay: device busy".into(),
-        },
-    );
+    bus.publish(Source::Tts, Event::SpeechFailed { speech: speech("Hi!"), error: "aplay: device busy".into() });
     let state = bus.snapshot();
     assert!(!state.tts_playing && !state.mic_muted());
     assert_eq!(state.mode, AudioMode::Engaged);
@@ -192,11 +139,7 @@ async fn a_crashed_tts_child_cannot_keep_the_mic_muted() {
     bus.publish(Source::Tts, Event::SpeechStarted(speech("Hi!")));
     bus.publish(
         Source::Supervisor,
-        Event::ActorFailed {
-            child: Source::Tts,
-            error: "panicked".into(),
-            panicked: true,
-        },
+        Event::ActorFailed { child: Source::Tts, error: "panicked".into(), panicked: true },
     );
     assert!(can_open(&bus));
 }
@@ -205,21 +148,10 @@ async fn a_crashed_tts_child_cannot_keep_the_mic_muted() {
 async fn an_agent_error_ends_thinking() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
-    bus.publish(
-        Source::Stt,
-        Event::UtteranceTranscribed {
-            text: "tell me a joke".into(),
-            stt_ms: 700,
-        },
-    );
+    bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
     bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
     assert!(!can_open(&bus));
-    bus.publish(
-        Source::Agent,
-        Event::AgentFailed {
-            error: "connection refused".into(),
-        },
-    );
+    bus.publish(Source::Agent, Event::AgentFailed { error: "connection refused".into() });
     let state = bus.snapshot();
     assert!(!state.llm_thinking);
     assert_eq!(state.mode, AudioMode::Engaged);
@@ -230,13 +162,7 @@ async fn an_agent_error_ends_thinking() {
 async fn thinking_without_an_answer_expires_at_the_turn_deadline() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
-    bus.publish(
-        Source::Stt,
-        Event::UtteranceTranscribed {
-            text: "tell me a joke".into(),
-            stt_ms: 700,
-        },
-    );
+    bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
     bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
     advance(Duration::from_millis(14_999)).await;
     assert!(!can_open(&bus), "the LLM still has time");
@@ -249,18 +175,9 @@ async fn thinking_without_an_answer_expires_at_the_turn_deadline() {
 async fn a_filler_ending_while_the_llm_thinks_stays_thinking() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
-    bus.publish(
-        Source::Stt,
-        Event::UtteranceTranscribed {
-            text: "tell me a joke".into(),
-            stt_ms: 700,
-        },
-    );
+    bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
     bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
-    let filler = Speech {
-        text: "Let me think.".into(),
-        kind: SpeechKind::Filler,
-    };
+    let filler = Speech { text: "Let me think.".into(), kind: SpeechKind::Filler };
     bus.publish(Source::Tts, Event::SpeechStarted(filler.clone()));
     bus.publish(Source::Tts, Event::SpeechFinished(filler));
     assert_eq!(bus.snapshot().mode, AudioMode::Thinking);
@@ -297,14 +214,7 @@ async fn crashed_motion_and_buzzer_children_release_their_mute() {
     bus.publish(Source::Motion, Event::MotionChanged { moving: true });
     bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
     for child in [Source::Motion, Source::Buzzer] {
-        bus.publish(
-            Source::Supervisor,
-            Event::ActorFailed {
-                child,
-                error: "boom".into(),
-                panicked: true,
-            },
-        );
+        bus.publish(Source::Supervisor, Event::ActorFailed { child, error: "boom".into(), panicked: true });
     }
     assert!(!bus.snapshot().mic_muted());
 }
@@ -315,11 +225,7 @@ async fn a_crashed_vision_child_leaves_nobody_trusted_in_view() {
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
     bus.publish(
         Source::Supervisor,
-        Event::ActorFailed {
-            child: Source::Vision,
-            error: "camera".into(),
-            panicked: false,
-        },
+        Event::ActorFailed { child: Source::Vision, error: "camera".into(), panicked: false },
     );
     let state = bus.snapshot();
     assert!(!state.face_present);
@@ -329,20 +235,10 @@ async fn a_crashed_vision_child_leaves_nobody_trusted_in_view() {
 #[tokio::test(start_paused = true)]
 async fn without_vision_everyone_is_unknown() {
     let bus = bus();
-    bus.publish(
-        Source::Supervisor,
-        Event::DegradedEntered {
-            mode: DegradedMode::NoVision,
-        },
-    );
+    bus.publish(Source::Supervisor, Event::DegradedEntered { mode: DegradedMode::NoVision });
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
     assert_eq!(bus.snapshot().trust, Trust::Unknown);
-    bus.publish(
-        Source::Supervisor,
-        Event::DegradedLeft {
-            mode: DegradedMode::NoVision,
-        },
-    );
+    bus.publish(Source::Supervisor, Event::DegradedLeft { mode: DegradedMode::NoVision });
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
     assert_eq!(bus.snapshot().trust, Trust::Owner);
 }
@@ -359,14 +255,7 @@ async fn wake_probes_run_only_when_nobody_is_in_view_and_all_is_quiet() {
     bus.publish(Source::Vision, seen(None, Trust::Unknown));
     assert!(!probe(&bus), "a face is in view");
     bus.publish(Source::Vision, nobody());
-    bus.publish(
-        Source::Stt,
-        Event::WakePhraseDetected {
-            text: "hello botronka".into(),
-            window_s: 13.0,
-            stt_ms: 0,
-        },
-    );
+    bus.publish(Source::Stt, Event::WakePhraseDetected { text: "hello botronka".into(), window_s: 13.0, stt_ms: 0 });
     assert!(!probe(&bus), "already awake");
 }
 
@@ -374,12 +263,7 @@ async fn wake_probes_run_only_when_nobody_is_in_view_and_all_is_quiet() {
 async fn distance_readings_are_stored_with_their_time() {
     let bus = bus();
     advance(Duration::from_millis(250)).await;
-    bus.publish(
-        Source::Range,
-        Event::DistanceMeasured {
-            reading: RangeReading::Measured { cm: 42.0 },
-        },
-    );
+    bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::Measured { cm: 42.0 } });
     let range = bus.snapshot().range.expect("a reading");
     assert_eq!(range.reading.cm(), Some(42.0));
     assert_eq!(range.at, Duration::from_millis(250));

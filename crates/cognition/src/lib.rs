@@ -72,10 +72,7 @@ impl Validate for CognitionConfig {
 impl Validate for AgentConfig {
     fn validate(&self, check: &mut Checker) {
         check.require("min_motion_trust", self.min_motion_trust >= Trust::Friend, || {
-            format!(
-                "{} would let strangers drive the robot: expected FRIEND or OWNER",
-                self.min_motion_trust
-            )
+            format!("{} would let strangers drive the robot: expected FRIEND or OWNER", self.min_motion_trust)
         });
         check.require("owner_trust", self.owner_trust == Trust::Owner, || {
             format!("{}: expected OWNER", self.owner_trust)
@@ -92,28 +89,18 @@ impl Validate for AgentConfig {
 
 impl Validate for LlmConfig {
     fn validate(&self, check: &mut Checker) {
-        check.require(
-            "url",
-            self.url.starts_with("http://") || self.url.starts_with("https://"),
-            || {
-                format!(
-                    "{:?}: expected an http:// URL such as \"http://127.0.0.1:8080\"",
-                    self.url
-                )
-            },
-        );
+        check.require("url", self.url.starts_with("http://") || self.url.starts_with("https://"), || {
+            format!("{:?}: expected an http:// URL such as \"http://127.0.0.1:8080\"", self.url)
+        });
         check.range("timeout_s", self.timeout_s, 1.0..=120.0);
         check.range("temperature", self.temperature, 0.0..=2.0);
         check.range("max_tokens", self.max_tokens, 16..=4096);
-        check.require("system_prompt", !self.system_prompt.trim().is_empty(), || {
-            "is empty: expected a prompt".into()
-        });
+        check.require("system_prompt", !self.system_prompt.trim().is_empty(), || "is empty: expected a prompt".into());
     }
 }
 
 /// The agent child. Answers nothing yet (see the crate docs).
 pub async fn run_agent(ctx: ActorContext, _config: &CognitionConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Agent, "no agent in this build yet: nothing is answered")
-        .await;
+    ctx.idle_until_shutdown(Source::Agent, "no agent in this build yet: nothing is answered").await;
     Ok(())
 }

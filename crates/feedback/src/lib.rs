@@ -66,12 +66,8 @@ impl Validate for DisplayConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("i2c_bus", self.i2c_bus, 0..=22);
         check.range("address", self.address, 0x03..=0x77);
-        check.require("width", self.width == 128, || {
-            format!("{}: expected 128 (SSD1306)", self.width)
-        });
-        check.require("height", matches!(self.height, 32 | 64), || {
-            format!("{}: expected 32 or 64", self.height)
-        });
+        check.require("width", self.width == 128, || format!("{}: expected 128 (SSD1306)", self.width));
+        check.require("height", matches!(self.height, 32 | 64), || format!("{}: expected 32 or 64", self.height));
         check.range("lonely_after_s", self.lonely_after_s, 1.0..=3600.0);
         check.range("stuck_distance_cm", self.stuck_distance_cm, 2.0..=300.0);
         check.range("stuck_after_s", self.stuck_after_s, 0.0..=60.0);
@@ -84,10 +80,7 @@ impl Validate for BuzzerConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("pin", self.pin, 0..=27);
         check.require("pin", !matches!(self.pin, 12 | 13 | 18 | 19), || {
-            format!(
-                "{} is a hardware PWM pin shared with the motors: expected another pin",
-                self.pin
-            )
+            format!("{} is a hardware PWM pin shared with the motors: expected another pin", self.pin)
         });
         check.range("too_close_cm", self.too_close_cm, 2.0..=300.0);
     }
@@ -95,14 +88,12 @@ impl Validate for BuzzerConfig {
 
 /// The display child. Shows nothing yet (see the crate docs).
 pub async fn run_display(ctx: ActorContext, _config: &DisplayConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Display, "no display in this build yet: emotions are not shown")
-        .await;
+    ctx.idle_until_shutdown(Source::Display, "no display in this build yet: emotions are not shown").await;
     Ok(())
 }
 
 /// The buzzer child. Plays nothing yet (see the crate docs).
 pub async fn run_buzzer(ctx: ActorContext, _config: &BuzzerConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Buzzer, "no buzzer in this build yet: patterns are not played")
-        .await;
+    ctx.idle_until_shutdown(Source::Buzzer, "no buzzer in this build yet: patterns are not played").await;
     Ok(())
 }

@@ -7,7 +7,8 @@
 //!
 //! | trait | real driver (issue) | simulation |
 //! |---|---|---|
-//! | [`Wheels`] | `L298nWheels` in actuation (motion issue) | [`sim::SimWheels`] moves the `SimWorld` robot |
+//! | [`Wheels`] | `L298nWheels` in actuation, on rppal pins | the same driver on [`sim::SimPin`]s, which move the `SimWorld` robot |
+//! | [`Steering`] | `StepperSteering` in actuation, on rppal pins | the same driver on [`sim::SimPin`]s |
 //! | [`RangeFinder`] | `HcSr04` (motion issue) | [`sim::SimRangeFinder`] measures the `SimWorld` obstacle |
 //!
 //! Cameras, microphones, speakers, the display and the buzzer get their traits with the issues that
@@ -18,7 +19,7 @@ pub mod sim;
 mod wheels;
 
 pub use range::RangeFinder;
-pub use wheels::{WheelCommand, Wheels};
+pub use wheels::{Steering, WheelCommand, Wheels};
 
 /// A device could not do what it was asked.
 #[derive(Debug, thiserror::Error)]

@@ -17,12 +17,13 @@
 //! `range` is critical (motion stops and the process exits when it cannot be kept running), `vision`
 //! degrades to `no_vision` (everyone UNKNOWN, motion locked).
 //!
-//! Built so far: the range loop. The vision actor, the HC-SR04 driver with median filtering and the
-//! health monitor come with the vision and motion issues; until then `vision::run` publishes nothing.
+//! Built so far: the range loop with its filter and the HC-SR04 driver. The vision actor and the
+//! health monitor come with their issues; until then `vision::run` publishes nothing.
 
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
+pub mod hc_sr04;
 pub mod range;
 pub mod vision;
 

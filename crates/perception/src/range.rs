@@ -3,7 +3,7 @@
 use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Event, Source};
+use botronka_bus::{ActorContext, Event, RangeReading, Source};
 use botronka_hal::RangeFinder;
 use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
@@ -49,17 +49,56 @@ impl RangeConfig {
     }
 }
 
-/// Publishes one `DistanceMeasured` per sensor period until shutdown.
+/// Publishes one filtered `DistanceMeasured` per sensor period until shutdown.
 pub async fn run(ctx: ActorContext, config: &RangeConfig, mut sensor: Box<dyn RangeFinder>) -> Result<(), RangeError> {
+    let mut filter = RangeFilter::new(config.median_window, config.max_distance_cm);
     let mut ticks = tokio::time::interval(config.period());
     ticks.set_missed_tick_behavior(MissedTickBehavior::Delay);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = ticks.tick() => {
-                let reading = sensor.read();
+                let reading = filter.push(sensor.read());
                 ctx.bus.publish(Source::Range, Event::DistanceMeasured { reading });
             }
+        }
+    }
+}
+
+/// A median over the last readings that never hides danger: a closer new reading is reported at
+/// once (a spike towards "far", a missed echo, is what the median removes), and a fault is reported
+/// as a fault.
+#[derive(Clone, Debug)]
+pub struct RangeFilter {
+    window: std::collections::VecDeque<f32>,
+    size: usize,
+    max_cm: f32,
+}
+
+impl RangeFilter {
+    pub fn new(size: u32, max_cm: f32) -> RangeFilter {
+        let size = usize::try_from(size.max(1)).unwrap_or(1);
+        RangeFilter { window: std::collections::VecDeque::with_capacity(size), size, max_cm }
+    }
+
+    /// Adds a raw reading and returns the one to publish.
+    pub fn push(&mut self, raw: RangeReading) -> RangeReading {
+        let cm = match raw {
+            RangeReading::Fault { .. } => return raw,
+            RangeReading::Measured { cm } => cm.clamp(0.0, self.max_cm),
+            RangeReading::BeyondRange { .. } => self.max_cm,
+        };
+        if self.window.len() == self.size {
+            self.window.pop_front();
+        }
+        self.window.push_back(cm);
+        let mut sorted: Vec<f32> = self.window.iter().copied().collect();
+        sorted.sort_by(f32::total_cmp);
+        let filtered = sorted[sorted.len() / 2].min(cm);
+        if filtered >= self.max_cm {
+            RangeReading::BeyondRange { max_cm: self.max_cm }
+        } else {
+            RangeReading::Measured { cm: filtered }
         }
     }
 }
@@ -74,7 +113,7 @@ pub enum RangeError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use botronka_bus::{Bus, Delivery, RangeReading, RuntimeState};
+    use botronka_bus::{Bus, Delivery, RuntimeState};
     use tokio_util::sync::CancellationToken;
 
     struct Fixed(f32);
@@ -97,14 +136,35 @@ mod tests {
         }
     }
 
+    fn measured(cm: f32) -> RangeReading {
+        RangeReading::Measured { cm }
+    }
+
+    #[test]
+    fn the_filter_removes_far_spikes_but_reports_closer_readings_at_once() {
+        let mut filter = RangeFilter::new(3, 300.0);
+        assert_eq!(filter.push(measured(100.0)), measured(100.0));
+        assert_eq!(filter.push(measured(98.0)), measured(98.0));
+        assert_eq!(
+            filter.push(RangeReading::BeyondRange { max_cm: 300.0 }),
+            measured(100.0),
+            "a missed echo is a far spike"
+        );
+        assert_eq!(filter.push(measured(40.0)), measured(40.0), "closer is reported at once");
+        let fault = RangeReading::Fault { reason: "no echo".into() };
+        assert_eq!(filter.push(fault.clone()), fault);
+        let mut free = RangeFilter::new(3, 300.0);
+        for _ in 0..3 {
+            free.push(RangeReading::BeyondRange { max_cm: 300.0 });
+        }
+        assert_eq!(free.push(RangeReading::BeyondRange { max_cm: 300.0 }), RangeReading::BeyondRange { max_cm: 300.0 });
+    }
+
     #[tokio::test(start_paused = true)]
     async fn publishes_one_reading_per_period() {
         let bus = Bus::new(64, RuntimeState::default());
         let mut probe = bus.subscribe("probe");
-        let ctx = ActorContext {
-            bus: bus.clone(),
-            shutdown: CancellationToken::new(),
-        };
+        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
         let shutdown = ctx.shutdown.clone();
         let task = tokio::spawn(async move { run(ctx, &config(), Box::new(Fixed(42.0))).await });
         let mut stamps = Vec::new();

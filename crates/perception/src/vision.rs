@@ -56,21 +56,13 @@ impl Validate for VisionConfig {
         });
         check.range("reload_every_s", self.reload_every_s, 0.25..=3600.0);
         check.range("enroll_samples", self.enroll_samples, 1..=20);
-        check.range(
-            "enroll_max_attempts",
-            self.enroll_max_attempts,
-            self.enroll_samples.max(1)..=100,
-        );
+        check.range("enroll_max_attempts", self.enroll_max_attempts, self.enroll_samples.max(1)..=100);
         check.range("enroll_interval_s", self.enroll_interval_s, 0.0..=5.0);
     }
 }
 
 /// Runs until shutdown. Publishes nothing yet (see the module docs).
 pub async fn run(ctx: ActorContext, _config: &VisionConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(
-        Source::Vision,
-        "no camera pipeline in this build yet: nobody is ever in view",
-    )
-    .await;
+    ctx.idle_until_shutdown(Source::Vision, "no camera pipeline in this build yet: nobody is ever in view").await;
     Ok(())
 }

@@ -19,9 +19,7 @@ pub struct Probe {
 
 impl Probe {
     pub fn new(bus: &Bus) -> Probe {
-        Probe {
-            subscriber: bus.subscribe("probe"),
-        }
+        Probe { subscriber: bus.subscribe("probe") }
     }
 
     /// The next envelope whose event satisfies `wanted`; panics if the bus closes or `within` passes.
@@ -35,9 +33,7 @@ impl Probe {
                 }
             }
         };
-        tokio::time::timeout(within, search)
-            .await
-            .unwrap_or_else(|_| panic!("no expected event within {within:?}"))
+        tokio::time::timeout(within, search).await.unwrap_or_else(|_| panic!("no expected event within {within:?}"))
     }
 
     /// Every event published until `within` has passed.

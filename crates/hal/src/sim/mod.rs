@@ -8,32 +8,36 @@ use std::sync::Arc;
 use botronka_bus::RangeReading;
 
 pub use scenario::{ActorFact, Check, Expectation, Scenario, ScenarioError, Step, When, WorldChange};
-pub use world::{Pose, SimConfig, SimWorld};
+pub use world::{Pose, SimConfig, SimWorld, WheelWiring, read_pin_file, write_pin_file};
 
-use crate::{HalError, RangeFinder, WheelCommand, Wheels};
+use crate::RangeFinder;
 
-/// Wheels that move the simulated robot.
+/// A GPIO output pin of the simulated robot (an `embedded-hal` pin, so the real motor drivers run on it).
 #[derive(Debug)]
-pub struct SimWheels {
+pub struct SimPin {
     world: Arc<SimWorld>,
+    pin: u8,
 }
 
-impl SimWheels {
-    pub fn new(world: Arc<SimWorld>) -> SimWheels {
-        SimWheels { world }
+impl SimPin {
+    pub fn new(world: Arc<SimWorld>, pin: u8) -> SimPin {
+        SimPin { world, pin }
     }
 }
 
-impl Wheels for SimWheels {
-    fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
-        self.world.command_wheels(command);
+impl embedded_hal::digital::ErrorType for SimPin {
+    type Error = std::convert::Infallible;
+}
+
+impl embedded_hal::digital::OutputPin for SimPin {
+    fn set_low(&mut self) -> Result<(), Self::Error> {
+        self.world.set_pin(self.pin, false);
         Ok(())
     }
-}
 
-impl Drop for SimWheels {
-    fn drop(&mut self) {
-        self.world.command_wheels(WheelCommand::Stop);
+    fn set_high(&mut self) -> Result<(), Self::Error> {
+        self.world.set_pin(self.pin, true);
+        Ok(())
     }
 }
 

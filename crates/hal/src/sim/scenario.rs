@@ -9,6 +9,7 @@
 //! at 7 s: obstacle cleared
 //! at 5 s: person "obama" leaves
 //! at 6 s: crash vision
+//! at 8 s: command "move forward for two seconds" as owner
 //! expect by 6 s: wheels stopped
 //! expect by 7 s: actor vision restarted
 //! expect never: degraded no_vision
@@ -19,7 +20,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use botronka_bus::{DegradedMode, Envelope, Event, Source};
+use botronka_bus::{DegradedMode, Emotion, Envelope, Event, Source, Trust};
 
 /// A parsed scenario.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,6 +64,11 @@ pub enum WorldChange {
     Crash {
         child: Source,
     },
+    /// An operator with this trust gives a command through the console (the policy gate decides).
+    Command {
+        text: String,
+        trust: Trust,
+    },
 }
 
 impl fmt::Display for WorldChange {
@@ -71,14 +77,12 @@ impl fmt::Display for WorldChange {
             WorldChange::PersonAppears { name } => write!(f, "person {name:?} appears"),
             WorldChange::PersonLeaves { name } => write!(f, "person {name:?} leaves"),
             WorldChange::Says { text } => write!(f, "says {text:?}"),
-            WorldChange::Obstacle {
-                distance_cm,
-                closing_cm_per_s,
-            } => {
+            WorldChange::Obstacle { distance_cm, closing_cm_per_s } => {
                 write!(f, "obstacle at {distance_cm} cm closing at {closing_cm_per_s} cm/s")
             }
             WorldChange::ObstacleCleared => f.write_str("obstacle cleared"),
             WorldChange::Crash { child } => write!(f, "crash {child}"),
+            WorldChange::Command { text, trust } => write!(f, "command {text:?} as {trust}"),
         }
     }
 }
@@ -114,6 +118,10 @@ pub enum Check {
     Wheels { moving: bool },
     /// `distance below <n> cm`: a measurement closer than n.
     DistanceBelow(f32),
+    /// `emotion <NAME>`: the display showed it.
+    Emotion(Emotion),
+    /// `motion refused`: a plan was refused or cut short.
+    Refused,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -127,33 +135,19 @@ impl Check {
     pub fn matches(&self, event: &Event) -> bool {
         match (self, event) {
             (Check::Event(name), event) => event.type_name() == *name,
-            (
-                Check::Actor {
-                    child,
-                    what: ActorFact::Started,
-                },
-                Event::ActorStarted { child: c },
-            )
-            | (
-                Check::Actor {
-                    child,
-                    what: ActorFact::Failed,
-                },
-                Event::ActorFailed { child: c, .. },
-            )
-            | (
-                Check::Actor {
-                    child,
-                    what: ActorFact::Restarted,
-                },
-                Event::ActorRestarted { child: c, .. },
-            ) => child == c,
+            (Check::Actor { child, what: ActorFact::Started }, Event::ActorStarted { child: c })
+            | (Check::Actor { child, what: ActorFact::Failed }, Event::ActorFailed { child: c, .. })
+            | (Check::Actor { child, what: ActorFact::Restarted }, Event::ActorRestarted { child: c, .. }) => {
+                child == c
+            }
             (Check::Degraded { mode, entered: true }, Event::DegradedEntered { mode: m })
             | (Check::Degraded { mode, entered: false }, Event::DegradedLeft { mode: m }) => mode == m,
             (Check::Wheels { moving }, Event::MotionChanged { moving: m }) => moving == m,
             (Check::DistanceBelow(limit), Event::DistanceMeasured { reading }) => {
                 matches!(reading, botronka_bus::RangeReading::Measured { cm } if cm < limit)
             }
+            (Check::Emotion(wanted), Event::EmotionShown { emotion }) => wanted == emotion,
+            (Check::Refused, Event::MotionRefused { .. }) => true,
             _ => false,
         }
     }
@@ -165,17 +159,14 @@ impl Expectation {
         let first = recording.iter().find(|envelope| self.check.matches(&envelope.event));
         match (self.when, first) {
             (When::By(deadline), Some(envelope)) if envelope.since_start() <= deadline => Ok(()),
-            (When::By(_), Some(envelope)) => Err(format!(
-                "first seen only at {:.3} s",
-                envelope.since_start().as_secs_f64()
-            )),
+            (When::By(_), Some(envelope)) => {
+                Err(format!("first seen only at {:.3} s", envelope.since_start().as_secs_f64()))
+            }
             (When::By(_), None) => Err("never seen".into()),
             (When::Never, None) => Ok(()),
-            (When::Never, Some(envelope)) => Err(format!(
-                "seen at {:.3} s (seq {})",
-                envelope.since_start().as_secs_f64(),
-                envelope.seq
-            )),
+            (When::Never, Some(envelope)) => {
+                Err(format!("seen at {:.3} s (seq {})", envelope.since_start().as_secs_f64(), envelope.seq))
+            }
         }
     }
 }
@@ -200,11 +191,7 @@ impl Scenario {
         let mut expectations = Vec::new();
         for (index, raw) in text.lines().enumerate() {
             let line = index + 1;
-            let fail = |problem: String| ScenarioError {
-                origin: origin.to_owned(),
-                line,
-                problem,
-            };
+            let fail = |problem: String| ScenarioError { origin: origin.to_owned(), line, problem };
             let content = raw.split_once('#').map_or(raw, |(before, _)| before).trim();
             if content.is_empty() {
                 continue;
@@ -214,20 +201,11 @@ impl Scenario {
             } else if let Some(rest) = content.strip_prefix("at ") {
                 let (time, change) = rest.split_once(':').ok_or_else(|| fail(expected_timed_line()))?;
                 let at = parse_time(time).map_err(fail)?;
-                timeline.push(Step {
-                    at,
-                    line,
-                    change: parse_change(change.trim()).map_err(fail)?,
-                });
+                timeline.push(Step { at, line, change: parse_change(change.trim()).map_err(fail)? });
             } else {
                 let claim = content.strip_prefix("expect ").unwrap_or(content).trim();
                 let (when, check) = parse_claim(claim).map_err(fail)?;
-                expectations.push(Expectation {
-                    line,
-                    text: content.to_owned(),
-                    when,
-                    check,
-                });
+                expectations.push(Expectation { line, text: content.to_owned(), when, check });
             }
         }
         timeline.sort_by_key(|step| step.at);
@@ -240,12 +218,7 @@ impl Scenario {
             }))
             .max()
             .unwrap_or_default();
-        Ok(Scenario {
-            origin: origin.to_owned(),
-            duration: duration.unwrap_or(last + TAIL),
-            timeline,
-            expectations,
-        })
+        Ok(Scenario { origin: origin.to_owned(), duration: duration.unwrap_or(last + TAIL), timeline, expectations })
     }
 }
 
@@ -256,9 +229,7 @@ fn expected_timed_line() -> String {
 /// `2 s`, `2.5s`, `500 ms`.
 fn parse_time(text: &str) -> Result<Duration, String> {
     let text = text.trim();
-    let split = text
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(text.len());
+    let split = text.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(text.len());
     let (number, unit) = text.split_at(split);
     let scale = match unit.trim() {
         "s" => 1.0,
@@ -283,20 +254,22 @@ fn parse_change(text: &str) -> Result<WorldChange, String> {
         ["person", .., "leaves"] => Ok(WorldChange::PersonLeaves { name: quoted(text)? }),
         ["says", ..] => Ok(WorldChange::Says { text: quoted(text)? }),
         ["obstacle", "cleared"] => Ok(WorldChange::ObstacleCleared),
-        ["obstacle", "at", distance, "cm"] => Ok(WorldChange::Obstacle {
-            distance_cm: number(distance, "obstacle distance")?,
-            closing_cm_per_s: 0.0,
-        }),
+        ["obstacle", "at", distance, "cm"] => {
+            Ok(WorldChange::Obstacle { distance_cm: number(distance, "obstacle distance")?, closing_cm_per_s: 0.0 })
+        }
         ["obstacle", "at", distance, "cm", "closing", "at", speed, "cm/s"] => Ok(WorldChange::Obstacle {
             distance_cm: number(distance, "obstacle distance")?,
             closing_cm_per_s: number(speed, "closing speed")?,
         }),
-        ["crash", child] => Ok(WorldChange::Crash {
-            child: child_named(child)?,
+        ["crash", child] => Ok(WorldChange::Crash { child: child_named(child)? }),
+        ["command", .., "as", trust] => Ok(WorldChange::Command {
+            text: quoted(text)?,
+            trust: trust.parse().map_err(|error: botronka_bus::UnknownTrust| error.to_string())?,
         }),
         _ => Err(format!(
             "{text:?}: expected `person \"NAME\" appears|leaves`, `says \"TEXT\"`, \
-             `obstacle at N cm [closing at N cm/s]`, `obstacle cleared` or `crash CHILD`"
+             `obstacle at N cm [closing at N cm/s]`, `obstacle cleared`, `crash CHILD` \
+             or `command \"TEXT\" as TRUST`"
         )),
     }
 }
@@ -309,12 +282,11 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
     };
     let words: Vec<&str> = check.split_whitespace().collect();
     let check = match words.as_slice() {
-        ["event", name] => Check::Event(Event::TYPE_NAMES.iter().find(|known| *known == name).ok_or_else(|| {
-            format!(
-                "unknown event type {name:?}: expected one of {}",
-                Event::TYPE_NAMES.join(", ")
-            )
-        })?),
+        ["event", name] => {
+            Check::Event(Event::TYPE_NAMES.iter().find(|known| *known == name).ok_or_else(|| {
+                format!("unknown event type {name:?}: expected one of {}", Event::TYPE_NAMES.join(", "))
+            })?)
+        }
         ["actor", child, fact] => Check::Actor {
             child: child_named(child)?,
             what: match *fact {
@@ -324,21 +296,19 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
                 other => return Err(format!("actor fact {other:?}: expected started, failed or restarted")),
             },
         },
-        ["degraded", mode] => Check::Degraded {
-            mode: mode_named(mode)?,
-            entered: true,
-        },
-        ["recovered", mode] => Check::Degraded {
-            mode: mode_named(mode)?,
-            entered: false,
-        },
+        ["degraded", mode] => Check::Degraded { mode: mode_named(mode)?, entered: true },
+        ["recovered", mode] => Check::Degraded { mode: mode_named(mode)?, entered: false },
         ["wheels", "moving"] => Check::Wheels { moving: true },
         ["wheels", "stopped"] => Check::Wheels { moving: false },
         ["distance", "below", limit, "cm"] => Check::DistanceBelow(number(limit, "distance")?),
+        ["emotion", name] => Check::Emotion(Emotion::from_name(name).ok_or_else(|| {
+            format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
+        })?),
+        ["motion", "refused"] => Check::Refused,
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
-                 `recovered MODE`, `wheels moving|stopped` or `distance below N cm`",
+                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME` or `motion refused`",
                 check.trim()
             ));
         }
@@ -347,13 +317,9 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
 }
 
 fn quoted(text: &str) -> Result<String, String> {
-    let start = text
-        .find('"')
-        .ok_or_else(|| format!("{text:?}: expected a quoted name or text"))?;
+    let start = text.find('"').ok_or_else(|| format!("{text:?}: expected a quoted name or text"))?;
     let rest = &text[start + 1..];
-    let end = rest
-        .find('"')
-        .ok_or_else(|| format!("{text:?}: the quote is not closed"))?;
+    let end = rest.find('"').ok_or_else(|| format!("{text:?}: the quote is not closed"))?;
     let inner = rest[..end].trim();
     if inner.is_empty() {
         return Err(format!("{text:?}: the quotes are empty"));
@@ -369,12 +335,10 @@ fn number(text: &str, what: &str) -> Result<f32, String> {
 }
 
 fn child_named(name: &str) -> Result<Source, String> {
-    Source::from_name(name)
-        .filter(|source| Source::CHILDREN.contains(source))
-        .ok_or_else(|| {
-            let names: Vec<&str> = Source::CHILDREN.iter().map(|child| child.name()).collect();
-            format!("child {name:?}: expected one of {}", names.join(", "))
-        })
+    Source::from_name(name).filter(|source| Source::CHILDREN.contains(source)).ok_or_else(|| {
+        let names: Vec<&str> = Source::CHILDREN.iter().map(|child| child.name()).collect();
+        format!("child {name:?}: expected one of {}", names.join(", "))
+    })
 }
 
 fn mode_named(name: &str) -> Result<DegradedMode, String> {
@@ -393,6 +357,7 @@ mod tests {
         at 3 s: says "move forward"   # trailing comment
         at 4 s: obstacle at 60 cm closing at 10 cm/s
         at 500 ms: crash vision
+        at 5 s: command "move forward" as friend
         expect by 6 s: wheels stopped
         by 7.5s: actor vision restarted
         expect never: degraded no_vision
@@ -402,65 +367,31 @@ mod tests {
     #[test]
     fn parses_timeline_and_expectations() {
         let scenario = Scenario::parse("example", EXAMPLE).expect("parses");
-        let changes: Vec<_> = scenario
-            .timeline
-            .iter()
-            .map(|step| (step.at, step.change.clone()))
-            .collect();
+        let changes: Vec<_> = scenario.timeline.iter().map(|step| (step.at, step.change.clone())).collect();
         assert_eq!(
             changes,
             vec![
                 (Duration::from_millis(500), WorldChange::Crash { child: Source::Vision }),
-                (
-                    Duration::from_secs(2),
-                    WorldChange::PersonAppears { name: "obama".into() }
-                ),
-                (
-                    Duration::from_secs(3),
-                    WorldChange::Says {
-                        text: "move forward".into()
-                    }
-                ),
-                (
-                    Duration::from_secs(4),
-                    WorldChange::Obstacle {
-                        distance_cm: 60.0,
-                        closing_cm_per_s: 10.0
-                    }
-                ),
+                (Duration::from_secs(2), WorldChange::PersonAppears { name: "obama".into() }),
+                (Duration::from_secs(3), WorldChange::Says { text: "move forward".into() }),
+                (Duration::from_secs(4), WorldChange::Obstacle { distance_cm: 60.0, closing_cm_per_s: 10.0 }),
+                (Duration::from_secs(5), WorldChange::Command { text: "move forward".into(), trust: Trust::Friend }),
             ]
         );
-        let checks: Vec<_> = scenario
-            .expectations
-            .iter()
-            .map(|e| (e.when, e.check.clone()))
-            .collect();
+        let checks: Vec<_> = scenario.expectations.iter().map(|e| (e.when, e.check.clone())).collect();
         assert_eq!(
             checks,
             vec![
                 (When::By(Duration::from_secs(6)), Check::Wheels { moving: false }),
                 (
                     When::By(Duration::from_millis(7500)),
-                    Check::Actor {
-                        child: Source::Vision,
-                        what: ActorFact::Restarted
-                    }
+                    Check::Actor { child: Source::Vision, what: ActorFact::Restarted }
                 ),
-                (
-                    When::Never,
-                    Check::Degraded {
-                        mode: DegradedMode::NoVision,
-                        entered: true
-                    }
-                ),
+                (When::Never, Check::Degraded { mode: DegradedMode::NoVision, entered: true }),
                 (When::By(Duration::from_secs(1)), Check::Event("actor_started")),
             ]
         );
-        assert_eq!(
-            scenario.duration,
-            Duration::from_millis(9500),
-            "last time plus the tail"
-        );
+        assert_eq!(scenario.duration, Duration::from_millis(9500), "last time plus the tail");
     }
 
     #[test]
@@ -470,11 +401,7 @@ mod tests {
             ("at two s: says \"hi\"", "line 1", "seconds or milliseconds"),
             ("at . s: says \"hi\"", "line 1", "non-negative number"),
             ("\n\nat 2 s: dance", "line 3", "expected `person"),
-            (
-                "expect by 2 s: actor kitchen started",
-                "line 1",
-                "expected one of range",
-            ),
+            ("expect by 2 s: actor kitchen started", "line 1", "expected one of range"),
             ("expect by 2 s: event teleported", "line 1", "unknown event type"),
             ("expect soon: wheels stopped", "line 1", "expected `at <time>"),
             ("at 2 minutes: says \"hi\"", "line 1", "seconds or milliseconds"),

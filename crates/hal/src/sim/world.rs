@@ -5,7 +5,9 @@
 //! in view and utterances come from the scenario timeline. Nothing advances on its own, so the world
 //! is exact under paused time and in real time alike.
 
+use std::collections::BTreeMap;
 use std::f32::consts::PI;
+use std::path::Path;
 use std::sync::{Mutex, PoisonError};
 use std::time::Duration;
 
@@ -38,6 +40,9 @@ pub struct SimConfig {
     pub beam_half_angle_deg: f32,
     /// Seed of the sensor noise, so every run of a scenario is the same.
     pub seed: u64,
+    /// Mirror the simulated GPIO pin levels to this JSON file ("" = don't), so another process
+    /// (`botronka safe-stop --sim`) can see and change them.
+    pub gpio_state_file: String,
 }
 
 impl Default for SimConfig {
@@ -52,6 +57,7 @@ impl Default for SimConfig {
             max_distance_cm: 300.0,
             beam_half_angle_deg: 15.0,
             seed: 7,
+            gpio_state_file: String::new(),
         }
     }
 }
@@ -78,34 +84,16 @@ pub struct Pose {
 }
 
 impl Pose {
-    const START: Pose = Pose {
-        x_cm: 0.0,
-        y_cm: 0.0,
-        heading_deg: 0.0,
-    };
+    const START: Pose = Pose { x_cm: 0.0, y_cm: 0.0, heading_deg: 0.0 };
 
     fn advanced(self, command: WheelCommand, seconds: f32, config: &SimConfig) -> Pose {
         let (dx, dy) = heading_vector(self.heading_deg);
         let step = config.speed_cm_per_s * seconds;
         match command {
-            WheelCommand::Forward => Pose {
-                x_cm: self.x_cm + dx * step,
-                y_cm: self.y_cm + dy * step,
-                ..self
-            },
-            WheelCommand::Backward => Pose {
-                x_cm: self.x_cm - dx * step,
-                y_cm: self.y_cm - dy * step,
-                ..self
-            },
-            WheelCommand::SpinLeft => Pose {
-                heading_deg: self.heading_deg + config.turn_deg_per_s * seconds,
-                ..self
-            },
-            WheelCommand::SpinRight => Pose {
-                heading_deg: self.heading_deg - config.turn_deg_per_s * seconds,
-                ..self
-            },
+            WheelCommand::Forward => Pose { x_cm: self.x_cm + dx * step, y_cm: self.y_cm + dy * step, ..self },
+            WheelCommand::Backward => Pose { x_cm: self.x_cm - dx * step, y_cm: self.y_cm - dy * step, ..self },
+            WheelCommand::SpinLeft => Pose { heading_deg: self.heading_deg + config.turn_deg_per_s * seconds, ..self },
+            WheelCommand::SpinRight => Pose { heading_deg: self.heading_deg - config.turn_deg_per_s * seconds, ..self },
             WheelCommand::Stop => self,
         }
     }
@@ -131,15 +119,21 @@ struct Obstacle {
 impl Obstacle {
     fn position_at(&self, t: Duration) -> (f32, f32) {
         let travelled = self.closing_cm_per_s * t.saturating_sub(self.since).as_secs_f32();
-        (
-            self.x_cm + self.towards.0 * travelled,
-            self.y_cm + self.towards.1 * travelled,
-        )
+        (self.x_cm + self.towards.0 * travelled, self.y_cm + self.towards.1 * travelled)
     }
 }
 
 /// The shortest distance an ultrasonic sensor reports.
 const MIN_RANGE_CM: f32 = 2.0;
+
+/// The L298N inputs of the simulated robot: which GPIO pins drive the wheels (IN1–IN4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WheelWiring {
+    pub in1: u8,
+    pub in2: u8,
+    pub in3: u8,
+    pub in4: u8,
+}
 
 /// The simulated world shared by the simulated devices.
 #[derive(Debug)]
@@ -147,19 +141,54 @@ pub struct SimWorld {
     started: Instant,
     config: SimConfig,
     timeline: Vec<Step>,
+    wiring: WheelWiring,
     /// Wheel commands in time order, as (time since start, command).
     wheel_log: Mutex<Vec<(Duration, WheelCommand)>>,
+    /// Levels of the GPIO pins that have been driven.
+    pins: Mutex<BTreeMap<u8, bool>>,
 }
 
 impl SimWorld {
-    /// A world whose clock starts at `started` (the bus's start) and follows `timeline`.
-    pub fn new(started: Instant, config: SimConfig, timeline: Vec<Step>) -> SimWorld {
+    /// A world whose clock starts at `started` (the bus's start), whose wheels are wired as `wiring`,
+    /// and which follows `timeline`.
+    pub fn new(started: Instant, config: SimConfig, wiring: WheelWiring, timeline: Vec<Step>) -> SimWorld {
         SimWorld {
             started,
             config,
             timeline,
+            wiring,
             wheel_log: Mutex::new(Vec::new()),
+            pins: Mutex::new(BTreeMap::new()),
         }
+    }
+
+    /// Drives a GPIO output: the motor driver's inputs move the robot as the L298N would.
+    pub fn set_pin(&self, pin: u8, high: bool) {
+        let levels = {
+            let mut pins = self.pins.lock().unwrap_or_else(PoisonError::into_inner);
+            if pins.insert(pin, high) == Some(high) {
+                return;
+            }
+            pins.clone()
+        };
+        let WheelWiring { in1, in2, in3, in4 } = self.wiring;
+        if [in1, in2, in3, in4].contains(&pin) {
+            let level = |pin| levels.get(&pin).copied().unwrap_or(false);
+            let command = wheels_from_inputs(side(level(in1), level(in2)), side(level(in3), level(in4)));
+            if self.wheel_log().last().map(|(_, last)| *last) != Some(command) {
+                self.command_wheels(command);
+            }
+        }
+        if !self.config.gpio_state_file.is_empty() {
+            if let Err(error) = write_pin_file(Path::new(&self.config.gpio_state_file), &levels) {
+                tracing::warn!(%error, file = self.config.gpio_state_file, "cannot mirror the simulated GPIO");
+            }
+        }
+    }
+
+    /// The level of a GPIO output (low if never driven).
+    pub fn pin(&self, pin: u8) -> bool {
+        self.pins.lock().unwrap_or_else(PoisonError::into_inner).get(&pin).copied().unwrap_or(false)
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -174,10 +203,7 @@ impl SimWorld {
     /// Records a wheel command at the current time.
     pub fn command_wheels(&self, command: WheelCommand) {
         let at = self.now();
-        self.wheel_log
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .push((at, command));
+        self.wheel_log.lock().unwrap_or_else(PoisonError::into_inner).push((at, command));
     }
 
     /// Every wheel command so far.
@@ -187,9 +213,7 @@ impl SimWorld {
 
     /// The wheels are turning at `t` (a stop takes `stop_latency_s` to take hold).
     pub fn moving_at(&self, t: Duration) -> bool {
-        self.segments_until(t)
-            .last()
-            .is_some_and(|segment| segment.command != WheelCommand::Stop)
+        self.segments_until(t).last().is_some_and(|segment| segment.command != WheelCommand::Stop)
     }
 
     /// The robot's pose at `t`, integrated from the wheel commands.
@@ -207,22 +231,14 @@ impl SimWorld {
         let mut segments: Vec<Segment> = Vec::new();
         for &(at, command) in log.iter() {
             // Stopping coasts for the latency; starting takes hold at once.
-            let effective = if command == WheelCommand::Stop {
-                at + latency
-            } else {
-                at
-            };
+            let effective = if command == WheelCommand::Stop { at + latency } else { at };
             if effective > t {
                 break;
             }
             if let Some(last) = segments.last_mut() {
                 last.until = effective.max(last.from);
             }
-            segments.push(Segment {
-                from: effective,
-                until: t,
-                command,
-            });
+            segments.push(Segment { from: effective, until: t, command });
         }
         segments
     }
@@ -232,10 +248,7 @@ impl SimWorld {
         let mut obstacle = None;
         for step in self.timeline.iter().take_while(|step| step.at <= t) {
             match step.change {
-                WorldChange::Obstacle {
-                    distance_cm,
-                    closing_cm_per_s,
-                } => {
+                WorldChange::Obstacle { distance_cm, closing_cm_per_s } => {
                     let pose = self.pose_at(step.at);
                     let (dx, dy) = heading_vector(pose.heading_deg);
                     obstacle = Some(Obstacle {
@@ -272,20 +285,14 @@ impl SimWorld {
         let measured_at = Duration::from_secs_f64(index as f64 * period);
         let draw = Draw::new(self.config.seed, index);
         if draw.unit(0) < self.config.sensor_drop_rate {
-            return RangeReading::Fault {
-                reason: "no echo".into(),
-            };
+            return RangeReading::Fault { reason: "no echo".into() };
         }
         let max_cm = self.config.max_distance_cm;
         match self.true_distance_at(measured_at) {
             Some(distance) => {
                 let noise = (draw.unit(1) as f32 * 2.0 - 1.0) * self.config.sensor_noise_cm;
                 let cm = (distance + noise).max(MIN_RANGE_CM);
-                if cm > max_cm {
-                    RangeReading::BeyondRange { max_cm }
-                } else {
-                    RangeReading::Measured { cm }
-                }
+                if cm > max_cm { RangeReading::BeyondRange { max_cm } } else { RangeReading::Measured { cm } }
             }
             None => RangeReading::BeyondRange { max_cm },
         }
@@ -315,6 +322,40 @@ impl SimWorld {
             })
             .collect()
     }
+}
+
+/// What one side of an L298N does with its two inputs: forward (1, 0), backward (0, 1), else still.
+fn side(a: bool, b: bool) -> i8 {
+    match (a, b) {
+        (true, false) => 1,
+        (false, true) => -1,
+        _ => 0,
+    }
+}
+
+/// The robot's motion from its left and right sides (one side alone pivots towards the other).
+fn wheels_from_inputs(left: i8, right: i8) -> WheelCommand {
+    match (left, right) {
+        (1, 1) => WheelCommand::Forward,
+        (-1, -1) => WheelCommand::Backward,
+        (-1, 1) | (0, 1) | (-1, 0) => WheelCommand::SpinLeft,
+        (1, -1) | (1, 0) | (0, -1) => WheelCommand::SpinRight,
+        _ => WheelCommand::Stop,
+    }
+}
+
+/// Reads a GPIO state file written by [`SimWorld::set_pin`].
+pub fn read_pin_file(path: &Path) -> std::io::Result<BTreeMap<u8, bool>> {
+    let text = std::fs::read_to_string(path)?;
+    serde_json::from_str(&text).map_err(|error| std::io::Error::new(std::io::ErrorKind::InvalidData, error))
+}
+
+/// Writes a GPIO state file atomically (temporary file, then rename).
+pub fn write_pin_file(path: &Path, levels: &BTreeMap<u8, bool>) -> std::io::Result<()> {
+    let json = serde_json::to_string(levels).map_err(std::io::Error::other)?;
+    let temporary = path.with_extension("tmp");
+    std::fs::write(&temporary, json)?;
+    std::fs::rename(&temporary, path)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -354,29 +395,19 @@ mod tests {
     use super::*;
     use tokio::time::advance;
 
+    const WIRING: WheelWiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+
     fn quiet() -> SimConfig {
-        SimConfig {
-            sensor_noise_cm: 0.0,
-            sensor_drop_rate: 0.0,
-            stop_latency_s: 0.0,
-            ..SimConfig::default()
-        }
+        SimConfig { sensor_noise_cm: 0.0, sensor_drop_rate: 0.0, stop_latency_s: 0.0, ..SimConfig::default() }
     }
 
     fn obstacle(at_s: u64, distance_cm: f32, closing_cm_per_s: f32) -> Step {
-        Step {
-            at: Duration::from_secs(at_s),
-            line: 0,
-            change: WorldChange::Obstacle {
-                distance_cm,
-                closing_cm_per_s,
-            },
-        }
+        Step { at: Duration::from_secs(at_s), line: 0, change: WorldChange::Obstacle { distance_cm, closing_cm_per_s } }
     }
 
     #[tokio::test(start_paused = true)]
     async fn driving_forward_integrates_the_pose() {
-        let world = SimWorld::new(Instant::now(), quiet(), Vec::new());
+        let world = SimWorld::new(Instant::now(), quiet(), WIRING, Vec::new());
         world.command_wheels(WheelCommand::Forward);
         advance(Duration::from_secs(2)).await;
         world.command_wheels(WheelCommand::Stop);
@@ -389,11 +420,8 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn a_stop_coasts_for_the_stop_latency() {
-        let config = SimConfig {
-            stop_latency_s: 0.2,
-            ..quiet()
-        };
-        let world = SimWorld::new(Instant::now(), config, Vec::new());
+        let config = SimConfig { stop_latency_s: 0.2, ..quiet() };
+        let world = SimWorld::new(Instant::now(), config, WIRING, Vec::new());
         world.command_wheels(WheelCommand::Forward);
         advance(Duration::from_secs(1)).await;
         world.command_wheels(WheelCommand::Stop);
@@ -404,11 +432,8 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn the_range_closes_as_robot_and_obstacle_approach() {
-        let world = SimWorld::new(Instant::now(), quiet(), vec![obstacle(1, 100.0, 10.0)]);
-        assert_eq!(
-            world.range_at(Duration::from_millis(500)),
-            RangeReading::BeyondRange { max_cm: 300.0 }
-        );
+        let world = SimWorld::new(Instant::now(), quiet(), WIRING, vec![obstacle(1, 100.0, 10.0)]);
+        assert_eq!(world.range_at(Duration::from_millis(500)), RangeReading::BeyondRange { max_cm: 300.0 });
         advance(Duration::from_secs(2)).await;
         assert_eq!(world.true_distance_at(world.now()), Some(90.0));
         world.command_wheels(WheelCommand::Forward);
@@ -419,7 +444,7 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn turning_away_takes_the_obstacle_out_of_the_beam() {
-        let world = SimWorld::new(Instant::now(), quiet(), vec![obstacle(0, 50.0, 0.0)]);
+        let world = SimWorld::new(Instant::now(), quiet(), WIRING, vec![obstacle(0, 50.0, 0.0)]);
         world.command_wheels(WheelCommand::SpinLeft);
         advance(Duration::from_secs(1)).await;
         assert_eq!(world.true_distance_at(world.now()), None);
@@ -427,62 +452,67 @@ mod tests {
 
     #[test]
     fn readings_are_noisy_drop_sometimes_and_repeat_within_a_period() {
-        let config = SimConfig {
-            sensor_noise_cm: 1.0,
-            sensor_drop_rate: 0.05,
-            ..SimConfig::default()
-        };
-        let world = SimWorld::new(Instant::now(), config, vec![obstacle(0, 100.0, 0.0)]);
-        let readings: Vec<RangeReading> = (0..2000)
-            .map(|i| world.range_at(Duration::from_millis(i * 100 + 50)))
-            .collect();
-        let drops = readings
-            .iter()
-            .filter(|r| matches!(r, RangeReading::Fault { .. }))
-            .count();
+        let config = SimConfig { sensor_noise_cm: 1.0, sensor_drop_rate: 0.05, ..SimConfig::default() };
+        let world = SimWorld::new(Instant::now(), config, WIRING, vec![obstacle(0, 100.0, 0.0)]);
+        let readings: Vec<RangeReading> =
+            (0..2000).map(|i| world.range_at(Duration::from_millis(i * 100 + 50))).collect();
+        let drops = readings.iter().filter(|r| matches!(r, RangeReading::Fault { .. })).count();
         assert!((50..=150).contains(&drops), "about 5 % dropped, got {drops}");
-        assert!(
-            readings
-                .iter()
-                .filter_map(RangeReading::cm)
-                .all(|cm| (99.0..=101.0).contains(&cm))
-        );
-        assert_eq!(
-            world.range_at(Duration::from_millis(110)),
-            world.range_at(Duration::from_millis(190))
-        );
+        assert!(readings.iter().filter_map(RangeReading::cm).all(|cm| (99.0..=101.0).contains(&cm)));
+        assert_eq!(world.range_at(Duration::from_millis(110)), world.range_at(Duration::from_millis(190)));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_l298n_inputs_drive_the_simulated_robot() {
+        let world = SimWorld::new(Instant::now(), quiet(), WIRING, Vec::new());
+        let drive = |levels: [bool; 4]| {
+            for (pin, level) in [5, 6, 13, 19].into_iter().zip(levels) {
+                world.set_pin(pin, level);
+            }
+        };
+        drive([true, false, true, false]);
+        advance(Duration::from_secs(1)).await;
+        drive([false, true, true, false]);
+        advance(Duration::from_millis(500)).await;
+        drive([false, false, false, false]);
+        let commands: Vec<WheelCommand> = world.wheel_log().into_iter().map(|(_, command)| command).collect();
+        // Setting the four pins one by one passes through intermediate states; the robot ends where the table says.
+        assert_eq!(commands.first(), Some(&WheelCommand::SpinRight), "IN1 alone pivots right");
+        assert!(commands.contains(&WheelCommand::Forward) && commands.contains(&WheelCommand::SpinLeft));
+        assert_eq!(commands.last(), Some(&WheelCommand::Stop));
+        let pose = world.pose_at(world.now());
+        assert!((pose.x_cm - 25.0).abs() < 1e-3 && (pose.heading_deg - 45.0).abs() < 1e-3, "{pose:?}");
+    }
+
+    #[test]
+    fn pin_levels_are_mirrored_to_the_state_file() {
+        let dir = std::env::temp_dir().join(format!("botronka-gpio-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let file = dir.join("gpio.json");
+        let config = SimConfig { gpio_state_file: file.display().to_string(), ..quiet() };
+        let world = SimWorld::new(Instant::now(), config, WIRING, Vec::new());
+        world.set_pin(5, true);
+        world.set_pin(17, true);
+        world.set_pin(17, false);
+        let levels = read_pin_file(&file).expect("written");
+        assert_eq!(levels, BTreeMap::from([(5, true), (17, false)]));
+        std::fs::remove_dir_all(&dir).expect("cleaned up");
     }
 
     #[test]
     fn people_come_and_go_with_the_timeline() {
-        let step = |at_s, change| Step {
-            at: Duration::from_secs(at_s),
-            line: 0,
-            change,
-        };
+        let step = |at_s, change| Step { at: Duration::from_secs(at_s), line: 0, change };
         let timeline = vec![
             step(1, WorldChange::PersonAppears { name: "obama".into() }),
             step(2, WorldChange::PersonAppears { name: "biden".into() }),
             step(3, WorldChange::PersonLeaves { name: "obama".into() }),
-            step(
-                4,
-                WorldChange::Says {
-                    text: "move forward".into(),
-                },
-            ),
+            step(4, WorldChange::Says { text: "move forward".into() }),
         ];
-        let world = SimWorld::new(Instant::now(), quiet(), timeline);
+        let world = SimWorld::new(Instant::now(), quiet(), WIRING, timeline);
         assert!(world.people_at(Duration::ZERO).is_empty());
         assert_eq!(world.people_at(Duration::from_secs(2)), ["obama", "biden"]);
         assert_eq!(world.people_at(Duration::from_secs(3)), ["biden"]);
-        assert_eq!(
-            world.utterances_between(Duration::from_secs(3), Duration::from_secs(4)),
-            ["move forward"]
-        );
-        assert!(
-            world
-                .utterances_between(Duration::from_secs(4), Duration::from_secs(9))
-                .is_empty()
-        );
+        assert_eq!(world.utterances_between(Duration::from_secs(3), Duration::from_secs(4)), ["move forward"]);
+        assert!(world.utterances_between(Duration::from_secs(4), Duration::from_secs(9)).is_empty());
     }
 }

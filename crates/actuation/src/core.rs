@@ -1,0 +1,485 @@
+//! The motion state machine: pure, no I/O, time passed in.
+//!
+//! ```text
+//!                 plan (fresh, allowed by the interlock)
+//!   ┌────────┐ ─────────────────────────────────────────▶ ┌──────────────────────┐
+//!   │  Idle  │                                             │ Driving until lease  │
+//!   └────────┘ ◀───────────────────────────────────────── └──────────────────────┘
+//!     ▲    │     lease end │ stop │ obstacle │ stale or faulty range (forward only)
+//!     │    │ follow
+//!     │    ▼
+//!   ┌──────────────────────────────┐  pulses of follow_pulse_s towards the target distance,
+//!   │ Following (until follow_max) │  at most every follow_replan_s, forward only when the
+//!   └──────────────────────────────┘  interlock allows; holds still when the person is lost
+//! ```
+//!
+//! Every drive has a lease: its stated duration, or the default for the action, never more than
+//! `max_drive_s`. A plan older than `command_ttl_s` on arrival is dropped (a stop never is).
+//! Forward motion is refused and stopped when the front distance is at most
+//! `stop_distance_cm + cm_per_s × sensor_period_s`, or the reading is older than `stale_after_s`, or
+//! the sensor reports a fault. Backward, turning and stopping stay allowed.
+
+use std::time::Duration;
+
+use botronka_bus::motion::{MotionAction, MotionPlan};
+use botronka_bus::{RangeReading, StopReason, TimedRange};
+use botronka_hal::WheelCommand;
+
+/// The timing and distance rules, from `[actuation.motion]` and the sensor period.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionRules {
+    pub move_duration: Duration,
+    pub turn_duration: Duration,
+    pub max_drive: Duration,
+    pub command_ttl: Duration,
+    pub stop_distance_cm: f64,
+    pub cm_per_s: f64,
+    pub sensor_period: Duration,
+    pub stale_after: Duration,
+    pub follow_tolerance_cm: f64,
+    pub follow_pulse: Duration,
+    pub follow_replan: Duration,
+    pub follow_max: Duration,
+}
+
+impl MotionRules {
+    /// Forward motion stops at or below this distance.
+    pub fn forward_limit_cm(&self) -> f64 {
+        self.stop_distance_cm + self.cm_per_s * self.sensor_period.as_secs_f64()
+    }
+
+    /// Why forward motion is not allowed now, if it is not.
+    pub fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<String> {
+        let Some(range) = range else {
+            return Some("I have no distance reading".into());
+        };
+        if now.saturating_sub(range.at) > self.stale_after {
+            return Some("my distance reading is too old".into());
+        }
+        match range.reading {
+            RangeReading::Fault { .. } => Some("my distance sensor is not working".into()),
+            RangeReading::Measured { cm } if f64::from(cm) <= self.forward_limit_cm() => {
+                Some(format!("there is something {cm:.0} cm ahead"))
+            }
+            RangeReading::Measured { .. } | RangeReading::BeyondRange { .. } => None,
+        }
+    }
+}
+
+/// What the core is told.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// An authorised plan, `age` after the gate allowed it.
+    Plan { plan: MotionPlan, age: Duration },
+    /// Stop now, whoever asks.
+    Stop(StopReason),
+    /// Time passed or the range changed: check leases, the interlock and follow mode.
+    Tick,
+}
+
+/// What the shell must do.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Output {
+    Wheels(WheelCommand),
+    /// Move the steering to a side: −1 left, 0 centre, +1 right.
+    Steer(i8),
+    /// A plan was refused or cut short.
+    Refused {
+        action: MotionAction,
+        reason: String,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Drive {
+    action: MotionAction,
+    command: WheelCommand,
+    until: Duration,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Follow {
+    target_cm: Option<f64>,
+    last_pulse: Option<Duration>,
+    until: Duration,
+}
+
+/// The motion state machine.
+#[derive(Clone, Debug)]
+pub struct MotionCore {
+    rules: MotionRules,
+    drive: Option<Drive>,
+    follow: Option<Follow>,
+}
+
+impl MotionCore {
+    pub fn new(rules: MotionRules) -> MotionCore {
+        MotionCore { rules, drive: None, follow: None }
+    }
+
+    pub fn rules(&self) -> &MotionRules {
+        &self.rules
+    }
+
+    /// The wheels are commanded to turn.
+    pub fn driving(&self) -> bool {
+        self.drive.is_some()
+    }
+
+    pub fn following(&self) -> bool {
+        self.follow.is_some()
+    }
+
+    /// The next moment a tick must happen even if nothing else does: the end of the current lease.
+    pub fn next_deadline(&self) -> Option<Duration> {
+        self.drive.map(|drive| drive.until)
+    }
+
+    /// Advances the machine; `range` is the latest reading from the state `watch`.
+    pub fn step(&mut self, now: Duration, input: Input, range: Option<&TimedRange>) -> Vec<Output> {
+        let mut out = Vec::new();
+        match input {
+            Input::Stop(_) => {
+                self.follow = None;
+                self.halt(&mut out);
+            }
+            Input::Plan { plan, age } => self.start(now, plan, age, range, &mut out),
+            Input::Tick => {}
+        }
+        self.check(now, range, &mut out);
+        out
+    }
+
+    fn start(
+        &mut self,
+        now: Duration,
+        plan: MotionPlan,
+        age: Duration,
+        range: Option<&TimedRange>,
+        out: &mut Vec<Output>,
+    ) {
+        if plan.action == MotionAction::Stop {
+            self.follow = None;
+            self.halt(out);
+            return;
+        }
+        if age > self.rules.command_ttl {
+            out.push(Output::Refused { action: plan.action, reason: "the command came too late".into() });
+            return;
+        }
+        // Every other action ends follow mode (seed §9.3).
+        self.follow = None;
+        match plan.action {
+            MotionAction::SteerLeft => out.push(Output::Steer(-1)),
+            MotionAction::SteerRight => out.push(Output::Steer(1)),
+            MotionAction::SteerCenter => out.push(Output::Steer(0)),
+            MotionAction::Follow => {
+                self.halt(out);
+                out.push(Output::Steer(0));
+                let target_cm = plan.follow_target_cm.or_else(|| fresh_cm(now, range, &self.rules));
+                self.follow = Some(Follow { target_cm, last_pulse: None, until: now + self.rules.follow_max });
+            }
+            MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right => {
+                let (command, side, default) = match plan.action {
+                    MotionAction::Forward => (WheelCommand::Forward, 0, self.rules.move_duration),
+                    MotionAction::Backward => (WheelCommand::Backward, 0, self.rules.move_duration),
+                    MotionAction::Left => (WheelCommand::SpinLeft, -1, self.rules.turn_duration),
+                    _ => (WheelCommand::SpinRight, 1, self.rules.turn_duration),
+                };
+                if command == WheelCommand::Forward {
+                    if let Some(reason) = self.rules.forward_blocked(now, range) {
+                        self.halt(out);
+                        out.push(Output::Refused { action: plan.action, reason });
+                        return;
+                    }
+                }
+                let stated = plan.duration_s.and_then(|s| Duration::try_from_secs_f64(s).ok());
+                let lease = stated.unwrap_or(default).min(self.rules.max_drive);
+                out.push(Output::Steer(side));
+                self.drive_for(now, plan.action, command, lease, out);
+            }
+            // Handled before the match: a stop is never dropped.
+            MotionAction::Stop => {}
+        }
+    }
+
+    /// Lease ends, the interlock, and follow pulses.
+    fn check(&mut self, now: Duration, range: Option<&TimedRange>, out: &mut Vec<Output>) {
+        if let Some(drive) = self.drive {
+            if now >= drive.until {
+                self.halt(out);
+            } else if drive.command == WheelCommand::Forward {
+                if let Some(reason) = self.rules.forward_blocked(now, range) {
+                    self.halt(out);
+                    out.push(Output::Refused { action: drive.action, reason });
+                }
+            }
+        }
+        let Some(mut follow) = self.follow else { return };
+        if now >= follow.until {
+            self.follow = None;
+            self.halt(out);
+            return;
+        }
+        if self.drive.is_some() {
+            return;
+        }
+        // Hold still unless the person is measured, fresh and in range.
+        let Some(cm) = fresh_cm(now, range, &self.rules) else { return };
+        let Some(target) = follow.target_cm else {
+            follow.target_cm = Some(cm);
+            self.follow = Some(follow);
+            return;
+        };
+        let error = cm - target;
+        let replanned = follow.last_pulse.is_none_or(|at| now.saturating_sub(at) >= self.rules.follow_replan);
+        if error.abs() <= self.rules.follow_tolerance_cm || !replanned {
+            return;
+        }
+        let (action, command) = if error > 0.0 {
+            (MotionAction::Forward, WheelCommand::Forward)
+        } else {
+            (MotionAction::Backward, WheelCommand::Backward)
+        };
+        if command == WheelCommand::Forward && self.rules.forward_blocked(now, range).is_some() {
+            return;
+        }
+        follow.last_pulse = Some(now);
+        self.follow = Some(follow);
+        self.drive_for(now, action, command, self.rules.follow_pulse, out);
+    }
+
+    fn drive_for(
+        &mut self,
+        now: Duration,
+        action: MotionAction,
+        command: WheelCommand,
+        lease: Duration,
+        out: &mut Vec<Output>,
+    ) {
+        if lease.is_zero() {
+            self.halt(out);
+            return;
+        }
+        if self.drive.map(|drive| drive.command) != Some(command) {
+            out.push(Output::Wheels(command));
+        }
+        self.drive = Some(Drive { action, command, until: now + lease });
+    }
+
+    fn halt(&mut self, out: &mut Vec<Output>) {
+        if self.drive.take().is_some() {
+            out.push(Output::Wheels(WheelCommand::Stop));
+        }
+    }
+}
+
+/// The measured distance, if the reading is fresh and an echo came back within range.
+fn fresh_cm(now: Duration, range: Option<&TimedRange>, rules: &MotionRules) -> Option<f64> {
+    let range = range?;
+    if now.saturating_sub(range.at) > rules.stale_after {
+        return None;
+    }
+    match range.reading {
+        RangeReading::Measured { cm } => Some(f64::from(cm)),
+        RangeReading::BeyondRange { .. } | RangeReading::Fault { .. } => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: fn(u64) -> Duration = Duration::from_millis;
+
+    fn rules() -> MotionRules {
+        MotionRules {
+            move_duration: MS(800),
+            turn_duration: MS(600),
+            max_drive: Duration::from_secs(5),
+            command_ttl: MS(500),
+            stop_distance_cm: 20.0,
+            cm_per_s: 25.0,
+            sensor_period: MS(100),
+            stale_after: MS(300),
+            follow_tolerance_cm: 5.0,
+            follow_pulse: MS(500),
+            follow_replan: MS(500),
+            follow_max: Duration::from_secs(60),
+        }
+    }
+
+    fn plan(action: MotionAction, duration_s: Option<f64>) -> Input {
+        Input::Plan { plan: MotionPlan { action, duration_s, follow_target_cm: None }, age: Duration::ZERO }
+    }
+
+    fn at(cm: f32, ms: u64) -> TimedRange {
+        TimedRange { reading: RangeReading::Measured { cm }, at: MS(ms) }
+    }
+
+    fn wheels(out: &[Output]) -> Vec<WheelCommand> {
+        out.iter().filter_map(|o| if let Output::Wheels(c) = o { Some(*c) } else { None }).collect()
+    }
+
+    #[test]
+    fn the_forward_limit_adds_one_sensor_period_of_travel() {
+        assert!((rules().forward_limit_cm() - 22.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_forward_drive_lasts_its_lease() {
+        let mut core = MotionCore::new(rules());
+        let out = core.step(MS(0), plan(MotionAction::Forward, None), Some(&at(100.0, 0)));
+        assert_eq!(wheels(&out), [WheelCommand::Forward]);
+        assert!(out.contains(&Output::Steer(0)), "forward centres the steering");
+        assert_eq!(core.next_deadline(), Some(MS(800)));
+        assert!(wheels(&core.step(MS(799), Input::Tick, Some(&at(100.0, 700)))).is_empty());
+        assert_eq!(wheels(&core.step(MS(800), Input::Tick, Some(&at(100.0, 800)))), [WheelCommand::Stop]);
+        assert!(!core.driving());
+    }
+
+    #[test]
+    fn stated_durations_are_capped_and_turns_default_shorter() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Backward, Some(100.0)), None);
+        assert_eq!(core.next_deadline(), Some(Duration::from_secs(5)));
+        let out = core.step(MS(0), plan(MotionAction::Left, None), None);
+        assert_eq!(wheels(&out), [WheelCommand::SpinLeft]);
+        assert!(out.contains(&Output::Steer(-1)));
+        assert_eq!(core.next_deadline(), Some(MS(600)));
+    }
+
+    #[test]
+    fn a_late_plan_is_dropped_but_a_late_stop_still_stops() {
+        let mut core = MotionCore::new(rules());
+        let late = Input::Plan {
+            plan: MotionPlan { action: MotionAction::Backward, duration_s: None, follow_target_cm: None },
+            age: MS(501),
+        };
+        let out = core.step(MS(0), late, None);
+        assert!(wheels(&out).is_empty() && matches!(out[0], Output::Refused { .. }));
+        core.step(MS(0), plan(MotionAction::Backward, None), None);
+        let late_stop = Input::Plan { plan: MotionPlan::stop(), age: Duration::from_secs(9) };
+        assert_eq!(wheels(&core.step(MS(10), late_stop, None)), [WheelCommand::Stop]);
+    }
+
+    #[test]
+    fn forward_is_refused_near_an_obstacle_stale_or_faulty_but_backward_is_not() {
+        let cases = [
+            (Some(at(22.5, 1000)), "there is something 22 cm ahead"),
+            (Some(at(100.0, 0)), "my distance reading is too old"),
+            (
+                Some(TimedRange { reading: RangeReading::Fault { reason: "no echo".into() }, at: MS(1000) }),
+                "my distance sensor is not working",
+            ),
+            (None, "I have no distance reading"),
+        ];
+        for (range, reason) in cases {
+            let mut core = MotionCore::new(rules());
+            let out = core.step(MS(1000), plan(MotionAction::Forward, None), range.as_ref());
+            assert_eq!(out, [Output::Refused { action: MotionAction::Forward, reason: reason.into() }]);
+            let out = core.step(MS(1000), plan(MotionAction::Backward, None), range.as_ref());
+            assert_eq!(wheels(&out), [WheelCommand::Backward], "backing away is always allowed");
+        }
+    }
+
+    #[test]
+    fn a_closing_obstacle_stops_a_forward_drive() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(60.0, 0)));
+        assert!(core.step(MS(100), Input::Tick, Some(&at(23.0, 100))).is_empty());
+        let out = core.step(MS(200), Input::Tick, Some(&at(22.0, 200)));
+        assert_eq!(wheels(&out), [WheelCommand::Stop]);
+        assert!(
+            matches!(&out[1], Output::Refused { action: MotionAction::Forward, reason } if reason.contains("22 cm"))
+        );
+    }
+
+    #[test]
+    fn a_range_that_goes_stale_stops_a_forward_drive() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(200.0, 0)));
+        assert!(core.step(MS(300), Input::Tick, Some(&at(200.0, 0))).is_empty(), "300 ms old is still fresh");
+        assert_eq!(wheels(&core.step(MS(301), Input::Tick, Some(&at(200.0, 0)))), [WheelCommand::Stop]);
+    }
+
+    #[test]
+    fn a_stop_request_ends_drives_and_follow_mode() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Follow, None), Some(&at(80.0, 0)));
+        assert!(core.following());
+        core.step(MS(0), Input::Stop(StopReason::Command), Some(&at(80.0, 0)));
+        assert!(!core.following() && !core.driving());
+    }
+
+    #[test]
+    fn follow_keeps_the_distance_with_pulses_and_replans() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Follow, None), Some(&at(80.0, 0)));
+        // Within tolerance: nothing.
+        assert!(wheels(&core.step(MS(100), Input::Tick, Some(&at(84.0, 100)))).is_empty());
+        // The person walked away: a forward pulse of 500 ms.
+        assert_eq!(wheels(&core.step(MS(200), Input::Tick, Some(&at(100.0, 200)))), [WheelCommand::Forward]);
+        assert_eq!(core.next_deadline(), Some(MS(700)));
+        assert_eq!(
+            wheels(&core.step(MS(700), Input::Tick, Some(&at(90.0, 700)))),
+            [WheelCommand::Stop, WheelCommand::Forward],
+            "the pulse ends; 500 ms since the last pulse, so it re-plans at once"
+        );
+        // Too close: back off.
+        assert_eq!(
+            wheels(&core.step(MS(1200), Input::Tick, Some(&at(60.0, 1200)))),
+            [WheelCommand::Stop, WheelCommand::Backward]
+        );
+    }
+
+    #[test]
+    fn follow_holds_still_when_the_person_is_lost_and_never_drives_into_them() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Follow, None), Some(&at(80.0, 0)));
+        let beyond = TimedRange { reading: RangeReading::BeyondRange { max_cm: 300.0 }, at: MS(600) };
+        assert!(wheels(&core.step(MS(600), Input::Tick, Some(&beyond))).is_empty(), "the original drove forward here");
+        let fault = TimedRange { reading: RangeReading::Fault { reason: "no echo".into() }, at: MS(700) };
+        assert!(
+            wheels(&core.step(MS(700), Input::Tick, Some(&fault))).is_empty(),
+            "the original drove backward on 0.0"
+        );
+        let mut close = MotionCore::new(MotionRules { stop_distance_cm: 50.0, ..rules() });
+        close.step(
+            MS(0),
+            Input::Plan {
+                plan: MotionPlan { action: MotionAction::Follow, duration_s: None, follow_target_cm: Some(30.0) },
+                age: Duration::ZERO,
+            },
+            Some(&at(40.0, 0)),
+        );
+        assert!(
+            wheels(&close.step(MS(100), Input::Tick, Some(&at(45.0, 100)))).is_empty(),
+            "forward pulses obey the interlock"
+        );
+    }
+
+    #[test]
+    fn follow_ends_after_its_maximum() {
+        let mut core = MotionCore::new(MotionRules { follow_max: Duration::from_secs(2), ..rules() });
+        core.step(MS(0), plan(MotionAction::Follow, None), Some(&at(80.0, 0)));
+        core.step(MS(1999), Input::Tick, Some(&at(80.0, 1999)));
+        assert!(core.following());
+        core.step(MS(2000), Input::Tick, Some(&at(80.0, 2000)));
+        assert!(!core.following());
+    }
+
+    #[test]
+    fn steering_moves_without_driving() {
+        let mut core = MotionCore::new(rules());
+        assert_eq!(core.step(MS(0), plan(MotionAction::SteerRight, None), None), [Output::Steer(1)]);
+        assert!(!core.driving());
+    }
+
+    #[test]
+    fn a_zero_duration_is_an_immediate_stop() {
+        let mut core = MotionCore::new(rules());
+        let out = core.step(MS(0), plan(MotionAction::Backward, Some(0.0)), None);
+        assert!(wheels(&out).is_empty() && !core.driving());
+    }
+}
