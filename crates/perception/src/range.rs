@@ -1,5 +1,6 @@
 //! The front range finder loop.
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
@@ -22,6 +23,8 @@ pub struct RangeConfig {
     pub max_distance_cm: f32,
     /// Readings in the median filter.
     pub median_window: u32,
+    /// This many pings in a row without an echo are a sensor fault (fewer are skipped).
+    pub fault_after_pings: u32,
     /// An echo longer than this means nothing is within range, ms.
     pub echo_timeout_ms: f64,
     /// Speed of sound used to convert echo time to distance, m/s.
@@ -38,6 +41,7 @@ impl Validate for RangeConfig {
         check.range("sensor_period_s", self.sensor_period_s, 0.02..=1.0);
         check.range("max_distance_cm", self.max_distance_cm, 20.0..=400.0);
         check.range("median_window", self.median_window, 1..=15);
+        check.range("fault_after_pings", self.fault_after_pings, 1..=20);
         check.range("echo_timeout_ms", self.echo_timeout_ms, 5.0..=100.0);
         check.range("speed_of_sound_m_s", self.speed_of_sound_m_s, 300.0..=400.0);
     }
@@ -49,45 +53,63 @@ impl RangeConfig {
     }
 }
 
-/// Publishes one filtered `DistanceMeasured` per sensor period until shutdown.
+/// Publishes one filtered `DistanceMeasured` per sensor period until shutdown (none for a period
+/// whose ping got no echo, until `fault_after_pings` in a row make it a fault).
 pub async fn run(ctx: ActorContext, config: &RangeConfig, mut sensor: Box<dyn RangeFinder>) -> Result<(), RangeError> {
-    let mut filter = RangeFilter::new(config.median_window, config.max_distance_cm);
+    let mut filter = RangeFilter::new(config);
     let mut ticks = tokio::time::interval(config.period());
     ticks.set_missed_tick_behavior(MissedTickBehavior::Delay);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = ticks.tick() => {
-                let reading = filter.push(sensor.read());
-                ctx.bus.publish(Source::Range, Event::DistanceMeasured { reading });
+                if let Some(reading) = filter.push(sensor.read()) {
+                    ctx.bus.publish(Source::Range, Event::DistanceMeasured { reading });
+                }
             }
         }
     }
 }
 
 /// A median over the last readings that never hides danger: a closer new reading is reported at
-/// once (a spike towards "far", a missed echo, is what the median removes), and a fault is reported
-/// as a fault.
+/// once (a spike towards "far", a missed echo, is what the median removes). A single ping without an
+/// echo is skipped; `fault_after` of them in a row are reported as a fault.
 #[derive(Clone, Debug)]
 pub struct RangeFilter {
-    window: std::collections::VecDeque<f32>,
+    window: VecDeque<f32>,
     size: usize,
     max_cm: f32,
+    fault_after: u32,
+    faults_in_a_row: u32,
 }
 
 impl RangeFilter {
-    pub fn new(size: u32, max_cm: f32) -> RangeFilter {
-        let size = usize::try_from(size.max(1)).unwrap_or(1);
-        RangeFilter { window: std::collections::VecDeque::with_capacity(size), size, max_cm }
+    pub fn new(config: &RangeConfig) -> RangeFilter {
+        let size = usize::try_from(config.median_window.max(1)).unwrap_or(1);
+        RangeFilter {
+            window: VecDeque::with_capacity(size),
+            size,
+            max_cm: config.max_distance_cm,
+            fault_after: config.fault_after_pings.max(1),
+            faults_in_a_row: 0,
+        }
     }
 
-    /// Adds a raw reading and returns the one to publish.
-    pub fn push(&mut self, raw: RangeReading) -> RangeReading {
+    /// Adds a raw reading and returns the one to publish, if any.
+    pub fn push(&mut self, raw: RangeReading) -> Option<RangeReading> {
         let cm = match raw {
-            RangeReading::Fault { .. } => return raw,
+            RangeReading::Fault { .. } => {
+                self.faults_in_a_row += 1;
+                if self.faults_in_a_row >= self.fault_after {
+                    self.window.clear();
+                    return Some(raw);
+                }
+                return None;
+            }
             RangeReading::Measured { cm } => cm.clamp(0.0, self.max_cm),
             RangeReading::BeyondRange { .. } => self.max_cm,
         };
+        self.faults_in_a_row = 0;
         if self.window.len() == self.size {
             self.window.pop_front();
         }
@@ -95,11 +117,11 @@ impl RangeFilter {
         let mut sorted: Vec<f32> = self.window.iter().copied().collect();
         sorted.sort_by(f32::total_cmp);
         let filtered = sorted[sorted.len() / 2].min(cm);
-        if filtered >= self.max_cm {
+        Some(if filtered >= self.max_cm {
             RangeReading::BeyondRange { max_cm: self.max_cm }
         } else {
             RangeReading::Measured { cm: filtered }
-        }
+        })
     }
 }
 
@@ -131,6 +153,7 @@ mod tests {
             sensor_period_s: 0.1,
             max_distance_cm: 300.0,
             median_window: 3,
+            fault_after_pings: 3,
             echo_timeout_ms: 38.0,
             speed_of_sound_m_s: 343.26,
         }
@@ -142,22 +165,31 @@ mod tests {
 
     #[test]
     fn the_filter_removes_far_spikes_but_reports_closer_readings_at_once() {
-        let mut filter = RangeFilter::new(3, 300.0);
-        assert_eq!(filter.push(measured(100.0)), measured(100.0));
-        assert_eq!(filter.push(measured(98.0)), measured(98.0));
-        assert_eq!(
-            filter.push(RangeReading::BeyondRange { max_cm: 300.0 }),
-            measured(100.0),
-            "a missed echo is a far spike"
-        );
-        assert_eq!(filter.push(measured(40.0)), measured(40.0), "closer is reported at once");
-        let fault = RangeReading::Fault { reason: "no echo".into() };
-        assert_eq!(filter.push(fault.clone()), fault);
-        let mut free = RangeFilter::new(3, 300.0);
+        let mut filter = RangeFilter::new(&config());
+        let beyond = RangeReading::BeyondRange { max_cm: 300.0 };
+        assert_eq!(filter.push(measured(100.0)), Some(measured(100.0)));
+        assert_eq!(filter.push(measured(98.0)), Some(measured(98.0)));
+        assert_eq!(filter.push(beyond.clone()), Some(measured(100.0)), "a missed echo is a far spike");
+        assert_eq!(filter.push(measured(40.0)), Some(measured(40.0)), "closer is reported at once");
+        let mut free = RangeFilter::new(&config());
         for _ in 0..3 {
-            free.push(RangeReading::BeyondRange { max_cm: 300.0 });
+            free.push(beyond.clone());
         }
-        assert_eq!(free.push(RangeReading::BeyondRange { max_cm: 300.0 }), RangeReading::BeyondRange { max_cm: 300.0 });
+        assert_eq!(free.push(beyond.clone()), Some(beyond));
+    }
+
+    #[test]
+    fn single_pings_without_echo_are_skipped_and_a_run_of_them_is_a_fault() {
+        let mut filter = RangeFilter::new(&config());
+        let fault = RangeReading::Fault { reason: "no echo".into() };
+        filter.push(measured(100.0));
+        assert_eq!(filter.push(fault.clone()), None);
+        assert_eq!(filter.push(fault.clone()), None);
+        assert_eq!(filter.push(measured(99.0)), Some(measured(99.0)), "an echo resets the count");
+        assert_eq!(filter.push(fault.clone()), None);
+        assert_eq!(filter.push(fault.clone()), None);
+        assert_eq!(filter.push(fault.clone()), Some(fault.clone()), "the third in a row is a fault");
+        assert_eq!(filter.push(fault.clone()), Some(fault));
     }
 
     #[tokio::test(start_paused = true)]
