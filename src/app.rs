@@ -85,6 +85,24 @@ impl Devices {
     }
 }
 
+/// Sets the motor pins low on the real GPIO and leaves them so when the process exits.
+#[cfg(feature = "rpi")]
+pub fn lower_motor_pins(pins: &[u8]) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let gpio = rppal::gpio::Gpio::new().context("cannot open the GPIO")?;
+    for &number in pins {
+        let mut pin = gpio.get(number).with_context(|| format!("cannot claim GPIO {number}"))?.into_output_low();
+        pin.set_reset_on_drop(false);
+    }
+    Ok(())
+}
+
+/// Without the `rpi` feature there are no real pins to lower.
+#[cfg(not(feature = "rpi"))]
+pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
+    anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
+}
+
 /// The motion shell's settings from the configuration.
 pub fn motion_settings(settings: &Settings) -> MotionSettings {
     let motion = &settings.actuation.motion;

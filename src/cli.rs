@@ -44,6 +44,12 @@ enum Command {
     },
     /// Print the merged configuration and the files merged, or the errors.
     CheckConfig,
+    /// Set every motor pin low, whatever state the robot was left in (systemd's ExecStopPost).
+    SafeStop {
+        /// Act on the simulator's GPIO state file (`sim.gpio_state_file`) instead of the real pins.
+        #[arg(long)]
+        sim: bool,
+    },
 }
 
 /// Parses the command line, runs the command, and returns its exit code.
@@ -62,6 +68,7 @@ pub fn main() -> ExitCode {
         Command::CheckConfig => print_config(&loaded),
         Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
         Command::Run => run_robot(&settings),
+        Command::SafeStop { sim } => safe_stop(&settings, sim),
     };
     match outcome {
         Ok(code) => code,
@@ -108,6 +115,29 @@ fn run_robot(_settings: &Settings) -> anyhow::Result<ExitCode> {
         "this build has no hardware drivers yet: the wheels, range finder, camera, audio, display and buzzer \
          drivers arrive with their issues; run `botronka sim` to use the simulated robot"
     )
+}
+
+/// The last line of defence after a crash the process could not catch (SIGKILL, SIGSEGV, SIGILL in
+/// an inference library): set every motor pin low from a fresh process.
+fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
+    let pins = crate::app::motor_pins(settings);
+    if sim {
+        let file = &settings.sim.gpio_state_file;
+        anyhow::ensure!(!file.is_empty(), "sim.gpio_state_file is not set: there is no simulated GPIO to stop");
+        let path = Path::new(file);
+        let mut levels = match botronka_hal::sim::read_pin_file(path) {
+            Ok(levels) => levels,
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => Default::default(),
+            Err(error) => return Err(error).with_context(|| format!("cannot read {}", path.display())),
+        };
+        levels.extend(pins.iter().map(|pin| (*pin, false)));
+        botronka_hal::sim::write_pin_file(path, &levels).with_context(|| format!("cannot write {}", path.display()))?;
+    } else {
+        crate::app::lower_motor_pins(&pins)?;
+    }
+    let listed: Vec<String> = pins.iter().map(u8::to_string).collect();
+    print_stdout(&format!("motor pins {} set low\n", listed.join(", ")));
+    Ok(ExitCode::SUCCESS)
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {

@@ -155,3 +155,57 @@ fn an_out_of_range_environment_value_exits_78() {
 fn usage_errors_exit_2() {
     assert_eq!(botronka(&["fly"]).status.code(), Some(2));
 }
+
+/// A process killed mid-drive cannot stop its own wheels; `safe-stop` from a fresh process does.
+#[test]
+fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let gpio = dir.path().join("gpio.json");
+    let config = dir.path().join("botronka.toml");
+    let toml = format!(
+        "[log]\nfilter = \"warn\"\nformat = \"human\"\n[sim]\ngpio_state_file = {:?}\n",
+        gpio.display().to_string()
+    );
+    std::fs::write(&config, toml).expect("config written");
+    let scenario = dir.path().join("drive.scenario");
+    std::fs::write(&scenario, "duration 30 s\nat 200 ms: command \"move forward for five seconds\" as owner\n")
+        .expect("scenario written");
+    let config = config.display().to_string();
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["--config", &config, "sim", "--scenario", &scenario.display().to_string()])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("sim starts");
+    let driving =
+        |levels: &std::collections::BTreeMap<u8, bool>| levels.get(&5) == Some(&true) && levels.get(&13) == Some(&true);
+    let mut waited = 0;
+    while !botronka_hal::sim::read_pin_file(&gpio).is_ok_and(|levels| driving(&levels)) {
+        assert!(waited < 200, "the simulated robot never started driving");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        waited += 1;
+    }
+    sim.kill().expect("SIGKILL");
+    sim.wait().expect("reaped");
+    let left = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+    assert!(driving(&left), "the killed process left the wheels driving: {left:?}");
+
+    let out = botronka(&["--config", &config, "safe-stop", "--sim"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout), "motor pins 5, 6, 13, 19, 12, 20, 16, 21 set low\n");
+    let after = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+    for pin in [5, 6, 13, 19, 12, 20, 16, 21] {
+        assert_eq!(after.get(&pin), Some(&false), "motor pin {pin} after safe-stop: {after:?}");
+    }
+}
+
+#[test]
+fn safe_stop_without_real_gpio_says_why() {
+    let out = botronka(&["--config", &path("test.toml"), "safe-stop"]);
+    if cfg!(feature = "rpi") {
+        // With the rpi feature on a machine without /dev/gpiomem it fails opening the GPIO.
+        assert_ne!(out.status.code(), Some(0));
+    } else {
+        assert_eq!(out.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("built without the `rpi` feature"));
+    }
+}
