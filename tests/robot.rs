@@ -158,6 +158,7 @@ fn usage_errors_exit_2() {
 
 /// A process killed mid-drive cannot stop its own wheels; `safe-stop` from a fresh process does.
 #[test]
+#[allow(clippy::disallowed_methods)] // polls another process's file with real sleeps
 fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
     let dir = tempfile::tempdir().expect("temp dir");
     let gpio = dir.path().join("gpio.json");
