@@ -12,7 +12,7 @@ use std::time::Duration;
 use botronka_actuation::plan_channel;
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
-use botronka_bus::{Bus, Envelope, Event, Recorder, Source, Trust};
+use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
 use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
@@ -106,7 +106,9 @@ async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<Authori
         }
         Err(refusal) => {
             tracing::info!(text, %refusal, "operator: refused");
-            bus.publish(Source::Console, Event::MotionRefused { action: plan.action, reason: refusal.reason });
+            let refused =
+                Event::MotionRefused { action: plan.action, kind: RefusalKind::Policy, reason: refusal.reason };
+            bus.publish(Source::Console, refused);
         }
     }
 }

@@ -22,7 +22,7 @@
 use std::time::Duration;
 
 use botronka_bus::motion::{MotionAction, MotionPlan};
-use botronka_bus::{RangeReading, StopReason, TimedRange};
+use botronka_bus::{RangeReading, RefusalKind, StopReason, TimedRange};
 use botronka_hal::WheelCommand;
 
 /// The timing and distance rules, from `[actuation.motion]` and the sensor period.
@@ -49,17 +49,18 @@ impl MotionRules {
     }
 
     /// Why forward motion is not allowed now, if it is not.
-    pub fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<String> {
+    pub fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<(RefusalKind, String)> {
+        let sensor = |reason: &str| Some((RefusalKind::Sensor, reason.to_owned()));
         let Some(range) = range else {
-            return Some("I have no distance reading".into());
+            return sensor("I have no distance reading");
         };
         if now.saturating_sub(range.at) > self.stale_after {
-            return Some("my distance reading is too old".into());
+            return sensor("my distance reading is too old");
         }
         match range.reading {
-            RangeReading::Fault { .. } => Some("my distance sensor is not working".into()),
+            RangeReading::Fault { .. } => sensor("my distance sensor is not working"),
             RangeReading::Measured { cm } if f64::from(cm) <= self.forward_limit_cm() => {
-                Some(format!("there is something {cm:.0} cm ahead"))
+                Some((RefusalKind::Obstacle, format!("there is something {cm:.0} cm ahead")))
             }
             RangeReading::Measured { .. } | RangeReading::BeyondRange { .. } => None,
         }
@@ -86,6 +87,7 @@ pub enum Output {
     /// A plan was refused or cut short.
     Refused {
         action: MotionAction,
+        kind: RefusalKind,
         reason: String,
     },
 }
@@ -164,7 +166,8 @@ impl MotionCore {
             return;
         }
         if age > self.rules.command_ttl {
-            out.push(Output::Refused { action: plan.action, reason: "the command came too late".into() });
+            let reason = "the command came too late".into();
+            out.push(Output::Refused { action: plan.action, kind: RefusalKind::Late, reason });
             return;
         }
         // Every other action ends follow mode (seed §9.3).
@@ -187,9 +190,9 @@ impl MotionCore {
                     _ => (WheelCommand::SpinRight, 1, self.rules.turn_duration),
                 };
                 if command == WheelCommand::Forward {
-                    if let Some(reason) = self.rules.forward_blocked(now, range) {
+                    if let Some((kind, reason)) = self.rules.forward_blocked(now, range) {
                         self.halt(out);
-                        out.push(Output::Refused { action: plan.action, reason });
+                        out.push(Output::Refused { action: plan.action, kind, reason });
                         return;
                     }
                 }
@@ -209,9 +212,9 @@ impl MotionCore {
             if now >= drive.until {
                 self.halt(out);
             } else if drive.command == WheelCommand::Forward {
-                if let Some(reason) = self.rules.forward_blocked(now, range) {
+                if let Some((kind, reason)) = self.rules.forward_blocked(now, range) {
                     self.halt(out);
-                    out.push(Output::Refused { action: drive.action, reason });
+                    out.push(Output::Refused { action: drive.action, kind, reason });
                 }
             }
         }
@@ -377,7 +380,8 @@ mod tests {
         for (range, reason) in cases {
             let mut core = MotionCore::new(rules());
             let out = core.step(MS(1000), plan(MotionAction::Forward, None), range.as_ref());
-            assert_eq!(out, [Output::Refused { action: MotionAction::Forward, reason: reason.into() }]);
+            let kind = if reason.contains("cm ahead") { RefusalKind::Obstacle } else { RefusalKind::Sensor };
+            assert_eq!(out, [Output::Refused { action: MotionAction::Forward, kind, reason: reason.into() }]);
             let out = core.step(MS(1000), plan(MotionAction::Backward, None), range.as_ref());
             assert_eq!(wheels(&out), [WheelCommand::Backward], "backing away is always allowed");
         }
@@ -391,7 +395,7 @@ mod tests {
         let out = core.step(MS(200), Input::Tick, Some(&at(22.0, 200)));
         assert_eq!(wheels(&out), [WheelCommand::Stop]);
         assert!(
-            matches!(&out[1], Output::Refused { action: MotionAction::Forward, reason } if reason.contains("22 cm"))
+            matches!(&out[1], Output::Refused { action: MotionAction::Forward, kind: RefusalKind::Obstacle, reason } if reason.contains("22 cm"))
         );
     }
 

@@ -119,9 +119,9 @@ pub async fn run_motion(
             match output {
                 Output::Wheels(command) => deadman.drive(command)?,
                 Output::Steer(side) => steer.aim(side),
-                Output::Refused { action, reason } => {
-                    tracing::info!(%action, %reason, "motion refused");
-                    ctx.bus.publish(Source::Motion, Event::MotionRefused { action, reason });
+                Output::Refused { action, kind, reason } => {
+                    tracing::info!(%action, ?kind, %reason, "motion refused");
+                    ctx.bus.publish(Source::Motion, Event::MotionRefused { action, kind, reason });
                 }
             }
         }

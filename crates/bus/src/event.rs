@@ -71,7 +71,7 @@ pub enum Event {
     MotionChanged { moving: bool },
     /// A motion plan was refused or cut short: by the policy gate, the obstacle interlock, a stale or
     /// faulty range reading, or because it arrived too late.
-    MotionRefused { action: MotionAction, reason: String },
+    MotionRefused { action: MotionAction, kind: RefusalKind, reason: String },
     /// Play a buzzer pattern (original `buzzer_countdown`).
     Beep { pattern: BeepPattern },
     /// The buzzer started or stopped sounding (original `buzzer_state`).
@@ -444,6 +444,20 @@ pub enum SpeechKind {
     Startup,
     /// A cached fallback when a stage missed its deadline.
     Fallback,
+}
+
+/// Why motion was refused or cut short.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RefusalKind {
+    /// The person asking may not do that (policy gate).
+    Policy,
+    /// Something is too close ahead.
+    Obstacle,
+    /// The range reading is missing, stale or faulty.
+    Sensor,
+    /// The plan arrived after its time to live.
+    Late,
 }
 
 /// What the OLED face shows (seed §11.2).

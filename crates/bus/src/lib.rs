@@ -55,7 +55,7 @@ pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
     BeepPattern, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAction, PeopleAnswer,
-    PeopleOutcome, PeopleRequest, RangeReading, Reply, Route, Source, Speech, SpeechKind, StopReason,
+    PeopleOutcome, PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};

@@ -20,7 +20,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use botronka_bus::{DegradedMode, Emotion, Envelope, Event, Source, Trust};
+use botronka_bus::{DegradedMode, Emotion, Envelope, Event, RefusalKind, Source, Trust};
 
 /// A parsed scenario.
 #[derive(Clone, Debug, PartialEq)]
@@ -120,8 +120,8 @@ pub enum Check {
     DistanceBelow(f32),
     /// `emotion <NAME>`: the display showed it.
     Emotion(Emotion),
-    /// `motion refused`: a plan was refused or cut short.
-    Refused,
+    /// `motion refused` (any reason), or `motion refused for obstacle|sensor|policy|late`.
+    Refused(Option<RefusalKind>),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -147,7 +147,7 @@ impl Check {
                 matches!(reading, botronka_bus::RangeReading::Measured { cm } if cm < limit)
             }
             (Check::Emotion(wanted), Event::EmotionShown { emotion }) => wanted == emotion,
-            (Check::Refused, Event::MotionRefused { .. }) => true,
+            (Check::Refused(wanted), Event::MotionRefused { kind, .. }) => wanted.is_none_or(|wanted| wanted == *kind),
             _ => false,
         }
     }
@@ -304,7 +304,11 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         ["emotion", name] => Check::Emotion(Emotion::from_name(name).ok_or_else(|| {
             format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
         })?),
-        ["motion", "refused"] => Check::Refused,
+        ["motion", "refused"] => Check::Refused(None),
+        ["motion", "refused", "for", kind] => Check::Refused(Some(
+            serde_json::from_value(serde_json::Value::String((*kind).to_owned()))
+                .map_err(|_| format!("refusal {kind:?}: expected obstacle, sensor, policy or late"))?,
+        )),
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
