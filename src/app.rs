@@ -1,5 +1,6 @@
 //! Wiring: the nine supervised children, built from the settings and a set of devices.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -9,9 +10,9 @@ use botronka_actuation::{
 use botronka_audio::{run_audio_io, run_stt, run_tts};
 use botronka_bus::{ActorContext, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::run_agent;
-use botronka_feedback::{run_buzzer, run_display};
+use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
-use botronka_hal::{HalError, RangeFinder};
+use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
 use botronka_perception::{range, vision};
 
 use crate::settings::Settings;
@@ -25,6 +26,8 @@ pub type Open<T> = Arc<dyn Fn() -> Result<T, HalError> + Send + Sync>;
 pub struct Devices {
     pub motion: Open<MotionDevices>,
     pub range_finder: Open<Box<dyn RangeFinder>>,
+    pub display: Open<Box<dyn Display>>,
+    pub buzzer: Open<Box<dyn Buzzer>>,
     /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
@@ -51,6 +54,9 @@ impl Devices {
     /// The real motor drivers on pins of the simulated world, and the simulated range finder.
     pub fn simulated(settings: &Settings, world: &Arc<SimWorld>) -> Devices {
         let (motion_world, range_world, stop_world) = (Arc::clone(world), Arc::clone(world), Arc::clone(world));
+        let buzzer_world = Arc::clone(world);
+        let buzzer_pin = settings.feedback.buzzer.pin;
+        let frames = (!settings.sim.display_dir.is_empty()).then(|| PathBuf::from(&settings.sim.display_dir));
         let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
         let pins = motor_pins(settings);
         Devices {
@@ -75,6 +81,10 @@ impl Devices {
             }),
             range_finder: Arc::new(move || {
                 Ok(Box::new(SimRangeFinder::new(Arc::clone(&range_world))) as Box<dyn RangeFinder>)
+            }),
+            display: Arc::new(move || Ok(Box::new(SimDisplay::new(frames.clone())) as Box<dyn Display>)),
+            buzzer: Arc::new(move || {
+                Ok(Box::new(GpioBuzzer::new(SimPin::new(Arc::clone(&buzzer_world), buzzer_pin))?) as Box<dyn Buzzer>)
             }),
             safe_stop: Arc::new(move || {
                 for pin in pins {
@@ -137,64 +147,68 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
 
 /// The nine children in start order: motion and the range finder are critical, the others degrade.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanReceiver) -> Vec<ChildSpec> {
-    let range = {
-        let (settings, open) = (Arc::clone(settings), Arc::clone(&devices.range_finder));
-        ChildSpec::new(Source::Range, move |ctx: ActorContext| {
-            let (settings, open) = (Arc::clone(&settings), Arc::clone(&open));
-            async move { range::run(ctx, &settings.perception.range, open()?).await.map_err(ChildError::from) }
-        })
-        .critical()
-    };
-    let motion = {
-        let (motion, open, plans) = (motion_settings(settings), Arc::clone(&devices.motion), Arc::clone(plans));
-        ChildSpec::new(Source::Motion, move |ctx: ActorContext| {
-            let (open, plans) = (Arc::clone(&open), Arc::clone(&plans));
-            async move { run_motion(ctx, &motion, open()?, plans).await.map_err(ChildError::from) }
-        })
-        .critical()
-    };
+    let motion = motion_settings(settings);
+    let plans = Arc::clone(plans);
     vec![
-        range,
-        child(settings, Source::Buzzer, DegradedMode::NoBuzzer, |ctx, s| async move {
-            run_buzzer(ctx, &s.feedback.buzzer).await
-        }),
-        child(settings, Source::Display, DegradedMode::NoDisplay, |ctx, s| async move {
-            run_display(ctx, &s.feedback.display).await
-        }),
-        child(settings, Source::Vision, DegradedMode::NoVision, |ctx, s| async move {
-            vision::run(ctx, &s.perception.vision).await
-        }),
-        child(
-            settings,
-            Source::AudioIo,
-            DegradedMode::NoHearing,
-            |ctx, s| async move { run_audio_io(ctx, &s.audio).await },
-        ),
-        child(settings, Source::Stt, DegradedMode::NoHearing, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await }),
-        child(
-            settings,
-            Source::Agent,
-            DegradedMode::NoAgent,
-            |ctx, s| async move { run_agent(ctx, &s.cognition).await },
-        ),
-        child(settings, Source::Tts, DegradedMode::NoVoice, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await }),
-        motion,
+        device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
+            range::run(ctx, &s.perception.range, sensor).await
+        })
+        .critical(),
+        device_child(settings, Source::Buzzer, &devices.buzzer, |ctx, s, buzzer| async move {
+            run_buzzer(ctx, &s.feedback.buzzer, buzzer).await
+        })
+        .degrades_to(DegradedMode::NoBuzzer),
+        device_child(settings, Source::Display, &devices.display, |ctx, s, panel| async move {
+            run_display(ctx, &s.feedback.display, panel).await
+        })
+        .degrades_to(DegradedMode::NoDisplay),
+        child(settings, Source::Vision, |ctx, s| async move { vision::run(ctx, &s.perception.vision).await })
+            .degrades_to(DegradedMode::NoVision),
+        child(settings, Source::AudioIo, |ctx, s| async move { run_audio_io(ctx, &s.audio).await })
+            .degrades_to(DegradedMode::NoHearing),
+        child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
+            .degrades_to(DegradedMode::NoHearing),
+        child(settings, Source::Agent, |ctx, s| async move { run_agent(ctx, &s.cognition).await })
+            .degrades_to(DegradedMode::NoAgent),
+        child(settings, Source::Tts, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await })
+            .degrades_to(DegradedMode::NoVoice),
+        device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {
+            let plans = Arc::clone(&plans);
+            async move { run_motion(ctx, &motion, motors, plans).await }
+        })
+        .critical(),
     ]
 }
 
-/// A non-critical child that needs only the settings.
-fn child<F, Fut, E>(settings: &Arc<Settings>, id: Source, mode: DegradedMode, run: F) -> ChildSpec
+/// A child that needs only the settings.
+fn child<F, Fut, E>(settings: &Arc<Settings>, id: Source, run: F) -> ChildSpec
 where
-    F: Fn(ActorContext, Arc<Settings>) -> Fut + Send + Sync + Copy + 'static,
-    Fut: Future<Output = Result<(), E>> + Send,
+    F: Fn(ActorContext, Arc<Settings>) -> Fut + Send + Sync + 'static,
+    Fut: Future<Output = Result<(), E>> + Send + 'static,
     E: Into<ChildError> + 'static,
 {
     let settings = Arc::clone(settings);
+    ChildSpec::new(id, move |ctx: ActorContext| run(ctx, Arc::clone(&settings)))
+}
+
+/// A child that opens its device afresh for every run (a failed open is a failed run).
+fn device_child<D, F, Fut, E>(settings: &Arc<Settings>, id: Source, open: &Open<D>, run: F) -> ChildSpec
+where
+    D: Send + 'static,
+    F: Fn(ActorContext, Arc<Settings>, D) -> Fut + Send + Sync + 'static,
+    Fut: Future<Output = Result<(), E>> + Send + 'static,
+    E: Into<ChildError> + 'static,
+{
+    let (settings, open) = (Arc::clone(settings), Arc::clone(open));
     ChildSpec::new(id, move |ctx: ActorContext| {
-        let settings = Arc::clone(&settings);
-        async move { run(ctx, Arc::clone(&settings)).await }
+        let run = open().map(|device| run(ctx, Arc::clone(&settings), device));
+        async move {
+            match run {
+                Ok(run) => run.await.map_err(Into::into),
+                Err(error) => Err(ChildError::from(error)),
+            }
+        }
     })
-    .degrades_to(mode)
 }
 
 #[cfg(test)]

@@ -205,6 +205,9 @@ fn facts(recording: &[Envelope]) -> Vec<String> {
     let mut degraded = Vec::new();
     let (mut readings, mut faults, mut closest) = (0usize, 0usize, f32::INFINITY);
     let (mut moving_since, mut moving_for) = (None, Duration::ZERO);
+    let mut emotions = Vec::new();
+    let mut beeping_for = Duration::ZERO;
+    let mut beeping_since = None;
     for envelope in recording {
         *by_type.entry(envelope.event.type_name()).or_default() += 1;
         match &envelope.event {
@@ -222,6 +225,13 @@ fn facts(recording: &[Envelope]) -> Vec<String> {
             Event::MotionChanged { moving: false } => {
                 if let Some(since) = moving_since.take() {
                     moving_for += envelope.since_start().saturating_sub(since);
+                }
+            }
+            Event::EmotionShown { emotion } => emotions.push(format!("{emotion} at {:.1} s", envelope_s(envelope))),
+            Event::BuzzerChanged { active: true } => beeping_since = beeping_since.or(Some(envelope.since_start())),
+            Event::BuzzerChanged { active: false } => {
+                if let Some(since) = beeping_since.take() {
+                    beeping_for += envelope.since_start().saturating_sub(since);
                 }
             }
             _ => {}
@@ -248,6 +258,8 @@ fn facts(recording: &[Envelope]) -> Vec<String> {
         format!("range: {readings} readings, none measured, {faults} faults")
     });
     facts.push(format!("wheels: moved for {:.2} s", moving_for.as_secs_f64()));
+    facts.push(format!("display: {}", if emotions.is_empty() { "nothing shown".into() } else { emotions.join(", ") }));
+    facts.push(format!("buzzer: sounded for {:.2} s", beeping_for.as_secs_f64()));
     facts
 }
 

@@ -16,12 +16,26 @@
 //! Failure behaviour: degrade to `no_display` / `no_buzzer`; the state store clears `buzzer_active`
 //! when the buzzer child fails.
 //!
-//! Built so far: configuration. The emotion machine, SSD1306 driver and buzzer patterns come with the
-//! motion and feedback issue.
+//! The pure cores are [`EmotionCore`] (its priority table is in `emotion.rs`) and [`timeline`] (every
+//! buzzer pattern as on/off steps); [`run_display`] and [`run_buzzer`] are their async shells.
+//! [`render`] draws a [`Screen`] with `embedded-graphics`; `Ssd1306Panel` (feature `rpi`) uploads it
+//! over I2C; [`GpioBuzzer`] switches an `embedded-hal` pin, rppal's on the robot or a `SimPin`.
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Source};
+use botronka_hal::HalError;
 use serde::{Deserialize, Serialize};
+
+mod buzzer;
+mod display;
+mod emotion;
+mod face;
+mod ssd1306_panel;
+
+pub use buzzer::{GpioBuzzer, run_buzzer, timeline};
+pub use display::{run_display, subtitle};
+pub use emotion::{EmotionCore, EmotionRules};
+pub use face::{Screen, glyph, render};
+pub use ssd1306_panel::Ssd1306Panel;
 
 /// `[feedback]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -86,14 +100,11 @@ impl Validate for BuzzerConfig {
     }
 }
 
-/// The display child. Shows nothing yet (see the crate docs).
-pub async fn run_display(ctx: ActorContext, _config: &DisplayConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Display, "no display in this build yet: emotions are not shown").await;
-    Ok(())
-}
-
-/// The buzzer child. Plays nothing yet (see the crate docs).
-pub async fn run_buzzer(ctx: ActorContext, _config: &BuzzerConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Buzzer, "no buzzer in this build yet: patterns are not played").await;
-    Ok(())
+/// Why a feedback child stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum FeedbackError {
+    #[error("display: {0}")]
+    Display(HalError),
+    #[error("buzzer: {0}")]
+    Buzzer(HalError),
 }

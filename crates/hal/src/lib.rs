@@ -11,13 +11,17 @@
 //! | [`Steering`] | `StepperSteering` in actuation, on rppal pins | the same driver on [`sim::SimPin`]s |
 //! | [`RangeFinder`] | `HcSr04` (motion issue) | [`sim::SimRangeFinder`] measures the `SimWorld` obstacle |
 //!
-//! Cameras, microphones, speakers, the display and the buzzer get their traits with the issues that
-//! build their actors.
+//! | [`Display`] | `Ssd1306Panel` in feedback, on I2C | [`SimDisplay`]: PNG frames and a text preview |
+//! | [`Buzzer`] | `GpioBuzzer` in feedback, on an rppal pin | the same driver on a [`sim::SimPin`] |
+//!
+//! Cameras, microphones and speakers get their traits with the issues that build their actors.
 
+mod display;
 mod range;
 pub mod sim;
 mod wheels;
 
+pub use display::{Buzzer, Display, FRAME_HEIGHT, FRAME_WIDTH, Frame, SimDisplay};
 pub use range::RangeFinder;
 pub use wheels::{Steering, WheelCommand, Wheels};
 

@@ -43,6 +43,8 @@ pub struct SimConfig {
     /// Mirror the simulated GPIO pin levels to this JSON file ("" = don't), so another process
     /// (`botronka safe-stop --sim`) can see and change them.
     pub gpio_state_file: String,
+    /// Write every frame the simulated OLED shows as a PNG into this folder ("" = don't).
+    pub display_dir: String,
 }
 
 impl Default for SimConfig {
@@ -58,6 +60,7 @@ impl Default for SimConfig {
             beam_half_angle_deg: 15.0,
             seed: 7,
             gpio_state_file: String::new(),
+            display_dir: String::new(),
         }
     }
 }
@@ -146,6 +149,8 @@ pub struct SimWorld {
     wheel_log: Mutex<Vec<(Duration, WheelCommand)>>,
     /// Levels of the GPIO pins that have been driven.
     pins: Mutex<BTreeMap<u8, bool>>,
+    /// Every pin change, as (time since start, pin, level).
+    pin_log: Mutex<Vec<(Duration, u8, bool)>>,
 }
 
 impl SimWorld {
@@ -159,7 +164,14 @@ impl SimWorld {
             wiring,
             wheel_log: Mutex::new(Vec::new()),
             pins: Mutex::new(BTreeMap::new()),
+            pin_log: Mutex::new(Vec::new()),
         }
+    }
+
+    /// When a pin changed level, and to what.
+    pub fn pin_history(&self, pin: u8) -> Vec<(Duration, bool)> {
+        let log = self.pin_log.lock().unwrap_or_else(PoisonError::into_inner);
+        log.iter().filter(|(_, changed, _)| *changed == pin).map(|(at, _, high)| (*at, *high)).collect()
     }
 
     /// Drives a GPIO output: the motor driver's inputs move the robot as the L298N would.
@@ -171,6 +183,7 @@ impl SimWorld {
             }
             pins.clone()
         };
+        self.pin_log.lock().unwrap_or_else(PoisonError::into_inner).push((self.now(), pin, high));
         let WheelWiring { in1, in2, in3, in4 } = self.wiring;
         if [in1, in2, in3, in4].contains(&pin) {
             let level = |pin| levels.get(&pin).copied().unwrap_or(false);

@@ -1,0 +1,94 @@
+//! The display child: events in, the emotion machine, a frame out whenever the screen changes.
+
+use std::time::Duration;
+
+use botronka_bus::{ActorContext, AudioMode, Delivery, Event, RuntimeState, Source};
+use botronka_hal::Display;
+use tokio::time::sleep_until;
+
+use crate::emotion::{EmotionCore, EmotionRules};
+use crate::face::{Screen, glyph, render};
+use crate::{DisplayConfig, FeedbackError};
+
+/// The subtitle line: the front distance, then who is in view and their trust (seed §11.3).
+pub fn subtitle(state: &RuntimeState) -> String {
+    let mut parts = Vec::new();
+    if let Some(cm) = state.range.as_ref().and_then(|range| range.reading.cm()) {
+        parts.push(format!("{cm:.0}cm"));
+    }
+    if state.face_present {
+        parts.push(state.person.clone().unwrap_or_else(|| "UNKNOWN".into()));
+        parts.push(state.trust.as_str().to_owned());
+    }
+    parts.join(" ")
+}
+
+impl EmotionRules {
+    pub fn from_config(config: &DisplayConfig) -> EmotionRules {
+        let seconds = Duration::from_secs_f64;
+        EmotionRules {
+            lonely_after: seconds(config.lonely_after_s),
+            stuck_distance_cm: config.stuck_distance_cm,
+            stuck_after: seconds(config.stuck_after_s),
+            greeting_show: seconds(config.greeting_show_s),
+            sleepy_after: seconds(config.sleepy_after_s),
+        }
+    }
+}
+
+/// Runs the display until shutdown.
+pub async fn run_display(
+    ctx: ActorContext,
+    config: &DisplayConfig,
+    mut panel: Box<dyn Display>,
+) -> Result<(), FeedbackError> {
+    let started = ctx.bus.started();
+    let mut core = EmotionCore::new(EmotionRules::from_config(config), ctx.bus.since_start());
+    let mut events = ctx.bus.subscribe("display");
+    let state = ctx.bus.watch_state();
+    // A restarted display rebuilds its view from the state.
+    resync(&mut core, &state.borrow(), ctx.bus.since_start());
+    let mut shown: Option<Screen> = None;
+    loop {
+        let now = ctx.bus.since_start();
+        let snapshot = state.borrow().clone();
+        let screen = Screen {
+            emotion: core.emotion(now),
+            subtitle: subtitle(&snapshot),
+            mic_on: snapshot.mode_at(now) == AudioMode::Listening,
+        };
+        if shown.as_ref() != Some(&screen) {
+            panel.show(&render(&screen)).map_err(FeedbackError::Display)?;
+            if shown.as_ref().map(|previous| previous.emotion) != Some(screen.emotion) {
+                tracing::info!(emotion = %screen.emotion, face = glyph(screen.emotion), subtitle = %screen.subtitle, "display");
+                ctx.bus.publish(Source::Display, Event::EmotionShown { emotion: screen.emotion });
+            }
+            shown = Some(screen);
+        }
+        let wake = core.next_change(now).map(|at| started + at);
+        tokio::select! {
+            () = ctx.shutdown.cancelled() => break,
+            delivery = events.recv() => match delivery {
+                Some(Delivery::Event(envelope)) => core.observe(envelope.since_start(), envelope.source, &envelope.event),
+                Some(Delivery::Resync { state, .. }) => resync(&mut core, &state, ctx.bus.since_start()),
+                None => break,
+            },
+            () = sleep_until(wake.unwrap_or_else(tokio::time::Instant::now)), if wake.is_some() => {}
+        }
+    }
+    Ok(())
+}
+
+/// Feeds the machine what the state knows: who is in view, and the range.
+fn resync(core: &mut EmotionCore, state: &RuntimeState, now: Duration) {
+    let identity = botronka_bus::Identity {
+        face_present: state.face_present,
+        name: state.person.clone(),
+        trust: state.trust,
+        ..botronka_bus::Identity::nobody()
+    };
+    core.observe(now, Source::Vision, &Event::IdentityObserved(identity));
+    if let Some(range) = &state.range {
+        core.observe(now, Source::Range, &Event::DistanceMeasured { reading: range.reading.clone() });
+    }
+}
