@@ -103,12 +103,12 @@ pub async fn run_motion(
             _ = ticker.tick() => Input::Tick,
             () = sleep_until(steer.next_step), if steer.busy => {
                 steer.step(steering.as_mut(), settings)?;
-                continue;
+                Input::Tick
             }
             () = sleep_until(steer.release_at), if steer.energised && !steer.busy => {
                 steering.release()?;
                 steer.energised = false;
-                continue;
+                Input::Tick
             }
         };
         deadman.feed();

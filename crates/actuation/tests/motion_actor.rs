@@ -1,0 +1,206 @@
+//! The motion child under paused time: the real drivers on simulated pins, the real bus.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use botronka_actuation::{L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion};
+use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
+use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust};
+use botronka_hal::WheelCommand;
+use botronka_hal::sim::{SimConfig, SimPin, SimWorld, WheelWiring};
+use botronka_testkit::test_bus;
+use tokio::time::{Instant, advance, sleep};
+use tokio_util::sync::CancellationToken;
+
+const MS: fn(u64) -> Duration = Duration::from_millis;
+const WIRING: WheelWiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+
+fn settings() -> MotionSettings {
+    MotionSettings {
+        rules: MotionRules {
+            move_duration: MS(800),
+            turn_duration: MS(600),
+            max_drive: Duration::from_secs(5),
+            command_ttl: MS(500),
+            stop_distance_cm: 20.0,
+            cm_per_s: 25.0,
+            sensor_period: MS(100),
+            stale_after: MS(300),
+            follow_tolerance_cm: 5.0,
+            follow_pulse: MS(500),
+            follow_replan: MS(500),
+            follow_max: Duration::from_secs(60),
+        },
+        loop_period: MS(50),
+        deadman: MS(200),
+        step_delay: MS(10),
+        release_after: Duration::from_secs(2),
+    }
+}
+
+struct Rig {
+    bus: botronka_bus::Bus,
+    world: Arc<SimWorld>,
+    plans: tokio::sync::mpsc::Sender<AuthorizedMotion>,
+    shutdown: CancellationToken,
+    tap: std::sync::mpsc::Receiver<Arc<botronka_bus::Envelope>>,
+}
+
+fn rig() -> Rig {
+    let bus = test_bus();
+    let tap = bus.tap();
+    let config = SimConfig { sensor_noise_cm: 0.0, sensor_drop_rate: 0.0, stop_latency_s: 0.0, ..SimConfig::default() };
+    let world = Arc::new(SimWorld::new(bus.started(), config, WIRING, Vec::new()));
+    let pin = |number| SimPin::new(Arc::clone(&world), number);
+    let devices = MotionDevices {
+        wheels: Box::new(L298nWheels::new(pin(5), pin(6), pin(13), pin(19)).expect("wheels")),
+        steering: Box::new(StepperSteering::new(pin(12), pin(20), pin(16), pin(21), false, 50).expect("steering")),
+    };
+    let (plans, receiver) = plan_channel();
+    let shutdown = CancellationToken::new();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await.expect("motion runs") });
+    Rig { bus, world, plans, shutdown, tap }
+}
+
+fn allowed(text: &str) -> AuthorizedMotion {
+    let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
+    authorize(plan, None, &Requester { person: Some("anna".into()), trust: Trust::Owner }, MotionPolicy::default(), None)
+        .expect("allowed")
+}
+
+/// Publishes a clear path every sensor period, as the range child would.
+fn clear_path(bus: &botronka_bus::Bus) -> tokio::task::JoinHandle<()> {
+    let bus = bus.clone();
+    tokio::spawn(async move {
+        let mut ticks = tokio::time::interval(MS(100));
+        loop {
+            ticks.tick().await;
+            bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::BeyondRange { max_cm: 300.0 } });
+        }
+    })
+}
+
+/// (time, moving) of every MotionChanged so far.
+fn motion_changes(rig: &Rig) -> Vec<(Duration, bool)> {
+    rig.tap
+        .try_iter()
+        .filter_map(|e| match e.event {
+            Event::MotionChanged { moving } => Some((e.since_start(), moving)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_drive_lasts_exactly_its_lease() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for two seconds")).await.expect("sent");
+    sleep(Duration::from_secs(3)).await;
+    let commands = rig.world.wheel_log();
+    let forward = commands.iter().find(|(_, c)| *c == WheelCommand::Forward).expect("drove").0;
+    let stop = commands.iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+    assert_eq!(stop - forward, Duration::from_secs(2));
+    let changes = motion_changes(&rig);
+    assert_eq!(changes.first().map(|c| c.1), Some(true));
+    assert_eq!(changes.last().map(|c| c.1), Some(false));
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_stated_duration_never_exceeds_max_drive() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("go back for a hundred seconds")).await.expect("sent");
+    sleep(Duration::from_secs(10)).await;
+    let commands = rig.world.wheel_log();
+    let back = commands.iter().find(|(_, c)| *c == WheelCommand::Backward).expect("drove").0;
+    let stop = commands.iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+    assert_eq!(stop - back, Duration::from_secs(5));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_plan_older_than_its_ttl_is_dropped() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    let late = allowed("go back");
+    advance(MS(501)).await;
+    rig.plans.send(late).await.expect("sent");
+    sleep(Duration::from_secs(2)).await;
+    assert!(!rig.world.wheel_log().iter().any(|(_, c)| *c == WheelCommand::Backward), "never moved");
+    let refused: Vec<_> = rig.tap.try_iter().filter(|e| matches!(e.event, Event::MotionRefused { kind: RefusalKind::Late, .. })).collect();
+    assert_eq!(refused.len(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_stale_range_stops_forward_within_a_loop_period_of_going_stale() {
+    let rig = rig();
+    let range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for four seconds")).await.expect("sent");
+    sleep(MS(1000)).await;
+    range.abort();
+    let last_reading = rig.bus.snapshot().range.expect("a reading").at;
+    sleep(Duration::from_secs(2)).await;
+    let stop = rig.world.wheel_log().iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+    let silent = stop - last_reading;
+    assert!(silent > MS(300) && silent <= MS(350), "stopped {silent:?} after the last reading");
+    assert!(rig.tap.try_iter().any(|e| matches!(e.event, Event::MotionRefused { kind: RefusalKind::Sensor, .. })));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_stop_request_from_anyone_stops_at_once() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for four seconds")).await.expect("sent");
+    sleep(MS(1000)).await;
+    let asked = Instant::now();
+    rig.bus.publish(Source::Console, Event::Stop { reason: StopReason::Command });
+    sleep(MS(100)).await;
+    let stop = rig.world.wheel_log().iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+    assert_eq!(rig.bus.started() + stop, asked, "stopped in the same instant");
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_obstacle_reading_stops_forward_in_the_same_instant() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for four seconds")).await.expect("sent");
+    sleep(MS(1000)).await;
+    let seen = Instant::now();
+    rig.bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::Measured { cm: 22.0 } });
+    sleep(MS(10)).await;
+    let stop = rig.world.wheel_log().iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+    assert_eq!(rig.bus.started() + stop, seen);
+}
+
+#[tokio::test(start_paused = true)]
+async fn shutdown_stops_the_wheels() {
+    let rig = rig();
+    let _range = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for four seconds")).await.expect("sent");
+    sleep(MS(500)).await;
+    rig.shutdown.cancel();
+    sleep(MS(10)).await;
+    assert_eq!(rig.world.wheel_log().last().map(|c| c.1), Some(WheelCommand::Stop));
+    assert!(!rig.world.pin(5) && !rig.world.pin(13));
+}
+
+#[tokio::test(start_paused = true)]
+async fn steering_moves_mute_the_microphone_too() {
+    let rig = rig();
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("steer left")).await.expect("sent");
+    sleep(Duration::from_secs(1)).await;
+    let changes = motion_changes(&rig);
+    // 50 steps of 10 ms: moving for half a second (the original never said so).
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    assert_eq!(changes[1].0 - changes[0].0, MS(500));
+}
