@@ -84,7 +84,7 @@ pub async fn run(
         recorder.finish()?;
     }
     let recording: Vec<Envelope> = tap.try_iter().map(|envelope| envelope.as_ref().clone()).collect();
-    Ok(SimReport::measure(scenario, &recording, exit, bus.since_start()))
+    Ok(SimReport::measure(scenario, &recording, exit, bus.since_start(), world))
 }
 
 /// A console operator's command: parsed by the motion grammar, decided by the policy gate for the
@@ -139,6 +139,8 @@ async fn log_world(world: &SimWorld) {
 #[derive(Debug)]
 pub struct SimReport {
     pub origin: String,
+    /// The world as it ended, for checks against the ground truth.
+    pub world: Arc<SimWorld>,
     pub simulated: Duration,
     pub exit: Exit,
     pub expectations: Vec<ExpectationResult>,
@@ -153,7 +155,13 @@ pub struct ExpectationResult {
 }
 
 impl SimReport {
-    fn measure(scenario: &Scenario, recording: &[Envelope], exit: Exit, simulated: Duration) -> SimReport {
+    fn measure(
+        scenario: &Scenario,
+        recording: &[Envelope],
+        exit: Exit,
+        simulated: Duration,
+        world: Arc<SimWorld>,
+    ) -> SimReport {
         let expectations = scenario
             .expectations
             .iter()
@@ -163,7 +171,7 @@ impl SimReport {
                 outcome: expectation.verify(recording),
             })
             .collect();
-        SimReport { origin: scenario.origin.clone(), simulated, exit, expectations, facts: facts(recording) }
+        SimReport { origin: scenario.origin.clone(), world, simulated, exit, expectations, facts: facts(recording) }
     }
 
     /// Every expectation held and no critical child escalated.

@@ -210,3 +210,73 @@ fn safe_stop_without_real_gpio_says_why() {
         assert!(String::from_utf8_lossy(&out.stderr).contains("built without the `rpi` feature"));
     }
 }
+
+mod interlock {
+    use super::*;
+    use proptest::prelude::*;
+    use std::time::Duration;
+
+    /// One simulated approach: the robot drives forward at `cm_per_s` for `drive_s`, an obstacle
+    /// starts `distance_cm` ahead and comes at it at `obstacle_cm_per_s`. Returns the closest true
+    /// gap while the wheels turned (coasting included) and the settings used.
+    fn approach(
+        cm_per_s: f64,
+        distance_cm: f32,
+        obstacle_cm_per_s: f32,
+        command_at_ms: u64,
+        drive_s: u32,
+    ) -> (f32, Arc<Settings>, bool) {
+        let mut settings = (*super::settings()).clone();
+        settings.actuation.motion.cm_per_s = cm_per_s;
+        settings.sim.speed_cm_per_s = cm_per_s as f32;
+        let settings = Arc::new(settings);
+        let scenario = format!(
+            "duration 8 s\nat 100 ms: obstacle at {distance_cm} cm closing at {obstacle_cm_per_s} cm/s\n\
+             at {command_at_ms} ms: command \"move forward for {drive_s} seconds\" as owner\n"
+        );
+        let scenario = Scenario::parse("approach", &scenario).expect("parses");
+        let runtime =
+            tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build().expect("runtime");
+        let report =
+            runtime.block_on(sim::run(Arc::clone(&settings), &scenario, None, CancellationToken::new())).expect("runs");
+        let world = &report.world;
+        let closest = (0..8000u64)
+            .step_by(5)
+            .map(Duration::from_millis)
+            .filter(|t| world.moving_at(*t))
+            .filter_map(|t| world.true_distance_at(t))
+            .fold(f32::INFINITY, f32::min);
+        // With room to drive when the command came, the robot must have driven.
+        let room = world.true_distance_at(Duration::from_millis(command_at_ms)).is_some_and(|cm| cm > 45.0);
+        let drove = world.wheel_log().iter().any(|(_, command)| *command == botronka_hal::WheelCommand::Forward);
+        (closest, settings, !room || drove)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        /// The closest approach while moving is never below stop − cm_per_s × (sensor period + stop latency).
+        #[test]
+        fn the_robot_never_drives_into_an_obstacle(
+            cm_per_s in proptest::sample::select(vec![15.0, 25.0, 40.0]),
+            distance_cm in 40.0f32..200.0,
+            obstacle_cm_per_s in 0.0f32..50.0,
+            command_at_ms in 150u64..1500,
+            drive_s in 1u32..6,
+        ) {
+            let (closest, settings, drove_when_it_could) = approach(cm_per_s, distance_cm, obstacle_cm_per_s, command_at_ms, drive_s);
+            prop_assert!(drove_when_it_could, "the robot refused to drive with room ahead");
+            let motion = &settings.actuation.motion;
+            let bound = motion.stop_distance_cm
+                - motion.cm_per_s * (settings.perception.range.sensor_period_s + settings.sim.stop_latency_s);
+            prop_assert!(f64::from(closest) >= bound, "closest {closest:.2} cm < bound {bound:.2} cm");
+        }
+    }
+
+    #[test]
+    fn the_robot_stops_short_of_a_still_obstacle() {
+        let (closest, _, drove) = approach(25.0, 100.0, 0.0, 200, 5);
+        assert!(drove);
+        assert!((18.0..23.0).contains(&closest), "stopped with {closest:.1} cm to go");
+    }
+}

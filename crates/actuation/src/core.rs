@@ -43,13 +43,23 @@ pub struct MotionRules {
 }
 
 impl MotionRules {
-    /// Forward motion stops at or below this distance.
-    pub fn forward_limit_cm(&self) -> f64 {
-        self.stop_distance_cm + self.cm_per_s * self.sensor_period.as_secs_f64()
+    /// Forward motion stops at or below this distance: the stop distance plus one sensor period of
+    /// the robot's own travel, plus two periods of an obstacle's own approach towards it.
+    pub fn forward_limit_cm(&self, obstacle_cm_per_s: f64) -> f64 {
+        let period = self.sensor_period.as_secs_f64();
+        self.stop_distance_cm + self.cm_per_s * period + obstacle_cm_per_s.max(0.0) * 2.0 * period
     }
 
-    /// Why forward motion is not allowed now, if it is not.
-    pub fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<(RefusalKind, String)> {
+    /// Why forward motion is not allowed now, if it is not. Between readings the gap is predicted
+    /// from the last one: `own_cm_per_s` is the robot's speed towards it, `obstacle_cm_per_s` how fast
+    /// the obstacle itself approaches.
+    pub fn forward_blocked(
+        &self,
+        now: Duration,
+        range: Option<&TimedRange>,
+        own_cm_per_s: f64,
+        obstacle_cm_per_s: f64,
+    ) -> Option<(RefusalKind, String)> {
         let sensor = |reason: &str| Some((RefusalKind::Sensor, reason.to_owned()));
         let Some(range) = range else {
             return sensor("I have no distance reading");
@@ -59,10 +69,13 @@ impl MotionRules {
         }
         match range.reading {
             RangeReading::Fault { .. } => sensor("my distance sensor is not working"),
-            RangeReading::Measured { cm } if f64::from(cm) <= self.forward_limit_cm() => {
-                Some((RefusalKind::Obstacle, format!("there is something {cm:.0} cm ahead")))
+            RangeReading::Measured { cm } => {
+                let age = now.saturating_sub(range.at).as_secs_f64();
+                let predicted = f64::from(cm) - (own_cm_per_s + obstacle_cm_per_s.max(0.0)) * age;
+                (predicted <= self.forward_limit_cm(obstacle_cm_per_s))
+                    .then(|| (RefusalKind::Obstacle, format!("there is something {:.0} cm ahead", predicted.max(0.0))))
             }
-            RangeReading::Measured { .. } | RangeReading::BeyondRange { .. } => None,
+            RangeReading::BeyondRange { .. } => None,
         }
     }
 }
@@ -112,11 +125,22 @@ pub struct MotionCore {
     rules: MotionRules,
     drive: Option<Drive>,
     follow: Option<Follow>,
+    /// The last few measured distances, to tell how fast an obstacle closes in by itself.
+    approach: Approach,
 }
 
 impl MotionCore {
     pub fn new(rules: MotionRules) -> MotionCore {
-        MotionCore { rules, drive: None, follow: None }
+        MotionCore { rules, drive: None, follow: None, approach: Approach::default() }
+    }
+
+    fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<(RefusalKind, String)> {
+        let own_speed = if self.drive.is_some_and(|drive| drive.command == WheelCommand::Forward) {
+            self.rules.cm_per_s
+        } else {
+            0.0
+        };
+        self.rules.forward_blocked(now, range, own_speed, self.approach.closing_cm_per_s() - own_speed)
     }
 
     pub fn rules(&self) -> &MotionRules {
@@ -139,6 +163,7 @@ impl MotionCore {
 
     /// Advances the machine; `range` is the latest reading from the state `watch`.
     pub fn step(&mut self, now: Duration, input: Input, range: Option<&TimedRange>) -> Vec<Output> {
+        self.approach.observe(range);
         let mut out = Vec::new();
         match input {
             Input::Stop(_) => {
@@ -190,7 +215,7 @@ impl MotionCore {
                     _ => (WheelCommand::SpinRight, 1, self.rules.turn_duration),
                 };
                 if command == WheelCommand::Forward {
-                    if let Some((kind, reason)) = self.rules.forward_blocked(now, range) {
+                    if let Some((kind, reason)) = self.forward_blocked(now, range) {
                         self.halt(out);
                         out.push(Output::Refused { action: plan.action, kind, reason });
                         return;
@@ -212,7 +237,7 @@ impl MotionCore {
             if now >= drive.until {
                 self.halt(out);
             } else if drive.command == WheelCommand::Forward {
-                if let Some((kind, reason)) = self.rules.forward_blocked(now, range) {
+                if let Some((kind, reason)) = self.forward_blocked(now, range) {
                     self.halt(out);
                     out.push(Output::Refused { action: drive.action, kind, reason });
                 }
@@ -244,7 +269,7 @@ impl MotionCore {
         } else {
             (MotionAction::Backward, WheelCommand::Backward)
         };
-        if command == WheelCommand::Forward && self.rules.forward_blocked(now, range).is_some() {
+        if command == WheelCommand::Forward && self.forward_blocked(now, range).is_some() {
             return;
         }
         follow.last_pulse = Some(now);
@@ -273,6 +298,42 @@ impl MotionCore {
     fn halt(&mut self, out: &mut Vec<Output>) {
         if self.drive.take().is_some() {
             out.push(Output::Wheels(WheelCommand::Stop));
+        }
+    }
+}
+
+/// Distances measured over the last two sensor periods.
+#[derive(Clone, Debug, Default)]
+struct Approach {
+    recent: std::collections::VecDeque<(Duration, f64)>,
+}
+
+impl Approach {
+    const KEPT: usize = 3;
+
+    fn observe(&mut self, range: Option<&TimedRange>) {
+        let Some(range) = range else { return };
+        if self.recent.back().is_some_and(|(at, _)| *at == range.at) {
+            return;
+        }
+        match range.reading {
+            RangeReading::Measured { cm } => {
+                if self.recent.len() == Self::KEPT {
+                    self.recent.pop_front();
+                }
+                self.recent.push_back((range.at, f64::from(cm)));
+            }
+            RangeReading::BeyondRange { .. } | RangeReading::Fault { .. } => self.recent.clear(),
+        }
+    }
+
+    /// How fast the gap shrinks, cm/s (0 without two readings).
+    fn closing_cm_per_s(&self) -> f64 {
+        match (self.recent.front(), self.recent.back()) {
+            (Some((first_at, first)), Some((last_at, last))) if last_at > first_at => {
+                (first - last) / (*last_at - *first_at).as_secs_f64()
+            }
+            _ => 0.0,
         }
     }
 }
@@ -326,7 +387,8 @@ mod tests {
 
     #[test]
     fn the_forward_limit_adds_one_sensor_period_of_travel() {
-        assert!((rules().forward_limit_cm() - 22.5).abs() < 1e-9);
+        assert!((rules().forward_limit_cm(0.0) - 22.5).abs() < 1e-9);
+        assert!((rules().forward_limit_cm(40.0) - 30.5).abs() < 1e-9, "an approaching obstacle widens the margin");
     }
 
     #[test]
@@ -390,13 +452,36 @@ mod tests {
     #[test]
     fn a_closing_obstacle_stops_a_forward_drive() {
         let mut core = MotionCore::new(rules());
-        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(60.0, 0)));
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(25.0, 0)));
         assert!(core.step(MS(100), Input::Tick, Some(&at(23.0, 100))).is_empty());
         let out = core.step(MS(200), Input::Tick, Some(&at(22.0, 200)));
         assert_eq!(wheels(&out), [WheelCommand::Stop]);
         assert!(
             matches!(&out[1], Output::Refused { action: MotionAction::Forward, kind: RefusalKind::Obstacle, reason } if reason.contains("22 cm"))
         );
+    }
+
+    #[test]
+    fn an_obstacle_coming_at_the_robot_is_stopped_for_earlier() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(100.0, 0)));
+        // The gap shrinks 8 cm per 100 ms: 2.5 from the robot, 5.5 from the obstacle (55 cm/s), so the
+        // limit is 22.5 + 2 × 0.1 s × 55 cm/s = 33.5 cm.
+        for (step, cm) in (1..).zip((36..=92).rev().step_by(8)) {
+            assert!(core.step(MS(step * 100), Input::Tick, Some(&at(cm as f32, step * 100))).is_empty(), "{cm} cm");
+        }
+        let out = core.step(MS(900), Input::Tick, Some(&at(28.0, 900)));
+        assert_eq!(wheels(&out), [WheelCommand::Stop], "a still obstacle would only stop at 22.5 cm");
+    }
+
+    #[test]
+    fn between_readings_the_gap_is_predicted() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(30.0, 0)));
+        // No new reading (a dropped echo): after 250 ms at 25 cm/s the gap is about 23.75 cm.
+        assert!(core.step(MS(250), Input::Tick, Some(&at(30.0, 0))).is_empty());
+        let out = core.step(MS(300), Input::Tick, Some(&at(30.0, 0)));
+        assert_eq!(wheels(&out), [WheelCommand::Stop], "30 − 7.5 = 22.5 cm: at the limit");
     }
 
     #[test]

@@ -3,7 +3,9 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_actuation::{L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion};
+use botronka_actuation::{
+    L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion,
+};
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust};
@@ -66,8 +68,14 @@ fn rig() -> Rig {
 
 fn allowed(text: &str) -> AuthorizedMotion {
     let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
-    authorize(plan, None, &Requester { person: Some("anna".into()), trust: Trust::Owner }, MotionPolicy::default(), None)
-        .expect("allowed")
+    authorize(
+        plan,
+        None,
+        &Requester { person: Some("anna".into()), trust: Trust::Owner },
+        MotionPolicy::default(),
+        None,
+    )
+    .expect("allowed")
 }
 
 /// Publishes a clear path every sensor period, as the range child would.
@@ -77,7 +85,10 @@ fn clear_path(bus: &botronka_bus::Bus) -> tokio::task::JoinHandle<()> {
         let mut ticks = tokio::time::interval(MS(100));
         loop {
             ticks.tick().await;
-            bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::BeyondRange { max_cm: 300.0 } });
+            bus.publish(
+                Source::Range,
+                Event::DistanceMeasured { reading: RangeReading::BeyondRange { max_cm: 300.0 } },
+            );
         }
     })
 }
@@ -132,7 +143,11 @@ async fn a_plan_older_than_its_ttl_is_dropped() {
     rig.plans.send(late).await.expect("sent");
     sleep(Duration::from_secs(2)).await;
     assert!(!rig.world.wheel_log().iter().any(|(_, c)| *c == WheelCommand::Backward), "never moved");
-    let refused: Vec<_> = rig.tap.try_iter().filter(|e| matches!(e.event, Event::MotionRefused { kind: RefusalKind::Late, .. })).collect();
+    let refused: Vec<_> = rig
+        .tap
+        .try_iter()
+        .filter(|e| matches!(e.event, Event::MotionRefused { kind: RefusalKind::Late, .. }))
+        .collect();
     assert_eq!(refused.len(), 1);
 }
 

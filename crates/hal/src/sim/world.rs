@@ -293,9 +293,10 @@ impl SimWorld {
 
     /// What the range finder reads at `t`: the measurement of the latest sensor period.
     pub fn range_at(&self, t: Duration) -> RangeReading {
-        let period = self.config.sensor_period_s.max(0.001);
-        let index = (t.as_secs_f64() / period).floor() as u64;
-        let measured_at = Duration::from_secs_f64(index as f64 * period);
+        // Whole nanoseconds, so a read exactly on a period boundary belongs to that period.
+        let period = Duration::from_secs_f64(self.config.sensor_period_s.max(0.001));
+        let index = u64::try_from(t.as_nanos() / period.as_nanos().max(1)).unwrap_or(u64::MAX);
+        let measured_at = period * u32::try_from(index).unwrap_or(u32::MAX);
         let draw = Draw::new(self.config.seed, index);
         if draw.unit(0) < self.config.sensor_drop_rate {
             return RangeReading::Fault { reason: "no echo".into() };
@@ -473,6 +474,11 @@ mod tests {
         assert!((50..=150).contains(&drops), "about 5 % dropped, got {drops}");
         assert!(readings.iter().filter_map(RangeReading::cm).all(|cm| (99.0..=101.0).contains(&cm)));
         assert_eq!(world.range_at(Duration::from_millis(110)), world.range_at(Duration::from_millis(190)));
+        assert_ne!(
+            world.range_at(Duration::from_millis(299)),
+            world.range_at(Duration::from_millis(300)),
+            "300 ms opens a period"
+        );
     }
 
     #[tokio::test(start_paused = true)]
