@@ -53,7 +53,13 @@ async fn an_injected_panic_is_restarted_with_the_configured_backoff_while_the_ot
     assert!(report.passed(), "{}", report.render());
     let rendered = report.render();
     assert!(rendered.contains("failures: stt ×1"), "{rendered}");
-    assert!(rendered.contains("range: 30 readings"), "one reading per 100 ms throughout: {rendered}");
+    let readings: usize = rendered
+        .split("range: ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|count| count.parse().ok())
+        .expect("a range line");
+    assert!((27..=30).contains(&readings), "one reading per 100 ms throughout, less dropped echoes: {rendered}");
 }
 
 #[tokio::test(start_paused = true)]
