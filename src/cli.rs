@@ -44,6 +44,12 @@ enum Command {
     },
     /// Print the merged configuration and the files merged, or the errors.
     CheckConfig,
+    /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
+    Faces {
+        /// Folder to write `<EMOTION>.png` into.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Set every motor pin low, whatever state the robot was left in (systemd's ExecStopPost).
     SafeStop {
         /// Act on the simulator's GPIO state file (`sim.gpio_state_file`) instead of the real pins.
@@ -69,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
         Command::Run => run_robot(&settings),
         Command::SafeStop { sim } => safe_stop(&settings, sim),
+        Command::Faces { out } => faces(&out),
     };
     match outcome {
         Ok(code) => code,
@@ -137,6 +144,18 @@ fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
     }
     let listed: Vec<String> = pins.iter().map(u8::to_string).collect();
     print_stdout(&format!("motor pins {} set low\n", listed.join(", ")));
+    Ok(ExitCode::SUCCESS)
+}
+
+fn faces(out: &Path) -> anyhow::Result<ExitCode> {
+    use botronka_feedback::{Screen, render};
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    for emotion in botronka_bus::Emotion::ALL {
+        let screen = Screen { emotion, subtitle: "42cm anna FRIEND".into(), mic_on: emotion == botronka_bus::Emotion::Happy };
+        let path = out.join(format!("{emotion}.png"));
+        render(&screen).write_png(&path, 4)?;
+        print_stdout(&format!("{}\n", path.display()));
+    }
     Ok(ExitCode::SUCCESS)
 }
 

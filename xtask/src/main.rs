@@ -3,6 +3,7 @@
 //! - `cargo xtask sim [ARGS…]`: prepare what the simulator needs, then run `botronka sim` in release.
 //! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, real engines included.
 //! - `cargo xtask bench`: every benchmark.
+//! - `cargo xtask faces`: the emotion PNGs in `docs/faces`.
 //!
 //! Preparation on a fresh Debian 12 machine: missing apt packages are named and installed (without
 //! asking when `CI=true` or `--yes`), registry packages go into a venv under `~/.cache/botronka`,
@@ -45,6 +46,8 @@ enum Task {
         #[arg(long)]
         yes: bool,
     },
+    /// Draw the seven emotion faces into docs/faces (PNG), as the README shows them.
+    Faces,
     /// Run every benchmark.
     Bench {
         #[arg(long)]
@@ -73,6 +76,12 @@ fn main() -> anyhow::Result<()> {
             std::process::exit(status.code().unwrap_or(1));
         }
         Task::Test { yes } => test(&root, yes, &mut phases),
+        Task::Faces => {
+            let out = root.join("docs/faces");
+            run(Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()))
+                .args(["run", "--quiet", "--bin", "botronka", "--", "faces", "--out"])
+                .arg(&out))
+        }
         Task::Bench { yes } => {
             let env = prepare(&root, yes, &mut phases)?;
             phases.run("bench", || run(cargo(&env).args(["bench", "--workspace", "--all-features"])))?;
