@@ -95,6 +95,88 @@ impl Devices {
     }
 }
 
+#[cfg(feature = "rpi")]
+impl Devices {
+    /// The robot's real parts: L298N and stepper on rppal pins, HC-SR04, SSD1306 on I2C, GPIO buzzer.
+    /// With `actuation.motion.dry_run` the motors are only logged.
+    pub fn robot(settings: &Settings) -> Devices {
+        use botronka_feedback::Ssd1306Panel;
+        use botronka_perception::hc_sr04::HcSr04;
+
+        let gpio_error = |error: rppal::gpio::Error| HalError::Device { device: "GPIO", reason: error.to_string() };
+        let output = move |number: u8| -> Result<rppal::gpio::OutputPin, HalError> {
+            Ok(rppal::gpio::Gpio::new().map_err(gpio_error)?.get(number).map_err(gpio_error)?.into_output_low())
+        };
+        let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
+        let dry_run = settings.actuation.motion.dry_run;
+        let range = settings.perception.range.clone();
+        let display = settings.feedback.display.clone();
+        let buzzer_pin = settings.feedback.buzzer.pin;
+        let pins = motor_pins(settings);
+        Devices {
+            motion: Arc::new(move || {
+                if dry_run {
+                    return Ok(MotionDevices { wheels: Box::new(DryRun), steering: Box::new(DryRun) });
+                }
+                Ok(MotionDevices {
+                    wheels: Box::new(L298nWheels::new(
+                        output(wheels.in1)?,
+                        output(wheels.in2)?,
+                        output(wheels.in3)?,
+                        output(wheels.in4)?,
+                    )?),
+                    steering: Box::new(StepperSteering::new(
+                        output(steering.ia1)?,
+                        output(steering.ia2)?,
+                        output(steering.ib1)?,
+                        output(steering.ib2)?,
+                        steering.invert,
+                        steering.steps_per_90,
+                    )?),
+                })
+            }),
+            range_finder: Arc::new(move || {
+                let sensor = HcSr04::open(&range)
+                    .map_err(|error| HalError::Device { device: "HC-SR04", reason: error.to_string() })?;
+                Ok(Box::new(sensor) as Box<dyn RangeFinder>)
+            }),
+            display: Arc::new(move || {
+                Ok(Box::new(Ssd1306Panel::open(display.i2c_bus, display.address)?) as Box<dyn Display>)
+            }),
+            buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
+            safe_stop: Arc::new(move || {
+                if let Err(error) = lower_motor_pins(&pins) {
+                    tracing::error!(%error, "safe stop could not lower the motor pins");
+                }
+            }),
+        }
+    }
+}
+
+/// Motors that only log what they are told (`actuation.motion.dry_run`, for bench testing).
+#[cfg(feature = "rpi")]
+struct DryRun;
+
+#[cfg(feature = "rpi")]
+impl botronka_hal::Wheels for DryRun {
+    fn drive(&mut self, command: botronka_hal::WheelCommand) -> Result<(), HalError> {
+        tracing::info!(?command, "dry run: wheels");
+        Ok(())
+    }
+}
+
+#[cfg(feature = "rpi")]
+impl botronka_hal::Steering for DryRun {
+    fn step_towards(&mut self, side: i8) -> Result<bool, HalError> {
+        tracing::debug!(side, "dry run: steering");
+        Ok(false)
+    }
+
+    fn release(&mut self) -> Result<(), HalError> {
+        Ok(())
+    }
+}
+
 /// Sets the motor pins low on the real GPIO and leaves them so when the process exits.
 #[cfg(feature = "rpi")]
 pub fn lower_motor_pins(pins: &[u8]) -> anyhow::Result<()> {

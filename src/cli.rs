@@ -73,7 +73,7 @@ pub fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::CheckConfig => print_config(&loaded),
         Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
-        Command::Run => run_robot(&settings),
+        Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, sim),
         Command::Faces { out } => faces(&out),
     };
@@ -117,11 +117,44 @@ fn simulate(settings: Arc<Settings>, scenario: Option<&Path>, record: Option<&Pa
     Ok(if report.passed() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
-fn run_robot(_settings: &Settings) -> anyhow::Result<ExitCode> {
-    anyhow::bail!(
-        "this build has no hardware drivers yet: the wheels, range finder, camera, audio, display and buzzer \
-         drivers arrive with their issues; run `botronka sim` to use the simulated robot"
-    )
+#[cfg(not(feature = "rpi"))]
+fn run_robot(_settings: Arc<Settings>, _record: Option<&Path>) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("this build has no hardware drivers (built without the `rpi` feature); run `botronka sim` instead")
+}
+
+/// The robot on its hardware until SIGINT/SIGTERM. The camera, microphone and speaker arrive with
+/// their issues; until then those children publish nothing.
+#[cfg(feature = "rpi")]
+fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<ExitCode> {
+    use crate::app::{Devices, children, initial_state};
+    use crate::supervisor::{Exit, Supervisor};
+
+    runtime()?.block_on(async {
+        let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
+        let recorder = record.map(|path| botronka_bus::Recorder::start(path, bus.tap())).transpose()?;
+        let devices = Devices::robot(&settings);
+        let (_plans, plan_receiver) = botronka_actuation::plan_channel();
+        let shutdown = CancellationToken::new();
+        tokio::spawn(cancel_on_signal(shutdown.clone()));
+        let supervisor = children(&settings, &devices, &plan_receiver).into_iter().fold(
+            Supervisor::new(
+                bus.clone(),
+                settings.supervisor.clone(),
+                shutdown,
+                std::sync::Arc::clone(&devices.safe_stop),
+            ),
+            Supervisor::child,
+        );
+        let exit = supervisor.run().await;
+        bus.close_taps();
+        if let Some(recorder) = recorder {
+            recorder.finish()?;
+        }
+        Ok(match exit {
+            Exit::Shutdown => ExitCode::SUCCESS,
+            Exit::Escalated { .. } => ExitCode::FAILURE,
+        })
+    })
 }
 
 /// The last line of defence after a crash the process could not catch (SIGKILL, SIGSEGV, SIGILL in
@@ -151,7 +184,8 @@ fn faces(out: &Path) -> anyhow::Result<ExitCode> {
     use botronka_feedback::{Screen, render};
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     for emotion in botronka_bus::Emotion::ALL {
-        let screen = Screen { emotion, subtitle: "42cm anna FRIEND".into(), mic_on: emotion == botronka_bus::Emotion::Happy };
+        let screen =
+            Screen { emotion, subtitle: "42cm anna FRIEND".into(), mic_on: emotion == botronka_bus::Emotion::Happy };
         let path = out.join(format!("{emotion}.png"));
         render(&screen).write_png(&path, 4)?;
         print_stdout(&format!("{}\n", path.display()));
