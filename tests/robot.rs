@@ -254,7 +254,16 @@ mod interlock {
             .fold(f32::INFINITY, f32::min);
         // With room to drive when the command came, the robot must have driven.
         let room = world.true_distance_at(Duration::from_millis(command_at_ms)).is_some_and(|cm| cm > 45.0);
-        let drove = world.wheel_log().iter().any(|(_, command)| *command == botronka_hal::WheelCommand::Forward);
+        let log = world.wheel_log();
+        let drove = log.iter().any(|(_, command)| *command == botronka_hal::WheelCommand::Forward);
+        // The wheels never turn outside the lease: from the command to its stated duration (plus coasting).
+        let lease_end = Duration::from_millis(command_at_ms) + Duration::from_secs(drive_s.into());
+        let coast = Duration::from_secs_f64(settings.sim.stop_latency_s);
+        let outside = (0..8000u64)
+            .step_by(5)
+            .map(Duration::from_millis)
+            .any(|t| world.moving_at(t) && (t < Duration::from_millis(command_at_ms) || t > lease_end + coast));
+        assert!(!outside, "moved outside its lease");
         (closest, settings, !room || drove)
     }
 

@@ -18,6 +18,10 @@
 //! - follow mode ends after `motion.follow_max_s` (the original never ended it);
 //! - the steering coils are released after `steering.release_after_s` idle.
 //!
+//! Last line of defence: a native crash the process cannot catch (SIGSEGV or SIGILL in an inference
+//! library, SIGKILL, the OOM killer) runs no drop guard. systemd's `ExecStopPost=botronka safe-stop`
+//! then sets every motor pin low from a fresh process; the deployment issue installs it.
+//!
 //! Failure behaviour: critical. The wheels are owned by a [`StopOnDrop`] guard, so a returning or
 //! panicking motion task stops them; when the child exceeds its restart intensity the supervisor stops
 //! the motors and exits non-zero.

@@ -140,6 +140,7 @@ impl Display for SimDisplay {
     fn show(&mut self, frame: &Frame) -> Result<(), HalError> {
         self.shown += 1;
         self.last = frame.clone();
+        tracing::debug!(target: "display", "frame {}:\n{}", self.shown, frame.to_text());
         if let Some(folder) = &self.folder {
             frame.write_png(&folder.join(format!("frame_{:05}.png", self.shown)), 4)?;
         }
