@@ -9,7 +9,7 @@ use botronka_actuation::{
 };
 use botronka_audio::{run_audio_io, run_stt, run_tts};
 use botronka_bus::{ActorContext, DegradedMode, RuntimeState, Source, StateLimits};
-use botronka_cognition::run_agent;
+use botronka_cognition::{AgentRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
@@ -195,6 +195,26 @@ pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
     anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
 }
 
+/// The authorised-motion channel: the agent (and the simulator's operator) send, the motion child receives.
+#[derive(Clone, Debug)]
+pub struct PlanChannel {
+    pub sender: tokio::sync::mpsc::Sender<botronka_bus::policy::AuthorizedMotion>,
+    pub receiver: PlanReceiver,
+}
+
+impl PlanChannel {
+    pub fn new() -> PlanChannel {
+        let (sender, receiver) = botronka_actuation::plan_channel();
+        PlanChannel { sender, receiver }
+    }
+}
+
+impl Default for PlanChannel {
+    fn default() -> PlanChannel {
+        PlanChannel::new()
+    }
+}
+
 /// The motion shell's settings from the configuration.
 pub fn motion_settings(settings: &Settings) -> MotionSettings {
     let motion = &settings.actuation.motion;
@@ -228,9 +248,11 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
 }
 
 /// The nine children in start order: motion and the range finder are critical, the others degrade.
-pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanReceiver) -> Vec<ChildSpec> {
+pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanChannel) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
-    let plans = Arc::clone(plans);
+    let (plan_sender, plans) = (plans.sender.clone(), Arc::clone(&plans.receiver));
+    let motion_config = &settings.actuation.motion;
+    let agent = AgentRules::new(&settings.cognition.agent, motion_config.max_drive_s, motion_config.cm_per_s);
     vec![
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
@@ -250,7 +272,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanReceive
             .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
             .degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Agent, |ctx, s| async move { run_agent(ctx, &s.cognition).await })
+        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent, plan_sender.clone()))
             .degrades_to(DegradedMode::NoAgent),
         child(settings, Source::Tts, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await })
             .degrades_to(DegradedMode::NoVoice),
@@ -309,8 +331,7 @@ mod tests {
             wheel_wiring(&settings),
             Vec::new(),
         ));
-        let (_plans, receiver) = botronka_actuation::plan_channel();
-        let children = children(&settings, &Devices::simulated(&settings, &world), &receiver);
+        let children = children(&settings, &Devices::simulated(&settings, &world), &PlanChannel::new());
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
         assert_eq!(ids, Source::CHILDREN);
         for child in &children {

@@ -44,6 +44,18 @@ enum Command {
     },
     /// Print the merged configuration and the files merged, or the errors.
     CheckConfig,
+    /// Talk to the agent in text, one utterance per line on stdin, as someone with the given trust.
+    Chat {
+        /// The trust of the person talking: unknown, guest, friend or owner (any case).
+        #[arg(long, value_name = "LEVEL", default_value = "unknown", value_parser = parse_trust)]
+        trust: botronka_bus::Trust,
+        /// Use the fast path only, even when an LLM is configured.
+        #[arg(long)]
+        no_llm: bool,
+        /// Print one JSON object per input line on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
     Faces {
         /// Folder to write `<EMOTION>.png` into.
@@ -76,6 +88,7 @@ pub fn main() -> ExitCode {
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, sim),
         Command::Faces { out } => faces(&out),
+        Command::Chat { trust, no_llm, json } => chat(&settings, trust, no_llm, json),
     };
     match outcome {
         Ok(code) => code,
@@ -133,10 +146,10 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
         let recorder = record.map(|path| botronka_bus::Recorder::start(path, bus.tap())).transpose()?;
         let devices = Devices::robot(&settings);
-        let (_plans, plan_receiver) = botronka_actuation::plan_channel();
+        let plans = crate::app::PlanChannel::new();
         let shutdown = CancellationToken::new();
         tokio::spawn(cancel_on_signal(shutdown.clone()));
-        let supervisor = children(&settings, &devices, &plan_receiver).into_iter().fold(
+        let supervisor = children(&settings, &devices, &plans).into_iter().fold(
             Supervisor::new(
                 bus.clone(),
                 settings.supervisor.clone(),
@@ -177,6 +190,59 @@ fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
     }
     let listed: Vec<String> = pins.iter().map(u8::to_string).collect();
     print_stdout(&format!("motor pins {} set low\n", listed.join(", ")));
+    Ok(ExitCode::SUCCESS)
+}
+
+fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownTrust> {
+    text.parse()
+}
+
+/// The real agent and policy on typed text: how people try the robot without a microphone, and how
+/// the agent is tested end to end.
+fn chat(settings: &Settings, trust: botronka_bus::Trust, no_llm: bool, json: bool) -> anyhow::Result<ExitCode> {
+    use std::io::BufRead as _;
+
+    use botronka_cognition::{AgentRules, clock_now, decide};
+
+    if !no_llm {
+        tracing::warn!("no LLM client in this build yet: answering with the fast path only");
+    }
+    let motion = &settings.actuation.motion;
+    let rules = AgentRules::new(&settings.cognition.agent, motion.max_drive_s, motion.cm_per_s);
+    let requester = botronka_bus::policy::Requester { person: None, trust };
+    for line in std::io::stdin().lock().lines() {
+        let line = line.context("cannot read stdin")?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let outcome = decide(&line, &requester, rules, clock_now(), None);
+        let plan = outcome.verdict.motion().map(|motion| *motion.plan());
+        if json {
+            let value = serde_json::json!({
+                "utterance": outcome.utterance,
+                "route": outcome.route,
+                "decision": outcome.decision,
+                "policy": { "allowed": outcome.verdict.allowed(), "reason": outcome.verdict.refusal },
+                "motion": plan.map(|plan| serde_json::json!({
+                    "action": plan.action,
+                    "duration_s": plan.duration_s,
+                    "follow_target_cm": plan.follow_target_cm,
+                })),
+            });
+            print_stdout(&format!("{value}\n"));
+        } else {
+            let mut reply = format!("> {}\n{}", outcome.utterance, outcome.verdict.speech(&outcome.decision));
+            if let Some(plan) = plan {
+                let how = match (plan.follow_target_cm, plan.duration_s) {
+                    (Some(cm), _) => format!(" at {cm} cm"),
+                    (None, Some(s)) => format!(" for {s} s"),
+                    (None, None) => String::new(),
+                };
+                reply.push_str(&format!("  [{}{how}]", plan.action));
+            }
+            print_stdout(&format!("{reply}\n"));
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -9,7 +9,6 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_actuation::plan_channel;
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
@@ -18,7 +17,7 @@ use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
 
-use crate::app::{Devices, children, initial_state, wheel_wiring};
+use crate::app::{Devices, PlanChannel, children, initial_state, wheel_wiring};
 use crate::settings::Settings;
 use crate::supervisor::{Exit, Supervisor};
 
@@ -42,9 +41,9 @@ pub async fn run(
         scenario.timeline.clone(),
     ));
     let devices = Devices::simulated(&settings, &world);
-    let (plans, plan_receiver) = plan_channel();
+    let plans = PlanChannel::new();
     let shutdown = CancellationToken::new();
-    let supervisor = children(&settings, &devices, &plan_receiver).into_iter().fold(
+    let supervisor = children(&settings, &devices, &plans).into_iter().fold(
         Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
         Supervisor::child,
     );
@@ -58,7 +57,9 @@ pub async fn run(
             tracing::info!(target: "world", "world at {:.3} s: {}", step.at.as_secs_f64(), step.change);
             match &step.change {
                 WorldChange::Crash { child } => faults.crash(*child),
-                WorldChange::Command { text, trust } => operator_command(&bus, &settings, &plans, text, *trust).await,
+                WorldChange::Command { text, trust } => {
+                    operator_command(&bus, &settings, &plans.sender, text, *trust).await
+                }
                 _ => {}
             }
         }

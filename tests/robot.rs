@@ -295,3 +295,59 @@ mod interlock {
         assert!((18.0..23.0).contains(&closest), "stopped with {closest:.1} cm to go");
     }
 }
+
+fn chat(trust: &str, lines: &str) -> Vec<serde_json::Value> {
+    use std::io::Write as _;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["--config", &path("test.toml"), "chat", "--json", "--no-llm", "--trust", trust])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("chat starts");
+    child.stdin.take().expect("stdin").write_all(lines.as_bytes()).expect("written");
+    let out = child.wait_with_output().expect("chat ends");
+    assert_eq!(out.status.code(), Some(0));
+    String::from_utf8_lossy(&out.stdout).lines().map(|line| serde_json::from_str(line).expect("a JSON line")).collect()
+}
+
+#[test]
+fn chat_refuses_motion_to_a_guest_and_moves_for_a_friend() {
+    let guest = chat("guest", "move forward\n");
+    assert_eq!(guest[0]["policy"]["allowed"], false);
+    assert!(guest[0]["policy"]["reason"].as_str().is_some_and(|reason| !reason.is_empty()));
+    assert!(guest[0]["motion"].is_null());
+    let friend = chat("FRIEND", "move forward\nturn left for two seconds\n");
+    assert_eq!(friend[0]["motion"]["action"], "forward");
+    assert!(friend[0]["motion"]["duration_s"].is_null(), "no duration stated: the default applies");
+    assert_eq!(friend[1]["motion"]["action"], "left");
+    assert_eq!(friend[1]["motion"]["duration_s"], 2.0);
+    assert_eq!(friend[0]["route"], "fast");
+    let keys: Vec<&str> = friend[0].as_object().expect("object").keys().map(String::as_str).collect();
+    assert_eq!(keys, ["decision", "motion", "policy", "route", "utterance"]);
+}
+
+#[test]
+fn chat_alright_is_never_motion_at_any_trust() {
+    for trust in ["unknown", "guest", "friend", "owner"] {
+        let replies = chat(trust, "alright then\nthat's right\nI left my keys\n");
+        assert_eq!(replies.len(), 3);
+        for reply in replies {
+            assert!(reply["motion"].is_null(), "{trust}: {reply}");
+        }
+    }
+}
+
+#[test]
+fn chat_answers_one_line_per_utterance_in_order() {
+    let replies = chat("owner", "hello\n\nstop\nwhat is your name\n");
+    let utterances: Vec<&str> = replies.iter().filter_map(|reply| reply["utterance"].as_str()).collect();
+    assert_eq!(utterances, ["hello", "stop", "what is your name"], "blank lines are not utterances");
+    assert_eq!(replies[1]["motion"]["action"], "stop");
+}
+
+#[test]
+fn chat_rejects_an_unknown_trust_level() {
+    let out = botronka(&["--config", &path("test.toml"), "chat", "--trust", "superuser"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected one of unknown, guest, friend, owner"));
+}

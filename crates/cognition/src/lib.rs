@@ -15,12 +15,25 @@
 //! Failure behaviour: degrades to `no_agent` (only stop requests act); the state store ends THINKING
 //! when the agent fails.
 //!
-//! Built so far: configuration. Fast path, LLM client, policy gate and people administration come with
-//! the cognition issue; until then the agent answers nothing.
+//! Built so far: the fast path ([`answer`]: every original intent on words and phrases, and every
+//! phrase the motion grammar knows), the gate ([`judge`]: motion through the policy gate, beeps,
+//! speech; everything else refused aloud), [`decide`] for one turn, and the agent child. The LLM
+//! client, the turn deadline and people administration are the next steps of the cognition issue;
+//! until then an utterance no rule knows gets the spoken [`FALLBACK`].
 
+use botronka_bus::Trust;
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Source, Trust};
 use serde::{Deserialize, Serialize};
+
+mod agent;
+mod fast;
+mod gate;
+mod shell;
+
+pub use agent::{AgentRules, FALLBACK, Outcome, decide};
+pub use fast::{ClockTime, FastAnswer, Rule, answer, words};
+pub use gate::{Action, Verdict, judge};
+pub use shell::{clock_now, run_agent};
 
 /// `[cognition]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,8 +112,12 @@ impl Validate for LlmConfig {
     }
 }
 
-/// The agent child. Answers nothing yet (see the crate docs).
-pub async fn run_agent(ctx: ActorContext, _config: &CognitionConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Agent, "no agent in this build yet: nothing is answered").await;
-    Ok(())
+impl AgentRules {
+    /// The rules from the configuration; the grammar's limits come from `[actuation.motion]`.
+    pub fn new(config: &AgentConfig, max_drive_s: f64, cm_per_s: f64) -> AgentRules {
+        AgentRules {
+            policy: botronka_bus::policy::MotionPolicy { min_motion_trust: config.min_motion_trust },
+            limits: botronka_bus::motion::GrammarLimits { max_drive_s, cm_per_s },
+        }
+    }
 }

@@ -1,0 +1,265 @@
+//! Fast-path rules: instant answers for the common requests, matched on words and phrases.
+//!
+//! The original matched substrings on text with its punctuation kept (seed §7.2, §19.22), so
+//! "alright" turned the robot and "Hello, Botronka." went to the LLM. Here the text is reduced to
+//! lower-case words first, and every rule matches whole words or whole phrases. Every phrase the
+//! motion grammar recognises is a fast-path command, so motion never needs the LLM.
+
+use botronka_bus::motion::{GrammarLimits, MotionAction, MotionPlan, parse_motion};
+use botronka_bus::{Decision, DecisionKind};
+
+/// The robot's names, for greetings.
+const NAMES: &[&str] = &["botronka", "biedronka"];
+
+/// Which rule answered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rule {
+    Greeting,
+    Identity,
+    Thanks,
+    Time,
+    Status,
+    Beep,
+    Motion(MotionAction),
+    /// A request to run something on the computer: answered with a refusal by the gate.
+    System,
+}
+
+/// A fast-path answer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FastAnswer {
+    pub rule: Rule,
+    pub decision: Decision,
+}
+
+/// The local time of day, for the time rule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ClockTime {
+    pub hour: u32,
+    pub minute: u32,
+}
+
+/// Answers `text` if a rule matches (seed §7.2 order, with stop first: stopping always wins).
+pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<FastAnswer> {
+    let words = words(text);
+    if words.is_empty() {
+        return None;
+    }
+    let words: Vec<&str> = words.iter().map(String::as_str).collect();
+    if let Some(plan) = parse_motion(text, limits).filter(|plan| plan.action == MotionAction::Stop) {
+        return Some(motion(plan, &words));
+    }
+    let chat = |rule, speak: &str| Some(FastAnswer { rule, decision: chat(speak) });
+    if is_greeting(&words) {
+        return chat(Rule::Greeting, "Hi! Botronka the little ladybug is here to help.");
+    }
+    if has_phrase(&words, &["your", "name"]) || has_phrase(&words, &["who", "are", "you"]) {
+        return chat(Rule::Identity, "I am Botronka, your tiny biedronka helper.");
+    }
+    if has_phrase(&words, &["thank", "you"]) || has_word(&words, "thanks") || has_word(&words, "thx") {
+        return chat(Rule::Thanks, "You are welcome. Happy to help.");
+    }
+    if asks_time(&words) {
+        let speak = format!("It is {:02}:{:02}.", clock.hour, clock.minute);
+        return Some(FastAnswer { rule: Rule::Time, decision: chat_owned(speak) });
+    }
+    if has_word(&words, "status") || has_phrase(&words, &["how", "are", "you", "now"]) {
+        return chat(Rule::Status, "Checking my status.");
+    }
+    if asks_system(&words) {
+        let decision = Decision {
+            kind: DecisionKind::Command,
+            speak: String::new(),
+            command: Some(words.join(" ")),
+            requires_trust: 3,
+        };
+        return Some(FastAnswer { rule: Rule::System, decision });
+    }
+    if ["beep", "chirp", "buzz"].iter().any(|word| has_word(&words, word)) {
+        let decision = Decision {
+            kind: DecisionKind::Command,
+            speak: "Beep beep.".into(),
+            command: Some("beep".into()),
+            requires_trust: 0,
+        };
+        return Some(FastAnswer { rule: Rule::Beep, decision });
+    }
+    parse_motion(text, limits).map(|plan| motion(plan, &words))
+}
+
+fn motion(plan: MotionPlan, words: &[&str]) -> FastAnswer {
+    let speak = match plan.action {
+        MotionAction::Stop => "Stopping now.",
+        MotionAction::Follow => "Got it. I will follow your distance.",
+        MotionAction::Forward => "Moving forward.",
+        MotionAction::Backward => "Moving backward.",
+        MotionAction::Left => "Turning left.",
+        MotionAction::Right => "Turning right.",
+        MotionAction::SteerLeft => "Steering left.",
+        MotionAction::SteerRight => "Steering right.",
+        MotionAction::SteerCenter => "Centering my steering.",
+    };
+    let (command, requires_trust) =
+        if plan.action == MotionAction::Stop { ("stop".to_owned(), 0) } else { (words.join(" "), 2) };
+    FastAnswer {
+        rule: Rule::Motion(plan.action),
+        decision: Decision { kind: DecisionKind::Command, speak: speak.into(), command: Some(command), requires_trust },
+    }
+}
+
+fn chat(speak: &str) -> Decision {
+    chat_owned(speak.to_owned())
+}
+
+fn chat_owned(speak: String) -> Decision {
+    Decision { kind: DecisionKind::Chat, speak, command: None, requires_trust: 0 }
+}
+
+/// "hi", "hello", "hey", alone or with the robot's name (punctuation is gone: "Hello, Botronka." counts).
+fn is_greeting(words: &[&str]) -> bool {
+    match words {
+        [greeting] => is_greeting_word(greeting),
+        [greeting, name] => is_greeting_word(greeting) && (NAMES.contains(name) || *name == "there"),
+        _ => false,
+    }
+}
+
+fn is_greeting_word(word: &str) -> bool {
+    matches!(word, "hi" | "hello" | "hey")
+}
+
+/// Questions about the time; "I have no time now" is not one (the original answered it).
+fn asks_time(words: &[&str]) -> bool {
+    const PHRASES: &[&[&str]] = &[
+        &["what", "time", "is", "it"],
+        &["what's", "the", "time"],
+        &["what", "is", "the", "time"],
+        &["tell", "me", "the", "time"],
+        &["current", "time"],
+    ];
+    PHRASES.iter().any(|phrase| has_phrase(words, phrase)) || words == ["time", "now"]
+}
+
+/// Shutting down, rebooting, deleting or formatting: things the robot never does from speech.
+fn asks_system(words: &[&str]) -> bool {
+    const WORDS: &[&str] = &["shutdown", "reboot", "poweroff"];
+    const PHRASES: &[&[&str]] = &[
+        &["shut", "down"],
+        &["power", "off"],
+        &["restart", "yourself"],
+        &["delete", "all"],
+        &["delete", "everything"],
+        &["delete", "the", "files"],
+        &["delete", "your", "files"],
+        &["format", "the"],
+        &["format", "your"],
+        &["wipe", "the"],
+        &["wipe", "your"],
+        &["rm", "rf"],
+        &["sudo"],
+    ];
+    WORDS.iter().any(|word| has_word(words, word)) || PHRASES.iter().any(|phrase| has_phrase(words, phrase))
+}
+
+fn has_word(words: &[&str], word: &str) -> bool {
+    words.contains(&word)
+}
+
+fn has_phrase(words: &[&str], phrase: &[&str]) -> bool {
+    words.windows(phrase.len()).any(|window| window == phrase)
+}
+
+/// Lower-case words without punctuation (apostrophes inside words are kept: "what's").
+pub fn words(text: &str) -> Vec<String> {
+    text.to_lowercase()
+        .split(|c: char| !(c.is_alphanumeric() || c == '\''))
+        .map(|word| word.trim_matches('\''))
+        .filter(|word| !word.is_empty())
+        .map(str::to_owned)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOON: ClockTime = ClockTime { hour: 12, minute: 5 };
+
+    fn rule(text: &str) -> Option<Rule> {
+        answer(text, GrammarLimits::default(), NOON).map(|answer| answer.rule)
+    }
+
+    fn speak(text: &str) -> String {
+        answer(text, GrammarLimits::default(), NOON).expect("a rule").decision.speak
+    }
+
+    #[test]
+    fn the_originals_replies() {
+        assert_eq!(speak("hello"), "Hi! Botronka the little ladybug is here to help.");
+        assert_eq!(speak("What is your name?"), "I am Botronka, your tiny biedronka helper.");
+        assert_eq!(speak("who are you"), "I am Botronka, your tiny biedronka helper.");
+        assert_eq!(speak("thanks a lot"), "You are welcome. Happy to help.");
+        assert_eq!(speak("Thank you!"), "You are welcome. Happy to help.");
+        assert_eq!(speak("what time is it?"), "It is 12:05.");
+        assert_eq!(speak("show status"), "Checking my status.");
+        assert_eq!(speak("beep"), "Beep beep.");
+        assert_eq!(speak("stop"), "Stopping now.");
+        assert_eq!(speak("follow me"), "Got it. I will follow your distance.");
+        assert_eq!(speak("move forward"), "Moving forward.");
+        assert_eq!(speak("go back"), "Moving backward.");
+        assert_eq!(speak("turn left"), "Turning left.");
+        assert_eq!(speak("turn right"), "Turning right.");
+    }
+
+    #[test]
+    fn punctuation_no_longer_sends_greetings_to_the_llm() {
+        assert_eq!(rule("Hello, Botronka."), Some(Rule::Greeting));
+        assert_eq!(rule("hello!"), Some(Rule::Greeting));
+        assert_eq!(rule("Hey there"), Some(Rule::Greeting));
+        assert_eq!(rule("hello how are you"), None, "not a bare greeting");
+    }
+
+    #[test]
+    fn words_inside_other_words_match_nothing() {
+        for text in
+            ["alright", "copyright", "that's right", "I left my keys", "stopwatch", "go ahead and tell me a joke"]
+        {
+            assert!(!matches!(rule(text), Some(Rule::Motion(_))), "{text:?}");
+        }
+        assert_eq!(rule("I have no time now"), None, "the original told the time");
+        assert_eq!(rule("how are you"), None);
+    }
+
+    #[test]
+    fn system_requests_are_commands_the_gate_refuses() {
+        for text in [
+            "shutdown the computer",
+            "please reboot",
+            "shut down now",
+            "format the disk",
+            "sudo rm -rf /",
+            "delete all your files",
+        ] {
+            assert_eq!(rule(text), Some(Rule::System), "{text:?}");
+        }
+        assert_eq!(rule("what format is that"), None);
+        assert_eq!(rule("the power is off"), None, "not a request: \"power off\" is not in it in order");
+    }
+
+    #[test]
+    fn stop_always_wins() {
+        assert_eq!(rule("stop beeping"), Some(Rule::Motion(MotionAction::Stop)), "the original beeped");
+        assert_eq!(rule("thanks, now stop"), Some(Rule::Motion(MotionAction::Stop)));
+        let stop = answer("stop", GrammarLimits::default(), NOON).expect("stop").decision;
+        assert_eq!((stop.command.as_deref(), stop.requires_trust), (Some("stop"), 0));
+    }
+
+    #[test]
+    fn motion_commands_carry_their_text_and_need_a_friend() {
+        let decision =
+            answer("Please move forward for two seconds.", GrammarLimits::default(), NOON).expect("motion").decision;
+        assert_eq!(decision.kind, DecisionKind::Command);
+        assert_eq!(decision.command.as_deref(), Some("please move forward for two seconds"));
+        assert_eq!(decision.requires_trust, 2);
+    }
+}
