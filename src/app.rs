@@ -9,7 +9,8 @@ use botronka_actuation::{
 };
 use botronka_audio::{run_audio_io, run_stt, run_tts};
 use botronka_bus::{ActorContext, DegradedMode, RuntimeState, Source, StateLimits};
-use botronka_cognition::{AgentRules, run_agent};
+use botronka_cognition::llm::{LlamaServer, Llm};
+use botronka_cognition::{AgentRules, AgentSettings, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
@@ -195,6 +196,21 @@ pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
     anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
 }
 
+/// The agent's settings: its rules, the LLM client when enabled, the turn deadline, the fillers.
+pub fn agent_settings(settings: &Settings) -> AgentSettings {
+    let (agent, llm, motion) = (&settings.cognition.agent, &settings.cognition.llm, &settings.actuation.motion);
+    let client = llm.enabled.then(|| LlamaServer::new(llm.client_settings())).transpose().unwrap_or_else(|failure| {
+        tracing::error!(%failure, "no LLM client; answering with the fast path only");
+        None
+    });
+    AgentSettings {
+        rules: AgentRules::new(agent, motion.max_drive_s, motion.cm_per_s),
+        llm: client.map(|client| Arc::new(client) as Arc<dyn Llm>),
+        turn_deadline: Duration::from_secs_f64(agent.turn_deadline_s),
+        fillers: if agent.filler_speech { agent.fillers.clone() } else { Vec::new() },
+    }
+}
+
 /// The authorised-motion channel: the agent (and the simulator's operator) send, the motion child receives.
 #[derive(Clone, Debug)]
 pub struct PlanChannel {
@@ -251,8 +267,7 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
 pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanChannel) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (plans.sender.clone(), Arc::clone(&plans.receiver));
-    let motion_config = &settings.actuation.motion;
-    let agent = AgentRules::new(&settings.cognition.agent, motion_config.max_drive_s, motion_config.cm_per_s);
+    let agent = agent_settings(settings);
     vec![
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
@@ -272,7 +287,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanChannel
             .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
             .degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent, plan_sender.clone()))
+        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone()))
             .degrades_to(DegradedMode::NoAgent),
         child(settings, Source::Tts, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await })
             .degrades_to(DegradedMode::NoVoice),

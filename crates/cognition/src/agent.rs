@@ -1,5 +1,7 @@
-//! One conversation turn, decided: fast path first, then the LLM (cognition issue, next step), else
-//! a spoken fallback; then the gate.
+//! One conversation turn, decided: fast path first, then the LLM within the turn's budget, else a
+//! spoken fallback; then the gate.
+
+use std::time::Duration;
 
 use botronka_bus::motion::GrammarLimits;
 use botronka_bus::policy::{MotionPolicy, Requester};
@@ -7,9 +9,12 @@ use botronka_bus::{Decision, DecisionKind, Route, TurnId};
 
 use crate::fast::{ClockTime, answer};
 use crate::gate::{Verdict, judge};
+use crate::llm::{Llm, LlmRequest};
 
 /// What the robot says when no rule matched and no LLM could answer.
 pub const FALLBACK: &str = "I can only do simple things right now.";
+/// What the robot says when the LLM missed the turn's deadline.
+pub const TOO_SLOW: &str = "I need more time to think.";
 
 /// A decided turn.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,7 +32,11 @@ pub struct AgentRules {
     pub limits: GrammarLimits,
 }
 
-/// Decides one utterance for the person the state store says is asking.
+fn spoken(speak: &str) -> Decision {
+    Decision { kind: DecisionKind::Chat, speak: speak.into(), command: None, requires_trust: 0 }
+}
+
+/// Decides one utterance with the fast path alone (the fallback when no rule matches).
 pub fn decide(
     utterance: &str,
     requester: &Requester,
@@ -38,11 +47,61 @@ pub fn decide(
     let utterance = utterance.trim();
     let (route, decision) = match answer(utterance, rules.limits, clock) {
         Some(fast) => (Route::Fast, fast.decision),
-        None => (
-            Route::Fallback,
-            Decision { kind: DecisionKind::Chat, speak: FALLBACK.into(), command: None, requires_trust: 0 },
-        ),
+        None => (Route::Fallback, spoken(FALLBACK)),
     };
+    finish(utterance, route, decision, requester, rules, turn)
+}
+
+/// Whether a turn needs the LLM: no fast-path rule answers it.
+pub fn needs_llm(utterance: &str, rules: AgentRules, clock: ClockTime) -> bool {
+    answer(utterance.trim(), rules.limits, clock).is_none()
+}
+
+/// Who asks what, and when.
+#[derive(Clone, Copy, Debug)]
+pub struct Ask<'a> {
+    pub utterance: &'a str,
+    pub requester: &'a Requester,
+    pub clock: ClockTime,
+    pub turn: Option<TurnId>,
+}
+
+/// Decides one utterance: the fast path, else the LLM within `budget`, else a spoken fallback.
+/// A failed or late LLM reply is logged and answered aloud; it never acts.
+pub async fn decide_with(
+    ask: Ask<'_>,
+    rules: AgentRules,
+    llm: Option<&dyn Llm>,
+    budget: Duration,
+    history: Vec<(String, String)>,
+) -> Outcome {
+    let utterance = ask.utterance.trim();
+    let Some(llm) = llm.filter(|_| needs_llm(utterance, rules, ask.clock)) else {
+        return decide(utterance, ask.requester, rules, ask.clock, ask.turn);
+    };
+    let request = LlmRequest { utterance: utterance.to_owned(), history };
+    let (route, decision) = match tokio::time::timeout(budget, llm.decide(&request)).await {
+        Ok(Ok(decision)) => (Route::Llm, decision),
+        Ok(Err(failure)) => {
+            tracing::error!(%failure, utterance, "the LLM gave no usable decision");
+            (Route::Fallback, spoken(FALLBACK))
+        }
+        Err(_) => {
+            tracing::error!(?budget, utterance, "the LLM missed the turn's deadline");
+            (Route::Fallback, spoken(TOO_SLOW))
+        }
+    };
+    finish(utterance, route, decision, ask.requester, rules, ask.turn)
+}
+
+fn finish(
+    utterance: &str,
+    route: Route,
+    decision: Decision,
+    requester: &Requester,
+    rules: AgentRules,
+    turn: Option<TurnId>,
+) -> Outcome {
     let verdict = judge(&decision, requester, rules.policy, rules.limits, turn);
     Outcome { utterance: utterance.to_owned(), route, decision, verdict }
 }

@@ -28,12 +28,13 @@ use serde::{Deserialize, Serialize};
 mod agent;
 mod fast;
 mod gate;
+pub mod llm;
 mod shell;
 
-pub use agent::{AgentRules, FALLBACK, Outcome, decide};
+pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, decide, decide_with, needs_llm};
 pub use fast::{ClockTime, FastAnswer, Rule, answer, words};
 pub use gate::{Action, Verdict, judge};
-pub use shell::{clock_now, run_agent};
+pub use shell::{AgentSettings, SPEAKING_RESERVE, clock_now, run_agent};
 
 /// `[cognition]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -64,6 +65,8 @@ pub struct AgentConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LlmConfig {
+    /// Ask the LLM when no fast-path rule answers; off, the robot answers with a spoken fallback.
+    pub enabled: bool,
     /// Base URL of llama-server's OpenAI-compatible API.
     pub url: String,
     pub model: String,
@@ -73,6 +76,30 @@ pub struct LlmConfig {
     /// Send the example turns before the user's.
     pub few_shot: bool,
     pub system_prompt: String,
+    pub examples: Vec<llm::Example>,
+    pub connect_timeout_s: f64,
+    /// Retries when the server cannot be reached (never for slow or bad answers).
+    pub retries: u32,
+    /// Sampling seed, so the same question gets the same answer.
+    pub seed: i64,
+}
+
+impl LlmConfig {
+    /// The client's settings; `deadline` bounds one request.
+    pub fn client_settings(&self) -> llm::LlmSettings {
+        llm::LlmSettings {
+            url: self.url.clone(),
+            model: self.model.clone(),
+            system_prompt: self.system_prompt.clone(),
+            examples: if self.few_shot { self.examples.clone() } else { Vec::new() },
+            temperature: self.temperature,
+            max_tokens: self.max_tokens,
+            seed: self.seed,
+            connect_timeout: std::time::Duration::from_secs_f64(self.connect_timeout_s),
+            request_timeout: std::time::Duration::from_secs_f64(self.timeout_s),
+            retries: self.retries,
+        }
+    }
 }
 
 impl Validate for CognitionConfig {
@@ -109,6 +136,13 @@ impl Validate for LlmConfig {
         check.range("temperature", self.temperature, 0.0..=2.0);
         check.range("max_tokens", self.max_tokens, 16..=4096);
         check.require("system_prompt", !self.system_prompt.trim().is_empty(), || "is empty: expected a prompt".into());
+        check.range("connect_timeout_s", self.connect_timeout_s, 0.1..=30.0);
+        check.range("retries", self.retries, 0..=10);
+        for (index, example) in self.examples.iter().enumerate() {
+            check.require("examples", llm::parse_reply(&example.reply, None).is_ok(), || {
+                format!("example {} has a reply that is not a decision: expected JSON such as {{\"type\": \"chat\", \"speak\": \"Hi!\"}}", index + 1)
+            });
+        }
     }
 }
 

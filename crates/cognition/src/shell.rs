@@ -1,12 +1,26 @@
 //! The agent child: transcripts in, replies, beeps and authorised motion out.
+//!
+//! Each turn must be answered within `turn_deadline_s` of the end of speech (thesis FR-4): the LLM
+//! gets what is left of that, less [`SPEAKING_RESERVE`] to start speaking; a late LLM reply is
+//! dropped and the robot says it needs more time. `LlmThinkingChanged` brackets every LLM call.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::Arc;
+use std::time::Duration;
 
 use botronka_bus::policy::{AuthorizedMotion, Requester};
 use botronka_bus::{ActorContext, BeepPattern, Delivery, Event, Reply, Source, Speech, SpeechKind};
 use tokio::sync::mpsc::Sender;
 
-use crate::agent::{AgentRules, decide};
+use crate::agent::{AgentRules, Ask, decide_with, needs_llm};
 use crate::fast::ClockTime;
 use crate::gate::Action;
+use crate::llm::Llm;
+
+/// Time kept back from the LLM so the reply can start playing before the deadline.
+pub const SPEAKING_RESERVE: Duration = Duration::from_secs(1);
+/// Earlier turns remembered per known person.
+const MEMORY: usize = 3;
 
 /// The local time of day.
 pub fn clock_now() -> ClockTime {
@@ -15,13 +29,34 @@ pub fn clock_now() -> ClockTime {
     ClockTime { hour: now.hour(), minute: now.minute() }
 }
 
+/// The agent child's settings.
+#[derive(Clone)]
+pub struct AgentSettings {
+    pub rules: AgentRules,
+    pub llm: Option<Arc<dyn Llm>>,
+    pub turn_deadline: Duration,
+    /// Spoken round-robin while the LLM thinks; empty for none.
+    pub fillers: Vec<String>,
+}
+
+impl std::fmt::Debug for AgentSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AgentSettings")
+            .field("llm", &self.llm.is_some())
+            .field("turn_deadline", &self.turn_deadline)
+            .finish()
+    }
+}
+
 /// Runs the agent until shutdown: every transcript gets a reply, in the turn it belongs to.
 pub async fn run_agent(
     ctx: ActorContext,
-    rules: AgentRules,
+    settings: AgentSettings,
     plans: Sender<AuthorizedMotion>,
 ) -> Result<(), std::convert::Infallible> {
     let mut events = ctx.bus.subscribe("agent");
+    let mut memory: HashMap<String, VecDeque<(String, String)>> = HashMap::new();
+    let mut next_filler = 0;
     loop {
         let delivery = tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
@@ -35,13 +70,43 @@ pub async fn run_agent(
             }
             None => return Ok(()),
         };
-        let Event::UtteranceTranscribed { text, .. } = &envelope.event else { continue };
+        let Event::UtteranceTranscribed { text, stt_ms } = &envelope.event else { continue };
         let turn = envelope.turn;
+        let speech_ended = envelope.since_start().saturating_sub(Duration::from_millis(u64::from(*stt_ms)));
+        let deadline = speech_ended + settings.turn_deadline;
+        let budget = deadline.saturating_sub(ctx.bus.since_start()).saturating_sub(SPEAKING_RESERVE);
         let state = ctx.bus.snapshot();
         let requester = Requester { person: state.person.clone(), trust: state.trust };
-        let outcome = decide(text, &requester, rules, clock_now(), turn);
+        let clock = clock_now();
+        let thinking = settings.llm.is_some() && needs_llm(text, settings.rules, clock);
+        if thinking {
+            if !settings.fillers.is_empty() {
+                let filler = settings.fillers[next_filler % settings.fillers.len()].clone();
+                next_filler += 1;
+                ctx.bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: filler, kind: SpeechKind::Filler }));
+            }
+            ctx.bus.publish_in(Source::Agent, turn, Event::LlmThinkingChanged { thinking: true });
+        }
+        let history = requester
+            .person
+            .as_ref()
+            .and_then(|name| memory.get(name))
+            .map(|turns| turns.iter().cloned().collect())
+            .unwrap_or_default();
+        let ask = Ask { utterance: text, requester: &requester, clock, turn };
+        let outcome = decide_with(ask, settings.rules, settings.llm.as_deref(), budget, history).await;
+        if thinking {
+            ctx.bus.publish_in(Source::Agent, turn, Event::LlmThinkingChanged { thinking: false });
+        }
         tracing::info!(utterance = %outcome.utterance, route = ?outcome.route, allowed = outcome.verdict.allowed(), "reply decided");
         let speech = outcome.verdict.speech(&outcome.decision);
+        if let Some(name) = &requester.person {
+            let turns = memory.entry(name.clone()).or_default();
+            if turns.len() == MEMORY {
+                turns.pop_front();
+            }
+            turns.push_back((outcome.utterance.clone(), speech.clone()));
+        }
         ctx.bus.publish_in(
             Source::Agent,
             turn,

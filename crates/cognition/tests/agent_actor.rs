@@ -2,13 +2,18 @@
 
 use botronka_bus::motion::MotionAction;
 use botronka_bus::{ActorContext, Event, Identity, Source, Trust};
-use botronka_cognition::{AgentRules, run_agent};
+use botronka_cognition::{AgentRules, AgentSettings, run_agent};
 use botronka_testkit::{Probe, test_bus};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
-fn rules() -> AgentRules {
-    AgentRules { policy: Default::default(), limits: Default::default() }
+fn settings() -> AgentSettings {
+    AgentSettings {
+        rules: AgentRules { policy: Default::default(), limits: Default::default() },
+        llm: None,
+        turn_deadline: Duration::from_secs(15),
+        fillers: Vec::new(),
+    }
 }
 
 #[tokio::test(start_paused = true)]
@@ -17,7 +22,7 @@ async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_tur
     let mut probe = Probe::new(&bus);
     let (plans, mut received) = tokio::sync::mpsc::channel(4);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, rules(), plans));
+    tokio::spawn(run_agent(ctx, settings(), plans));
     tokio::task::yield_now().await;
     let anna = Identity {
         face_present: true,
@@ -50,7 +55,7 @@ async fn a_stranger_is_refused_aloud_and_nothing_moves() {
     let mut probe = Probe::new(&bus);
     let (plans, mut received) = tokio::sync::mpsc::channel(4);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, rules(), plans));
+    tokio::spawn(run_agent(ctx, settings(), plans));
     tokio::task::yield_now().await;
     bus.publish(Source::Vision, Event::IdentityObserved(Identity { face_present: true, ..Identity::nobody() }));
     bus.publish_in(
@@ -62,4 +67,106 @@ async fn a_stranger_is_refused_aloud_and_nothing_moves() {
     assert!(matches!(&say.event, Event::Say(speech) if speech.text.starts_with("I cannot do that right now: ")));
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert!(received.try_recv().is_err(), "no plan for a stranger");
+}
+
+mod llm_turns {
+    use super::*;
+    use std::future::Future;
+    use std::pin::Pin;
+    use std::sync::Arc;
+
+    use botronka_bus::{Decision, DecisionKind, Route};
+    use botronka_cognition::llm::{Llm, LlmFailure, LlmRequest};
+
+    /// A fake LLM for fault injection: answers after `delay` with `answer`, or never.
+    struct Fake {
+        delay: Option<Duration>,
+        answer: Result<Decision, LlmFailure>,
+    }
+
+    impl Llm for Fake {
+        fn decide<'a>(
+            &'a self,
+            _request: &'a LlmRequest,
+        ) -> Pin<Box<dyn Future<Output = Result<Decision, LlmFailure>> + Send + 'a>> {
+            Box::pin(async move {
+                match self.delay {
+                    Some(delay) => tokio::time::sleep(delay).await,
+                    None => std::future::pending::<()>().await,
+                }
+                self.answer.clone()
+            })
+        }
+    }
+
+    fn joke() -> Decision {
+        Decision {
+            kind: DecisionKind::Chat,
+            speak: "A ladybug walks into a bar.".into(),
+            command: None,
+            requires_trust: 0,
+        }
+    }
+
+    /// Runs one turn ("tell me a joke", transcribed 600 ms after the end of speech) and returns
+    /// (ms from end of speech to the reply, the reply, what was said, LLM-thinking flags).
+    async fn turn(fake: Fake) -> (u128, Reply, String, Vec<bool>) {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let (plans, _received) = tokio::sync::mpsc::channel(4);
+        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        tokio::spawn(run_agent(ctx, AgentSettings { llm: Some(Arc::new(fake)), ..settings() }, plans));
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        bus.publish_in(
+            Source::Stt,
+            Some(bus.next_turn()),
+            Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 600 },
+        );
+        tokio::time::sleep(Duration::from_secs(30)).await;
+        let events: Vec<_> = tap.try_iter().collect();
+        let (at, reply) = events
+            .iter()
+            .find_map(|e| match &e.event {
+                Event::ReplyDecided(reply) => Some((e.since_start().as_millis(), reply.clone())),
+                _ => None,
+            })
+            .expect("a reply");
+        let said = events.iter().find_map(|e| match &e.event {
+            Event::Say(speech) if speech.kind == botronka_bus::SpeechKind::Reply => Some(speech.text.clone()),
+            _ => None,
+        });
+        let thinking = events.iter().filter_map(|e| match e.event {
+            Event::LlmThinkingChanged { thinking } => Some(thinking),
+            _ => None,
+        });
+        (at, reply, said.expect("speech"), thinking.collect())
+    }
+
+    use botronka_bus::Reply;
+
+    #[tokio::test(start_paused = true)]
+    async fn an_llm_answer_in_time_is_spoken() {
+        let (at, reply, said, thinking) = turn(Fake { delay: Some(Duration::from_secs(2)), answer: Ok(joke()) }).await;
+        assert_eq!((at, reply.route), (2600, Route::Llm));
+        assert_eq!(said, "A ladybug walks into a bar.");
+        assert_eq!(thinking, [true, false]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_hanging_llm_is_cut_off_at_the_turn_deadline_less_the_speaking_reserve() {
+        let (at, reply, said, thinking) = turn(Fake { delay: None, answer: Ok(joke()) }).await;
+        // Speech ended at 0; the deadline is 15 s; one second is kept to start speaking.
+        assert_eq!((at, reply.route), (14_000, Route::Fallback));
+        assert_eq!(said, "I need more time to think.");
+        assert_eq!(thinking, [true, false], "the robot does not stay THINKING");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_garbage_reply_becomes_a_spoken_fallback_never_an_action() {
+        let garbage = Err(LlmFailure::Malformed("{\"type\": \"command\", \"comm".into()));
+        let (at, reply, said, _) = turn(Fake { delay: Some(Duration::from_millis(300)), answer: garbage }).await;
+        assert_eq!((at, reply.route), (900, Route::Fallback));
+        assert_eq!(said, "I can only do simple things right now.");
+        assert!(reply.decision.command.is_none());
+    }
 }

@@ -1,0 +1,329 @@
+//! The LLM: llama.cpp's `llama-server` through its OpenAI-compatible chat API.
+//!
+//! The decision schema is generated from [`LlmDecision`] and sent as `response_format` `json_schema`
+//! (with `maxLength` on strings), so the server constrains the model to it. The reply is still parsed
+//! defensively: prose around the object, wrong types, empty fields and truncation are handled, and
+//! anything unusable is an [`LlmFailure`], never speech with braces in it and never an action.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::time::Duration;
+
+use backon::{ExponentialBuilder, Retryable};
+use botronka_bus::{Decision, DecisionKind};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+/// The schema the model must follow (the original's prompt described it in words, seed §7.5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LlmDecision {
+    /// "chat" for conversation, "command" for a movement request.
+    #[serde(rename = "type")]
+    pub kind: LlmKind,
+    /// What to say, short and natural.
+    #[schemars(length(min = 1, max = 200))]
+    pub speak: String,
+    /// A concise movement instruction, or null.
+    #[schemars(length(max = 80))]
+    pub command: Option<String>,
+    /// The trust the request needs, 0 (anyone) to 3 (owner).
+    #[schemars(range(min = 0, max = 3))]
+    pub requires_trust: u8,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum LlmKind {
+    Chat,
+    Command,
+}
+
+/// The JSON schema of [`LlmDecision`].
+pub fn decision_schema() -> Value {
+    serde_json::to_value(schemars::schema_for!(LlmDecision)).unwrap_or(Value::Null)
+}
+
+/// Why the LLM gave no usable decision.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum LlmFailure {
+    #[error("llama-server is not reachable at {url}: {reason}")]
+    Unreachable { url: String, reason: String },
+    #[error("llama-server did not answer within {0:?}")]
+    Timeout(Duration),
+    #[error("llama-server answered HTTP {status}: {body}")]
+    Http { status: u16, body: String },
+    #[error("the reply was cut off at max_tokens")]
+    Truncated,
+    #[error("the reply is not a decision: {0}")]
+    Malformed(String),
+}
+
+/// Speech the original used when the model gave none (seed §7.6).
+const EMPTY_SPEECH: &str = "I heard you.";
+
+/// Turns the model's message into a decision (seed §7.6, without ever speaking raw JSON).
+pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<Decision, LlmFailure> {
+    if finish_reason == Some("length") {
+        return Err(LlmFailure::Truncated);
+    }
+    let object =
+        first_object(content).ok_or_else(|| LlmFailure::Malformed(format!("no JSON object in {:?}", clip(content))))?;
+    let value: Value = serde_json::from_str(object)
+        .map_err(|error| LlmFailure::Malformed(format!("{error} in {:?}", clip(object))))?;
+    let Value::Object(fields) = value else {
+        return Err(LlmFailure::Malformed("the JSON is not an object".into()));
+    };
+    let text = |key: &str| fields.get(key).and_then(Value::as_str).map(str::trim).unwrap_or_default().to_owned();
+    let kind = if text("type").eq_ignore_ascii_case("command") { DecisionKind::Command } else { DecisionKind::Chat };
+    let speak = Some(text("speak")).filter(|speak| !speak.is_empty()).unwrap_or_else(|| EMPTY_SPEECH.to_owned());
+    let command = match fields.get("command") {
+        Some(Value::String(command)) => Some(command.trim().to_owned()).filter(|command| !command.is_empty()),
+        Some(Value::Null) | None => None,
+        Some(other) => Some(other.to_string()),
+    };
+    let requires_trust = match fields.get("requires_trust") {
+        Some(Value::Number(number)) => number.as_f64().map_or(0, |level| level.clamp(0.0, 3.0) as u8),
+        Some(Value::String(level)) => level.trim().parse::<f64>().map_or(0, |level| level.clamp(0.0, 3.0) as u8),
+        _ => 0,
+    };
+    // A chat reply never carries a command (seed §7.6).
+    let command = if kind == DecisionKind::Chat { None } else { command };
+    Ok(Decision { kind, speak, command, requires_trust })
+}
+
+fn clip(text: &str) -> String {
+    text.chars().take(120).collect()
+}
+
+/// The first balanced `{…}` in `text`, ignoring braces inside JSON strings.
+fn first_object(text: &str) -> Option<&str> {
+    let start = text.find('{')?;
+    let (mut depth, mut in_string, mut escaped) = (0usize, false, false);
+    for (offset, c) in text[start..].char_indices() {
+        match (in_string, escaped, c) {
+            (true, true, _) => escaped = false,
+            (true, false, '\\') => escaped = true,
+            (true, false, '"') => in_string = false,
+            (true, false, _) => {}
+            (false, _, '"') => in_string = true,
+            (false, _, '{') => depth += 1,
+            (false, _, '}') => {
+                depth -= 1;
+                if depth == 0 {
+                    return Some(&text[start..=start + offset]);
+                }
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// An example exchange sent before the user's turn.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Example {
+    pub user: String,
+    /// The decision as JSON text.
+    pub reply: String,
+}
+
+/// What the agent asks the LLM.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LlmRequest {
+    pub utterance: String,
+    /// Earlier turns with the same person, oldest first, as (user, robot) lines.
+    pub history: Vec<(String, String)>,
+}
+
+/// Something that turns an utterance into a decision: llama-server, or a fake in tests.
+pub trait Llm: Send + Sync {
+    fn decide<'a>(
+        &'a self,
+        request: &'a LlmRequest,
+    ) -> Pin<Box<dyn Future<Output = Result<Decision, LlmFailure>> + Send + 'a>>;
+}
+
+/// The settings the client needs (from `[cognition.llm]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LlmSettings {
+    pub url: String,
+    pub model: String,
+    pub system_prompt: String,
+    pub examples: Vec<Example>,
+    pub temperature: f64,
+    pub max_tokens: u32,
+    pub seed: i64,
+    pub connect_timeout: Duration,
+    pub request_timeout: Duration,
+    pub retries: u32,
+}
+
+/// A persistent HTTP client for llama-server.
+#[derive(Debug)]
+pub struct LlamaServer {
+    http: reqwest::Client,
+    settings: LlmSettings,
+    schema: Value,
+}
+
+impl LlamaServer {
+    pub fn new(settings: LlmSettings) -> Result<LlamaServer, LlmFailure> {
+        let http = reqwest::Client::builder()
+            .connect_timeout(settings.connect_timeout)
+            .timeout(settings.request_timeout)
+            .build()
+            .map_err(|error| LlmFailure::Unreachable { url: settings.url.clone(), reason: error.to_string() })?;
+        Ok(LlamaServer { http, settings, schema: decision_schema() })
+    }
+
+    fn endpoint(&self, path: &str) -> String {
+        format!("{}{path}", self.settings.url.trim_end_matches('/'))
+    }
+
+    /// Ready means the model is loaded (`/health` answers 200), not merely that the port is open.
+    pub async fn ready(&self) -> bool {
+        match self.http.get(self.endpoint("/health")).send().await {
+            Ok(response) => response.status().is_success(),
+            Err(_) => false,
+        }
+    }
+
+    /// The request body: system prompt, examples, history, the user's turn, and the schema.
+    pub fn body(&self, request: &LlmRequest) -> Value {
+        let mut messages = vec![json!({ "role": "system", "content": self.settings.system_prompt })];
+        for example in &self.settings.examples {
+            messages.push(json!({ "role": "user", "content": example.user }));
+            messages.push(json!({ "role": "assistant", "content": example.reply }));
+        }
+        for (user, robot) in &request.history {
+            messages.push(json!({ "role": "user", "content": user }));
+            messages.push(json!({ "role": "assistant", "content": robot }));
+        }
+        messages.push(json!({ "role": "user", "content": request.utterance }));
+        json!({
+            "model": self.settings.model,
+            "messages": messages,
+            "temperature": self.settings.temperature,
+            "max_tokens": self.settings.max_tokens,
+            "seed": self.settings.seed,
+            "response_format": { "type": "json_schema", "json_schema": { "name": "decision", "schema": self.schema } },
+        })
+    }
+
+    async fn post(&self, body: &Value) -> Result<Decision, LlmFailure> {
+        let url = self.endpoint("/v1/chat/completions");
+        let response = self.http.post(&url).json(body).send().await.map_err(|error| self.transport(&url, &error))?;
+        let status = response.status();
+        let text = response.text().await.map_err(|error| self.transport(&url, &error))?;
+        if !status.is_success() {
+            return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&text) });
+        }
+        let reply: Value =
+            serde_json::from_str(&text).map_err(|error| LlmFailure::Malformed(format!("response body: {error}")))?;
+        let choice =
+            reply["choices"].get(0).ok_or_else(|| LlmFailure::Malformed(format!("no choices in {:?}", clip(&text))))?;
+        parse_reply(choice["message"]["content"].as_str().unwrap_or_default(), choice["finish_reason"].as_str())
+    }
+
+    fn transport(&self, url: &str, error: &reqwest::Error) -> LlmFailure {
+        if error.is_timeout() {
+            LlmFailure::Timeout(self.settings.request_timeout)
+        } else {
+            LlmFailure::Unreachable { url: url.to_owned(), reason: error.to_string() }
+        }
+    }
+}
+
+impl Llm for LlamaServer {
+    fn decide<'a>(
+        &'a self,
+        request: &'a LlmRequest,
+    ) -> Pin<Box<dyn Future<Output = Result<Decision, LlmFailure>> + Send + 'a>> {
+        Box::pin(async move {
+            let body = self.body(request);
+            // Only a connection that could not be made is retried: a slow or wrong answer would only be slower again.
+            (|| self.post(&body))
+                .retry(
+                    ExponentialBuilder::default()
+                        .with_min_delay(Duration::from_millis(200))
+                        .with_max_times(self.settings.retries as usize),
+                )
+                .when(|failure| matches!(failure, LlmFailure::Unreachable { .. }))
+                .await
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn parsed(content: &str) -> Decision {
+        parse_reply(content, Some("stop")).expect("a decision")
+    }
+
+    #[test]
+    fn a_command_reply() {
+        let decision =
+            parsed(r#"{"type":"command","speak":"On it!","command":"move forward 10cm","requires_trust":2}"#);
+        assert_eq!(decision.kind, DecisionKind::Command);
+        assert_eq!(decision.command.as_deref(), Some("move forward 10cm"));
+        assert_eq!(decision.requires_trust, 2);
+    }
+
+    #[test]
+    fn prose_and_fences_around_the_object_are_ignored() {
+        let decision =
+            parsed("Sure! ```json\n{\"type\": \"chat\", \"speak\": \"Hi {there}\", \"command\": null}\n``` bye");
+        assert_eq!((decision.kind, decision.speak.as_str()), (DecisionKind::Chat, "Hi {there}"));
+    }
+
+    #[test]
+    fn the_originals_normalisations() {
+        let decision = parsed(r#"{"type":"DANCE","speak":"  ","command":"  ","requires_trust":"9"}"#);
+        assert_eq!(
+            decision,
+            Decision { kind: DecisionKind::Chat, speak: "I heard you.".into(), command: None, requires_trust: 3 }
+        );
+        let chat = parsed(r#"{"type":"chat","speak":"ok","command":"move forward","requires_trust":-4}"#);
+        assert_eq!((chat.command, chat.requires_trust), (None, 0), "a chat reply never carries a command");
+    }
+
+    #[test]
+    fn malformed_or_truncated_replies_are_failures_never_speech() {
+        assert_eq!(
+            parse_reply(r#"{"type": "chat", "speak":"#, None).map_err(|e| matches!(e, LlmFailure::Malformed(_))),
+            Err(true)
+        );
+        assert!(matches!(parse_reply("I think you should move.", None), Err(LlmFailure::Malformed(_))));
+        assert!(matches!(parse_reply("", None), Err(LlmFailure::Malformed(_))));
+        assert_eq!(parse_reply(r#"{"type":"chat","speak":"hi"}"#, Some("length")), Err(LlmFailure::Truncated));
+        assert!(matches!(parse_reply("[1, 2]", None), Err(LlmFailure::Malformed(_))));
+    }
+
+    #[test]
+    fn the_schema_bounds_every_field() {
+        let schema = decision_schema();
+        let properties = &schema["properties"];
+        assert_eq!(properties["speak"]["maxLength"], 200);
+        assert_eq!(properties["command"]["maxLength"], 80);
+        assert_eq!(properties["requires_trust"]["maximum"], 3);
+        let required: Vec<&str> =
+            schema["required"].as_array().expect("required").iter().filter_map(Value::as_str).collect();
+        assert!(required.contains(&"type") && required.contains(&"speak"));
+    }
+
+    proptest! {
+        #[test]
+        fn parsing_never_panics(content in "\\PC{0,200}", finish in proptest::option::of("(stop|length|[a-z]{0,6})")) {
+            if let Ok(decision) = parse_reply(&content, finish.as_deref()) {
+                prop_assert!(decision.requires_trust <= 3);
+                prop_assert!(!decision.speak.is_empty());
+                prop_assert!(decision.kind == DecisionKind::Command || decision.command.is_none());
+            }
+        }
+    }
+}
