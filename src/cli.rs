@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::Context as _;
 use botronka_hal::sim::Scenario;
@@ -202,20 +203,37 @@ fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownT
 fn chat(settings: &Settings, trust: botronka_bus::Trust, no_llm: bool, json: bool) -> anyhow::Result<ExitCode> {
     use std::io::BufRead as _;
 
-    use botronka_cognition::{AgentRules, clock_now, decide};
+    use botronka_cognition::llm::{LlamaServer, Llm};
+    use botronka_cognition::{Ask, clock_now, decide_with};
 
-    if !no_llm {
-        tracing::warn!("no LLM client in this build yet: answering with the fast path only");
-    }
-    let motion = &settings.actuation.motion;
-    let rules = AgentRules::new(&settings.cognition.agent, motion.max_drive_s, motion.cm_per_s);
+    let runtime = runtime()?;
+    let agent = crate::app::agent_settings(settings);
+    let llm = if no_llm || !settings.cognition.llm.enabled {
+        None
+    } else {
+        let client = LlamaServer::new(settings.cognition.llm.client_settings())?;
+        let ready = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(2), client.ready()).await });
+        if ready == Ok(true) {
+            Some(client)
+        } else {
+            tracing::warn!(url = %settings.cognition.llm.url, "llama-server is not ready; answering with the fast path only");
+            None
+        }
+    };
     let requester = botronka_bus::policy::Requester { person: None, trust };
+    let mut history = Vec::new();
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read stdin")?;
         if line.trim().is_empty() {
             continue;
         }
-        let outcome = decide(&line, &requester, rules, clock_now(), None);
+        let ask = Ask { utterance: &line, requester: &requester, clock: clock_now(), turn: None };
+        let llm = llm.as_ref().map(|client| client as &dyn Llm);
+        let outcome = runtime.block_on(decide_with(ask, agent.rules, llm, agent.turn_deadline, history.clone()));
+        history.push((outcome.utterance.clone(), outcome.verdict.speech(&outcome.decision)));
+        if history.len() > 3 {
+            history.remove(0);
+        }
         let plan = outcome.verdict.motion().map(|motion| *motion.plan());
         if json {
             let value = serde_json::json!({
