@@ -16,10 +16,12 @@
 //! when the agent fails.
 //!
 //! Built so far: the fast path ([`answer`]: every original intent on words and phrases, and every
-//! phrase the motion grammar knows), the gate ([`judge`]: motion through the policy gate, beeps,
-//! speech; everything else refused aloud), [`decide`] for one turn, and the agent child. The LLM
-//! client, the turn deadline and people administration are the next steps of the cognition issue;
-//! until then an utterance no rule knows gets the spoken [`FALLBACK`].
+//! phrase the motion grammar knows; system requests become commands the gate refuses), the gate
+//! ([`judge`]: motion through the policy gate, beeps, speech; everything else refused aloud), the
+//! llama-server client ([`llm`]: schema from the Rust type, `json_schema` response format,
+//! defensive parsing, retries only for unreachable servers, readiness through `/health`),
+//! [`decide_with`] for one turn within its deadline, and the agent child. People administration
+//! and supervising llama-server as a child are the next steps of the cognition issue.
 
 use botronka_bus::Trust;
 use botronka_bus::config::{Checker, Validate};

@@ -160,6 +160,15 @@ pub struct LlmSettings {
     pub retries: u32,
 }
 
+/// A completion as llama-server sent it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Completion {
+    pub content: String,
+    pub finish_reason: Option<String>,
+    /// llama-server's own timings (`prompt_ms`, `predicted_ms`, `predicted_per_second`, …), if sent.
+    pub timings: Value,
+}
+
 /// A persistent HTTP client for llama-server.
 #[derive(Debug)]
 pub struct LlamaServer {
@@ -212,7 +221,12 @@ impl LlamaServer {
         })
     }
 
-    async fn post(&self, body: &Value) -> Result<Decision, LlmFailure> {
+    /// One completion as the server sent it, before parsing into a decision.
+    pub async fn complete(&self, request: &LlmRequest) -> Result<Completion, LlmFailure> {
+        self.post(&self.body(request)).await
+    }
+
+    async fn post(&self, body: &Value) -> Result<Completion, LlmFailure> {
         let url = self.endpoint("/v1/chat/completions");
         let response = self.http.post(&url).json(body).send().await.map_err(|error| self.transport(&url, &error))?;
         let status = response.status();
@@ -224,7 +238,11 @@ impl LlamaServer {
             serde_json::from_str(&text).map_err(|error| LlmFailure::Malformed(format!("response body: {error}")))?;
         let choice =
             reply["choices"].get(0).ok_or_else(|| LlmFailure::Malformed(format!("no choices in {:?}", clip(&text))))?;
-        parse_reply(choice["message"]["content"].as_str().unwrap_or_default(), choice["finish_reason"].as_str())
+        Ok(Completion {
+            content: choice["message"]["content"].as_str().unwrap_or_default().to_owned(),
+            finish_reason: choice["finish_reason"].as_str().map(str::to_owned),
+            timings: reply["timings"].clone(),
+        })
     }
 
     fn transport(&self, url: &str, error: &reqwest::Error) -> LlmFailure {
@@ -244,14 +262,15 @@ impl Llm for LlamaServer {
         Box::pin(async move {
             let body = self.body(request);
             // Only a connection that could not be made is retried: a slow or wrong answer would only be slower again.
-            (|| self.post(&body))
+            let completion = (|| self.post(&body))
                 .retry(
                     ExponentialBuilder::default()
                         .with_min_delay(Duration::from_millis(200))
                         .with_max_times(self.settings.retries as usize),
                 )
                 .when(|failure| matches!(failure, LlmFailure::Unreachable { .. }))
-                .await
+                .await?;
+            parse_reply(&completion.content, completion.finish_reason.as_deref())
         })
     }
 }
@@ -325,5 +344,73 @@ mod tests {
                 prop_assert!(decision.kind == DecisionKind::Command || decision.command.is_none());
             }
         }
+    }
+}
+
+/// How to start llama-server (`[cognition.llm.server]` in the cognition issue's next step; the tests now).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerSpec {
+    pub binary: std::path::PathBuf,
+    pub model: std::path::PathBuf,
+    /// The GGUF's chat template when it has none of its own (Gemma 3 base models).
+    pub chat_template: Option<std::path::PathBuf>,
+    pub port: u16,
+    pub threads: u32,
+    pub context: u32,
+}
+
+/// A llama-server process on loopback, stopped when dropped.
+#[derive(Debug)]
+pub struct LlamaProcess {
+    child: std::process::Child,
+    url: String,
+}
+
+impl LlamaProcess {
+    /// Starts the server (`OMP_WAIT_POLICY=PASSIVE`, so an idle server does not spin a core).
+    pub fn spawn(spec: &ServerSpec) -> std::io::Result<LlamaProcess> {
+        let mut command = std::process::Command::new(&spec.binary);
+        command
+            .arg("-m")
+            .arg(&spec.model)
+            .args(["--host", "127.0.0.1", "--port", &spec.port.to_string()])
+            .args(["-c", &spec.context.to_string(), "-t", &spec.threads.to_string()])
+            .env("OMP_WAIT_POLICY", "PASSIVE")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        if let Some(template) = &spec.chat_template {
+            command.arg("--chat-template-file").arg(template);
+        }
+        let child = command.spawn()?;
+        Ok(LlamaProcess { child, url: format!("http://127.0.0.1:{}", spec.port) })
+    }
+
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// Waits until the model is loaded; fails if the process exits or `within` passes.
+    pub async fn wait_ready(&mut self, client: &LlamaServer, within: Duration) -> Result<(), LlmFailure> {
+        let deadline = tokio::time::Instant::now() + within;
+        while tokio::time::Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Err(LlmFailure::Unreachable {
+                    url: self.url.clone(),
+                    reason: format!("llama-server exited: {status}"),
+                });
+            }
+            if client.ready().await {
+                return Ok(());
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        Err(LlmFailure::Timeout(within))
+    }
+}
+
+impl Drop for LlamaProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }

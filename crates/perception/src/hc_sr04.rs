@@ -136,16 +136,7 @@ mod tests {
     use super::*;
 
     fn config() -> RangeConfig {
-        RangeConfig {
-            trigger_pin: 24,
-            echo_pin: 23,
-            sensor_period_s: 0.1,
-            max_distance_cm: 300.0,
-            median_window: 3,
-            fault_after_pings: 3,
-            echo_timeout_ms: 38.0,
-            speed_of_sound_m_s: 343.26,
-        }
+        crate::range::tests::config()
     }
 
     #[test]

@@ -133,7 +133,7 @@ pub enum RangeError {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use botronka_bus::{Bus, Delivery, RuntimeState};
     use tokio_util::sync::CancellationToken;
@@ -146,7 +146,7 @@ mod tests {
         }
     }
 
-    fn config() -> RangeConfig {
+    pub(crate) fn config() -> RangeConfig {
         RangeConfig {
             trigger_pin: 24,
             echo_pin: 23,
