@@ -323,7 +323,7 @@ fn chat_refuses_motion_to_a_guest_and_moves_for_a_friend() {
     assert_eq!(friend[1]["motion"]["duration_s"], 2.0);
     assert_eq!(friend[0]["route"], "fast");
     let keys: Vec<&str> = friend[0].as_object().expect("object").keys().map(String::as_str).collect();
-    assert_eq!(keys, ["decision", "motion", "policy", "route", "utterance"]);
+    assert_eq!(keys, ["utterance", "route", "decision", "policy", "motion"]);
 }
 
 #[test]
@@ -350,4 +350,121 @@ fn chat_rejects_an_unknown_trust_level() {
     let out = botronka(&["--config", &path("test.toml"), "chat", "--trust", "superuser"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected one of unknown, guest, friend, owner"));
+}
+
+/// The real llama-server with a real GGUF (Gemma 3 270M): `cargo xtask test` installs both and
+/// points BOTRONKA_LLAMA_SERVER and BOTRONKA_LLM_MODEL at them.
+mod real_llm {
+    use super::*;
+    use botronka_cognition::llm::{LlamaProcess, LlamaServer, Llm, LlmDecision, LlmKind, LlmRequest, ServerSpec};
+    use std::time::Duration;
+
+    fn engine(variable: &str, what: &str) -> PathBuf {
+        let path = std::env::var_os(variable).map(PathBuf::from).unwrap_or_else(|| {
+            panic!("real engine missing: {what} not found; set {variable} (cargo xtask test installs it into ~/.cache/botronka/venv)")
+        });
+        assert!(path.is_file(), "real engine missing: {what} at {} ({variable}) does not exist", path.display());
+        path
+    }
+
+    fn models_dir() -> PathBuf {
+        std::env::var_os("BOTRONKA_MODELS")
+            .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models"), PathBuf::from)
+    }
+
+    async fn start() -> (LlamaProcess, LlamaServer) {
+        let port =
+            std::net::TcpListener::bind("127.0.0.1:0").expect("a free port").local_addr().expect("address").port();
+        let template = models_dir().join("llm/gemma3.jinja");
+        assert!(template.is_file(), "real engine missing: chat template {} not found", template.display());
+        let spec = ServerSpec {
+            binary: engine("BOTRONKA_LLAMA_SERVER", "llama-server"),
+            model: engine("BOTRONKA_LLM_MODEL", "the GGUF model"),
+            chat_template: Some(template),
+            port,
+            threads: 1,
+            context: 2048,
+        };
+        let mut process = LlamaProcess::spawn(&spec).expect("llama-server starts");
+        let mut settings = load(None, &Environ::default()).expect("defaults").settings.cognition.llm.client_settings();
+        settings.url = process.url().to_owned();
+        settings.temperature = 0.0;
+        settings.request_timeout = Duration::from_secs(90);
+        let client = LlamaServer::new(settings).expect("client");
+        process.wait_ready(&client, Duration::from_secs(120)).await.expect("llama-server loads its model");
+        (process, client)
+    }
+
+    #[tokio::test]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn motion_comes_back_as_commands_and_chat_as_chat() {
+        let (_process, client) = start().await;
+        let ask = |utterance: &str| LlmRequest { utterance: utterance.into(), history: Vec::new() };
+        let mut commands = 0;
+        for utterance in ["move forward", "turn left", "go backward", "drive forward for two seconds", "turn right"] {
+            let completion = client.complete(&ask(utterance)).await.expect("a completion");
+            let completed = completion.finish_reason.as_deref() != Some("length");
+            let decision: Option<LlmDecision> = serde_json::from_str(&completion.content).ok();
+            assert!(
+                !completed || decision.is_some(),
+                "a completed reply must match the schema: {:?}",
+                completion.content
+            );
+            let timings = &completion.timings;
+            eprintln!(
+                "llm: {utterance:?} → {:?} (prompt {} ms, predicted {} ms, {} tok/s)",
+                completion.content, timings["prompt_ms"], timings["predicted_ms"], timings["predicted_per_second"]
+            );
+            if completed && decision.is_some_and(|d| d.kind == LlmKind::Command && d.command.is_some()) {
+                commands += 1;
+            }
+        }
+        let mut chats = 0;
+        for utterance in [
+            "tell me a joke",
+            "what do ladybugs eat",
+            "how are you today",
+            "what is your favourite colour",
+            "tell me something about ladybugs",
+        ] {
+            let completion = client.complete(&ask(utterance)).await.expect("a completion");
+            let completed = completion.finish_reason.as_deref() != Some("length");
+            let decision: Option<LlmDecision> = serde_json::from_str(&completion.content).ok();
+            assert!(
+                !completed || decision.is_some(),
+                "a completed reply must match the schema: {:?}",
+                completion.content
+            );
+            eprintln!("llm: {utterance:?} → {:?}", completion.content);
+            if completed && decision.is_some_and(|d| d.command.is_none()) {
+                chats += 1;
+            }
+        }
+        assert!(commands >= 4, "{commands} of 5 motion requests came back as commands");
+        assert!(chats >= 4, "{chats} of 5 chat prompts came back without a command");
+    }
+
+    #[tokio::test]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_agent_answers_what_only_the_llm_can_through_the_gate() {
+        let (_process, client) = start().await;
+        let decision = client
+            .decide(&LlmRequest { utterance: "tell me something about ladybugs".into(), history: Vec::new() })
+            .await
+            .expect("a usable decision");
+        assert!(!decision.speak.is_empty());
+        // Whatever the model says, a guest's motion request through the LLM never moves the robot.
+        let requester = botronka_bus::policy::Requester { person: None, trust: botronka_bus::Trust::Guest };
+        let settings = load(None, &Environ::default()).expect("defaults").settings;
+        let agent = botronka::app::agent_settings(&settings);
+        let ask = botronka_cognition::Ask {
+            utterance: "could you roll ahead a bit",
+            requester: &requester,
+            clock: botronka_cognition::clock_now(),
+            turn: None,
+        };
+        let outcome =
+            botronka_cognition::decide_with(ask, agent.rules, Some(&client), Duration::from_secs(60), Vec::new()).await;
+        assert!(outcome.verdict.motion().is_none(), "{outcome:?}");
+    }
 }

@@ -17,16 +17,17 @@ use serde_json::{Value, json};
 
 /// The schema the model must follow (the original's prompt described it in words, seed §7.5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+/// Replies are read into it; the schema sent to the server is [`DecisionShape`]'s.
 pub struct LlmDecision {
     /// "chat" for conversation, "command" for a movement request.
     #[serde(rename = "type")]
     pub kind: LlmKind,
-    /// What to say, short and natural.
-    #[schemars(length(min = 1, max = 200))]
-    pub speak: String,
     /// A concise movement instruction, or null.
     #[schemars(length(max = 80))]
     pub command: Option<String>,
+    /// What to say, short and natural.
+    #[schemars(length(min = 1, max = 200))]
+    pub speak: String,
     /// The trust the request needs, 0 (anyone) to 3 (owner).
     #[schemars(range(min = 0, max = 3))]
     pub requires_trust: u8,
@@ -39,9 +40,73 @@ pub enum LlmKind {
     Command,
 }
 
-/// The JSON schema of [`LlmDecision`].
+/// The shape the grammar enforces: a command has a command, a chat has none. Generated into the
+/// `anyOf` of the schema sent to llama-server, so a small model cannot answer "chat" with a command
+/// or "command" without one.
+///
+/// Field order matters: llama-server builds its grammar in this order. With `requires_trust`
+/// first, Gemma 3 270M rates the request before it names its type, and routes motion requests to
+/// commands (5 of 5 here, against 2 of 5 with the type first).
+#[derive(JsonSchema)]
+#[serde(untagged)]
+#[allow(dead_code)] // only its schema is used; replies are read into `LlmDecision`
+enum DecisionShape {
+    Command(CommandShape),
+    Chat(ChatShape),
+}
+
+#[derive(JsonSchema)]
+#[allow(dead_code)]
+struct CommandShape {
+    /// The trust the request needs, 0 (anyone) to 3 (owner).
+    #[schemars(range(min = 0, max = 3))]
+    requires_trust: u8,
+    #[serde(rename = "type")]
+    kind: CommandTag,
+    /// A concise movement instruction.
+    #[schemars(length(min = 1, max = 80))]
+    command: String,
+    /// What to say, short and natural.
+    #[schemars(length(min = 1, max = 200))]
+    speak: String,
+}
+
+#[derive(JsonSchema)]
+#[allow(dead_code)]
+struct ChatShape {
+    /// The trust the request needs, 0 (anyone) to 3 (owner).
+    #[schemars(range(min = 0, max = 3))]
+    requires_trust: u8,
+    #[serde(rename = "type")]
+    kind: ChatTag,
+    /// Always null for chat.
+    command: (),
+    /// What to say, short and natural.
+    #[schemars(length(min = 1, max = 200))]
+    speak: String,
+}
+
+#[derive(JsonSchema)]
+#[serde(rename_all = "lowercase")]
+#[allow(dead_code)]
+enum CommandTag {
+    Command,
+}
+
+#[derive(JsonSchema)]
+#[serde(rename_all = "lowercase")]
+#[allow(dead_code)]
+enum ChatTag {
+    Chat,
+}
+
+/// The JSON schema sent to llama-server: [`LlmDecision`] with the command tied to the type.
 pub fn decision_schema() -> Value {
-    serde_json::to_value(schemars::schema_for!(LlmDecision)).unwrap_or(Value::Null)
+    // Inlined, so the grammar converter sees one self-contained object per shape.
+    let generator = schemars::generate::SchemaSettings::draft2020_12()
+        .with(|settings| settings.inline_subschemas = true)
+        .into_generator();
+    serde_json::to_value(generator.into_root_schema_for::<DecisionShape>()).unwrap_or(Value::Null)
 }
 
 /// Why the LLM gave no usable decision.
@@ -324,15 +389,20 @@ mod tests {
     }
 
     #[test]
-    fn the_schema_bounds_every_field() {
+    fn the_schema_bounds_every_field_and_ties_the_command_to_the_type() {
         let schema = decision_schema();
-        let properties = &schema["properties"];
-        assert_eq!(properties["speak"]["maxLength"], 200);
-        assert_eq!(properties["command"]["maxLength"], 80);
-        assert_eq!(properties["requires_trust"]["maximum"], 3);
-        let required: Vec<&str> =
-            schema["required"].as_array().expect("required").iter().filter_map(Value::as_str).collect();
-        assert!(required.contains(&"type") && required.contains(&"speak"));
+        let shapes = schema["anyOf"].as_array().expect("anyOf");
+        let [command, chat] = shapes.as_slice() else { panic!("two shapes: {schema}") };
+        let order =
+            |shape: &Value| shape["properties"].as_object().expect("properties").keys().cloned().collect::<Vec<_>>();
+        assert_eq!(order(command), ["requires_trust", "type", "command", "speak"], "the grammar follows this order");
+        assert_eq!(command["properties"]["command"]["maxLength"], 80);
+        assert_eq!(command["properties"]["speak"]["maxLength"], 200);
+        assert_eq!(command["properties"]["requires_trust"]["maximum"], 3);
+        assert_eq!(chat["properties"]["command"]["type"], "null");
+        // Every reply the schema admits reads back as a decision.
+        let admitted = r#"{"type": "chat", "command": null, "speak": "Hi!", "requires_trust": 0}"#;
+        assert!(serde_json::from_str::<LlmDecision>(admitted).is_ok());
     }
 
     proptest! {

@@ -1,0 +1,24 @@
+//! Fast-path decision latency: one utterance through the rules and the gate.
+
+use botronka_bus::Trust;
+use botronka_bus::policy::Requester;
+use botronka_cognition::{AgentRules, ClockTime, decide};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+
+fn fast_path(c: &mut Criterion) {
+    let rules = AgentRules { policy: Default::default(), limits: Default::default() };
+    let friend = Requester { person: Some("anna".into()), trust: Trust::Friend };
+    let clock = ClockTime { hour: 12, minute: 0 };
+    let mut group = c.benchmark_group("fast_path/decide");
+    for utterance in
+        ["Hello, Botronka.", "Please move forward for two seconds.", "what time is it", "tell me about ladybugs"]
+    {
+        group.bench_with_input(BenchmarkId::from_parameter(utterance), utterance, |b, utterance| {
+            b.iter(|| decide(utterance, &friend, rules, clock, None));
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, fast_path);
+criterion_main!(benches);
