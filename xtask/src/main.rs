@@ -127,7 +127,7 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     let real = phases.run("real-engine tests", || {
         let mut counts = BTreeMap::new();
         for binary in test_binaries(&env)? {
-            let mut command = Command::new(&binary.executable);
+            let mut command = with_env(Command::new(&binary.executable), &env);
             command.current_dir(&binary.package_dir).env("BOTRONKA_REQUIRE_REAL", "1").args(["--ignored", "--quiet"]);
             *counts.entry(binary.package).or_insert(0) += run_counting(&mut command)?;
         }
@@ -152,8 +152,13 @@ struct Env {
 
 fn cargo(env: &Env) -> Command {
     let mut command = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
+    command.env("CARGO_TARGET_DIR", &env.target_dir);
+    with_env(command, env)
+}
+
+/// The variables builds and tests need: the models folder, the engines, and no native CPU tuning.
+fn with_env(mut command: Command, env: &Env) -> Command {
     command
-        .env("CARGO_TARGET_DIR", &env.target_dir)
         .env("BOTRONKA_MODELS", &env.models)
         // whisper.cpp must not use -march=native: this CPU advertises AMX it cannot run.
         .env("GGML_NATIVE", "OFF")
