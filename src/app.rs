@@ -8,12 +8,15 @@ use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
 };
 use botronka_audio::{run_audio_io, run_stt, run_tts};
-use botronka_bus::{ActorContext, DegradedMode, RuntimeState, Source, StateLimits};
+use botronka_bus::people::{PeopleDesk, PeopleJobs};
+use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
-use botronka_cognition::{AgentRules, AgentSettings, run_agent};
+use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
+use botronka_perception::sim_faces::WorldFaces;
+use botronka_perception::vision::{FaceSource, VisionDevices};
 use botronka_perception::{range, vision};
 
 use crate::settings::Settings;
@@ -29,6 +32,8 @@ pub struct Devices {
     pub range_finder: Open<Box<dyn RangeFinder>>,
     pub display: Open<Box<dyn Display>>,
     pub buzzer: Open<Box<dyn Buzzer>>,
+    /// The camera and face engine; `None` where this build has none.
+    pub faces: Option<Arc<dyn FaceSource>>,
     /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
@@ -87,6 +92,7 @@ impl Devices {
             buzzer: Arc::new(move || {
                 Ok(Box::new(GpioBuzzer::new(SimPin::new(Arc::clone(&buzzer_world), buzzer_pin))?) as Box<dyn Buzzer>)
             }),
+            faces: Some(Arc::new(WorldFaces::new(Arc::clone(world)))),
             safe_stop: Arc::new(move || {
                 for pin in pins {
                     stop_world.set_pin(pin, false);
@@ -145,6 +151,7 @@ impl Devices {
                 Ok(Box::new(Ssd1306Panel::open(display.i2c_bus, display.address)?) as Box<dyn Display>)
             }),
             buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
+            faces: None,
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {
                     tracing::error!(%error, "safe stop could not lower the motor pins");
@@ -208,26 +215,37 @@ pub fn agent_settings(settings: &Settings) -> AgentSettings {
         llm: client.map(|client| Arc::new(client) as Arc<dyn Llm>),
         turn_deadline: Duration::from_secs_f64(agent.turn_deadline_s),
         fillers: if agent.filler_speech { agent.fillers.clone() } else { Vec::new() },
+        people: PeopleRules {
+            owner_approval_window: Duration::from_secs_f64(agent.owner_approval_window_s),
+            approval_timeout: Duration::from_secs_f64(agent.approval_timeout_s),
+            answer_timeout: Duration::from_secs_f64(agent.registration_timeout_s),
+            countdown: BeepPattern::Countdown { steps: agent.countdown_steps, interval_s: agent.countdown_interval_s },
+        },
     }
 }
 
-/// The authorised-motion channel: the agent (and the simulator's operator) send, the motion child receives.
+/// The two capability channels that never ride the bus: authorised motion (the agent and the
+/// simulator's operator send, the motion child receives) and people jobs (the agent asks, the
+/// vision child answers). Both ends outlive child restarts.
 #[derive(Clone, Debug)]
-pub struct PlanChannel {
-    pub sender: tokio::sync::mpsc::Sender<botronka_bus::policy::AuthorizedMotion>,
-    pub receiver: PlanReceiver,
+pub struct Channels {
+    pub plans: tokio::sync::mpsc::Sender<botronka_bus::policy::AuthorizedMotion>,
+    pub plan_receiver: PlanReceiver,
+    pub people: PeopleDesk,
+    pub people_jobs: PeopleJobs,
 }
 
-impl PlanChannel {
-    pub fn new() -> PlanChannel {
-        let (sender, receiver) = botronka_actuation::plan_channel();
-        PlanChannel { sender, receiver }
+impl Channels {
+    pub fn new() -> Channels {
+        let (plans, plan_receiver) = botronka_actuation::plan_channel();
+        let (people, people_jobs) = PeopleDesk::channel();
+        Channels { plans, plan_receiver, people, people_jobs }
     }
 }
 
-impl Default for PlanChannel {
-    fn default() -> PlanChannel {
-        PlanChannel::new()
+impl Default for Channels {
+    fn default() -> Channels {
+        Channels::new()
     }
 }
 
@@ -264,9 +282,15 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
 }
 
 /// The nine children in start order: motion and the range finder are critical, the others degrade.
-pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanChannel) -> Vec<ChildSpec> {
+pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
-    let (plan_sender, plans) = (plans.sender.clone(), Arc::clone(&plans.receiver));
+    let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
+    let desk = channels.people.clone();
+    let eyes = VisionDevices {
+        faces: devices.faces.clone(),
+        people_db: settings.paths.people_db.clone(),
+        jobs: Arc::clone(&channels.people_jobs),
+    };
     let agent = agent_settings(settings);
     vec![
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
@@ -281,13 +305,16 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, plans: &PlanChannel
             run_display(ctx, &s.feedback.display, panel).await
         })
         .degrades_to(DegradedMode::NoDisplay),
-        child(settings, Source::Vision, |ctx, s| async move { vision::run(ctx, &s.perception.vision).await })
-            .degrades_to(DegradedMode::NoVision),
+        child(settings, Source::Vision, move |ctx, s| {
+            let eyes = eyes.clone();
+            async move { vision::run(ctx, &s.perception.vision, eyes).await }
+        })
+        .degrades_to(DegradedMode::NoVision),
         child(settings, Source::AudioIo, |ctx, s| async move { run_audio_io(ctx, &s.audio).await })
             .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
             .degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone()))
+        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone()))
             .degrades_to(DegradedMode::NoAgent),
         child(settings, Source::Tts, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await })
             .degrades_to(DegradedMode::NoVoice),
@@ -346,7 +373,7 @@ mod tests {
             wheel_wiring(&settings),
             Vec::new(),
         ));
-        let children = children(&settings, &Devices::simulated(&settings, &world), &PlanChannel::new());
+        let children = children(&settings, &Devices::simulated(&settings, &world), &Channels::new());
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
         assert_eq!(ids, Source::CHILDREN);
         for child in &children {

@@ -147,10 +147,10 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
         let recorder = record.map(|path| botronka_bus::Recorder::start(path, bus.tap())).transpose()?;
         let devices = Devices::robot(&settings);
-        let plans = crate::app::PlanChannel::new();
+        let channels = crate::app::Channels::new();
         let shutdown = CancellationToken::new();
         tokio::spawn(cancel_on_signal(shutdown.clone()));
-        let supervisor = children(&settings, &devices, &plans).into_iter().fold(
+        let supervisor = children(&settings, &devices, &channels).into_iter().fold(
             Supervisor::new(
                 bus.clone(),
                 settings.supervisor.clone(),

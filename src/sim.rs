@@ -17,7 +17,7 @@ use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
 
-use crate::app::{Devices, PlanChannel, children, initial_state, wheel_wiring};
+use crate::app::{Channels, Devices, children, initial_state, wheel_wiring};
 use crate::settings::Settings;
 use crate::supervisor::{Exit, Supervisor};
 
@@ -41,9 +41,9 @@ pub async fn run(
         scenario.timeline.clone(),
     ));
     let devices = Devices::simulated(&settings, &world);
-    let plans = PlanChannel::new();
+    let channels = Channels::new();
     let shutdown = CancellationToken::new();
-    let supervisor = children(&settings, &devices, &plans).into_iter().fold(
+    let supervisor = children(&settings, &devices, &channels).into_iter().fold(
         Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
         Supervisor::child,
     );
@@ -58,7 +58,7 @@ pub async fn run(
             match &step.change {
                 WorldChange::Crash { child } => faults.crash(*child),
                 WorldChange::Command { text, trust } => {
-                    operator_command(&bus, &settings, &plans.sender, text, *trust).await
+                    operator_command(&bus, &settings, &channels.plans, text, *trust).await
                 }
                 _ => {}
             }

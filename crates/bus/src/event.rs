@@ -9,6 +9,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::motion::MotionAction;
+use crate::people::{PeopleChange, PeopleOutcome};
 use crate::trust::Trust;
 
 /// Every message on the broadcast bus.
@@ -321,6 +322,8 @@ pub struct Identity {
     pub seconds_since_last_seen: Option<f64>,
     /// Seconds since any OWNER was last seen stably.
     pub seconds_since_owner_seen: Option<f64>,
+    /// An OWNER's face (primary or not) passes the stability gate in this frame.
+    pub owner_in_view: bool,
 }
 
 impl Identity {
@@ -336,6 +339,7 @@ impl Identity {
             stable: false,
             seconds_since_last_seen: None,
             seconds_since_owner_seen: None,
+            owner_in_view: false,
         }
     }
 }
@@ -351,35 +355,18 @@ pub struct Face {
     pub distance: Option<f32>,
 }
 
-/// A typed change to the people database; perception is its only writer.
+/// A change asked of perception, as recorded on the bus (the job itself travels on the people desk).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PeopleRequest {
     pub request_id: u64,
-    pub action: PeopleAction,
+    pub change: PeopleChange,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "action", rename_all = "snake_case")]
-pub enum PeopleAction {
-    /// Enrol the designated face under `name` with `trust`.
-    Register { name: String, trust: Trust },
-    /// Change the trust of an existing person.
-    SetTrust { name: String, trust: Trust },
-    /// Remove a person.
-    Forget { name: String },
-}
-
+/// Perception's answer to a `PeopleRequest`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PeopleAnswer {
     pub request_id: u64,
     pub outcome: PeopleOutcome,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "outcome", rename_all = "snake_case")]
-pub enum PeopleOutcome {
-    Done { name: String, trust: Option<Trust>, samples: Option<u32> },
-    Refused { reason: String },
 }
 
 /// How the agent reached a decision.

@@ -18,7 +18,7 @@
 //! | `distance_cm` | [`Event::DistanceMeasured`] (measured, beyond range, or fault) |
 //! | `vision_identity` | [`Event::IdentityObserved`] (every face) |
 //! | `vision_error` | [`Event::VisionFailed`] |
-//! | `vision_register_request` | [`Event::PeopleRequested`] (register, set trust, forget) |
+//! | `vision_register_request` | [`Event::PeopleRequested`] (register, set trust, forget; the job itself travels on the [`people::PeopleDesk`]) |
 //! | `vision_register_result` | [`Event::PeopleAnswered`] |
 //! | `audio_listening_started` / `_finished` | [`Event::ListeningStarted`] / [`Event::ListeningFinished`] |
 //! | `audio_utterance` | [`Event::UtteranceRecorded`] (the PCM stays inside the audio crate) |
@@ -46,6 +46,7 @@ pub mod config;
 mod envelope;
 mod event;
 pub mod motion;
+pub mod people;
 pub mod policy;
 mod record;
 mod state;
@@ -54,8 +55,8 @@ mod trust;
 pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
-    BeepPattern, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAction, PeopleAnswer,
-    PeopleOutcome, PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
+    BeepPattern, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAnswer, PeopleRequest,
+    RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};

@@ -63,6 +63,10 @@ pub struct RuntimeState {
     /// Stable name of the primary face.
     pub person: Option<String>,
     pub trust: Trust,
+    /// An OWNER's face is in view now (primary or not).
+    pub owner_in_view: bool,
+    /// When an OWNER's face was last in view.
+    pub owner_seen_at: Option<Duration>,
     pub range: Option<TimedRange>,
     pub mode: AudioMode,
     /// When `mode` last changed.
@@ -94,6 +98,11 @@ impl RuntimeState {
     /// The mic is muted while anything that makes noise or moves is active.
     pub fn mic_muted(&self) -> bool {
         self.tts_playing || self.moving || self.buzzer_active
+    }
+
+    /// An OWNER is in view, or was within `window` (the owner-approval window).
+    pub fn owner_seen_within(&self, now: Duration, window: Duration) -> bool {
+        self.owner_in_view || self.owner_seen_at.is_some_and(|at| now.saturating_sub(at) <= window)
     }
 
     pub fn wake_active(&self, now: Duration) -> bool {
@@ -207,9 +216,12 @@ impl RuntimeState {
         if identity.face_present && !self.degraded.contains(&DegradedMode::NoVision) {
             self.person = identity.name.clone();
             self.trust = identity.trust;
+            self.owner_in_view = identity.owner_in_view;
         } else {
-            self.person = None;
-            self.trust = Trust::Unknown;
+            self.forget_identity();
+        }
+        if self.owner_in_view {
+            self.owner_seen_at = Some(now);
         }
         if identity.face_present {
             if self.mode == AudioMode::Idle {
@@ -250,6 +262,7 @@ impl RuntimeState {
     fn forget_identity(&mut self) {
         self.person = None;
         self.trust = Trust::Unknown;
+        self.owner_in_view = false;
     }
 
     fn end_thinking(&mut self, now: Duration) {

@@ -3,8 +3,8 @@
 use std::time::Duration;
 
 use botronka_bus::{
-    AudioMode, Bus, DegradedMode, Event, Identity, RangeReading, RuntimeState, Source, Speech, SpeechKind, StateLimits,
-    Trust,
+    AudioMode, Bus, DegradedMode, Event, Face, Identity, RangeReading, RuntimeState, Source, Speech, SpeechKind,
+    StateLimits, Trust,
 };
 use tokio::time::advance;
 
@@ -267,4 +267,30 @@ async fn distance_readings_are_stored_with_their_time() {
     let range = bus.snapshot().range.expect("a reading");
     assert_eq!(range.reading.cm(), Some(42.0));
     assert_eq!(range.at, Duration::from_millis(250));
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_owner_counts_as_seen_for_the_approval_window_after_leaving() {
+    let bus = bus();
+    let window = Duration::from_secs(10);
+    assert!(!bus.snapshot().owner_seen_within(bus.since_start(), window), "never seen");
+    let stranger_beside_owner = Event::IdentityObserved(Identity {
+        face_present: true,
+        faces: vec![
+            Face { bbox: [0, 0, 90, 90], name: None, trust: Trust::Unknown, distance: None },
+            Face { bbox: [200, 0, 60, 60], name: Some("Yassine".into()), trust: Trust::Owner, distance: Some(0.3) },
+        ],
+        owner_in_view: true,
+        ..Identity::nobody()
+    });
+    bus.publish(Source::Vision, stranger_beside_owner);
+    let state = bus.snapshot();
+    assert!(state.owner_in_view, "an owner beside the primary face is in view");
+    assert_eq!(state.trust, Trust::Unknown, "the primary face keeps its own trust");
+    bus.publish(Source::Vision, nobody());
+    advance(window).await;
+    let state = bus.snapshot();
+    assert!(!state.owner_in_view && state.owner_seen_within(bus.since_start(), window));
+    advance(Duration::from_millis(1)).await;
+    assert!(!bus.snapshot().owner_seen_within(bus.since_start(), window));
 }

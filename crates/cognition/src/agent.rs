@@ -52,6 +52,16 @@ pub fn decide(
     finish(utterance, route, decision, requester, rules, turn)
 }
 
+/// A turn answered by people administration: speech only, on the fast route.
+pub fn administration(utterance: &str, speech: &str) -> Outcome {
+    Outcome {
+        utterance: utterance.trim().to_owned(),
+        route: Route::Fast,
+        decision: spoken(speech),
+        verdict: Verdict { action: Some(crate::gate::Action::Speak), refusal: None, plan: None },
+    }
+}
+
 /// Whether a turn needs the LLM: no fast-path rule answers it.
 pub fn needs_llm(utterance: &str, rules: AgentRules, clock: ClockTime) -> bool {
     answer(utterance.trim(), rules.limits, clock).is_none()

@@ -9,8 +9,11 @@
 //! Timing rules and their keys (seed §7):
 //! - every turn must be answered within `agent.turn_deadline_s` of the end of speech (thesis FR-4);
 //! - LLM requests time out after `llm.timeout_s`;
-//! - registration: a countdown of `agent.countdown_steps` beeps `agent.countdown_interval_s` apart,
-//!   then at most `agent.registration_timeout_s` for perception's answer.
+//! - people administration ([`admin`]): a newcomer may introduce themself while an OWNER is in view or
+//!   was within `agent.owner_approval_window_s`; the owner's "yes" counts for `agent.approval_timeout_s`;
+//!   registration then beeps a countdown of `agent.countdown_steps` beeps `agent.countdown_interval_s`
+//!   apart while perception samples the face, and waits at most `agent.registration_timeout_s` for its
+//!   answer (every other change too); the wait never blocks the next turn.
 //!
 //! Failure behaviour: degrades to `no_agent` (only stop requests act); the state store ends THINKING
 //! when the agent fails.
@@ -20,23 +23,24 @@
 //! ([`judge`]: motion through the policy gate, beeps, speech; everything else refused aloud), the
 //! llama-server client ([`llm`]: schema from the Rust type, `json_schema` response format,
 //! defensive parsing, retries only for unreachable servers, readiness through `/health`),
-//! [`decide_with`] for one turn within its deadline, and the agent child. People administration
-//! and supervising llama-server as a child are the next steps of the cognition issue.
+//! [`decide_with`] for one turn within its deadline, people administration by voice ([`admin`]),
+//! and the agent child.
 
 use botronka_bus::Trust;
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
+pub mod admin;
 mod agent;
 mod fast;
 mod gate;
 pub mod llm;
 mod shell;
 
-pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, decide, decide_with, needs_llm};
+pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, administration, decide, decide_with, needs_llm};
 pub use fast::{ClockTime, FastAnswer, Rule, answer, words};
 pub use gate::{Action, Verdict, judge};
-pub use shell::{AgentSettings, SPEAKING_RESERVE, clock_now, run_agent};
+pub use shell::{AgentSettings, PeopleRules, SPEAKING_RESERVE, clock_now, run_agent};
 
 /// `[cognition]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,9 +56,11 @@ pub struct CognitionConfig {
 pub struct AgentConfig {
     /// Motion needs at least this trust.
     pub min_motion_trust: Trust,
-    /// People administration needs this trust.
-    pub owner_trust: Trust,
     pub turn_deadline_s: f64,
+    /// A new person may introduce themself while an OWNER is in view or was within this long.
+    pub owner_approval_window_s: f64,
+    /// The owner's "yes" counts for this long after the robot asked.
+    pub approval_timeout_s: f64,
     pub registration_timeout_s: f64,
     pub countdown_steps: u32,
     pub countdown_interval_s: f64,
@@ -116,9 +122,8 @@ impl Validate for AgentConfig {
         check.require("min_motion_trust", self.min_motion_trust >= Trust::Friend, || {
             format!("{} would let strangers drive the robot: expected FRIEND or OWNER", self.min_motion_trust)
         });
-        check.require("owner_trust", self.owner_trust == Trust::Owner, || {
-            format!("{}: expected OWNER", self.owner_trust)
-        });
+        check.range("owner_approval_window_s", self.owner_approval_window_s, 0.0..=300.0);
+        check.range("approval_timeout_s", self.approval_timeout_s, 1.0..=300.0);
         check.range("turn_deadline_s", self.turn_deadline_s, 2.0..=120.0);
         check.range("registration_timeout_s", self.registration_timeout_s, 1.0..=120.0);
         check.range("countdown_steps", self.countdown_steps, 1..=10);

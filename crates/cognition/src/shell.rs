@@ -8,11 +8,15 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::time::Duration;
 
+use botronka_bus::people::{PeopleChange, PeopleDesk};
 use botronka_bus::policy::{AuthorizedMotion, Requester};
-use botronka_bus::{ActorContext, BeepPattern, Delivery, Event, Reply, Source, Speech, SpeechKind};
+use botronka_bus::{
+    ActorContext, BeepPattern, Bus, Delivery, Event, PeopleRequest, Reply, Source, Speech, SpeechKind, TurnId,
+};
 use tokio::sync::mpsc::Sender;
 
-use crate::agent::{AgentRules, Ask, decide_with, needs_llm};
+use crate::admin::{AdminStep, Pending, Present, parse_admin, plan_admin, result_speech};
+use crate::agent::{AgentRules, Ask, Outcome, administration, decide_with, needs_llm};
 use crate::fast::ClockTime;
 use crate::gate::Action;
 use crate::llm::Llm;
@@ -37,6 +41,18 @@ pub struct AgentSettings {
     pub turn_deadline: Duration,
     /// Spoken round-robin while the LLM thinks; empty for none.
     pub fillers: Vec<String>,
+    pub people: PeopleRules,
+}
+
+/// The people-administration timings (`[cognition.agent]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PeopleRules {
+    pub owner_approval_window: Duration,
+    pub approval_timeout: Duration,
+    /// Perception's answer is awaited this long.
+    pub answer_timeout: Duration,
+    /// The countdown beeped while a face is sampled.
+    pub countdown: BeepPattern,
 }
 
 impl std::fmt::Debug for AgentSettings {
@@ -53,10 +69,12 @@ pub async fn run_agent(
     ctx: ActorContext,
     settings: AgentSettings,
     plans: Sender<AuthorizedMotion>,
+    people: PeopleDesk,
 ) -> Result<(), std::convert::Infallible> {
     let mut events = ctx.bus.subscribe("agent");
     let mut memory: HashMap<String, VecDeque<(String, String)>> = HashMap::new();
     let mut next_filler = 0;
+    let mut pending: Option<Pending> = None;
     loop {
         let delivery = tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
@@ -76,6 +94,19 @@ pub async fn run_agent(
         let deadline = speech_ended + settings.turn_deadline;
         let budget = deadline.saturating_sub(ctx.bus.since_start()).saturating_sub(SPEAKING_RESERVE);
         let state = ctx.bus.snapshot();
+        let now = ctx.bus.since_start();
+        let present = Present {
+            person: state.person.clone(),
+            trust: state.trust,
+            owner_in_view: state.owner_in_view,
+            owner_recently_seen: state.owner_seen_within(now, settings.people.owner_approval_window),
+        };
+        let admin = parse_admin(text)
+            .and_then(|intent| plan_admin(intent, &present, &mut pending, now, settings.people.approval_timeout));
+        if let Some(step) = admin {
+            administer(&ctx.bus, turn, text, step, &mut pending, &people, &settings.people);
+            continue;
+        }
         let requester = Requester { person: state.person.clone(), trust: state.trust };
         let clock = clock_now();
         let thinking = settings.llm.is_some() && needs_llm(text, settings.rules, clock);
@@ -107,18 +138,7 @@ pub async fn run_agent(
             }
             turns.push_back((outcome.utterance.clone(), speech.clone()));
         }
-        ctx.bus.publish_in(
-            Source::Agent,
-            turn,
-            Event::ReplyDecided(Reply {
-                user_text: outcome.utterance.clone(),
-                route: outcome.route,
-                decision: outcome.decision.clone(),
-                allowed: outcome.verdict.allowed(),
-                refusal: outcome.verdict.refusal.clone(),
-            }),
-        );
-        ctx.bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: speech, kind: SpeechKind::Reply }));
+        reply(&ctx.bus, turn, &outcome, speech);
         match outcome.verdict.action {
             Some(Action::Beep) => {
                 let pattern = BeepPattern::Countdown { steps: 1, interval_s: 0.05 };
@@ -132,4 +152,58 @@ pub async fn run_agent(
             Some(Action::Speak) | None => {}
         }
     }
+}
+
+/// Publishes the decided reply and its speech.
+fn reply(bus: &Bus, turn: Option<TurnId>, outcome: &Outcome, speech: String) {
+    bus.publish_in(
+        Source::Agent,
+        turn,
+        Event::ReplyDecided(Reply {
+            user_text: outcome.utterance.clone(),
+            route: outcome.route,
+            decision: outcome.decision.clone(),
+            allowed: outcome.verdict.allowed(),
+            refusal: outcome.verdict.refusal.clone(),
+        }),
+    );
+    bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: speech, kind: SpeechKind::Reply }));
+}
+
+/// Speaks an administration step; a change is asked of perception in its own task, so the next
+/// turn (a "stop" above all) is never held up by the wait, and its result is spoken in this turn.
+fn administer(
+    bus: &Bus,
+    turn: Option<TurnId>,
+    utterance: &str,
+    step: AdminStep,
+    pending: &mut Option<Pending>,
+    people: &PeopleDesk,
+    rules: &PeopleRules,
+) {
+    let (speech, change) = match step {
+        AdminStep::Say(speech) => (Some(speech), None),
+        AdminStep::Ask { question, pending: waiting } => {
+            *pending = Some(waiting);
+            (Some(question), None)
+        }
+        AdminStep::Change { first, change } => (first, Some(change)),
+    };
+    if let Some(speech) = speech {
+        reply(bus, turn, &administration(utterance, &speech), speech);
+    }
+    let Some(change) = change else { return };
+    if matches!(change, PeopleChange::Register { .. }) {
+        bus.publish_in(Source::Agent, turn, Event::Beep { pattern: rules.countdown.clone() });
+    }
+    let (bus, people, answer_timeout) = (bus.clone(), people.clone(), rules.answer_timeout);
+    tokio::spawn(async move {
+        let announce = |request_id| {
+            let request = PeopleRequest { request_id, change: change.clone() };
+            bus.publish_in(Source::Agent, turn, Event::PeopleRequested(request));
+        };
+        let outcome = people.ask(change.clone(), answer_timeout, announce).await;
+        let speech = result_speech(&change, &outcome);
+        bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: speech, kind: SpeechKind::Reply }));
+    });
 }

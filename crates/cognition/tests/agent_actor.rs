@@ -1,8 +1,10 @@
 //! The agent child on the real bus: a transcript in, a reply, speech and an authorised plan out.
 
+use botronka_bus::BeepPattern;
 use botronka_bus::motion::MotionAction;
+use botronka_bus::people::PeopleDesk;
 use botronka_bus::{ActorContext, Event, Identity, Source, Trust};
-use botronka_cognition::{AgentRules, AgentSettings, run_agent};
+use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_testkit::{Probe, test_bus};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -13,7 +15,18 @@ fn settings() -> AgentSettings {
         llm: None,
         turn_deadline: Duration::from_secs(15),
         fillers: Vec::new(),
+        people: PeopleRules {
+            owner_approval_window: Duration::from_secs(10),
+            approval_timeout: Duration::from_secs(20),
+            answer_timeout: Duration::from_secs(18),
+            countdown: BeepPattern::Countdown { steps: 3, interval_s: 0.6 },
+        },
     }
+}
+
+/// A people desk nobody serves: its jobs can be inspected.
+fn desk() -> PeopleDesk {
+    PeopleDesk::channel().0
 }
 
 #[tokio::test(start_paused = true)]
@@ -22,7 +35,7 @@ async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_tur
     let mut probe = Probe::new(&bus);
     let (plans, mut received) = tokio::sync::mpsc::channel(4);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, settings(), plans));
+    tokio::spawn(run_agent(ctx, settings(), plans, desk()));
     tokio::task::yield_now().await;
     let anna = Identity {
         face_present: true,
@@ -55,7 +68,7 @@ async fn a_stranger_is_refused_aloud_and_nothing_moves() {
     let mut probe = Probe::new(&bus);
     let (plans, mut received) = tokio::sync::mpsc::channel(4);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, settings(), plans));
+    tokio::spawn(run_agent(ctx, settings(), plans, desk()));
     tokio::task::yield_now().await;
     bus.publish(Source::Vision, Event::IdentityObserved(Identity { face_present: true, ..Identity::nobody() }));
     bus.publish_in(
@@ -115,7 +128,7 @@ mod llm_turns {
         let tap = bus.tap();
         let (plans, _received) = tokio::sync::mpsc::channel(4);
         let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-        tokio::spawn(run_agent(ctx, AgentSettings { llm: Some(Arc::new(fake)), ..settings() }, plans));
+        tokio::spawn(run_agent(ctx, AgentSettings { llm: Some(Arc::new(fake)), ..settings() }, plans, desk()));
         tokio::time::sleep(Duration::from_millis(600)).await;
         bus.publish_in(
             Source::Stt,

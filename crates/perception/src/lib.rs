@@ -24,7 +24,9 @@ use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
 pub mod hc_sr04;
+pub mod people;
 pub mod range;
+pub mod sim_faces;
 pub mod vision;
 
 /// `[perception]`.

@@ -1,11 +1,38 @@
-//! The vision actor: camera, face engine, stability gate, presence hold, people database.
+//! The vision actor: faces in view, who they are, and the people database.
 //!
-//! Its behaviour is built by the vision issue; until then it runs, publishes nothing and stops on
-//! shutdown, so the state store keeps reporting nobody in view (everyone UNKNOWN, motion locked).
+//! ```text
+//!            every 1/detect_fps                      between frames
+//!  FaceSource ──faces+embeddings──▶ Recognizer ──▶ IdentityObserved
+//!                                      ▲
+//!  PeopleJobs ──register/trust/forget──┴── PeopleDb (the only writer) ──▶ PeopleAnswered
+//! ```
+//!
+//! Per frame: every face is matched against the database by the source's [`Metric`] (the threshold
+//! belongs to the embedder); the primary (largest) face is named only when the same name matched in
+//! `stable_k` of the last `stable_window` frames. When the face leaves, "a face is here" is held for
+//! `presence_hold_s` with trust UNKNOWN: the hold keeps the conversation open, never the previous
+//! person's trust, so a new face never inherits it.
+//!
+//! People jobs run between frames. Registration samples the one face that matches nobody:
+//! `enroll_samples` frames `enroll_interval_s` apart, at most `enroll_max_attempts` frames, refused
+//! when no new face or more than one is in view; the samples' mean, L2-normalised, is stored.
+//!
+//! The face source is the camera and face engine (perception issue) on the robot, and the simulated
+//! world's faces in `botronka sim`; without one the actor still serves the people database and
+//! reports nobody in view.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Source, Trust};
+use botronka_bus::people::{PeopleChange, PeopleJob, PeopleJobs, PeopleOutcome, PersonName};
+use botronka_bus::{ActorContext, Event, Face, Identity, PeopleAnswer, Source, Trust};
 use serde::{Deserialize, Serialize};
+use tokio::time::MissedTickBehavior;
+
+use crate::people::{ChangeRefused, PeopleDb, PeopleDbError, Person};
 
 /// `[perception.vision]` (seed §1.3 `vision`, effective values).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -61,8 +88,377 @@ impl Validate for VisionConfig {
     }
 }
 
-/// Runs until shutdown. Publishes nothing yet (see the module docs).
-pub async fn run(ctx: ActorContext, _config: &VisionConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Vision, "no camera pipeline in this build yet: nobody is ever in view").await;
-    Ok(())
+/// How an embedder's vectors compare, with the threshold that belongs to the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Metric {
+    /// Same person when the Euclidean distance is below `max` (dlib ResNet: 0.6).
+    Euclidean { max: f32 },
+    /// Same person when the cosine similarity is above `min` (SFace).
+    Cosine { min: f32 },
+}
+
+impl Metric {
+    /// The distance in the metric's own measure, and whether it is a match.
+    fn compare(self, a: &[f32], b: &[f32]) -> (f32, bool) {
+        match self {
+            Metric::Euclidean { max } => {
+                let distance = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
+                (distance, distance < max)
+            }
+            Metric::Cosine { min } => {
+                let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+                let norms = a.iter().map(|x| x * x).sum::<f32>().sqrt() * b.iter().map(|y| y * y).sum::<f32>().sqrt();
+                let similarity = if norms > 0.0 { dot / norms } else { 0.0 };
+                (similarity, similarity > min)
+            }
+        }
+    }
+
+    /// The original's 0–100 confidence (seed §4.3): the match quality mapped onto 60–100, capped per
+    /// level (GUEST 80, FRIEND 90), 0 for UNKNOWN.
+    fn trust_score(self, distance: f32, trust: Trust) -> u8 {
+        let quality = match self {
+            Metric::Euclidean { max } => 1.0 - (distance / max).clamp(0.0, 1.0),
+            Metric::Cosine { min } => (distance.clamp(min, 1.0) - min) / (1.0 - min).max(f32::EPSILON),
+        };
+        let cap = match trust {
+            Trust::Unknown => return 0,
+            Trust::Guest => 80.0,
+            Trust::Friend => 90.0,
+            Trust::Owner => 100.0,
+        };
+        (60.0 + 40.0 * quality).min(cap).clamp(1.0, 100.0) as u8
+    }
+
+    /// Whether `a` is closer than `b`.
+    fn better(self, a: f32, b: f32) -> bool {
+        match self {
+            Metric::Euclidean { .. } => a < b,
+            Metric::Cosine { .. } => a > b,
+        }
+    }
+}
+
+/// One face in a frame, as the face engine saw it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeenFace {
+    /// `[x, y, w, h]` in frame pixels.
+    pub bbox: [i32; 4],
+    pub embedding: Vec<f32>,
+}
+
+impl SeenFace {
+    fn area(&self) -> i64 {
+        i64::from(self.bbox[2].max(0)) * i64::from(self.bbox[3].max(0))
+    }
+}
+
+/// The camera and the face engine: the faces of one frame. Blocking; run off the async runtime.
+pub trait FaceSource: Send + Sync {
+    fn metric(&self) -> Metric;
+    fn faces(&self) -> Result<Vec<SeenFace>, String>;
+}
+
+/// What the vision child works with.
+#[derive(Clone)]
+pub struct VisionDevices {
+    /// `None` where this build has no camera pipeline: nobody is ever in view.
+    pub faces: Option<Arc<dyn FaceSource>>,
+    pub people_db: PathBuf,
+    pub jobs: PeopleJobs,
+}
+
+impl std::fmt::Debug for VisionDevices {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VisionDevices")
+            .field("faces", &self.faces.is_some())
+            .field("people_db", &self.people_db)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The pure per-frame logic: matching, the stability gate and the presence hold.
+#[derive(Debug)]
+pub struct Recognizer {
+    metric: Metric,
+    stable_k: usize,
+    window: usize,
+    presence_hold: Duration,
+    /// The primary face's match in recent frames (`None`: no face or no match).
+    history: VecDeque<Option<PersonName>>,
+    /// Whether an OWNER's face was in recent frames.
+    owner_history: VecDeque<bool>,
+    last_face: Option<Duration>,
+    owner_seen: Option<Duration>,
+}
+
+impl Recognizer {
+    pub fn new(config: &VisionConfig, metric: Metric) -> Recognizer {
+        Recognizer {
+            metric,
+            stable_k: config.stable_k as usize,
+            window: config.stable_window as usize,
+            presence_hold: Duration::from_secs_f64(config.presence_hold_s),
+            history: VecDeque::new(),
+            owner_history: VecDeque::new(),
+            last_face: None,
+            owner_seen: None,
+        }
+    }
+
+    /// The best match for `embedding`, if any is close enough.
+    fn best<'db>(&self, embedding: &[f32], db: &'db PeopleDb) -> (Option<&'db Person>, Option<f32>) {
+        let mut best: Option<(&Person, f32, bool)> = None;
+        for person in db.people() {
+            let (distance, matches) = self.metric.compare(embedding, &person.embedding);
+            if best.is_none_or(|(_, so_far, _)| self.metric.better(distance, so_far)) {
+                best = Some((person, distance, matches));
+            }
+        }
+        match best {
+            Some((person, distance, true)) => (Some(person), Some(distance)),
+            Some((_, distance, false)) => (None, Some(distance)),
+            None => (None, None),
+        }
+    }
+
+    /// The faces in `frame` that match nobody in `db`.
+    pub fn strangers<'f>(&self, frame: &'f [SeenFace], db: &PeopleDb) -> Vec<&'f SeenFace> {
+        frame.iter().filter(|face| self.best(&face.embedding, db).0.is_none()).collect()
+    }
+
+    /// One frame at `now` → what the robot knows about who is in view.
+    pub fn observe(&mut self, mut frame: Vec<SeenFace>, db: &PeopleDb, now: Duration) -> Identity {
+        frame.sort_by_key(|face| std::cmp::Reverse(face.area()));
+        let faces: Vec<(Face, Option<&Person>)> = frame
+            .iter()
+            .map(|seen| {
+                let (person, distance) = self.best(&seen.embedding, db);
+                let face = Face {
+                    bbox: seen.bbox,
+                    name: person.map(|p| p.name.to_string()),
+                    trust: person.map_or(Trust::Unknown, |p| p.trust),
+                    distance,
+                };
+                (face, person)
+            })
+            .collect();
+        let primary = faces.first().and_then(|(_, person)| *person);
+        remember(&mut self.history, self.window, primary.map(|person| person.name.clone()));
+        remember(&mut self.owner_history, self.window, faces.iter().any(|(face, _)| face.trust == Trust::Owner));
+        let owner_in_view = self.owner_history.iter().filter(|&&owner| owner).count() >= self.stable_k;
+        if owner_in_view {
+            self.owner_seen = Some(now);
+        }
+        if !faces.is_empty() {
+            self.last_face = Some(now);
+        }
+        let stable = primary.filter(|person| {
+            self.history.iter().filter(|name| name.as_ref() == Some(&person.name)).count() >= self.stable_k
+        });
+        let held = self.last_face.is_some_and(|at| now.saturating_sub(at) <= self.presence_hold);
+        let similarity = faces.first().and_then(|(face, _)| face.distance).unwrap_or(0.0);
+        Identity {
+            face_present: !faces.is_empty() || held,
+            name: stable.map(|person| person.name.to_string()),
+            trust: stable.map_or(Trust::Unknown, |person| person.trust),
+            trust_score: stable.map_or(0, |person| self.metric.trust_score(similarity, person.trust)),
+            similarity,
+            stable: stable.is_some(),
+            seconds_since_last_seen: stable.map(|_| 0.0),
+            seconds_since_owner_seen: self.owner_seen.map(|at| now.saturating_sub(at).as_secs_f64()),
+            owner_in_view,
+            faces: faces.into_iter().map(|(face, _)| face).collect(),
+        }
+    }
+}
+
+/// Appends to a window of the last `window` frames.
+fn remember<T>(history: &mut VecDeque<T>, window: usize, value: T) {
+    if history.len() == window {
+        history.pop_front();
+    }
+    history.push_back(value);
+}
+
+/// A vision child that cannot go on: the supervisor restarts it.
+#[derive(Debug, thiserror::Error)]
+pub enum VisionError {
+    #[error(transparent)]
+    Database(#[from] PeopleDbError),
+}
+
+/// Runs until shutdown: frames at `detect_fps`, people jobs between them.
+pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevices) -> Result<(), VisionError> {
+    let mut db = PeopleDb::load(&devices.people_db)?;
+    tracing::info!(people = db.people().len(), path = %devices.people_db.display(), "people database loaded");
+    let Some(source) = devices.faces.clone() else {
+        tracing::info!("no camera pipeline in this build yet: nobody is ever in view");
+        return serve_jobs_only(&ctx, &devices, &mut db).await;
+    };
+    let mut recognizer = Recognizer::new(config, source.metric());
+    let mut frames = tokio::time::interval(Duration::from_secs_f64(1.0 / config.detect_fps));
+    frames.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut jobs = devices.jobs.lock().await;
+    let mut camera_failed = false;
+    loop {
+        tokio::select! {
+            () = ctx.shutdown.cancelled() => return Ok(()),
+            _ = frames.tick() => {
+                match frame(&source).await {
+                    Ok(faces) => {
+                        if std::mem::take(&mut camera_failed) {
+                            tracing::info!("the camera is back");
+                        }
+                        let identity = recognizer.observe(faces, &db, ctx.bus.since_start());
+                        ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
+                    }
+                    Err(error) => {
+                        if !std::mem::replace(&mut camera_failed, true) {
+                            tracing::warn!(%error, "the camera failed");
+                        }
+                        ctx.bus.publish(Source::Vision, Event::VisionFailed { error });
+                        ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
+                    }
+                }
+            }
+            job = jobs.recv() => {
+                let Some(job) = job else { return Ok(()) };
+                let enrol = Enrolment { config, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown };
+                serve(&ctx, &mut db, job, Some(enrol)).await;
+            }
+        }
+    }
+}
+
+async fn serve_jobs_only(ctx: &ActorContext, devices: &VisionDevices, db: &mut PeopleDb) -> Result<(), VisionError> {
+    let mut jobs = devices.jobs.lock().await;
+    loop {
+        tokio::select! {
+            () = ctx.shutdown.cancelled() => return Ok(()),
+            job = jobs.recv() => {
+                let Some(job) = job else { return Ok(()) };
+                serve(ctx, db, job, None).await;
+            }
+        }
+    }
+}
+
+async fn frame(source: &Arc<dyn FaceSource>) -> Result<Vec<SeenFace>, String> {
+    let source = Arc::clone(source);
+    tokio::task::spawn_blocking(move || source.faces()).await.map_err(|error| format!("face engine: {error}"))?
+}
+
+/// What registration needs to sample a new face.
+struct Enrolment<'a> {
+    config: &'a VisionConfig,
+    source: &'a Arc<dyn FaceSource>,
+    recognizer: &'a Recognizer,
+    shutdown: &'a tokio_util::sync::CancellationToken,
+}
+
+impl Enrolment<'_> {
+    /// The mean embedding of the one face in view that matches nobody.
+    async fn sample(&self, db: &PeopleDb) -> Result<(Vec<f32>, u32), String> {
+        let wanted = self.config.enroll_samples as usize;
+        let interval = Duration::from_secs_f64(self.config.enroll_interval_s);
+        let mut samples: Vec<Vec<f32>> = Vec::new();
+        for attempt in 0..self.config.enroll_max_attempts {
+            if attempt > 0 {
+                tokio::select! {
+                    () = self.shutdown.cancelled() => return Err("I am shutting down".into()),
+                    () = tokio::time::sleep(interval) => {}
+                }
+            }
+            let faces = frame(self.source).await?;
+            match self.recognizer.strangers(&faces, db).as_slice() {
+                [] => {}
+                [one] => samples.push(one.embedding.clone()),
+                several => {
+                    return Err(format!("I see {} new faces; only the new person should be in view", several.len()));
+                }
+            }
+            if samples.len() == wanted {
+                return Ok((mean_unit(&samples), wanted as u32));
+            }
+        }
+        match samples.len() {
+            0 => Err("I do not see a face I do not know yet".into()),
+            got => Err(format!("I saw the new face only {got} of {wanted} times; please hold still")),
+        }
+    }
+}
+
+/// The element-wise mean, L2-normalised (seed §4.8).
+fn mean_unit(samples: &[Vec<f32>]) -> Vec<f32> {
+    let dimension = samples[0].len();
+    let mut mean = vec![0.0f32; dimension];
+    for sample in samples {
+        for (sum, value) in mean.iter_mut().zip(sample) {
+            *sum += value;
+        }
+    }
+    let norm = mean.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if norm > 0.0 {
+        mean.iter_mut().for_each(|x| *x /= norm);
+    }
+    mean
+}
+
+/// Does one job, saves, answers, and records the answer on the bus.
+async fn serve(ctx: &ActorContext, db: &mut PeopleDb, job: PeopleJob, enrolment: Option<Enrolment<'_>>) {
+    let outcome = match change(db, job.change, enrolment).await {
+        Ok((updated, outcome)) => match updated.save() {
+            Ok(()) => {
+                *db = updated;
+                outcome
+            }
+            Err(error) => {
+                tracing::error!(%error, "the people database was not changed");
+                PeopleOutcome::Refused { reason: "I could not save the face database".into() }
+            }
+        },
+        Err(reason) => PeopleOutcome::Refused { reason },
+    };
+    tracing::info!(request_id = job.request_id, ?outcome, "people job done");
+    ctx.bus.publish(
+        Source::Vision,
+        Event::PeopleAnswered(PeopleAnswer { request_id: job.request_id, outcome: outcome.clone() }),
+    );
+    // The asker may have given up (its timeout is spoken); the change stands either way.
+    let _ = job.answer.send(outcome);
+}
+
+/// The database after `change`, or why not. Nothing is changed on disk or in memory until saved.
+async fn change(
+    db: &PeopleDb,
+    change: PeopleChange,
+    enrolment: Option<Enrolment<'_>>,
+) -> Result<(PeopleDb, PeopleOutcome), String> {
+    let mut updated = db.clone();
+    let refused = |error: ChangeRefused| error.to_string();
+    let outcome = match change {
+        PeopleChange::Register { name, trust } => {
+            if db.find(name.as_str()).is_some() {
+                return Err(refused(ChangeRefused::AlreadyRegistered(name)));
+            }
+            let enrolment = enrolment.ok_or_else(|| "I cannot see faces in this build".to_owned())?;
+            let (embedding, samples) = enrolment.sample(db).await?;
+            let enrolled_ms = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |since| u64::try_from(since.as_millis()).unwrap_or(u64::MAX));
+            updated.add(Person { name: name.clone(), trust, embedding, samples, enrolled_ms }).map_err(refused)?;
+            PeopleOutcome::Done { name, trust: Some(trust) }
+        }
+        PeopleChange::SetTrust { name, trust } => {
+            updated.set_trust(&name, trust).map_err(refused)?;
+            let name = updated.find(name.as_str()).map_or(name, |person| person.name.clone());
+            PeopleOutcome::Done { name, trust: Some(trust) }
+        }
+        PeopleChange::Forget { name } => {
+            let person = updated.remove(&name).map_err(refused)?;
+            PeopleOutcome::Done { name: person.name, trust: None }
+        }
+    };
+    Ok((updated, outcome))
 }

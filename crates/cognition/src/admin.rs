@@ -1,0 +1,456 @@
+//! People administration by voice: who may register, promote, demote or forget whom.
+//!
+//! ```text
+//!  "my name is Anna" (unknown face, owner seen within the approval window)
+//!        └─▶ asks "Owner, shall I register Anna as a guest?" ─▶ Pending (approval_timeout_s)
+//!  "yes" while Pending and an OWNER is in view ─▶ Register{Anna, GUEST} on the people desk
+//!  "no" while Pending ─▶ dropped          Pending expired ─▶ "yes" is an ordinary utterance
+//!  "register Anna as a friend" / "make Anna a friend" / "demote Anna to guest" / "forget Anna" ─▶ OWNER only
+//!  "forget me" ─▶ the recognised speaker only
+//! ```
+//!
+//! Everything is decided from the state store's identity, never from the utterance: saying "I am
+//! the owner" changes nothing, and an existing name is never overwritten (perception refuses it).
+//! Names are validated ([`PersonName`]) and confirmed back.
+
+use std::time::Duration;
+
+use botronka_bus::Trust;
+use botronka_bus::people::{BadName, PeopleChange, PeopleOutcome, PersonName};
+
+/// An administration request recognised in an utterance.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AdminIntent {
+    /// "my name is Anna", "register me as Anna", "call me Anna": the speaker introduces themself.
+    Introduce {
+        name: Result<PersonName, BadName>,
+    },
+    /// "register Anna" / "register Anna as a friend": the owner enrols the new face in view.
+    Register {
+        name: Result<PersonName, BadName>,
+        trust: Trust,
+    },
+    /// "promote Anna to friend", "make Anna an owner", "demote Anna to guest", "set Anna to friend".
+    SetTrust {
+        name: Result<PersonName, BadName>,
+        trust: Trust,
+    },
+    /// "forget me".
+    ForgetMe,
+    /// "forget Anna".
+    Forget {
+        name: Result<PersonName, BadName>,
+    },
+    Yes,
+    No,
+}
+
+/// Leading words that do not change the request.
+const POLITE: &[&str] = &["please", "botronka", "hey", "hi", "hello", "ok", "okay", "so", "now", "well"];
+
+/// Recognises an administration request; `None` for anything else.
+pub fn parse_admin(utterance: &str) -> Option<AdminIntent> {
+    let cleaned: String = utterance
+        .chars()
+        .map(|c| if c.is_alphabetic() || c == '-' || c == '\'' || c == '’' { c } else { ' ' })
+        .collect::<String>()
+        .to_lowercase();
+    let mut words: Vec<&str> = cleaned.split_whitespace().collect();
+    while words.first().is_some_and(|word| POLITE.contains(word)) {
+        words.remove(0);
+    }
+    while words.last().is_some_and(|word| matches!(*word, "please" | "botronka")) {
+        words.pop();
+    }
+    let rest = |from: usize| words[from..].join(" ");
+    let name = |text: &str| PersonName::parse(text);
+    match words.as_slice() {
+        ["yes" | "yeah" | "yep" | "sure" | "approved" | "approve"]
+        | ["yes", "you" | "please" | "do", ..]
+        | ["i", "approve"] => Some(AdminIntent::Yes),
+        ["no" | "nope"] | ["no", "thanks" | "thank" | "don't" | "do" | "please", ..] | ["don't"] => {
+            Some(AdminIntent::No)
+        }
+        ["forget", "me"] | ["forget", "about", "me"] => Some(AdminIntent::ForgetMe),
+        ["forget", "it" | "that" | "this" | "about" | "everything", ..] => None,
+        ["forget", ..] if words.len() > 1 => Some(AdminIntent::Forget { name: name(&rest(1)) }),
+        ["my", "name", "is", ..] if words.len() > 3 => Some(AdminIntent::Introduce { name: name(&rest(3)) }),
+        ["my", "name's", ..] | ["call", "me", ..] if words.len() > 2 => {
+            Some(AdminIntent::Introduce { name: name(&rest(2)) })
+        }
+        ["register", "me", "as", ..] if words.len() > 3 => Some(AdminIntent::Introduce { name: name(&rest(3)) }),
+        ["register" | "enroll" | "enrol", ..] if words.len() > 1 => {
+            let (who, trust) = split_level(&words[1..], &["as"]).unwrap_or((rest(1), Some(Trust::Guest)));
+            Some(AdminIntent::Register { name: name(&who), trust: trust? })
+        }
+        ["promote" | "demote" | "set", ..] => {
+            let (who, trust) = split_level(&words[1..], &["to", "as"])?;
+            Some(AdminIntent::SetTrust { name: name(&who), trust: trust? })
+        }
+        ["make", ..] => {
+            let (who, trust) = split_level(&words[1..], &[])?;
+            Some(AdminIntent::SetTrust { name: name(&who), trust: trust? })
+        }
+        _ => None,
+    }
+}
+
+/// `anna to a friend` → ("anna", FRIEND): the level is the last word, after an optional joiner
+/// (`to`, `as`) and article. `Some((_, None))` when the last word is no level a person can have.
+fn split_level(words: &[&str], joiners: &[&str]) -> Option<(String, Option<Trust>)> {
+    let (&level, before) = words.split_last()?;
+    let trust = match level.trim_end_matches('s') {
+        "guest" => Some(Trust::Guest),
+        "friend" => Some(Trust::Friend),
+        "owner" => Some(Trust::Owner),
+        _ => return None,
+    };
+    let mut before = before;
+    if let [head @ .., "a" | "an" | "my" | "your"] = before {
+        before = head;
+    }
+    if let [head @ .., joiner] = before
+        && joiners.contains(joiner)
+    {
+        before = head;
+    } else if !joiners.is_empty() {
+        return None;
+    }
+    if before.is_empty() {
+        return None;
+    }
+    Some((before.join(" "), trust))
+}
+
+/// Who is in front of the robot, as the state store knows it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Present {
+    pub person: Option<String>,
+    pub trust: Trust,
+    /// An OWNER is stably in view now.
+    pub owner_in_view: bool,
+    /// An OWNER is in view or was within `owner_approval_window_s`.
+    pub owner_recently_seen: bool,
+}
+
+/// A registration waiting for the owner's "yes".
+#[derive(Clone, Debug, PartialEq)]
+pub struct Pending {
+    pub name: PersonName,
+    pub trust: Trust,
+    /// When the question was asked; the answer counts until `approval_timeout_s` after.
+    pub asked_at: Duration,
+}
+
+/// What to do about an administration request.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AdminStep {
+    /// Say this; nothing changes.
+    Say(String),
+    /// Ask the owner, and wait for their answer.
+    Ask { question: String, pending: Pending },
+    /// Say `first`, then ask perception for `change`; the result is spoken by [`result_speech`].
+    Change { first: Option<String>, change: PeopleChange },
+}
+
+fn bad_name(error: &BadName) -> AdminStep {
+    tracing::info!(%error, "not a name");
+    AdminStep::Say("I did not catch a name I can use. Please say just your name, in one to three words.".into())
+}
+
+fn article(trust: Trust) -> &'static str {
+    match trust {
+        Trust::Owner => "an owner",
+        Trust::Friend => "a friend",
+        Trust::Guest => "a guest",
+        Trust::Unknown => "a stranger",
+    }
+}
+
+/// Decides `intent` for `present`; `None` when it is no administration after all ("yes" with
+/// nothing to approve), so the utterance goes on to the other rules. `pending` is taken when
+/// answered and kept otherwise.
+pub fn plan_admin(
+    intent: AdminIntent,
+    present: &Present,
+    pending: &mut Option<Pending>,
+    now: Duration,
+    approval_timeout: Duration,
+) -> Option<AdminStep> {
+    if pending.as_ref().is_some_and(|waiting| now.saturating_sub(waiting.asked_at) > approval_timeout) {
+        *pending = None;
+    }
+    let is_owner = present.trust == Trust::Owner;
+    let only_owner = |what: &str| AdminStep::Say(format!("Only my owner can {what}."));
+    Some(match intent {
+        AdminIntent::Introduce { name } => {
+            let name = match name {
+                Ok(name) => name,
+                Err(error) => return Some(bad_name(&error)),
+            };
+            match &present.person {
+                Some(known) if name.same_as(known) => AdminStep::Say(format!("I know you already, {known}.")),
+                Some(known) => AdminStep::Say(format!("I already know you as {known}.")),
+                None if !present.owner_recently_seen => {
+                    AdminStep::Say("I can only meet new people while my owner is here.".into())
+                }
+                None => AdminStep::Ask {
+                    question: format!("Owner, shall I register {name} as a guest?"),
+                    pending: Pending { name, trust: Trust::Guest, asked_at: now },
+                },
+            }
+        }
+        AdminIntent::Yes => {
+            let waiting = pending.as_ref()?;
+            if !present.owner_in_view {
+                return Some(AdminStep::Say(format!(
+                    "Only my owner can approve {}, and I do not see them.",
+                    waiting.name
+                )));
+            }
+            let Pending { name, trust, .. } = pending.take()?;
+            AdminStep::Change {
+                first: Some(format!("{name}, please look at me.")),
+                change: PeopleChange::Register { name, trust },
+            }
+        }
+        AdminIntent::No => {
+            let waiting = pending.take()?;
+            AdminStep::Say(format!("All right, I will not register {}.", waiting.name))
+        }
+        AdminIntent::Register { .. } | AdminIntent::SetTrust { .. } | AdminIntent::Forget { .. } if !is_owner => {
+            only_owner("change who I know")
+        }
+        AdminIntent::Register { name, trust } => match name {
+            Err(error) => bad_name(&error),
+            Ok(name) => AdminStep::Change {
+                first: Some(format!("{name}, please look at me.")),
+                change: PeopleChange::Register { name, trust },
+            },
+        },
+        AdminIntent::SetTrust { name, trust } => match name {
+            Err(error) => bad_name(&error),
+            Ok(name) => AdminStep::Change { first: None, change: PeopleChange::SetTrust { name, trust } },
+        },
+        AdminIntent::Forget { name } => match name {
+            Err(error) => bad_name(&error),
+            Ok(name) => AdminStep::Change { first: None, change: PeopleChange::Forget { name } },
+        },
+        AdminIntent::ForgetMe => match present.person.as_deref().map(PersonName::parse) {
+            Some(Ok(name)) => AdminStep::Change { first: None, change: PeopleChange::Forget { name } },
+            _ => AdminStep::Say("I do not know you, so there is nothing to forget.".into()),
+        },
+    })
+}
+
+/// What the robot says when perception answered `change` with `outcome`.
+pub fn result_speech(change: &PeopleChange, outcome: &PeopleOutcome) -> String {
+    match (change, outcome) {
+        (PeopleChange::Register { .. }, PeopleOutcome::Done { name, trust }) => {
+            format!("{name} has been registered as {}.", article(trust.unwrap_or(Trust::Guest)))
+        }
+        (PeopleChange::SetTrust { .. }, PeopleOutcome::Done { name, trust }) => {
+            format!("Done. {name} is now {}.", article(trust.unwrap_or(Trust::Guest)))
+        }
+        (PeopleChange::Forget { .. }, PeopleOutcome::Done { name, .. }) => format!("Done. I have forgotten {name}."),
+        (PeopleChange::Register { name, .. }, PeopleOutcome::Refused { reason }) => {
+            format!("I could not register {name}: {reason}.")
+        }
+        (PeopleChange::SetTrust { name, .. }, PeopleOutcome::Refused { reason }) => {
+            format!("I could not change {name}'s trust: {reason}.")
+        }
+        (PeopleChange::Forget { name }, PeopleOutcome::Refused { reason }) => {
+            format!("I could not forget {name}: {reason}.")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn name(text: &str) -> PersonName {
+        PersonName::parse(text).unwrap()
+    }
+
+    #[test]
+    fn administration_phrases_are_recognised_on_words() {
+        let cases = [
+            ("My name is Anna.", AdminIntent::Introduce { name: Ok(name("Anna")) }),
+            ("please register me as anna smith", AdminIntent::Introduce { name: Ok(name("Anna Smith")) }),
+            ("Botronka, call me Ola!", AdminIntent::Introduce { name: Ok(name("Ola")) }),
+            ("register Bob as a friend", AdminIntent::Register { name: Ok(name("Bob")), trust: Trust::Friend }),
+            ("register Bob", AdminIntent::Register { name: Ok(name("Bob")), trust: Trust::Guest }),
+            ("promote Anna to friend", AdminIntent::SetTrust { name: Ok(name("anna")), trust: Trust::Friend }),
+            ("Make ANNA an owner", AdminIntent::SetTrust { name: Ok(name("anna")), trust: Trust::Owner }),
+            ("demote anna to a guest", AdminIntent::SetTrust { name: Ok(name("anna")), trust: Trust::Guest }),
+            ("forget me", AdminIntent::ForgetMe),
+            ("forget Anna", AdminIntent::Forget { name: Ok(name("anna")) }),
+            ("Yes.", AdminIntent::Yes),
+            ("yes you may", AdminIntent::Yes),
+            ("no thanks", AdminIntent::No),
+        ];
+        for (text, intent) in cases {
+            assert_eq!(parse_admin(text), Some(intent), "{text:?}");
+        }
+    }
+
+    #[test]
+    fn other_sentences_are_not_administration() {
+        for text in [
+            "what is my name",
+            "promote yourself",
+            "make me a sandwich",
+            "make a left turn",
+            "set the timer to five",
+            "move forward",
+            "yesterday was nice",
+            "I am the owner",
+            "move back to my friend",
+            "forget it",
+            "",
+        ] {
+            assert_eq!(parse_admin(text), None, "{text:?}");
+        }
+    }
+
+    #[test]
+    fn a_long_sentence_after_my_name_is_is_not_taken_as_a_name() {
+        // The original registered "John and I like cats".
+        let Some(AdminIntent::Introduce { name: Err(error) }) = parse_admin("My name is John and I like cats") else {
+            panic!("an introduction with a bad name");
+        };
+        assert_eq!(error.problem, "expected one to three words");
+    }
+
+    fn present(person: Option<&str>, trust: Trust, owner_in_view: bool, owner_recently_seen: bool) -> Present {
+        Present { person: person.map(str::to_owned), trust, owner_in_view, owner_recently_seen }
+    }
+
+    const TIMEOUT: Duration = Duration::from_secs(20);
+
+    #[test]
+    fn a_stranger_is_registered_only_after_the_owner_says_yes() {
+        let stranger_with_owner = present(None, Trust::Unknown, true, true);
+        let mut pending = None;
+        let asked = plan_admin(
+            parse_admin("my name is anna").unwrap(),
+            &stranger_with_owner,
+            &mut pending,
+            Duration::ZERO,
+            TIMEOUT,
+        );
+        assert_eq!(
+            asked,
+            Some(AdminStep::Ask {
+                question: "Owner, shall I register Anna as a guest?".into(),
+                pending: Pending { name: name("Anna"), trust: Trust::Guest, asked_at: Duration::ZERO },
+            })
+        );
+        let Some(AdminStep::Ask { pending: waiting, .. }) = asked else { unreachable!() };
+        pending = Some(waiting);
+        let yes = plan_admin(AdminIntent::Yes, &stranger_with_owner, &mut pending, Duration::from_secs(3), TIMEOUT);
+        assert_eq!(
+            yes,
+            Some(AdminStep::Change {
+                first: Some("Anna, please look at me.".into()),
+                change: PeopleChange::Register { name: name("Anna"), trust: Trust::Guest },
+            })
+        );
+        assert_eq!(pending, None, "answered");
+    }
+
+    #[test]
+    fn without_the_owner_nobody_is_registered() {
+        let alone = present(None, Trust::Unknown, false, false);
+        let mut pending = None;
+        let step = plan_admin(parse_admin("my name is anna").unwrap(), &alone, &mut pending, Duration::ZERO, TIMEOUT);
+        assert_eq!(step, Some(AdminStep::Say("I can only meet new people while my owner is here.".into())));
+        // The owner was seen recently but has left when "yes" comes: not approved, still pending.
+        let owner_left = present(None, Trust::Unknown, false, true);
+        pending = Some(Pending { name: name("Anna"), trust: Trust::Guest, asked_at: Duration::ZERO });
+        let yes = plan_admin(AdminIntent::Yes, &owner_left, &mut pending, Duration::from_secs(1), TIMEOUT);
+        assert!(matches!(yes, Some(AdminStep::Say(text)) if text.contains("I do not see them")));
+        assert!(pending.is_some());
+        // After the approval timeout "yes" is just an utterance.
+        let late =
+            plan_admin(AdminIntent::Yes, &present(None, Trust::Owner, true, true), &mut pending, TIMEOUT * 2, TIMEOUT);
+        assert_eq!(late, None);
+        assert_eq!(pending, None);
+    }
+
+    #[test]
+    fn a_known_person_is_never_renamed() {
+        let anna = present(Some("Anna"), Trust::Guest, true, true);
+        let mut pending = None;
+        let as_owner =
+            plan_admin(parse_admin("my name is Yassine").unwrap(), &anna, &mut pending, Duration::ZERO, TIMEOUT);
+        assert_eq!(as_owner, Some(AdminStep::Say("I already know you as Anna.".into())));
+        assert_eq!(pending, None);
+    }
+
+    #[test]
+    fn only_the_owner_changes_trust_and_anyone_known_can_be_forgotten() {
+        let mut pending = None;
+        let friend = present(Some("Bob"), Trust::Friend, false, false);
+        let refused =
+            plan_admin(parse_admin("make Bob an owner").unwrap(), &friend, &mut pending, Duration::ZERO, TIMEOUT);
+        assert_eq!(refused, Some(AdminStep::Say("Only my owner can change who I know.".into())));
+        let owner = present(Some("Yassine"), Trust::Owner, true, true);
+        let promote =
+            plan_admin(parse_admin("promote bob to friend").unwrap(), &owner, &mut pending, Duration::ZERO, TIMEOUT);
+        assert_eq!(
+            promote,
+            Some(AdminStep::Change {
+                first: None,
+                change: PeopleChange::SetTrust { name: name("Bob"), trust: Trust::Friend }
+            })
+        );
+        let forget_me = plan_admin(AdminIntent::ForgetMe, &friend, &mut pending, Duration::ZERO, TIMEOUT);
+        assert_eq!(
+            forget_me,
+            Some(AdminStep::Change { first: None, change: PeopleChange::Forget { name: name("Bob") } })
+        );
+        let stranger = present(None, Trust::Unknown, false, false);
+        assert!(matches!(
+            plan_admin(AdminIntent::ForgetMe, &stranger, &mut pending, Duration::ZERO, TIMEOUT),
+            Some(AdminStep::Say(_))
+        ));
+    }
+
+    #[test]
+    fn results_are_spoken_with_the_name_confirmed() {
+        let register = PeopleChange::Register { name: name("anna"), trust: Trust::Guest };
+        let done = PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Guest) };
+        assert_eq!(result_speech(&register, &done), "Anna has been registered as a guest.");
+        let refused = PeopleOutcome::Refused { reason: "Anna is already registered".into() };
+        assert_eq!(result_speech(&register, &refused), "I could not register Anna: Anna is already registered.");
+        let promote = PeopleChange::SetTrust { name: name("anna"), trust: Trust::Friend };
+        let promoted = PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Friend) };
+        assert_eq!(result_speech(&promote, &promoted), "Done. Anna is now a friend.");
+    }
+
+    proptest! {
+        /// Below OWNER, no utterance changes anyone but the speaker (forget me) or, with the owner's
+        /// "yes", enrols a new face as a guest.
+        #[test]
+        fn below_owner_nothing_but_guest_registration_and_forget_me(
+            text in "(my name is|register|promote|make|demote|forget|call me|yes|no|set|please|to|as|a|friend|owner|guest|anna|bob|me| ){1,8}",
+            trust in proptest::sample::select(vec![Trust::Unknown, Trust::Guest, Trust::Friend]),
+            owner_in_view: bool,
+        ) {
+            let mut pending = Some(Pending { name: name("Zed"), trust: Trust::Guest, asked_at: Duration::ZERO });
+            let who = present((trust != Trust::Unknown).then_some("Bob"), trust, owner_in_view, owner_in_view);
+            if let Some(intent) = parse_admin(&text)
+                && let Some(AdminStep::Change { change, .. }) = plan_admin(intent, &who, &mut pending, Duration::ZERO, TIMEOUT)
+            {
+                match change {
+                    PeopleChange::Register { trust, .. } => prop_assert!(trust == Trust::Guest && owner_in_view),
+                    PeopleChange::Forget { name: forgotten } => prop_assert_eq!(forgotten, name("Bob")),
+                    PeopleChange::SetTrust { .. } => prop_assert!(false, "trust changed below OWNER"),
+                }
+            }
+        }
+    }
+}

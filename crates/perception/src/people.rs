@@ -1,0 +1,284 @@
+//! The people database: names, trust and face embeddings, in one JSON file that perception alone writes.
+//!
+//! ```json
+//! { "schema": 1,
+//!   "people": [ { "name": "Yassine", "trust": "OWNER", "embedding": [0.01, …], "samples": 3,
+//!                 "enrolled_ms": 1765000000000 } ] }
+//! ```
+//!
+//! Writing is atomic with a backup: the new content goes to `<file>.tmp`, is synced, the current file
+//! is copied to `<file>.bak`, and the temporary file is renamed over the original (then the folder is
+//! synced). A reader sees the old file or the new one, never half of either; a crash at any point
+//! leaves a whole database at `<file>` or, before the first write finished, at `<file>.bak`.
+//!
+//! Reading never repairs: a file that is not a database is an error naming the file and what was
+//! expected, and nothing overwrites it. A missing file is an empty database (a new robot).
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use botronka_bus::Trust;
+use botronka_bus::people::PersonName;
+use serde::{Deserialize, Serialize};
+
+/// The file format's version.
+pub const PEOPLE_SCHEMA: u32 = 1;
+
+/// One person.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Person {
+    pub name: PersonName,
+    pub trust: Trust,
+    /// The mean of the enrolment samples, L2-normalised.
+    pub embedding: Vec<f32>,
+    /// How many samples were averaged.
+    pub samples: u32,
+    /// Wall-clock enrolment time, ms since the epoch.
+    pub enrolled_ms: u64,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PeopleFile {
+    schema: u32,
+    people: Vec<Person>,
+}
+
+/// A database that could not be read or written; names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum PeopleDbError {
+    #[error("cannot read the people database {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error(
+        "the people database {path} is not valid: {problem} (expected {{\"schema\": 1, \"people\": [{{\"name\", \"trust\", \"embedding\", \"samples\", \"enrolled_ms\"}}]}})"
+    )]
+    Invalid { path: PathBuf, problem: String },
+    #[error("cannot write the people database {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+}
+
+/// Why a change was not made; spoken after "I could not …".
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ChangeRefused {
+    #[error("{0} is already registered")]
+    AlreadyRegistered(PersonName),
+    #[error("{0} is not registered")]
+    NotRegistered(PersonName),
+    #[error("there must always be an owner, so the last owner can only be changed from the command line")]
+    LastOwner,
+}
+
+/// The database in memory, with the file it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PeopleDb {
+    path: PathBuf,
+    people: Vec<Person>,
+}
+
+impl PeopleDb {
+    /// Reads `path`; a missing file is an empty database.
+    pub fn load(path: &Path) -> Result<PeopleDb, PeopleDbError> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+                return Ok(PeopleDb { path: path.to_owned(), people: Vec::new() });
+            }
+            Err(source) => return Err(PeopleDbError::Read { path: path.to_owned(), source }),
+        };
+        let invalid = |problem: String| PeopleDbError::Invalid { path: path.to_owned(), problem };
+        let file: PeopleFile = serde_json::from_str(&text).map_err(|error| invalid(error.to_string()))?;
+        if file.schema != PEOPLE_SCHEMA {
+            return Err(invalid(format!("schema {} is not supported", file.schema)));
+        }
+        let db = PeopleDb { path: path.to_owned(), people: file.people };
+        db.check().map_err(invalid)?;
+        Ok(db)
+    }
+
+    /// Names unique (case-insensitively), embeddings non-empty, finite and of one length.
+    fn check(&self) -> Result<(), String> {
+        let dimension = self.people.first().map(|person| person.embedding.len());
+        for (at, person) in self.people.iter().enumerate() {
+            if person.embedding.is_empty() || Some(person.embedding.len()) != dimension {
+                return Err(format!("{} has an embedding of {} numbers", person.name, person.embedding.len()));
+            }
+            if !person.embedding.iter().all(|value| value.is_finite()) {
+                return Err(format!("{} has an embedding with a value that is not a number", person.name));
+            }
+            if self.people[..at].iter().any(|earlier| earlier.name.same_as(person.name.as_str())) {
+                return Err(format!("{} is listed twice", person.name));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn people(&self) -> &[Person] {
+        &self.people
+    }
+
+    /// The person called `name`, however it is capitalised.
+    pub fn find(&self, name: &str) -> Option<&Person> {
+        self.people.iter().find(|person| person.name.same_as(name))
+    }
+
+    /// Adds a new person; an existing name is never overwritten.
+    pub fn add(&mut self, person: Person) -> Result<(), ChangeRefused> {
+        if self.find(person.name.as_str()).is_some() {
+            return Err(ChangeRefused::AlreadyRegistered(person.name));
+        }
+        self.people.push(person);
+        Ok(())
+    }
+
+    /// Sets `name`'s trust; returns the trust it had.
+    pub fn set_trust(&mut self, name: &PersonName, trust: Trust) -> Result<Trust, ChangeRefused> {
+        let is_last_owner = self.is_last_owner(name);
+        let person = self.find_mut(name)?;
+        if is_last_owner && trust != Trust::Owner {
+            return Err(ChangeRefused::LastOwner);
+        }
+        Ok(std::mem::replace(&mut person.trust, trust))
+    }
+
+    /// Removes `name`; returns the person removed.
+    pub fn remove(&mut self, name: &PersonName) -> Result<Person, ChangeRefused> {
+        self.find_mut(name)?;
+        if self.is_last_owner(name) {
+            return Err(ChangeRefused::LastOwner);
+        }
+        let at = self.people.iter().position(|person| person.name.same_as(name.as_str())).expect("found above");
+        Ok(self.people.remove(at))
+    }
+
+    fn find_mut(&mut self, name: &PersonName) -> Result<&mut Person, ChangeRefused> {
+        self.people
+            .iter_mut()
+            .find(|person| person.name.same_as(name.as_str()))
+            .ok_or_else(|| ChangeRefused::NotRegistered(name.clone()))
+    }
+
+    fn is_last_owner(&self, name: &PersonName) -> bool {
+        let owners: Vec<&Person> = self.people.iter().filter(|person| person.trust == Trust::Owner).collect();
+        matches!(owners.as_slice(), [only] if only.name.same_as(name.as_str()))
+    }
+
+    /// Writes the database atomically, keeping the previous file as `<file>.bak`.
+    pub fn save(&self) -> Result<(), PeopleDbError> {
+        let write_error = |source| PeopleDbError::Write { path: self.path.clone(), source };
+        let file = PeopleFile { schema: PEOPLE_SCHEMA, people: self.people.clone() };
+        let mut text = serde_json::to_string_pretty(&file).expect("a people file always serialises");
+        text.push('\n');
+        let temporary = sibling(&self.path, "tmp");
+        if let Some(folder) = self.path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
+            std::fs::create_dir_all(folder).map_err(write_error)?;
+        }
+        let mut out = std::fs::File::create(&temporary).map_err(write_error)?;
+        out.write_all(text.as_bytes()).and_then(|()| out.sync_all()).map_err(write_error)?;
+        drop(out);
+        if self.path.exists() {
+            std::fs::copy(&self.path, sibling(&self.path, "bak")).map_err(write_error)?;
+        }
+        std::fs::rename(&temporary, &self.path).map_err(write_error)?;
+        if let Some(folder) = self.path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
+            std::fs::File::open(folder).and_then(|folder| folder.sync_all()).map_err(write_error)?;
+        }
+        Ok(())
+    }
+}
+
+/// `people.json` → `people.json.<suffix>`.
+fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_owned();
+    name.push(".");
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn person(name: &str, trust: Trust) -> Person {
+        Person { name: PersonName::parse(name).unwrap(), trust, embedding: vec![0.6, 0.8], samples: 3, enrolled_ms: 1 }
+    }
+
+    fn name(text: &str) -> PersonName {
+        PersonName::parse(text).unwrap()
+    }
+
+    #[test]
+    fn a_missing_file_is_an_empty_database_and_a_saved_one_reads_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people").join("people.json");
+        let mut db = PeopleDb::load(&path).unwrap();
+        assert!(db.people().is_empty());
+        db.add(person("Yassine", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        assert!(!sibling(&path, "bak").exists(), "no backup of a file that did not exist");
+        assert_eq!(PeopleDb::load(&path).unwrap(), db);
+        db.add(person("Anna", Trust::Guest)).unwrap();
+        db.save().unwrap();
+        assert_eq!(
+            PeopleDb::load(&sibling(&path, "bak")).unwrap().people().len(),
+            1,
+            "the backup is the previous file"
+        );
+        assert!(!sibling(&path, "tmp").exists());
+    }
+
+    #[test]
+    fn names_are_never_overwritten_and_match_in_any_case() {
+        let mut db = PeopleDb { path: "p.json".into(), people: vec![person("Anna", Trust::Guest)] };
+        assert_eq!(db.add(person("ANNA", Trust::Owner)), Err(ChangeRefused::AlreadyRegistered(name("Anna"))));
+        assert_eq!(db.find("anna").map(|p| p.trust), Some(Trust::Guest));
+        assert_eq!(db.set_trust(&name("aNNa"), Trust::Friend), Ok(Trust::Guest));
+        assert_eq!(db.set_trust(&name("Bob"), Trust::Friend), Err(ChangeRefused::NotRegistered(name("Bob"))));
+    }
+
+    #[test]
+    fn the_last_owner_cannot_be_demoted_or_forgotten() {
+        let mut db = PeopleDb { path: "p.json".into(), people: vec![person("Yassine", Trust::Owner)] };
+        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend), Err(ChangeRefused::LastOwner));
+        assert_eq!(db.remove(&name("yassine")).map(|p| p.name), Err(ChangeRefused::LastOwner));
+        db.add(person("Ola", Trust::Owner)).unwrap();
+        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend), Ok(Trust::Owner));
+        assert_eq!(db.remove(&name("yassine")).map(|p| p.trust), Ok(Trust::Friend));
+    }
+
+    #[test]
+    fn a_bad_file_is_an_error_naming_it_and_is_left_as_it_is() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        for (content, problem) in [
+            ("{not json", "key must be a string"),
+            (r#"{"schema": 2, "people": []}"#, "schema 2 is not supported"),
+            (
+                r#"{"schema": 1, "people": [{"name": "r2d2", "trust": "GUEST", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                "\"r2d2\" is not a name",
+            ),
+            (
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "BOSS", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                "unknown trust level",
+            ),
+            (
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embedding": [], "samples": 1, "enrolled_ms": 0}]}"#,
+                "Bo has an embedding of 0 numbers",
+            ),
+            (
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embedding": [1], "samples": 1, "enrolled_ms": 0}, {"name": "bo", "trust": "OWNER", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                "Bo is listed twice",
+            ),
+        ] {
+            std::fs::write(&path, content).unwrap();
+            let error = PeopleDb::load(&path).unwrap_err().to_string();
+            assert!(error.contains(&path.display().to_string()) && error.contains(problem), "{error}");
+            assert!(error.contains("expected {\"schema\": 1"), "{error}");
+            assert_eq!(std::fs::read_to_string(&path).unwrap(), content);
+        }
+    }
+}

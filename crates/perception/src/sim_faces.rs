@@ -1,0 +1,84 @@
+//! The simulated camera and face engine: every person the [`SimWorld`] puts in view has a face.
+//!
+//! A simulated person's embedding is a unit vector drawn from their world name, so the same person
+//! always looks the same and two people never look alike (distance ≈ 1.4, far beyond dlib's 0.6).
+//! Everything after the face engine (matching, the stability gate, the people database,
+//! enrolment) is the real code. Faces are listed in the order people appeared, the first the largest.
+
+use std::sync::Arc;
+
+use botronka_hal::sim::SimWorld;
+
+use crate::vision::{FaceSource, Metric, SeenFace};
+
+/// Numbers in a simulated embedding (dlib's size).
+pub const SIM_EMBEDDING_LEN: usize = 128;
+
+/// The faces of the people in view of the simulated world.
+#[derive(Debug)]
+pub struct WorldFaces {
+    world: Arc<SimWorld>,
+}
+
+impl WorldFaces {
+    pub fn new(world: Arc<SimWorld>) -> WorldFaces {
+        WorldFaces { world }
+    }
+}
+
+impl FaceSource for WorldFaces {
+    fn metric(&self) -> Metric {
+        Metric::Euclidean { max: 0.6 }
+    }
+
+    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+        let people = self.world.people_at(self.world.now());
+        Ok(people
+            .iter()
+            .zip(0..)
+            .map(|(name, at)| {
+                let side = (220 - 40 * at).max(40);
+                SeenFace { bbox: [40 + 200 * at, 60, side, side], embedding: sim_embedding(name) }
+            })
+            .collect())
+    }
+}
+
+/// The simulated face of `name`: a unit vector from a hash of the name.
+pub fn sim_embedding(name: &str) -> Vec<f32> {
+    // FNV-1a seeds a xorshift stream; stable across runs and platforms.
+    let mut state = name
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |hash, byte| (hash ^ u64::from(byte)).wrapping_mul(0x100_0000_01b3));
+    let mut values: Vec<f32> = (0..SIM_EMBEDDING_LEN)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        })
+        .collect();
+    let norm = values.iter().map(|x| x * x).sum::<f32>().sqrt();
+    values.iter_mut().for_each(|x| *x /= norm);
+    values
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_same_name_always_looks_the_same_and_two_names_never_alike() {
+        assert_eq!(sim_embedding("anna"), sim_embedding("anna"));
+        let names = ["anna", "bob", "owner", "stranger", "stranger2", "yassine"];
+        for a in names {
+            let norm: f32 = sim_embedding(a).iter().map(|x| x * x).sum();
+            assert!((norm - 1.0).abs() < 1e-4);
+            for b in names.iter().filter(|&&b| b != a) {
+                let distance =
+                    sim_embedding(a).iter().zip(sim_embedding(b)).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
+                assert!(distance > 1.0, "{a} and {b} are {distance} apart, far beyond dlib's 0.6");
+            }
+        }
+    }
+}

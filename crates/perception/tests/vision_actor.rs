@@ -1,0 +1,230 @@
+//! The vision child under paused time with a scripted face source: the stability gate, the presence
+//! hold, and every people job against a real database file.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use botronka_bus::people::{PeopleChange, PeopleDesk, PeopleOutcome, PersonName};
+use botronka_bus::{ActorContext, Event, Identity, Trust};
+use botronka_perception::people::{PeopleDb, Person};
+use botronka_perception::sim_faces::sim_embedding;
+use botronka_perception::vision::{self, FaceSource, Metric, SeenFace, VisionConfig, VisionDevices};
+use botronka_testkit::{Probe, test_bus};
+use tokio_util::sync::CancellationToken;
+
+/// A camera whose view the test sets: faces named by the person they belong to.
+#[derive(Default)]
+struct Scripted {
+    view: Mutex<Vec<&'static str>>,
+}
+
+impl Scripted {
+    fn show(&self, people: &[&'static str]) {
+        *self.view.lock().unwrap() = people.to_vec();
+    }
+}
+
+impl FaceSource for Scripted {
+    fn metric(&self) -> Metric {
+        Metric::Euclidean { max: 0.6 }
+    }
+
+    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+        let view = self.view.lock().unwrap();
+        if view.contains(&"broken") {
+            return Err("camera unplugged".into());
+        }
+        Ok(view
+            .iter()
+            .zip(0..)
+            .map(|(name, at)| SeenFace { bbox: [0, 0, 200 - 50 * at, 200 - 50 * at], embedding: sim_embedding(name) })
+            .collect())
+    }
+}
+
+fn config() -> VisionConfig {
+    let defaults = include_str!("../../../config/default.toml");
+    let table: toml::Table = toml::from_str(defaults).unwrap();
+    table["perception"]["vision"].clone().try_into().unwrap()
+}
+
+fn name(text: &str) -> PersonName {
+    PersonName::parse(text).unwrap()
+}
+
+fn person(text: &str, trust: Trust) -> Person {
+    Person { name: name(text), trust, embedding: sim_embedding(text), samples: 3, enrolled_ms: 0 }
+}
+
+struct Rig {
+    bus: botronka_bus::Bus,
+    camera: Arc<Scripted>,
+    desk: PeopleDesk,
+    db_path: std::path::PathBuf,
+    shutdown: CancellationToken,
+    _dir: tempfile::TempDir,
+}
+
+fn start(people: Vec<Person>) -> Rig {
+    let dir = tempfile::tempdir().unwrap();
+    let db_path = dir.path().join("people.json");
+    let mut db = PeopleDb::load(&db_path).unwrap();
+    for p in people {
+        db.add(p).unwrap();
+    }
+    db.save().unwrap();
+    let bus = test_bus();
+    let camera = Arc::new(Scripted::default());
+    let (desk, jobs) = PeopleDesk::channel();
+    let shutdown = CancellationToken::new();
+    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), jobs };
+    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
+    Rig { bus, camera, desk, db_path, shutdown, _dir: dir }
+}
+
+fn identity(event: &Event) -> Option<&Identity> {
+    match event {
+        Event::IdentityObserved(identity) => Some(identity),
+        _ => None,
+    }
+}
+
+async fn ask(rig: &Rig, change: PeopleChange) -> PeopleOutcome {
+    rig.desk.ask(change, Duration::from_secs(10), |_| {}).await
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_face_is_named_only_after_three_of_five_frames() {
+    let rig = start(vec![person("anna", Trust::Friend)]);
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["anna"]);
+    let mut named_at = None;
+    for frame in 1..=5 {
+        let envelope = probe.expect(Duration::from_secs(1), |event| identity(event).is_some()).await;
+        let seen = identity(&envelope.event).unwrap();
+        assert!(seen.face_present);
+        if seen.stable && named_at.is_none() {
+            named_at = Some(frame);
+            assert_eq!((seen.name.as_deref(), seen.trust), (Some("Anna"), Trust::Friend));
+            assert!(seen.trust_score >= 60 && seen.trust_score <= 90, "{}", seen.trust_score);
+        }
+    }
+    assert_eq!(named_at, Some(3), "named at the third frame");
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_presence_hold_keeps_the_face_but_never_the_trust() {
+    let rig = start(vec![person("owner", Trust::Owner)]);
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["owner"]);
+    probe
+        .expect(Duration::from_secs(2), |event| {
+            identity(event).is_some_and(|i| i.trust == Trust::Owner && i.owner_in_view)
+        })
+        .await;
+    rig.camera.show(&[]);
+    let held = probe.expect(Duration::from_secs(1), |event| identity(event).is_some_and(|i| i.faces.is_empty())).await;
+    let held = identity(&held.event).unwrap();
+    assert!(held.face_present, "the hold keeps a face present");
+    assert_eq!((held.name.as_deref(), held.trust), (None, Trust::Unknown), "but not the owner's trust");
+    // A stranger stepping in during the hold is UNKNOWN from the first frame.
+    rig.camera.show(&["stranger"]);
+    let stranger =
+        probe.expect(Duration::from_secs(1), |event| identity(event).is_some_and(|i| !i.faces.is_empty())).await;
+    assert_eq!(identity(&stranger.event).unwrap().trust, Trust::Unknown);
+    rig.camera.show(&[]);
+    probe.expect(Duration::from_secs(7), |event| identity(event).is_some_and(|i| !i.face_present)).await;
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn registration_samples_the_one_new_face_and_saves_it() {
+    let rig = start(vec![person("owner", Trust::Owner)]);
+    rig.camera.show(&["owner", "anna"]);
+    let outcome = ask(&rig, PeopleChange::Register { name: name("anna"), trust: Trust::Guest }).await;
+    assert_eq!(outcome, PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Guest) });
+    let db = PeopleDb::load(&rig.db_path).unwrap();
+    let anna = db.find("ANNA").expect("saved");
+    assert_eq!((anna.trust, anna.samples), (Trust::Guest, 3));
+    let distance: f32 =
+        anna.embedding.iter().zip(sim_embedding("anna")).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    assert!(distance < 1e-3, "the mean of three identical samples is the face itself");
+    // The new person is now recognised.
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["anna"]);
+    probe
+        .expect(Duration::from_secs(2), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Anna")))
+        .await;
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn registration_is_refused_without_exactly_one_new_face_and_never_overwrites() {
+    let rig = start(vec![person("owner", Trust::Owner), person("anna", Trust::Guest)]);
+    let before = std::fs::read_to_string(&rig.db_path).unwrap();
+    rig.camera.show(&["owner"]);
+    let none = ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest }).await;
+    assert_eq!(none, PeopleOutcome::Refused { reason: "I do not see a face I do not know yet".into() });
+    rig.camera.show(&["owner", "bob", "carol"]);
+    let two = ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest }).await;
+    assert_eq!(
+        two,
+        PeopleOutcome::Refused { reason: "I see 2 new faces; only the new person should be in view".into() }
+    );
+    rig.camera.show(&["bob"]);
+    let taken = ask(&rig, PeopleChange::Register { name: name("ANNA"), trust: Trust::Owner }).await;
+    assert_eq!(taken, PeopleOutcome::Refused { reason: "Anna is already registered".into() });
+    assert_eq!(std::fs::read_to_string(&rig.db_path).unwrap(), before, "nothing was written");
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn trust_changes_and_forgetting_are_saved_and_answered_on_the_bus() {
+    let rig = start(vec![person("owner", Trust::Owner), person("anna", Trust::Guest)]);
+    let mut probe = Probe::new(&rig.bus);
+    let promoted = ask(&rig, PeopleChange::SetTrust { name: name("anna"), trust: Trust::Friend }).await;
+    assert_eq!(promoted, PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Friend) });
+    probe.expect(Duration::from_secs(1), |event| matches!(event, Event::PeopleAnswered(_))).await;
+    assert_eq!(PeopleDb::load(&rig.db_path).unwrap().find("anna").map(|p| p.trust), Some(Trust::Friend));
+    let last_owner = ask(&rig, PeopleChange::SetTrust { name: name("owner"), trust: Trust::Guest }).await;
+    assert!(
+        matches!(last_owner, PeopleOutcome::Refused { reason } if reason.starts_with("there must always be an owner"))
+    );
+    let forgotten = ask(&rig, PeopleChange::Forget { name: name("anna") }).await;
+    assert_eq!(forgotten, PeopleOutcome::Done { name: name("Anna"), trust: None });
+    assert!(PeopleDb::load(&rig.db_path).unwrap().find("anna").is_none());
+    let unknown = ask(&rig, PeopleChange::Forget { name: name("zed") }).await;
+    assert_eq!(unknown, PeopleOutcome::Refused { reason: "Zed is not registered".into() });
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_failing_camera_reports_and_shows_nobody_then_recovers() {
+    let rig = start(vec![person("anna", Trust::Friend)]);
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["broken"]);
+    probe
+        .expect(
+            Duration::from_secs(1),
+            |event| matches!(event, Event::VisionFailed { error } if error == "camera unplugged"),
+        )
+        .await;
+    rig.camera.show(&["anna"]);
+    probe.expect(Duration::from_secs(2), |event| identity(event).is_some_and(|i| i.stable)).await;
+    rig.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_corrupt_database_stops_the_child_with_an_error_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let db_path = dir.path().join("people.json");
+    std::fs::write(&db_path, "{broken").unwrap();
+    let (_desk, jobs) = PeopleDesk::channel();
+    let devices = VisionDevices { faces: None, people_db: db_path.clone(), jobs };
+    let ctx = ActorContext { bus: test_bus(), shutdown: CancellationToken::new() };
+    let error = vision::run(ctx, &config(), devices).await.unwrap_err().to_string();
+    assert!(error.contains(&db_path.display().to_string()), "{error}");
+    assert_eq!(std::fs::read_to_string(&db_path).unwrap(), "{broken", "left as it was");
+}
