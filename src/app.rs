@@ -7,7 +7,7 @@ use std::time::Duration;
 use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
 };
-use botronka_audio::{run_audio_io, run_stt, run_tts};
+use botronka_audio::{SimVoice, Voice, run_audio_io, run_stt, run_tts};
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
@@ -34,6 +34,8 @@ pub struct Devices {
     pub buzzer: Open<Box<dyn Buzzer>>,
     /// The camera and face engine; `None` where this build has none.
     pub faces: Option<Arc<dyn FaceSource>>,
+    /// Speech synthesis and the speaker; `None` where this build has none.
+    pub voice: Option<Arc<dyn Voice>>,
     /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
@@ -93,6 +95,7 @@ impl Devices {
                 Ok(Box::new(GpioBuzzer::new(SimPin::new(Arc::clone(&buzzer_world), buzzer_pin))?) as Box<dyn Buzzer>)
             }),
             faces: Some(Arc::new(WorldFaces::new(Arc::clone(world)))),
+            voice: Some(Arc::new(SimVoice::default())),
             safe_stop: Arc::new(move || {
                 for pin in pins {
                     stop_world.set_pin(pin, false);
@@ -152,6 +155,7 @@ impl Devices {
             }),
             buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
             faces: None,
+            voice: None,
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {
                     tracing::error!(%error, "safe stop could not lower the motor pins");
@@ -286,6 +290,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
     let desk = channels.people.clone();
+    let voice = devices.voice.clone();
     let eyes = VisionDevices {
         faces: devices.faces.clone(),
         people_db: settings.paths.people_db.clone(),
@@ -316,8 +321,11 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
             .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone()))
             .degrades_to(DegradedMode::NoAgent),
-        child(settings, Source::Tts, |ctx, s| async move { run_tts(ctx, &s.audio.tts).await })
-            .degrades_to(DegradedMode::NoVoice),
+        child(settings, Source::Tts, move |ctx, s| {
+            let voice = voice.clone();
+            async move { run_tts(ctx, &s.audio.tts, voice).await }
+        })
+        .degrades_to(DegradedMode::NoVoice),
         device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {
             let plans = Arc::clone(&plans);
             async move { run_motion(ctx, &motion, motors, plans).await }

@@ -50,6 +50,9 @@ enum Command {
         /// The trust of the person talking: unknown, guest, friend or owner (any case).
         #[arg(long, value_name = "LEVEL", default_value = "unknown", value_parser = parse_trust)]
         trust: botronka_bus::Trust,
+        /// Talk as this person of the people database (their name and trust); overrides --trust.
+        #[arg(long = "as", value_name = "NAME", conflicts_with = "trust")]
+        as_person: Option<String>,
         /// Use the fast path only, even when an LLM is configured.
         #[arg(long)]
         no_llm: bool,
@@ -89,7 +92,7 @@ pub fn main() -> ExitCode {
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, sim),
         Command::Faces { out } => faces(&out),
-        Command::Chat { trust, no_llm, json } => chat(&settings, trust, no_llm, json),
+        Command::Chat { trust, as_person, no_llm, json } => chat(&settings, trust, as_person, no_llm, json),
     };
     match outcome {
         Ok(code) => code,
@@ -200,13 +203,49 @@ fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownT
 
 /// The real agent and policy on typed text: how people try the robot without a microphone, and how
 /// the agent is tested end to end.
-fn chat(settings: &Settings, trust: botronka_bus::Trust, no_llm: bool, json: bool) -> anyhow::Result<ExitCode> {
+fn chat(
+    settings: &Settings,
+    trust: botronka_bus::Trust,
+    as_person: Option<String>,
+    no_llm: bool,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
     use std::io::BufRead as _;
 
+    use botronka_cognition::admin::{AdminStep, Present, parse_admin, plan_admin, result_speech};
     use botronka_cognition::llm::{LlamaServer, Llm};
-    use botronka_cognition::{Ask, clock_now, decide_with};
+    use botronka_cognition::{Ask, administration, clock_now, decide_with};
 
+    let (person, trust) = match as_person {
+        Some(name) => {
+            let db = botronka_perception::people::PeopleDb::load(&settings.paths.people_db)?;
+            let known = db.find(&name).ok_or_else(|| {
+                let names: Vec<&str> = db.people().iter().map(|p| p.name.as_str()).collect();
+                anyhow::anyhow!(
+                    "--as {name:?}: not in the people database {} (known: {})",
+                    settings.paths.people_db.display(),
+                    if names.is_empty() { "nobody".to_owned() } else { names.join(", ") }
+                )
+            })?;
+            (Some(known.name.to_string()), known.trust)
+        }
+        None => (None, trust),
+    };
     let runtime = runtime()?;
+    // People administration goes to a vision child without a camera on the configured database.
+    let (desk, jobs) = botronka_bus::people::PeopleDesk::channel();
+    let eyes =
+        botronka_perception::vision::VisionDevices { faces: None, people_db: settings.paths.people_db.clone(), jobs };
+    let vision_ctx = botronka_bus::ActorContext {
+        bus: botronka_bus::Bus::new(64, crate::app::initial_state(settings)),
+        shutdown: CancellationToken::new(),
+    };
+    let vision_config = settings.perception.vision.clone();
+    runtime.spawn(async move { botronka_perception::vision::run(vision_ctx, &vision_config, eyes).await });
+    let is_owner = trust == botronka_bus::Trust::Owner;
+    let present = Present { person: person.clone(), trust, owner_in_view: is_owner, owner_recently_seen: is_owner };
+    let mut pending = None;
+    let started = runtime.block_on(async { tokio::time::Instant::now() });
     let agent = crate::app::agent_settings(settings);
     let llm = if no_llm || !settings.cognition.llm.enabled {
         None
@@ -220,16 +259,35 @@ fn chat(settings: &Settings, trust: botronka_bus::Trust, no_llm: bool, json: boo
             None
         }
     };
-    let requester = botronka_bus::policy::Requester { person: None, trust };
+    let requester = botronka_bus::policy::Requester { person, trust };
     let mut history = Vec::new();
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read stdin")?;
         if line.trim().is_empty() {
             continue;
         }
-        let ask = Ask { utterance: &line, requester: &requester, clock: clock_now(), turn: None };
-        let llm = llm.as_ref().map(|client| client as &dyn Llm);
-        let outcome = runtime.block_on(decide_with(ask, agent.rules, llm, agent.turn_deadline, history.clone()));
+        let admin = parse_admin(&line).and_then(|intent| {
+            plan_admin(intent, &present, &mut pending, started.elapsed(), agent.people.approval_timeout)
+        });
+        let outcome = if let Some(step) = admin {
+            let speech = match step {
+                AdminStep::Say(speech) => speech,
+                AdminStep::Ask { question, pending: waiting } => {
+                    pending = Some(waiting);
+                    question
+                }
+                AdminStep::Change { first, change } => {
+                    let outcome = runtime.block_on(desk.ask(change.clone(), agent.people.answer_timeout, |_| {}));
+                    let result = result_speech(&change, &outcome);
+                    first.map_or(result.clone(), |first| format!("{first} {result}"))
+                }
+            };
+            administration(&line, &speech)
+        } else {
+            let ask = Ask { utterance: &line, requester: &requester, clock: clock_now(), turn: None };
+            let llm = llm.as_ref().map(|client| client as &dyn Llm);
+            runtime.block_on(decide_with(ask, agent.rules, llm, agent.turn_deadline, history.clone()))
+        };
         history.push((outcome.utterance.clone(), outcome.verdict.speech(&outcome.decision)));
         if history.len() > 3 {
             history.remove(0);

@@ -9,10 +9,14 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
+use anyhow::Context as _;
 use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
+use botronka_perception::people::{PeopleDb, Person};
+use botronka_perception::sim_faces::sim_embedding;
 use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
@@ -31,6 +35,8 @@ pub async fn run(
     record: Option<&Path>,
     interrupt: CancellationToken,
 ) -> anyhow::Result<SimReport> {
+    let people = tempfile::tempdir().context("cannot create a folder for the simulated people database")?;
+    let settings = Arc::new(with_known_people(&settings, scenario, people.path())?);
     let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
     let tap = bus.tap();
     let recorder = record.map(|path| Recorder::start(path, bus.tap())).transpose()?;
@@ -60,6 +66,7 @@ pub async fn run(
                 WorldChange::Command { text, trust } => {
                     operator_command(&bus, &settings, &channels.plans, text, *trust).await
                 }
+                WorldChange::Says { text } => hear(&bus, text),
                 _ => {}
             }
         }
@@ -86,6 +93,37 @@ pub async fn run(
     }
     let recording: Vec<Envelope> = tap.try_iter().map(|envelope| envelope.as_ref().clone()).collect();
     Ok(SimReport::measure(scenario, &recording, exit, bus.since_start(), world))
+}
+
+/// The settings with `paths.people_db` in `folder`, holding the scenario's known people: a
+/// simulation never reads or writes the robot's own database.
+fn with_known_people(settings: &Settings, scenario: &Scenario, folder: &Path) -> anyhow::Result<Settings> {
+    let mut settings = settings.clone();
+    settings.paths.people_db = folder.join("people.json");
+    let mut db = PeopleDb::load(&settings.paths.people_db)?;
+    for (name, trust) in &scenario.known {
+        let person = Person {
+            name: PersonName::parse(name).with_context(|| format!("{}: known person", scenario.origin))?,
+            trust: *trust,
+            embedding: sim_embedding(name),
+            samples: 1,
+            enrolled_ms: 0,
+        };
+        db.add(person).with_context(|| format!("{}: known person {name:?}", scenario.origin))?;
+    }
+    db.save()?;
+    Ok(settings)
+}
+
+/// What a person says reaches the agent as a transcript when the mic is open (until the voice
+/// issue plays it as speech through VAD and STT); said while the mic is closed, it is not heard.
+fn hear(bus: &Bus, text: &str) {
+    if bus.snapshot().can_open_mic(bus.since_start()) {
+        let turn = bus.next_turn();
+        bus.publish_in(Source::Simulator, Some(turn), Event::UtteranceTranscribed { text: text.to_owned(), stt_ms: 0 });
+    } else {
+        tracing::info!(target: "world", text, "not heard: the microphone is closed");
+    }
 }
 
 /// A console operator's command: parsed by the motion grammar, decided by the policy gate for the

@@ -296,18 +296,78 @@ mod interlock {
     }
 }
 
-fn chat(trust: &str, lines: &str) -> Vec<serde_json::Value> {
+/// `botronka chat --json --no-llm ARGS` on `lines`, with the people database at `people_db`.
+fn chat_as(args: &[&str], people_db: &Path, lines: &str) -> std::process::Output {
     use std::io::Write as _;
     let mut child = Command::new(env!("CARGO_BIN_EXE_botronka"))
-        .args(["--config", &path("test.toml"), "chat", "--json", "--no-llm", "--trust", trust])
+        .args(["--config", &path("test.toml"), "chat", "--json", "--no-llm"])
+        .args(args)
+        .env("BOTRONKA__PATHS__PEOPLE_DB", people_db)
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("chat starts");
     child.stdin.take().expect("stdin").write_all(lines.as_bytes()).expect("written");
-    let out = child.wait_with_output().expect("chat ends");
-    assert_eq!(out.status.code(), Some(0));
+    child.wait_with_output().expect("chat ends")
+}
+
+fn replies(out: &std::process::Output) -> Vec<serde_json::Value> {
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).lines().map(|line| serde_json::from_str(line).expect("a JSON line")).collect()
+}
+
+fn chat(trust: &str, lines: &str) -> Vec<serde_json::Value> {
+    let dir = tempfile::tempdir().expect("temp dir");
+    replies(&chat_as(&["--trust", trust], &dir.path().join("people.json"), lines))
+}
+
+#[test]
+fn chat_as_a_person_of_the_database_takes_their_trust_and_the_owner_administers_by_text() {
+    use botronka_bus::Trust;
+    use botronka_bus::people::PersonName;
+    use botronka_perception::people::{PeopleDb, Person};
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db_path = dir.path().join("people.json");
+    let mut db = PeopleDb::load(&db_path).expect("empty");
+    for (name, trust) in [("Yassine", Trust::Owner), ("Anna", Trust::Guest)] {
+        let name = PersonName::parse(name).expect("a name");
+        db.add(Person { name, trust, embedding: vec![1.0], samples: 1, enrolled_ms: 0 }).expect("added");
+    }
+    db.save().expect("saved");
+    let anna = replies(&chat_as(
+        &["--as", "ANNA"],
+        &db_path,
+        "move forward
+",
+    ));
+    assert_eq!(anna[0]["policy"]["allowed"], false, "a guest");
+    let owner = replies(&chat_as(
+        &["--as", "yassine"],
+        &db_path,
+        "make anna a friend
+my name is Bob
+",
+    ));
+    assert_eq!(owner[0]["decision"]["speak"], "Done. Anna is now a friend.");
+    assert_eq!(owner[1]["decision"]["speak"], "I already know you as Yassine.");
+    assert_eq!(PeopleDb::load(&db_path).expect("reads").find("anna").map(|p| p.trust), Some(Trust::Friend));
+    let anna = replies(&chat_as(
+        &["--as", "anna"],
+        &db_path,
+        "move forward
+",
+    ));
+    assert_eq!(anna[0]["motion"]["action"], "forward", "a friend now");
+    let nobody = chat_as(
+        &["--as", "zed"],
+        &db_path,
+        "hi
+",
+    );
+    assert_eq!(nobody.status.code(), Some(1));
+    let error = String::from_utf8_lossy(&nobody.stderr);
+    assert!(error.contains("--as \"zed\": not in the people database") && error.contains("Yassine, Anna"), "{error}");
 }
 
 #[test]

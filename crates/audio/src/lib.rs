@@ -22,12 +22,18 @@
 //! Failure behaviour: `audio_io` and `stt` degrade to `no_hearing`, `tts` to `no_voice`; the state store
 //! unmutes the mic when `tts` fails.
 //!
-//! Built so far: configuration. Capture, VAD, whisper and Piper come with the voice issue; until then
-//! the three children publish nothing.
+//! Built so far: configuration, and the TTS child ([`run_tts`]: one request at a time, in order,
+//! muting the mic while it speaks) with the simulator's [`SimVoice`]. Capture, VAD, whisper and
+//! Piper come with the voice issue; until then `audio_io` and `stt` publish nothing and the robot's
+//! TTS child has no voice.
 
 use botronka_bus::config::{Checker, Validate};
 use botronka_bus::{ActorContext, Source};
 use serde::{Deserialize, Serialize};
+
+mod speech;
+
+pub use speech::{SimVoice, Voice, run_tts};
 
 /// `[audio]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -230,11 +236,5 @@ pub async fn run_audio_io(ctx: ActorContext, _config: &AudioConfig) -> Result<()
 /// The speech-to-text child. Publishes nothing yet (see the crate docs).
 pub async fn run_stt(ctx: ActorContext, _config: &SttConfig) -> Result<(), std::convert::Infallible> {
     ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build yet").await;
-    Ok(())
-}
-
-/// The text-to-speech child. Publishes nothing yet (see the crate docs).
-pub async fn run_tts(ctx: ActorContext, _config: &TtsConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Tts, "no voice in this build yet: replies are not spoken").await;
     Ok(())
 }

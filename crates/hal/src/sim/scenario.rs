@@ -10,6 +10,8 @@
 //! at 5 s: person "obama" leaves
 //! at 6 s: crash vision
 //! at 8 s: command "move forward for two seconds" as owner
+//! known "anna" as friend          # in the simulated people database from the start
+//! expect by 4 s: said "moving forward"
 //! expect by 6 s: wheels stopped
 //! expect by 7 s: actor vision restarted
 //! expect never: degraded no_vision
@@ -32,6 +34,8 @@ pub struct Scenario {
     /// World changes and faults, in time order.
     pub timeline: Vec<Step>,
     pub expectations: Vec<Expectation>,
+    /// People the robot knows at the start (`known "NAME" as TRUST`): the simulated people database.
+    pub known: Vec<(String, Trust)>,
 }
 
 /// One timed line of the timeline.
@@ -122,6 +126,8 @@ pub enum Check {
     Emotion(Emotion),
     /// `motion refused` (any reason), or `motion refused for obstacle|sensor|policy|late`.
     Refused(Option<RefusalKind>),
+    /// `said "TEXT"`: the robot was asked to say something containing TEXT (any case).
+    Said(String),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -148,6 +154,7 @@ impl Check {
             }
             (Check::Emotion(wanted), Event::EmotionShown { emotion }) => wanted == emotion,
             (Check::Refused(wanted), Event::MotionRefused { kind, .. }) => wanted.is_none_or(|wanted| wanted == *kind),
+            (Check::Said(wanted), Event::Say(speech)) => speech.text.to_lowercase().contains(wanted.as_str()),
             _ => false,
         }
     }
@@ -189,6 +196,7 @@ impl Scenario {
         let mut duration = None;
         let mut timeline = Vec::new();
         let mut expectations = Vec::new();
+        let mut known = Vec::new();
         for (index, raw) in text.lines().enumerate() {
             let line = index + 1;
             let fail = |problem: String| ScenarioError { origin: origin.to_owned(), line, problem };
@@ -198,6 +206,8 @@ impl Scenario {
             }
             if let Some(rest) = content.strip_prefix("duration ") {
                 duration = Some(parse_time(rest).map_err(fail)?);
+            } else if let Some(rest) = content.strip_prefix("known ") {
+                known.push(parse_known(rest).map_err(fail)?);
             } else if let Some(rest) = content.strip_prefix("at ") {
                 let (time, change) = rest.split_once(':').ok_or_else(|| fail(expected_timed_line()))?;
                 let at = parse_time(time).map_err(fail)?;
@@ -218,12 +228,18 @@ impl Scenario {
             }))
             .max()
             .unwrap_or_default();
-        Ok(Scenario { origin: origin.to_owned(), duration: duration.unwrap_or(last + TAIL), timeline, expectations })
+        Ok(Scenario {
+            origin: origin.to_owned(),
+            duration: duration.unwrap_or(last + TAIL),
+            timeline,
+            expectations,
+            known,
+        })
     }
 }
 
 fn expected_timed_line() -> String {
-    "expected `at <time>: <change>`, `expect by <time>: <check>`, `expect never: <check>` or `duration <time>`".into()
+    "expected `at <time>: <change>`, `expect by <time>: <check>`, `expect never: <check>`, `known \"NAME\" as TRUST` or `duration <time>`".into()
 }
 
 /// `2 s`, `2.5s`, `500 ms`.
@@ -304,6 +320,7 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         ["emotion", name] => Check::Emotion(Emotion::from_name(name).ok_or_else(|| {
             format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
         })?),
+        ["said", ..] => Check::Said(quoted(check)?.to_lowercase()),
         ["motion", "refused"] => Check::Refused(None),
         ["motion", "refused", "for", kind] => Check::Refused(Some(
             serde_json::from_value(serde_json::Value::String((*kind).to_owned()))
@@ -312,12 +329,24 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
-                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME` or `motion refused`",
+                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME`, `said \"TEXT\"` or `motion refused`",
                 check.trim()
             ));
         }
     };
     Ok((when, check))
+}
+
+/// `"anna" as friend`.
+fn parse_known(text: &str) -> Result<(String, Trust), String> {
+    let name = quoted(text)?;
+    let trust = text
+        .rsplit_once(" as ")
+        .ok_or_else(|| format!("{text:?}: expected `known \"NAME\" as TRUST`"))?
+        .1
+        .parse::<Trust>()
+        .map_err(|error| error.to_string())?;
+    Ok((name, trust))
 }
 
 fn quoted(text: &str) -> Result<String, String> {

@@ -1,0 +1,75 @@
+//! The TTS child under paused time with the simulated voice: requests in order, one at a time, the
+//! mic muted exactly while speaking, a voice that hangs cut off by the synthesis timeout.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use botronka_audio::{SimVoice, TtsConfig, Voice, run_tts};
+use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
+use botronka_testkit::{Probe, test_bus};
+use tokio_util::sync::CancellationToken;
+
+fn config() -> TtsConfig {
+    TtsConfig {
+        voice: "en_US-lessac-medium.onnx".into(),
+        player: "cpal".into(),
+        startup_announcement: false,
+        startup_text: "Botronka is waking up".into(),
+        phrases: Vec::new(),
+        synthesis_timeout_s: 10.0,
+    }
+}
+
+fn say(text: &str) -> Event {
+    Event::Say(Speech { text: text.into(), kind: SpeechKind::Reply })
+}
+
+#[tokio::test(start_paused = true)]
+async fn requests_are_spoken_in_order_one_at_a_time_with_the_mic_muted() {
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let voice = SimVoice::default();
+    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(voice))).await });
+    tokio::task::yield_now().await;
+    bus.publish(Source::Agent, say("Moving forward."));
+    bus.publish(Source::Agent, say("Hi there."));
+    let first = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    assert!(matches!(&first.event, Event::SpeechStarted(s) if s.text == "Moving forward."));
+    assert!(bus.snapshot().mic_muted(), "muted while speaking");
+    let done = probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechFinished(_))).await;
+    assert_eq!(done.since_start() - first.since_start(), voice.duration("Moving forward."));
+    let second = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    assert!(matches!(&second.event, Event::SpeechStarted(s) if s.text == "Hi there."));
+    probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechFinished(_))).await;
+    assert!(!bus.snapshot().mic_muted(), "unmuted after the last phrase");
+}
+
+/// A voice that never finishes (fault injection beside the simulated one).
+struct Hanging;
+
+impl Voice for Hanging {
+    fn speak<'a>(&'a self, _text: &'a str) -> Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
+        Box::pin(std::future::pending())
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_hanging_voice_fails_after_the_timeout_and_unmutes() {
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    tokio::spawn(async move {
+        run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(Arc::new(Hanging))).await
+    });
+    let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    assert!(
+        matches!(&started.event, Event::SpeechStarted(s) if s.text == "Botronka is waking up"),
+        "the announcement first"
+    );
+    let failed = probe.expect(Duration::from_secs(11), |e| matches!(e, Event::SpeechFailed { .. })).await;
+    assert_eq!(failed.since_start() - started.since_start(), Duration::from_secs(10));
+    assert!(!bus.snapshot().mic_muted());
+}
