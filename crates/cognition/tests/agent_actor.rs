@@ -24,19 +24,28 @@ fn settings() -> AgentSettings {
     }
 }
 
-/// A people desk nobody serves: its jobs can be inspected.
-fn desk() -> PeopleDesk {
-    PeopleDesk::channel().0
+/// An agent child on a fresh bus, and the ends of its channels.
+struct Agent {
+    bus: botronka_bus::Bus,
+    plans: tokio::sync::mpsc::Receiver<botronka_bus::policy::AuthorizedMotion>,
+    /// People jobs, unanswered unless the test answers them.
+    jobs: botronka_bus::people::PeopleJobs,
+}
+
+async fn start(settings: AgentSettings) -> Agent {
+    let bus = test_bus();
+    let (plan_sender, plans) = tokio::sync::mpsc::channel(4);
+    let (desk, jobs) = PeopleDesk::channel();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    tokio::spawn(run_agent(ctx, settings, plan_sender, desk));
+    tokio::task::yield_now().await;
+    Agent { bus, plans, jobs }
 }
 
 #[tokio::test(start_paused = true)]
 async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_turn() {
-    let bus = test_bus();
+    let Agent { bus, plans: mut received, .. } = start(settings()).await;
     let mut probe = Probe::new(&bus);
-    let (plans, mut received) = tokio::sync::mpsc::channel(4);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, settings(), plans, desk()));
-    tokio::task::yield_now().await;
     let anna = Identity {
         face_present: true,
         name: Some("anna".into()),
@@ -64,12 +73,8 @@ async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_tur
 
 #[tokio::test(start_paused = true)]
 async fn a_stranger_is_refused_aloud_and_nothing_moves() {
-    let bus = test_bus();
+    let Agent { bus, plans: mut received, .. } = start(settings()).await;
     let mut probe = Probe::new(&bus);
-    let (plans, mut received) = tokio::sync::mpsc::channel(4);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(run_agent(ctx, settings(), plans, desk()));
-    tokio::task::yield_now().await;
     bus.publish(Source::Vision, Event::IdentityObserved(Identity { face_present: true, ..Identity::nobody() }));
     bus.publish_in(
         Source::Stt,
@@ -124,11 +129,9 @@ mod llm_turns {
     /// Runs one turn ("tell me a joke", transcribed 600 ms after the end of speech) and returns
     /// (ms from end of speech to the reply, the reply, what was said, LLM-thinking flags).
     async fn turn(fake: Fake) -> (u128, Reply, String, Vec<bool>) {
-        let bus = test_bus();
+        let Agent { bus, plans: _received, .. } =
+            start(AgentSettings { llm: Some(Arc::new(fake)), ..settings() }).await;
         let tap = bus.tap();
-        let (plans, _received) = tokio::sync::mpsc::channel(4);
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-        tokio::spawn(run_agent(ctx, AgentSettings { llm: Some(Arc::new(fake)), ..settings() }, plans, desk()));
         tokio::time::sleep(Duration::from_millis(600)).await;
         bus.publish_in(
             Source::Stt,
@@ -221,13 +224,8 @@ mod people {
 
     #[tokio::test(start_paused = true)]
     async fn the_owner_approves_a_newcomer_and_the_result_is_spoken_while_stop_still_works() {
-        let bus = test_bus();
+        let Agent { bus, plans: mut received, jobs } = start(settings()).await;
         let mut probe = Probe::new(&bus);
-        let (plans, mut received) = tokio::sync::mpsc::channel(4);
-        let (desk, jobs) = PeopleDesk::channel();
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-        tokio::spawn(run_agent(ctx, settings(), plans, desk));
-        tokio::task::yield_now().await;
         bus.publish(Source::Vision, stranger_with_owner());
         say(&bus, "My name is Anna.");
         let asked = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
@@ -253,13 +251,8 @@ mod people {
 
     #[tokio::test(start_paused = true)]
     async fn nobody_answering_is_spoken_after_the_timeout_and_claims_change_nothing() {
-        let bus = test_bus();
+        let Agent { bus, plans: _received, jobs } = start(settings()).await;
         let mut probe = Probe::new(&bus);
-        let (plans, _received) = tokio::sync::mpsc::channel(4);
-        let (desk, jobs) = PeopleDesk::channel();
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-        tokio::spawn(run_agent(ctx, settings(), plans, desk));
-        tokio::task::yield_now().await;
         // A guest claiming to be the owner cannot promote anyone.
         let guest = Identity {
             face_present: true,
