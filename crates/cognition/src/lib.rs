@@ -4,7 +4,7 @@
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
-//! | `agent` | [`run_agent`] | `UtteranceTranscribed`, state `watch` (who is here, with what trust), `PeopleAnswered` | `ReplyDecided`, `Say`, `LlmThinkingChanged`, `AgentFailed`, `Beep`, `PeopleRequested`, `Stop`; authorised motion on actuation's channel |
+//! | `agent` | [`run_agent`] | `UtteranceTranscribed`, state `watch` (who is here, with what trust, whether an OWNER is in view) | `ReplyDecided`, `Say`, `LlmThinkingChanged`, `AgentFailed`, `Beep`, `PeopleRequested`, `Stop`; authorised motion on actuation's channel; people jobs on the people desk |
 //!
 //! Timing rules and their keys (seed §7):
 //! - every turn must be answered within `agent.turn_deadline_s` of the end of speech (thesis FR-4);

@@ -5,7 +5,7 @@
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
 //! | `range` | [`range::run`] | a [`RangeFinder`](botronka_hal::RangeFinder) | `DistanceMeasured` every `perception.range.sensor_period_s` |
-//! | `vision` | [`vision::run`] | a camera, the people database, `PeopleRequested` | `IdentityObserved`, `VisionFailed`, `PeopleAnswered` |
+//! | `vision` | [`vision::run`] | a face source, the people database, jobs on the people desk | `IdentityObserved`, `VisionFailed`, `PeopleAnswered` |
 //!
 //! Timing rules and their keys:
 //! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up;
@@ -17,8 +17,11 @@
 //! `range` is critical (motion stops and the process exits when it cannot be kept running), `vision`
 //! degrades to `no_vision` (everyone UNKNOWN, motion locked).
 //!
-//! Built so far: the range loop with its filter and the HC-SR04 driver. The vision actor and the
-//! health monitor come with their issues; until then `vision::run` publishes nothing.
+//! Built so far: the range loop with its filter and the HC-SR04 driver; the people database
+//! ([`people`]) and the vision child ([`vision`]: matching, stability gate, presence hold, people
+//! jobs) over a [`FaceSource`](vision::FaceSource), with the simulator's [`sim_faces`]. The camera,
+//! YuNet and the embedders come with the perception issue; until then the robot's vision child
+//! serves the people database and sees nobody.
 
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
