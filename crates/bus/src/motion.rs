@@ -7,7 +7,7 @@
 //! - is a bare direction phrase (forward, backward, back, left, right, straight ahead) with at most a
 //!   duration or distance.
 //!
-//! "stop", "halt" or "freeze" anywhere is always a stop; "go ahead and <something>" is motion only if
+//! "stop", "halt" or "freeze" anywhere is always a stop; "go ahead and `<something>`" is motion only if
 //! the something is.
 //! So "alright", "that's right", "I left my keys" and "copyright" are never motion (seed §19.3).
 //! Durations and distances accept digits and English number words ("two seconds", "half a second",

@@ -24,7 +24,7 @@ pub enum Action {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Verdict {
     pub action: Option<Action>,
-    /// Why the command was refused; spoken as "I cannot do that right now: <reason>."
+    /// Why the command was refused; spoken as "I cannot do that right now: `<reason>`."
     pub refusal: Option<String>,
     /// The plan that was asked for, allowed or not.
     pub plan: Option<MotionPlan>,

@@ -17,7 +17,7 @@ use serde_json::{Value, json};
 
 /// The schema the model must follow (the original's prompt described it in words, seed §7.5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
-/// Replies are read into it; the schema sent to the server is [`DecisionShape`]'s.
+/// Replies are read into it; the schema sent to the server is `DecisionShape`'s.
 pub struct LlmDecision {
     /// "chat" for conversation, "command" for a movement request.
     #[serde(rename = "type")]

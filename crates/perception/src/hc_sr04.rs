@@ -2,7 +2,7 @@
 //!
 //! Each period the thread raises the trigger for 10 µs, waits for the echo to rise, and times how
 //! long it stays high. An echo that never rises is a fault (wiring or a dead sensor); one that stays
-//! high past `echo_timeout_ms` means nothing is within range. [`RangeFinder::read`] returns the latest
+//! high past `echo_timeout_ms` means nothing is within range. [`RangeFinder::read`](botronka_hal::RangeFinder::read) returns the latest
 //! measurement without blocking.
 
 use std::time::Duration;
