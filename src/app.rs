@@ -1,4 +1,4 @@
-//! Wiring: the nine supervised children, built from the settings and a set of devices.
+//! Wiring: the ten supervised children, built from the settings and a set of devices.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -11,6 +11,7 @@ use botronka_audio::{SimVoice, Voice, run_audio_io, run_stt, run_tts};
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
+use botronka_cognition::server::{ServerSettings, ServerSpec, run_llm_server};
 use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
@@ -228,6 +229,26 @@ pub fn agent_settings(settings: &Settings) -> AgentSettings {
     }
 }
 
+/// The `llm` child's settings: what to spawn (when `llm.server.spawn`), and the client it checks with.
+pub fn llm_server_settings(settings: &Settings) -> ServerSettings {
+    let (llm, server) = (&settings.cognition.llm, &settings.cognition.llm.server);
+    let spawn = server.spawn.then(|| ServerSpec {
+        binary: PathBuf::from(&server.binary),
+        model: settings.paths.models_dir.join(&server.model),
+        chat_template: (!server.chat_template.is_empty())
+            .then(|| settings.paths.models_dir.join(&server.chat_template)),
+        port: llm.port(),
+        threads: if server.threads == 0 { ServerSpec::automatic_threads() } else { server.threads },
+        context: server.context,
+    });
+    ServerSettings {
+        spawn,
+        client: llm.client_settings(),
+        startup_timeout: Duration::from_secs_f64(server.startup_timeout_s),
+        health_every: Duration::from_secs_f64(server.health_every_s),
+    }
+}
+
 /// The two capability channels that never ride the bus: authorised motion (the agent and the
 /// simulator's operator send, the motion child receives) and people jobs (the agent asks, the
 /// vision child answers). Both ends outlive child restarts.
@@ -285,7 +306,7 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
-/// The nine children in start order: motion and the range finder are critical, the others degrade.
+/// The ten children in start order: motion and the range finder are critical, the others degrade.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
@@ -297,6 +318,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         jobs: Arc::clone(&channels.people_jobs),
     };
     let agent = agent_settings(settings);
+    let llm_server = llm_server_settings(settings);
     vec![
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
@@ -319,6 +341,8 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
             .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
             .degrades_to(DegradedMode::NoHearing),
+        child(settings, Source::Llm, move |ctx, _| run_llm_server(ctx, llm_server.clone()))
+            .degrades_to(DegradedMode::NoLlm),
         child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone()))
             .degrades_to(DegradedMode::NoAgent),
         child(settings, Source::Tts, move |ctx, s| {
@@ -371,7 +395,7 @@ mod tests {
     use botronka_hal::sim::SimConfig;
 
     #[test]
-    fn the_nine_children_start_in_order_with_motion_and_range_critical() {
+    fn the_ten_children_start_in_order_with_motion_and_range_critical() {
         let settings = Arc::new(
             crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings,
         );

@@ -1,4 +1,4 @@
-//! The supervisor: starts the nine children, restarts them when they fail, and escalates.
+//! The supervisor: starts the ten children, restarts them when they fail, and escalates.
 //!
 //! Modelled on Erlang/OTP's one-for-one supervisor:
 //!

@@ -416,7 +416,8 @@ fn chat_rejects_an_unknown_trust_level() {
 /// points BOTRONKA_LLAMA_SERVER and BOTRONKA_LLM_MODEL at them.
 mod real_llm {
     use super::*;
-    use botronka_cognition::llm::{LlamaProcess, LlamaServer, Llm, LlmDecision, LlmKind, LlmRequest, ServerSpec};
+    use botronka_cognition::llm::{LlamaServer, Llm, LlmDecision, LlmKind, LlmRequest};
+    use botronka_cognition::server::{LlamaProcess, ServerError, ServerSettings, ServerSpec, run_llm_server};
     use std::time::Duration;
 
     fn engine(variable: &str, what: &str) -> PathBuf {
@@ -432,27 +433,83 @@ mod real_llm {
             .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models"), PathBuf::from)
     }
 
-    async fn start() -> (LlamaProcess, LlamaServer) {
+    /// The real engine on a free loopback port, one thread.
+    fn spec() -> ServerSpec {
         let port =
             std::net::TcpListener::bind("127.0.0.1:0").expect("a free port").local_addr().expect("address").port();
         let template = models_dir().join("llm/gemma3.jinja");
         assert!(template.is_file(), "real engine missing: chat template {} not found", template.display());
-        let spec = ServerSpec {
+        ServerSpec {
             binary: engine("BOTRONKA_LLAMA_SERVER", "llama-server"),
             model: engine("BOTRONKA_LLM_MODEL", "the GGUF model"),
             chat_template: Some(template),
             port,
             threads: 1,
             context: 2048,
-        };
-        let mut process = LlamaProcess::spawn(&spec).expect("llama-server starts");
+        }
+    }
+
+    fn client_settings(port: u16) -> botronka_cognition::llm::LlmSettings {
         let mut settings = load(None, &Environ::default()).expect("defaults").settings.cognition.llm.client_settings();
-        settings.url = process.url().to_owned();
+        settings.url = format!("http://127.0.0.1:{port}");
         settings.temperature = 0.0;
         settings.request_timeout = Duration::from_secs(90);
-        let client = LlamaServer::new(settings).expect("client");
+        settings
+    }
+
+    async fn start() -> (LlamaProcess, LlamaServer) {
+        let spec = spec();
+        let mut process = LlamaProcess::spawn(&spec).expect("llama-server starts");
+        let client = LlamaServer::new(client_settings(spec.port)).expect("client");
         process.wait_ready(&client, Duration::from_secs(120)).await.expect("llama-server loads its model");
         (process, client)
+    }
+
+    /// The pid of the llama-server listening on `port`, from /proc.
+    fn server_pid(port: u16) -> Option<u32> {
+        let wanted = format!("--port\0{port}\0");
+        std::fs::read_dir("/proc").ok()?.flatten().find_map(|entry| {
+            let pid: u32 = entry.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+            String::from_utf8_lossy(&cmdline).contains(&wanted).then_some(pid)
+        })
+    }
+
+    /// The `llm` child spawns the real server, notices when it is killed, and stops it on shutdown.
+    #[tokio::test]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_llm_child_supervises_a_real_llama_server() {
+        let spec = spec();
+        let port = spec.port;
+        let settings = ServerSettings {
+            spawn: Some(spec),
+            client: client_settings(port),
+            startup_timeout: Duration::from_secs(120),
+            health_every: Duration::from_secs(1),
+        };
+        let client = LlamaServer::new(client_settings(port)).expect("client");
+        let bus = botronka_bus::Bus::new(64, botronka_bus::RuntimeState::default());
+        // A crash: the child reports the exit, so the supervisor restarts it.
+        let ctx = botronka_bus::ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let crashed = tokio::spawn(run_llm_server(ctx, settings.clone()));
+        while !client.ready().await {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let pid = server_pid(port).expect("llama-server runs");
+        assert!(Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs").success());
+        let outcome = tokio::time::timeout(Duration::from_secs(10), crashed).await.expect("noticed").expect("joined");
+        assert!(matches!(outcome, Err(ServerError::Exited(_))), "{outcome:?}");
+        // A shutdown: the server is stopped and reaped.
+        let shutdown = CancellationToken::new();
+        let ctx = botronka_bus::ActorContext { bus, shutdown: shutdown.clone() };
+        let running = tokio::spawn(run_llm_server(ctx, settings));
+        while !client.ready().await {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        shutdown.cancel();
+        let outcome = tokio::time::timeout(Duration::from_secs(10), running).await.expect("stopped").expect("joined");
+        assert!(outcome.is_ok(), "{outcome:?}");
+        assert_eq!(server_pid(port), None, "no llama-server left behind");
     }
 
     #[tokio::test]

@@ -82,6 +82,18 @@ fn main() -> anyhow::Result<()> {
             let env = prepare(&root, yes, &mut phases)?;
             let mut command = cargo(&env);
             command.args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"]).args(args);
+            // The simulated robot thinks with the real llama-server and model from the cached venv,
+            // unless the caller configured its own.
+            let server = [
+                ("BOTRONKA__COGNITION__LLM__SERVER__SPAWN", Some("true".to_owned())),
+                ("BOTRONKA__COGNITION__LLM__SERVER__BINARY", env.engine("BOTRONKA_LLAMA_SERVER")),
+                ("BOTRONKA__COGNITION__LLM__SERVER__MODEL", env.engine("BOTRONKA_LLM_MODEL")),
+            ];
+            for (variable, value) in server {
+                if let Some(value) = value.filter(|_| std::env::var_os(variable).is_none()) {
+                    command.env(variable, value);
+                }
+            }
             let status = command.status().context("cannot run cargo")?;
             std::process::exit(status.code().unwrap_or(1));
         }
@@ -148,6 +160,13 @@ struct Env {
     target_dir: PathBuf,
     /// Engine paths for the real-engine tests.
     engines: Vec<(&'static str, String)>,
+}
+
+impl Env {
+    /// The path located for engine `variable`.
+    fn engine(&self, variable: &str) -> Option<String> {
+        self.engines.iter().find(|(name, _)| *name == variable).map(|(_, value)| value.clone())
+    }
 }
 
 fn cargo(env: &Env) -> Command {

@@ -1,4 +1,4 @@
-//! Bus latency and throughput: one publisher, nine subscribers (the nine supervised children).
+//! Bus latency and throughput: one publisher, nine subscribers (about one per supervised child).
 
 use std::time::{Duration, Instant};
 

@@ -171,7 +171,7 @@ impl Event {
     ];
 }
 
-/// Who published an envelope: one of the nine supervised activities, or the runtime around them.
+/// Who published an envelope: one of the ten supervised activities, or the runtime around them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Source {
@@ -184,20 +184,24 @@ pub enum Source {
     Motion,
     Display,
     Buzzer,
+    /// llama-server, spawned and supervised (or an external service it only reports on).
+    Llm,
     Supervisor,
     Simulator,
     Console,
 }
 
 impl Source {
-    /// The nine supervised activities, in start order (the original's registration order, motion last).
-    pub const CHILDREN: [Source; 9] = [
+    /// The ten supervised activities, in start order (the original's registration order, the LLM
+    /// server before the agent, motion last).
+    pub const CHILDREN: [Source; 10] = [
         Source::Range,
         Source::Buzzer,
         Source::Display,
         Source::Vision,
         Source::AudioIo,
         Source::Stt,
+        Source::Llm,
         Source::Agent,
         Source::Tts,
         Source::Motion,
@@ -214,6 +218,7 @@ impl Source {
             Source::Motion => "motion",
             Source::Display => "display",
             Source::Buzzer => "buzzer",
+            Source::Llm => "llm",
             Source::Supervisor => "supervisor",
             Source::Simulator => "simulator",
             Source::Console => "console",
@@ -225,7 +230,7 @@ impl Source {
         Source::ALL.into_iter().find(|source| source.name() == name)
     }
 
-    const ALL: [Source; 12] = [
+    const ALL: [Source; 13] = [
         Source::Vision,
         Source::Range,
         Source::AudioIo,
@@ -235,6 +240,7 @@ impl Source {
         Source::Motion,
         Source::Display,
         Source::Buzzer,
+        Source::Llm,
         Source::Supervisor,
         Source::Simulator,
         Source::Console,
@@ -263,6 +269,8 @@ pub enum DegradedMode {
     NoDisplay,
     /// The buzzer is down: patterns are not played.
     NoBuzzer,
+    /// llama-server is down: the fast path answers alone.
+    NoLlm,
 }
 
 impl DegradedMode {
@@ -274,6 +282,7 @@ impl DegradedMode {
             DegradedMode::NoAgent => "no agent: only stop requests act",
             DegradedMode::NoDisplay => "no display: emotions are not shown",
             DegradedMode::NoBuzzer => "no buzzer: patterns are not played",
+            DegradedMode::NoLlm => "no LLM: the fast path answers alone",
         }
     }
 }

@@ -255,7 +255,7 @@ impl RuntimeState {
             Source::Tts => self.end_speaking(now),
             Source::Motion => self.moving = false,
             Source::Buzzer => self.buzzer_active = false,
-            Source::Stt | Source::Display | Source::Supervisor | Source::Simulator | Source::Console => {}
+            Source::Stt | Source::Display | Source::Llm | Source::Supervisor | Source::Simulator | Source::Console => {}
         }
     }
 

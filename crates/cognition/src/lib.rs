@@ -4,6 +4,7 @@
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
+//! | `llm` | [`server::run_llm_server`] | `llm.server` settings, llama-server's `/health` | a spawned llama-server (or only watches an external one) |
 //! | `agent` | [`run_agent`] | `UtteranceTranscribed`, state `watch` (who is here, with what trust, whether an OWNER is in view) | `ReplyDecided`, `Say`, `LlmThinkingChanged`, `AgentFailed`, `Beep`, `PeopleRequested`, `Stop`; authorised motion on actuation's channel; people jobs on the people desk |
 //!
 //! Timing rules and their keys (seed §7):
@@ -15,7 +16,10 @@
 //!   apart while perception samples the face, and waits at most `agent.registration_timeout_s` for its
 //!   answer (every other change too); the wait never blocks the next turn.
 //!
-//! Failure behaviour: degrades to `no_agent` (only stop requests act); the state store ends THINKING
+//! - the spawned llama-server must answer `/health` within `llm.server.startup_timeout_s`, is asked
+//!   every `llm.server.health_every_s` and restarted after three failures in a row.
+//!
+//! Failure behaviour: `llm` degrades to `no_llm` (the fast path answers alone); the agent degrades to `no_agent` (only stop requests act); the state store ends THINKING
 //! when the agent fails.
 //!
 //! Built so far: the fast path ([`answer`]: every original intent on words and phrases, and every
@@ -24,7 +28,7 @@
 //! llama-server client ([`llm`]: schema from the Rust type, `json_schema` response format,
 //! defensive parsing, retries only for unreachable servers, readiness through `/health`),
 //! [`decide_with`] for one turn within its deadline, people administration by voice ([`admin`]),
-//! and the agent child.
+//! the agent child, and llama-server spawned and supervised as the `llm` child ([`server`]).
 
 use botronka_bus::Trust;
 use botronka_bus::config::{Checker, Validate};
@@ -35,6 +39,7 @@ mod agent;
 mod fast;
 mod gate;
 pub mod llm;
+pub mod server;
 mod shell;
 
 pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, administration, decide, decide_with, needs_llm};
@@ -90,9 +95,22 @@ pub struct LlmConfig {
     pub retries: u32,
     /// Sampling seed, so the same question gets the same answer.
     pub seed: i64,
+    pub server: server::LlmServerConfig,
 }
 
 impl LlmConfig {
+    /// The port of `url` (80 when it names none).
+    pub fn port(&self) -> u16 {
+        let authority = self.url.split("://").nth(1).unwrap_or(&self.url).split('/').next().unwrap_or_default();
+        authority.rsplit_once(':').and_then(|(_, port)| port.parse().ok()).unwrap_or(80)
+    }
+
+    /// `url` names this machine (a spawned server listens on 127.0.0.1 only).
+    fn url_is_loopback(&self) -> bool {
+        let rest = self.url.split("://").nth(1).unwrap_or_default();
+        rest.starts_with("127.0.0.1") || rest.starts_with("localhost") || rest.starts_with("[::1]")
+    }
+
     /// The client's settings; `deadline` bounds one request.
     pub fn client_settings(&self) -> llm::LlmSettings {
         llm::LlmSettings {
@@ -145,6 +163,10 @@ impl Validate for LlmConfig {
         check.require("system_prompt", !self.system_prompt.trim().is_empty(), || "is empty: expected a prompt".into());
         check.range("connect_timeout_s", self.connect_timeout_s, 0.1..=30.0);
         check.range("retries", self.retries, 0..=10);
+        check.section("server", &self.server);
+        check.require("url", !self.server.spawn || self.url_is_loopback(), || {
+            format!("{:?} is not this machine, but server.spawn starts llama-server on 127.0.0.1: expected http://127.0.0.1:PORT", self.url)
+        });
         for (index, example) in self.examples.iter().enumerate() {
             check.require("examples", llm::parse_reply(&example.reply, None).is_ok(), || {
                 format!("example {} has a reply that is not a decision: expected JSON such as {{\"type\": \"chat\", \"speak\": \"Hi!\"}}", index + 1)

@@ -1,0 +1,105 @@
+//! The `llm` child's faults, with stand-ins only for what the real llama-server cannot do on demand
+//! (the real server is supervised in the root crate's real-engine tests).
+
+use std::os::unix::fs::PermissionsExt as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use botronka_bus::ActorContext;
+use botronka_cognition::llm::LlmSettings;
+use botronka_cognition::server::{ServerError, ServerSettings, ServerSpec, run_llm_server};
+use botronka_testkit::test_bus;
+use tokio_util::sync::CancellationToken;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn client(port: u16) -> LlmSettings {
+    LlmSettings {
+        url: format!("http://127.0.0.1:{port}"),
+        model: "local".into(),
+        system_prompt: "You are a robot.".into(),
+        examples: Vec::new(),
+        temperature: 0.0,
+        max_tokens: 64,
+        seed: 1,
+        connect_timeout: Duration::from_millis(200),
+        request_timeout: Duration::from_secs(1),
+        retries: 0,
+    }
+}
+
+/// A stand-in executable with this shell body.
+fn script(dir: &Path, body: &str) -> PathBuf {
+    let path = dir.join("llama-server");
+    std::fs::write(&path, format!("#!/bin/sh\n{body}\n")).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
+}
+
+fn settings(binary: PathBuf, model: PathBuf) -> ServerSettings {
+    let port = free_port();
+    ServerSettings {
+        spawn: Some(ServerSpec { binary, model, chat_template: None, port, threads: 1, context: 512 }),
+        client: client(port),
+        startup_timeout: Duration::from_secs(1),
+        health_every: Duration::from_secs(1),
+    }
+}
+
+fn ctx() -> ActorContext {
+    ActorContext { bus: test_bus(), shutdown: CancellationToken::new() }
+}
+
+#[tokio::test]
+async fn a_missing_model_is_named_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("absent.gguf");
+    let error = run_llm_server(ctx(), settings(script(dir.path(), "exit 0"), model.clone())).await.unwrap_err();
+    assert_eq!(error.to_string(), format!("llama-server's model {} does not exist", model.display()));
+}
+
+#[tokio::test]
+async fn a_server_that_exits_at_once_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.gguf");
+    std::fs::write(&model, b"GGUF").unwrap();
+    let error = run_llm_server(ctx(), settings(script(dir.path(), "exit 3"), model)).await.unwrap_err();
+    assert!(error.to_string().contains("exited"), "{error}");
+}
+
+#[tokio::test]
+async fn a_server_that_never_gets_ready_times_out_and_is_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.gguf");
+    std::fs::write(&model, b"GGUF").unwrap();
+    let error =
+        run_llm_server(ctx(), settings(script(dir.path(), "while true; do sleep 0.1; done"), model)).await.unwrap_err();
+    assert!(matches!(error, ServerError::NotReady(_)), "{error}");
+    assert!(error.to_string().contains("did not become ready"), "{error}");
+    // kill_on_drop sends SIGKILL: the stand-in is gone.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let running = std::process::Command::new("pgrep")
+        .args(["-f", &dir.path().join("llama-server").display().to_string()])
+        .output()
+        .unwrap();
+    assert!(running.stdout.is_empty(), "the stand-in is still running");
+}
+
+#[tokio::test]
+async fn an_external_server_is_only_watched_until_shutdown() {
+    let shutdown = CancellationToken::new();
+    let ctx = ActorContext { bus: test_bus(), shutdown: shutdown.clone() };
+    let external = ServerSettings {
+        spawn: None,
+        client: client(free_port()),
+        startup_timeout: Duration::from_secs(1),
+        health_every: Duration::from_millis(100),
+    };
+    let watching = tokio::spawn(run_llm_server(ctx, external));
+    tokio::time::sleep(Duration::from_millis(350)).await;
+    assert!(!watching.is_finished(), "an unreachable external server is not a failure of this child");
+    shutdown.cancel();
+    assert!(watching.await.unwrap().is_ok());
+}
