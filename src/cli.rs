@@ -60,6 +60,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The people database: list, add (the first OWNER is made here), promote, remove, identify.
+    People {
+        /// The database file (default: `paths.people_db`).
+        #[arg(long, value_name = "FILE")]
+        db: Option<PathBuf>,
+        #[command(subcommand)]
+        command: crate::people_cli::PeopleCommand,
+    },
     /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
     Faces {
         /// Folder to write `<EMOTION>.png` into.
@@ -92,6 +100,7 @@ pub fn main() -> ExitCode {
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, sim),
         Command::Faces { out } => faces(&out),
+        Command::People { db, command } => crate::people_cli::run(&settings, db, command),
         Command::Chat { trust, as_person, no_llm, json } => chat(&settings, trust, as_person, no_llm, json),
     };
     match outcome {
@@ -197,7 +206,7 @@ fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownTrust> {
+pub(crate) fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownTrust> {
     text.parse()
 }
 
@@ -361,6 +370,6 @@ async fn cancel_on_signal(token: CancellationToken) {
 }
 
 #[allow(clippy::print_stdout)] // stdout is where command output goes
-fn print_stdout(text: &str) {
+pub(crate) fn print_stdout(text: &str) {
     print!("{text}");
 }

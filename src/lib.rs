@@ -6,6 +6,7 @@
 pub mod app;
 pub mod cli;
 pub mod logging;
+pub mod people_cli;
 pub mod settings;
 pub mod sim;
 pub mod supervisor;

@@ -16,7 +16,7 @@ use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize}
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
 use botronka_perception::people::{PeopleDb, Person};
-use botronka_perception::sim_faces::sim_embedding;
+use botronka_perception::sim_faces::{SIM_MODEL, sim_embedding};
 use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
@@ -102,13 +102,8 @@ fn with_known_people(settings: &Settings, scenario: &Scenario, folder: &Path) ->
     settings.paths.people_db = folder.join("people.json");
     let mut db = PeopleDb::load(&settings.paths.people_db)?;
     for (name, trust) in &scenario.known {
-        let person = Person {
-            name: PersonName::parse(name).with_context(|| format!("{}: known person", scenario.origin))?,
-            trust: *trust,
-            embedding: sim_embedding(name),
-            samples: 1,
-            enrolled_ms: 0,
-        };
+        let person_name = PersonName::parse(name).with_context(|| format!("{}: known person", scenario.origin))?;
+        let person = Person::new(person_name, *trust, SIM_MODEL, sim_embedding(name), 1);
         db.add(person).with_context(|| format!("{}: known person {name:?}", scenario.origin))?;
     }
     db.save()?;

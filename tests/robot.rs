@@ -332,7 +332,7 @@ fn chat_as_a_person_of_the_database_takes_their_trust_and_the_owner_administers_
     let mut db = PeopleDb::load(&db_path).expect("empty");
     for (name, trust) in [("Yassine", Trust::Owner), ("Anna", Trust::Guest)] {
         let name = PersonName::parse(name).expect("a name");
-        db.add(Person { name, trust, embedding: vec![1.0], samples: 1, enrolled_ms: 0 }).expect("added");
+        db.add(Person::new(name, trust, "dlib", vec![1.0], 1)).expect("added");
     }
     db.save().expect("saved");
     let anna = replies(&chat_as(

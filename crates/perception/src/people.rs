@@ -2,9 +2,11 @@
 //!
 //! ```json
 //! { "schema": 1,
-//!   "people": [ { "name": "Yassine", "trust": "OWNER", "embedding": [0.01, …], "samples": 3,
-//!                 "enrolled_ms": 1765000000000 } ] }
+//!   "people": [ { "name": "Yassine", "trust": "OWNER", "embeddings": { "dlib": [0.01, …] },
+//!                 "samples": 3, "enrolled_ms": 1765000000000 } ] }
 //! ```
+//!
+//! Embeddings are kept per face model (`dlib`, `sface`, `sim`): each model matches only its own.
 //!
 //! Writing is atomic with a backup: the new content goes to `<file>.tmp`, is synced, the current file
 //! is copied to `<file>.bak`, and the temporary file is renamed over the original (then the folder is
@@ -14,12 +16,79 @@
 //! Reading never repairs: a file that is not a database is an error naming the file and what was
 //! expected, and nothing overwrites it. A missing file is an empty database (a new robot).
 
+use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use botronka_bus::Trust;
 use botronka_bus::people::PersonName;
 use serde::{Deserialize, Serialize};
+
+impl Person {
+    /// A person enrolled with one model's embedding.
+    pub fn new(name: PersonName, trust: Trust, model: &str, embedding: Vec<f32>, samples: u32) -> Person {
+        let enrolled_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |since| u64::try_from(since.as_millis()).unwrap_or(u64::MAX));
+        Person { name, trust, embeddings: BTreeMap::from([(model.to_owned(), embedding)]), samples, enrolled_ms }
+    }
+
+    /// This person's embedding for `model`.
+    pub fn embedding(&self, model: &str) -> Option<&[f32]> {
+        self.embeddings.get(model).map(Vec::as_slice)
+    }
+}
+
+/// How an embedder's vectors compare, with the threshold that belongs to the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Metric {
+    /// Same person when the Euclidean distance is below `max` (dlib ResNet: 0.6).
+    Euclidean { max: f32 },
+    /// Same person when the cosine similarity is above `min` (SFace).
+    Cosine { min: f32 },
+}
+
+impl Metric {
+    /// The distance in the metric's own measure, and whether it is a match.
+    pub fn compare(self, a: &[f32], b: &[f32]) -> (f32, bool) {
+        match self {
+            Metric::Euclidean { max } => {
+                let distance = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
+                (distance, distance < max)
+            }
+            Metric::Cosine { min } => {
+                let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+                let norms = a.iter().map(|x| x * x).sum::<f32>().sqrt() * b.iter().map(|y| y * y).sum::<f32>().sqrt();
+                let similarity = if norms > 0.0 { dot / norms } else { 0.0 };
+                (similarity, similarity > min)
+            }
+        }
+    }
+
+    /// The original's 0–100 confidence (seed §4.3): the match quality mapped onto 60–100, capped per
+    /// level (GUEST 80, FRIEND 90), 0 for UNKNOWN.
+    pub fn trust_score(self, distance: f32, trust: Trust) -> u8 {
+        let quality = match self {
+            Metric::Euclidean { max } => 1.0 - (distance / max).clamp(0.0, 1.0),
+            Metric::Cosine { min } => (distance.clamp(min, 1.0) - min) / (1.0 - min).max(f32::EPSILON),
+        };
+        let cap = match trust {
+            Trust::Unknown => return 0,
+            Trust::Guest => 80.0,
+            Trust::Friend => 90.0,
+            Trust::Owner => 100.0,
+        };
+        (60.0 + 40.0 * quality).min(cap).clamp(1.0, 100.0) as u8
+    }
+
+    /// Whether `a` is closer than `b`.
+    pub fn better(self, a: f32, b: f32) -> bool {
+        match self {
+            Metric::Euclidean { .. } => a < b,
+            Metric::Cosine { .. } => a > b,
+        }
+    }
+}
 
 /// The file format's version.
 pub const PEOPLE_SCHEMA: u32 = 1;
@@ -30,8 +99,8 @@ pub const PEOPLE_SCHEMA: u32 = 1;
 pub struct Person {
     pub name: PersonName,
     pub trust: Trust,
-    /// The mean of the enrolment samples, L2-normalised.
-    pub embedding: Vec<f32>,
+    /// Per face model, the mean of the enrolment samples, L2-normalised.
+    pub embeddings: BTreeMap<String, Vec<f32>>,
     /// How many samples were averaged.
     pub samples: u32,
     /// Wall-clock enrolment time, ms since the epoch.
@@ -51,7 +120,7 @@ pub enum PeopleDbError {
     #[error("cannot read the people database {path}: {source}")]
     Read { path: PathBuf, source: std::io::Error },
     #[error(
-        "the people database {path} is not valid: {problem} (expected {{\"schema\": 1, \"people\": [{{\"name\", \"trust\", \"embedding\", \"samples\", \"enrolled_ms\"}}]}})"
+        "the people database {path} is not valid: {problem} (expected {{\"schema\": 1, \"people\": [{{\"name\", \"trust\", \"embeddings\": {{MODEL: [numbers]}}, \"samples\", \"enrolled_ms\"}}]}})"
     )]
     Invalid { path: PathBuf, problem: String },
     #[error("cannot write the people database {path}: {source}")]
@@ -67,6 +136,15 @@ pub enum ChangeRefused {
     NotRegistered(PersonName),
     #[error("there must always be an owner, so the last owner can only be changed from the command line")]
     LastOwner,
+}
+
+/// Whether a change may leave the robot without an OWNER.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LastOwner {
+    /// By voice: the last OWNER stays.
+    Protect,
+    /// From the command line, by whoever owns the file.
+    Allow,
 }
 
 /// The database in memory, with the file it came from.
@@ -96,15 +174,53 @@ impl PeopleDb {
         Ok(db)
     }
 
-    /// Names unique (case-insensitively), embeddings non-empty, finite and of one length.
+    /// Opens the database for its writer. A file that is not a database is moved aside to
+    /// `<file>.corrupt-<ms>` (nothing is lost) and the backup is used when it is valid, else an empty
+    /// database; the second value says what happened. Only an unreadable file is an error.
+    pub fn open_recovering(path: &Path) -> Result<(PeopleDb, Option<String>), PeopleDbError> {
+        let problem = match PeopleDb::load(path) {
+            Ok(db) => return Ok((db, None)),
+            Err(PeopleDbError::Invalid { problem, .. }) => problem,
+            Err(error) => return Err(error),
+        };
+        let millis =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |since| since.as_millis());
+        let aside = sibling(path, &format!("corrupt-{millis}"));
+        std::fs::rename(path, &aside).map_err(|source| PeopleDbError::Write { path: path.to_owned(), source })?;
+        let backup = sibling(path, "bak");
+        let (people, used) = match PeopleDb::load(&backup) {
+            Ok(db) if backup.exists() => (db.people, format!("the backup {}", backup.display())),
+            _ => (Vec::new(), "an empty database".to_owned()),
+        };
+        let report = format!(
+            "the people database {} was not valid ({problem}); it was moved to {} and the robot starts with {used}",
+            path.display(),
+            aside.display()
+        );
+        Ok((PeopleDb { path: path.to_owned(), people }, Some(report)))
+    }
+
+    /// The file's modification time, to notice a change by another writer (the CLI).
+    pub fn modified(path: &Path) -> Option<std::time::SystemTime> {
+        std::fs::metadata(path).and_then(|meta| meta.modified()).ok()
+    }
+
+    /// Names unique (case-insensitively); every person has an embedding; per model all embeddings
+    /// are non-empty, finite and of one length.
     fn check(&self) -> Result<(), String> {
-        let dimension = self.people.first().map(|person| person.embedding.len());
+        let mut dimensions: BTreeMap<&str, usize> = BTreeMap::new();
         for (at, person) in self.people.iter().enumerate() {
-            if person.embedding.is_empty() || Some(person.embedding.len()) != dimension {
-                return Err(format!("{} has an embedding of {} numbers", person.name, person.embedding.len()));
+            if person.embeddings.is_empty() {
+                return Err(format!("{} has no embedding", person.name));
             }
-            if !person.embedding.iter().all(|value| value.is_finite()) {
-                return Err(format!("{} has an embedding with a value that is not a number", person.name));
+            for (model, embedding) in &person.embeddings {
+                let dimension = *dimensions.entry(model).or_insert(embedding.len());
+                if embedding.is_empty() || embedding.len() != dimension {
+                    return Err(format!("{} has a {model} embedding of {} numbers", person.name, embedding.len()));
+                }
+                if !embedding.iter().all(|value| value.is_finite()) {
+                    return Err(format!("{} has a {model} embedding with a value that is not a number", person.name));
+                }
             }
             if self.people[..at].iter().any(|earlier| earlier.name.same_as(person.name.as_str())) {
                 return Err(format!("{} is listed twice", person.name));
@@ -126,6 +242,23 @@ impl PeopleDb {
         self.people.iter().find(|person| person.name.same_as(name))
     }
 
+    /// The closest person for `model`'s `embedding`, when close enough, and the best distance found.
+    pub fn closest(&self, model: &str, metric: Metric, embedding: &[f32]) -> (Option<&Person>, Option<f32>) {
+        let mut best: Option<(&Person, f32, bool)> = None;
+        for person in &self.people {
+            let Some(known) = person.embedding(model) else { continue };
+            let (distance, matches) = metric.compare(embedding, known);
+            if best.is_none_or(|(_, so_far, _)| metric.better(distance, so_far)) {
+                best = Some((person, distance, matches));
+            }
+        }
+        match best {
+            Some((person, distance, true)) => (Some(person), Some(distance)),
+            Some((_, distance, false)) => (None, Some(distance)),
+            None => (None, None),
+        }
+    }
+
     /// Adds a new person; an existing name is never overwritten.
     pub fn add(&mut self, person: Person) -> Result<(), ChangeRefused> {
         if self.find(person.name.as_str()).is_some() {
@@ -136,8 +269,8 @@ impl PeopleDb {
     }
 
     /// Sets `name`'s trust; returns the trust it had.
-    pub fn set_trust(&mut self, name: &PersonName, trust: Trust) -> Result<Trust, ChangeRefused> {
-        let is_last_owner = self.is_last_owner(name);
+    pub fn set_trust(&mut self, name: &PersonName, trust: Trust, guard: LastOwner) -> Result<Trust, ChangeRefused> {
+        let is_last_owner = guard == LastOwner::Protect && self.is_last_owner(name);
         let person = self.find_mut(name)?;
         if is_last_owner && trust != Trust::Owner {
             return Err(ChangeRefused::LastOwner);
@@ -146,9 +279,9 @@ impl PeopleDb {
     }
 
     /// Removes `name`; returns the person removed.
-    pub fn remove(&mut self, name: &PersonName) -> Result<Person, ChangeRefused> {
+    pub fn remove(&mut self, name: &PersonName, guard: LastOwner) -> Result<Person, ChangeRefused> {
         self.find_mut(name)?;
-        if self.is_last_owner(name) {
+        if guard == LastOwner::Protect && self.is_last_owner(name) {
             return Err(ChangeRefused::LastOwner);
         }
         let at = self.people.iter().position(|person| person.name.same_as(name.as_str())).expect("found above");
@@ -204,7 +337,7 @@ mod tests {
     use super::*;
 
     fn person(name: &str, trust: Trust) -> Person {
-        Person { name: PersonName::parse(name).unwrap(), trust, embedding: vec![0.6, 0.8], samples: 3, enrolled_ms: 1 }
+        Person::new(PersonName::parse(name).unwrap(), trust, "dlib", vec![0.6, 0.8], 3)
     }
 
     fn name(text: &str) -> PersonName {
@@ -236,18 +369,50 @@ mod tests {
         let mut db = PeopleDb { path: "p.json".into(), people: vec![person("Anna", Trust::Guest)] };
         assert_eq!(db.add(person("ANNA", Trust::Owner)), Err(ChangeRefused::AlreadyRegistered(name("Anna"))));
         assert_eq!(db.find("anna").map(|p| p.trust), Some(Trust::Guest));
-        assert_eq!(db.set_trust(&name("aNNa"), Trust::Friend), Ok(Trust::Guest));
-        assert_eq!(db.set_trust(&name("Bob"), Trust::Friend), Err(ChangeRefused::NotRegistered(name("Bob"))));
+        assert_eq!(db.set_trust(&name("aNNa"), Trust::Friend, LastOwner::Protect), Ok(Trust::Guest));
+        assert_eq!(
+            db.set_trust(&name("Bob"), Trust::Friend, LastOwner::Protect),
+            Err(ChangeRefused::NotRegistered(name("Bob")))
+        );
     }
 
     #[test]
     fn the_last_owner_cannot_be_demoted_or_forgotten() {
         let mut db = PeopleDb { path: "p.json".into(), people: vec![person("Yassine", Trust::Owner)] };
-        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend), Err(ChangeRefused::LastOwner));
-        assert_eq!(db.remove(&name("yassine")).map(|p| p.name), Err(ChangeRefused::LastOwner));
+        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend, LastOwner::Protect), Err(ChangeRefused::LastOwner));
+        assert_eq!(db.remove(&name("yassine"), LastOwner::Protect).map(|p| p.name), Err(ChangeRefused::LastOwner));
+        assert!(db.clone().remove(&name("yassine"), LastOwner::Allow).is_ok(), "the command line may");
         db.add(person("Ola", Trust::Owner)).unwrap();
-        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend), Ok(Trust::Owner));
-        assert_eq!(db.remove(&name("yassine")).map(|p| p.trust), Ok(Trust::Friend));
+        assert_eq!(db.set_trust(&name("yassine"), Trust::Friend, LastOwner::Protect), Ok(Trust::Owner));
+        assert_eq!(db.remove(&name("yassine"), LastOwner::Protect).map(|p| p.trust), Ok(Trust::Friend));
+    }
+
+    #[test]
+    fn the_writer_moves_a_corrupt_file_aside_and_starts_from_the_backup() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        let mut db = PeopleDb::load(&path).unwrap();
+        db.add(person("Yassine", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        db.add(person("Anna", Trust::Guest)).unwrap();
+        db.save().unwrap();
+        std::fs::write(&path, "{\"schema\": 1, \"people\": [{\"na").unwrap();
+        let (recovered, report) = PeopleDb::open_recovering(&path).unwrap();
+        assert_eq!(recovered.people().len(), 1, "the backup holds the previous version");
+        let report = report.expect("reported");
+        assert!(report.contains("was not valid") && report.contains("the backup"), "{report}");
+        let aside: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().contains("corrupt-"))
+            .collect();
+        assert_eq!(aside.len(), 1, "the corrupt file is kept aside");
+        assert_eq!(std::fs::read_to_string(aside[0].path()).unwrap(), "{\"schema\": 1, \"people\": [{\"na");
+        // No backup at all: an empty database.
+        std::fs::remove_file(sibling(&path, "bak")).unwrap();
+        std::fs::write(&path, "garbage").unwrap();
+        let (empty, report) = PeopleDb::open_recovering(&path).unwrap();
+        assert!(empty.people().is_empty() && report.unwrap().contains("an empty database"));
     }
 
     #[test]
@@ -258,19 +423,19 @@ mod tests {
             ("{not json", "key must be a string"),
             (r#"{"schema": 2, "people": []}"#, "schema 2 is not supported"),
             (
-                r#"{"schema": 1, "people": [{"name": "r2d2", "trust": "GUEST", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                r#"{"schema": 1, "people": [{"name": "r2d2", "trust": "GUEST", "embeddings": {"dlib": [1]}, "samples": 1, "enrolled_ms": 0}]}"#,
                 "\"r2d2\" is not a name",
             ),
             (
-                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "BOSS", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "BOSS", "embeddings": {"dlib": [1]}, "samples": 1, "enrolled_ms": 0}]}"#,
                 "unknown trust level",
             ),
             (
-                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embedding": [], "samples": 1, "enrolled_ms": 0}]}"#,
-                "Bo has an embedding of 0 numbers",
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embeddings": {"dlib": []}, "samples": 1, "enrolled_ms": 0}]}"#,
+                "Bo has a dlib embedding of 0 numbers",
             ),
             (
-                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embedding": [1], "samples": 1, "enrolled_ms": 0}, {"name": "bo", "trust": "OWNER", "embedding": [1], "samples": 1, "enrolled_ms": 0}]}"#,
+                r#"{"schema": 1, "people": [{"name": "Bo", "trust": "GUEST", "embeddings": {"dlib": [1]}, "samples": 1, "enrolled_ms": 0}, {"name": "bo", "trust": "OWNER", "embeddings": {"dlib": [1]}, "samples": 1, "enrolled_ms": 0}]}"#,
                 "Bo is listed twice",
             ),
         ] {

@@ -9,7 +9,8 @@ use std::sync::Arc;
 
 use botronka_hal::sim::SimWorld;
 
-use crate::vision::{FaceSource, Metric, SeenFace};
+use crate::people::Metric;
+use crate::vision::{FaceSource, SeenFace};
 
 /// Numbers in a simulated embedding (dlib's size).
 pub const SIM_EMBEDDING_LEN: usize = 128;
@@ -26,7 +27,14 @@ impl WorldFaces {
     }
 }
 
+/// The database key of simulated faces.
+pub const SIM_MODEL: &str = "sim";
+
 impl FaceSource for WorldFaces {
+    fn model(&self) -> &str {
+        SIM_MODEL
+    }
+
     fn metric(&self) -> Metric {
         Metric::Euclidean { max: 0.6 }
     }

@@ -32,7 +32,7 @@ use botronka_bus::{ActorContext, Event, Face, Identity, PeopleAnswer, Source, Tr
 use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
 
-use crate::people::{ChangeRefused, PeopleDb, PeopleDbError, Person};
+use crate::people::{ChangeRefused, LastOwner, Metric, PeopleDb, PeopleDbError, Person};
 
 /// `[perception.vision]` (seed §1.3 `vision`, effective values).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -88,57 +88,6 @@ impl Validate for VisionConfig {
     }
 }
 
-/// How an embedder's vectors compare, with the threshold that belongs to the model.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Metric {
-    /// Same person when the Euclidean distance is below `max` (dlib ResNet: 0.6).
-    Euclidean { max: f32 },
-    /// Same person when the cosine similarity is above `min` (SFace).
-    Cosine { min: f32 },
-}
-
-impl Metric {
-    /// The distance in the metric's own measure, and whether it is a match.
-    fn compare(self, a: &[f32], b: &[f32]) -> (f32, bool) {
-        match self {
-            Metric::Euclidean { max } => {
-                let distance = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
-                (distance, distance < max)
-            }
-            Metric::Cosine { min } => {
-                let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-                let norms = a.iter().map(|x| x * x).sum::<f32>().sqrt() * b.iter().map(|y| y * y).sum::<f32>().sqrt();
-                let similarity = if norms > 0.0 { dot / norms } else { 0.0 };
-                (similarity, similarity > min)
-            }
-        }
-    }
-
-    /// The original's 0–100 confidence (seed §4.3): the match quality mapped onto 60–100, capped per
-    /// level (GUEST 80, FRIEND 90), 0 for UNKNOWN.
-    fn trust_score(self, distance: f32, trust: Trust) -> u8 {
-        let quality = match self {
-            Metric::Euclidean { max } => 1.0 - (distance / max).clamp(0.0, 1.0),
-            Metric::Cosine { min } => (distance.clamp(min, 1.0) - min) / (1.0 - min).max(f32::EPSILON),
-        };
-        let cap = match trust {
-            Trust::Unknown => return 0,
-            Trust::Guest => 80.0,
-            Trust::Friend => 90.0,
-            Trust::Owner => 100.0,
-        };
-        (60.0 + 40.0 * quality).min(cap).clamp(1.0, 100.0) as u8
-    }
-
-    /// Whether `a` is closer than `b`.
-    fn better(self, a: f32, b: f32) -> bool {
-        match self {
-            Metric::Euclidean { .. } => a < b,
-            Metric::Cosine { .. } => a > b,
-        }
-    }
-}
-
 /// One face in a frame, as the face engine saw it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SeenFace {
@@ -155,6 +104,8 @@ impl SeenFace {
 
 /// The camera and the face engine: the faces of one frame. Blocking; run off the async runtime.
 pub trait FaceSource: Send + Sync {
+    /// The face model whose embeddings these are (`dlib`, `sface`, `sim`): the database key.
+    fn model(&self) -> &str;
     fn metric(&self) -> Metric;
     fn faces(&self) -> Result<Vec<SeenFace>, String>;
 }
@@ -180,6 +131,7 @@ impl std::fmt::Debug for VisionDevices {
 /// The pure per-frame logic: matching, the stability gate and the presence hold.
 #[derive(Debug)]
 pub struct Recognizer {
+    model: String,
     metric: Metric,
     stable_k: usize,
     window: usize,
@@ -193,8 +145,9 @@ pub struct Recognizer {
 }
 
 impl Recognizer {
-    pub fn new(config: &VisionConfig, metric: Metric) -> Recognizer {
+    pub fn new(config: &VisionConfig, model: &str, metric: Metric) -> Recognizer {
         Recognizer {
+            model: model.to_owned(),
             metric,
             stable_k: config.stable_k as usize,
             window: config.stable_window as usize,
@@ -206,20 +159,8 @@ impl Recognizer {
         }
     }
 
-    /// The best match for `embedding`, if any is close enough.
     fn best<'db>(&self, embedding: &[f32], db: &'db PeopleDb) -> (Option<&'db Person>, Option<f32>) {
-        let mut best: Option<(&Person, f32, bool)> = None;
-        for person in db.people() {
-            let (distance, matches) = self.metric.compare(embedding, &person.embedding);
-            if best.is_none_or(|(_, so_far, _)| self.metric.better(distance, so_far)) {
-                best = Some((person, distance, matches));
-            }
-        }
-        match best {
-            Some((person, distance, true)) => (Some(person), Some(distance)),
-            Some((_, distance, false)) => (None, Some(distance)),
-            None => (None, None),
-        }
+        db.closest(&self.model, self.metric, embedding)
     }
 
     /// The faces in `frame` that match nobody in `db`.
@@ -290,21 +231,27 @@ pub enum VisionError {
 
 /// Runs until shutdown: frames at `detect_fps`, people jobs between them.
 pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevices) -> Result<(), VisionError> {
-    let mut db = PeopleDb::load(&devices.people_db)?;
+    let (mut db, recovered) = PeopleDb::open_recovering(&devices.people_db)?;
+    if let Some(report) = recovered {
+        tracing::error!("{report}");
+        ctx.bus.publish(Source::Vision, Event::VisionFailed { error: report });
+    }
     tracing::info!(people = db.people().len(), path = %devices.people_db.display(), "people database loaded");
     let Some(source) = devices.faces.clone() else {
         tracing::info!("no camera pipeline in this build yet: nobody is ever in view");
         return serve_jobs_only(&ctx, &devices, &mut db).await;
     };
-    let mut recognizer = Recognizer::new(config, source.metric());
+    let mut recognizer = Recognizer::new(config, source.model(), source.metric());
     let mut frames = tokio::time::interval(Duration::from_secs_f64(1.0 / config.detect_fps));
     frames.set_missed_tick_behavior(MissedTickBehavior::Delay);
     let mut jobs = devices.jobs.lock().await;
     let mut camera_failed = false;
+    let mut reload = Reload::new(config, &db);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = frames.tick() => {
+                reload.check(&mut db, ctx.bus.since_start());
                 match frame(&source).await {
                     Ok(faces) => {
                         if std::mem::take(&mut camera_failed) {
@@ -326,6 +273,47 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                 let Some(job) = job else { return Ok(()) };
                 let enrol = Enrolment { config, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown };
                 serve(&ctx, &mut db, job, Some(enrol)).await;
+                reload.saw(&db);
+            }
+        }
+    }
+}
+
+/// Re-reads the database when another writer (the `botronka people` CLI) changed the file, at
+/// most every `reload_every_s`; a file that does not load keeps the database in memory.
+struct Reload {
+    every: Duration,
+    next: Duration,
+    seen: Option<std::time::SystemTime>,
+}
+
+impl Reload {
+    fn new(config: &VisionConfig, db: &PeopleDb) -> Reload {
+        let every = Duration::from_secs_f64(config.reload_every_s);
+        Reload { every, next: every, seen: PeopleDb::modified(db.path()) }
+    }
+
+    fn saw(&mut self, db: &PeopleDb) {
+        self.seen = PeopleDb::modified(db.path());
+    }
+
+    fn check(&mut self, db: &mut PeopleDb, now: Duration) {
+        if now < self.next {
+            return;
+        }
+        self.next = now + self.every;
+        let modified = PeopleDb::modified(db.path());
+        if modified == self.seen {
+            return;
+        }
+        self.seen = modified;
+        match PeopleDb::load(db.path()) {
+            Ok(fresh) => {
+                tracing::info!(people = fresh.people().len(), "the people database changed; reloaded");
+                *db = fresh;
+            }
+            Err(error) => {
+                tracing::error!(%error, "the changed people database did not load; keeping the one in memory")
             }
         }
     }
@@ -444,19 +432,17 @@ async fn change(
             }
             let enrolment = enrolment.ok_or_else(|| "I cannot see faces in this build".to_owned())?;
             let (embedding, samples) = enrolment.sample(db).await?;
-            let enrolled_ms = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |since| u64::try_from(since.as_millis()).unwrap_or(u64::MAX));
-            updated.add(Person { name: name.clone(), trust, embedding, samples, enrolled_ms }).map_err(refused)?;
+            let model = enrolment.source.model();
+            updated.add(Person::new(name.clone(), trust, model, embedding, samples)).map_err(refused)?;
             PeopleOutcome::Done { name, trust: Some(trust) }
         }
         PeopleChange::SetTrust { name, trust } => {
-            updated.set_trust(&name, trust).map_err(refused)?;
+            updated.set_trust(&name, trust, LastOwner::Protect).map_err(refused)?;
             let name = updated.find(name.as_str()).map_or(name, |person| person.name.clone());
             PeopleOutcome::Done { name, trust: Some(trust) }
         }
         PeopleChange::Forget { name } => {
-            let person = updated.remove(&name).map_err(refused)?;
+            let person = updated.remove(&name, LastOwner::Protect).map_err(refused)?;
             PeopleOutcome::Done { name: person.name, trust: None }
         }
     };

@@ -6,9 +6,10 @@ use std::time::Duration;
 
 use botronka_bus::people::{PeopleChange, PeopleDesk, PeopleOutcome, PersonName};
 use botronka_bus::{ActorContext, Event, Identity, Trust};
+use botronka_perception::people::Metric;
 use botronka_perception::people::{PeopleDb, Person};
-use botronka_perception::sim_faces::sim_embedding;
-use botronka_perception::vision::{self, FaceSource, Metric, SeenFace, VisionConfig, VisionDevices};
+use botronka_perception::sim_faces::{SIM_MODEL, sim_embedding};
+use botronka_perception::vision::{self, FaceSource, SeenFace, VisionConfig, VisionDevices};
 use botronka_testkit::{Probe, test_bus};
 use tokio_util::sync::CancellationToken;
 
@@ -25,6 +26,10 @@ impl Scripted {
 }
 
 impl FaceSource for Scripted {
+    fn model(&self) -> &str {
+        SIM_MODEL
+    }
+
     fn metric(&self) -> Metric {
         Metric::Euclidean { max: 0.6 }
     }
@@ -53,7 +58,7 @@ fn name(text: &str) -> PersonName {
 }
 
 fn person(text: &str, trust: Trust) -> Person {
-    Person { name: name(text), trust, embedding: sim_embedding(text), samples: 3, enrolled_ms: 0 }
+    Person::new(name(text), trust, SIM_MODEL, sim_embedding(text), 3)
 }
 
 struct Rig {
@@ -148,8 +153,14 @@ async fn registration_samples_the_one_new_face_and_saves_it() {
     let db = PeopleDb::load(&rig.db_path).unwrap();
     let anna = db.find("ANNA").expect("saved");
     assert_eq!((anna.trust, anna.samples), (Trust::Guest, 3));
-    let distance: f32 =
-        anna.embedding.iter().zip(sim_embedding("anna")).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    let distance: f32 = anna
+        .embedding(SIM_MODEL)
+        .unwrap()
+        .iter()
+        .zip(sim_embedding("anna"))
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f32>()
+        .sqrt();
     assert!(distance < 1e-3, "the mean of three identical samples is the face itself");
     // The new person is now recognised.
     let mut probe = Probe::new(&rig.bus);
@@ -217,14 +228,44 @@ async fn a_failing_camera_reports_and_shows_nobody_then_recovers() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_corrupt_database_stops_the_child_with_an_error_naming_the_file() {
+async fn a_corrupt_database_is_moved_aside_reported_and_the_robot_starts_empty() {
     let dir = tempfile::tempdir().unwrap();
     let db_path = dir.path().join("people.json");
     std::fs::write(&db_path, "{broken").unwrap();
     let (_desk, jobs) = PeopleDesk::channel();
     let devices = VisionDevices { faces: None, people_db: db_path.clone(), jobs };
-    let ctx = ActorContext { bus: test_bus(), shutdown: CancellationToken::new() };
-    let error = vision::run(ctx, &config(), devices).await.unwrap_err().to_string();
-    assert!(error.contains(&db_path.display().to_string()), "{error}");
-    assert_eq!(std::fs::read_to_string(&db_path).unwrap(), "{broken", "left as it was");
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let shutdown = CancellationToken::new();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
+    let reported = probe.expect(Duration::from_secs(1), |event| matches!(event, Event::VisionFailed { .. })).await;
+    let Event::VisionFailed { error } = &reported.event else { unreachable!() };
+    assert!(error.contains(&db_path.display().to_string()) && error.contains("moved to"), "{error}");
+    let kept = std::fs::read_dir(dir.path()).unwrap().flatten().any(|entry| {
+        entry.file_name().to_string_lossy().contains("corrupt-")
+            && std::fs::read_to_string(entry.path()).unwrap() == "{broken"
+    });
+    assert!(kept, "the corrupt file is kept aside, not lost");
+    shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_database_changed_by_another_writer_is_reloaded() {
+    let rig = start(vec![person("owner", Trust::Owner)]);
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["bob"]);
+    probe
+        .expect(Duration::from_secs(1), |event| {
+            identity(event).is_some_and(|i| !i.faces.is_empty() && i.name.is_none())
+        })
+        .await;
+    // The CLI adds Bob while the robot runs.
+    let mut db = PeopleDb::load(&rig.db_path).unwrap();
+    db.add(person("bob", Trust::Friend)).unwrap();
+    db.save().unwrap();
+    probe
+        .expect(Duration::from_secs(4), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Bob")))
+        .await;
+    rig.shutdown.cancel();
 }

@@ -1,0 +1,185 @@
+//! `botronka people`: the people database from the command line. `add` is how the first OWNER is
+//! made (never by voice); `identify` runs the real face engine on photos.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use botronka_bus::Trust;
+use botronka_bus::people::PersonName;
+use botronka_perception::face::FaceEngine;
+use botronka_perception::people::{LastOwner, PeopleDb, Person};
+use clap::Subcommand;
+
+use crate::settings::Settings;
+
+#[derive(Debug, Subcommand)]
+pub enum PeopleCommand {
+    /// Everyone the robot knows, with their trust.
+    List,
+    /// Enrol a person from photos (the largest face of each image is theirs).
+    Add {
+        name: String,
+        #[arg(long, value_name = "LEVEL", value_parser = crate::cli::parse_trust)]
+        trust: Trust,
+        /// A folder of .jpg/.jpeg/.png photos of this person.
+        #[arg(long, value_name = "DIR")]
+        from_images: PathBuf,
+    },
+    /// Set a person's trust level (the command line may change the last OWNER).
+    Promote {
+        name: String,
+        #[arg(value_parser = crate::cli::parse_trust)]
+        level: Trust,
+    },
+    /// Forget a person.
+    Remove { name: String },
+    /// Who is in these photos: every face, largest first.
+    Identify {
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+        /// One JSON object per image on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs a `people` subcommand against `db` (or `paths.people_db`).
+pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> anyhow::Result<ExitCode> {
+    let path = db.unwrap_or_else(|| settings.paths.people_db.clone());
+    let out = |text: String| crate::cli::print_stdout(&text);
+    match command {
+        PeopleCommand::List => {
+            let db = PeopleDb::load(&path)?;
+            if db.people().is_empty() {
+                out(format!("nobody yet in {}\n", path.display()));
+            }
+            for person in db.people() {
+                let models: Vec<&str> = person.embeddings.keys().map(String::as_str).collect();
+                out(format!("{}\t{}\t{}\n", person.name, person.trust, models.join(",")));
+            }
+        }
+        PeopleCommand::Add { name, trust, from_images } => {
+            let name = PersonName::parse(&name)?;
+            let (mut db, recovered) = PeopleDb::open_recovering(&path)?;
+            if let Some(report) = recovered {
+                eprintln!("botronka: {report}");
+            }
+            anyhow::ensure!(db.find(name.as_str()).is_none(), "{name} is already in {}", path.display());
+            let engine = FaceEngine::from_config(&settings.perception.vision, &settings.paths)?;
+            let (embedding, samples) = enrol_from_images(&engine, &from_images)?;
+            let model = engine.embedder().name();
+            db.add(Person::new(name.clone(), trust, model, embedding, samples))?;
+            db.save()?;
+            out(format!("added {name} as {trust} from {samples} photos ({model})\n"));
+        }
+        PeopleCommand::Promote { name, level } => {
+            let name = PersonName::parse(&name)?;
+            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            let before = db.set_trust(&name, level, LastOwner::Allow)?;
+            db.save()?;
+            out(format!("{name}: {before} → {level}\n"));
+        }
+        PeopleCommand::Remove { name } => {
+            let name = PersonName::parse(&name)?;
+            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            let removed = db.remove(&name, LastOwner::Allow)?;
+            db.save()?;
+            out(format!("removed {}\n", removed.name));
+        }
+        PeopleCommand::Identify { images, json } => {
+            let db = PeopleDb::load(&path)?;
+            let engine = FaceEngine::from_config(&settings.perception.vision, &settings.paths)?;
+            for image in images {
+                let report = identify(&engine, &db, &image);
+                if json {
+                    out(format!("{report}\n"));
+                } else {
+                    out(describe(&report));
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The mean embedding (L2-normalised) of the largest face of every photo in `dir`.
+fn enrol_from_images(engine: &FaceEngine, dir: &Path) -> anyhow::Result<(Vec<f32>, u32)> {
+    let mut photos: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read the folder {}", dir.display()))?
+        .flatten()
+        .map(|entry| entry.path())
+        .filter(|path| {
+            path.extension()
+                .and_then(|ext| ext.to_str())
+                .is_some_and(|ext| matches!(ext.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+        })
+        .collect();
+    photos.sort();
+    let mut sum: Vec<f32> = Vec::new();
+    let mut samples = 0u32;
+    for photo in &photos {
+        let image = match image::open(photo) {
+            Ok(image) => image.to_rgb8(),
+            Err(error) => {
+                eprintln!("botronka: skipping {}: {error}", photo.display());
+                continue;
+            }
+        };
+        let Some((_, embedding)) = engine.faces(&image)?.into_iter().next() else {
+            eprintln!("botronka: skipping {}: no face found", photo.display());
+            continue;
+        };
+        sum.resize(embedding.len(), 0.0);
+        sum.iter_mut().zip(&embedding).for_each(|(total, value)| *total += value);
+        samples += 1;
+    }
+    anyhow::ensure!(samples > 0, "no face found in the .jpg/.jpeg/.png photos of {}", dir.display());
+    let norm = sum.iter().map(|x| x * x).sum::<f32>().sqrt().max(f32::EPSILON);
+    Ok((sum.into_iter().map(|x| x / norm).collect(), samples))
+}
+
+/// One image's faces as `identify --json` prints them.
+fn identify(engine: &FaceEngine, db: &PeopleDb, image: &Path) -> serde_json::Value {
+    let picture = match image::open(image) {
+        Ok(picture) => picture.to_rgb8(),
+        Err(error) => {
+            return serde_json::json!({ "image": image.display().to_string(), "error": format!("cannot read {}: {error}", image.display()) });
+        }
+    };
+    let faces = match engine.faces(&picture) {
+        Ok(faces) => faces,
+        Err(error) => return serde_json::json!({ "image": image.display().to_string(), "error": error.to_string() }),
+    };
+    let model = engine.embedder().name();
+    let metric = engine.embedder().metric();
+    let faces: Vec<serde_json::Value> = faces
+        .iter()
+        .map(|(face, embedding)| {
+            let (person, distance) = db.closest(model, metric, embedding);
+            serde_json::json!({
+                "bbox": face.pixel_box(),
+                "score": face.score,
+                "name": person.map(|p| p.name.to_string()),
+                "trust": person.map_or(Trust::Unknown, |p| p.trust),
+                "distance": distance,
+            })
+        })
+        .collect();
+    serde_json::json!({ "image": image.display().to_string(), "faces": faces })
+}
+
+fn describe(report: &serde_json::Value) -> String {
+    let image = report["image"].as_str().unwrap_or_default();
+    if let Some(error) = report["error"].as_str() {
+        return format!("{image}: {error}\n");
+    }
+    let faces = report["faces"].as_array().map_or(&[][..], Vec::as_slice);
+    let mut text = format!("{image}: {} face(s)\n", faces.len());
+    for face in faces {
+        let name = face["name"].as_str().unwrap_or("unknown");
+        let trust = face["trust"].as_str().unwrap_or("UNKNOWN");
+        text.push_str(&format!("  {name} ({trust}) at {} distance {}\n", face["bbox"], face["distance"]));
+    }
+    text
+}
