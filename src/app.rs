@@ -155,13 +155,33 @@ impl Devices {
                 Ok(Box::new(Ssd1306Panel::open(display.i2c_bus, display.address)?) as Box<dyn Display>)
             }),
             buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
-            faces: None,
+            faces: robot_faces(settings),
             voice: None,
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {
                     tracing::error!(%error, "safe stop could not lower the motor pins");
                 }
             }),
+        }
+    }
+}
+
+/// The Pi camera and the face engine; without their models nobody is ever in view (motion stays
+/// locked) and the reason is logged.
+#[cfg(feature = "rpi")]
+fn robot_faces(settings: &Settings) -> Option<Arc<dyn FaceSource>> {
+    use botronka_perception::camera::{CameraFaces, PipeCamera};
+    use botronka_perception::face::FaceEngine;
+
+    let vision = &settings.perception.vision;
+    match FaceEngine::from_config(vision, &settings.paths) {
+        Ok(engine) => {
+            let camera = PipeCamera::rpicam(vision.width, vision.height, vision.detect_fps);
+            Some(Arc::new(CameraFaces::new(Box::new(camera), engine)))
+        }
+        Err(error) => {
+            tracing::error!(%error, "no face engine: nobody will be recognised");
+            None
         }
     }
 }

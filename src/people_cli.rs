@@ -8,7 +8,7 @@ use anyhow::Context as _;
 use botronka_bus::Trust;
 use botronka_bus::people::PersonName;
 use botronka_perception::face::FaceEngine;
-use botronka_perception::people::{LastOwner, PeopleDb, Person};
+use botronka_perception::people::{LastOwner, PeopleDb, Person, import_original};
 use clap::Subcommand;
 
 use crate::settings::Settings;
@@ -34,6 +34,14 @@ pub enum PeopleCommand {
     },
     /// Forget a person.
     Remove { name: String },
+    /// Import the original robot's `face_db.json` and `trust_map.json` (SFace embeddings); names
+    /// already known are kept as they are.
+    Import {
+        #[arg(long, value_name = "FILE")]
+        face_db: PathBuf,
+        #[arg(long, value_name = "FILE")]
+        trust_map: PathBuf,
+    },
     /// Who is in these photos: every face, largest first.
     Identify {
         #[arg(required = true)]
@@ -86,6 +94,18 @@ pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> 
             let removed = db.remove(&name, LastOwner::Allow)?;
             db.save()?;
             out(format!("removed {}\n", removed.name));
+        }
+        PeopleCommand::Import { face_db, trust_map } => {
+            let people = import_original(&face_db, &trust_map)?;
+            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            for person in people {
+                let (name, trust) = (person.name.clone(), person.trust);
+                match db.add(person) {
+                    Ok(()) => out(format!("imported {name} as {trust}\n")),
+                    Err(refused) => eprintln!("botronka: {refused}; kept as it is"),
+                }
+            }
+            db.save()?;
         }
         PeopleCommand::Identify { images, json } => {
             let db = PeopleDb::load(&path)?;

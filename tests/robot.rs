@@ -585,3 +585,67 @@ mod real_llm {
         assert!(outcome.verdict.motion().is_none(), "{outcome:?}");
     }
 }
+
+/// `botronka people` with the real face engine on the fixture photos.
+mod real_faces {
+    use super::*;
+
+    fn fixtures() -> PathBuf {
+        let dir = std::env::var_os("BOTRONKA_FIXTURES")
+            .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/faces"), PathBuf::from);
+        assert!(dir.is_dir(), "real engine missing: the fixture photos {} (set BOTRONKA_FIXTURES)", dir.display());
+        dir
+    }
+
+    fn people(db: &Path, args: &[&str]) -> std::process::Output {
+        let models = std::env::var_os("BOTRONKA_MODELS")
+            .expect("real engine missing: BOTRONKA_MODELS (cargo xtask test sets it)");
+        Command::new(env!("CARGO_BIN_EXE_botronka"))
+            .args(["--config", &path("test.toml"), "people", "--db"])
+            .arg(db)
+            .args(args)
+            .env("BOTRONKA_MODELS", models)
+            .output()
+            .expect("botronka runs")
+    }
+
+    #[test]
+    #[ignore = "real engine: cargo xtask test"]
+    fn the_first_owner_is_added_from_photos_and_identified_in_a_group() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (photos, db) = (dir.path().join("obama"), dir.path().join("people.json"));
+        std::fs::create_dir(&photos).expect("folder");
+        for name in ["obama_1.jpg", "obama_2.jpg"] {
+            std::fs::copy(fixtures().join(name), photos.join(name)).expect("copied");
+        }
+        let added =
+            people(&db, &["add", "barack obama", "--trust", "OWNER", "--from-images", photos.to_str().expect("utf-8")]);
+        assert_eq!(added.status.code(), Some(0), "{}", String::from_utf8_lossy(&added.stderr));
+        assert_eq!(String::from_utf8_lossy(&added.stdout), "added Barack Obama as OWNER from 2 photos (dlib)\n");
+        let again =
+            people(&db, &["add", "Barack Obama", "--trust", "guest", "--from-images", photos.to_str().expect("utf-8")]);
+        assert_eq!(again.status.code(), Some(1), "an existing name is never overwritten");
+        let group = fixtures().join("multi_obama_biden.jpg");
+        let out = people(&db, &["identify", group.to_str().expect("utf-8"), "/nonexistent/photo.jpg", "--json"]);
+        assert_eq!(out.status.code(), Some(0));
+        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|line| serde_json::from_str(line).expect("JSON"))
+            .collect();
+        assert_eq!(lines.len(), 2, "one object per image, in order");
+        let faces = lines[0]["faces"].as_array().expect("faces");
+        assert_eq!(faces.len(), 2);
+        let area =
+            |face: &serde_json::Value| face["bbox"][2].as_i64().unwrap_or(0) * face["bbox"][3].as_i64().unwrap_or(0);
+        assert!(area(&faces[0]) >= area(&faces[1]), "largest first");
+        let obama: Vec<&serde_json::Value> = faces.iter().filter(|face| face["name"] == "Barack Obama").collect();
+        assert_eq!(obama.len(), 1, "{faces:?}");
+        assert_eq!(obama[0]["trust"], "OWNER");
+        let biden = faces.iter().find(|face| face["name"].is_null()).expect("Biden is not enrolled");
+        assert_eq!(biden["trust"], "UNKNOWN");
+        assert!(biden["bbox"][0].as_i64() > obama[0]["bbox"][0].as_i64(), "Obama is on the left");
+        assert!(lines[1]["error"].as_str().is_some_and(|error| error.contains("/nonexistent/photo.jpg")));
+        let list = people(&db, &["list"]);
+        assert_eq!(String::from_utf8_lossy(&list.stdout), "Barack Obama\tOWNER\tdlib\n");
+    }
+}

@@ -26,6 +26,7 @@
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
+pub mod camera;
 pub mod face;
 pub mod hc_sr04;
 pub mod people;

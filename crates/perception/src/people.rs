@@ -159,9 +159,7 @@ impl PeopleDb {
     pub fn load(path: &Path) -> Result<PeopleDb, PeopleDbError> {
         let text = match std::fs::read_to_string(path) {
             Ok(text) => text,
-            Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
-                return Ok(PeopleDb { path: path.to_owned(), people: Vec::new() });
-            }
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(PeopleDb::empty(path)),
             Err(source) => return Err(PeopleDbError::Read { path: path.to_owned(), source }),
         };
         let invalid = |problem: String| PeopleDbError::Invalid { path: path.to_owned(), problem };
@@ -227,6 +225,11 @@ impl PeopleDb {
             }
         }
         Ok(())
+    }
+
+    /// A database with nobody in it, to be saved at `path`.
+    pub fn empty(path: &Path) -> PeopleDb {
+        PeopleDb { path: path.to_owned(), people: Vec::new() }
     }
 
     pub fn path(&self) -> &Path {
@@ -324,6 +327,46 @@ impl PeopleDb {
     }
 }
 
+/// The original's face model (SFace): imported embeddings are stored under it.
+pub const ORIGINAL_MODEL: &str = "sface";
+
+/// Reads the original's `face_db.json` (name → 128 floats, raw or normalised) and
+/// `trust_map.json` (name → "Guest"/"Friend"/"OWNER"): the people they hold, embeddings
+/// L2-normalised under [`ORIGINAL_MODEL`], trust GUEST where the map has none (the original's default).
+pub fn import_original(face_db: &Path, trust_map: &Path) -> Result<Vec<Person>, PeopleDbError> {
+    let read = |path: &Path| -> Result<serde_json::Map<String, serde_json::Value>, PeopleDbError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| PeopleDbError::Read { path: path.to_owned(), source })?;
+        serde_json::from_str(&text).map_err(|error| PeopleDbError::Invalid {
+            path: path.to_owned(),
+            problem: format!("expected a JSON object: {error}"),
+        })
+    };
+    let invalid = |path: &Path, problem: String| PeopleDbError::Invalid { path: path.to_owned(), problem };
+    let vectors = read(face_db)?;
+    let levels = if trust_map.exists() { read(trust_map)? } else { serde_json::Map::new() };
+    let mut people = Vec::new();
+    for (key, value) in vectors {
+        let name = PersonName::parse(&key).map_err(|error| invalid(face_db, error.to_string()))?;
+        let embedding: Vec<f32> = serde_json::from_value(value)
+            .map_err(|_| invalid(face_db, format!("{key:?}: expected an array of numbers")))?;
+        let norm = embedding.iter().map(|x| x * x).sum::<f32>().sqrt();
+        if embedding.is_empty() || !norm.is_finite() || norm == 0.0 {
+            return Err(invalid(face_db, format!("{key:?}: expected a non-zero vector of finite numbers")));
+        }
+        let trust = match levels.get(&key) {
+            None => Trust::Guest,
+            Some(level) => level
+                .as_str()
+                .and_then(|level| level.parse::<Trust>().ok())
+                .ok_or_else(|| invalid(trust_map, format!("{key:?}: {level} is not a trust level")))?,
+        };
+        let unit = embedding.iter().map(|x| x / norm).collect();
+        people.push(Person::new(name, trust, ORIGINAL_MODEL, unit, 1));
+    }
+    Ok(people)
+}
+
 /// `people.json` → `people.json.<suffix>`.
 fn sibling(path: &Path, suffix: &str) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_owned();
@@ -413,6 +456,21 @@ mod tests {
         std::fs::write(&path, "garbage").unwrap();
         let (empty, report) = PeopleDb::open_recovering(&path).unwrap();
         assert!(empty.people().is_empty() && report.unwrap().contains("an empty database"));
+    }
+
+    #[test]
+    fn the_originals_files_import_normalised_with_their_mixed_case_trust() {
+        let dir = tempfile::tempdir().unwrap();
+        let (face_db, trust_map) = (dir.path().join("face_db.json"), dir.path().join("trust_map.json"));
+        std::fs::write(&face_db, r#"{"yassine": [3.0, 4.0], "ola": [0.0, 2.0]}"#).unwrap();
+        std::fs::write(&trust_map, r#"{"yassine": "OWNER", "ola": "Friend"}"#).unwrap();
+        let people = import_original(&face_db, &trust_map).unwrap();
+        assert_eq!(people.len(), 2);
+        let yassine = people.iter().find(|p| p.name.same_as("Yassine")).unwrap();
+        assert_eq!((yassine.trust, yassine.embedding(ORIGINAL_MODEL)), (Trust::Owner, Some(&[0.6f32, 0.8][..])));
+        std::fs::write(&trust_map, r#"{"yassine": "BOSS"}"#).unwrap();
+        let error = import_original(&face_db, &trust_map).unwrap_err().to_string();
+        assert!(error.contains("trust_map.json") && error.contains("\"BOSS\" is not a trust level"), "{error}");
     }
 
     #[test]
