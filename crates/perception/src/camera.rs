@@ -233,14 +233,16 @@ mod tests {
 
     #[test]
     fn yuv_round_trips_within_rounding() {
+        // Colour is constant within each 2×2 block (I420 keeps one chroma sample per block).
         let mut rgb = RgbImage::new(4, 2);
         for (x, _, pixel) in rgb.enumerate_pixels_mut() {
-            pixel.0 = [60 + 40 * x as u8, 120, 200 - 30 * x as u8];
+            let block = (x / 2) as u8;
+            pixel.0 = [60 + 90 * block, 120, 200 - 80 * block];
         }
         let back = yuv420_to_rgb(&rgb_to_yuv420(&rgb), 4, 2);
         for (a, b) in rgb.pixels().zip(back.pixels()) {
             for channel in 0..3 {
-                assert!((i16::from(a[channel]) - i16::from(b[channel])).abs() <= 25, "{a:?} vs {b:?}");
+                assert!((i16::from(a[channel]) - i16::from(b[channel])).abs() <= 2, "{a:?} vs {b:?}");
             }
         }
     }
