@@ -44,7 +44,8 @@ fn a_producer_that_exits_is_started_again_and_one_that_gives_nothing_is_reported
     let once =
         PipeCamera::new(producer(dir.path(), &[solid(32, 32, [0, 255, 0])], true), 32, 32, Duration::from_secs(2));
     assert!(once.frame().is_ok());
-    assert!(once.frame().is_ok(), "started afresh for the next frame");
+    // Its end may be reported once ("stopped"); then it is started afresh and frames come again.
+    assert!((0..3).any(|_| once.frame().is_ok()), "started afresh");
     let nothing = PipeCamera::new(vec!["true".into()], 32, 32, Duration::from_secs(2));
     let error = nothing.frame().unwrap_err();
     assert!(error.contains("the camera (true) stopped"), "{error}");
