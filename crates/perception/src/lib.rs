@@ -19,9 +19,9 @@
 //!
 //! Built so far: the range loop with its filter and the HC-SR04 driver; the people database
 //! ([`people`]) and the vision child ([`vision`]: matching, stability gate, presence hold, people
-//! jobs) over a [`FaceSource`](vision::FaceSource), with the simulator's [`sim_faces`]. The camera,
-//! YuNet and the embedders come with the perception issue; until then the robot's vision child
-//! serves the people database and sees nobody.
+//! jobs, reload on change) over a [`FaceSource`](vision::FaceSource): on the robot
+//! [`camera::CameraFaces`] (the Pi camera through `rpicam-vid`, and the [`face`] engine: YuNet +
+//! dlib/SFace through `tract-onnx`), in the simulator [`sim_faces`].
 
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};

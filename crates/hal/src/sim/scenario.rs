@@ -12,6 +12,7 @@
 //! at 8 s: command "move forward for two seconds" as owner
 //! known "anna" as friend          # in the simulated people database from the start
 //! expect by 4 s: said "moving forward"
+//! expect by 3 s: recognized "anna"
 //! expect by 6 s: wheels stopped
 //! expect by 7 s: actor vision restarted
 //! expect never: degraded no_vision
@@ -128,6 +129,8 @@ pub enum Check {
     Refused(Option<RefusalKind>),
     /// `said "TEXT"`: the robot was asked to say something containing TEXT (any case).
     Said(String),
+    /// `recognized "NAME"`: vision named the primary face NAME (any case), past the stability gate.
+    Recognized(String),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -155,6 +158,9 @@ impl Check {
             (Check::Emotion(wanted), Event::EmotionShown { emotion }) => wanted == emotion,
             (Check::Refused(wanted), Event::MotionRefused { kind, .. }) => wanted.is_none_or(|wanted| wanted == *kind),
             (Check::Said(wanted), Event::Say(speech)) => speech.text.to_lowercase().contains(wanted.as_str()),
+            (Check::Recognized(wanted), Event::IdentityObserved(identity)) => {
+                identity.stable && identity.name.as_deref().is_some_and(|name| name.eq_ignore_ascii_case(wanted))
+            }
             _ => false,
         }
     }
@@ -321,6 +327,7 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
             format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
         })?),
         ["said", ..] => Check::Said(quoted(check)?.to_lowercase()),
+        ["recognized", ..] => Check::Recognized(quoted(check)?),
         ["motion", "refused"] => Check::Refused(None),
         ["motion", "refused", "for", kind] => Check::Refused(Some(
             serde_json::from_value(serde_json::Value::String((*kind).to_owned()))
@@ -329,7 +336,7 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
-                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME`, `said \"TEXT\"` or `motion refused`",
+                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME`, `said \"TEXT\"`, `recognized \"NAME\"` or `motion refused`",
                 check.trim()
             ));
         }
