@@ -63,6 +63,8 @@ pub fn rgb_to_yuv420(rgb: &RgbImage) -> Vec<u8> {
 struct Latest {
     frame: Option<(u64, Vec<u8>)>,
     ended: Option<String>,
+    /// Which run of the producer is current: a reader of an earlier run changes nothing.
+    run: u64,
 }
 
 /// A camera whose frames come raw on a producer's stdout: `rpicam-vid --codec yuv420 -o -` on the Pi.
@@ -122,10 +124,14 @@ impl PipeCamera {
     /// Starts the producer and its reader thread when none runs.
     fn ensure_running(&self) -> Result<(), String> {
         let mut child = self.child.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(running) = child.as_mut()
-            && running.try_wait().map_err(|error| error.to_string())?.is_none()
-        {
-            return Ok(());
+        let ended = self.state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner).ended.is_some();
+        if let Some(running) = child.as_mut() {
+            if !ended && running.try_wait().map_err(|error| error.to_string())?.is_none() {
+                return Ok(());
+            }
+            // Its output ended: make sure it is gone before the next run.
+            let _ = running.kill();
+            let _ = running.wait();
         }
         let (program, args) = self.command.split_first().ok_or("no camera command configured")?;
         let mut started = Command::new(program)
@@ -138,23 +144,28 @@ impl PipeCamera {
         let mut stdout = started.stdout.take().ok_or("the camera has no output")?;
         let frame_len = self.width * self.height + 2 * self.width.div_ceil(2) * self.height.div_ceil(2);
         let state = Arc::clone(&self.state);
-        {
+        let run = {
             let mut latest = state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             latest.ended = None;
-        }
+            latest.run += 1;
+            latest.run
+        };
         let program = program.clone();
         std::thread::Builder::new()
             .name("camera".into())
             .spawn(move || {
                 loop {
                     let mut buffer = vec![0u8; frame_len];
-                    if let Err(error) = stdout.read_exact(&mut buffer) {
-                        let mut latest = state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                    let read = stdout.read_exact(&mut buffer);
+                    let mut latest = state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                    if latest.run != run {
+                        return;
+                    }
+                    if let Err(error) = read {
                         latest.ended = Some(format!("the camera ({program}) stopped: {error}"));
                         state.1.notify_all();
                         return;
                     }
-                    let mut latest = state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                     // Frames are numbered across restarts of the producer.
                     let count = latest.frame.as_ref().map_or(1, |(count, _)| count + 1);
                     latest.frame = Some((count, buffer));
