@@ -236,6 +236,14 @@ impl FaceSource for CameraFaces {
         let frame = self.camera.frame()?;
         self.engine.seen(&frame).map_err(|error| error.to_string())
     }
+
+    /// Detection only, on the frame at half size (320×240 from the default 640×480).
+    fn count(&self) -> Result<usize, String> {
+        let frame = self.camera.frame()?;
+        let (width, height) = ((frame.width() / 2).max(1), (frame.height() / 2).max(1));
+        let small = image::imageops::resize(&frame, width, height, image::imageops::FilterType::Triangle);
+        self.engine.detect(&small).map(|faces| faces.len()).map_err(|error| error.to_string())
+    }
 }
 
 #[cfg(test)]

@@ -107,7 +107,12 @@ pub trait FaceSource: Send + Sync {
     /// The face model whose embeddings these are (`dlib`, `sface`, `sim`): the database key.
     fn model(&self) -> &str;
     fn metric(&self) -> Metric;
+    /// The faces of the newest frame with their embeddings (recognition, at 640×480).
     fn faces(&self) -> Result<Vec<SeenFace>, String>;
+    /// Only how many faces the newest frame holds (presence, cheaper: 320×240, no embeddings).
+    fn count(&self) -> Result<usize, String> {
+        self.faces().map(|faces| faces.len())
+    }
 }
 
 /// What the vision child works with.
@@ -247,17 +252,30 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
     let mut jobs = devices.jobs.lock().await;
     let mut camera_failed = false;
     let mut reload = Reload::new(config, &db);
+    let mut pace = Pace::new(config);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = frames.tick() => {
-                reload.check(&mut db, ctx.bus.since_start());
-                match frame(&source).await {
+                let now = ctx.bus.since_start();
+                reload.check(&mut db, now);
+                let looked = if pace.presence_first(now) {
+                    blocking(&source, |source| source.count()).await.map(|count| pace.needs_recognition(count))
+                } else {
+                    Ok(true)
+                };
+                let seen = match looked {
+                    Ok(false) => continue,
+                    Ok(true) => blocking(&source, |source| source.faces()).await,
+                    Err(error) => Err(error),
+                };
+                match seen {
                     Ok(faces) => {
                         if std::mem::take(&mut camera_failed) {
                             tracing::info!("the camera is back");
                         }
-                        let identity = recognizer.observe(faces, &db, ctx.bus.since_start());
+                        pace.recognised(now, faces.len());
+                        let identity = recognizer.observe(faces, &db, now);
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
                     }
                     Err(error) => {
@@ -332,9 +350,46 @@ async fn serve_jobs_only(ctx: &ActorContext, devices: &VisionDevices, db: &mut P
     }
 }
 
-async fn frame(source: &Arc<dyn FaceSource>) -> Result<Vec<SeenFace>, String> {
+/// Runs a blocking call of the face source off the async runtime.
+async fn blocking<T: Send + 'static>(
+    source: &Arc<dyn FaceSource>,
+    call: impl FnOnce(&dyn FaceSource) -> Result<T, String> + Send + 'static,
+) -> Result<T, String> {
     let source = Arc::clone(source);
-    tokio::task::spawn_blocking(move || source.faces()).await.map_err(|error| format!("face engine: {error}"))?
+    tokio::task::spawn_blocking(move || call(source.as_ref())).await.map_err(|error| format!("face engine: {error}"))?
+}
+
+async fn frame(source: &Arc<dyn FaceSource>) -> Result<Vec<SeenFace>, String> {
+    blocking(source, |source| source.faces()).await
+}
+
+/// When a frame is recognised: every `1/recognition_fps` while faces are in view, at once when
+/// the number of faces changes, and every frame while nobody is (the presence hold runs out on time).
+/// The other frames only count faces (thesis FR-1: presence at `detect_fps`).
+#[derive(Debug)]
+struct Pace {
+    every: Duration,
+    last: Option<(Duration, usize)>,
+}
+
+impl Pace {
+    fn new(config: &VisionConfig) -> Pace {
+        Pace { every: Duration::from_secs_f64(1.0 / config.recognition_fps), last: None }
+    }
+
+    /// This frame starts with a presence count (recognition is not yet due).
+    fn presence_first(&self, now: Duration) -> bool {
+        self.last.is_some_and(|(at, faces)| faces > 0 && now.saturating_sub(at) < self.every)
+    }
+
+    /// After a presence count: recognise when the number of faces changed.
+    fn needs_recognition(&self, count: usize) -> bool {
+        self.last.is_none_or(|(_, faces)| faces != count)
+    }
+
+    fn recognised(&mut self, now: Duration, faces: usize) {
+        self.last = Some((now, faces));
+    }
 }
 
 /// What registration needs to sample a new face.
