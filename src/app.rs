@@ -16,7 +16,6 @@ use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
-use botronka_perception::sim_faces::WorldFaces;
 use botronka_perception::vision::{FaceSource, VisionDevices};
 use botronka_perception::{range, vision};
 
@@ -60,8 +59,9 @@ pub fn motor_pins(settings: &Settings) -> [u8; 8] {
 }
 
 impl Devices {
-    /// The real motor drivers on pins of the simulated world, and the simulated range finder.
-    pub fn simulated(settings: &Settings, world: &Arc<SimWorld>) -> Devices {
+    /// The real motor drivers on pins of the simulated world, the simulated range finder, and
+    /// `faces`, the simulated camera (see `sim::camera`).
+    pub fn simulated(settings: &Settings, world: &Arc<SimWorld>, faces: Arc<dyn FaceSource>) -> Devices {
         let (motion_world, range_world, stop_world) = (Arc::clone(world), Arc::clone(world), Arc::clone(world));
         let buzzer_world = Arc::clone(world);
         let buzzer_pin = settings.feedback.buzzer.pin;
@@ -95,7 +95,7 @@ impl Devices {
             buzzer: Arc::new(move || {
                 Ok(Box::new(GpioBuzzer::new(SimPin::new(Arc::clone(&buzzer_world), buzzer_pin))?) as Box<dyn Buzzer>)
             }),
-            faces: Some(Arc::new(WorldFaces::new(Arc::clone(world)))),
+            faces: Some(faces),
             voice: Some(Arc::new(SimVoice::default())),
             safe_stop: Arc::new(move || {
                 for pin in pins {
@@ -425,7 +425,8 @@ mod tests {
             wheel_wiring(&settings),
             Vec::new(),
         ));
-        let children = children(&settings, &Devices::simulated(&settings, &world), &Channels::new());
+        let faces = Arc::new(botronka_perception::sim_faces::WorldFaces::new(Arc::clone(&world)));
+        let children = children(&settings, &Devices::simulated(&settings, &world, faces), &Channels::new());
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
         assert_eq!(ids, Source::CHILDREN);
         for child in &children {

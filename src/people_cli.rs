@@ -8,7 +8,7 @@ use anyhow::Context as _;
 use botronka_bus::Trust;
 use botronka_bus::people::PersonName;
 use botronka_perception::face::FaceEngine;
-use botronka_perception::people::{LastOwner, PeopleDb, Person, import_original};
+use botronka_perception::people::{LastOwner, PeopleDb, Person, import_original, mean_unit};
 use clap::Subcommand;
 
 use crate::settings::Settings;
@@ -136,8 +136,7 @@ fn enrol_from_images(engine: &FaceEngine, dir: &Path) -> anyhow::Result<(Vec<f32
         })
         .collect();
     photos.sort();
-    let mut sum: Vec<f32> = Vec::new();
-    let mut samples = 0u32;
+    let mut samples: Vec<Vec<f32>> = Vec::new();
     for photo in &photos {
         let image = match image::open(photo) {
             Ok(image) => image.to_rgb8(),
@@ -150,13 +149,10 @@ fn enrol_from_images(engine: &FaceEngine, dir: &Path) -> anyhow::Result<(Vec<f32
             eprintln!("botronka: skipping {}: no face found", photo.display());
             continue;
         };
-        sum.resize(embedding.len(), 0.0);
-        sum.iter_mut().zip(&embedding).for_each(|(total, value)| *total += value);
-        samples += 1;
+        samples.push(embedding);
     }
-    anyhow::ensure!(samples > 0, "no face found in the .jpg/.jpeg/.png photos of {}", dir.display());
-    let norm = sum.iter().map(|x| x * x).sum::<f32>().sqrt().max(f32::EPSILON);
-    Ok((sum.into_iter().map(|x| x / norm).collect(), samples))
+    anyhow::ensure!(!samples.is_empty(), "no face found in the .jpg/.jpeg/.png photos of {}", dir.display());
+    Ok((mean_unit(&samples), u32::try_from(samples.len()).unwrap_or(u32::MAX)))
 }
 
 /// One image's faces as `identify --json` prints them.

@@ -15,8 +15,10 @@ use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
-use botronka_perception::people::{PeopleDb, Person};
-use botronka_perception::sim_faces::{SIM_MODEL, sim_embedding};
+use botronka_perception::face::FaceEngine;
+use botronka_perception::people::{PeopleDb, Person, mean_unit};
+use botronka_perception::sim_faces::{PhotoFaces, SIM_MODEL, WorldFaces, person_photo, sim_embedding};
+use botronka_perception::vision::FaceSource;
 use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
@@ -35,8 +37,12 @@ pub async fn run(
     record: Option<&Path>,
     interrupt: CancellationToken,
 ) -> anyhow::Result<SimReport> {
+    let engine = match settings.sim.camera.as_str() {
+        "photos" => Some(Arc::new(FaceEngine::from_config(&settings.perception.vision, &settings.paths)?)),
+        _ => None,
+    };
     let people = tempfile::tempdir().context("cannot create a folder for the simulated people database")?;
-    let settings = Arc::new(with_known_people(&settings, scenario, people.path())?);
+    let settings = Arc::new(with_known_people(&settings, scenario, people.path(), engine.as_deref())?);
     let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
     let tap = bus.tap();
     let recorder = record.map(|path| Recorder::start(path, bus.tap())).transpose()?;
@@ -46,7 +52,11 @@ pub async fn run(
         wheel_wiring(&settings),
         scenario.timeline.clone(),
     ));
-    let devices = Devices::simulated(&settings, &world);
+    let faces: Arc<dyn FaceSource> = match engine {
+        Some(engine) => Arc::new(PhotoFaces::new(Arc::clone(&world), engine, settings.sim.fixtures())),
+        None => Arc::new(WorldFaces::new(Arc::clone(&world))),
+    };
+    let devices = Devices::simulated(&settings, &world, faces);
     let channels = Channels::new();
     let shutdown = CancellationToken::new();
     let supervisor = children(&settings, &devices, &channels).into_iter().fold(
@@ -96,14 +106,35 @@ pub async fn run(
 }
 
 /// The settings with `paths.people_db` in `folder`, holding the scenario's known people: a
-/// simulation never reads or writes the robot's own database.
-fn with_known_people(settings: &Settings, scenario: &Scenario, folder: &Path) -> anyhow::Result<Settings> {
+/// simulation never reads or writes the robot's own database. With the photo camera (`engine`)
+/// each is enrolled from their second photo (`<name>_2`, else `<name>_1`), as the CLI would.
+fn with_known_people(
+    settings: &Settings,
+    scenario: &Scenario,
+    folder: &Path,
+    engine: Option<&FaceEngine>,
+) -> anyhow::Result<Settings> {
     let mut settings = settings.clone();
     settings.paths.people_db = folder.join("people.json");
     let mut db = PeopleDb::load(&settings.paths.people_db)?;
+    let fixtures = settings.sim.fixtures();
     for (name, trust) in &scenario.known {
         let person_name = PersonName::parse(name).with_context(|| format!("{}: known person", scenario.origin))?;
-        let person = Person::new(person_name, *trust, SIM_MODEL, sim_embedding(name), 1);
+        let person = match engine {
+            None => Person::new(person_name, *trust, SIM_MODEL, sim_embedding(name), 1),
+            Some(engine) => {
+                let photo = person_photo(&fixtures, name, 2)
+                    .or_else(|| person_photo(&fixtures, name, 1))
+                    .with_context(|| format!("no photo of {name:?} in {}", fixtures.display()))?;
+                let image = image::open(&photo).with_context(|| format!("cannot read {}", photo.display()))?;
+                let (_, embedding) = engine
+                    .faces(&image.to_rgb8())?
+                    .into_iter()
+                    .next()
+                    .with_context(|| format!("no face in {}", photo.display()))?;
+                Person::new(person_name, *trust, engine.embedder().name(), mean_unit(&[embedding]), 1)
+            }
+        };
         db.add(person).with_context(|| format!("{}: known person {name:?}", scenario.origin))?;
     }
     db.save()?;

@@ -609,6 +609,22 @@ mod real_faces {
             .expect("botronka runs")
     }
 
+    /// The simulator with the photo camera: the real face engine recognises the enrolled friend,
+    /// who may turn the robot, and never names the stranger (real time: inference takes real time).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_simulator_recognises_people_from_their_photos() {
+        let mut settings = settings().as_ref().clone();
+        settings.sim.camera = "photos".into();
+        settings.sim.fixtures_dir = fixtures().display().to_string();
+        settings.paths.models_dir =
+            std::env::var_os("BOTRONKA_MODELS").expect("real engine missing: BOTRONKA_MODELS").into();
+        let text = std::fs::read_to_string(data("photos.scenario")).expect("readable");
+        let scenario = Scenario::parse("photos.scenario", &text).expect("parses");
+        let report = sim::run(Arc::new(settings), &scenario, None, CancellationToken::new()).await.expect("runs");
+        assert!(report.passed(), "{}", report.render());
+    }
+
     #[test]
     #[ignore = "real engine: cargo xtask test"]
     fn the_first_owner_is_added_from_photos_and_identified_in_a_group() {

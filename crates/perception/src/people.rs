@@ -327,6 +327,22 @@ impl PeopleDb {
     }
 }
 
+/// The element-wise mean, L2-normalised (seed §4.8).
+pub fn mean_unit(samples: &[Vec<f32>]) -> Vec<f32> {
+    let dimension = samples[0].len();
+    let mut mean = vec![0.0f32; dimension];
+    for sample in samples {
+        for (sum, value) in mean.iter_mut().zip(sample) {
+            *sum += value;
+        }
+    }
+    let norm = mean.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if norm > 0.0 {
+        mean.iter_mut().for_each(|x| *x /= norm);
+    }
+    mean
+}
+
 /// The original's face model (SFace): imported embeddings are stored under it.
 pub const ORIGINAL_MODEL: &str = "sface";
 

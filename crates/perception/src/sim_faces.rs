@@ -4,6 +4,7 @@
 //! always looks the same and two people never look alike (distance ≈ 1.4, far beyond dlib's 0.6).
 //! Everything after the face engine (matching, the stability gate, the people database,
 //! enrolment) is the real code. Faces are listed in the order people appeared, the first the largest.
+//! [`PhotoFaces`] (`sim.camera = "photos"`) shows the people's photos to the real face engine instead.
 
 use std::sync::Arc;
 
@@ -69,6 +70,72 @@ pub fn sim_embedding(name: &str) -> Vec<f32> {
     let norm = values.iter().map(|x| x * x).sum::<f32>().sqrt();
     values.iter_mut().for_each(|x| *x /= norm);
     values
+}
+
+/// The simulated camera of `sim.camera = "photos"`: each person in view is shown by their photo
+/// (`<name>_1.jpg`, `.jpeg` or `.png` in the fixtures folder), side by side, to the real face engine.
+/// A person without a photo is not seen (a warning names the file looked for).
+pub struct PhotoFaces {
+    world: Arc<SimWorld>,
+    engine: Arc<crate::face::FaceEngine>,
+    fixtures: std::path::PathBuf,
+}
+
+impl std::fmt::Debug for PhotoFaces {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PhotoFaces").field("fixtures", &self.fixtures).finish_non_exhaustive()
+    }
+}
+
+/// The photo of `name` numbered `number` in `fixtures`, if there is one.
+pub fn person_photo(fixtures: &std::path::Path, name: &str, number: u32) -> Option<std::path::PathBuf> {
+    ["jpg", "jpeg", "png"]
+        .iter()
+        .map(|ext| fixtures.join(format!("{}_{number}.{ext}", name.to_lowercase())))
+        .find(|path| path.is_file())
+}
+
+impl PhotoFaces {
+    pub fn new(world: Arc<SimWorld>, engine: Arc<crate::face::FaceEngine>, fixtures: std::path::PathBuf) -> PhotoFaces {
+        PhotoFaces { world, engine, fixtures }
+    }
+
+    /// The frame the camera shows now: the people's photos side by side, each fitted into 640×480.
+    fn frame(&self) -> image::RgbImage {
+        let people = self.world.people_at(self.world.now());
+        let photos: Vec<image::RgbImage> = people
+            .iter()
+            .filter_map(|name| {
+                let Some(path) = person_photo(&self.fixtures, name, 1) else {
+                    tracing::warn!(name, folder = %self.fixtures.display(), "no photo of this simulated person");
+                    return None;
+                };
+                image::open(&path).map(|photo| photo.to_rgb8()).ok()
+            })
+            .collect();
+        let mut frame = image::RgbImage::new(640 * photos.len().max(1) as u32, 480);
+        for (at, photo) in photos.iter().enumerate() {
+            let scale = (640.0 / photo.width() as f32).min(480.0 / photo.height() as f32);
+            let (w, h) = ((photo.width() as f32 * scale) as u32, (photo.height() as f32 * scale) as u32);
+            let fitted = image::imageops::resize(photo, w.max(1), h.max(1), image::imageops::FilterType::Triangle);
+            image::imageops::overlay(&mut frame, &fitted, i64::from(640 * at as u32), 0);
+        }
+        frame
+    }
+}
+
+impl FaceSource for PhotoFaces {
+    fn model(&self) -> &str {
+        self.engine.embedder().name()
+    }
+
+    fn metric(&self) -> Metric {
+        self.engine.embedder().metric()
+    }
+
+    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+        self.engine.seen(&self.frame()).map_err(|error| error.to_string())
+    }
 }
 
 #[cfg(test)]

@@ -32,7 +32,7 @@ use botronka_bus::{ActorContext, Event, Face, Identity, PeopleAnswer, Source, Tr
 use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
 
-use crate::people::{ChangeRefused, LastOwner, Metric, PeopleDb, PeopleDbError, Person};
+use crate::people::{ChangeRefused, LastOwner, Metric, PeopleDb, PeopleDbError, Person, mean_unit};
 
 /// `[perception.vision]` (seed §1.3 `vision`, effective values).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -430,22 +430,6 @@ impl Enrolment<'_> {
             got => Err(format!("I saw the new face only {got} of {wanted} times; please hold still")),
         }
     }
-}
-
-/// The element-wise mean, L2-normalised (seed §4.8).
-fn mean_unit(samples: &[Vec<f32>]) -> Vec<f32> {
-    let dimension = samples[0].len();
-    let mut mean = vec![0.0f32; dimension];
-    for sample in samples {
-        for (sum, value) in mean.iter_mut().zip(sample) {
-            *sum += value;
-        }
-    }
-    let norm = mean.iter().map(|x| x * x).sum::<f32>().sqrt();
-    if norm > 0.0 {
-        mean.iter_mut().for_each(|x| *x /= norm);
-    }
-    mean
 }
 
 /// Does one job, saves, answers, and records the answer on the bus.

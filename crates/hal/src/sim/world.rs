@@ -45,6 +45,11 @@ pub struct SimConfig {
     pub gpio_state_file: String,
     /// Write every frame the simulated OLED shows as a PNG into this folder ("" = don't).
     pub display_dir: String,
+    /// `names`: a person's face is drawn from their name (fast, no models); `photos`: the camera
+    /// shows their photo from `fixtures_dir` and the real face engine sees it.
+    pub camera: String,
+    /// Photos of the simulated people (`<name>_1.jpg`, …); `BOTRONKA_FIXTURES` overrides it.
+    pub fixtures_dir: String,
 }
 
 impl Default for SimConfig {
@@ -61,6 +66,8 @@ impl Default for SimConfig {
             seed: 7,
             gpio_state_file: String::new(),
             display_dir: String::new(),
+            camera: "names".into(),
+            fixtures_dir: "../shared/fixtures/faces".into(),
         }
     }
 }
@@ -75,6 +82,16 @@ impl botronka_bus::config::Validate for SimConfig {
         check.range("sensor_drop_rate", self.sensor_drop_rate, 0.0..=1.0);
         check.range("max_distance_cm", self.max_distance_cm, 10.0..=1000.0);
         check.range("beam_half_angle_deg", self.beam_half_angle_deg, 1.0..=90.0);
+        check.require("camera", matches!(self.camera.as_str(), "names" | "photos"), || {
+            format!("{:?} is not a simulated camera: expected names or photos", self.camera)
+        });
+    }
+}
+
+impl SimConfig {
+    /// The folder of the simulated people's photos (`BOTRONKA_FIXTURES` wins).
+    pub fn fixtures(&self) -> std::path::PathBuf {
+        std::env::var_os("BOTRONKA_FIXTURES").map_or_else(|| self.fixtures_dir.clone().into(), Into::into)
     }
 }
 
