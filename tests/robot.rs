@@ -498,7 +498,10 @@ mod real_llm {
         let pid = server_pid(port).expect("llama-server runs");
         assert!(Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs").success());
         let outcome = tokio::time::timeout(Duration::from_secs(10), crashed).await.expect("noticed").expect("joined");
-        assert!(matches!(outcome, Err(ServerError::Exited(_))), "{outcome:?}");
+        // Killed before or after the child saw it ready: either way the child reports the death.
+        let reported = matches!(&outcome, Err(ServerError::Exited(_)))
+            || matches!(&outcome, Err(ServerError::NotReady(failure)) if failure.to_string().contains("exited"));
+        assert!(reported, "{outcome:?}");
         // A shutdown: the server is stopped and reaped.
         let shutdown = CancellationToken::new();
         let ctx = botronka_bus::ActorContext { bus, shutdown: shutdown.clone() };

@@ -135,12 +135,16 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
         .run("tests", || run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"])))?;
     // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`. The test binaries are already
     // built; run each with `--ignored` so the summary can say how many each crate has. A missing
-    // engine fails its test under BOTRONKA_REQUIRE_REAL.
+    // engine fails its test under BOTRONKA_REQUIRE_REAL. One at a time: each engine gets the cores.
     let real = phases.run("real-engine tests", || {
         let mut counts = BTreeMap::new();
         for binary in test_binaries(&env)? {
             let mut command = with_env(Command::new(&binary.executable), &env);
-            command.current_dir(&binary.package_dir).env("BOTRONKA_REQUIRE_REAL", "1").args(["--ignored", "--quiet"]);
+            command.current_dir(&binary.package_dir).env("BOTRONKA_REQUIRE_REAL", "1").args([
+                "--ignored",
+                "--quiet",
+                "--test-threads=1",
+            ]);
             *counts.entry(binary.package).or_insert(0) += run_counting(&mut command)?;
         }
         Ok(counts)
