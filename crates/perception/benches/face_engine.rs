@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use botronka_perception::face::{Embedder, FaceEngine};
+use botronka_perception::face::{Backend, Embedder, FaceEngine};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn folder(variable: &str, beside: &str) -> PathBuf {
@@ -18,6 +18,7 @@ fn face_engine(c: &mut Criterion) {
         &models.join("face_detection_yunet.onnx"),
         &models.join(Embedder::Dlib.model_file()),
         Embedder::Dlib,
+        Backend::Tract,
         0.8,
         0.3,
     )

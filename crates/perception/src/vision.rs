@@ -57,8 +57,10 @@ pub struct VisionConfig {
     pub detector_nms: f32,
     /// YuNet model file, in `paths.models_dir`.
     pub detector_model: String,
-    /// Face embedder: `dlib` (150×150, Euclidean < 0.6) or `sface` (112×112, cosine > 0.6).
+    /// Face embedder: `dlib` (150×150, Euclidean < 0.6) or `sface` (112×112, cosine > 0.363).
     pub embedder: String,
+    /// Inference backend: `tract` (the robot's) or `opencv` (builds with the `opencv` feature).
+    pub backend: String,
     /// The people database is re-read when it changed, at most this often.
     pub reload_every_s: f64,
     /// Enrolment: samples averaged, attempts at most, seconds between attempts.
@@ -80,6 +82,12 @@ impl Validate for VisionConfig {
         check.range("detector_nms", self.detector_nms, 0.05..=0.95);
         check.require("embedder", matches!(self.embedder.as_str(), "dlib" | "sface"), || {
             format!("{:?} is not an embedder: expected dlib or sface", self.embedder)
+        });
+        check.require("backend", matches!(self.backend.as_str(), "tract" | "opencv"), || {
+            format!("{:?} is not an inference backend: expected tract or opencv", self.backend)
+        });
+        check.require("backend", self.backend != "opencv" || cfg!(feature = "opencv"), || {
+            "opencv: this build has no opencv backend (build with `--features opencv`)".into()
         });
         check.range("reload_every_s", self.reload_every_s, 0.25..=3600.0);
         check.range("enroll_samples", self.enroll_samples, 1..=20);

@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use botronka_perception::camera::{Camera, CameraFaces, PipeCamera, rgb_to_yuv420};
-use botronka_perception::face::{Embedder, FaceEngine};
+use botronka_perception::face::{Backend, Embedder, FaceEngine};
 use botronka_perception::vision::FaceSource;
 use image::RgbImage;
 
@@ -72,6 +72,7 @@ fn the_face_engine_finds_the_person_on_a_piped_fixture_frame() {
         &models.join("face_detection_yunet.onnx"),
         &models.join(Embedder::Dlib.model_file()),
         Embedder::Dlib,
+        Backend::Tract,
         0.8,
         0.3,
     )

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use botronka_perception::face::{Embedder, FaceEngine};
+use botronka_perception::face::{Backend, Embedder, FaceEngine};
 
 fn folder(variable: &str, beside: &str) -> PathBuf {
     let dir = std::env::var_os(variable)
@@ -12,16 +12,23 @@ fn folder(variable: &str, beside: &str) -> PathBuf {
     dir
 }
 
-fn engine() -> FaceEngine {
+/// The engine on every backend this build has: each must pass the same fixture tests.
+fn engines() -> Vec<FaceEngine> {
     let models = folder("BOTRONKA_MODELS", "shared/models");
-    FaceEngine::load(
-        &models.join("face_detection_yunet.onnx"),
-        &models.join(Embedder::Dlib.model_file()),
-        Embedder::Dlib,
-        0.8,
-        0.3,
-    )
-    .expect("the real models load")
+    Backend::available()
+        .iter()
+        .map(|&backend| {
+            FaceEngine::load(
+                &models.join("face_detection_yunet.onnx"),
+                &models.join(Embedder::Dlib.model_file()),
+                Embedder::Dlib,
+                backend,
+                0.8,
+                0.3,
+            )
+            .unwrap_or_else(|error| panic!("the real models load on {backend:?}: {error}"))
+        })
+        .collect()
 }
 
 fn photo(name: &str) -> image::RgbImage {
@@ -42,7 +49,12 @@ fn portrait(engine: &FaceEngine, name: &str) -> Vec<f32> {
 #[test]
 #[ignore = "real engine: cargo xtask test"]
 fn yunet_finds_the_faces_the_fixture_readme_lists() {
-    let engine = engine();
+    for engine in engines() {
+        finds_the_listed_faces(&engine);
+    }
+}
+
+fn finds_the_listed_faces(engine: &FaceEngine) {
     let expected = [
         ("obama_1.jpg", 1),
         ("obama_2.jpg", 1),
@@ -72,13 +84,18 @@ fn yunet_finds_the_faces_the_fixture_readme_lists() {
         }
         assert!(faces.windows(2).all(|pair| pair[0].area() >= pair[1].area()), "{name}: largest first");
     }
-    assert!(wrong.is_empty(), "{wrong:?}");
+    assert!(wrong.is_empty(), "{:?}: {wrong:?}", engine.backend());
 }
 
 #[test]
 #[ignore = "real engine: cargo xtask test"]
 fn every_same_person_pair_matches_and_every_different_pair_does_not() {
-    let engine = engine();
+    for engine in engines() {
+        pairs_match_exactly_within_a_person(&engine);
+    }
+}
+
+fn pairs_match_exactly_within_a_person(engine: &FaceEngine) {
     let people: [(&str, &[&str]); 5] = [
         ("obama", &["obama_1.jpg", "obama_2.jpg", "obama_3.jpg"]),
         ("biden", &["biden_1.jpg", "biden_2.jpg"]),
@@ -88,7 +105,7 @@ fn every_same_person_pair_matches_and_every_different_pair_does_not() {
     ];
     let embedded: Vec<(&str, &str, Vec<f32>)> = people
         .iter()
-        .flat_map(|(person, photos)| photos.iter().map(|name| (*person, *name, portrait(&engine, name))))
+        .flat_map(|(person, photos)| photos.iter().map(|name| (*person, *name, portrait(engine, name))))
         .collect();
     let mut wrong = Vec::new();
     for (i, (person_a, photo_a, a)) in embedded.iter().enumerate() {
@@ -101,13 +118,18 @@ fn every_same_person_pair_matches_and_every_different_pair_does_not() {
             }
         }
     }
-    assert!(wrong.is_empty(), "{wrong:?}");
+    assert!(wrong.is_empty(), "{:?}: {wrong:?}", engine.backend());
 }
 
 #[test]
 #[ignore = "real engine: cargo xtask test"]
 fn people_in_group_photos_are_identified_and_the_stranger_stays_unknown() {
-    let engine = engine();
+    for engine in engines() {
+        groups_are_identified(&engine);
+    }
+}
+
+fn groups_are_identified(engine: &FaceEngine) {
     let enrolled: Vec<(&str, Vec<f32>)> = [
         ("obama", "obama_1.jpg"),
         ("biden", "biden_1.jpg"),
@@ -116,7 +138,7 @@ fn people_in_group_photos_are_identified_and_the_stranger_stays_unknown() {
         ("alex", "alex_lacamoire_1.jpg"),
     ]
     .into_iter()
-    .map(|(person, name)| (person, portrait(&engine, name)))
+    .map(|(person, name)| (person, portrait(engine, name)))
     .collect();
     let identify = |embedding: &[f32]| {
         enrolled
@@ -133,7 +155,7 @@ fn people_in_group_photos_are_identified_and_the_stranger_stays_unknown() {
         let mut faces = engine.faces(&photo(name)).expect("inference");
         faces.sort_by(|a, b| a.0.bbox[0].total_cmp(&b.0.bbox[0]));
         let names: Vec<Option<&str>> = faces.iter().map(|(_, embedding)| identify(embedding)).collect();
-        assert_eq!(names, left_to_right, "{name}");
+        assert_eq!(names, left_to_right, "{name} on {:?}", engine.backend());
     }
     // On stage: Biden left, Obama right, and a child in the crowd nobody enrolled.
     let stage = engine.faces(&photo("multi_obama_biden_stage.jpg")).expect("inference");
@@ -141,5 +163,5 @@ fn people_in_group_photos_are_identified_and_the_stranger_stays_unknown() {
     named.sort_by(|a, b| a.0.total_cmp(&b.0));
     let known: Vec<&str> = named.iter().filter_map(|(_, name)| *name).collect();
     assert_eq!(known, ["biden", "obama"], "{named:?}");
-    assert_eq!(identify(&portrait(&engine, "astronaut_1.jpg")), None, "the stranger is nobody");
+    assert_eq!(identify(&portrait(engine, "astronaut_1.jpg")), None, "the stranger is nobody");
 }

@@ -1,5 +1,7 @@
 //! The face engine: YuNet 2023mar detection with our own decoding and NMS, landmark alignment, and
-//! an embedder chosen by configuration (dlib ResNet, the default, or SFace), run with `tract-onnx`.
+//! an embedder chosen by configuration (dlib ResNet, the default, or SFace). The networks run on an
+//! inference [`Backend`]: `tract-onnx` (pure Rust, the robot's) or OpenCV's dnn behind the `opencv`
+//! feature; everything before and after the networks is the same code for both.
 //!
 //! Detection scales the image so its longer side is at most 640 px and pads it (bottom, right) to
 //! a multiple of 32, as the fixture counts were measured; every face is kept, largest first.
@@ -7,13 +9,14 @@
 //! Everything here blocks: the vision child calls it from `spawn_blocking`.
 
 pub mod geometry;
+#[cfg(feature = "opencv")]
+mod opencv_backend;
+mod tract_backend;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 
 use image::RgbImage;
-use tract_onnx::prelude::*;
 
 use crate::people::Metric;
 use crate::vision::{SeenFace, VisionConfig};
@@ -100,15 +103,49 @@ pub enum FaceError {
     Model { path: PathBuf, reason: String },
     #[error("face inference failed: {0}")]
     Inference(String),
+    #[error("this build has no {0} backend (build with `--features {0}`)")]
+    NoBackend(&'static str),
 }
 
-type Plan = Arc<TypedRunnableModel>;
+/// Which library runs the networks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Tract,
+    /// OpenCV's dnn (`read_net_from_onnx`), in builds with the `opencv` feature.
+    OpenCv,
+}
 
-/// Detector and embedder, loaded once and shared (the detector is planned once per input size).
+impl Backend {
+    /// From the configuration's name (`tract` or `opencv`).
+    pub fn named(name: &str) -> Option<Backend> {
+        match name {
+            "tract" => Some(Backend::Tract),
+            "opencv" => Some(Backend::OpenCv),
+            _ => None,
+        }
+    }
+
+    /// The backends this build has.
+    pub fn available() -> &'static [Backend] {
+        if cfg!(feature = "opencv") { &[Backend::Tract, Backend::OpenCv] } else { &[Backend::Tract] }
+    }
+}
+
+/// The two networks on one backend.
+trait Networks: Send + Sync {
+    /// YuNet on a `[1, 3, height, width]` BGR input: the output named `name`.
+    fn detect(&self, input: &[f32], width: usize, height: usize) -> Result<Outputs, FaceError>;
+    /// The embedder on a `[1, 3, size, size]` input.
+    fn embed(&self, input: &[f32], size: usize) -> Result<Vec<f32>, FaceError>;
+}
+
+/// The detector's outputs by name.
+type Outputs = HashMap<String, Vec<f32>>;
+
+/// Detector and embedder, loaded once and shared.
 pub struct FaceEngine {
-    detector: PathBuf,
-    detectors: Mutex<HashMap<(usize, usize), Plan>>,
-    embedder: Plan,
+    networks: Box<dyn Networks>,
+    backend: Backend,
     kind: Embedder,
     score_threshold: f32,
     nms_iou: f32,
@@ -116,7 +153,7 @@ pub struct FaceEngine {
 
 impl std::fmt::Debug for FaceEngine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FaceEngine").field("detector", &self.detector).field("embedder", &self.kind).finish()
+        f.debug_struct("FaceEngine").field("backend", &self.backend).field("embedder", &self.kind).finish()
     }
 }
 
@@ -124,64 +161,47 @@ fn inference(error: impl std::fmt::Display) -> FaceError {
     FaceError::Inference(error.to_string())
 }
 
-fn plan(path: &Path, shape: [usize; 4]) -> Result<Plan, FaceError> {
-    let failed = |error: TractError| FaceError::Model { path: path.to_owned(), reason: format!("{error:#}") };
-    tract_onnx::onnx()
-        .with_ignore_output_shapes(true)
-        .with_ignore_value_info(true)
-        .model_for_path(path)
-        .and_then(|model| model.with_input_fact(0, f32::fact(shape).into()))
-        .and_then(|model| model.into_optimized())
-        .and_then(|model| model.into_runnable())
-        .map_err(failed)
-}
-
 impl FaceEngine {
     /// The engine `[perception.vision]` names, with its models from `paths.models_dir`.
     pub fn from_config(config: &VisionConfig, paths: &Paths) -> Result<FaceEngine, FaceError> {
         let kind = Embedder::named(&config.embedder).unwrap_or(Embedder::Dlib);
+        let backend = Backend::named(&config.backend).unwrap_or(Backend::Tract);
         let detector = paths.model(&config.detector_model)?;
         let embedder = paths.model(kind.model_file())?;
-        FaceEngine::load(&detector, &embedder, kind, config.detector_score, config.detector_nms)
+        FaceEngine::load(&detector, &embedder, kind, backend, config.detector_score, config.detector_nms)
     }
 
-    /// Loads the detector and the embedder; fails naming the file that is missing or unusable.
+    /// Loads the detector and the embedder on `backend`; fails naming the file that is missing or
+    /// unusable, or the backend this build lacks.
     pub fn load(
         detector: &Path,
         embedder: &Path,
         kind: Embedder,
+        backend: Backend,
         score_threshold: f32,
         nms_iou: f32,
     ) -> Result<FaceEngine, FaceError> {
-        if !detector.is_file() {
-            return Err(FaceError::Model { path: detector.to_owned(), reason: "no such file".into() });
+        for path in [detector, embedder] {
+            if !path.is_file() {
+                return Err(FaceError::Model { path: path.to_owned(), reason: "no such file".into() });
+            }
         }
-        let size = kind.size();
-        let embedder = plan(embedder, [1, 3, size, size])?;
-        let engine = FaceEngine {
-            detector: detector.to_owned(),
-            detectors: Mutex::new(HashMap::new()),
-            embedder,
-            kind,
-            score_threshold,
-            nms_iou,
+        let networks: Box<dyn Networks> = match backend {
+            Backend::Tract => Box::new(tract_backend::TractNetworks::load(detector, embedder, kind.size())?),
+            #[cfg(feature = "opencv")]
+            Backend::OpenCv => Box::new(opencv_backend::OpenCvNetworks::load(detector, embedder)?),
+            #[cfg(not(feature = "opencv"))]
+            Backend::OpenCv => return Err(FaceError::NoBackend("opencv")),
         };
-        engine.detector_for(DETECTION_MAX_SIDE as usize, 480)?;
-        Ok(engine)
+        Ok(FaceEngine { networks, backend, kind, score_threshold, nms_iou })
     }
 
     pub fn embedder(&self) -> Embedder {
         self.kind
     }
 
-    fn detector_for(&self, width: usize, height: usize) -> Result<Plan, FaceError> {
-        let mut detectors = self.detectors.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(plan) = detectors.get(&(width, height)) {
-            return Ok(Arc::clone(plan));
-        }
-        let planned = plan(&self.detector, [1, 3, height, width])?;
-        detectors.insert((width, height), Arc::clone(&planned));
-        Ok(planned)
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     /// Every face in `image` scoring at least the threshold, in `image`'s pixels, largest first.
@@ -204,17 +224,12 @@ impl FaceEngine {
                 input[plane * padded_w * padded_h + at] = f32::from(pixel[channel]);
             }
         }
-        let plan = self.detector_for(padded_w, padded_h)?;
-        let tensor = Tensor::from_shape(&[1, 3, padded_h, padded_w], &input).map_err(inference)?;
-        let outputs = plan.run(tvec!(tensor.into())).map_err(inference)?;
-        let model = plan.model();
+        let outputs = self.networks.detect(&input, padded_w, padded_h)?;
         let named = |name: String| -> Result<&[f32], FaceError> {
-            let outlets = model.output_outlets().map_err(inference)?;
-            let index = outlets
-                .iter()
-                .position(|&outlet| model.outlet_label(outlet).unwrap_or(&model.node(outlet.node).name) == name)
-                .ok_or_else(|| FaceError::Inference(format!("the detector has no output {name}")))?;
-            outputs[index].try_as_plain_ram().and_then(|plain| plain.as_slice::<f32>()).map_err(inference)
+            outputs
+                .get(&name)
+                .map(Vec::as_slice)
+                .ok_or_else(|| FaceError::Inference(format!("the detector has no output {name}")))
         };
         let mut faces = Vec::new();
         for stride in STRIDES {
@@ -236,10 +251,7 @@ impl FaceEngine {
         let transform = Similarity::estimate(&face.landmarks, self.kind.template());
         let (width, height) = (image.width() as usize, image.height() as usize);
         let planes = aligned_crop(image.as_raw(), width, height, transform, size, self.kind.channels());
-        let tensor = Tensor::from_shape(&[1, 3, size, size], &planes).map_err(inference)?;
-        let outputs = self.embedder.run(tvec!(tensor.into())).map_err(inference)?;
-        let plain = outputs[0].try_as_plain_ram().map_err(inference)?;
-        Ok(plain.as_slice::<f32>().map_err(inference)?.to_vec())
+        self.networks.embed(&planes, size)
     }
 
     /// Every face with its embedding, largest first.
