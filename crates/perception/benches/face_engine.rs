@@ -14,27 +14,29 @@ fn folder(variable: &str, beside: &str) -> PathBuf {
 
 fn face_engine(c: &mut Criterion) {
     let models = folder("BOTRONKA_MODELS", "shared/models");
-    let engine = FaceEngine::load(
-        &models.join("face_detection_yunet.onnx"),
-        &models.join(Embedder::Dlib.model_file()),
-        Embedder::Dlib,
-        Backend::Tract,
-        0.8,
-        0.3,
-    )
-    .expect("the models load (set BOTRONKA_MODELS)");
     let photo =
         image::open(folder("BOTRONKA_FIXTURES", "shared/fixtures/faces").join("obama_3.jpg")).expect("photo").to_rgb8();
     let vga = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
     let qvga = image::imageops::resize(&photo, 320, 240, image::imageops::FilterType::Triangle);
-    let face = engine.detect(&vga).expect("inference").into_iter().next().expect("a face");
-    let mut group = c.benchmark_group("face");
-    group.measurement_time(Duration::from_secs(8)).sample_size(30);
-    group.bench_function("detect 640x480", |b| b.iter(|| engine.detect(&vga).expect("inference")));
-    group.bench_function("detect 320x240", |b| b.iter(|| engine.detect(&qvga).expect("inference")));
-    group.bench_function("embed one face", |b| b.iter(|| engine.embed(&vga, &face).expect("inference")));
-    group.bench_function("frame to identity 640x480", |b| b.iter(|| engine.seen(&vga).expect("inference")));
-    group.finish();
+    for &backend in Backend::available() {
+        let engine = FaceEngine::load(
+            &models.join("face_detection_yunet.onnx"),
+            &models.join(Embedder::Dlib.model_file()),
+            Embedder::Dlib,
+            backend,
+            0.8,
+            0.3,
+        )
+        .expect("the models load (set BOTRONKA_MODELS)");
+        let face = engine.detect(&vga).expect("inference").into_iter().next().expect("a face");
+        let mut group = c.benchmark_group(format!("face/{backend:?}"));
+        group.measurement_time(Duration::from_secs(8)).sample_size(30);
+        group.bench_function("detect 640x480", |b| b.iter(|| engine.detect(&vga).expect("inference")));
+        group.bench_function("detect 320x240", |b| b.iter(|| engine.detect(&qvga).expect("inference")));
+        group.bench_function("embed one face", |b| b.iter(|| engine.embed(&vga, &face).expect("inference")));
+        group.bench_function("frame to identity 640x480", |b| b.iter(|| engine.seen(&vga).expect("inference")));
+        group.finish();
+    }
 }
 
 criterion_group!(benches, face_engine);
