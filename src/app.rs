@@ -177,7 +177,7 @@ fn robot_faces(settings: &Settings) -> Option<Arc<dyn FaceSource>> {
     match FaceEngine::from_config(vision, &settings.paths) {
         Ok(engine) => {
             let camera = PipeCamera::rpicam(vision.width, vision.height, vision.detect_fps);
-            Some(Arc::new(CameraFaces::new(Box::new(camera), engine)))
+            Some(Arc::new(CameraFaces::new(Box::new(camera), Arc::new(engine))))
         }
         Err(error) => {
             tracing::error!(%error, "no face engine: nobody will be recognised");

@@ -15,9 +15,10 @@ use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
+use botronka_perception::camera::CameraFaces;
 use botronka_perception::face::FaceEngine;
 use botronka_perception::people::{PeopleDb, Person, mean_unit};
-use botronka_perception::sim_faces::{PhotoFaces, SIM_MODEL, WorldFaces, person_photo, sim_embedding};
+use botronka_perception::sim_faces::{PhotoCamera, SIM_MODEL, WorldFaces, person_photo, sim_embedding};
 use botronka_perception::vision::FaceSource;
 use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
@@ -53,7 +54,10 @@ pub async fn run(
         scenario.timeline.clone(),
     ));
     let faces: Arc<dyn FaceSource> = match engine {
-        Some(engine) => Arc::new(PhotoFaces::new(Arc::clone(&world), engine, settings.sim.fixtures())),
+        Some(engine) => {
+            let camera = PhotoCamera::new(Arc::clone(&world), settings.sim.fixtures());
+            Arc::new(CameraFaces::new(Box::new(camera), engine))
+        }
         None => Arc::new(WorldFaces::new(Arc::clone(&world))),
     };
     let devices = Devices::simulated(&settings, &world, faces);

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use botronka_perception::face::{Backend, Embedder, FaceEngine};
+use botronka_perception::face::{Backend, FaceEngine};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn folder(variable: &str, beside: &str) -> PathBuf {
@@ -19,15 +19,7 @@ fn face_engine(c: &mut Criterion) {
     let vga = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
     let qvga = image::imageops::resize(&photo, 320, 240, image::imageops::FilterType::Triangle);
     for &backend in Backend::available() {
-        let engine = FaceEngine::load(
-            &models.join("face_detection_yunet.onnx"),
-            &models.join(Embedder::Dlib.model_file()),
-            Embedder::Dlib,
-            backend,
-            0.8,
-            0.3,
-        )
-        .expect("the models load (set BOTRONKA_MODELS)");
+        let engine = FaceEngine::standard(&models, backend).expect("the models load (set BOTRONKA_MODELS)");
         let face = engine.detect(&vga).expect("inference").into_iter().next().expect("a face");
         let mut group = c.benchmark_group(format!("face/{backend:?}"));
         group.measurement_time(Duration::from_secs(8)).sample_size(30);

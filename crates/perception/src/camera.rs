@@ -214,11 +214,11 @@ impl Drop for PipeCamera {
 #[derive(Debug)]
 pub struct CameraFaces {
     camera: Box<dyn Camera>,
-    engine: FaceEngine,
+    engine: Arc<FaceEngine>,
 }
 
 impl CameraFaces {
-    pub fn new(camera: Box<dyn Camera>, engine: FaceEngine) -> CameraFaces {
+    pub fn new(camera: Box<dyn Camera>, engine: Arc<FaceEngine>) -> CameraFaces {
         CameraFaces { camera, engine }
     }
 }

@@ -4,7 +4,7 @@
 //! always looks the same and two people never look alike (distance ≈ 1.4, far beyond dlib's 0.6).
 //! Everything after the face engine (matching, the stability gate, the people database,
 //! enrolment) is the real code. Faces are listed in the order people appeared, the first the largest.
-//! [`PhotoFaces`] (`sim.camera = "photos"`) shows the people's photos to the real face engine instead.
+//! [`PhotoCamera`] (`sim.camera = "photos"`) shows the people's photos to the real face engine instead.
 
 use std::sync::Arc;
 
@@ -73,18 +73,13 @@ pub fn sim_embedding(name: &str) -> Vec<f32> {
 }
 
 /// The simulated camera of `sim.camera = "photos"`: each person in view is shown by their photo
-/// (`<name>_1.jpg`, `.jpeg` or `.png` in the fixtures folder), side by side, to the real face engine.
-/// A person without a photo is not seen (a warning names the file looked for).
-pub struct PhotoFaces {
+/// (`<name>_1.jpg`, `.jpeg` or `.png` in the fixtures folder), side by side, each fitted into
+/// 640×480. Seen through [`CameraFaces`](crate::camera::CameraFaces), the real face engine sees them.
+/// A person without a photo is not shown (a warning names the folder looked in).
+#[derive(Debug)]
+pub struct PhotoCamera {
     world: Arc<SimWorld>,
-    engine: Arc<crate::face::FaceEngine>,
     fixtures: std::path::PathBuf,
-}
-
-impl std::fmt::Debug for PhotoFaces {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PhotoFaces").field("fixtures", &self.fixtures).finish_non_exhaustive()
-    }
 }
 
 /// The photo of `name` numbered `number` in `fixtures`, if there is one.
@@ -95,13 +90,14 @@ pub fn person_photo(fixtures: &std::path::Path, name: &str, number: u32) -> Opti
         .find(|path| path.is_file())
 }
 
-impl PhotoFaces {
-    pub fn new(world: Arc<SimWorld>, engine: Arc<crate::face::FaceEngine>, fixtures: std::path::PathBuf) -> PhotoFaces {
-        PhotoFaces { world, engine, fixtures }
+impl PhotoCamera {
+    pub fn new(world: Arc<SimWorld>, fixtures: std::path::PathBuf) -> PhotoCamera {
+        PhotoCamera { world, fixtures }
     }
+}
 
-    /// The frame the camera shows now: the people's photos side by side, each fitted into 640×480.
-    fn frame(&self) -> image::RgbImage {
+impl crate::camera::Camera for PhotoCamera {
+    fn frame(&self) -> Result<image::RgbImage, String> {
         let people = self.world.people_at(self.world.now());
         let photos: Vec<image::RgbImage> = people
             .iter()
@@ -120,21 +116,7 @@ impl PhotoFaces {
             let fitted = image::imageops::resize(photo, w.max(1), h.max(1), image::imageops::FilterType::Triangle);
             image::imageops::overlay(&mut frame, &fitted, i64::from(640 * at as u32), 0);
         }
-        frame
-    }
-}
-
-impl FaceSource for PhotoFaces {
-    fn model(&self) -> &str {
-        self.engine.embedder().name()
-    }
-
-    fn metric(&self) -> Metric {
-        self.engine.embedder().metric()
-    }
-
-    fn faces(&self) -> Result<Vec<SeenFace>, String> {
-        self.engine.seen(&self.frame()).map_err(|error| error.to_string())
+        Ok(frame)
     }
 }
 

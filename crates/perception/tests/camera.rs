@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use botronka_perception::camera::{Camera, CameraFaces, PipeCamera, rgb_to_yuv420};
-use botronka_perception::face::{Backend, Embedder, FaceEngine};
+use botronka_perception::face::{Backend, FaceEngine};
 use botronka_perception::vision::FaceSource;
 use image::RgbImage;
 
@@ -68,16 +68,8 @@ fn the_face_engine_finds_the_person_on_a_piped_fixture_frame() {
     let frame = image::imageops::resize(&photo, 640, 480, image::imageops::FilterType::Triangle);
     let dir = tempfile::tempdir().unwrap();
     let camera = PipeCamera::new(producer(dir.path(), &[frame], false), 640, 480, Duration::from_secs(2));
-    let engine = FaceEngine::load(
-        &models.join("face_detection_yunet.onnx"),
-        &models.join(Embedder::Dlib.model_file()),
-        Embedder::Dlib,
-        Backend::Tract,
-        0.8,
-        0.3,
-    )
-    .expect("models");
-    let faces = CameraFaces::new(Box::new(camera), engine).faces().expect("faces");
+    let engine = FaceEngine::standard(models, Backend::Tract).expect("models");
+    let faces = CameraFaces::new(Box::new(camera), std::sync::Arc::new(engine)).faces().expect("faces");
     assert_eq!(faces.len(), 2, "both faces survive the I420 round trip");
     assert_eq!(faces[0].embedding.len(), 128);
 }

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use botronka_perception::face::{Backend, Embedder, FaceEngine};
+use botronka_perception::face::{Backend, FaceEngine};
 
 fn folder(variable: &str, beside: &str) -> PathBuf {
     let dir = std::env::var_os(variable)
@@ -18,15 +18,8 @@ fn engines() -> Vec<FaceEngine> {
     Backend::available()
         .iter()
         .map(|&backend| {
-            FaceEngine::load(
-                &models.join("face_detection_yunet.onnx"),
-                &models.join(Embedder::Dlib.model_file()),
-                Embedder::Dlib,
-                backend,
-                0.8,
-                0.3,
-            )
-            .unwrap_or_else(|error| panic!("the real models load on {backend:?}: {error}"))
+            FaceEngine::standard(&models, backend)
+                .unwrap_or_else(|error| panic!("the real models load on {backend:?}: {error}"))
         })
         .collect()
 }

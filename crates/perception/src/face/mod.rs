@@ -171,6 +171,12 @@ impl FaceEngine {
         FaceEngine::load(&detector, &embedder, kind, backend, config.detector_score, config.detector_nms)
     }
 
+    /// YuNet and dlib from `models` with the default thresholds (score 0.8, NMS IoU 0.3).
+    pub fn standard(models: &Path, backend: Backend) -> Result<FaceEngine, FaceError> {
+        let (detector, embedder) = (models.join("face_detection_yunet.onnx"), models.join(Embedder::Dlib.model_file()));
+        FaceEngine::load(&detector, &embedder, Embedder::Dlib, backend, 0.8, 0.3)
+    }
+
     /// Loads the detector and the embedder on `backend`; fails naming the file that is missing or
     /// unusable, or the backend this build lacks.
     pub fn load(
