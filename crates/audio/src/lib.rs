@@ -32,6 +32,8 @@ use botronka_bus::{ActorContext, Source};
 use serde::{Deserialize, Serialize};
 
 mod speech;
+pub mod transcript;
+pub mod wake;
 
 pub use speech::{SimVoice, Voice, run_tts};
 
