@@ -32,6 +32,7 @@ use botronka_bus::{ActorContext, Source};
 use serde::{Deserialize, Serialize};
 
 mod speech;
+pub mod stt;
 pub mod transcript;
 pub mod wake;
 

@@ -1,0 +1,192 @@
+//! Speech to text with whisper.cpp (`whisper-rs`): the model is loaded once and kept; each clip is
+//! transcribed on a fresh state, cancellable through an abort flag, and cleaned ([`transcript`]).
+//!
+//! Whisper always encodes a 30 s window; for a short clip `audio_ctx` is cut to the clip's length
+//! (plus a margin), which is most of the saving on short commands.
+//!
+//! [`transcript`]: crate::transcript
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use whisper_rs::{FullParams, SamplingStrategy, WhisperContext, WhisperContextParameters};
+
+use crate::transcript::clean;
+
+/// Samples per second whisper expects.
+pub const SAMPLE_RATE: u32 = 16_000;
+
+/// How to transcribe.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SttSettings {
+    pub language: String,
+    /// Decoder threads (already resolved: at least 1).
+    pub threads: u32,
+    /// Teaches the model words it does not know ("Botronka is a robot. Hello Botronka.").
+    pub initial_prompt: String,
+    /// Shorter transcripts are nothing.
+    pub min_text_chars: usize,
+}
+
+/// A model or a clip whisper could not use.
+#[derive(Debug, thiserror::Error)]
+pub enum SttError {
+    #[error("cannot load the whisper model {path}: {reason}")]
+    Model { path: String, reason: String },
+    #[error("transcription failed: {0}")]
+    Failed(String),
+    #[error("transcription cancelled")]
+    Cancelled,
+}
+
+/// The resident model.
+pub struct Whisper {
+    context: WhisperContext,
+    settings: SttSettings,
+}
+
+impl std::fmt::Debug for Whisper {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Whisper").field("settings", &self.settings).finish_non_exhaustive()
+    }
+}
+
+/// whisper's encoder positions for a 30 s window.
+const FULL_AUDIO_CTX: usize = 1500;
+
+/// The encoder window for a clip of `samples`: its length plus a margin, at least a quarter window.
+pub fn audio_ctx_for(samples: usize) -> usize {
+    let seconds = samples as f64 / f64::from(SAMPLE_RATE);
+    let needed = (seconds / 30.0 * FULL_AUDIO_CTX as f64).ceil() as usize + 128;
+    needed.clamp(FULL_AUDIO_CTX / 4, FULL_AUDIO_CTX)
+}
+
+/// whisper.cpp asks this between computations; `true` aborts the transcription.
+#[allow(unsafe_code)]
+unsafe extern "C" fn abort_requested(flag: *mut std::ffi::c_void) -> bool {
+    // SAFETY: `flag` is the AtomicBool that `Whisper::transcribe` keeps alive (see there).
+    let flag = unsafe { &*flag.cast::<AtomicBool>().cast_const() };
+    flag.load(Ordering::Relaxed)
+}
+
+impl Whisper {
+    /// Loads the model once; it stays in memory for every clip.
+    pub fn load(model: &Path, settings: SttSettings) -> Result<Whisper, SttError> {
+        whisper_rs::install_logging_hooks();
+        let path = model.display().to_string();
+        if !model.is_file() {
+            return Err(SttError::Model { path, reason: "no such file".into() });
+        }
+        let context = WhisperContext::new_with_params(&path, WhisperContextParameters::default())
+            .map_err(|error| SttError::Model { path: path.clone(), reason: error.to_string() })?;
+        Ok(Whisper { context, settings })
+    }
+
+    /// The cleaned transcript of 16 kHz mono `samples` (`None`: no speech in it). Setting `cancel`
+    /// stops the decoder at its next check.
+    pub fn transcribe(&self, samples: &[f32], cancel: Arc<AtomicBool>) -> Result<Option<String>, SttError> {
+        let failed = |error: whisper_rs::WhisperError| SttError::Failed(error.to_string());
+        let mut state = self.context.create_state().map_err(failed)?;
+        // Beam search as whisper-cli does by default: greedy decoding loses words on short commands.
+        let mut params = FullParams::new(SamplingStrategy::BeamSearch { beam_size: 5, patience: -1.0 });
+        params.set_n_threads(i32::try_from(self.settings.threads.max(1)).unwrap_or(1));
+        params.set_language(Some(&self.settings.language));
+        params.set_translate(false);
+        params.set_no_timestamps(true);
+        params.set_single_segment(false);
+        params.set_print_special(false);
+        params.set_print_progress(false);
+        params.set_print_realtime(false);
+        params.set_print_timestamps(false);
+        params.set_suppress_blank(true);
+        if !self.settings.initial_prompt.is_empty() {
+            params.set_initial_prompt(&self.settings.initial_prompt);
+        }
+        params.set_audio_ctx(i32::try_from(audio_ctx_for(samples.len())).unwrap_or(1500));
+        // whisper-rs's safe `set_abort_callback_safe` casts its boxed closure to the wrong type and
+        // aborts every encode; the raw callback with our flag is used instead.
+        #[allow(unsafe_code)]
+        // SAFETY: the pointer is to the AtomicBool inside `cancel`, an Arc this function holds until
+        // `state.full` has returned, so it outlives every call whisper.cpp makes to the callback.
+        unsafe {
+            params.set_abort_callback(Some(abort_requested));
+            params.set_abort_callback_user_data(Arc::as_ptr(&cancel).cast_mut().cast());
+        }
+        // whisper needs at least a second of audio: pad short clips with silence.
+        let mut padded;
+        let audio = if samples.len() < SAMPLE_RATE as usize + SAMPLE_RATE as usize / 10 {
+            padded = samples.to_vec();
+            padded.resize(SAMPLE_RATE as usize + SAMPLE_RATE as usize / 10, 0.0);
+            &padded[..]
+        } else {
+            samples
+        };
+        let outcome = state.full(params, audio);
+        if cancel.load(Ordering::Relaxed) {
+            return Err(SttError::Cancelled);
+        }
+        outcome.map_err(failed)?;
+        let text: Vec<String> =
+            state.as_iter().filter_map(|segment| segment.to_str_lossy().ok().map(|text| text.into_owned())).collect();
+        Ok(clean(&text.join(" "), self.settings.min_text_chars))
+    }
+}
+
+/// Reads a WAV file as 16 kHz mono f32 (any rate, any channel count, 16/24/32-bit or float).
+pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
+    let mut reader =
+        hound::WavReader::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    let spec = reader.spec();
+    let channels = usize::from(spec.channels.max(1));
+    let samples: Vec<f32> = match spec.sample_format {
+        hound::SampleFormat::Float => reader.samples::<f32>().collect::<Result<_, _>>(),
+        hound::SampleFormat::Int => {
+            let scale = 1.0 / (1u64 << (spec.bits_per_sample.max(1) - 1)) as f32;
+            reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect::<Result<_, _>>()
+        }
+    }
+    .map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    let mono: Vec<f32> = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / frame.len() as f32).collect();
+    Ok(resample(&mono, spec.sample_rate, SAMPLE_RATE))
+}
+
+/// Linear-interpolation resampling (speech band only; enough for whisper).
+pub fn resample(samples: &[f32], from: u32, to: u32) -> Vec<f32> {
+    if from == to || samples.is_empty() {
+        return samples.to_vec();
+    }
+    let ratio = f64::from(from) / f64::from(to);
+    let len = (samples.len() as f64 / ratio).floor() as usize;
+    (0..len)
+        .map(|i| {
+            let position = i as f64 * ratio;
+            let at = position as usize;
+            let fraction = (position - at as f64) as f32;
+            let next = samples.get(at + 1).copied().unwrap_or(samples[at]);
+            samples[at] * (1.0 - fraction) + next * fraction
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_clips_get_a_short_encoder_window() {
+        assert_eq!(audio_ctx_for(16_000 * 30), 1500);
+        assert_eq!(audio_ctx_for(16_000), 375, "a second: the quarter-window floor");
+        assert_eq!(audio_ctx_for(16_000 * 10), 628);
+    }
+
+    #[test]
+    fn resampling_keeps_duration_and_level() {
+        let tone: Vec<f32> =
+            (0..22_050).map(|i| (i as f32 / 22_050.0 * 440.0 * std::f32::consts::TAU).sin() * 0.5).collect();
+        let resampled = resample(&tone, 22_050, 16_000);
+        assert_eq!(resampled.len(), 16_000);
+        let peak = resampled.iter().fold(0.0f32, |m, s| m.max(s.abs()));
+        assert!((peak - 0.5).abs() < 0.02, "{peak}");
+    }
+}
