@@ -22,10 +22,11 @@
 //! Failure behaviour: `audio_io` and `stt` degrade to `no_hearing`, `tts` to `no_voice`; the state store
 //! unmutes the mic when `tts` fails.
 //!
-//! Built so far: configuration, and the TTS child ([`run_tts`]: one request at a time, in order,
-//! muting the mic while it speaks) with the simulator's [`SimVoice`]. Capture, VAD, whisper and
-//! Piper come with the voice issue; until then `audio_io` and `stt` publish nothing and the robot's
-//! TTS child has no voice.
+//! Built so far: configuration; the TTS child ([`run_tts`]: one request at a time, in order,
+//! muting the mic while it speaks) with the simulator's [`SimVoice`]; the wake phrase matcher
+//! ([`wake`]); the transcript cleaner ([`transcript`]); resident whisper ([`stt`]). Capture, VAD,
+//! the STT child and Piper come next in the voice issue; until then `audio_io` and `stt` publish
+//! nothing and the robot's TTS child has no voice.
 
 use botronka_bus::config::{Checker, Validate};
 use botronka_bus::{ActorContext, Source};

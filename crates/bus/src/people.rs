@@ -71,18 +71,24 @@ impl PersonName {
     }
 }
 
-/// A word typed in one case becomes "Anne-Marie"; a word in mixed case ("McKay") is kept.
+/// A word typed in one case becomes "Anne-Marie"; a word in mixed case ("McKay") is kept. Only
+/// letters with a one-letter counterpart change case ("ﬓ" or "ῶ" stay as they are), so a name
+/// always parses back to itself.
 fn capitalised(word: &str) -> String {
     let one_case = !word.chars().any(char::is_lowercase) || !word.chars().any(char::is_uppercase);
     if !one_case {
         return word.to_owned();
     }
+    let single = |mapped: &mut dyn Iterator<Item = char>, original: char| match (mapped.next(), mapped.next()) {
+        (Some(c), None) if c.is_alphabetic() => c,
+        _ => original,
+    };
     let mut after_joiner = true;
     word.chars()
-        .flat_map(|c| {
+        .map(|c| {
             let upper = after_joiner;
             after_joiner = !c.is_alphabetic();
-            if upper { c.to_uppercase().collect::<Vec<_>>() } else { c.to_lowercase().collect() }
+            if upper { single(&mut c.to_uppercase(), c) } else { single(&mut c.to_lowercase(), c) }
         })
         .collect()
 }
@@ -197,6 +203,11 @@ mod tests {
         assert_eq!(PersonName::parse("anne-marie o'neill").unwrap().as_str(), "Anne-Marie O'Neill");
         assert_eq!(PersonName::parse("zoë").unwrap().as_str(), "Zoë");
         assert_eq!(PersonName::parse("McKay").unwrap().as_str(), "McKay");
+        // Found by the property test: letters whose capital is two characters keep their case.
+        for odd in ["\u{fb13}", "\u{1ff6}"] {
+            let name = PersonName::parse(odd).unwrap();
+            assert_eq!(PersonName::parse(name.as_str()).unwrap(), name);
+        }
         for bad in ["", "  ", "john and i like cats", "r2d2", "anna.", "-anna", "anna-", "a--b", "rm -rf /"] {
             let error = PersonName::parse(bad).unwrap_err();
             assert_eq!(error.text, bad);
