@@ -17,13 +17,15 @@ fn models() -> PathBuf {
     dir
 }
 
+/// The initial prompt the robot ships with (`[audio.stt].initial_prompt`).
+fn default_prompt() -> String {
+    let defaults: toml::Table = toml::from_str(include_str!("../../../config/default.toml")).expect("defaults parse");
+    defaults["audio"]["stt"]["initial_prompt"].as_str().expect("a prompt").to_owned()
+}
+
 fn whisper() -> Whisper {
-    let settings = SttSettings {
-        language: "en".into(),
-        threads: 1,
-        initial_prompt: "Botronka is a robot. Hello Botronka. Wake up, Botronka.".into(),
-        min_text_chars: 2,
-    };
+    let settings =
+        SttSettings { language: "en".into(), threads: 1, initial_prompt: default_prompt(), min_text_chars: 2 };
     Whisper::load(&models().join("ggml-tiny.en.bin"), settings).expect("the real model loads")
 }
 
