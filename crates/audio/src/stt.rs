@@ -122,11 +122,11 @@ impl Whisper {
         } else {
             samples
         };
-        let outcome = state.full(params, audio);
-        if cancel.load(Ordering::Relaxed) {
-            return Err(SttError::Cancelled);
+        // Cancelled only when whisper.cpp actually stopped: a transcription that finished anyway is
+        // returned (the caller drops a late result by its turn).
+        if let Err(error) = state.full(params, audio) {
+            return Err(if cancel.load(Ordering::Relaxed) { SttError::Cancelled } else { failed(error) });
         }
-        outcome.map_err(failed)?;
         let text: Vec<String> =
             state.as_iter().filter_map(|segment| segment.to_str_lossy().ok().map(|text| text.into_owned())).collect();
         Ok(clean(&text.join(" "), self.settings.min_text_chars))
