@@ -172,13 +172,9 @@ impl Recognizer {
         }
     }
 
-    fn best<'db>(&self, embedding: &[f32], db: &'db PeopleDb) -> (Option<&'db Person>, Option<f32>) {
-        db.closest(&self.model, self.metric, embedding)
-    }
-
     /// The faces in `frame` that match nobody in `db`.
     pub fn strangers<'f>(&self, frame: &'f [SeenFace], db: &PeopleDb) -> Vec<&'f SeenFace> {
-        frame.iter().filter(|face| self.best(&face.embedding, db).0.is_none()).collect()
+        frame.iter().filter(|face| db.closest(&self.model, self.metric, &face.embedding).0.is_none()).collect()
     }
 
     /// One frame at `now` → what the robot knows about who is in view.
@@ -187,7 +183,7 @@ impl Recognizer {
         let faces: Vec<(Face, Option<&Person>)> = frame
             .iter()
             .map(|seen| {
-                let (person, distance) = self.best(&seen.embedding, db);
+                let (person, distance) = db.closest(&self.model, self.metric, &seen.embedding);
                 let face = Face {
                     bbox: seen.bbox,
                     name: person.map(|p| p.name.to_string()),
