@@ -7,7 +7,10 @@ use std::time::Duration;
 use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
 };
-use botronka_audio::{SimVoice, Voice, run_audio_io, run_stt, run_tts};
+use botronka_audio::{
+    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, SimVoice, Voice, clip_channel, run_audio_io,
+    run_stt, run_tts,
+};
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
@@ -36,6 +39,10 @@ pub struct Devices {
     pub faces: Option<Arc<dyn FaceSource>>,
     /// Speech synthesis and the speaker; `None` where this build has none.
     pub voice: Option<Arc<dyn Voice>>,
+    /// The microphone and the speech recogniser; `None` where this build has none (the
+    /// simulator's text hearing hands transcripts to the agent directly).
+    pub microphone: Option<Arc<dyn Microphone>>,
+    pub transcriber: Option<LoadTranscriber>,
     /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
@@ -97,6 +104,8 @@ impl Devices {
             }),
             faces: Some(faces),
             voice: Some(Arc::new(SimVoice::default())),
+            microphone: None,
+            transcriber: None,
             safe_stop: Arc::new(move || {
                 for pin in pins {
                     stop_world.set_pin(pin, false);
@@ -157,6 +166,8 @@ impl Devices {
             buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
             faces: robot_faces(settings),
             voice: None,
+            microphone: None,
+            transcriber: Some(botronka_audio::resident_whisper(&settings.audio, &settings.paths.models_dir)),
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {
                     tracing::error!(%error, "safe stop could not lower the motor pins");
@@ -258,7 +269,7 @@ pub fn llm_server_settings(settings: &Settings) -> ServerSettings {
         chat_template: (!server.chat_template.is_empty())
             .then(|| settings.paths.models_dir.join(&server.chat_template)),
         port: llm.port(),
-        threads: if server.threads == 0 { ServerSpec::automatic_threads() } else { server.threads },
+        threads: botronka_bus::config::threads_or_automatic(server.threads),
         context: server.context,
     });
     ServerSettings {
@@ -269,22 +280,26 @@ pub fn llm_server_settings(settings: &Settings) -> ServerSettings {
     }
 }
 
-/// The two capability channels that never ride the bus: authorised motion (the agent and the
-/// simulator's operator send, the motion child receives) and people jobs (the agent asks, the
-/// vision child answers). Both ends outlive child restarts.
+/// The channels that never ride the bus: authorised motion (the agent and the simulator's
+/// operator send, the motion child receives), people jobs (the agent asks, the vision child
+/// answers) and speech clips (`audio_io` records, `stt` transcribes). Their ends outlive child restarts.
 #[derive(Clone, Debug)]
 pub struct Channels {
     pub plans: tokio::sync::mpsc::Sender<botronka_bus::policy::AuthorizedMotion>,
     pub plan_receiver: PlanReceiver,
     pub people: PeopleDesk,
     pub people_jobs: PeopleJobs,
+    /// Speech from `audio_io` to `stt`.
+    pub clips: tokio::sync::mpsc::Sender<Clip>,
+    pub clip_inbox: ClipInbox,
 }
 
 impl Channels {
     pub fn new() -> Channels {
         let (plans, plan_receiver) = botronka_actuation::plan_channel();
         let (people, people_jobs) = PeopleDesk::channel();
-        Channels { plans, plan_receiver, people, people_jobs }
+        let (clips, clip_inbox) = clip_channel();
+        Channels { plans, plan_receiver, people, people_jobs, clips, clip_inbox }
     }
 }
 
@@ -332,6 +347,12 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
     let desk = channels.people.clone();
     let voice = devices.voice.clone();
+    let (microphone, clips) = (devices.microphone.clone(), channels.clips.clone());
+    let hearing = HearingSettings {
+        audio: settings.audio.clone(),
+        load: devices.transcriber.clone(),
+        inbox: Arc::clone(&channels.clip_inbox),
+    };
     let eyes = VisionDevices {
         faces: devices.faces.clone(),
         people_db: settings.paths.people_db.clone(),
@@ -357,10 +378,12 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
             async move { vision::run(ctx, &s.perception.vision, eyes).await }
         })
         .degrades_to(DegradedMode::NoVision),
-        child(settings, Source::AudioIo, |ctx, s| async move { run_audio_io(ctx, &s.audio).await })
-            .degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Stt, |ctx, s| async move { run_stt(ctx, &s.audio.stt).await })
-            .degrades_to(DegradedMode::NoHearing),
+        child(settings, Source::AudioIo, move |ctx, s| {
+            let (microphone, clips) = (microphone.clone(), clips.clone());
+            async move { run_audio_io(ctx, &s.audio, microphone, clips).await }
+        })
+        .degrades_to(DegradedMode::NoHearing),
+        child(settings, Source::Stt, move |ctx, _| run_stt(ctx, hearing.clone())).degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Llm, move |ctx, _| run_llm_server(ctx, llm_server.clone()))
             .degrades_to(DegradedMode::NoLlm),
         child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone()))

@@ -29,15 +29,24 @@
 //! nothing and the robot's TTS child has no voice.
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Source};
 use serde::{Deserialize, Serialize};
 
+pub mod hearing;
+pub mod listen;
+pub mod mic;
 mod speech;
 pub mod stt;
 pub mod transcript;
+pub mod vad;
 pub mod wake;
 
+pub use hearing::{HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt};
+pub use listen::{Clip, ClipInbox, ClipKind, clip_channel, run_audio_io};
+pub use mic::{Microphone, SimMicrophone};
 pub use speech::{SimVoice, Voice, run_tts};
+
+/// The sample rate of every frame, clip and model input: whisper and webrtc-vad work at 16 kHz.
+pub const SAMPLE_RATE: u32 = 16_000;
 
 /// `[audio]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -91,6 +100,9 @@ pub struct GreetingConfig {
     pub idle_s: f64,
     pub delay_s: f64,
     pub min_open_s: f64,
+    /// A face that matches a known person is given this long (after `delay_s`) to be recognised
+    /// stably before the greeting gives up, so a known person is never asked who they are.
+    pub settle_s: f64,
     /// `{name}` is replaced by the person's name.
     pub known_template: String,
     pub unknown_text: String,
@@ -190,6 +202,7 @@ impl Validate for GreetingConfig {
         check.range("idle_s", self.idle_s, 0.0..=3600.0);
         check.range("delay_s", self.delay_s, 0.0..=30.0);
         check.range("min_open_s", self.min_open_s, 0.0..=60.0);
+        check.range("settle_s", self.settle_s, 0.0..=30.0);
         check.require("known_template", self.known_template.contains("{name}"), || {
             format!("{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"", self.known_template)
         });
@@ -229,16 +242,4 @@ impl Validate for TtsConfig {
         });
         check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
     }
-}
-
-/// The microphone child. Publishes nothing yet (see the crate docs).
-pub async fn run_audio_io(ctx: ActorContext, _config: &AudioConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::AudioIo, "no microphone pipeline in this build yet: the robot cannot hear").await;
-    Ok(())
-}
-
-/// The speech-to-text child. Publishes nothing yet (see the crate docs).
-pub async fn run_stt(ctx: ActorContext, _config: &SttConfig) -> Result<(), std::convert::Infallible> {
-    ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build yet").await;
-    Ok(())
 }

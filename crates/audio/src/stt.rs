@@ -12,10 +12,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use whisper_rs::{FullParams, SamplingStrategy, WhisperContext, WhisperContextParameters};
 
+use crate::SAMPLE_RATE;
 use crate::transcript::clean;
-
-/// Samples per second whisper expects.
-pub const SAMPLE_RATE: u32 = 16_000;
 
 /// How to transcribe.
 #[derive(Clone, Debug, PartialEq)]

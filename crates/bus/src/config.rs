@@ -9,6 +9,16 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+/// Inference threads: `configured`, or when it is 0 the cores less one (one is left for the rest
+/// of the robot), at least one.
+pub fn threads_or_automatic(configured: u32) -> u32 {
+    if configured > 0 {
+        return configured;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    u32::try_from(cores.saturating_sub(1).max(1)).unwrap_or(1)
+}
+
 /// Where the robot keeps its models and data (`[paths]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

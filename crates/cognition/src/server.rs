@@ -71,14 +71,6 @@ pub struct ServerSpec {
     pub context: u32,
 }
 
-impl ServerSpec {
-    /// Threads when the configuration says 0: the cores less one (one is left for the rest of the robot).
-    pub fn automatic_threads() -> u32 {
-        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
-        u32::try_from(cores.saturating_sub(1).max(1)).unwrap_or(1)
-    }
-}
-
 /// A llama-server process on loopback, killed when dropped.
 #[derive(Debug)]
 pub struct LlamaProcess {

@@ -1,0 +1,284 @@
+//! The `stt` child: clips from `audio_io` become transcripts, or open the wake window.
+//!
+//! ```text
+//!  clip ──▶ utterance FIFO ─┐                      ┌─ utterance ──▶ UtteranceTranscribed (its turn)
+//!       └─▶ wake slot (1) ──┴▶ transcriber (one at a time, ≤ stt.timeout_s) ─┤   failed ──▶ TranscriptionFailed + "Sorry…"
+//!             served first; a new candidate replaces the old;                 └─ wake ──▶ matched? WakePhraseDetected + chirp
+//!             older than wake.candidate_max_age_s: dropped
+//! ```
+//!
+//! The transcriber is a [`Transcriber`]: [`ResidentWhisper`] on the robot (the model loaded once,
+//! owned by its own thread; a job dropped before it ends is cancelled through whisper.cpp's abort
+//! callback), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
+//! The wake window is `wake.window_s` + the STT time (at least 1 s), as in seed §6.3.
+
+use std::collections::VecDeque;
+use std::future::Future;
+use std::path::Path;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use botronka_bus::{ActorContext, BeepPattern, Event, Source, Speech, SpeechKind};
+use tokio::sync::oneshot;
+
+use crate::listen::{Clip, ClipInbox, ClipKind};
+use crate::stt::{SttError, SttSettings, Whisper};
+use crate::wake::WakeRules;
+use crate::{AudioConfig, SAMPLE_RATE};
+
+/// Turns 16 kHz mono speech into cleaned text (`None`: no words in it).
+pub trait Transcriber: Send + Sync {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> Pin<Box<dyn Future<Output = Result<Option<String>, SttError>> + Send + '_>>;
+}
+
+/// Whisper, loaded once and owned by a dedicated thread that takes one job at a time.
+#[derive(Debug)]
+pub struct ResidentWhisper {
+    jobs: std::sync::mpsc::Sender<Job>,
+}
+
+struct Job {
+    samples: Vec<f32>,
+    cancel: Arc<AtomicBool>,
+    done: oneshot::Sender<Result<Option<String>, SttError>>,
+}
+
+impl ResidentWhisper {
+    /// Loads the model (blocking: call it off the async runtime) and starts its thread.
+    pub fn load(model: &Path, settings: SttSettings) -> Result<ResidentWhisper, SttError> {
+        let whisper = Whisper::load(model, settings)?;
+        let (jobs, inbox) = std::sync::mpsc::channel::<Job>();
+        std::thread::Builder::new()
+            .name("whisper".into())
+            .spawn(move || {
+                for job in inbox {
+                    if job.cancel.load(Ordering::Relaxed) {
+                        continue;
+                    }
+                    let _ = job.done.send(whisper.transcribe(&job.samples, job.cancel));
+                }
+            })
+            .map_err(|error| SttError::Failed(format!("cannot start the whisper thread: {error}")))?;
+        Ok(ResidentWhisper { jobs })
+    }
+}
+
+/// Sets the job's cancel flag when the waiting future goes away before the answer.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+impl Transcriber for ResidentWhisper {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> Pin<Box<dyn Future<Output = Result<Option<String>, SttError>> + Send + '_>> {
+        Box::pin(async move {
+            let cancel = Arc::new(AtomicBool::new(false));
+            let (done, answer) = oneshot::channel();
+            self.jobs
+                .send(Job { samples, cancel: Arc::clone(&cancel), done })
+                .map_err(|_| SttError::Failed("the whisper thread has stopped".into()))?;
+            // Dropped before the answer: whisper stops; after it: the flag is never read again.
+            let _cancel_on_drop = CancelOnDrop(cancel);
+            answer.await.map_err(|_| SttError::Failed("the whisper thread has stopped".into()))?
+        })
+    }
+}
+
+/// Loads a transcriber; called at every start of the `stt` child, off the runtime.
+pub type LoadTranscriber = Arc<dyn Fn() -> Result<Arc<dyn Transcriber>, SttError> + Send + Sync>;
+
+/// The robot's transcriber: `audio.stt.model` from `models_dir`, resident.
+pub fn resident_whisper(config: &AudioConfig, models_dir: &Path) -> LoadTranscriber {
+    let model = models_dir.join(&config.stt.model);
+    let settings = SttSettings {
+        language: config.stt.language.clone(),
+        threads: botronka_bus::config::threads_or_automatic(config.stt.threads),
+        initial_prompt: config.stt.initial_prompt.clone(),
+        min_text_chars: config.stt.min_text_chars as usize,
+    };
+    Arc::new(move || Ok(Arc::new(ResidentWhisper::load(&model, settings.clone())?) as Arc<dyn Transcriber>))
+}
+
+/// Everything the child needs.
+#[derive(Clone)]
+pub struct HearingSettings {
+    pub audio: AudioConfig,
+    /// `None` where this build cannot hear.
+    pub load: Option<LoadTranscriber>,
+    pub inbox: ClipInbox,
+}
+
+impl std::fmt::Debug for HearingSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HearingSettings").finish_non_exhaustive()
+    }
+}
+
+/// Spoken when an utterance could not be transcribed in time.
+pub const NOT_CAUGHT: &str = "Sorry, I did not catch that.";
+
+/// Clips waiting for the transcriber.
+#[derive(Debug, Default)]
+struct Waiting {
+    utterances: VecDeque<Clip>,
+    wake: Option<Clip>,
+}
+
+impl Waiting {
+    fn take(&mut self, clip: Clip) {
+        match clip.kind {
+            ClipKind::Utterance => self.utterances.push_back(clip),
+            ClipKind::WakeCandidate => {
+                if self.wake.replace(clip).is_some() {
+                    tracing::debug!("an older wake candidate was replaced by a newer one");
+                }
+            }
+        }
+    }
+
+    /// The wake slot first (if still fresh), then the oldest utterance.
+    fn next(&mut self, now: Duration, max_age: Duration) -> Option<Clip> {
+        if let Some(candidate) = self.wake.take() {
+            if now.saturating_sub(candidate.ended_at) <= max_age {
+                return Some(candidate);
+            }
+            tracing::info!(age_ms = now.saturating_sub(candidate.ended_at).as_millis(), "stale wake candidate dropped");
+        }
+        self.utterances.pop_front()
+    }
+}
+
+/// Runs until shutdown.
+pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(), SttError> {
+    let Some(load) = settings.load.clone() else {
+        ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build: the robot cannot hear").await;
+        return Ok(());
+    };
+    let transcriber = tokio::task::spawn_blocking(move || load())
+        .await
+        .map_err(|error| SttError::Failed(format!("loading the model panicked: {error}")))??;
+    let config = &settings.audio;
+    let rules = WakeRules { names: config.wake.names.clone(), name_similarity: config.wake.name_similarity };
+    let max_age = Duration::from_secs_f64(config.wake.candidate_max_age_s);
+    let timeout = Duration::from_secs_f64(config.stt.timeout_s);
+    let mut inbox = settings.inbox.lock().await;
+    let mut waiting = Waiting::default();
+    tracing::info!("speech recogniser ready");
+    loop {
+        while let Ok(clip) = inbox.try_recv() {
+            waiting.take(clip);
+        }
+        let Some(clip) = waiting.next(ctx.bus.since_start(), max_age) else {
+            tokio::select! {
+                () = ctx.shutdown.cancelled() => return Ok(()),
+                clip = inbox.recv() => match clip {
+                    Some(clip) => waiting.take(clip),
+                    None => return Ok(()),
+                },
+            }
+            continue;
+        };
+        let started = ctx.bus.since_start();
+        let samples = clip.samples.iter().map(|&s| f32::from(s) / 32768.0).collect();
+        let job = tokio::time::timeout(timeout, transcriber.transcribe(samples));
+        tokio::pin!(job);
+        let result = loop {
+            tokio::select! {
+                () = ctx.shutdown.cancelled() => return Ok(()),
+                result = &mut job => {
+                    break result.unwrap_or_else(|_| Err(SttError::Failed(format!("took longer than {timeout:?}"))));
+                }
+                clip = inbox.recv() => match clip {
+                    Some(clip) => waiting.take(clip),
+                    None => return Ok(()),
+                },
+            }
+        };
+        let stt = ctx.bus.since_start().saturating_sub(started);
+        let stt_ms = u32::try_from(stt.as_millis()).unwrap_or(u32::MAX);
+        let audio_ms = clip.samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE);
+        tracing::info!(
+            kind = ?clip.kind,
+            audio_ms,
+            waited_ms = started.saturating_sub(clip.ended_at).as_millis(),
+            stt_ms,
+            "transcribed"
+        );
+        publish(&ctx, config, &rules, clip, result, stt);
+    }
+}
+
+fn publish(
+    ctx: &ActorContext,
+    config: &AudioConfig,
+    rules: &WakeRules,
+    clip: Clip,
+    result: Result<Option<String>, SttError>,
+    stt: Duration,
+) {
+    let bus = &ctx.bus;
+    let stt_ms = u32::try_from(stt.as_millis()).unwrap_or(u32::MAX);
+    match (clip.kind, result) {
+        (ClipKind::Utterance, Ok(Some(text))) => {
+            bus.publish_in(Source::Stt, clip.turn, Event::UtteranceTranscribed { text, stt_ms });
+        }
+        (ClipKind::Utterance, Ok(None)) => tracing::info!("no words in the utterance"),
+        (ClipKind::Utterance, Err(error)) => {
+            tracing::warn!(%error, "utterance not transcribed");
+            bus.publish_in(Source::Stt, clip.turn, Event::TranscriptionFailed { error: error.to_string() });
+            let sorry = Speech { text: NOT_CAUGHT.into(), kind: SpeechKind::Reply };
+            bus.publish_in(Source::Stt, clip.turn, Event::Say(sorry));
+        }
+        (ClipKind::WakeCandidate, Ok(Some(text))) if rules.is_wake_phrase(&text) => {
+            let window_s = config.wake.window_s + stt.as_secs_f64().max(1.0);
+            bus.publish(Source::Stt, Event::WakePhraseDetected { text, window_s, stt_ms });
+            bus.publish(Source::Stt, Event::Beep { pattern: BeepPattern::Countdown { steps: 1, interval_s: 0.05 } });
+        }
+        (ClipKind::WakeCandidate, Ok(text)) => tracing::debug!(?text, "not a wake phrase"),
+        (ClipKind::WakeCandidate, Err(error)) => tracing::warn!(%error, "wake candidate not transcribed"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clip(kind: ClipKind, ended_at: f64) -> Clip {
+        Clip { kind, samples: Vec::new(), turn: None, ended_at: Duration::from_secs_f64(ended_at) }
+    }
+
+    #[test]
+    fn the_newest_fresh_wake_candidate_goes_first_then_utterances_in_order() {
+        let mut waiting = Waiting::default();
+        let max_age = Duration::from_secs(4);
+        waiting.take(clip(ClipKind::Utterance, 1.0));
+        waiting.take(clip(ClipKind::WakeCandidate, 1.5));
+        waiting.take(clip(ClipKind::Utterance, 2.0));
+        waiting.take(clip(ClipKind::WakeCandidate, 2.5));
+        let order: Vec<_> = std::iter::from_fn(|| waiting.next(Duration::from_secs(3), max_age))
+            .map(|clip| (clip.kind, clip.ended_at.as_secs_f64()))
+            .collect();
+        assert_eq!(order, [(ClipKind::WakeCandidate, 2.5), (ClipKind::Utterance, 1.0), (ClipKind::Utterance, 2.0)]);
+    }
+
+    #[test]
+    fn a_stale_wake_candidate_is_dropped_but_utterances_never_age_out() {
+        let mut waiting = Waiting::default();
+        waiting.take(clip(ClipKind::WakeCandidate, 0.0));
+        waiting.take(clip(ClipKind::Utterance, 0.0));
+        let next = waiting.next(Duration::from_secs(60), Duration::from_secs(4)).expect("the utterance");
+        assert_eq!(next.kind, ClipKind::Utterance);
+        assert!(waiting.next(Duration::from_secs(60), Duration::from_secs(4)).is_none());
+    }
+}

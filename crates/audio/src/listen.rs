@@ -1,0 +1,413 @@
+//! The `audio_io` child: when to open the microphone, recordings, wake probes and greetings.
+//!
+//! ```text
+//!            ┌──────────── greeting due? ──▶ Say(Greeting), mic held open greeting.min_open_s
+//!            ▼
+//!  ┌─▶ decide ── can_open_mic or held open ──▶ LISTENING: ListeningStarted … ListeningFinished
+//!  │     │                                        speech ──▶ UtteranceRecorded + clip (new turn) ──▶ stt
+//!  │     ├─ wake.enabled and can_probe_wake ──▶ PROBE (no listening events, shorter limits)
+//!  │     │                                        speech ──▶ WakeCandidateRecorded + clip ──▶ stt
+//!  │     └─ otherwise ──▶ wait listen.poll_s
+//!  └──── rest listen.cooldown_s (wake.poll_s after a probe)
+//! ```
+//!
+//! Greetings are spoken when due, also while the mic is open for nobody's words yet (the
+//! greeting's speech then closes it); never while someone is already talking. A recording (or probe) in progress is thrown away the moment the mic is muted — the robot
+//! starts speaking, moving or beeping — so the robot never transcribes itself (the original kept
+//! recording through its own greeting, seed §19). While not recording, captured frames are
+//! discarded. The mic permission comes from the state store ([`RuntimeState::can_open_mic`],
+//! [`RuntimeState::can_probe_wake`]); the greeting hold is this child's own (seed §5.3).
+//!
+//! Greetings follow seed §5.2 ([`Greeter`]), with one change: when the greeting is due while the
+//! face matches a known person whose name has not passed the stability gate yet, the greeter waits
+//! up to `greeting.settle_s` for it instead of asking a known person who they are.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use botronka_bus::{ActorContext, Delivery, Event, Identity, RuntimeState, Source, Speech, SpeechKind, Subscriber};
+use tokio::sync::{mpsc, watch};
+
+use crate::mic::{Captured, FrameStream, Microphone};
+use crate::vad::{Limits, Outcome, Recording};
+use crate::{AudioConfig, GreetingConfig, SAMPLE_RATE};
+
+/// What a recording was for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClipKind {
+    /// Normal listening: the words go to the agent.
+    Utterance,
+    /// A wake probe: the words are matched against the wake phrases.
+    WakeCandidate,
+}
+
+/// Speech on its way from `audio_io` to `stt` (PCM never rides the bus).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Clip {
+    pub kind: ClipKind,
+    pub samples: Vec<i16>,
+    /// The conversation turn an utterance opens.
+    pub turn: Option<botronka_bus::TurnId>,
+    /// Bus time when the recording ended (the end of speech, for staleness and the turn deadline).
+    pub ended_at: Duration,
+}
+
+/// Clips waiting for STT; few, because a person says one thing at a time.
+pub const CLIP_QUEUE: usize = 8;
+
+/// The channel between the two children; it outlives their restarts (the app holds both ends).
+pub fn clip_channel() -> (mpsc::Sender<Clip>, ClipInbox) {
+    let (sender, receiver) = mpsc::channel(CLIP_QUEUE);
+    (sender, Arc::new(tokio::sync::Mutex::new(receiver)))
+}
+
+/// The STT side of the clip channel, shared so a restarted `stt` child takes it up again.
+pub type ClipInbox = Arc<tokio::sync::Mutex<mpsc::Receiver<Clip>>>;
+
+/// Why the microphone child stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum MicError {
+    #[error("the microphone could not be opened: {0}")]
+    Open(String),
+    #[error("the microphone was lost: {0}")]
+    Lost(String),
+}
+
+/// The greeting rules (seed §5.2, pure).
+#[derive(Debug)]
+pub struct Greeter {
+    config: GreetingConfig,
+    greeted: bool,
+    face: bool,
+    lost_at: Option<Duration>,
+    pending: Option<PendingGreeting>,
+}
+
+#[derive(Debug)]
+struct PendingGreeting {
+    due: Duration,
+    name: Option<String>,
+    /// The face matches a known person whose name is not stable yet.
+    settling: bool,
+}
+
+impl Greeter {
+    pub fn new(config: &GreetingConfig) -> Greeter {
+        Greeter { config: config.clone(), greeted: false, face: false, lost_at: None, pending: None }
+    }
+
+    /// Takes in who vision sees.
+    pub fn observe(&mut self, identity: &Identity, now: Duration) {
+        let settling = identity.name.is_none() && identity.faces.first().is_some_and(|face| face.name.is_some());
+        if identity.face_present && !self.face {
+            let idle = self.lost_at.map_or(Duration::MAX, |lost| now.saturating_sub(lost));
+            if !self.greeted || idle >= Duration::from_secs_f64(self.config.idle_s) {
+                let due = now + Duration::from_secs_f64(self.config.delay_s);
+                self.pending = Some(PendingGreeting { due, name: identity.name.clone(), settling });
+            }
+        } else if !identity.face_present && self.face {
+            self.lost_at = Some(now);
+        }
+        if identity.face_present
+            && let Some(pending) = &mut self.pending
+        {
+            if identity.name.is_some() {
+                pending.name.clone_from(&identity.name);
+            }
+            pending.settling = settling;
+        }
+        self.face = identity.face_present;
+    }
+
+    /// The greeting to speak now, if one is due.
+    pub fn due(&mut self, now: Duration) -> Option<String> {
+        let pending = self.pending.as_ref().filter(|pending| now >= pending.due)?;
+        let text = match &pending.name {
+            Some(name) => self.config.known_template.replace("{name}", name),
+            None if pending.settling => {
+                if now < pending.due + Duration::from_secs_f64(self.config.settle_s) {
+                    return None;
+                }
+                tracing::info!("no greeting: the face looks like someone known, but recognition has not settled");
+                self.pending = None;
+                return None;
+            }
+            None => self.config.unknown_text.clone(),
+        };
+        self.pending = None;
+        self.greeted = true;
+        Some(text)
+    }
+}
+
+/// The seed §5.3 hold after a greeting: the mic opens for the answer whatever the mode.
+fn held_open(state: &RuntimeState, hold_until: Option<Duration>, now: Duration) -> bool {
+    hold_until.is_some_and(|until| now < until)
+        && state.face_present
+        && !state.mic_muted()
+        && !state.tts_playing
+        && !state.moving
+        && !state.llm_thinking
+}
+
+/// Runs until shutdown; without a microphone it says so and hears nothing.
+pub async fn run_audio_io(
+    ctx: ActorContext,
+    config: &AudioConfig,
+    microphone: Option<Arc<dyn Microphone>>,
+    clips: mpsc::Sender<Clip>,
+) -> Result<(), MicError> {
+    let Some(microphone) = microphone else {
+        ctx.idle_until_shutdown(Source::AudioIo, "no microphone in this build: the robot cannot hear").await;
+        return Ok(());
+    };
+    let stream = microphone.open(&config.vad).map_err(MicError::Open)?;
+    let seconds = Duration::from_secs_f64;
+    let mut ear = Ear {
+        identities: ctx.bus.subscribe("audio_io"),
+        state: ctx.bus.watch_state(),
+        greeter: Greeter::new(&config.greeting),
+        hold_open: seconds(config.greeting.min_open_s),
+        hold_until: None,
+        stream,
+        ctx,
+    };
+    let (normal, probe) = (Limits::normal(&config.vad), Limits::wake_probe(&config.vad, &config.wake));
+    loop {
+        ear.greet_if_due();
+        let now = ear.ctx.bus.since_start();
+        let state = ear.state.borrow_and_update().clone();
+        let rest = if state.can_open_mic(now) || held_open(&state, ear.hold_until, now) {
+            let Some(()) = ear.record(ClipKind::Utterance, normal, &clips).await? else { return Ok(()) };
+            seconds(config.listen.cooldown_s)
+        } else if config.wake.enabled && state.can_probe_wake(now) {
+            let Some(()) = ear.record(ClipKind::WakeCandidate, probe, &clips).await? else { return Ok(()) };
+            seconds(config.wake.poll_s)
+        } else {
+            seconds(config.listen.poll_s)
+        };
+        if ear.wait(rest).await?.is_none() {
+            return Ok(());
+        }
+    }
+}
+
+/// The child's inputs while it runs.
+struct Ear {
+    ctx: ActorContext,
+    identities: Subscriber,
+    state: watch::Receiver<RuntimeState>,
+    greeter: Greeter,
+    /// After a greeting the mic is held open this long, until `hold_until`.
+    hold_open: Duration,
+    hold_until: Option<Duration>,
+    stream: FrameStream,
+}
+
+/// How often a due greeting is looked for while waiting or recording.
+const GREETING_CHECK: Duration = Duration::from_millis(50);
+
+impl Ear {
+    fn greet_if_due(&mut self) {
+        let now = self.ctx.bus.since_start();
+        if let Some(text) = self.greeter.due(now) {
+            self.ctx.bus.publish(Source::AudioIo, Event::Say(Speech { text, kind: SpeechKind::Greeting }));
+            self.hold_until = Some(now + self.hold_open);
+        }
+    }
+
+    /// Waits `rest`, discarding frames and keeping the greeter informed; `None` at shutdown.
+    async fn wait(&mut self, rest: Duration) -> Result<Option<()>, MicError> {
+        let until = tokio::time::Instant::now() + rest;
+        let mut greeting_check = tokio::time::interval(GREETING_CHECK);
+        loop {
+            tokio::select! {
+                () = self.ctx.shutdown.cancelled() => return Ok(None),
+                () = tokio::time::sleep_until(until) => return Ok(Some(())),
+                _ = greeting_check.tick() => self.greet_if_due(),
+                captured = self.stream.recv() => lost(captured)?,
+                delivery = self.identities.recv() => match delivery {
+                    Some(delivery) => self.observe(delivery),
+                    None => return Ok(None),
+                },
+            }
+        }
+    }
+
+    fn observe(&mut self, delivery: Delivery) {
+        if let Delivery::Event(envelope) = delivery
+            && let Event::IdentityObserved(identity) = &envelope.event
+        {
+            self.greeter.observe(identity, envelope.since_start());
+        }
+    }
+
+    /// One recording; `None` at shutdown.
+    async fn record(
+        &mut self,
+        kind: ClipKind,
+        limits: Limits,
+        clips: &mpsc::Sender<Clip>,
+    ) -> Result<Option<()>, MicError> {
+        if let Some(error) = self.stream.drain() {
+            return Err(MicError::Lost(error));
+        }
+        let bus = self.ctx.bus.clone();
+        let listening = kind == ClipKind::Utterance;
+        if listening {
+            bus.publish(Source::AudioIo, Event::ListeningStarted);
+        }
+        let mut recording = Recording::new(limits);
+        let mut greeting_check = tokio::time::interval(GREETING_CHECK);
+        let outcome = loop {
+            tokio::select! {
+                () = self.ctx.shutdown.cancelled() => break None,
+                // A greeting never interrupts someone already talking.
+                _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
+                captured = self.stream.recv() => match captured {
+                    Some(Captured::Frame(frame)) => {
+                        if let Some(outcome) = recording.push(&frame) {
+                            break Some(outcome);
+                        }
+                    }
+                    other => {
+                        if listening {
+                            bus.publish(Source::AudioIo, Event::ListeningFinished);
+                        }
+                        lost(other)?;
+                    }
+                },
+                changed = self.state.changed() => {
+                    let now = bus.since_start();
+                    let state = self.state.borrow_and_update();
+                    if changed.is_err() || state.mic_muted() {
+                        tracing::info!(?kind, "recording discarded: the robot started speaking, moving or beeping");
+                        break Some(Outcome::NoSpeech);
+                    }
+                    // Woken (by an earlier probe) before anyone spoke in this one: listen properly now.
+                    if kind == ClipKind::WakeCandidate && state.wake_active(now) && !recording.heard_speech() {
+                        break Some(Outcome::NoSpeech);
+                    }
+                }
+                delivery = self.identities.recv() => match delivery {
+                    Some(delivery) => self.observe(delivery),
+                    None => break None,
+                },
+            }
+        };
+        if listening {
+            bus.publish(Source::AudioIo, Event::ListeningFinished);
+        }
+        let Some(outcome) = outcome else { return Ok(None) };
+        if let Outcome::Speech { samples, .. } = outcome {
+            let duration_ms = (samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE)) as u32;
+            let turn = match kind {
+                ClipKind::Utterance => {
+                    let turn = bus.next_turn();
+                    bus.publish_in(Source::AudioIo, Some(turn), Event::UtteranceRecorded { duration_ms });
+                    Some(turn)
+                }
+                ClipKind::WakeCandidate => {
+                    bus.publish(Source::AudioIo, Event::WakeCandidateRecorded { duration_ms });
+                    None
+                }
+            };
+            let clip = Clip { kind, samples, turn, ended_at: bus.since_start() };
+            if clips.try_send(clip).is_err() {
+                tracing::warn!(?kind, "speech dropped: STT is not keeping up");
+            }
+        }
+        Ok(Some(()))
+    }
+}
+
+/// A stream item outside a recording: frames are discarded, a lost device is an error.
+fn lost(captured: Option<Captured>) -> Result<(), MicError> {
+    match captured {
+        Some(Captured::Frame(_)) => Ok(()),
+        Some(Captured::Lost(error)) => Err(MicError::Lost(error)),
+        None => Err(MicError::Lost("the capture stream ended".into())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use botronka_bus::{Face, Trust};
+
+    use super::*;
+
+    fn config() -> GreetingConfig {
+        GreetingConfig {
+            idle_s: 20.0,
+            delay_s: 0.8,
+            min_open_s: 2.0,
+            settle_s: 2.0,
+            known_template: "Greetings {name}.".into(),
+            unknown_text: "Hi, who are you?".into(),
+        }
+    }
+
+    fn seen(name: Option<&str>, match_: Option<&str>) -> Identity {
+        Identity {
+            face_present: true,
+            faces: vec![Face {
+                bbox: [0, 0, 10, 10],
+                name: match_.map(str::to_owned),
+                trust: Trust::Unknown,
+                distance: None,
+            }],
+            name: name.map(str::to_owned),
+            trust: if name.is_some() { Trust::Friend } else { Trust::Unknown },
+            ..Identity::nobody()
+        }
+    }
+
+    fn s(seconds: f64) -> Duration {
+        Duration::from_secs_f64(seconds)
+    }
+
+    #[test]
+    fn an_unknown_face_is_asked_who_it_is_after_the_delay() {
+        let mut greeter = Greeter::new(&config());
+        greeter.observe(&seen(None, None), s(0.0));
+        assert_eq!(greeter.due(s(0.7)), None);
+        assert_eq!(greeter.due(s(0.8)).as_deref(), Some("Hi, who are you?"));
+        assert_eq!(greeter.due(s(1.0)), None, "greeted once");
+    }
+
+    #[test]
+    fn a_name_known_within_the_delay_is_greeted_by_name() {
+        let mut greeter = Greeter::new(&config());
+        greeter.observe(&seen(None, Some("Yassine")), s(0.0));
+        greeter.observe(&seen(Some("Yassine"), Some("Yassine")), s(0.5));
+        assert_eq!(greeter.due(s(0.8)).as_deref(), Some("Greetings Yassine."));
+    }
+
+    #[test]
+    fn a_known_face_still_settling_is_not_asked_who_it_is() {
+        let mut greeter = Greeter::new(&config());
+        greeter.observe(&seen(None, Some("Anna")), s(0.0));
+        assert_eq!(greeter.due(s(0.8)), None, "waits for recognition to settle");
+        greeter.observe(&seen(Some("Anna"), Some("Anna")), s(1.2));
+        assert_eq!(greeter.due(s(1.3)).as_deref(), Some("Greetings Anna."));
+
+        let mut unsure = Greeter::new(&config());
+        unsure.observe(&seen(None, Some("Anna")), s(0.0));
+        assert_eq!(unsure.due(s(2.7)), None);
+        assert_eq!(unsure.due(s(2.8)), None, "never settled: no question, no greeting");
+        assert_eq!(unsure.due(s(5.0)), None);
+    }
+
+    #[test]
+    fn a_face_back_after_5_s_is_not_greeted_again_but_after_20_s_it_is() {
+        let mut greeter = Greeter::new(&config());
+        greeter.observe(&seen(None, None), s(0.0));
+        assert!(greeter.due(s(1.0)).is_some());
+        greeter.observe(&Identity::nobody(), s(10.0));
+        greeter.observe(&seen(None, None), s(15.0));
+        assert_eq!(greeter.due(s(16.0)), None);
+        greeter.observe(&Identity::nobody(), s(20.0));
+        greeter.observe(&seen(None, None), s(40.0));
+        assert_eq!(greeter.due(s(41.0)).as_deref(), Some("Hi, who are you?"));
+    }
+}

@@ -1,0 +1,327 @@
+//! Voice activity: frames classified by webrtc-vad, and the recording rules of seed §5.6.
+//!
+//! ```text
+//!            frame (speech?)                      ┌─ max_record reached ─────────────┐
+//!  open ──▶ Recording::push ──▶ … ──▶ min_open ──┼─ no speech yet ──────────────────┼─▶ Outcome
+//!                                                 └─ speech, then silence_ms quiet ──┘
+//! ```
+//!
+//! [`Recording`] is pure: frames and their speech flags in, a clip (or "no speech") out. The kept
+//! audio runs from `pre_roll_ms` before the first speech frame to `silence_ms` after the last,
+//! and a recording with less than `min_speech_ms` of speech holds no speech. The same rules cut
+//! the robot's microphone stream, the wake probes (shorter limits) and `botronka listen`'s files.
+//!
+//! [`Classifier`] wraps webrtc-vad. Its detector is not `Send`, so it lives on the thread that
+//! made it: the microphone's framing thread, or the caller of [`segments`].
+
+use crate::{SAMPLE_RATE, VadConfig, WakeConfig};
+
+/// One classified frame of 16 kHz mono audio.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub samples: Vec<i16>,
+    pub speech: bool,
+}
+
+/// The recording rules, in frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    pub frame_samples: usize,
+    pub pre_roll: usize,
+    /// Trailing silence kept after the last speech frame.
+    pub hangover: usize,
+    pub min_speech: usize,
+    /// Never stop earlier (unless the stream ends).
+    pub min_open: usize,
+    pub max_frames: usize,
+    /// Quiet frames after speech that end the recording.
+    pub end_silence: usize,
+}
+
+impl Limits {
+    /// Normal listening (seed §5.6: every divisor is at least 10 ms).
+    pub fn normal(vad: &VadConfig) -> Limits {
+        Limits::with_open(vad, vad.min_open_s, vad.max_record_s)
+    }
+
+    /// A wake probe: the normal rules with the probe's shorter open and record times (seed §5.5).
+    pub fn wake_probe(vad: &VadConfig, wake: &WakeConfig) -> Limits {
+        Limits::with_open(vad, wake.min_open_s, wake.max_record_s)
+    }
+
+    fn with_open(vad: &VadConfig, min_open_s: f64, max_record_s: f64) -> Limits {
+        let frame_ms = vad.frame_ms.max(10) as usize;
+        let frames_of = |seconds: f64| ((seconds.max(0.2) * 1000.0) / frame_ms as f64).ceil() as usize;
+        let hangover = (vad.silence_ms as usize / frame_ms).max(1);
+        Limits {
+            frame_samples: SAMPLE_RATE as usize * vad.frame_ms as usize / 1000,
+            pre_roll: vad.pre_roll_ms as usize / frame_ms,
+            hangover,
+            min_speech: (vad.min_speech_ms as usize / frame_ms).max(1),
+            min_open: frames_of(min_open_s),
+            max_frames: frames_of(max_record_s),
+            end_silence: (vad.silence_ms as usize).div_ceil(frame_ms),
+        }
+    }
+}
+
+/// How a recording ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outcome {
+    /// Speech was found: the kept audio and where it lies in the recording, in frames.
+    Speech { samples: Vec<i16>, first_frame: usize, end_frame: usize },
+    /// Nothing long enough to be speech.
+    NoSpeech,
+}
+
+/// One recording in progress.
+#[derive(Debug)]
+pub struct Recording {
+    limits: Limits,
+    samples: Vec<i16>,
+    frames: usize,
+    speech_frames: usize,
+    first_speech: Option<usize>,
+    last_speech: usize,
+}
+
+impl Recording {
+    pub fn new(limits: Limits) -> Recording {
+        Recording { limits, samples: Vec::new(), frames: 0, speech_frames: 0, first_speech: None, last_speech: 0 }
+    }
+
+    /// Speech has started in this recording.
+    pub fn heard_speech(&self) -> bool {
+        self.first_speech.is_some()
+    }
+
+    /// Frames recorded so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Adds a frame; `Some` when the recording is over.
+    pub fn push(&mut self, frame: &Frame) -> Option<Outcome> {
+        let index = self.frames;
+        self.samples.extend_from_slice(&frame.samples);
+        self.frames += 1;
+        if frame.speech {
+            self.speech_frames += 1;
+            self.first_speech.get_or_insert(index);
+            self.last_speech = index;
+        }
+        let quiet_after_speech = self.first_speech.map(|_| index - self.last_speech);
+        let over = self.frames >= self.limits.max_frames
+            || (self.frames >= self.limits.min_open
+                && quiet_after_speech.is_none_or(|quiet| quiet >= self.limits.end_silence));
+        over.then(|| self.outcome())
+    }
+
+    /// The stream ended: the recording is over with what it has.
+    pub fn finish(self) -> Outcome {
+        self.outcome()
+    }
+
+    fn outcome(&self) -> Outcome {
+        let Some(first_speech) = self.first_speech.filter(|_| self.speech_frames >= self.limits.min_speech) else {
+            return Outcome::NoSpeech;
+        };
+        let first_frame = first_speech.saturating_sub(self.limits.pre_roll);
+        let end_frame = (self.last_speech + self.limits.hangover + 1).min(self.frames);
+        let n = self.limits.frame_samples;
+        let samples =
+            self.samples[(first_frame * n).min(self.samples.len())..(end_frame * n).min(self.samples.len())].to_vec();
+        if samples.is_empty() {
+            return Outcome::NoSpeech;
+        }
+        Outcome::Speech { samples, first_frame, end_frame }
+    }
+}
+
+/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge.
+pub struct Classifier {
+    vad: webrtc_vad::Vad,
+}
+
+impl std::fmt::Debug for Classifier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Classifier").finish_non_exhaustive()
+    }
+}
+
+/// The original's fallback: a frame is speech when its RMS amplitude is at least this.
+const SPEECH_RMS: f64 = 250.0;
+
+impl Classifier {
+    pub fn new(aggressiveness: u8) -> Classifier {
+        let mode = match aggressiveness {
+            0 => webrtc_vad::VadMode::Quality,
+            1 => webrtc_vad::VadMode::LowBitrate,
+            2 => webrtc_vad::VadMode::Aggressive,
+            _ => webrtc_vad::VadMode::VeryAggressive,
+        };
+        Classifier { vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode) }
+    }
+
+    pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
+        let speech = self.vad.is_voice_segment(&samples).unwrap_or_else(|()| rms(&samples) >= SPEECH_RMS);
+        Frame { samples, speech }
+    }
+}
+
+fn rms(samples: &[i16]) -> f64 {
+    if samples.is_empty() {
+        return 0.0;
+    }
+    (samples.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / samples.len() as f64).sqrt()
+}
+
+/// A stretch of speech found in a longer recording.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Segment {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub samples: Vec<i16>,
+}
+
+/// Cuts 16 kHz mono audio into speech segments with the robot's own rules: recordings follow one
+/// another back to back, as the microphone would open them.
+pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
+    let limits = Limits::normal(vad);
+    let mut classifier = Classifier::new(vad.aggressiveness);
+    let seconds = |frame: usize| (frame * limits.frame_samples) as f64 / f64::from(SAMPLE_RATE);
+    let mut found = Vec::new();
+    let mut opened_at = 0;
+    let mut recording = Recording::new(limits);
+    let mut collect = |outcome: Outcome, opened_at: usize| {
+        if let Outcome::Speech { samples, first_frame, end_frame } = outcome {
+            found.push(Segment {
+                start_s: seconds(opened_at + first_frame),
+                end_s: seconds(opened_at + end_frame),
+                samples,
+            });
+        }
+    };
+    for (index, chunk) in audio.chunks_exact(limits.frame_samples).enumerate() {
+        if let Some(outcome) = recording.push(&classifier.classify(chunk.to_vec())) {
+            collect(outcome, opened_at);
+            opened_at = index + 1;
+            recording = Recording::new(limits);
+        }
+    }
+    if recording.frames() > 0 {
+        collect(recording.finish(), opened_at);
+    }
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vad() -> VadConfig {
+        VadConfig {
+            frame_ms: 30,
+            aggressiveness: 2,
+            silence_ms: 700,
+            min_speech_ms: 250,
+            min_open_s: 2.0,
+            pre_roll_ms: 180,
+            max_record_s: 5.0,
+        }
+    }
+
+    /// Frame `i` holds the sample value `i`, so kept ranges can be read back.
+    fn run(pattern: &[(bool, usize)], limits: Limits) -> (Outcome, usize) {
+        let mut recording = Recording::new(limits);
+        let mut index = 0;
+        for &(speech, count) in pattern {
+            for _ in 0..count {
+                let frame = Frame { samples: vec![index as i16; limits.frame_samples], speech };
+                index += 1;
+                if let Some(outcome) = recording.push(&frame) {
+                    return (outcome, index);
+                }
+            }
+        }
+        (recording.finish(), index)
+    }
+
+    fn kept_frames(outcome: &Outcome, limits: Limits) -> Vec<i16> {
+        let Outcome::Speech { samples, .. } = outcome else { panic!("no speech: {outcome:?}") };
+        samples.chunks(limits.frame_samples).map(|frame| frame[0]).collect()
+    }
+
+    #[test]
+    fn derived_frame_counts_match_the_original() {
+        let limits = Limits::normal(&vad());
+        assert_eq!((limits.frame_samples, limits.pre_roll, limits.hangover, limits.min_speech), (480, 6, 23, 8));
+        assert_eq!((limits.min_open, limits.max_frames), (67, 167));
+        let wake = WakeConfig {
+            enabled: true,
+            poll_s: 0.25,
+            min_open_s: 1.1,
+            max_record_s: 2.2,
+            window_s: 12.0,
+            candidate_max_age_s: 4.0,
+            names: vec!["botronka".into()],
+            name_similarity: 0.74,
+            phrases: vec!["hello botronka".into()],
+        };
+        let probe = Limits::wake_probe(&vad(), &wake);
+        assert_eq!((probe.min_open, probe.max_frames), (37, 74));
+    }
+
+    #[test]
+    fn kept_audio_runs_from_pre_roll_to_hangover() {
+        // Seed §5.6: 10 silent, 20 voiced, 30 silent frames keep frames 4–52.
+        let limits = Limits::normal(&vad());
+        let (outcome, _) = run(&[(false, 10), (true, 20), (false, 30)], limits);
+        assert_eq!(kept_frames(&outcome, limits), (4..=52).collect::<Vec<_>>());
+        assert!(matches!(outcome, Outcome::Speech { first_frame: 4, end_frame: 53, .. }));
+    }
+
+    #[test]
+    fn eight_voiced_frames_are_speech_and_seven_are_not() {
+        let limits = Limits::normal(&vad());
+        assert_eq!(run(&[(true, 7), (false, 100)], limits).0, Outcome::NoSpeech);
+        assert!(matches!(run(&[(true, 8), (false, 100)], limits).0, Outcome::Speech { .. }));
+    }
+
+    #[test]
+    fn silence_gives_up_at_min_open() {
+        let limits = Limits::normal(&vad());
+        assert_eq!(run(&[(false, 500)], limits), (Outcome::NoSpeech, 67));
+    }
+
+    #[test]
+    fn end_of_speech_waits_for_min_open_then_for_silence() {
+        let limits = Limits::normal(&vad());
+        // Speech ends at frame 9; 700 ms (24 frames) later is frame 33, but min_open is 67 frames.
+        assert_eq!(run(&[(true, 10), (false, 500)], limits).1, 67);
+        // Speech until frame 79: stops 24 quiet frames later.
+        assert_eq!(run(&[(true, 80), (false, 500)], limits).1, 80 + 24);
+    }
+
+    #[test]
+    fn nobody_talks_longer_than_max_record() {
+        let limits = Limits::normal(&vad());
+        let (outcome, frames) = run(&[(true, 1000)], limits);
+        assert_eq!(frames, 167);
+        assert_eq!(kept_frames(&outcome, limits).len(), 167);
+    }
+
+    #[test]
+    fn quiet_audio_is_not_speech() {
+        // Seed §5.6: RMS about 140 is rejected.
+        let mut classifier = Classifier::new(2);
+        let hum: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { 140 } else { -140 }).collect();
+        assert!(!classifier.classify(hum).speech);
+        assert!(!classifier.classify(vec![0; 480]).speech);
+    }
+
+    #[test]
+    fn silence_has_no_segments() {
+        assert!(segments(&vec![0; 16_000 * 3], &vad()).is_empty());
+    }
+}

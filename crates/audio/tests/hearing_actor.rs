@@ -1,0 +1,262 @@
+//! `audio_io` and `stt` together under paused time, with a scripted microphone (frames already
+//! classified) and a fast fake transcriber in place of whisper: greetings, the mic opening only
+//! while the state allows it, a recording thrown away when the robot starts speaking, cooldowns,
+//! wake probes and the wake window, stale candidates, the STT budget, a lost microphone.
+
+use std::collections::VecDeque;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use botronka_audio::mic::{Captured, FrameStream};
+use botronka_audio::stt::SttError;
+use botronka_audio::vad::Frame;
+use botronka_audio::{
+    AudioConfig, Clip, ClipKind, HearingSettings, Microphone, Transcriber, VadConfig, clip_channel, run_audio_io,
+    run_stt,
+};
+use botronka_bus::{ActorContext, Bus, Event, Face, Identity, Source, Speech, SpeechKind, Trust};
+use botronka_testkit::{Probe, test_bus};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+fn config() -> AudioConfig {
+    let defaults: toml::Table = toml::from_str(include_str!("../../../config/default.toml")).expect("defaults parse");
+    defaults["audio"].clone().try_into().expect("the default [audio] section")
+}
+
+/// Frames at the real pace: silence unless speech was scripted; `lose` ends the stream with an error.
+#[derive(Clone, Default)]
+struct ScriptedMic {
+    script: Arc<Mutex<VecDeque<Captured>>>,
+}
+
+impl ScriptedMic {
+    fn speak(&self, frames: usize) {
+        let mut script = self.script.lock().unwrap();
+        script.extend((0..frames).map(|_| Captured::Frame(Frame { samples: vec![1000; 480], speech: true })));
+    }
+
+    fn lose(&self) {
+        self.script.lock().unwrap().push_back(Captured::Lost("device unplugged".into()));
+    }
+}
+
+impl Microphone for ScriptedMic {
+    fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
+        let (frames, stream) = mpsc::channel(64);
+        let script = Arc::clone(&self.script);
+        let period = Duration::from_millis(u64::from(vad.frame_ms));
+        let task = tokio::spawn(async move {
+            let mut ticks = tokio::time::interval(period);
+            loop {
+                ticks.tick().await;
+                let next = script.lock().unwrap().pop_front();
+                let captured = next.unwrap_or(Captured::Frame(Frame { samples: vec![0; 480], speech: false }));
+                let lost = matches!(captured, Captured::Lost(_));
+                if frames.try_send(captured).is_err() && lost {
+                    return;
+                }
+            }
+        });
+        Ok(FrameStream::new(stream, Box::new(Abort(task))))
+    }
+}
+
+struct Abort(tokio::task::JoinHandle<()>);
+
+impl Drop for Abort {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Hears `answer` in any clip with sound in it, after `takes`; silence is nothing.
+struct FakeStt {
+    takes: Duration,
+    answer: &'static str,
+}
+
+impl Transcriber for FakeStt {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> Pin<Box<dyn Future<Output = Result<Option<String>, SttError>> + Send + '_>> {
+        Box::pin(async move {
+            tokio::time::sleep(self.takes).await;
+            Ok(samples.iter().any(|&sample| sample != 0.0).then(|| self.answer.to_owned()))
+        })
+    }
+}
+
+struct Robot {
+    bus: Bus,
+    probe: Probe,
+    mic: ScriptedMic,
+    shutdown: CancellationToken,
+    audio_io: tokio::task::JoinHandle<Result<(), botronka_audio::listen::MicError>>,
+}
+
+async fn start(stt: FakeStt) -> Robot {
+    start_with(config(), stt).await
+}
+
+async fn start_with(config: AudioConfig, stt: FakeStt) -> Robot {
+    let bus = test_bus();
+    let probe = Probe::new(&bus);
+    let mic = ScriptedMic::default();
+    let shutdown = CancellationToken::new();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let (clips, inbox) = clip_channel();
+    let transcriber: Arc<dyn Transcriber> = Arc::new(stt);
+    let hearing =
+        HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&transcriber)))), inbox };
+    tokio::spawn(run_stt(ctx.clone(), hearing));
+    let microphone = Arc::new(mic.clone());
+    let audio_io = tokio::spawn(async move { run_audio_io(ctx, &config, Some(microphone), clips).await });
+    // Both children subscribe before the test publishes.
+    tokio::time::sleep(Duration::from_millis(1)).await;
+    Robot { bus, probe, mic, shutdown, audio_io }
+}
+
+fn someone(name: Option<&str>) -> Event {
+    Event::IdentityObserved(Identity {
+        face_present: true,
+        faces: vec![Face { bbox: [0, 0, 50, 50], name: name.map(str::to_owned), trust: Trust::Friend, distance: None }],
+        name: name.map(str::to_owned),
+        trust: if name.is_some() { Trust::Friend } else { Trust::Unknown },
+        stable: name.is_some(),
+        ..Identity::nobody()
+    })
+}
+
+fn said(text: &str) -> impl Fn(&Event) -> bool + '_ {
+    move |event| matches!(event, Event::Say(speech) if speech.text == text)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_face_is_greeted_then_heard_and_the_transcript_keeps_the_turn() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(900), answer: "turn left" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    let greeting = robot.probe.expect(Duration::from_secs(2), said("Greetings Anna.")).await;
+    assert!(greeting.since_start() >= Duration::from_millis(800), "greeted after greeting.delay_s");
+    assert!(greeting.since_start() < Duration::from_millis(900), "greeted on time, while the mic was open");
+    robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.mic.speak(40);
+    let recorded = robot.probe.expect(Duration::from_secs(5), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    let heard = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
+    assert!(matches!(&heard.event, Event::UtteranceTranscribed { text, stt_ms: 900 } if text == "turn left"));
+    assert!(recorded.turn.is_some());
+    assert_eq!(heard.turn, recorded.turn, "the transcript belongs to the recording's turn");
+    assert_eq!(heard.since_start() - recorded.since_start(), Duration::from_millis(900));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_recording_is_thrown_away_when_the_robot_starts_speaking_and_the_mic_stays_shut_meanwhile() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.mic.speak(20);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let reply = Speech { text: "Hello".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    let finished = robot.probe.expect(Duration::from_millis(100), |e| matches!(e, Event::ListeningFinished)).await;
+    let quiet = robot.probe.collect_for(Duration::from_secs(5)).await;
+    assert!(
+        !quiet.iter().any(|e| matches!(e.event, Event::UtteranceRecorded { .. } | Event::ListeningStarted)),
+        "nothing recorded while speaking: {quiet:?}"
+    );
+    robot.bus.publish(Source::Tts, Event::SpeechFinished(reply));
+    let reopened = robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::ListeningStarted)).await;
+    assert!(reopened.since_start() >= finished.since_start() + Duration::from_secs(5));
+}
+
+#[tokio::test(start_paused = true)]
+async fn after_a_recording_the_mic_rests_for_the_cooldown() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    let finished = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningFinished)).await;
+    let next = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningStarted)).await;
+    let rest = next.since_start() - finished.since_start();
+    assert!(rest >= Duration::from_secs_f64(config().listen.cooldown_s), "rested {rest:?}");
+    assert!(rest < Duration::from_millis(300), "rested {rest:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_wake_phrase_opens_the_mic_without_a_face_for_the_window_then_probes_resume() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(400), answer: "Hello, Botronka." }).await;
+    // Nobody in view: probes run without listening events.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    robot.mic.speak(20);
+    robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::WakeCandidateRecorded { .. })).await;
+    let woke = robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::WakePhraseDetected { .. })).await;
+    let Event::WakePhraseDetected { window_s, stt_ms, .. } = &woke.event else { unreachable!() };
+    assert_eq!((*window_s, *stt_ms), (13.0, 400), "window_s + max(1 s, STT time)");
+    robot.probe.expect(Duration::from_millis(10), |e| matches!(e, Event::Beep { .. })).await;
+    let listening = robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::ListeningStarted)).await;
+    assert!(listening.since_start() - woke.since_start() <= Duration::from_millis(300), "the probe gave way at once");
+    // Listening continues until the window closes, then only probes.
+    let rest = robot.probe.collect_for(Duration::from_secs(20)).await;
+    let last_listening =
+        rest.iter().filter(|e| matches!(e.event, Event::ListeningStarted)).map(|e| e.since_start()).max();
+    let closes = woke.since_start() + Duration::from_secs(13);
+    assert!(last_listening.is_some_and(|at| at < closes), "listening only inside the window");
+    assert!(rest.iter().all(|e| !matches!(e.event, Event::ListeningStarted) || e.since_start() < closes));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_greeting_alone_does_not_wake_it() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(300), answer: "Hey you." }).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    robot.mic.speak(20);
+    robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::WakeCandidateRecorded { .. })).await;
+    let after = robot.probe.collect_for(Duration::from_secs(3)).await;
+    assert!(!after.iter().any(|e| matches!(e.event, Event::WakePhraseDetected { .. } | Event::ListeningStarted)));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_transcription_over_budget_is_answered_with_sorry() {
+    let mut robot = start(FakeStt { takes: Duration::from_secs(60), answer: "hello" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.mic.speak(30);
+    let recorded = robot.probe.expect(Duration::from_secs(5), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    let failed = robot.probe.expect(Duration::from_secs(11), |e| matches!(e, Event::TranscriptionFailed { .. })).await;
+    assert_eq!(failed.since_start() - recorded.since_start(), Duration::from_secs_f64(config().stt.timeout_s));
+    let sorry = robot.probe.expect(Duration::from_millis(10), said("Sorry, I did not catch that.")).await;
+    assert_eq!(sorry.turn, recorded.turn);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lost_microphone_fails_the_child_so_the_supervisor_restarts_it() {
+    let robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    robot.mic.lose();
+    let result = tokio::time::timeout(Duration::from_secs(1), robot.audio_io).await.expect("ends").expect("no panic");
+    assert!(result.is_err_and(|error| error.to_string().contains("device unplugged")));
+    robot.shutdown.cancel();
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_wake_candidate_that_waited_too_long_is_dropped() {
+    // The transcriber is busy with an utterance for 6 s; a candidate recorded meanwhile is stale.
+    let mut config = config();
+    config.wake.candidate_max_age_s = 4.0;
+    let (clips, inbox) = clip_channel();
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let stt: Arc<dyn Transcriber> = Arc::new(FakeStt { takes: Duration::from_secs(6), answer: "Hello Botronka" });
+    let hearing = HearingSettings { audio: config, load: Some(Arc::new(move || Ok(Arc::clone(&stt)))), inbox };
+    tokio::spawn(run_stt(ctx, hearing));
+    let clip = |kind| Clip { kind, samples: vec![500; 4800], turn: None, ended_at: bus.since_start() };
+    clips.send(clip(ClipKind::Utterance)).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    clips.send(clip(ClipKind::WakeCandidate)).await.unwrap();
+    let events = probe.collect_for(Duration::from_secs(20)).await;
+    assert!(!events.iter().any(|e| matches!(e.event, Event::WakePhraseDetected { .. })), "{events:?}");
+    clips.send(clip(ClipKind::WakeCandidate)).await.unwrap();
+    probe.expect(Duration::from_secs(7), |e| matches!(e, Event::WakePhraseDetected { .. })).await;
+}
