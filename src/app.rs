@@ -117,9 +117,12 @@ impl Devices {
 
 #[cfg(feature = "rpi")]
 impl Devices {
-    /// The robot's real parts: L298N and stepper on rppal pins, HC-SR04, SSD1306 on I2C, GPIO buzzer.
+    /// The robot's real parts: L298N and stepper on rppal pins, HC-SR04, SSD1306 on I2C, GPIO buzzer,
+    /// the Pi camera, the sound card (cpal), whisper and Piper.
     /// With `actuation.motion.dry_run` the motors are only logged.
     pub fn robot(settings: &Settings) -> Devices {
+        use botronka_audio::sound_card::CpalMicrophone;
+        use botronka_audio::voice::SpeakingVoice;
         use botronka_feedback::Ssd1306Panel;
         use botronka_perception::hc_sr04::HcSr04;
 
@@ -165,8 +168,12 @@ impl Devices {
             }),
             buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
             faces: robot_faces(settings),
-            voice: None,
-            microphone: None,
+            voice: Some(Arc::new(SpeakingVoice::from_config(
+                &settings.audio.tts,
+                &settings.paths,
+                botronka_audio::voice::player(&settings.audio.tts),
+            ))),
+            microphone: Some(Arc::new(CpalMicrophone { device: settings.audio.capture.device.clone() })),
             transcriber: Some(botronka_audio::resident_whisper(&settings.audio, &settings.paths.models_dir)),
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {

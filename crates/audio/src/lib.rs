@@ -34,16 +34,18 @@ use serde::{Deserialize, Serialize};
 pub mod hearing;
 pub mod listen;
 pub mod mic;
+pub mod sound_card;
 mod speech;
 pub mod stt;
 pub mod transcript;
 pub mod vad;
+pub mod voice;
 pub mod wake;
 
 pub use hearing::{HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt};
 pub use listen::{Clip, ClipInbox, ClipKind, clip_channel, run_audio_io};
 pub use mic::{Microphone, SimMicrophone};
-pub use speech::{SimVoice, Voice, run_tts};
+pub use speech::{PLAYBACK_MARGIN, Prepared, SimVoice, Voice, run_tts};
 
 /// The sample rate of every frame, clip and model input: whisper and webrtc-vad work at 16 kHz.
 pub const SAMPLE_RATE: u32 = 16_000;
@@ -145,10 +147,20 @@ pub struct SttConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TtsConfig {
-    /// Piper voice (`.onnx`, with its `.onnx.json` beside it), in `paths.models_dir`.
+    /// Piper voice (`.onnx`, with its `.onnx.json` beside it), in `paths.models_dir` unless absolute.
     pub voice: String,
+    /// The Python that has `piper-tts` installed (the venv's); Piper runs resident in it.
+    pub piper_python: String,
+    /// Piper's inference threads; 0 = cores − 1, at least 1.
+    pub threads: u32,
+    /// The espeak-ng voice spoken when Piper is unavailable.
+    pub fallback_voice: String,
+    /// Synthesised phrases, in `paths.data_dir` unless absolute.
+    pub cache_dir: String,
     /// `cpal` or `aplay`.
     pub player: String,
+    /// ALSA playback device; empty for the default device.
+    pub device: String,
     pub startup_announcement: bool,
     pub startup_text: String,
     /// Synthesised at start-up so they play at once.
@@ -241,5 +253,10 @@ impl Validate for TtsConfig {
             format!("{:?} is not a player: expected cpal or aplay", self.player)
         });
         check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
+        check.range("threads", self.threads, 0..=64);
+        check.require("fallback_voice", !self.fallback_voice.trim().is_empty(), || {
+            "is empty: expected an espeak-ng voice such as \"en-us\"".into()
+        });
+        check.require("cache_dir", !self.cache_dir.trim().is_empty(), || "is empty: expected a folder".into());
     }
 }

@@ -1,9 +1,9 @@
 //! Cleaning a whisper transcript before anyone acts on it.
 //!
 //! Removed: bracketed markers (`[BLANK_AUDIO]`, `[Music]`, timestamps), parenthesised or starred
-//! noise (`(sniffing)`, `*laughs*`), and the repetition loops whisper falls into on noise ("go go go
-//! go go" keeps two). What is left is trimmed and its whitespace collapsed; too short a text is
-//! nothing. (The original removed only square brackets, so "(music)" reached the agent.)
+//! noise (`(sniffing)`, `*laughs*`), the repetition loops whisper falls into on noise ("go go go go
+//! go" keeps two), and the echo of a whole sentence on short clips ("turn left turn left" keeps
+//! one). What is left is trimmed and its whitespace collapsed; too short a text is nothing. (The original removed only square brackets, so "(music)" reached the agent.)
 
 /// The cleaned transcript, or `None` when nothing of it is speech.
 pub fn clean(raw: &str, min_chars: usize) -> Option<String> {
@@ -22,10 +22,20 @@ pub fn clean(raw: &str, min_chars: usize) -> Option<String> {
         }
     }
     let words: Vec<&str> = text.split_whitespace().collect();
-    let kept = without_loops(&words);
+    let kept = without_echo(without_loops(&words));
     let cleaned = kept.join(" ");
     let letters = cleaned.chars().filter(|c| c.is_alphanumeric()).count();
     (letters >= min_chars.max(1)).then_some(cleaned)
+}
+
+/// The whole sentence said twice ("botronka is waking up botronka is waking up"): whisper's echo
+/// on short clips, kept once. Phrases of one word ("stop stop") are left as they were said.
+fn without_echo(words: Vec<&str>) -> Vec<&str> {
+    let key = |word: &str| word.trim_matches(|c: char| !c.is_alphanumeric()).to_lowercase();
+    let half = words.len() / 2;
+    let echoed =
+        half >= 2 && words.len() % 2 == 0 && words[..half].iter().zip(&words[half..]).all(|(a, b)| key(a) == key(b));
+    if echoed { words[..half].to_vec() } else { words }
 }
 
 /// Keeps two of a word or a phrase of up to three words repeated more than twice in a row.
@@ -74,9 +84,19 @@ mod tests {
     #[test]
     fn repetition_loops_keep_two() {
         assert_eq!(clean("go go go go go", 2).as_deref(), Some("go go"));
-        assert_eq!(clean("thank you thank you thank you thank you", 2).as_deref(), Some("thank you thank you"));
+        // The loop keeps two, and two of a whole phrase are an echo: once.
+        assert_eq!(clean("thank you thank you thank you thank you", 2).as_deref(), Some("thank you"));
+        assert_eq!(clean("move it move it move it now", 2).as_deref(), Some("move it move it now"));
         assert_eq!(clean("stop, stop", 2).as_deref(), Some("stop, stop"));
         assert_eq!(clean("move forward for two seconds", 2).as_deref(), Some("move forward for two seconds"));
+    }
+
+    #[test]
+    fn a_sentence_echoed_whole_is_kept_once() {
+        let echo = "Botronka is waking up. Botronka is waking up.";
+        assert_eq!(clean(echo, 2).as_deref(), Some("Botronka is waking up."));
+        assert_eq!(clean("Hi, who are you? Hi, who are you?", 2).as_deref(), Some("Hi, who are you?"));
+        assert_eq!(clean("turn left, turn right", 2).as_deref(), Some("turn left, turn right"));
     }
 
     proptest! {

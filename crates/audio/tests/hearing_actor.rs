@@ -21,9 +21,10 @@ use botronka_testkit::{Probe, test_bus};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
+mod common;
+
 fn config() -> AudioConfig {
-    let defaults: toml::Table = toml::from_str(include_str!("../../../config/default.toml")).expect("defaults parse");
-    defaults["audio"].clone().try_into().expect("the default [audio] section")
+    common::default_audio()
 }
 
 /// Frames at the real pace: silence unless speech was scripted; `lose` ends the stream with an error.

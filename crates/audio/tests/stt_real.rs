@@ -3,62 +3,15 @@
 // Real engines take real time: these tests log wall-clock durations (never assert on them).
 #![allow(clippy::disallowed_methods)]
 
-use std::path::{Path, PathBuf};
+mod common;
+
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+use botronka_audio::stt::read_wav;
+use botronka_audio::vad::segments;
 use botronka_audio::wake::WakeRules;
-
-fn models() -> PathBuf {
-    let dir = std::env::var_os("BOTRONKA_MODELS")
-        .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/models"), PathBuf::from);
-    assert!(dir.is_dir(), "real engine missing: models folder {} (set BOTRONKA_MODELS)", dir.display());
-    dir
-}
-
-/// The initial prompt the robot ships with (`[audio.stt].initial_prompt`).
-fn default_prompt() -> String {
-    let defaults: toml::Table = toml::from_str(include_str!("../../../config/default.toml")).expect("defaults parse");
-    defaults["audio"]["stt"]["initial_prompt"].as_str().expect("a prompt").to_owned()
-}
-
-fn whisper() -> Whisper {
-    let settings =
-        SttSettings { language: "en".into(), threads: 1, initial_prompt: default_prompt(), min_text_chars: 2 };
-    Whisper::load(&models().join("ggml-tiny.en.bin"), settings).expect("the real model loads")
-}
-
-/// `text` spoken by espeak-ng into a WAV in `dir`.
-fn speak(dir: &Path, text: &str) -> PathBuf {
-    let path = dir.join(format!("{}.wav", text.replace([' ', ','], "_")));
-    let status = std::process::Command::new("espeak-ng")
-        .args(["-v", "en-us", "-s", "150", "-w"])
-        .arg(&path)
-        .arg(text)
-        .status()
-        .expect("real engine missing: espeak-ng (cargo xtask test installs it)");
-    assert!(status.success(), "espeak-ng failed for {text:?}");
-    path
-}
-
-/// Lower case, no punctuation, small numbers as words (whisper writes "2 seconds"; the motion
-/// grammar reads both).
-fn normalised(text: &str) -> String {
-    const NUMBERS: [&str; 11] = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten"];
-    let plain: String =
-        text.to_lowercase().chars().filter(|c| c.is_alphanumeric() || c.is_whitespace() || *c == '-').collect();
-    plain
-        .split_whitespace()
-        .map(|word| word.parse::<usize>().ok().and_then(|n| NUMBERS.get(n)).map_or(word, |name| name))
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
-fn heard(whisper: &Whisper, wav: &Path) -> String {
-    let samples = read_wav(wav).expect("readable");
-    whisper.transcribe(&samples, Arc::new(AtomicBool::new(false))).expect("transcribed").unwrap_or_default()
-}
+use common::{default_audio, heard, normalised, speak, transcribe, whisper};
 
 #[test]
 #[ignore = "real engine: cargo xtask test"]
@@ -77,17 +30,24 @@ fn robot_commands_transcribe_exactly_and_wake_phrases_wake() {
         "hello botronka",
         "wake up botronka",
     ];
+    let vad = default_audio().vad;
     let mut exact = 0;
     for command in commands {
+        // As the microphone would hear it: quiet, the command, quiet; cut by the VAD.
+        let audio = with_silence(&[read_wav(&speak(dir.path(), command)).expect("readable")], 0.7);
+        let found = segments(&audio, &vad);
+        assert_eq!(found.len(), 1, "{command:?}: {} segments", found.len());
+        let samples: Vec<f32> = found[0].samples.iter().map(|&s| f32::from(s) / 32768.0).collect();
         let started = std::time::Instant::now();
-        let text = heard(&whisper, &speak(dir.path(), command));
+        let text = transcribe(&whisper, &samples);
         eprintln!("stt: {command:?} → {text:?} in {} ms", started.elapsed().as_millis());
         if normalised(&text) == command {
             exact += 1;
         }
     }
     assert!(exact >= 8, "{exact} of 10 commands transcribed exactly");
-    let rules = WakeRules { names: vec!["botronka".into(), "biedronka".into()], name_similarity: 0.74 };
+    let wake = default_audio().wake;
+    let rules = WakeRules { names: wake.names, name_similarity: wake.name_similarity };
     // Said as people say them, with a pause after the greeting.
     for phrase in ["hello, botronka", "wake up, botronka"] {
         let text = heard(&whisper, &speak(dir.path(), phrase));
@@ -126,4 +86,32 @@ fn a_transcription_cancelled_while_running_is_reported_cancelled() {
     canceller.join().unwrap();
     assert!(matches!(result, Err(botronka_audio::stt::SttError::Cancelled)), "{result:?}");
     eprintln!("cancelled after {} ms", started.elapsed().as_millis());
+}
+
+/// Clips joined with `gap_s` of silence before, between and after them, as 16 kHz i16.
+fn with_silence(clips: &[Vec<f32>], gap_s: f64) -> Vec<i16> {
+    let gap = vec![0_i16; (16_000.0 * gap_s) as usize];
+    let mut audio = gap.clone();
+    for clip in clips {
+        audio.extend(clip.iter().map(|&s| (s * 32767.0) as i16));
+        audio.extend_from_slice(&gap);
+    }
+    audio
+}
+
+#[test]
+#[ignore = "real engine: cargo xtask test"]
+fn three_utterances_separated_by_silence_are_three_segments() {
+    let dir = tempfile::tempdir().unwrap();
+    let clips: Vec<Vec<f32>> = ["turn left", "what is your name", "stop"]
+        .iter()
+        .map(|text| read_wav(&speak(dir.path(), text)).expect("readable"))
+        .collect();
+    let audio = with_silence(&clips, 1.5);
+    let found = segments(&audio, &default_audio().vad);
+    let spans: Vec<(f64, f64)> = found.iter().map(|segment| (segment.start_s, segment.end_s)).collect();
+    assert_eq!(found.len(), 3, "segments {spans:?}");
+    for pair in spans.windows(2) {
+        assert!(pair[0].1 <= pair[1].0, "segments overlap: {spans:?}");
+    }
 }

@@ -6,7 +6,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_audio::{SimVoice, TtsConfig, Voice, run_tts};
+use botronka_audio::{PLAYBACK_MARGIN, Prepared, SimVoice, TtsConfig, Voice, run_tts};
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
 use botronka_testkit::{Probe, test_bus};
 use tokio_util::sync::CancellationToken;
@@ -14,7 +14,12 @@ use tokio_util::sync::CancellationToken;
 fn config() -> TtsConfig {
     TtsConfig {
         voice: "en_US-lessac-medium.onnx".into(),
+        piper_python: "python3".into(),
+        threads: 1,
+        fallback_voice: "en-us".into(),
+        cache_dir: "tts-cache".into(),
         player: "cpal".into(),
+        device: String::new(),
         startup_announcement: false,
         startup_text: "Botronka is waking up".into(),
         phrases: Vec::new(),
@@ -47,29 +52,57 @@ async fn requests_are_spoken_in_order_one_at_a_time_with_the_mic_muted() {
     assert!(!bus.snapshot().mic_muted(), "unmuted after the last phrase");
 }
 
-/// A voice that never finishes (fault injection beside the simulated one).
-struct Hanging;
+/// A voice that hangs in synthesis, or (with `playing`) in playback: fault injection beside the
+/// simulated one.
+struct Hanging {
+    in_playback: bool,
+}
 
 impl Voice for Hanging {
-    fn speak<'a>(&'a self, _text: &'a str) -> Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
+    fn prepare<'a>(&'a self, _text: &'a str) -> Pin<Box<dyn Future<Output = Result<Prepared, String>> + Send + 'a>> {
+        if self.in_playback {
+            Box::pin(async { Ok(Prepared { wav: None, duration: Duration::from_secs(3), cached: false }) })
+        } else {
+            Box::pin(std::future::pending())
+        }
+    }
+
+    fn play<'a>(
+        &'a self,
+        _: &'a Prepared,
+        _: &'a str,
+    ) -> Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
         Box::pin(std::future::pending())
     }
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_hanging_voice_fails_after_the_timeout_and_unmutes() {
+async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(async move {
-        run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(Arc::new(Hanging))).await
-    });
-    let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    let voice = Arc::new(Hanging { in_playback: false });
+    tokio::spawn(async move { run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(voice)).await });
+    let failed = probe.expect(Duration::from_secs(11), |e| matches!(e, Event::SpeechFailed { .. })).await;
     assert!(
-        matches!(&started.event, Event::SpeechStarted(s) if s.text == "Botronka is waking up"),
+        matches!(&failed.event, Event::SpeechFailed { speech, .. } if speech.text == "Botronka is waking up"),
         "the announcement first"
     );
-    let failed = probe.expect(Duration::from_secs(11), |e| matches!(e, Event::SpeechFailed { .. })).await;
-    assert_eq!(failed.since_start() - started.since_start(), Duration::from_secs(10));
+    assert_eq!(failed.since_start(), Duration::from_secs(10), "synthesis_timeout_s");
     assert!(!bus.snapshot().mic_muted());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_unmutes() {
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(Hanging { in_playback: true }))).await });
+    tokio::task::yield_now().await;
+    bus.publish(Source::Agent, say("Hello there."));
+    let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    assert!(bus.snapshot().mic_muted());
+    let failed = probe.expect(Duration::from_secs(6), |e| matches!(e, Event::SpeechFailed { .. })).await;
+    assert_eq!(failed.since_start() - started.since_start(), Duration::from_secs(3) + PLAYBACK_MARGIN);
+    assert!(!bus.snapshot().mic_muted(), "a failed playback unmutes the mic");
 }

@@ -1,0 +1,332 @@
+//! The sound card through `cpal` (ALSA): the microphone and the speaker.
+//!
+//! ```text
+//!  cpal callback (ALSA thread): downmix to mono f32 ──try_send──▶ "mic-capture" thread
+//!      "mic-capture": rubato to 16 kHz when the device runs at another rate, f32 → i16 ──▶ framing thread
+//!  a device error (unplugged…) ──▶ Raw::Lost ──▶ the audio_io child fails; the supervisor reopens with backoff
+//! ```
+//!
+//! The callback never blocks or allocates more than one chunk; if the capture thread falls behind,
+//! chunks are dropped. Playback opens the output at the WAV's own rate when the device takes it
+//! (ALSA's `plug`/`dmix` devices do), otherwise at the device's rate with the sound resampled.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
+
+use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
+use cpal::{FromSample, Sample, SampleFormat, SizedSample};
+use rubato::Resampler;
+
+use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
+use crate::voice::Player;
+use crate::{SAMPLE_RATE, VadConfig};
+
+/// An ALSA device by name (`hw:CARD=…`, `plughw:1,0`, `default`…), or the default one when empty.
+fn device(name: &str, input: bool) -> Result<cpal::Device, String> {
+    let host = cpal::default_host();
+    let what = if input { "microphone" } else { "speaker" };
+    if name.is_empty() {
+        let device = if input { host.default_input_device() } else { host.default_output_device() };
+        return device.ok_or_else(|| format!("no default {what}"));
+    }
+    let devices = if input { host.input_devices() } else { host.output_devices() }
+        .map_err(|error| format!("cannot list the {what}s: {error}"))?;
+    let mut known = Vec::new();
+    for device in devices {
+        let id = device.id().map(|id| id.to_string()).unwrap_or_default();
+        let pcm = id.split_once(':').map_or(id.as_str(), |(_, pcm)| pcm).to_owned();
+        if pcm == name || id == name || device.to_string() == name {
+            return Ok(device);
+        }
+        known.push(pcm);
+    }
+    Err(format!("no {what} named {name:?}: expected one of {}", known.join(", ")))
+}
+
+/// The robot's microphone: `audio.capture.device` through cpal.
+#[derive(Clone, Debug)]
+pub struct CpalMicrophone {
+    pub device: String,
+}
+
+/// Device audio handed from the cpal callback to the capture thread.
+enum Captured {
+    Chunk(Vec<f32>),
+    Failed(String),
+}
+
+impl Microphone for CpalMicrophone {
+    fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
+        let (raw, frames) = spawn_framer(vad)?;
+        let (opened, open_result) = std::sync::mpsc::channel::<Result<(), String>>();
+        let name = self.device.clone();
+        std::thread::Builder::new()
+            .name("mic-capture".into())
+            .spawn(move || {
+                let (chunks, incoming) = std::sync::mpsc::sync_channel::<Captured>(64);
+                let started = start_capture(&name, chunks);
+                let (stream, rate) = match started {
+                    Ok(started) => started,
+                    Err(error) => {
+                        let _ = opened.send(Err(error));
+                        return;
+                    }
+                };
+                let _ = opened.send(Ok(()));
+                tracing::info!(device = %if name.is_empty() { "default" } else { &name }, rate, "microphone open");
+                let mut to_16k = match Resampling::new(rate) {
+                    Ok(resampling) => resampling,
+                    Err(error) => {
+                        let _ = raw.send(Raw::Lost(error));
+                        return;
+                    }
+                };
+                for captured in incoming {
+                    match captured {
+                        Captured::Chunk(samples) => {
+                            let pcm: Vec<i16> = to_16k.push(&samples).into_iter().map(i16::from_sample).collect();
+                            if !pcm.is_empty() && raw.send(Raw::Samples(pcm)).is_err() {
+                                break;
+                            }
+                        }
+                        Captured::Failed(error) => {
+                            let _ = raw.send(Raw::Lost(error));
+                            break;
+                        }
+                    }
+                }
+                drop(stream);
+            })
+            .map_err(|error| format!("cannot start the capture thread: {error}"))?;
+        open_result.recv().map_err(|_| "the capture thread stopped while opening".to_owned())??;
+        Ok(FrameStream::new(frames, Box::new(())))
+    }
+}
+
+fn start_capture(name: &str, chunks: std::sync::mpsc::SyncSender<Captured>) -> Result<(cpal::Stream, u32), String> {
+    let device = device(name, true)?;
+    let supported = device.default_input_config().map_err(|error| format!("microphone {name:?}: {error}"))?;
+    let (channels, rate) = (usize::from(supported.channels()), supported.sample_rate());
+    let config = supported.config();
+    let failed = chunks.clone();
+    let on_error = move |error: cpal::Error| {
+        tracing::warn!(%error, "microphone error");
+        if matches!(error.kind(), cpal::ErrorKind::Xrun) {
+            return;
+        }
+        let _ = failed.try_send(Captured::Failed(error.to_string()));
+    };
+    fn build<T: SizedSample + Send + 'static>(
+        device: &cpal::Device,
+        config: cpal::StreamConfig,
+        channels: usize,
+        chunks: std::sync::mpsc::SyncSender<Captured>,
+        on_error: impl FnMut(cpal::Error) + Send + 'static,
+    ) -> Result<cpal::Stream, cpal::Error>
+    where
+        f32: FromSample<T>,
+    {
+        device.build_input_stream(
+            config,
+            move |data: &[T], _: &cpal::InputCallbackInfo| {
+                let mono = data
+                    .chunks(channels)
+                    .map(|frame| frame.iter().map(|&s| f32::from_sample(s)).sum::<f32>() / channels as f32)
+                    .collect();
+                let _ = chunks.try_send(Captured::Chunk(mono));
+            },
+            on_error,
+            Some(Duration::from_millis(500)),
+        )
+    }
+    let stream = match supported.sample_format() {
+        SampleFormat::F32 => build::<f32>(&device, config, channels, chunks, on_error),
+        SampleFormat::I16 => build::<i16>(&device, config, channels, chunks, on_error),
+        SampleFormat::I32 => build::<i32>(&device, config, channels, chunks, on_error),
+        SampleFormat::U8 => build::<u8>(&device, config, channels, chunks, on_error),
+        other => return Err(format!("microphone {name:?} delivers {other:?} samples: expected f32, i16, i32 or u8")),
+    }
+    .map_err(|error| format!("cannot open microphone {name:?}: {error}"))?;
+    stream.play().map_err(|error| format!("cannot start microphone {name:?}: {error}"))?;
+    Ok((stream, rate))
+}
+
+/// Streaming conversion of one channel to 16 kHz (nothing to do at 16 kHz).
+enum Resampling {
+    None,
+    Fft { resampler: Box<rubato::Fft<f32>>, pending: Vec<f32>, out: Vec<f32> },
+}
+
+impl Resampling {
+    fn new(rate: u32) -> Result<Resampling, String> {
+        if rate == SAMPLE_RATE {
+            return Ok(Resampling::None);
+        }
+        let resampler = rubato::Fft::<f32>::new(rate as usize, SAMPLE_RATE as usize, 1024, 1, rubato::FixedSync::Input)
+            .map_err(|error| format!("cannot resample {rate} Hz to {SAMPLE_RATE} Hz: {error}"))?;
+        let out = vec![0.0; resampler.output_frames_max()];
+        Ok(Resampling::Fft { resampler: Box::new(resampler), pending: Vec::new(), out })
+    }
+
+    fn push(&mut self, samples: &[f32]) -> Vec<f32> {
+        let Resampling::Fft { resampler, pending, out } = self else { return samples.to_vec() };
+        pending.extend_from_slice(samples);
+        let mut converted = Vec::new();
+        loop {
+            let needed = resampler.input_frames_next();
+            if pending.len() < needed {
+                return converted;
+            }
+            let capacity = out.len();
+            let input = rubato::audioadapter_buffers::direct::InterleavedSlice::new(&pending[..needed], 1, needed);
+            let output = rubato::audioadapter_buffers::direct::InterleavedSlice::new_mut(&mut out[..], 1, capacity);
+            let (Ok(input), Ok(mut output)) = (input, output) else { return converted };
+            match resampler.process_into_buffer(&input, &mut output, None) {
+                Ok((_, written)) => converted.extend_from_slice(&out[..written]),
+                Err(error) => tracing::warn!(%error, "resampling failed; a chunk was dropped"),
+            }
+            pending.drain(..needed);
+        }
+    }
+}
+
+/// The robot's speaker: `audio.tts.device` through cpal.
+#[derive(Clone, Debug)]
+pub struct CpalPlayer {
+    pub device: String,
+}
+
+impl Player for CpalPlayer {
+    fn play<'a>(
+        &'a self,
+        wav: &'a Path,
+        _text: &'a str,
+        _duration: Duration,
+    ) -> std::pin::Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
+        Box::pin(async move {
+            let (done, finished) = tokio::sync::oneshot::channel();
+            let stop = Arc::new(AtomicBool::new(false));
+            let (name, wav, stopping) = (self.device.clone(), wav.to_owned(), Arc::clone(&stop));
+            std::thread::Builder::new()
+                .name("speaker".into())
+                .spawn(move || {
+                    let _ = done.send(play_blocking(&name, &wav, &stopping));
+                })
+                .map_err(|error| format!("cannot start the playback thread: {error}"))?;
+            // The TTS child's timeout drops this future: the thread then stops the stream.
+            let _stop_on_drop = StopOnDrop(stop);
+            finished.await.map_err(|_| "the playback thread stopped".to_owned())?
+        })
+    }
+}
+
+struct StopOnDrop(Arc<AtomicBool>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Reads a WAV as mono f32 at its own rate.
+fn read_mono(wav: &Path) -> Result<(Vec<f32>, u32), String> {
+    let mut reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+    let spec = reader.spec();
+    let channels = usize::from(spec.channels.max(1));
+    let samples: Vec<f32> = match spec.sample_format {
+        hound::SampleFormat::Float => reader.samples::<f32>().collect::<Result<_, _>>(),
+        hound::SampleFormat::Int => {
+            let scale = 1.0 / (1_i64 << (spec.bits_per_sample - 1)) as f32;
+            reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect()
+        }
+    }
+    .map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+    let mono = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / channels as f32).collect();
+    Ok((mono, spec.sample_rate))
+}
+
+// The speaker thread is a device thread: it waits in real time for the sound card.
+#[allow(clippy::disallowed_methods)]
+fn play_blocking(name: &str, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
+    let (mut sound, rate) = read_mono(wav)?;
+    let device = device(name, false)?;
+    let at_wav_rate = device
+        .supported_output_configs()
+        .map_err(|error| format!("speaker {name:?}: {error}"))?
+        .filter(|range| range.sample_format() == SampleFormat::F32 || range.sample_format() == SampleFormat::I16)
+        .find_map(|range| range.try_with_sample_rate(rate));
+    let supported = match at_wav_rate {
+        Some(supported) => supported,
+        None => device.default_output_config().map_err(|error| format!("speaker {name:?}: {error}"))?,
+    };
+    if supported.sample_rate() != rate {
+        sound = crate::stt::resample(&sound, rate, supported.sample_rate());
+    }
+    let channels = usize::from(supported.channels());
+    let total = sound.len();
+    let sound = Arc::new(sound);
+    let position = Arc::new(AtomicUsize::new(0));
+    let (failed, failure) = std::sync::mpsc::channel::<String>();
+    let on_error = move |error: cpal::Error| {
+        let _ = failed.send(error.to_string());
+    };
+    fn build<T: SizedSample + FromSample<f32> + Send + 'static>(
+        device: &cpal::Device,
+        config: cpal::StreamConfig,
+        channels: usize,
+        sound: Arc<Vec<f32>>,
+        position: Arc<AtomicUsize>,
+        on_error: impl FnMut(cpal::Error) + Send + 'static,
+    ) -> Result<cpal::Stream, cpal::Error> {
+        device.build_output_stream(
+            config,
+            move |out: &mut [T], _: &cpal::OutputCallbackInfo| {
+                let start = position.load(Ordering::Relaxed);
+                for (index, frame) in out.chunks_mut(channels).enumerate() {
+                    let sample = sound.get(start + index).copied().unwrap_or(0.0);
+                    frame.fill(T::from_sample(sample));
+                }
+                position.store(start + out.len() / channels, Ordering::Relaxed);
+            },
+            on_error,
+            Some(Duration::from_millis(500)),
+        )
+    }
+    let config = supported.config();
+    let stream = match supported.sample_format() {
+        SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), on_error),
+        SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), on_error),
+        SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), on_error),
+        other => return Err(format!("speaker {name:?} takes {other:?} samples: expected i16, f32 or i32")),
+    }
+    .map_err(|error| format!("cannot open speaker {name:?}: {error}"))?;
+    stream.play().map_err(|error| format!("cannot start speaker {name:?}: {error}"))?;
+    while position.load(Ordering::Relaxed) < total {
+        if stop.load(Ordering::Relaxed) {
+            return Err("playback stopped".into());
+        }
+        if let Ok(error) = failure.try_recv() {
+            return Err(format!("speaker {name:?} failed: {error}"));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Let the device's buffer play out before the stream closes.
+    std::thread::sleep(Duration::from_millis(100));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_48k_to_16k_keeps_the_duration() {
+        let mut resampling = Resampling::new(48_000).expect("a resampler");
+        let tone: Vec<f32> = (0..48_000).map(|i| (i as f32 * 0.05).sin() * 0.5).collect();
+        let out: usize = tone.chunks(480).map(|chunk| resampling.push(chunk).len()).sum();
+        assert!((15_000..=16_000).contains(&out), "{out} samples for one second");
+        assert!(matches!(Resampling::new(16_000), Ok(Resampling::None)));
+    }
+}

@@ -1,0 +1,484 @@
+//! The robot's voice: a synthesiser (resident Piper, espeak-ng as the fallback), the phrase cache,
+//! and a player (cpal, `aplay`, or the simulator's WAV speaker).
+//!
+//! ```text
+//!  text ──▶ cache: <cache_dir>/<hash(voice id, text)>.wav valid? ──yes──▶ Prepared (WAV, duration)
+//!                 └─ no ─▶ Piper helper (resident, line JSON) ─▶ tmp WAV ─▶ validated ─▶ rename
+//!                            └─ unavailable or failed ─▶ espeak-ng ─▶ same cache, its own voice id
+//!  Prepared ──▶ player (bounded by the TTS child: duration + 2 s)
+//! ```
+//!
+//! The voice id of Piper is the hash of its model file, so a new voice never plays an old
+//! voice's phrases (the original keyed its cache on the text alone). Entries are written to a
+//! temporary file, checked by their WAV header and renamed into place, so a failed synthesis never
+//! leaves a file that counts as cached. The Piper helper (`piper_helper.py`, embedded in the
+//! binary) runs in the venv's Python; a helper that died, hung or answered out of turn is
+//! replaced at the next phrase.
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::pin::Pin;
+use std::process::Stdio;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
+use tokio::process::{Child, ChildStdin, ChildStdout, Command};
+
+use crate::TtsConfig;
+use crate::speech::{Prepared, Voice};
+use botronka_bus::config::Paths;
+
+type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
+
+/// Makes a WAV file for a text.
+pub trait Synthesiser: Send + Sync {
+    /// Names the voice in the phrase cache; different voices never share entries.
+    fn voice_id(&self) -> &str;
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>>;
+}
+
+/// Plays a WAV file to its end.
+pub trait Player: Send + Sync {
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>>;
+}
+
+/// The first 16 hex digits of SHA-256 of `parts`, separated so ("ab", "c") ≠ ("a", "bc").
+fn digest(parts: &[&[u8]]) -> String {
+    let mut hash = Sha256::new();
+    for part in parts {
+        hash.update((part.len() as u64).to_le_bytes());
+        hash.update(part);
+    }
+    hash.finalize().iter().take(8).map(|byte| format!("{byte:02x}")).collect()
+}
+
+/// The duration of a complete, playable WAV file; `None` for anything else (missing, truncated,
+/// empty, not a WAV).
+pub fn valid_wav(path: &Path) -> Option<Duration> {
+    let reader = hound::WavReader::open(path).ok()?;
+    let spec = reader.spec();
+    let frames = reader.duration();
+    let data_bytes = u64::from(reader.len()) * u64::from(spec.bits_per_sample / 8);
+    let file_bytes = std::fs::metadata(path).ok()?.len();
+    (frames > 0 && spec.sample_rate > 0 && file_bytes >= data_bytes)
+        .then(|| Duration::from_secs_f64(f64::from(frames) / f64::from(spec.sample_rate)))
+}
+
+/// Synthesised phrases on disk.
+#[derive(Clone, Debug)]
+pub struct PhraseCache {
+    dir: PathBuf,
+}
+
+static TEMPORARY: AtomicU64 = AtomicU64::new(0);
+
+impl PhraseCache {
+    pub fn new(dir: PathBuf) -> PhraseCache {
+        PhraseCache { dir }
+    }
+
+    /// Where `text` in voice `voice_id` is kept.
+    pub fn path(&self, voice_id: &str, text: &str) -> PathBuf {
+        self.dir.join(format!("phrase_{}.wav", digest(&[voice_id.as_bytes(), text.trim().as_bytes()])))
+    }
+
+    /// The cached WAV for `text`, made by `synth` when missing or invalid.
+    pub async fn get_or_make(&self, synth: &dyn Synthesiser, text: &str) -> Result<Prepared, String> {
+        let path = self.path(synth.voice_id(), text);
+        if let Some(duration) = valid_wav(&path) {
+            return Ok(Prepared { wav: Some(path), duration, cached: true });
+        }
+        tokio::fs::create_dir_all(&self.dir)
+            .await
+            .map_err(|error| format!("cannot create the phrase cache {}: {error}", self.dir.display()))?;
+        let temporary = self.dir.join(format!(
+            ".phrase-{}-{}.tmp.wav",
+            std::process::id(),
+            TEMPORARY.fetch_add(1, Ordering::Relaxed)
+        ));
+        let made = synth.synthesise(text.trim(), &temporary).await;
+        let checked = made.and_then(|()| {
+            valid_wav(&temporary).ok_or_else(|| format!("{} made no valid WAV for {text:?}", synth.voice_id()))
+        });
+        let duration = match checked {
+            Ok(duration) => duration,
+            Err(error) => {
+                let _ = tokio::fs::remove_file(&temporary).await;
+                return Err(error);
+            }
+        };
+        tokio::fs::rename(&temporary, &path)
+            .await
+            .map_err(|error| format!("cannot store {} in the phrase cache: {error}", path.display()))?;
+        Ok(Prepared { wav: Some(path), duration, cached: false })
+    }
+}
+
+/// Piper's voice, resident in a helper process.
+pub struct Piper {
+    python: PathBuf,
+    model: PathBuf,
+    threads: u32,
+    voice_id: String,
+    helper: tokio::sync::Mutex<Option<Helper>>,
+}
+
+impl std::fmt::Debug for Piper {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Piper").field("model", &self.model).field("voice_id", &self.voice_id).finish_non_exhaustive()
+    }
+}
+
+/// The helper's program, run with `python -u -c`.
+const HELPER: &str = include_str!("piper_helper.py");
+
+/// Loading the voice may take this long (0.35 s measured here; a cold Pi SD card is slower).
+const HELPER_STARTUP: Duration = Duration::from_secs(60);
+
+struct Helper {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: Lines<BufReader<ChildStdout>>,
+    /// A request was written and its answer not read (the caller gave up): the helper is out of step.
+    in_flight: bool,
+}
+
+#[derive(Debug, Deserialize)]
+struct Answer {
+    #[serde(default)]
+    ok: bool,
+    #[serde(default)]
+    ready: bool,
+    #[serde(default)]
+    error: Option<String>,
+}
+
+impl Piper {
+    /// Checks the voice files and names the voice by the model's hash (reads the model once).
+    pub fn new(python: PathBuf, model: PathBuf, threads: u32) -> Result<Piper, String> {
+        let config = PathBuf::from(format!("{}.json", model.display()));
+        if !config.is_file() {
+            return Err(format!("Piper voice config {} not found (expected beside the model)", config.display()));
+        }
+        let bytes =
+            std::fs::read(&model).map_err(|error| format!("cannot read Piper voice {}: {error}", model.display()))?;
+        let name = model.file_stem().map(|stem| stem.to_string_lossy().into_owned()).unwrap_or_default();
+        let voice_id = format!("piper:{name}:{}", digest(&[&bytes]));
+        Ok(Piper { python, model, threads, voice_id, helper: tokio::sync::Mutex::new(None) })
+    }
+
+    /// Starts the helper now rather than at the first phrase.
+    pub async fn start(&self) -> Result<(), String> {
+        let mut helper = self.helper.lock().await;
+        self.ensure(&mut helper).await.map(|_| ())
+    }
+
+    /// The running helper's process id, if one runs (for logs and the health monitor).
+    pub async fn helper_pid(&self) -> Option<u32> {
+        self.helper.lock().await.as_ref().and_then(|helper| helper.child.id())
+    }
+
+    async fn ensure<'h>(&self, slot: &'h mut Option<Helper>) -> Result<&'h mut Helper, String> {
+        let usable =
+            slot.as_mut().is_some_and(|helper| !helper.in_flight && helper.child.try_wait().ok().flatten().is_none());
+        if usable {
+            return slot.as_mut().ok_or_else(|| "the Piper helper vanished".to_owned());
+        }
+        if slot.as_ref().is_some_and(|helper| helper.in_flight) {
+            tracing::warn!("the Piper helper is out of step (a phrase was abandoned): starting a new one");
+        }
+        *slot = None;
+        Ok(slot.insert(self.spawn().await?))
+    }
+
+    async fn spawn(&self) -> Result<Helper, String> {
+        let mut child = Command::new(&self.python)
+            .args(["-u", "-c", HELPER])
+            .arg(&self.model)
+            .arg(self.threads.to_string())
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .kill_on_drop(true)
+            .spawn()
+            .map_err(|error| format!("cannot start Piper with {}: {error}", self.python.display()))?;
+        let stdin = child.stdin.take().ok_or("the Piper helper has no stdin")?;
+        let stdout = BufReader::new(child.stdout.take().ok_or("the Piper helper has no stdout")?).lines();
+        let mut helper = Helper { child, stdin, stdout, in_flight: false };
+        let ready = tokio::time::timeout(HELPER_STARTUP, read_answer(&mut helper.stdout))
+            .await
+            .map_err(|_| format!("Piper did not load {} within {HELPER_STARTUP:?}", self.model.display()))??;
+        if !ready.ready {
+            return Err(format!("Piper could not load {}: {}", self.model.display(), ready.error.unwrap_or_default()));
+        }
+        tracing::info!(model = %self.model.display(), "Piper voice loaded");
+        Ok(helper)
+    }
+}
+
+impl Piper {
+    async fn ask(&self, slot: &mut Option<Helper>, text: &str, out: &Path) -> Result<Answer, String> {
+        let helper = self.ensure(slot).await?;
+        let request = serde_json::json!({ "text": text, "wav": out });
+        helper.in_flight = true;
+        helper
+            .stdin
+            .write_all(format!("{request}\n").as_bytes())
+            .await
+            .map_err(|error| format!("cannot write to the Piper helper: {error}"))?;
+        let answer = read_answer(&mut helper.stdout).await?;
+        helper.in_flight = false;
+        Ok(answer)
+    }
+}
+
+async fn read_answer(stdout: &mut Lines<BufReader<ChildStdout>>) -> Result<Answer, String> {
+    let line = stdout
+        .next_line()
+        .await
+        .map_err(|error| format!("cannot read the Piper helper: {error}"))?
+        .ok_or("the Piper helper exited (is piper-tts installed in that Python?)")?;
+    serde_json::from_str(&line).map_err(|error| format!("the Piper helper said {line:?}, not an answer: {error}"))
+}
+
+impl Synthesiser for Piper {
+    fn voice_id(&self) -> &str {
+        &self.voice_id
+    }
+
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let mut slot = self.helper.lock().await;
+            // A helper that died since the last phrase is found out by this one: one new helper
+            // gets a second try, so the phrase is not lost.
+            let answer = match self.ask(&mut slot, text, out).await {
+                Err(error) => {
+                    tracing::warn!(%error, "the Piper helper failed: starting a new one");
+                    *slot = None;
+                    self.ask(&mut slot, text, out).await
+                }
+                answered => answered,
+            };
+            let answer = answer.inspect_err(|_| *slot = None)?;
+            if answer.ok { Ok(()) } else { Err(format!("Piper failed: {}", answer.error.unwrap_or_default())) }
+        })
+    }
+}
+
+/// espeak-ng, one process per phrase: always there, robotic, instant.
+#[derive(Debug)]
+pub struct Espeak {
+    voice: String,
+    voice_id: String,
+}
+
+impl Espeak {
+    pub fn new(voice: &str) -> Espeak {
+        Espeak { voice: voice.to_owned(), voice_id: format!("espeak-ng:{voice}") }
+    }
+}
+
+impl Synthesiser for Espeak {
+    fn voice_id(&self) -> &str {
+        &self.voice_id
+    }
+
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let output = Command::new("espeak-ng")
+                .args(["-v", &self.voice, "-w"])
+                .arg(out)
+                .arg("--")
+                .arg(text)
+                .kill_on_drop(true)
+                .output()
+                .await
+                .map_err(|error| format!("cannot run espeak-ng: {error}"))?;
+            if output.status.success() {
+                Ok(())
+            } else {
+                Err(format!("espeak-ng failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
+            }
+        })
+    }
+}
+
+/// `aplay`, as the original played.
+#[derive(Debug)]
+pub struct Aplay {
+    pub device: String,
+}
+
+impl Player for Aplay {
+    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let mut command = Command::new("aplay");
+            command.arg("-q");
+            if !self.device.is_empty() {
+                command.args(["-D", &self.device]);
+            }
+            let output = command
+                .arg(wav)
+                .kill_on_drop(true)
+                .output()
+                .await
+                .map_err(|error| format!("cannot run aplay: {error}"))?;
+            if output.status.success() {
+                Ok(())
+            } else {
+                Err(format!("aplay failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
+            }
+        })
+    }
+}
+
+/// The simulator's speaker: every phrase becomes a numbered WAV file in `dir` and a line in the log,
+/// and takes as long as the sound.
+#[derive(Debug)]
+pub struct WavSpeaker {
+    dir: PathBuf,
+    spoken: AtomicU64,
+}
+
+impl WavSpeaker {
+    pub fn new(dir: PathBuf) -> WavSpeaker {
+        WavSpeaker { dir, spoken: AtomicU64::new(0) }
+    }
+}
+
+impl Player for WavSpeaker {
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;
+            let out = self.dir.join(format!("reply_{number:03}.wav"));
+            tokio::fs::create_dir_all(&self.dir)
+                .await
+                .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
+            tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
+            tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
+            tokio::time::sleep(duration).await;
+            Ok(())
+        })
+    }
+}
+
+/// The voice of the robot: the preferred synthesiser, espeak-ng when it fails, the cache, a player.
+pub struct SpeakingVoice {
+    preferred: Option<Arc<Piper>>,
+    fallback: Espeak,
+    cache: PhraseCache,
+    player: Box<dyn Player>,
+}
+
+impl std::fmt::Debug for SpeakingVoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SpeakingVoice").field("preferred", &self.preferred).finish_non_exhaustive()
+    }
+}
+
+impl SpeakingVoice {
+    pub fn new(preferred: Option<Arc<Piper>>, fallback: Espeak, cache: PhraseCache, player: Box<dyn Player>) -> Self {
+        SpeakingVoice { preferred, fallback, cache, player }
+    }
+
+    /// The voice `[audio.tts]` describes, playing through `player`: Piper when its voice file is
+    /// there (read once here, to name it in the cache), espeak-ng otherwise.
+    pub fn from_config(tts: &TtsConfig, paths: &Paths, player: Box<dyn Player>) -> SpeakingVoice {
+        let threads = botronka_bus::config::threads_or_automatic(tts.threads);
+        let piper = Piper::new(PathBuf::from(&tts.piper_python), paths.models_dir.join(&tts.voice), threads)
+            .inspect_err(|error| tracing::warn!(%error, "no Piper voice: espeak-ng speaks"))
+            .ok()
+            .map(Arc::new);
+        let cache = PhraseCache::new(paths.data_dir.join(&tts.cache_dir));
+        SpeakingVoice::new(piper, Espeak::new(&tts.fallback_voice), cache, player)
+    }
+}
+
+/// The player `[audio.tts].player` names.
+pub fn player(tts: &TtsConfig) -> Box<dyn Player> {
+    match tts.player.as_str() {
+        "aplay" => Box::new(Aplay { device: tts.device.clone() }),
+        _ => Box::new(crate::sound_card::CpalPlayer { device: tts.device.clone() }),
+    }
+}
+
+impl Voice for SpeakingVoice {
+    fn warm_up<'a>(&'a self, phrases: &'a [String]) -> Boxed<'a, ()> {
+        Box::pin(async move {
+            if let Some(piper) = &self.preferred
+                && let Err(error) = piper.start().await
+            {
+                tracing::warn!(%error, "Piper is unavailable: espeak-ng speaks until it starts");
+            }
+            for phrase in phrases.iter().filter(|phrase| !phrase.trim().is_empty()) {
+                if let Err(error) = self.prepare(phrase).await {
+                    tracing::warn!(%error, phrase, "phrase not pre-synthesised");
+                }
+            }
+        })
+    }
+
+    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, String>> {
+        Box::pin(async move {
+            if let Some(piper) = &self.preferred {
+                match self.cache.get_or_make(piper.as_ref(), text).await {
+                    Ok(prepared) => return Ok(prepared),
+                    Err(error) => tracing::warn!(%error, "Piper failed: espeak-ng speaks instead"),
+                }
+            }
+            self.cache.get_or_make(&self.fallback, text).await
+        })
+    }
+
+    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let wav = prepared.wav.as_deref().ok_or("nothing to play: no WAV was made")?;
+            self.player.play(wav, text, prepared.duration).await
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cache_key_depends_on_voice_and_text() {
+        let cache = PhraseCache::new(PathBuf::from("/cache"));
+        let a = cache.path("piper:joe:1", "Hi, who are you?");
+        assert_eq!(a, cache.path("piper:joe:1", "  Hi, who are you?  "), "trimmed, as spoken");
+        assert_ne!(a, cache.path("piper:lessac:2", "Hi, who are you?"), "another voice, another entry");
+        assert_ne!(a, cache.path("piper:joe:1", "Hi, who are you"));
+        assert_ne!(digest(&[b"ab", b"c"]), digest(&[b"a", b"bc"]));
+    }
+
+    #[test]
+    fn a_truncated_or_foreign_file_is_not_a_valid_wav() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good.wav");
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: 16_000,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut writer = hound::WavWriter::create(&good, spec).unwrap();
+        for i in 0..16_000 {
+            writer.write_sample((i % 100) as i16).unwrap();
+        }
+        writer.finalize().unwrap();
+        assert_eq!(valid_wav(&good), Some(Duration::from_secs(1)));
+        let bytes = std::fs::read(&good).unwrap();
+        let truncated = dir.path().join("truncated.wav");
+        std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+        assert_eq!(valid_wav(&truncated), None);
+        let text = dir.path().join("text.wav");
+        std::fs::write(&text, "not a wav").unwrap();
+        assert_eq!(valid_wav(&text), None);
+        assert_eq!(valid_wav(&dir.path().join("missing.wav")), None);
+    }
+}

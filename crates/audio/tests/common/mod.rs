@@ -1,0 +1,76 @@
+//! Helpers shared by the audio crate's test binaries (each uses some of them).
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use botronka_audio::AudioConfig;
+use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+
+/// The shipped `[audio]` section.
+pub fn default_audio() -> AudioConfig {
+    let defaults: toml::Table =
+        toml::from_str(include_str!("../../../../config/default.toml")).expect("defaults parse");
+    defaults["audio"].clone().try_into().expect("the default [audio] section")
+}
+
+pub fn models() -> PathBuf {
+    let dir = std::env::var_os("BOTRONKA_MODELS")
+        .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/models"), PathBuf::from);
+    assert!(dir.is_dir(), "real engine missing: models folder {} (set BOTRONKA_MODELS)", dir.display());
+    dir
+}
+
+/// A path `cargo xtask test` locates in its venv and passes as `variable`.
+pub fn engine(variable: &str) -> PathBuf {
+    let path = std::env::var_os(variable)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| panic!("real engine missing: {variable} (cargo xtask test sets it)"));
+    assert!(path.exists(), "real engine missing: {variable}={} does not exist", path.display());
+    path
+}
+
+/// tiny.en with the robot's shipped settings, one thread.
+pub fn whisper() -> Whisper {
+    let stt = default_audio().stt;
+    let settings =
+        SttSettings { language: stt.language, threads: 1, initial_prompt: stt.initial_prompt, min_text_chars: 2 };
+    Whisper::load(&models().join("ggml-tiny.en.bin"), settings).expect("the real model loads")
+}
+
+/// `text` spoken by espeak-ng into a WAV in `dir`.
+pub fn speak(dir: &Path, text: &str) -> PathBuf {
+    let path = dir.join(format!("{}.wav", text.replace([' ', ','], "_")));
+    let status = std::process::Command::new("espeak-ng")
+        .args(["-v", "en-us", "-s", "150", "-w"])
+        .arg(&path)
+        .arg(text)
+        .status()
+        .expect("real engine missing: espeak-ng (cargo xtask test installs it)");
+    assert!(status.success(), "espeak-ng failed for {text:?}");
+    path
+}
+
+/// Lower case, no punctuation, small numbers as words (whisper writes "2 seconds"; the motion
+/// grammar reads both).
+pub fn normalised(text: &str) -> String {
+    const NUMBERS: [&str; 11] = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten"];
+    let plain: String =
+        text.to_lowercase().chars().filter(|c| c.is_alphanumeric() || c.is_whitespace() || *c == '-').collect();
+    plain
+        .split_whitespace()
+        .map(|word| word.parse::<usize>().ok().and_then(|n| NUMBERS.get(n)).map_or(word, |name| name))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// What whisper hears in 16 kHz samples.
+pub fn transcribe(whisper: &Whisper, samples: &[f32]) -> String {
+    whisper.transcribe(samples, Arc::new(AtomicBool::new(false))).expect("transcribed").unwrap_or_default()
+}
+
+/// What whisper hears in a WAV file (any rate).
+pub fn heard(whisper: &Whisper, wav: &Path) -> String {
+    transcribe(whisper, &read_wav(wav).expect("readable"))
+}
