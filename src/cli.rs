@@ -68,6 +68,15 @@ enum Command {
         #[command(subcommand)]
         command: crate::people_cli::PeopleCommand,
     },
+    /// Run the robot's VAD, whisper and wake matching on recorded WAV files (any rate, mono or
+    /// stereo): the speech segments, their text, whether each is a wake phrase, and the STT time.
+    Listen {
+        #[arg(required = true, value_name = "FILE.wav")]
+        files: Vec<PathBuf>,
+        /// Print one JSON object per file on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
     Faces {
         /// Folder to write `<EMOTION>.png` into.
@@ -101,6 +110,7 @@ pub fn main() -> ExitCode {
         Command::SafeStop { sim } => safe_stop(&settings, sim),
         Command::Faces { out } => faces(&out),
         Command::People { db, command } => crate::people_cli::run(&settings, db, command),
+        Command::Listen { files, json } => crate::listen_cli::run(&settings, &files, json),
         Command::Chat { trust, as_person, no_llm, json } => chat(&settings, trust, as_person, no_llm, json),
     };
     match outcome {

@@ -5,6 +5,7 @@
 
 pub mod app;
 pub mod cli;
+pub mod listen_cli;
 pub mod logging;
 pub mod people_cli;
 pub mod settings;

@@ -668,3 +668,83 @@ mod real_faces {
         assert_eq!(String::from_utf8_lossy(&list.stdout), "Barack Obama\tOWNER\tdlib\n");
     }
 }
+
+/// `botronka listen` with the real VAD and whisper on espeak-ng speech.
+mod real_listen {
+    use super::*;
+
+    /// `text` spoken by espeak-ng (22.05 kHz mono) into `dir`.
+    fn spoken(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let wav = dir.join(name);
+        let status = Command::new("espeak-ng")
+            .args(["-v", "en-us", "-s", "150", "-w"])
+            .arg(&wav)
+            .arg(text)
+            .status()
+            .expect("real engine missing: espeak-ng (cargo xtask test installs it)");
+        assert!(status.success());
+        wav
+    }
+
+    /// `parts` joined by sox with `gap_s` of silence after each, converted to `rate` and `channels`.
+    fn joined(dir: &Path, name: &str, parts: &[PathBuf], gap_s: f64, rate: u32, channels: u32) -> PathBuf {
+        let padded: Vec<PathBuf> = parts
+            .iter()
+            .enumerate()
+            .map(|(index, part)| {
+                let out = dir.join(format!("{name}.{index}.wav"));
+                let status = Command::new("sox")
+                    .arg(part)
+                    .arg(&out)
+                    .args(["pad", "0", &gap_s.to_string()])
+                    .status()
+                    .expect("real engine missing: sox (cargo xtask test installs it)");
+                assert!(status.success());
+                out
+            })
+            .collect();
+        let out = dir.join(name);
+        let status = Command::new("sox")
+            .args(&padded)
+            .args(["-r", &rate.to_string(), "-c", &channels.to_string()])
+            .arg(&out)
+            .status()
+            .expect("sox runs");
+        assert!(status.success());
+        out
+    }
+
+    #[test]
+    #[ignore = "real engine: cargo xtask test"]
+    fn listen_reports_segments_text_and_wake_phrases_per_file_and_errors_per_file() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (turn, wake) =
+            (spoken(dir.path(), "turn.wav", "turn left"), spoken(dir.path(), "wake.wav", "hello, botronka"));
+        let three = joined(dir.path(), "three.wav", &[turn.clone(), wake, turn], 1.5, 44_100, 2);
+        let models = std::env::var_os("BOTRONKA_MODELS").expect("real engine missing: BOTRONKA_MODELS");
+        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+            .args(["--config", &path("test.toml"), "listen", "--json"])
+            .arg(&three)
+            .arg("/nonexistent/recording.wav")
+            .env("BOTRONKA_MODELS", models)
+            .output()
+            .expect("botronka runs");
+        assert_eq!(out.status.code(), Some(1), "a file could not be read");
+        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|line| serde_json::from_str(line).expect("JSON"))
+            .collect();
+        assert_eq!(lines.len(), 2, "one object per file: {lines:?}");
+        let segments = lines[0]["segments"].as_array().expect("segments");
+        let texts: Vec<String> = segments
+            .iter()
+            .map(|segment| segment["text"].as_str().unwrap_or_default().to_lowercase().replace(['.', ','], ""))
+            .collect();
+        assert_eq!(texts, ["turn left", "hello botronka", "turn left"], "{lines:?}");
+        let wakes: Vec<bool> = segments.iter().map(|segment| segment["wake"].as_bool().unwrap_or(false)).collect();
+        assert_eq!(wakes, [false, true, false]);
+        assert!(segments.windows(2).all(|pair| pair[0]["end_s"].as_f64() <= pair[1]["start_s"].as_f64()));
+        assert!(lines[0]["stt_ms"].as_u64().is_some());
+        assert!(lines[1]["error"].as_str().is_some_and(|error| error.contains("/nonexistent/recording.wav")));
+    }
+}

@@ -101,12 +101,7 @@ pub type LoadTranscriber = Arc<dyn Fn() -> Result<Arc<dyn Transcriber>, SttError
 /// The robot's transcriber: `audio.stt.model` from `models_dir`, resident.
 pub fn resident_whisper(config: &AudioConfig, models_dir: &Path) -> LoadTranscriber {
     let model = models_dir.join(&config.stt.model);
-    let settings = SttSettings {
-        language: config.stt.language.clone(),
-        threads: botronka_bus::config::threads_or_automatic(config.stt.threads),
-        initial_prompt: config.stt.initial_prompt.clone(),
-        min_text_chars: config.stt.min_text_chars as usize,
-    };
+    let settings = SttSettings::from_config(&config.stt);
     Arc::new(move || Ok(Arc::new(ResidentWhisper::load(&model, settings.clone())?) as Arc<dyn Transcriber>))
 }
 
@@ -169,7 +164,7 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
         .await
         .map_err(|error| SttError::Failed(format!("loading the model panicked: {error}")))??;
     let config = &settings.audio;
-    let rules = WakeRules { names: config.wake.names.clone(), name_similarity: config.wake.name_similarity };
+    let rules = WakeRules::from_config(&config.wake);
     let max_age = Duration::from_secs_f64(config.wake.candidate_max_age_s);
     let timeout = Duration::from_secs_f64(config.stt.timeout_s);
     let mut inbox = settings.inbox.lock().await;

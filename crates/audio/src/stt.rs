@@ -27,6 +27,18 @@ pub struct SttSettings {
     pub min_text_chars: usize,
 }
 
+impl SttSettings {
+    /// The settings `[audio.stt]` describes (threads 0 resolved to the cores less one).
+    pub fn from_config(stt: &crate::SttConfig) -> SttSettings {
+        SttSettings {
+            language: stt.language.clone(),
+            threads: botronka_bus::config::threads_or_automatic(stt.threads),
+            initial_prompt: stt.initial_prompt.clone(),
+            min_text_chars: stt.min_text_chars as usize,
+        }
+    }
+}
+
 /// A model or a clip whisper could not use.
 #[derive(Debug, thiserror::Error)]
 pub enum SttError {

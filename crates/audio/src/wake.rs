@@ -46,6 +46,11 @@ pub struct WakeRules {
 }
 
 impl WakeRules {
+    /// The rules `[audio.wake]` describes.
+    pub fn from_config(wake: &crate::WakeConfig) -> WakeRules {
+        WakeRules { names: wake.names.clone(), name_similarity: wake.name_similarity }
+    }
+
     /// Whether `word` is one of the names, heard well enough.
     fn is_name(&self, word: &str) -> bool {
         self.names.iter().any(|name| word == name || similarity(word, name) >= self.name_similarity)

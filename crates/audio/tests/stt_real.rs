@@ -46,8 +46,7 @@ fn robot_commands_transcribe_exactly_and_wake_phrases_wake() {
         }
     }
     assert!(exact >= 8, "{exact} of 10 commands transcribed exactly");
-    let wake = default_audio().wake;
-    let rules = WakeRules { names: wake.names, name_similarity: wake.name_similarity };
+    let rules = WakeRules::from_config(&default_audio().wake);
     // Said as people say them, with a pause after the greeting.
     for phrase in ["hello, botronka", "wake up, botronka"] {
         let text = heard(&whisper, &speak(dir.path(), phrase));
