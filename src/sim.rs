@@ -5,11 +5,13 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
+use botronka_audio::voice::{SpeakingVoice, WavSpeaker};
+use botronka_audio::{SimMicrophone, resident_whisper};
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
@@ -60,7 +62,8 @@ pub async fn run(
         }
         None => Arc::new(WorldFaces::new(Arc::clone(&world))),
     };
-    let devices = Devices::simulated(&settings, &world, faces);
+    let mut devices = Devices::simulated(&settings, &world, faces);
+    let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &mut devices)).transpose()?;
     let channels = Channels::new();
     let shutdown = CancellationToken::new();
     let supervisor = children(&settings, &devices, &channels).into_iter().fold(
@@ -80,7 +83,10 @@ pub async fn run(
                 WorldChange::Command { text, trust } => {
                     operator_command(&bus, &settings, &channels.plans, text, *trust).await
                 }
-                WorldChange::Says { text } => hear(&bus, text),
+                WorldChange::Says { text } => match &ears {
+                    Some(microphone) => say_aloud(microphone, text),
+                    None => hear(&bus, text),
+                },
                 _ => {}
             }
         }
@@ -145,8 +151,38 @@ fn with_known_people(
     Ok(settings)
 }
 
-/// What a person says reaches the agent as a transcript when the mic is open (until the voice
-/// issue plays it as speech through VAD and STT); said while the mic is closed, it is not heard.
+/// `sim.audio = "speech"`: the simulated microphone and whisper hear the people, the robot's real
+/// voice speaks into WAV files (kept after the run, so they can be listened to).
+fn with_speech(settings: &Settings, devices: &mut Devices) -> anyhow::Result<SimMicrophone> {
+    let speaker_dir = if settings.sim.speaker_dir.is_empty() {
+        tempfile::Builder::new().prefix("botronka-sim-speaker-").tempdir()?.keep()
+    } else {
+        PathBuf::from(&settings.sim.speaker_dir)
+    };
+    tracing::info!(folder = %speaker_dir.display(), "the simulated speaker writes the robot's replies here");
+    let microphone = SimMicrophone::default();
+    devices.microphone = Some(Arc::new(microphone.clone()));
+    devices.transcriber = Some(resident_whisper(&settings.audio, &settings.paths.models_dir));
+    let mut paths = settings.paths.clone();
+    paths.data_dir = std::env::temp_dir().join("botronka-sim");
+    let speaker = WavSpeaker::new(speaker_dir);
+    devices.voice = Some(Arc::new(SpeakingVoice::from_config(&settings.audio.tts, &paths, Box::new(speaker))));
+    Ok(microphone)
+}
+
+/// A person speaks: their words, in espeak-ng's voice, reach the simulated microphone (heard only
+/// if the robot's mic is open while they play).
+fn say_aloud(microphone: &SimMicrophone, text: &str) {
+    let (microphone, text) = (microphone.clone(), text.to_owned());
+    tokio::spawn(async move {
+        if let Err(error) = microphone.say(&text).await {
+            tracing::error!(%error, "a simulated person could not speak");
+        }
+    });
+}
+
+/// `sim.audio = "text"`: what a person says reaches the agent as a transcript when the mic is
+/// open; said while the mic is closed, it is not heard.
 fn hear(bus: &Bus, text: &str) {
     if bus.snapshot().can_open_mic(bus.since_start()) {
         let turn = bus.next_turn();

@@ -669,9 +669,34 @@ mod real_faces {
     }
 }
 
-/// `botronka listen` with the real VAD and whisper on espeak-ng speech.
-mod real_listen {
+/// The voice for real: `botronka listen` and the speaking simulator, with the real VAD, whisper,
+/// Piper and espeak-ng.
+mod real_voice {
     use super::*;
+
+    fn engine(variable: &str) -> String {
+        std::env::var(variable).unwrap_or_else(|_| panic!("real engine missing: {variable} (cargo xtask test sets it)"))
+    }
+
+    /// The built-in scenario with `sim.audio = "speech"` in real time: the people's words are
+    /// spoken into the simulated microphone, cut by the VAD and heard by whisper; the robot's
+    /// replies are Piper's WAV files, which whisper understands again.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_builtin_scenario_speaks_and_listens() {
+        let speaker = tempfile::tempdir().expect("temp dir");
+        let mut settings = settings().as_ref().clone();
+        settings.sim.audio = "speech".into();
+        settings.sim.speaker_dir = speaker.path().display().to_string();
+        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
+        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
+        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
+        let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
+        let report = sim::run(Arc::new(settings), &scenario, None, CancellationToken::new()).await.expect("runs");
+        assert!(report.passed(), "{}", report.render());
+        let replies = std::fs::read_dir(speaker.path()).expect("the speaker folder").count();
+        assert!(replies >= 3, "the announcement, the greeting and the replies are WAV files ({replies})");
+    }
 
     /// `text` spoken by espeak-ng (22.05 kHz mono) into `dir`.
     fn spoken(dir: &Path, name: &str, text: &str) -> PathBuf {

@@ -100,13 +100,17 @@ fn main() -> anyhow::Result<()> {
             let mut command = cargo(&env);
             command.args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"]).args(args);
             // The simulated robot thinks with the real llama-server and model from the cached venv,
-            // unless the caller configured its own.
-            let server = [
+            // hears with the real VAD and whisper, and speaks with Piper, unless the caller
+            // configured otherwise.
+            let engines = [
                 ("BOTRONKA__COGNITION__LLM__SERVER__SPAWN", Some("true".to_owned())),
                 ("BOTRONKA__COGNITION__LLM__SERVER__BINARY", env.engine("BOTRONKA_LLAMA_SERVER")),
                 ("BOTRONKA__COGNITION__LLM__SERVER__MODEL", env.engine("BOTRONKA_LLM_MODEL")),
+                ("BOTRONKA__SIM__AUDIO", Some("speech".to_owned())),
+                ("BOTRONKA__AUDIO__TTS__PIPER_PYTHON", env.engine("BOTRONKA_PIPER_PYTHON")),
+                ("BOTRONKA__AUDIO__TTS__VOICE", env.engine("BOTRONKA_PIPER_VOICE")),
             ];
-            for (variable, value) in server {
+            for (variable, value) in engines {
                 if let Some(value) = value.filter(|_| std::env::var_os(variable).is_none()) {
                     command.env(variable, value);
                 }

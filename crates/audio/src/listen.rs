@@ -150,18 +150,21 @@ fn held_open(state: &RuntimeState, hold_until: Option<Duration>, now: Duration) 
         && !state.llm_thinking
 }
 
-/// Runs until shutdown; without a microphone it says so and hears nothing.
+/// Runs until shutdown; without a microphone it only greets (the simulator's text mode hands
+/// transcripts to the agent itself).
 pub async fn run_audio_io(
     ctx: ActorContext,
     config: &AudioConfig,
     microphone: Option<Arc<dyn Microphone>>,
     clips: mpsc::Sender<Clip>,
 ) -> Result<(), MicError> {
-    let Some(microphone) = microphone else {
-        ctx.idle_until_shutdown(Source::AudioIo, "no microphone in this build: the robot cannot hear").await;
-        return Ok(());
+    let stream = match microphone {
+        Some(microphone) => Some(microphone.open(&config.vad).map_err(MicError::Open)?),
+        None => {
+            tracing::info!(child = %Source::AudioIo, "no microphone: the robot greets but cannot hear");
+            None
+        }
     };
-    let stream = microphone.open(&config.vad).map_err(MicError::Open)?;
     let seconds = Duration::from_secs_f64;
     let mut ear = Ear {
         identities: ctx.bus.subscribe("audio_io"),
@@ -177,7 +180,9 @@ pub async fn run_audio_io(
         ear.greet_if_due();
         let now = ear.ctx.bus.since_start();
         let state = ear.state.borrow_and_update().clone();
-        let rest = if state.can_open_mic(now) || held_open(&state, ear.hold_until, now) {
+        let rest = if ear.stream.is_none() {
+            seconds(config.listen.poll_s)
+        } else if state.can_open_mic(now) || held_open(&state, ear.hold_until, now) {
             let Some(()) = ear.record(ClipKind::Utterance, normal, &clips).await? else { return Ok(()) };
             seconds(config.listen.cooldown_s)
         } else if config.wake.enabled && state.can_probe_wake(now) {
@@ -201,7 +206,8 @@ struct Ear {
     /// After a greeting the mic is held open this long, until `hold_until`.
     hold_open: Duration,
     hold_until: Option<Duration>,
-    stream: FrameStream,
+    /// `None` without a microphone.
+    stream: Option<FrameStream>,
 }
 
 /// How often a due greeting is looked for while waiting or recording.
@@ -225,7 +231,7 @@ impl Ear {
                 () = self.ctx.shutdown.cancelled() => return Ok(None),
                 () = tokio::time::sleep_until(until) => return Ok(Some(())),
                 _ = greeting_check.tick() => self.greet_if_due(),
-                captured = self.stream.recv() => lost(captured)?,
+                captured = next_frame(&mut self.stream) => lost(captured)?,
                 delivery = self.identities.recv() => match delivery {
                     Some(delivery) => self.observe(delivery),
                     None => return Ok(None),
@@ -249,7 +255,8 @@ impl Ear {
         limits: Limits,
         clips: &mpsc::Sender<Clip>,
     ) -> Result<Option<()>, MicError> {
-        if let Some(error) = self.stream.drain() {
+        let Some(stream) = self.stream.as_mut() else { return Ok(Some(())) };
+        if let Some(error) = stream.drain() {
             return Err(MicError::Lost(error));
         }
         let bus = self.ctx.bus.clone();
@@ -264,7 +271,7 @@ impl Ear {
                 () = self.ctx.shutdown.cancelled() => break None,
                 // A greeting never interrupts someone already talking.
                 _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
-                captured = self.stream.recv() => match captured {
+                captured = next_frame(&mut self.stream) => match captured {
                     Some(Captured::Frame(frame)) => {
                         if let Some(outcome) = recording.push(&frame) {
                             break Some(outcome);
@@ -318,6 +325,14 @@ impl Ear {
             }
         }
         Ok(Some(()))
+    }
+}
+
+/// The next frame; never, without a microphone.
+async fn next_frame(stream: &mut Option<FrameStream>) -> Option<Captured> {
+    match stream {
+        Some(stream) => stream.recv().await,
+        None => std::future::pending().await,
     }
 }
 

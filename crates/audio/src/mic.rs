@@ -122,6 +122,29 @@ pub struct SimMicrophone {
 }
 
 impl SimMicrophone {
+    /// Says `text` in a person's voice (espeak-ng, en-us, 150 words a minute) into the microphone.
+    pub async fn say(&self, text: &str) -> Result<(), String> {
+        // A file, not --stdout: espeak-ng cannot fill in a streamed WAV header's sizes.
+        let wav = tempfile::Builder::new()
+            .suffix(".wav")
+            .tempfile()
+            .map_err(|error| format!("cannot make a file for a simulated person's speech: {error}"))?;
+        let output = tokio::process::Command::new("espeak-ng")
+            .args(["-v", "en-us", "-s", "150", "-w"])
+            .arg(wav.path())
+            .args(["--", text])
+            .kill_on_drop(true)
+            .output()
+            .await
+            .map_err(|error| format!("cannot run espeak-ng for a simulated person: {error}"))?;
+        if !output.status.success() {
+            return Err(format!("espeak-ng failed: {}", String::from_utf8_lossy(&output.stderr).trim()));
+        }
+        let speech = crate::stt::read_wav(wav.path())?;
+        self.hear(&speech.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect::<Vec<_>>());
+        Ok(())
+    }
+
     /// Queues speech (16 kHz mono), followed by a little silence.
     pub fn hear(&self, samples: &[i16]) {
         let mut speech = self.speech.lock().unwrap_or_else(std::sync::PoisonError::into_inner);

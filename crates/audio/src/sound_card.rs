@@ -230,27 +230,12 @@ impl Drop for StopOnDrop {
     }
 }
 
-/// Reads a WAV as mono f32 at its own rate.
-fn read_mono(wav: &Path) -> Result<(Vec<f32>, u32), String> {
-    let mut reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
-    let spec = reader.spec();
-    let channels = usize::from(spec.channels.max(1));
-    let samples: Vec<f32> = match spec.sample_format {
-        hound::SampleFormat::Float => reader.samples::<f32>().collect::<Result<_, _>>(),
-        hound::SampleFormat::Int => {
-            let scale = 1.0 / (1_i64 << (spec.bits_per_sample - 1)) as f32;
-            reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect()
-        }
-    }
-    .map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
-    let mono = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / channels as f32).collect();
-    Ok((mono, spec.sample_rate))
-}
-
 // The speaker thread is a device thread: it waits in real time for the sound card.
 #[allow(clippy::disallowed_methods)]
 fn play_blocking(name: &str, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
-    let (mut sound, rate) = read_mono(wav)?;
+    let reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+    let (mut sound, rate) =
+        crate::stt::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
     let device = device(name, false)?;
     let at_wav_rate = device
         .supported_output_configs()

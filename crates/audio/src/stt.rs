@@ -145,8 +145,13 @@ impl Whisper {
 
 /// Reads a WAV file as 16 kHz mono f32 (any rate, any channel count, 16/24/32-bit or float).
 pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
-    let mut reader =
-        hound::WavReader::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    let reader = hound::WavReader::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    let (mono, rate) = decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    Ok(resample(&mono, rate, SAMPLE_RATE))
+}
+
+/// A WAV's samples as mono f32 at its own rate (channels averaged).
+pub fn decode_mono<R: std::io::Read>(mut reader: hound::WavReader<R>) -> Result<(Vec<f32>, u32), hound::Error> {
     let spec = reader.spec();
     let channels = usize::from(spec.channels.max(1));
     let samples: Vec<f32> = match spec.sample_format {
@@ -155,10 +160,9 @@ pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
             let scale = 1.0 / (1u64 << (spec.bits_per_sample.max(1) - 1)) as f32;
             reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect::<Result<_, _>>()
         }
-    }
-    .map_err(|error| format!("cannot read {}: {error}", path.display()))?;
-    let mono: Vec<f32> = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / frame.len() as f32).collect();
-    Ok(resample(&mono, spec.sample_rate, SAMPLE_RATE))
+    }?;
+    let mono = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / frame.len() as f32).collect();
+    Ok((mono, spec.sample_rate))
 }
 
 /// Linear-interpolation resampling (speech band only; enough for whisper).

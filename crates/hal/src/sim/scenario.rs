@@ -129,6 +129,10 @@ pub enum Check {
     Refused(Option<RefusalKind>),
     /// `said "TEXT"`: the robot was asked to say something containing TEXT (any case).
     Said(String),
+    /// `spoke "TEXT"`: the robot finished speaking something containing TEXT (any case).
+    Spoke(String),
+    /// `heard "TEXT"`: a transcript containing TEXT (any case, punctuation ignored) reached the agent.
+    Heard(String),
     /// `recognized "NAME"`: vision named the primary face NAME (any case), past the stability gate.
     Recognized(String),
 }
@@ -158,12 +162,24 @@ impl Check {
             (Check::Emotion(wanted), Event::EmotionShown { emotion }) => wanted == emotion,
             (Check::Refused(wanted), Event::MotionRefused { kind, .. }) => wanted.is_none_or(|wanted| wanted == *kind),
             (Check::Said(wanted), Event::Say(speech)) => speech.text.to_lowercase().contains(wanted.as_str()),
+            (Check::Spoke(wanted), Event::SpeechFinished(speech)) => {
+                speech.text.to_lowercase().contains(wanted.as_str())
+            }
+            (Check::Heard(wanted), Event::UtteranceTranscribed { text, .. }) => {
+                plain_words(text).contains(wanted.as_str())
+            }
             (Check::Recognized(wanted), Event::IdentityObserved(identity)) => {
                 identity.stable && identity.name.as_deref().is_some_and(|name| name.eq_ignore_ascii_case(wanted))
             }
             _ => false,
         }
     }
+}
+
+/// Lower-case words without punctuation, single-spaced: how transcripts are compared.
+fn plain_words(text: &str) -> String {
+    let plain: String = text.chars().map(|c| if c.is_alphanumeric() { c.to_ascii_lowercase() } else { ' ' }).collect();
+    plain.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 impl Expectation {
@@ -327,6 +343,8 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
             format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
         })?),
         ["said", ..] => Check::Said(quoted(check)?.to_lowercase()),
+        ["spoke", ..] => Check::Spoke(quoted(check)?.to_lowercase()),
+        ["heard", ..] => Check::Heard(plain_words(&quoted(check)?)),
         ["recognized", ..] => Check::Recognized(quoted(check)?),
         ["motion", "refused"] => Check::Refused(None),
         ["motion", "refused", "for", kind] => Check::Refused(Some(
@@ -336,7 +354,7 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
-                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME`, `said \"TEXT\"`, `recognized \"NAME\"` or `motion refused`",
+                 `recovered MODE`, `wheels moving|stopped`, `distance below N cm`, `emotion NAME`, `said|spoke|heard \"TEXT\"`, `recognized \"NAME\"` or `motion refused`",
                 check.trim()
             ));
         }

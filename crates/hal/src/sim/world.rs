@@ -50,6 +50,12 @@ pub struct SimConfig {
     pub camera: String,
     /// Photos of the simulated people (`<name>_1.jpg`, …); `BOTRONKA_FIXTURES` overrides it.
     pub fixtures_dir: String,
+    /// `text`: what people say reaches the agent as a transcript and replies are silent (fast, no
+    /// models); `speech`: people speak (espeak-ng) into the simulated microphone, through the real
+    /// VAD and whisper, and the robot answers with its real voice into WAV files in `speaker_dir`.
+    pub audio: String,
+    /// Where the simulated speaker writes `reply_NNN.wav` ("" = a temporary folder, logged).
+    pub speaker_dir: String,
 }
 
 impl Default for SimConfig {
@@ -68,6 +74,8 @@ impl Default for SimConfig {
             display_dir: String::new(),
             camera: "names".into(),
             fixtures_dir: "../shared/fixtures/faces".into(),
+            audio: "text".into(),
+            speaker_dir: String::new(),
         }
     }
 }
@@ -84,6 +92,9 @@ impl botronka_bus::config::Validate for SimConfig {
         check.range("beam_half_angle_deg", self.beam_half_angle_deg, 1.0..=90.0);
         check.require("camera", matches!(self.camera.as_str(), "names" | "photos"), || {
             format!("{:?} is not a simulated camera: expected names or photos", self.camera)
+        });
+        check.require("audio", matches!(self.audio.as_str(), "text" | "speech"), || {
+            format!("{:?} is not a simulated audio mode: expected text or speech", self.audio)
         });
     }
 }
