@@ -4,9 +4,21 @@
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
-//! | `audio_io` | [`run_audio_io`] | microphone, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded`, `WakeCandidateRecorded`, `AudioFailed`, `Say` (greetings) |
-//! | `stt` | [`run_stt`] | clips from `audio_io` (in-crate channel, never the bus) | `UtteranceTranscribed`, `TranscriptionFailed`, `WakePhraseDetected`, `Beep` (wake acknowledgement) |
+//! | `audio_io` | [`run_audio_io`] ([`listen`]) | a [`Microphone`]'s classified frames, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded` (opens a turn), `WakeCandidateRecorded`, `Say` (greetings); clips to `stt` |
+//! | `stt` | [`run_stt`] ([`hearing`]) | clips (an mpsc the app owns, never the bus) | `UtteranceTranscribed`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
 //! | `tts` | [`run_tts`] | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
+//!
+//! The pieces: [`vad`] (the recording rules, pure, and webrtc-vad), [`mic`] (framing thread,
+//! simulated microphone), [`sound_card`] (cpal microphone with rubato, cpal speaker), [`stt`]
+//! (resident whisper, cancellable), [`transcript`] and [`wake`] (pure), [`voice`] (resident Piper,
+//! espeak-ng fallback, phrase cache, players).
+//!
+//! A person's words, end to end:
+//!
+//! ```text
+//!  mic ─frames─▶ audio_io (VAD recording, only while the state allows) ─clip─▶ stt (whisper thread)
+//!      ─UtteranceTranscribed─▶ agent ─Say─▶ tts (Piper → cache → speaker; the mic muted while it plays)
+//! ```
 //!
 //! Timing rules and their keys (seed §5, §6, §10):
 //! - VAD: `vad.frame_ms` frames, `vad.pre_roll_ms`, end of speech after `vad.silence_ms`, at least
@@ -19,14 +31,10 @@
 //!   `wake.candidate_max_age_s` are dropped;
 //! - TTS playback times out after the clip's duration + 2 s.
 //!
-//! Failure behaviour: `audio_io` and `stt` degrade to `no_hearing`, `tts` to `no_voice`; the state store
-//! unmutes the mic when `tts` fails.
-//!
-//! Built so far: configuration; the TTS child ([`run_tts`]: one request at a time, in order,
-//! muting the mic while it speaks) with the simulator's [`SimVoice`]; the wake phrase matcher
-//! ([`wake`]); the transcript cleaner ([`transcript`]); resident whisper ([`stt`]). Capture, VAD,
-//! the STT child and Piper come next in the voice issue; until then `audio_io` and `stt` publish
-//! nothing and the robot's TTS child has no voice.
+//! Failure behaviour: a lost microphone fails `audio_io` (the supervisor reopens it with backoff);
+//! a whisper model that does not load fails `stt`; both degrade to `no_hearing`. Piper failing
+//! falls back to espeak-ng for that phrase; `tts` degrades to `no_voice`. The state store unmutes
+//! the mic when speech fails or `tts` does.
 
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};

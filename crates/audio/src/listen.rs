@@ -151,12 +151,25 @@ fn held_open(state: &RuntimeState, hold_until: Option<Duration>, now: Duration) 
 }
 
 /// Runs until shutdown; without a microphone it only greets (the simulator's text mode hands
-/// transcripts to the agent itself).
+/// transcripts to the agent itself). A microphone that fails to open or is lost is reported
+/// (`AudioFailed`) and fails the child, which the supervisor restarts with backoff.
 pub async fn run_audio_io(
     ctx: ActorContext,
     config: &AudioConfig,
     microphone: Option<Arc<dyn Microphone>>,
     clips: mpsc::Sender<Clip>,
+) -> Result<(), MicError> {
+    let bus = ctx.bus.clone();
+    listen(ctx, config, microphone, &clips).await.inspect_err(|error| {
+        bus.publish(Source::AudioIo, Event::AudioFailed { error: error.to_string() });
+    })
+}
+
+async fn listen(
+    ctx: ActorContext,
+    config: &AudioConfig,
+    microphone: Option<Arc<dyn Microphone>>,
+    clips: &mpsc::Sender<Clip>,
 ) -> Result<(), MicError> {
     let stream = match microphone {
         Some(microphone) => Some(microphone.open(&config.vad).map_err(MicError::Open)?),
@@ -183,10 +196,10 @@ pub async fn run_audio_io(
         let rest = if ear.stream.is_none() {
             seconds(config.listen.poll_s)
         } else if state.can_open_mic(now) || held_open(&state, ear.hold_until, now) {
-            let Some(()) = ear.record(ClipKind::Utterance, normal, &clips).await? else { return Ok(()) };
+            let Some(()) = ear.record(ClipKind::Utterance, normal, clips).await? else { return Ok(()) };
             seconds(config.listen.cooldown_s)
         } else if config.wake.enabled && state.can_probe_wake(now) {
-            let Some(()) = ear.record(ClipKind::WakeCandidate, probe, &clips).await? else { return Ok(()) };
+            let Some(()) = ear.record(ClipKind::WakeCandidate, probe, clips).await? else { return Ok(()) };
             seconds(config.wake.poll_s)
         } else {
             seconds(config.listen.poll_s)

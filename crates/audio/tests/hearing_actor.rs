@@ -232,11 +232,13 @@ async fn a_transcription_over_budget_is_answered_with_sorry() {
 
 #[tokio::test(start_paused = true)]
 async fn a_lost_microphone_fails_the_child_so_the_supervisor_restarts_it() {
-    let robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
     tokio::time::sleep(Duration::from_millis(200)).await;
     robot.mic.lose();
     let result = tokio::time::timeout(Duration::from_secs(1), robot.audio_io).await.expect("ends").expect("no panic");
     assert!(result.is_err_and(|error| error.to_string().contains("device unplugged")));
+    let reported = robot.probe.expect(Duration::from_millis(10), |e| matches!(e, Event::AudioFailed { .. })).await;
+    assert!(matches!(&reported.event, Event::AudioFailed { error } if error.contains("device unplugged")));
     robot.shutdown.cancel();
 }
 

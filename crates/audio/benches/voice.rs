@@ -1,0 +1,123 @@
+//! The voice path on the real engines (`cargo xtask bench` sets BOTRONKA_MODELS and the Piper
+//! paths): whisper per short command with the model resident versus loaded per utterance (the
+//! original's way), end of speech → transcript through the `stt` child, and Piper resident versus
+//! a new process per phrase (the original's way). The real-time factor is the resident time over
+//! the clip's length, printed with it.
+
+use std::io::Write as _;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+use botronka_audio::voice::{Piper, Synthesiser};
+use botronka_audio::{
+    AudioConfig, Clip, ClipKind, HearingSettings, ResidentWhisper, Transcriber, clip_channel, run_stt,
+};
+use botronka_bus::{ActorContext, Event};
+use botronka_testkit::{Probe, test_bus};
+use criterion::{Criterion, criterion_group, criterion_main};
+use tokio_util::sync::CancellationToken;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{default_audio, engine, models};
+
+/// The shipped STT settings on one thread (the Pi gives whisper three; this machine has two cores).
+fn one_thread(config: &AudioConfig) -> SttSettings {
+    SttSettings { threads: 1, ..SttSettings::from_config(&config.stt) }
+}
+
+/// "turn left" as espeak-ng says it, 16 kHz mono.
+fn command(dir: &Path) -> Vec<f32> {
+    let wav = dir.join("command.wav");
+    let status = Command::new("espeak-ng")
+        .args(["-v", "en-us", "-s", "150", "-w"])
+        .arg(&wav)
+        .arg("turn left")
+        .status()
+        .expect("espeak-ng (cargo xtask bench installs it)");
+    assert!(status.success());
+    read_wav(&wav).expect("readable")
+}
+
+fn stt(c: &mut Criterion) {
+    let config = default_audio();
+    let model = models().join(&config.stt.model);
+    let dir = tempfile::tempdir().unwrap();
+    let samples = command(dir.path());
+    eprintln!("stt: the short command is {:.2} s of audio", samples.len() as f64 / 16_000.0);
+    let whisper = Whisper::load(&model, one_thread(&config)).expect("the whisper model (set BOTRONKA_MODELS)");
+    let transcribe = |whisper: &Whisper| whisper.transcribe(&samples, Arc::new(AtomicBool::new(false))).expect("text");
+    let mut group = c.benchmark_group("stt");
+    group.sample_size(10).measurement_time(Duration::from_secs(20));
+    group.bench_function("short command, resident model", |b| b.iter(|| transcribe(&whisper)));
+    group.bench_function("short command, model loaded per utterance", |b| {
+        b.iter(|| transcribe(&Whisper::load(&model, one_thread(&config)).expect("loads")))
+    });
+    group.finish();
+
+    // End of speech → transcript: the clip enters the stt child the moment the recording ends.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let resident: Arc<dyn Transcriber> = Arc::new(ResidentWhisper::load(&model, one_thread(&config)).expect("loads"));
+    let (clips, inbox) = clip_channel();
+    let bus = test_bus();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let hearing =
+        HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&resident)))), inbox };
+    runtime.spawn(run_stt(ctx, hearing));
+    let pcm: Vec<i16> = samples.iter().map(|&s| (s * 32767.0) as i16).collect();
+    let mut probe = runtime.block_on(async { Probe::new(&bus) });
+    let mut group = c.benchmark_group("hearing");
+    group.sample_size(10).measurement_time(Duration::from_secs(20));
+    group.bench_function("end of speech to transcript", |b| {
+        b.iter(|| {
+            runtime.block_on(async {
+                let ended_at = bus.since_start();
+                let clip = Clip { kind: ClipKind::Utterance, samples: pcm.clone(), turn: None, ended_at };
+                clips.send(clip).await.expect("stt listens");
+                probe.expect(Duration::from_secs(30), |event| matches!(event, Event::UtteranceTranscribed { .. })).await
+            })
+        })
+    });
+    group.finish();
+}
+
+fn tts(c: &mut Criterion) {
+    let (python, voice) = (engine("BOTRONKA_PIPER_PYTHON"), engine("BOTRONKA_PIPER_VOICE"));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("phrase.wav");
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let piper = Piper::new(python.clone(), voice.clone(), 1).expect("the Piper voice (set BOTRONKA_PIPER_VOICE)");
+    runtime.block_on(piper.start()).expect("Piper starts (set BOTRONKA_PIPER_PYTHON)");
+    let phrase = "Only a friend or the owner may ask me to move forward.";
+    let mut group = c.benchmark_group("tts");
+    group.sample_size(10).measurement_time(Duration::from_secs(20));
+    group.bench_function("phrase, resident Piper", |b| {
+        b.iter(|| runtime.block_on(piper.synthesise(phrase, &out)).expect("synthesised"))
+    });
+    // The original: `piper -m voice -f out.wav` per phrase, the voice loaded each time.
+    let cli = python.with_file_name("piper");
+    group.bench_function("phrase, new Piper process per phrase", |b| {
+        b.iter(|| {
+            let mut child = Command::new(&cli)
+                .arg("-m")
+                .arg(&voice)
+                .arg("-f")
+                .arg(&out)
+                .stdin(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("the venv's piper command");
+            child.stdin.take().expect("stdin").write_all(format!("{phrase}\n").as_bytes()).expect("text written");
+            assert!(child.wait().expect("piper ends").success());
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, stt, tts);
+criterion_main!(benches);
