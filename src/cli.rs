@@ -158,8 +158,7 @@ fn run_robot(_settings: Arc<Settings>, _record: Option<&Path>) -> anyhow::Result
     anyhow::bail!("this build has no hardware drivers (built without the `rpi` feature); run `botronka sim` instead")
 }
 
-/// The robot on its hardware until SIGINT/SIGTERM. The camera, microphone and speaker arrive with
-/// their issues; until then those children publish nothing.
+/// The robot on its hardware until SIGINT/SIGTERM, telling systemd how it is when run as a unit.
 #[cfg(feature = "rpi")]
 fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<ExitCode> {
     use crate::app::{Devices, children, initial_state};
@@ -172,6 +171,11 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let channels = crate::app::Channels::new();
         let shutdown = CancellationToken::new();
         tokio::spawn(cancel_on_signal(shutdown.clone()));
+        // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
+        let told = shutdown.child_token();
+        let systemd = crate::systemd::Notifier::from_env().map(|notifier| {
+            tokio::spawn(crate::systemd::run(bus.clone(), notifier, crate::systemd::watchdog_period(), told.clone()))
+        });
         let supervisor = children(&settings, &devices, &channels).into_iter().fold(
             Supervisor::new(
                 bus.clone(),
@@ -182,6 +186,10 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
             Supervisor::child,
         );
         let exit = supervisor.run().await;
+        told.cancel();
+        if let Some(systemd) = systemd {
+            let _ = systemd.await;
+        }
         bus.close_taps();
         if let Some(recorder) = recorder {
             recorder.finish()?;

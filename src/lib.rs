@@ -11,3 +11,4 @@ pub mod people_cli;
 pub mod settings;
 pub mod sim;
 pub mod supervisor;
+pub mod systemd;
