@@ -77,6 +77,16 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Check every part once (I2C, display, buzzer, range, camera, microphone, speaker; the motors
+    /// with --motors): pass or fail each, exit 0 only if all pass.
+    Selftest {
+        /// Also pulse each wheel direction for 0.3 s and sweep the steering.
+        #[arg(long)]
+        motors: bool,
+        /// Check the simulator's devices instead of the robot's.
+        #[arg(long)]
+        sim: bool,
+    },
     /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
     Faces {
         /// Folder to write `<EMOTION>.png` into.
@@ -111,6 +121,7 @@ pub fn main() -> ExitCode {
         Command::Faces { out } => faces(&out),
         Command::People { db, command } => crate::people_cli::run(&settings, db, command),
         Command::Listen { files, json } => crate::listen_cli::run(&settings, &files, json),
+        Command::Selftest { motors, sim } => crate::selftest::main(Arc::clone(&settings), motors, sim),
         Command::Chat { trust, as_person, no_llm, json } => chat(&settings, trust, as_person, no_llm, json),
     };
     match outcome {

@@ -773,3 +773,14 @@ mod real_voice {
         assert!(lines[1]["error"].as_str().is_some_and(|error| error.contains("/nonexistent/recording.wav")));
     }
 }
+
+#[test]
+fn selftest_checks_every_simulated_part_and_passes() {
+    let out = botronka(&["--config", &path("test.toml"), "selftest", "--sim", "--motors"]);
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{report}{}", String::from_utf8_lossy(&out.stderr));
+    for part in ["i2c", "display", "buzzer", "range", "camera", "microphone", "speaker", "motors"] {
+        assert!(report.lines().any(|line| line.starts_with("ok") && line.contains(part)), "{part}: {report}");
+    }
+    assert!(report.ends_with("8 of 8 parts pass\n"), "{report}");
+}

@@ -4,6 +4,7 @@
 //! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, real engines included.
 //! - `cargo xtask bench`: every benchmark.
 //! - `cargo xtask faces`: the emotion PNGs in `docs/faces`.
+//! - `cargo xtask deploy --host HOST|DIR [--dry-run]`: the robot binary for aarch64, to the robot.
 //!
 //! Preparation on a fresh Debian 12 machine: missing apt packages are named and installed (without
 //! asking when `CI=true` or `--yes`), registry packages go into a venv under `~/.cache/botronka`,
@@ -22,6 +23,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
+
+mod deploy;
 
 #[derive(Debug, Parser)]
 #[command(name = "cargo xtask")]
@@ -50,6 +53,22 @@ enum Task {
     Faces,
     /// Run every benchmark.
     Bench {
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Cross-compile the robot binary for aarch64, check it under qemu, and copy it with the service
+    /// files and the missing models to the robot (an ssh HOST) or into a folder standing for its `/`.
+    Deploy {
+        /// `pi@botronka.local`, or a folder (absolute or ./…) to deploy into.
+        #[arg(long, value_name = "HOST|DIR")]
+        host: String,
+        /// Build and check, then only show what would be copied and run.
+        #[arg(long)]
+        dry_run: bool,
+        /// Cargo profile of the robot binary.
+        #[arg(long, default_value = "release")]
+        profile: String,
+        /// Install missing apt packages without asking.
         #[arg(long)]
         yes: bool,
     },
@@ -119,6 +138,11 @@ fn main() -> anyhow::Result<()> {
             std::process::exit(status.code().unwrap_or(1));
         }
         Task::Test { yes } => test(&root, yes, &mut phases),
+        Task::Deploy { host, dry_run, profile, yes } => {
+            let models = find_models(&root)?;
+            let destination = deploy::Destination::parse(&host);
+            deploy::deploy(&deploy::Deploy { root: &root, destination, dry_run, profile, models, yes })
+        }
         Task::Faces => {
             let out = root.join("docs/faces");
             run(Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()))
@@ -171,6 +195,20 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
         }
         Ok(counts)
     })?;
+    // The robot binary: cross-compiled (the lighter CI profile), checked under qemu, and deployed
+    // into a folder standing for the robot's `/`.
+    let robot = cache_dir()?.join("deploy-check");
+    let _ = std::fs::remove_dir_all(&robot);
+    phases.run("aarch64 deploy", || {
+        deploy::deploy(&deploy::Deploy {
+            root,
+            destination: deploy::Destination::Folder(robot.clone()),
+            dry_run: false,
+            profile: "cross-check".into(),
+            models: env.models.clone(),
+            yes,
+        })
+    })?;
     phases.print();
     println!("\nreal-engine tests run per crate:");
     for (krate, count) in &real {
@@ -213,7 +251,7 @@ fn with_env(mut command: Command, env: &Env) -> Command {
 
 fn prepare(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<Env> {
     let cache = cache_dir()?;
-    phases.run("apt", || install_apt_packages(APT_PACKAGES, yes))?;
+    phases.run("apt", || install_apt_packages(APT_PACKAGES, yes, &[]))?;
     let venv = cache.join("venv");
     phases.run("venv", || prepare_venv(&venv, VENV_PACKAGES))?;
     let engines = locate_engines(&venv)?;
@@ -253,7 +291,9 @@ fn find_models(root: &Path) -> anyhow::Result<PathBuf> {
     bail!("no models folder: searched {} (set BOTRONKA_MODELS)", searched.join(", "))
 }
 
-fn install_apt_packages(packages: &[&str], yes: bool) -> anyhow::Result<()> {
+/// Installs the missing `packages`, adding the dpkg `architectures` (`arm64`) their names need
+/// first (the apt sources stay as they are).
+fn install_apt_packages(packages: &[&str], yes: bool, architectures: &[&str]) -> anyhow::Result<()> {
     let missing: Vec<&str> = packages.iter().copied().filter(|package| !apt_installed(package)).collect();
     if missing.is_empty() {
         eprintln!("xtask: apt packages present ({})", if packages.is_empty() { "none needed" } else { "all" });
@@ -283,6 +323,12 @@ fn install_apt_packages(packages: &[&str], yes: bool) -> anyhow::Result<()> {
         };
         run(command.args(args).env("DEBIAN_FRONTEND", "noninteractive"))
     };
+    let foreign = Command::new("dpkg").arg("--print-foreign-architectures").output()?;
+    for architecture in architectures {
+        if !String::from_utf8_lossy(&foreign.stdout).lines().any(|line| line.trim() == *architecture) {
+            run(Command::new("dpkg").args(["--add-architecture", architecture]))?;
+        }
+    }
     apt(&["update", "-qq"])?;
     apt(&[&["install", "-y", "-qq", "--no-install-recommends"], missing.as_slice()].concat())
 }

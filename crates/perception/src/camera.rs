@@ -237,6 +237,10 @@ impl FaceSource for CameraFaces {
         self.engine.seen(&frame).map_err(|error| error.to_string())
     }
 
+    fn snapshot(&self) -> Result<Option<RgbImage>, String> {
+        self.camera.frame().map(Some)
+    }
+
     /// Detection only, on the frame at half size (320×240 from the default 640×480).
     fn count(&self) -> Result<usize, String> {
         let frame = self.camera.frame()?;

@@ -121,6 +121,10 @@ pub trait FaceSource: Send + Sync {
     fn count(&self) -> Result<usize, String> {
         self.faces().map(|faces| faces.len())
     }
+    /// The newest frame as a picture, where the source has pictures (`botronka selftest` saves it).
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+        Ok(None)
+    }
 }
 
 /// What the vision child works with.
