@@ -1,4 +1,4 @@
-//! Wiring: the ten supervised children, built from the settings and a set of devices.
+//! Wiring: the eleven supervised children, built from the settings and a set of devices.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -19,8 +19,9 @@ use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
+use botronka_perception::health::{Body, SimBody};
 use botronka_perception::vision::{FaceSource, VisionDevices};
-use botronka_perception::{range, vision};
+use botronka_perception::{health, range, vision};
 
 use crate::settings::Settings;
 use crate::supervisor::{ChildError, ChildSpec, SafeStop};
@@ -43,6 +44,8 @@ pub struct Devices {
     /// simulator's text hearing hands transcripts to the agent directly).
     pub microphone: Option<Arc<dyn Microphone>>,
     pub transcriber: Option<LoadTranscriber>,
+    /// Power, temperature, disk and memory readings.
+    pub body: Arc<dyn Body>,
     /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
     pub safe_stop: SafeStop,
 }
@@ -106,6 +109,7 @@ impl Devices {
             voice: Some(Arc::new(SimVoice::default())),
             microphone: None,
             transcriber: None,
+            body: Arc::new(SimBody),
             safe_stop: Arc::new(move || {
                 for pin in pins {
                     stop_world.set_pin(pin, false);
@@ -174,6 +178,7 @@ impl Devices {
                 botronka_audio::voice::player(&settings.audio.tts),
             ))),
             microphone: Some(Arc::new(CpalMicrophone { device: settings.audio.capture.device.clone() })),
+            body: Arc::new(botronka_perception::health::PiBody { data_dir: settings.paths.data_dir.clone() }),
             transcriber: Some(botronka_audio::resident_whisper(&settings.audio, &settings.paths.models_dir)),
             safe_stop: Arc::new(move || {
                 if let Err(error) = lower_motor_pins(&pins) {
@@ -348,7 +353,7 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
-/// The ten children in start order: motion and the range finder are critical, the others degrade.
+/// The eleven children in start order: motion and the range finder are critical, the others degrade.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
@@ -367,7 +372,13 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     };
     let agent = agent_settings(settings);
     let llm_server = llm_server_settings(settings);
+    let body = Arc::clone(&devices.body);
     vec![
+        child(settings, Source::Health, move |ctx, s| {
+            let body = Arc::clone(&body);
+            async move { health::run(ctx, &s.perception.health, body).await }
+        })
+        .degrades_to(DegradedMode::NoHealth),
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
         })
@@ -445,7 +456,7 @@ mod tests {
     use botronka_hal::sim::SimConfig;
 
     #[test]
-    fn the_ten_children_start_in_order_with_motion_and_range_critical() {
+    fn the_eleven_children_start_in_order_with_motion_and_range_critical() {
         let settings = Arc::new(
             crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings,
         );

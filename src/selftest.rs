@@ -52,9 +52,17 @@ pub fn test_pattern(width: u32, height: u32) -> Frame {
     frame
 }
 
-/// Median, minimum and maximum of the measured distances, and how many pings failed.
+/// The distance of an echo that came back.
+fn echo_cm(reading: &RangeReading) -> Option<f32> {
+    match reading {
+        RangeReading::Measured { cm } => Some(*cm),
+        _ => None,
+    }
+}
+
+/// Minimum, median and maximum of the echoes that came back, and how many pings failed.
 pub fn ping_statistics(readings: &[RangeReading]) -> (Option<(f32, f32, f32)>, usize) {
-    let mut measured: Vec<f32> = readings.iter().filter_map(RangeReading::cm).collect();
+    let mut measured: Vec<f32> = readings.iter().filter_map(echo_cm).collect();
     let failed = readings.iter().filter(|reading| matches!(reading, RangeReading::Fault { .. })).count();
     measured.sort_by(f32::total_cmp);
     let stats =
@@ -106,13 +114,12 @@ async fn pings(settings: &Settings, devices: &Devices) -> Result<String, String>
         readings.push(sensor.read());
     }
     let (stats, failed) = ping_statistics(&readings);
-    let measured = readings.iter().filter_map(RangeReading::cm).count();
-    let summary = match stats {
-        Some((min, median, max)) => {
-            format!("{measured}/10 measured, min {min:.1} cm, median {median:.1} cm, max {max:.1} cm")
-        }
-        None => format!("0/10 measured, {failed} faults"),
-    };
+    let measured = readings.iter().filter_map(echo_cm).count();
+    let beyond = readings.iter().filter(|reading| matches!(reading, RangeReading::BeyondRange { .. })).count();
+    let spread = stats.map_or(String::new(), |(min, median, max)| {
+        format!(", min {min:.1} cm, median {median:.1} cm, max {max:.1} cm")
+    });
+    let summary = format!("{measured}/10 echoes{spread}, {beyond} beyond range, {failed} faults");
     // Nothing in front (beyond range) is a working sensor too; faults are not.
     if failed <= 2 { Ok(summary) } else { Err(summary) }
 }

@@ -127,11 +127,21 @@ pub struct MotionCore {
     follow: Option<Follow>,
     /// The last few measured distances, to tell how fast an obstacle closes in by itself.
     approach: Approach,
+    /// The health monitor reports under-voltage: nothing moves.
+    power_low: bool,
 }
+
+/// Why nothing moves while the supply sags.
+const POWER_LOW: &str = "my power supply is too weak to move safely (under-voltage)";
 
 impl MotionCore {
     pub fn new(rules: MotionRules) -> MotionCore {
-        MotionCore { rules, drive: None, follow: None, approach: Approach::default() }
+        MotionCore { rules, drive: None, follow: None, approach: Approach::default(), power_low: false }
+    }
+
+    /// Under-voltage as the health monitor last reported it (from the state `watch`).
+    pub fn set_power_low(&mut self, low: bool) {
+        self.power_low = low;
     }
 
     fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<(RefusalKind, String)> {
@@ -195,6 +205,10 @@ impl MotionCore {
             out.push(Output::Refused { action: plan.action, kind: RefusalKind::Late, reason });
             return;
         }
+        if self.power_low {
+            out.push(Output::Refused { action: plan.action, kind: RefusalKind::Power, reason: POWER_LOW.into() });
+            return;
+        }
         // Every other action ends follow mode (seed §9.3).
         self.follow = None;
         match plan.action {
@@ -233,6 +247,13 @@ impl MotionCore {
 
     /// Lease ends, the interlock, and follow pulses.
     fn check(&mut self, now: Duration, range: Option<&TimedRange>, out: &mut Vec<Output>) {
+        if self.power_low && (self.drive.is_some() || self.follow.is_some()) {
+            let action = self.drive.map_or(MotionAction::Follow, |drive| drive.action);
+            self.follow = None;
+            self.halt(out);
+            out.push(Output::Refused { action, kind: RefusalKind::Power, reason: POWER_LOW.into() });
+            return;
+        }
         if let Some(drive) = self.drive {
             if now >= drive.until {
                 self.halt(out);
@@ -383,6 +404,36 @@ mod tests {
 
     fn wheels(out: &[Output]) -> Vec<WheelCommand> {
         out.iter().filter_map(|o| if let Output::Wheels(c) = o { Some(*c) } else { None }).collect()
+    }
+
+    #[test]
+    fn nothing_moves_under_voltage_and_a_drive_under_way_stops() {
+        let mut core = MotionCore::new(rules());
+        let clear = at(200.0, 0);
+        core.set_power_low(true);
+        let out = core.step(MS(0), plan(MotionAction::Backward, Some(1.0)), Some(&clear));
+        assert!(wheels(&out).is_empty());
+        assert!(matches!(&out[..], [Output::Refused { kind: RefusalKind::Power, .. }]), "{out:?}");
+        assert!(matches!(
+            core.step(MS(0), plan(MotionAction::SteerLeft, None), Some(&clear))[..],
+            [Output::Refused { .. }]
+        ));
+        // A stop is always obeyed.
+        assert!(
+            !core
+                .step(MS(0), plan(MotionAction::Stop, None), Some(&clear))
+                .iter()
+                .any(|o| matches!(o, Output::Refused { .. }))
+        );
+
+        core.set_power_low(false);
+        let out = core.step(MS(10), plan(MotionAction::Forward, Some(2.0)), Some(&at(200.0, 10)));
+        assert_eq!(wheels(&out), [WheelCommand::Forward]);
+        core.set_power_low(true);
+        let out = core.step(MS(50), Input::Tick, Some(&at(200.0, 50)));
+        assert_eq!(wheels(&out), [WheelCommand::Stop], "the supply sagged mid-drive");
+        assert!(out.iter().any(|o| matches!(o, Output::Refused { kind: RefusalKind::Power, .. })));
+        assert!(!core.driving());
     }
 
     #[test]

@@ -114,7 +114,11 @@ pub async fn run_motion(
         deadman.feed();
         let input = if deadman.take_trip() { Input::Stop(StopReason::Doubt) } else { input };
         let now = ctx.bus.since_start();
-        let range = state.borrow_and_update().range.clone();
+        let range = {
+            let state = state.borrow_and_update();
+            core.set_power_low(state.health.under_voltage);
+            state.range.clone()
+        };
         for output in core.step(now, input, range.as_ref()) {
             match output {
                 Output::Wheels(command) => deadman.drive(command)?,

@@ -27,6 +27,8 @@ pub enum Event {
     PeopleRequested(PeopleRequest),
     /// The answer to a `PeopleRequested` (original `vision_register_result`).
     PeopleAnswered(PeopleAnswer),
+    /// The body's health changed: power, throttling, temperature, disk, memory (new).
+    HealthChanged(BodyHealth),
 
     // --- audio ---
     /// The microphone opened for a normal recording (original `audio_listening_started`).
@@ -131,6 +133,7 @@ impl Event {
             Event::DegradedEntered { .. } => "degraded_entered",
             Event::DegradedLeft { .. } => "degraded_left",
             Event::ShutdownStarted { .. } => "shutdown_started",
+            Event::HealthChanged(_) => "health_changed",
         }
     }
 
@@ -141,6 +144,7 @@ impl Event {
         "vision_failed",
         "people_requested",
         "people_answered",
+        "health_changed",
         "listening_started",
         "listening_finished",
         "utterance_recorded",
@@ -171,7 +175,7 @@ impl Event {
     ];
 }
 
-/// Who published an envelope: one of the ten supervised activities, or the runtime around them.
+/// Who published an envelope: one of the eleven supervised activities, or the runtime around them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Source {
@@ -186,15 +190,18 @@ pub enum Source {
     Buzzer,
     /// llama-server, spawned and supervised (or an external service it only reports on).
     Llm,
+    /// The health monitor: power, throttling, temperature, disk and memory.
+    Health,
     Supervisor,
     Simulator,
     Console,
 }
 
 impl Source {
-    /// The ten supervised activities, in start order (the original's registration order, the LLM
-    /// server before the agent, motion last).
-    pub const CHILDREN: [Source; 10] = [
+    /// The eleven supervised activities, in start order (the original's registration order, the
+    /// health monitor first, the LLM server before the agent, motion last).
+    pub const CHILDREN: [Source; 11] = [
+        Source::Health,
         Source::Range,
         Source::Buzzer,
         Source::Display,
@@ -219,6 +226,7 @@ impl Source {
             Source::Display => "display",
             Source::Buzzer => "buzzer",
             Source::Llm => "llm",
+            Source::Health => "health",
             Source::Supervisor => "supervisor",
             Source::Simulator => "simulator",
             Source::Console => "console",
@@ -230,7 +238,7 @@ impl Source {
         Source::ALL.into_iter().find(|source| source.name() == name)
     }
 
-    const ALL: [Source; 13] = [
+    const ALL: [Source; 14] = [
         Source::Vision,
         Source::Range,
         Source::AudioIo,
@@ -241,6 +249,7 @@ impl Source {
         Source::Display,
         Source::Buzzer,
         Source::Llm,
+        Source::Health,
         Source::Supervisor,
         Source::Simulator,
         Source::Console,
@@ -271,6 +280,8 @@ pub enum DegradedMode {
     NoBuzzer,
     /// llama-server is down: the fast path answers alone.
     NoLlm,
+    /// The health monitor is down: power and temperature are not watched.
+    NoHealth,
 }
 
 impl DegradedMode {
@@ -283,6 +294,7 @@ impl DegradedMode {
             DegradedMode::NoDisplay => "no display: emotions are not shown",
             DegradedMode::NoBuzzer => "no buzzer: patterns are not played",
             DegradedMode::NoLlm => "no LLM: the fast path answers alone",
+            DegradedMode::NoHealth => "no health monitor: power and temperature are not watched",
         }
     }
 }
@@ -452,8 +464,30 @@ pub enum RefusalKind {
     Obstacle,
     /// The range reading is missing, stale or faulty.
     Sensor,
+    /// The power supply is failing (under-voltage): the motors would brown the robot out.
+    Power,
     /// The plan arrived after its time to live.
     Late,
+}
+
+/// The body's health, as the health monitor last sampled it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BodyHealth {
+    /// The firmware reports under-voltage now (`get_throttled` bit 0).
+    pub under_voltage: bool,
+    /// The ARM frequency is capped now (bit 1).
+    pub frequency_capped: bool,
+    /// The CPU is throttled now (bit 2).
+    pub throttled: bool,
+    /// The soft temperature limit is active now (bit 3).
+    pub soft_temperature_limit: bool,
+    /// Under-voltage happened since boot (bit 16).
+    pub under_voltage_occurred: bool,
+    pub cpu_temperature_c: Option<f32>,
+    pub disk_free_mb: Option<u64>,
+    pub memory_available_mb: Option<u64>,
+    /// Something is wrong enough to show: under-voltage, throttling, too hot, disk or memory low.
+    pub warning: Option<String>,
 }
 
 /// What the OLED face shows (seed §11.2).

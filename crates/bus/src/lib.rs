@@ -55,8 +55,8 @@ mod trust;
 pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
-    BeepPattern, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAnswer, PeopleRequest,
-    RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
+    BeepPattern, BodyHealth, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAnswer,
+    PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};

@@ -82,6 +82,8 @@ pub struct RuntimeState {
     /// The newest conversation turn.
     pub turn: Option<TurnId>,
     pub degraded: BTreeSet<DegradedMode>,
+    /// The body's health as last reported (healthy until the monitor says otherwise).
+    pub health: crate::event::BodyHealth,
     pub limits: StateLimits,
 }
 
@@ -151,6 +153,7 @@ impl RuntimeState {
                 self.range = Some(TimedRange { reading: reading.clone(), at: now });
             }
             Event::IdentityObserved(identity) => self.observe(identity, now),
+            Event::HealthChanged(health) => self.health = health.clone(),
             Event::ListeningStarted => self.set_mode(AudioMode::Listening, now),
             Event::ListeningFinished => {
                 if self.mode == AudioMode::Listening {
@@ -255,7 +258,14 @@ impl RuntimeState {
             Source::Tts => self.end_speaking(now),
             Source::Motion => self.moving = false,
             Source::Buzzer => self.buzzer_active = false,
-            Source::Stt | Source::Display | Source::Llm | Source::Supervisor | Source::Simulator | Source::Console => {}
+            // The last health report stands: a crashed monitor must not clear an under-voltage.
+            Source::Health
+            | Source::Stt
+            | Source::Display
+            | Source::Llm
+            | Source::Supervisor
+            | Source::Simulator
+            | Source::Console => {}
         }
     }
 

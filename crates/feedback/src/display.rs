@@ -10,9 +10,10 @@ use crate::emotion::{EmotionCore, EmotionRules};
 use crate::face::{Screen, glyph, render};
 use crate::{DisplayConfig, FeedbackError};
 
-/// The subtitle line: the front distance, then who is in view and their trust (seed §11.3).
+/// The subtitle line: a health warning first, then the front distance, then who is in view and
+/// their trust (seed §11.3).
 pub fn subtitle(state: &RuntimeState) -> String {
-    let mut parts = Vec::new();
+    let mut parts: Vec<String> = state.health.warning.iter().cloned().collect();
     if let Some(cm) = state.range.as_ref().and_then(|range| range.reading.cm()) {
         parts.push(format!("{cm:.0}cm"));
     }

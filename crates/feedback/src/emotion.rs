@@ -4,7 +4,7 @@
 //!
 //! | emotion | when |
 //! |---|---|
-//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since |
+//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, or the health monitor warns (the subtitle says what: LOW POWER, HOT 82C…) |
 //! | SLEEPY | nobody in view for `lonely_after_s` and nothing happened for `sleepy_after_s` |
 //! | LONELY | nobody in view for `lonely_after_s` (counted from start-up: the robot no longer starts LONELY) |
 //! | STUCK | forward motion was refused for an obstacle or the sensor (shown `stuck_after_s`), or the distance stayed below `stuck_distance_cm` for `stuck_after_s` |
@@ -36,6 +36,8 @@ pub struct EmotionRules {
 enum Cause {
     Failing(Source),
     Degraded(DegradedMode),
+    /// The health monitor warns (under-voltage, throttling, heat, disk or memory).
+    Unwell,
 }
 
 /// The emotion state machine.
@@ -120,6 +122,13 @@ impl EmotionCore {
             Event::DegradedLeft { mode } => {
                 self.angry.remove(&Cause::Degraded(*mode));
             }
+            Event::HealthChanged(health) => {
+                if health.warning.is_some() {
+                    self.angry.insert(Cause::Unwell);
+                } else {
+                    self.angry.remove(&Cause::Unwell);
+                }
+            }
             Event::ListeningStarted | Event::SpeechStarted(_) | Event::MotionChanged { moving: true } => {
                 self.last_activity = now;
             }
@@ -202,6 +211,17 @@ mod tests {
 
     fn distance(cm: f32) -> Event {
         Event::DistanceMeasured { reading: RangeReading::Measured { cm } }
+    }
+
+    #[test]
+    fn a_health_warning_is_angry_until_it_clears() {
+        let mut core = EmotionCore::new(rules(), S(0));
+        let unwell =
+            botronka_bus::BodyHealth { under_voltage: true, warning: Some("LOW POWER".into()), ..Default::default() };
+        core.observe(S(1), Source::Health, &Event::HealthChanged(unwell));
+        assert_eq!(core.emotion(S(1)), Emotion::Angry);
+        core.observe(S(2), Source::Health, &Event::HealthChanged(botronka_bus::BodyHealth::default()));
+        assert_ne!(core.emotion(S(2)), Emotion::Angry);
     }
 
     #[test]

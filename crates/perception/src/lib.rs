@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 pub mod camera;
 pub mod face;
 pub mod hc_sr04;
+pub mod health;
 pub mod people;
 pub mod range;
 pub mod sim_faces;
@@ -40,11 +41,13 @@ pub mod vision;
 pub struct PerceptionConfig {
     pub vision: vision::VisionConfig,
     pub range: range::RangeConfig,
+    pub health: health::HealthConfig,
 }
 
 impl Validate for PerceptionConfig {
     fn validate(&self, check: &mut Checker) {
         check.section("vision", &self.vision);
         check.section("range", &self.range);
+        check.section("health", &self.health);
     }
 }

@@ -459,7 +459,7 @@ mod tests {
             ("at two s: says \"hi\"", "line 1", "seconds or milliseconds"),
             ("at . s: says \"hi\"", "line 1", "non-negative number"),
             ("\n\nat 2 s: dance", "line 3", "expected `person"),
-            ("expect by 2 s: actor kitchen started", "line 1", "expected one of range"),
+            ("expect by 2 s: actor kitchen started", "line 1", "expected one of health, range"),
             ("expect by 2 s: event teleported", "line 1", "unknown event type"),
             ("expect soon: wheels stopped", "line 1", "expected `at <time>"),
             ("at 2 minutes: says \"hi\"", "line 1", "seconds or milliseconds"),
