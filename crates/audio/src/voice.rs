@@ -19,8 +19,8 @@ use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
 use std::process::Stdio;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use serde::Deserialize;
@@ -123,7 +123,8 @@ pub struct Piper {
     python: PathBuf,
     model: PathBuf,
     threads: u32,
-    voice_id: String,
+    /// Computed once, off the runtime when `start` runs first.
+    voice_id: OnceLock<String>,
     helper: tokio::sync::Mutex<Option<Helper>>,
 }
 
@@ -158,21 +159,35 @@ struct Answer {
 }
 
 impl Piper {
-    /// Checks the voice files and names the voice by the model's hash (reads the model once).
+    /// Checks that the voice files are there (the model is read later, to name it in the cache).
     pub fn new(python: PathBuf, model: PathBuf, threads: u32) -> Result<Piper, String> {
         let config = PathBuf::from(format!("{}.json", model.display()));
-        if !config.is_file() {
-            return Err(format!("Piper voice config {} not found (expected beside the model)", config.display()));
+        for file in [&model, &config] {
+            if !file.is_file() {
+                return Err(format!("Piper voice file {} not found (the .onnx and its .onnx.json)", file.display()));
+            }
         }
-        let bytes =
-            std::fs::read(&model).map_err(|error| format!("cannot read Piper voice {}: {error}", model.display()))?;
-        let name = model.file_stem().map(|stem| stem.to_string_lossy().into_owned()).unwrap_or_default();
-        let voice_id = format!("piper:{name}:{}", digest(&[&bytes]));
-        Ok(Piper { python, model, threads, voice_id, helper: tokio::sync::Mutex::new(None) })
+        Ok(Piper { python, model, threads, voice_id: OnceLock::new(), helper: tokio::sync::Mutex::new(None) })
     }
 
-    /// Starts the helper now rather than at the first phrase.
+    /// The voice's name in the cache: the model's file name and the hash of its bytes.
+    fn identify(model: &Path) -> String {
+        let name = model.file_stem().map(|stem| stem.to_string_lossy().into_owned()).unwrap_or_default();
+        match std::fs::read(model) {
+            Ok(bytes) => format!("piper:{name}:{}", digest(&[&bytes])),
+            // Nothing will be synthesised with it either; the name only has to be stable.
+            Err(_) => format!("piper:{name}:unreadable"),
+        }
+    }
+
+    /// Hashes the model (off the runtime) and starts the helper now rather than at the first phrase.
     pub async fn start(&self) -> Result<(), String> {
+        if self.voice_id.get().is_none() {
+            let model = self.model.clone();
+            if let Ok(id) = tokio::task::spawn_blocking(move || Piper::identify(&model)).await {
+                let _ = self.voice_id.set(id);
+            }
+        }
         let mut helper = self.helper.lock().await;
         self.ensure(&mut helper).await.map(|_| ())
     }
@@ -247,7 +262,7 @@ async fn read_answer(stdout: &mut Lines<BufReader<ChildStdout>>) -> Result<Answe
 
 impl Synthesiser for Piper {
     fn voice_id(&self) -> &str {
-        &self.voice_id
+        self.voice_id.get_or_init(|| Piper::identify(&self.model))
     }
 
     fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
