@@ -77,6 +77,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Feed a recording (`--record FILE`) into the pure cores and report the first divergence.
+    Replay {
+        #[arg(value_name = "FILE")]
+        file: PathBuf,
+    },
     /// Check every part once (I2C, display, buzzer, range, camera, microphone, speaker; the motors
     /// with --motors): pass or fail each, exit 0 only if all pass.
     Selftest {
@@ -121,6 +126,7 @@ pub fn main() -> ExitCode {
         Command::Faces { out } => faces(&out),
         Command::People { db, command } => crate::people_cli::run(&settings, db, command),
         Command::Listen { files, json } => crate::listen_cli::run(&settings, &files, json),
+        Command::Replay { file } => crate::replay::main(&settings, &file),
         Command::Selftest { motors, sim } => crate::selftest::main(Arc::clone(&settings), motors, sim),
         Command::Chat { trust, as_person, no_llm, json } => chat(&settings, trust, as_person, no_llm, json),
     };

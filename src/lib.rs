@@ -8,6 +8,7 @@ pub mod cli;
 pub mod listen_cli;
 pub mod logging;
 pub mod people_cli;
+pub mod replay;
 pub mod selftest;
 pub mod settings;
 pub mod sim;

@@ -784,3 +784,68 @@ fn selftest_checks_every_simulated_part_and_passes() {
     }
     assert!(report.ends_with("8 of 8 parts pass\n"), "{report}");
 }
+
+/// The built-in scenario recorded, then replayed into the pure cores: the same decisions; a
+/// recording with a different emotion, a missing plan or a forged verdict is caught where it differs.
+#[tokio::test(start_paused = true)]
+async fn a_recorded_run_replays_without_divergence_and_tampering_is_caught() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("run.jsonl");
+    let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
+    let report = sim::run(settings(), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
+    assert!(report.passed(), "{}", report.render());
+    let recording = botronka_bus::read_recording(&file).expect("readable");
+    let clean = botronka::replay::replay(&settings(), &recording);
+    assert_eq!(clean.divergence, None, "{}", clean.render());
+    assert!(clean.emotions >= 5 && clean.verdicts >= 2 && clean.motion_outputs >= 6, "{}", clean.render());
+
+    let tampered = |change: &dyn Fn(&mut botronka_bus::Envelope) -> bool| {
+        let mut copy = recording.clone();
+        let target = copy.iter_mut().find_map(|envelope| change(envelope).then_some(envelope.seq));
+        let target = target.expect("something to tamper with");
+        (target, botronka::replay::replay(&settings(), &copy))
+    };
+    let (seq, emotion) = tampered(&|envelope| match &mut envelope.event {
+        botronka_bus::Event::EmotionShown { emotion } if *emotion == botronka_bus::Emotion::Greeting => {
+            *emotion = botronka_bus::Emotion::Sleepy;
+            true
+        }
+        _ => false,
+    });
+    assert_eq!(emotion.divergence.as_ref().map(|d| d.seq), Some(seq), "{}", emotion.render());
+    assert!(emotion.render().contains("emotion: recorded SLEEPY"), "{}", emotion.render());
+    let (seq, verdict) = tampered(&|envelope| match &mut envelope.event {
+        botronka_bus::Event::ReplyDecided(reply) if !reply.allowed => {
+            reply.allowed = true;
+            true
+        }
+        _ => false,
+    });
+    assert_eq!(verdict.divergence.as_ref().map(|d| d.seq), Some(seq), "{}", verdict.render());
+    let (_, plan) = tampered(&|envelope| match &mut envelope.event {
+        botronka_bus::Event::MotionPlanned { plan, .. }
+            if plan.action == botronka_bus::motion::MotionAction::Backward =>
+        {
+            plan.duration_s = Some(3.0);
+            true
+        }
+        _ => false,
+    });
+    assert!(plan.render().contains("motion:"), "{}", plan.render());
+}
+
+#[test]
+fn replay_reads_a_recording_made_with_record_and_reports_no_divergence() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("short.jsonl");
+    let file = file.to_str().expect("utf-8");
+    let run =
+        botronka(&["--config", &path("test.toml"), "--record", file, "sim", "--scenario", &path("short.scenario")]);
+    assert_eq!(run.status.code(), Some(0), "{}", String::from_utf8_lossy(&run.stderr));
+    let out = botronka(&["--config", &path("test.toml"), "replay", file]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(String::from_utf8_lossy(&out.stdout).ends_with("no divergence\n"));
+    let missing = botronka(&["--config", &path("test.toml"), "replay", "/nonexistent/run.jsonl"]);
+    assert_eq!(missing.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run.jsonl"));
+}

@@ -88,7 +88,10 @@ pub async fn run_motion(
             plan = plans.recv(), if plans_open => match plan {
                 Some(plan) => {
                     tracing::info!(action = %plan.plan().action, person = ?plan.person(), trust = %plan.trust(), "motion plan");
-                    Input::Plan { plan: *plan.plan(), age: plan.issued_at().elapsed() }
+                    let age = plan.issued_at().elapsed();
+                    let age_ms = u64::try_from(age.as_millis()).unwrap_or(u64::MAX);
+                    ctx.bus.publish(Source::Motion, Event::MotionPlanned { plan: *plan.plan(), age_ms });
+                    Input::Plan { plan: *plan.plan(), age }
                 }
                 None => {
                     plans_open = false;

@@ -75,6 +75,9 @@ pub enum Event {
     /// A motion plan was refused or cut short: by the policy gate, the obstacle interlock, a stale or
     /// faulty range reading, or because it arrived too late.
     MotionRefused { action: MotionAction, kind: RefusalKind, reason: String },
+    /// Actuation received an authorised plan, `age_ms` after the gate allowed it (a record for
+    /// replay: plans travel only on actuation's private channel).
+    MotionPlanned { plan: crate::motion::MotionPlan, age_ms: u64 },
     /// Play a buzzer pattern (original `buzzer_countdown`).
     Beep { pattern: BeepPattern },
     /// The buzzer started or stopped sounding (original `buzzer_state`).
@@ -124,6 +127,7 @@ impl Event {
             Event::Stop { .. } => "stop",
             Event::MotionChanged { .. } => "motion_changed",
             Event::MotionRefused { .. } => "motion_refused",
+            Event::MotionPlanned { .. } => "motion_planned",
             Event::Beep { .. } => "beep",
             Event::BuzzerChanged { .. } => "buzzer_changed",
             Event::EmotionShown { .. } => "emotion_shown",
@@ -163,6 +167,7 @@ impl Event {
         "stop",
         "motion_changed",
         "motion_refused",
+        "motion_planned",
         "beep",
         "buzzer_changed",
         "emotion_shown",

@@ -207,6 +207,7 @@ impl RuntimeState {
             | Event::Stop { .. }
             | Event::Beep { .. }
             | Event::MotionRefused { .. }
+            | Event::MotionPlanned { .. }
             | Event::EmotionShown { .. }
             | Event::ActorStarted { .. }
             | Event::ActorRestarted { .. }

@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 pub mod admin;
 mod agent;
 mod fast;
-mod gate;
+pub mod gate;
 pub mod llm;
 pub mod server;
 mod shell;

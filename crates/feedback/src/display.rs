@@ -80,8 +80,9 @@ pub async fn run_display(
     Ok(())
 }
 
-/// Feeds the machine what the state knows: who is in view, and the range.
-fn resync(core: &mut EmotionCore, state: &RuntimeState, now: Duration) {
+/// Feeds the machine what the state knows: who is in view, and the range (a restarted display,
+/// and `botronka replay`).
+pub fn resync(core: &mut EmotionCore, state: &RuntimeState, now: Duration) {
     let identity = botronka_bus::Identity {
         face_present: state.face_present,
         name: state.person.clone(),

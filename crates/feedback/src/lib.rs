@@ -32,7 +32,7 @@ mod face;
 mod ssd1306_panel;
 
 pub use buzzer::{GpioBuzzer, run_buzzer, timeline};
-pub use display::{run_display, subtitle};
+pub use display::{resync, run_display, subtitle};
 pub use emotion::{EmotionCore, EmotionRules};
 pub use face::{Screen, glyph, render};
 pub use ssd1306_panel::Ssd1306Panel;

@@ -1,0 +1,287 @@
+//! `botronka replay FILE`: a recording fed back into the pure cores, and the first place where
+//! they would now decide differently.
+//!
+//! ```text
+//!  envelopes in seq order ──▶ RuntimeState::apply        (gapless seq, time never going back)
+//!                        ├──▶ EmotionCore (as the display child runs it)  ──▶ compared with EmotionShown
+//!                        ├──▶ gate::judge on the turn's requester        ──▶ compared with ReplyDecided.allowed
+//!                        └──▶ MotionCore (MotionPlanned, Stop, every state change and loop tick as a Tick)
+//!                                                                         ──▶ compared with MotionChanged / MotionRefused
+//! ```
+//!
+//! Time is the recording's own (`mono_us`), so the replay is the paused-time run of the cores:
+//! nothing waits, nothing is driven (motion only ever reaches the pure core here). Real-time
+//! recordings allow the actors' own reaction time: a replayed output may come up to
+//! `SLACK` before or after the recorded one.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use botronka_actuation::{Input, MotionCore, Output};
+use botronka_bus::motion::{GrammarLimits, MotionAction};
+use botronka_bus::policy::{MotionPolicy, Requester};
+use botronka_bus::{Emotion, Envelope, Event, RefusalKind, RuntimeState, Source, TurnId};
+use botronka_cognition::gate::judge;
+use botronka_feedback::{EmotionCore, EmotionRules};
+use botronka_hal::WheelCommand;
+
+use crate::app::{initial_state, motion_settings};
+use crate::settings::Settings;
+
+/// How far apart a replayed and a recorded output may be and still be the same.
+pub const SLACK: Duration = Duration::from_millis(150);
+
+/// Where the cores would now decide differently.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Divergence {
+    pub seq: u64,
+    pub at: Duration,
+    pub what: String,
+}
+
+/// What was replayed, and the first divergence.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Report {
+    pub envelopes: usize,
+    pub emotions: usize,
+    pub verdicts: usize,
+    pub motion_outputs: usize,
+    pub divergence: Option<Divergence>,
+}
+
+impl Report {
+    pub fn render(&self) -> String {
+        let mut text = format!(
+            "replayed {} envelopes: {} emotions shown, {} policy verdicts, {} motion outputs compared\n",
+            self.envelopes, self.emotions, self.verdicts, self.motion_outputs
+        );
+        match &self.divergence {
+            None => text.push_str("no divergence\n"),
+            Some(d) => {
+                let _ = writeln!(text, "first divergence at {:.3} s (seq {}): {}", d.at.as_secs_f64(), d.seq, d.what);
+            }
+        }
+        text
+    }
+}
+
+/// A motion fact, recorded or replayed.
+#[derive(Clone, Debug, PartialEq)]
+enum MotionFact {
+    Moving(bool),
+    Refused(MotionAction, RefusalKind),
+}
+
+/// Replays `recording` with `settings` (the configuration it was recorded with).
+pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
+    let mut report = Report { envelopes: recording.len(), ..Report::default() };
+    let mut state = initial_state(settings);
+    let mut emotions = Emotions::new(EmotionRules::from_config(&settings.feedback.display));
+    let motion = motion_settings(settings);
+    let mut core = MotionCore::new(motion.rules);
+    let mut moving = false;
+    let mut replayed_motion: Vec<(Duration, MotionFact)> = Vec::new();
+    let mut recorded_motion: Vec<(Duration, u64, MotionFact)> = Vec::new();
+    let mut recorded_emotions: Vec<(Duration, u64, Emotion)> = Vec::new();
+    let mut requesters: HashMap<TurnId, Requester> = HashMap::new();
+    let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
+    let limits = GrammarLimits {
+        max_drive_s: settings.actuation.motion.max_drive_s,
+        cm_per_s: settings.actuation.motion.cm_per_s,
+    };
+    let mut last_tick = Duration::ZERO;
+    let mut previous: Option<&Envelope> = None;
+    let diverged = |report: &mut Report, envelope: &Envelope, what: String| {
+        if report.divergence.is_none() {
+            report.divergence = Some(Divergence { seq: envelope.seq, at: envelope.since_start(), what });
+        }
+    };
+    for envelope in recording {
+        let now = envelope.since_start();
+        if let Some(before) = previous {
+            if envelope.seq != before.seq + 1 {
+                diverged(
+                    &mut report,
+                    envelope,
+                    format!("seq jumps from {} to {}: envelopes are missing", before.seq, envelope.seq),
+                );
+            }
+            if now < before.since_start() {
+                diverged(&mut report, envelope, "time goes backwards".into());
+            }
+        }
+        previous = Some(envelope);
+
+        // Motion: the lease ends and the loop ticks between envelopes, then this envelope's input.
+        let mut step = |core: &mut MotionCore, at: Duration, input: Input, state: &RuntimeState| {
+            core.set_power_low(state.health.under_voltage);
+            // As the shell publishes them: refusals as they come, then whether the wheels turn.
+            let mut wheels_turn = moving;
+            for output in core.step(at, input, state.range.as_ref()) {
+                match output {
+                    Output::Wheels(command) => wheels_turn = command != WheelCommand::Stop,
+                    Output::Refused { action, kind, .. } => {
+                        replayed_motion.push((at, MotionFact::Refused(action, kind)))
+                    }
+                    Output::Steer(_) => {}
+                }
+            }
+            if wheels_turn != moving {
+                moving = wheels_turn;
+                replayed_motion.push((at, MotionFact::Moving(moving)));
+            }
+        };
+        while let Some(next) = [core.next_deadline(), Some(last_tick + motion.loop_period)].into_iter().flatten().min()
+        {
+            if next > now {
+                break;
+            }
+            step(&mut core, next, Input::Tick, &state);
+            last_tick = next;
+        }
+
+        emotions.before(now);
+        state.apply(envelope);
+        let input = match &envelope.event {
+            Event::MotionPlanned { plan, age_ms } => Input::Plan { plan: *plan, age: Duration::from_millis(*age_ms) },
+            Event::Stop { reason } => Input::Stop(*reason),
+            _ => Input::Tick,
+        };
+        step(&mut core, now, input, &state);
+
+        match &envelope.event {
+            Event::MotionChanged { moving } if envelope.source == Source::Motion => {
+                recorded_motion.push((now, envelope.seq, MotionFact::Moving(*moving)));
+            }
+            // The policy gate refuses before actuation; only actuation's own refusals are its outputs.
+            Event::MotionRefused { action, kind, .. } if envelope.source == Source::Motion => {
+                recorded_motion.push((now, envelope.seq, MotionFact::Refused(*action, *kind)));
+            }
+            Event::EmotionShown { emotion } => recorded_emotions.push((now, envelope.seq, *emotion)),
+            Event::UtteranceTranscribed { .. } => {
+                if let Some(turn) = envelope.turn {
+                    requesters.insert(turn, Requester { person: state.person.clone(), trust: state.trust });
+                }
+            }
+            Event::ReplyDecided(reply) => {
+                let requester = envelope
+                    .turn
+                    .and_then(|turn| requesters.get(&turn).cloned())
+                    .unwrap_or(Requester { person: state.person.clone(), trust: state.trust });
+                let verdict = judge(&reply.decision, &requester, policy, limits, envelope.turn);
+                report.verdicts += 1;
+                if verdict.allowed() != reply.allowed {
+                    let what = format!(
+                        "policy: {:?} for {} was recorded {}, the gate now says {}",
+                        reply.decision.command,
+                        requester.trust,
+                        if reply.allowed { "allowed" } else { "refused" },
+                        if verdict.allowed() { "allowed" } else { "refused" }
+                    );
+                    diverged(&mut report, envelope, what);
+                }
+            }
+            Event::ActorStarted { child: Source::Display } => emotions.start(now, &state),
+            _ => {}
+        }
+        emotions.observe(envelope);
+    }
+
+    report.emotions = recorded_emotions.len();
+    report.motion_outputs = recorded_motion.len();
+    let by_seq = |seq: u64| recording.iter().find(|envelope| envelope.seq == seq);
+    for (index, (at, seq, emotion)) in recorded_emotions.iter().enumerate() {
+        let replayed = emotions.shown.get(index);
+        let same = replayed.is_some_and(|(when, shown)| shown == emotion && when.abs_diff(*at) <= SLACK);
+        if !same {
+            let what = match replayed {
+                Some((when, shown)) => {
+                    format!("emotion: recorded {emotion}, replayed {shown} at {:.3} s", when.as_secs_f64())
+                }
+                None => format!("emotion: recorded {emotion}, replayed nothing"),
+            };
+            if let Some(envelope) = by_seq(*seq) {
+                diverged(&mut report, envelope, what);
+            }
+            break;
+        }
+    }
+    for (index, (at, seq, fact)) in recorded_motion.iter().enumerate() {
+        let replayed = replayed_motion.get(index);
+        if !replayed.is_some_and(|(when, made)| made == fact && when.abs_diff(*at) <= SLACK) {
+            let what = format!(
+                "motion: recorded {fact:?}, replayed {:?}",
+                replayed.map(|(when, made)| (when.as_secs_f64(), made))
+            );
+            if let Some(envelope) = by_seq(*seq) {
+                diverged(&mut report, envelope, what);
+            }
+            break;
+        }
+    }
+    report
+}
+
+/// The emotion machine as the display child runs it: started with the display, an emotion
+/// "shown" whenever the one it would show changes (after an event, or when a timer runs out).
+struct Emotions {
+    rules: EmotionRules,
+    core: Option<EmotionCore>,
+    current: Option<Emotion>,
+    /// When the emotion was last worked out.
+    evaluated: Duration,
+    shown: Vec<(Duration, Emotion)>,
+}
+
+impl Emotions {
+    fn new(rules: EmotionRules) -> Emotions {
+        Emotions { rules, core: None, current: None, evaluated: Duration::ZERO, shown: Vec::new() }
+    }
+
+    fn start(&mut self, now: Duration, state: &RuntimeState) {
+        let mut core = EmotionCore::new(self.rules, now);
+        botronka_feedback::resync(&mut core, state, now);
+        self.core = Some(core);
+        self.current = None;
+        self.show(now);
+    }
+
+    /// The timers that ran out before `now`, each a moment the display looks again.
+    fn before(&mut self, now: Duration) {
+        while let Some(at) = self.core.as_ref().and_then(|core| core.next_change(self.evaluated)) {
+            if at >= now {
+                break;
+            }
+            self.show(at);
+        }
+    }
+
+    fn observe(&mut self, envelope: &Envelope) {
+        let now = envelope.since_start();
+        if let Some(core) = &mut self.core {
+            core.observe(now, envelope.source, &envelope.event);
+            self.show(now);
+        }
+    }
+
+    fn show(&mut self, now: Duration) {
+        let Some(core) = &self.core else { return };
+        self.evaluated = now;
+        let emotion = core.emotion(now);
+        if self.current != Some(emotion) {
+            self.current = Some(emotion);
+            self.shown.push((now, emotion));
+        }
+    }
+}
+
+/// `botronka replay FILE`.
+pub fn main(settings: &Settings, file: &Path) -> anyhow::Result<ExitCode> {
+    let recording = botronka_bus::read_recording(file)?;
+    let report = replay(settings, &recording);
+    crate::cli::print_stdout(&report.render());
+    Ok(if report.divergence.is_none() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
