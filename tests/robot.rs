@@ -849,3 +849,184 @@ fn replay_reads_a_recording_made_with_record_and_reports_no_divergence() {
     assert_eq!(missing.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run.jsonl"));
 }
+
+/// The whole-robot scenario (`tests/data/whole_robot.scenario`) with every real component but the
+/// hardware, in real time. Asserts order, payloads and rule timings from the recording's stamps
+/// (never inference latency, which it prints as figures), and replays the recording.
+mod whole_robot {
+    use std::time::Duration;
+
+    use botronka_bus::motion::MotionAction;
+    use botronka_bus::{Emotion, Envelope, Event, RangeReading, Route, SpeechKind};
+
+    use super::*;
+
+    fn engine(variable: &str) -> String {
+        std::env::var(variable).unwrap_or_else(|_| panic!("real engine missing: {variable} (cargo xtask test sets it)"))
+    }
+
+    fn first(recording: &[Envelope], after: Duration, wanted: impl Fn(&Event) -> bool) -> &Envelope {
+        recording
+            .iter()
+            .find(|envelope| envelope.since_start() >= after && wanted(&envelope.event))
+            .unwrap_or_else(|| panic!("no such event after {after:?}"))
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_whole_robot_greets_drives_stops_refuses_answers_gets_lonely_and_wakes() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (speaker, file) = (dir.path().join("speaker"), dir.path().join("run.jsonl"));
+        let port =
+            std::net::TcpListener::bind("127.0.0.1:0").expect("a free port").local_addr().expect("address").port();
+        let mut settings = settings().as_ref().clone();
+        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
+        settings.sim.camera = "photos".into();
+        settings.sim.fixtures_dir = std::env::var("BOTRONKA_FIXTURES").unwrap_or_else(|_| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/faces").display().to_string()
+        });
+        settings.sim.audio = "speech".into();
+        settings.sim.speaker_dir = speaker.display().to_string();
+        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
+        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
+        let llm = &mut settings.cognition.llm;
+        llm.enabled = true;
+        llm.url = format!("http://127.0.0.1:{port}");
+        llm.server.spawn = true;
+        llm.server.binary = engine("BOTRONKA_LLAMA_SERVER");
+        llm.server.model = engine("BOTRONKA_LLM_MODEL");
+        llm.server.threads = 1;
+        let settings = Arc::new(settings);
+        let text = std::fs::read_to_string(data("whole_robot.scenario")).expect("readable");
+        let scenario = Scenario::parse("whole_robot.scenario", &text).expect("parses");
+        let report =
+            sim::run(Arc::clone(&settings), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
+        let recording = botronka_bus::read_recording(&file).expect("readable");
+        let at = |envelope: &Envelope| envelope.since_start().as_secs_f64();
+        for envelope in &recording {
+            match &envelope.event {
+                Event::UtteranceTranscribed { text, stt_ms } => {
+                    eprintln!("{:6.2} s heard {text:?} ({stt_ms} ms)", at(envelope))
+                }
+                Event::Say(speech) => eprintln!("{:6.2} s said {:?}", at(envelope), speech.text),
+                Event::ReplyDecided(reply) => {
+                    eprintln!("{:6.2} s decided {:?} {:?}", at(envelope), reply.route, reply.decision)
+                }
+                Event::WakeCandidateRecorded { .. } | Event::UtteranceRecorded { .. } => {
+                    eprintln!("{:6.2} s {}", at(envelope), envelope.event.type_name())
+                }
+                _ => {}
+            }
+        }
+        assert!(report.passed(), "{}", report.render());
+
+        // Greeted by name, with a WAV of the robot's voice.
+        let greeting =
+            first(&recording, Duration::ZERO, |e| matches!(e, Event::Say(s) if s.kind == SpeechKind::Greeting));
+        assert!(matches!(&greeting.event, Event::Say(s) if s.text == "Greetings Obama."), "{greeting:?}");
+        first(
+            &recording,
+            greeting.since_start(),
+            |e| matches!(e, Event::SpeechFinished(s) if s.kind == SpeechKind::Greeting),
+        );
+
+        // "move forward for two seconds": transcript → decision → allowed → two seconds of driving.
+        let heard = first(
+            &recording,
+            Duration::ZERO,
+            |e| matches!(e, Event::UtteranceTranscribed { text, .. } if text.to_lowercase().contains("move forward")),
+        );
+        let decided = first(&recording, heard.since_start(), |e| matches!(e, Event::ReplyDecided(r) if r.allowed));
+        assert_eq!(decided.turn, heard.turn);
+        let planned = first(
+            &recording,
+            decided.since_start(),
+            |e| matches!(e, Event::MotionPlanned { plan, .. } if plan.action == MotionAction::Forward),
+        );
+        let started = first(&recording, planned.since_start(), |e| matches!(e, Event::MotionChanged { moving: true }));
+        let stopped = first(&recording, started.since_start(), |e| matches!(e, Event::MotionChanged { moving: false }));
+        let drove = stopped.since_start() - started.since_start();
+        assert!(drove.abs_diff(Duration::from_secs(2)) <= Duration::from_millis(150), "drove {drove:?}");
+
+        // The obstacle: the wheels stop within one sensor period of the reading that showed it close.
+        let period = Duration::from_secs_f64(settings.perception.range.sensor_period_s);
+        let rules = botronka::app::motion_settings(&settings).rules;
+        let limit = rules.forward_limit_cm(0.0);
+        let refused = first(&recording, Duration::from_secs(15), |e| {
+            matches!(e, Event::MotionRefused { kind: botronka_bus::RefusalKind::Obstacle, .. })
+        });
+        let reading = recording
+            .iter()
+            .filter(|e| e.since_start() <= refused.since_start())
+            .rfind(|e| matches!(e.event, Event::DistanceMeasured { .. }))
+            .expect("a reading before the stop");
+        let reaction = refused.since_start() - reading.since_start();
+        assert!(reaction <= period, "stopped {reaction:?} after the last reading");
+        let closest = recording
+            .iter()
+            .filter_map(|e| match &e.event {
+                Event::DistanceMeasured { reading: RangeReading::Measured { cm } } => Some(*cm),
+                _ => None,
+            })
+            .fold(f32::MAX, f32::min);
+        assert!(f64::from(closest) >= settings.actuation.motion.stop_distance_cm, "came as close as {closest} cm");
+
+        // The stranger is refused aloud; the owner's question goes to the LLM and is answered aloud.
+        first(
+            &recording,
+            Duration::from_secs(20),
+            |e| matches!(e, Event::Say(s) if s.text.contains("only a friend or the owner")),
+        );
+        let llm = first(
+            &recording,
+            Duration::from_secs(31),
+            |e| matches!(e, Event::ReplyDecided(r) if r.route == Route::Llm),
+        );
+        let Event::ReplyDecided(reply) = &llm.event else { unreachable!() };
+        assert!(!reply.decision.speak.trim().is_empty() && reply.decision.requires_trust <= 3, "{reply:?}");
+        first(
+            &recording,
+            llm.since_start(),
+            |e| matches!(e, Event::SpeechFinished(s) if s.text == reply.decision.speak || s.kind == SpeechKind::Reply),
+        );
+
+        // LONELY no sooner than lonely_after_s after the last face; then the wake phrase opens the mic.
+        let lonely = first(&recording, Duration::from_secs(48), |e| {
+            matches!(e, Event::EmotionShown { emotion: Emotion::Lonely })
+        });
+        let last_face = recording
+            .iter()
+            .filter(|e| e.since_start() < lonely.since_start())
+            .rfind(|e| matches!(&e.event, Event::IdentityObserved(identity) if identity.face_present))
+            .expect("a face before");
+        let alone = lonely.since_start() - last_face.since_start();
+        assert!(alone.as_secs_f64() >= settings.feedback.display.lonely_after_s, "LONELY after {alone:?}");
+        let woke = first(&recording, lonely.since_start(), |e| matches!(e, Event::WakePhraseDetected { .. }));
+        first(&recording, woke.since_start(), |e| matches!(e, Event::ListeningStarted));
+        let replies = std::fs::read_dir(&speaker).expect("the speaker folder").count();
+        assert!(replies >= 5, "announcement, greeting and replies as WAV files: {replies}");
+
+        // Figures (inference latency: reported, never asserted).
+        for envelope in recording.iter().filter(|e| matches!(e.event, Event::UtteranceRecorded { .. })) {
+            let reply = recording.iter().find(|e| {
+                e.turn == envelope.turn
+                    && e.since_start() > envelope.since_start()
+                    && matches!(&e.event, Event::SpeechStarted(_))
+            });
+            if let Some(reply) = reply {
+                eprintln!(
+                    "figure: end of recording at {:.2} s → first reply audio {:.2} s later",
+                    at(envelope),
+                    at(reply) - at(envelope)
+                );
+            }
+        }
+        eprintln!(
+            "figure: obstacle reading → wheels stopped {:.1} ms (limit {limit:.1} cm)",
+            reaction.as_secs_f64() * 1000.0
+        );
+
+        let replayed = botronka::replay::replay(&settings, &recording);
+        assert_eq!(replayed.divergence, None, "{}", replayed.render());
+    }
+}
