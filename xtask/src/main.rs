@@ -5,6 +5,7 @@
 //! - `cargo xtask bench`: every benchmark.
 //! - `cargo xtask faces`: the emotion PNGs in `docs/faces`.
 //! - `cargo xtask deploy --host HOST|DIR [--dry-run]`: the robot binary for aarch64, to the robot.
+//! - `cargo xtask models [--from DIR]`: the robot's models from upstream, checked by sha256.
 //!
 //! Preparation on a fresh Debian 12 machine: missing apt packages are named and installed (without
 //! asking when `CI=true` or `--yes`), registry packages go into a venv under `~/.cache/botronka`,
@@ -25,6 +26,7 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 
 mod deploy;
+mod models;
 
 #[derive(Debug, Parser)]
 #[command(name = "cargo xtask")]
@@ -55,6 +57,18 @@ enum Task {
     Bench {
         #[arg(long)]
         yes: bool,
+    },
+    /// Fetch the robot's models from their upstream homes (or copy them from a folder), checked by sha256.
+    Models {
+        /// Copy from this folder instead of downloading, and list what it lacks.
+        #[arg(long, value_name = "DIR")]
+        from: Option<PathBuf>,
+        /// The models folder to fill (default ~/.cache/botronka/models).
+        #[arg(long, value_name = "DIR")]
+        into: Option<PathBuf>,
+        /// Fetch every file from this base URL instead of its upstream home (a mirror).
+        #[arg(long, value_name = "URL", conflicts_with = "from")]
+        base_url: Option<String>,
     },
     /// Cross-compile the robot binary for aarch64, check it under qemu, and copy it with the service
     /// files and the missing models to the robot (an ssh HOST) or into a folder standing for its `/`.
@@ -88,6 +102,7 @@ const APT_PACKAGES: &[&str] = &[
     "alsa-utils",
     "espeak-ng",
     "sox",
+    "curl",
 ];
 
 /// Registry packages installed into the cached venv: llama-server (built from source, 12–18 min the
@@ -138,6 +153,26 @@ fn main() -> anyhow::Result<()> {
             std::process::exit(status.code().unwrap_or(1));
         }
         Task::Test { yes } => test(&root, yes, &mut phases),
+        Task::Models { from, into, base_url } => {
+            let into = match into {
+                Some(into) => into,
+                None => cache_dir()?.join("models"),
+            };
+            let downloading = from.is_none();
+            let origin = match from {
+                Some(dir) => models::Origin::Folder(dir),
+                None => models::Origin::Download { base_url },
+            };
+            let outcome = models::fetch(models::MODELS, &into, &origin)?;
+            println!("models in {}: {} kept, {} fetched", into.display(), outcome.kept.len(), outcome.fetched.len());
+            for missing in &outcome.missing {
+                println!("  missing: {missing}");
+            }
+            if downloading && !outcome.missing.is_empty() {
+                bail!("{} model(s) could not be fetched", outcome.missing.len());
+            }
+            Ok(())
+        }
         Task::Deploy { host, dry_run, profile, yes } => {
             let models = find_models(&root)?;
             let destination = deploy::Destination::parse(&host);
