@@ -25,6 +25,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod deploy;
 mod models;
 
@@ -186,8 +187,23 @@ fn main() -> anyhow::Result<()> {
         }
         Task::Bench { yes } => {
             let env = prepare(&root, yes, &mut phases)?;
-            phases.run("bench", || run(cargo(&env).args(["bench", "--workspace", "--all-features"])))?;
+            let printed = phases.run("bench", || {
+                let mut child =
+                    cargo(&env).args(["bench", "--workspace", "--all-features"]).stdout(Stdio::piped()).spawn()?;
+                let stdout = child.stdout.take().context("no stdout")?;
+                let lines: Vec<String> =
+                    BufReader::new(stdout).lines().map_while(Result::ok).inspect(|line| println!("{line}")).collect();
+                let status = child.wait()?;
+                anyhow::ensure!(status.success(), "cargo bench failed ({status})");
+                Ok(lines)
+            })?;
+            let mut rows = bench::criterion_rows(&env.target_dir.join("criterion"))?;
+            rows.extend(printed.iter().filter_map(|line| bench::printed_row(line)));
+            let table = bench::render(&rows);
+            let file = env.target_dir.join("bench-table.md");
+            std::fs::write(&file, &table).with_context(|| format!("cannot write {}", file.display()))?;
             phases.print();
+            println!("\n{table}\n(also in {})", file.display());
             Ok(())
         }
     }
