@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex, PoisonError, Weak};
 use std::time::Duration;
 
 use botronka_bus::policy::AuthorizedMotion;
-use botronka_bus::{ActorContext, Delivery, Event, Source, StopReason};
+use botronka_bus::{AbortOnDrop, ActorContext, Delivery, Event, Source, StopReason};
 use botronka_hal::{Steering, WheelCommand, Wheels};
 use tokio::sync::mpsc;
 use tokio::time::{Instant, MissedTickBehavior, sleep_until};
@@ -249,15 +249,6 @@ async fn watch_deadman(deadman: Weak<Deadman>, limit: Duration) {
         checks.tick().await;
         let Some(deadman) = deadman.upgrade() else { return };
         deadman.check(limit);
-    }
-}
-
-/// Aborts a task when dropped.
-struct AbortOnDrop(tokio::task::JoinHandle<()>);
-
-impl Drop for AbortOnDrop {
-    fn drop(&mut self) {
-        self.0.abort();
     }
 }
 

@@ -14,6 +14,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use botronka_bus::AbortOnDrop;
 use tokio::sync::mpsc;
 
 use crate::vad::{Classifier, Frame};
@@ -129,17 +130,13 @@ impl SimMicrophone {
             .suffix(".wav")
             .tempfile()
             .map_err(|error| format!("cannot make a file for a simulated person's speech: {error}"))?;
-        let output = tokio::process::Command::new("espeak-ng")
-            .args(["-v", "en-us", "-s", "150", "-w"])
-            .arg(wav.path())
-            .args(["--", text])
-            .kill_on_drop(true)
-            .output()
-            .await
-            .map_err(|error| format!("cannot run espeak-ng for a simulated person: {error}"))?;
-        if !output.status.success() {
-            return Err(format!("espeak-ng failed: {}", String::from_utf8_lossy(&output.stderr).trim()));
-        }
+        crate::voice::run_tool(
+            tokio::process::Command::new("espeak-ng")
+                .args(["-v", "en-us", "-s", "150", "-w"])
+                .arg(wav.path())
+                .args(["--", text]),
+        )
+        .await?;
         let speech = crate::stt::read_wav(wav.path())?;
         self.hear(&speech.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect::<Vec<_>>());
         Ok(())
@@ -177,14 +174,5 @@ impl Microphone for SimMicrophone {
             }
         });
         Ok(FrameStream::new(frames, Box::new(AbortOnDrop(playing))))
-    }
-}
-
-/// Stops a task when its owner goes.
-struct AbortOnDrop(tokio::task::JoinHandle<()>);
-
-impl Drop for AbortOnDrop {
-    fn drop(&mut self) {
-        self.0.abort();
     }
 }

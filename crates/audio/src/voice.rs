@@ -304,21 +304,19 @@ impl Synthesiser for Espeak {
 
     fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
         Box::pin(async move {
-            let output = Command::new("espeak-ng")
-                .args(["-v", &self.voice, "-w"])
-                .arg(out)
-                .arg("--")
-                .arg(text)
-                .kill_on_drop(true)
-                .output()
-                .await
-                .map_err(|error| format!("cannot run espeak-ng: {error}"))?;
-            if output.status.success() {
-                Ok(())
-            } else {
-                Err(format!("espeak-ng failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
-            }
+            run_tool(Command::new("espeak-ng").args(["-v", &self.voice, "-w"]).arg(out).arg("--").arg(text)).await
         })
+    }
+}
+
+/// Runs a tool to its end (killed if the caller gives up); a failure says what it printed.
+pub(crate) async fn run_tool(command: &mut Command) -> Result<(), String> {
+    let program = command.as_std().get_program().to_string_lossy().into_owned();
+    let output = command.kill_on_drop(true).output().await.map_err(|error| format!("cannot run {program}: {error}"))?;
+    if output.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{program} failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
     }
 }
 
@@ -336,17 +334,7 @@ impl Player for Aplay {
             if !self.device.is_empty() {
                 command.args(["-D", &self.device]);
             }
-            let output = command
-                .arg(wav)
-                .kill_on_drop(true)
-                .output()
-                .await
-                .map_err(|error| format!("cannot run aplay: {error}"))?;
-            if output.status.success() {
-                Ok(())
-            } else {
-                Err(format!("aplay failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
-            }
+            run_tool(command.arg(wav)).await
         })
     }
 }

@@ -61,15 +61,7 @@ impl Microphone for ScriptedMic {
                 }
             }
         });
-        Ok(FrameStream::new(stream, Box::new(Abort(task))))
-    }
-}
-
-struct Abort(tokio::task::JoinHandle<()>);
-
-impl Drop for Abort {
-    fn drop(&mut self) {
-        self.0.abort();
+        Ok(FrameStream::new(stream, Box::new(botronka_bus::AbortOnDrop(task))))
     }
 }
 

@@ -71,9 +71,19 @@ pub struct ActorContext {
 }
 
 impl ActorContext {
-    /// For a child whose behaviour is not built yet: says so once, then waits for shutdown.
+    /// For a child that has nothing to do in this build: says so once, then waits for shutdown.
     pub async fn idle_until_shutdown(&self, child: Source, missing: &str) {
         tracing::info!(%child, "{missing}");
         self.shutdown.cancelled().await;
+    }
+}
+
+/// Aborts a helper task when its owner goes (a child's watchdog, a device's feeder).
+#[derive(Debug)]
+pub struct AbortOnDrop(pub tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
