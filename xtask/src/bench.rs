@@ -42,10 +42,14 @@ pub fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
 pub fn criterion_rows(criterion: &Path) -> anyhow::Result<Vec<Row>> {
     let mut rows = Vec::new();
     let Ok(groups) = std::fs::read_dir(criterion) else { return Ok(rows) };
+    // `<group>/<bench>/new` for grouped benches, `<bench>/new` for single ones.
     let mut folders: Vec<_> = groups
         .flatten()
-        .flat_map(|group| std::fs::read_dir(group.path()).into_iter().flatten().flatten())
-        .map(|bench| bench.path().join("new"))
+        .flat_map(|group| {
+            let nested = std::fs::read_dir(group.path()).into_iter().flatten().flatten().map(|bench| bench.path());
+            std::iter::once(group.path()).chain(nested).collect::<Vec<_>>()
+        })
+        .map(|bench| bench.join("new"))
         .filter(|new| new.join("benchmark.json").is_file())
         .collect();
     folders.sort();
@@ -66,9 +70,11 @@ pub fn criterion_rows(criterion: &Path) -> anyhow::Result<Vec<Row>> {
             .zip(sample["iters"].as_array().into_iter().flatten())
             .filter_map(|(time, iters)| Some(time.as_f64()? / iters.as_f64()?.max(1.0)))
             .collect();
+        let figure: Vec<&str> =
+            [&benchmark["function_id"], &benchmark["value_str"]].into_iter().filter_map(|part| part.as_str()).collect();
         rows.push(Row {
             component: benchmark["group_id"].as_str().unwrap_or_default().to_owned(),
-            figure: benchmark["function_id"].as_str().unwrap_or_default().to_owned(),
+            figure: if figure.is_empty() { "—".into() } else { figure.join(", ") },
             median: human(median),
             p99: quantile(&mut per_iteration, 0.99).map_or_else(|| "—".into(), human),
         });
@@ -88,6 +94,17 @@ pub fn printed_row(line: &str) -> Option<Row> {
         median: median.trim().to_owned(),
         p99: p99.trim().to_owned(),
     })
+}
+
+/// The benches' output of the last run, kept in the target folder for `--table`.
+pub const PRINTED: &str = "bench-output.txt";
+
+/// The table of the last run in `target`: criterion's results and the figures the benches printed.
+pub fn table(target: &Path) -> anyhow::Result<String> {
+    let mut rows = criterion_rows(&target.join("criterion"))?;
+    let printed = std::fs::read_to_string(target.join(PRINTED)).unwrap_or_default();
+    rows.extend(printed.lines().filter_map(printed_row));
+    Ok(render(&rows))
 }
 
 /// The table as Markdown.

@@ -54,10 +54,13 @@ enum Task {
     },
     /// Draw the seven emotion faces into docs/faces (PNG), as the README shows them.
     Faces,
-    /// Run every benchmark.
+    /// Run every benchmark, then print one table of the results.
     Bench {
         #[arg(long)]
         yes: bool,
+        /// Only print the table of the last results.
+        #[arg(long)]
+        table: bool,
     },
     /// Fetch the robot's models from their upstream homes (or copy them from a folder), checked by sha256.
     Models {
@@ -185,7 +188,13 @@ fn main() -> anyhow::Result<()> {
                 .args(["run", "--quiet", "--bin", "botronka", "--", "faces", "--out"])
                 .arg(&out))
         }
-        Task::Bench { yes } => {
+        Task::Bench { table: true, .. } => {
+            let target = std::env::var_os("CARGO_TARGET_DIR")
+                .map_or_else(|| cache_dir().map(|cache| cache.join("target")), |dir| Ok(PathBuf::from(dir)))?;
+            println!("{}", bench::table(&target)?);
+            Ok(())
+        }
+        Task::Bench { yes, table: false } => {
             let env = prepare(&root, yes, &mut phases)?;
             let printed = phases.run("bench", || {
                 let mut child =
@@ -197,9 +206,8 @@ fn main() -> anyhow::Result<()> {
                 anyhow::ensure!(status.success(), "cargo bench failed ({status})");
                 Ok(lines)
             })?;
-            let mut rows = bench::criterion_rows(&env.target_dir.join("criterion"))?;
-            rows.extend(printed.iter().filter_map(|line| bench::printed_row(line)));
-            let table = bench::render(&rows);
+            std::fs::write(env.target_dir.join(bench::PRINTED), printed.join("\n"))?;
+            let table = bench::table(&env.target_dir)?;
             let file = env.target_dir.join("bench-table.md");
             std::fs::write(&file, &table).with_context(|| format!("cannot write {}", file.display()))?;
             phases.print();
