@@ -35,7 +35,9 @@
 //! | `buzzer_countdown` | [`Event::Beep`] (every pattern) |
 //! | `buzzer_state` | [`Event::BuzzerChanged`] |
 //!
-//! New facts: [`Event::MotionRefused`] (policy gate, interlock, late plans) and [`Event::EmotionShown`].
+//! New facts: [`Event::MotionRefused`] (policy gate, interlock, late plans, under-voltage),
+//! [`Event::MotionPlanned`] (a record of each plan actuation received, for replay),
+//! [`Event::EmotionShown`] and [`Event::HealthChanged`] (power, throttling, temperature, disk, memory).
 //!
 //! System events have no original: [`Event::ActorStarted`], [`Event::ActorFailed`],
 //! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],

@@ -1,13 +1,16 @@
-//! Perception: who is in front of the robot (vision) and how far the way ahead is clear (range).
+//! Perception: who is in front of the robot (vision), how far the way ahead is clear (range), and
+//! how the body itself is (health).
 //!
 //! Children run by the supervisor:
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
+//! | `health` | [`health::run`] | a [`Body`](health::Body): `get_throttled`, CPU temperature, disk, memory | `HealthChanged` when something changes |
 //! | `range` | [`range::run`] | a [`RangeFinder`](botronka_hal::RangeFinder) | `DistanceMeasured` every `perception.range.sensor_period_s` |
 //! | `vision` | [`vision::run`] | a face source, the people database, jobs on the people desk | `IdentityObserved`, `VisionFailed`, `PeopleAnswered` |
 //!
 //! Timing rules and their keys:
+//! - the body sampled every `health.period_s` (5 s); a change is published at once;
 //! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up;
 //! - vision (perception issue): detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
 //!   stability gate `vision.stable_k` of `vision.stable_window`, presence hold `vision.presence_hold_s`,
@@ -15,9 +18,10 @@
 //!
 //! Failure behaviour: each child returns an error (or panics) and is restarted by the supervisor;
 //! `range` is critical (motion stops and the process exits when it cannot be kept running), `vision`
-//! degrades to `no_vision` (everyone UNKNOWN, motion locked).
+//! degrades to `no_vision` (everyone UNKNOWN, motion locked), `health` to `no_health` (its last
+//! report stands: a crashed monitor never clears an under-voltage).
 //!
-//! Built so far: the range loop with its filter and the HC-SR04 driver; the people database
+//! Built: the health monitor ([`health`]); the range loop with its filter and the HC-SR04 driver; the people database
 //! ([`people`]) and the vision child ([`vision`]: matching, stability gate, presence hold, people
 //! jobs, reload on change) over a [`FaceSource`](vision::FaceSource): on the robot
 //! [`camera::CameraFaces`] (the Pi camera through `rpicam-vid`, and the [`face`] engine: YuNet +
