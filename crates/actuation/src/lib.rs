@@ -4,7 +4,7 @@
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
-//! | `motion` | [`run_motion`] | authorised motion plans (a private `mpsc`, never the bus), `Stop` from anyone, the range `watch` | `MotionChanged`, the wheel and steering pins |
+//! | `motion` | [`run_motion`] | authorised motion plans (a private `mpsc`, never the bus), `Stop` from anyone, the range and the body's health from the state `watch` | `MotionPlanned` (a record), `MotionChanged`, `MotionRefused`, the wheel and steering pins |
 //!
 //! Timing rules and their keys (motion issue, seed §9):
 //! - a plan older than `motion.command_ttl_s` on arrival is dropped;
@@ -16,11 +16,13 @@
 //! - follow mode pulses `motion.follow_pulse_s`, re-plans every `motion.follow_replan_s`, holds within
 //!   `motion.follow_tolerance_cm`;
 //! - follow mode ends after `motion.follow_max_s` (the original never ended it);
-//! - the steering coils are released after `steering.release_after_s` idle.
+//! - the steering coils are released after `steering.release_after_s` idle;
+//! - while the health monitor reports under-voltage nothing moves: every plan but a stop is refused
+//!   and a drive under way stops.
 //!
 //! Last line of defence: a native crash the process cannot catch (SIGSEGV or SIGILL in an inference
 //! library, SIGKILL, the OOM killer) runs no drop guard. systemd's `ExecStopPost=botronka safe-stop`
-//! then sets every motor pin low from a fresh process; the deployment issue installs it.
+//! then sets every motor pin low from a fresh process (`deploy/botronka.service`).
 //!
 //! Failure behaviour: critical. The wheels are owned by a [`StopOnDrop`] guard, so a returning or
 //! panicking motion task stops them; when the child exceeds its restart intensity the supervisor stops
