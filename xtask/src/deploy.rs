@@ -214,17 +214,26 @@ fn step(dry_run: bool, what: &str, command: &mut Command) -> anyhow::Result<()> 
 fn to_folder(options: &Deploy<'_>, bundle: &Path, dir: &Path) -> anyhow::Result<()> {
     let staged = dir.join("opt/botronka/bundle");
     let models = dir.join("var/lib/botronka/models");
-    for folder in [&staged, &models] {
-        std::fs::create_dir_all(folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    if !options.dry_run {
+        for folder in [&staged, &models] {
+            std::fs::create_dir_all(folder).with_context(|| format!("cannot create {}", folder.display()))?;
+        }
     }
-    run(rsync(options.dry_run).arg(format!("{}/", bundle.display())).arg(&staged))?;
-    run(rsync(options.dry_run).arg("--ignore-existing").arg(format!("{}/", options.models.display())).arg(&models))?;
+    run(rsync(options.dry_run).arg("--mkpath").arg(format!("{}/", bundle.display())).arg(&staged))?;
+    run(rsync(options.dry_run)
+        .args(["--ignore-existing", "--mkpath"])
+        .arg(format!("{}/", options.models.display()))
+        .arg(&models))?;
     step(
         options.dry_run,
         "install",
         Command::new("sh").arg(staged.join("install.sh")).arg("--root").arg(dir).arg("--no-venv"),
     )?;
-    eprintln!("xtask: deployed into the folder {} (a robot would restart botronka.service now)", dir.display());
+    if options.dry_run {
+        eprintln!("xtask: dry run into {}: nothing was copied or installed", dir.display());
+    } else {
+        eprintln!("xtask: deployed into the folder {} (a robot would restart botronka.service now)", dir.display());
+    }
     Ok(())
 }
 

@@ -258,15 +258,26 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     // into a folder standing for the robot's `/`.
     let robot = cache_dir()?.join("deploy-check");
     let _ = std::fs::remove_dir_all(&robot);
+    let dry = cache_dir()?.join("deploy-dry-run");
+    let _ = std::fs::remove_dir_all(&dry);
     phases.run("aarch64 deploy", || {
-        deploy::deploy(&deploy::Deploy {
-            root,
-            destination: deploy::Destination::Folder(robot.clone()),
-            dry_run: false,
-            profile: "cross-check".into(),
-            models: env.models.clone(),
-            yes,
-        })
+        for (folder, dry_run) in [(&robot, false), (&dry, true)] {
+            deploy::deploy(&deploy::Deploy {
+                root,
+                destination: deploy::Destination::Folder(folder.clone()),
+                dry_run,
+                profile: "cross-check".into(),
+                models: env.models.clone(),
+                yes,
+            })?;
+        }
+        anyhow::ensure!(
+            robot.join("usr/local/bin/botronka").is_file(),
+            "the deploy left no binary in {}",
+            robot.display()
+        );
+        anyhow::ensure!(!dry.exists(), "the dry run wrote into {}", dry.display());
+        Ok(())
     })?;
     phases.print();
     println!("\nreal-engine tests run per crate:");
