@@ -960,8 +960,11 @@ mod whole_robot {
             .filter(|e| e.since_start() <= refused.since_start())
             .rfind(|e| matches!(e.event, Event::DistanceMeasured { .. }))
             .expect("a reading before the stop");
+        // Between readings the interlock predicts the gap, checked every motion loop period: the stop
+        // comes within one sensor period (plus that check) of the last reading.
         let reaction = refused.since_start() - reading.since_start();
-        assert!(reaction <= period, "stopped {reaction:?} after the last reading");
+        let loop_period = botronka::app::motion_settings(&settings).loop_period;
+        assert!(reaction <= period + loop_period, "stopped {reaction:?} after the last reading");
         let closest = recording
             .iter()
             .filter_map(|e| match &e.event {
