@@ -58,11 +58,11 @@ fn listen(whisper: &Whisper, rules: &WakeRules, settings: &Settings, file: &Path
         Ok(samples) => samples,
         Err(error) => return Report::Failed { file: name, error },
     };
-    let pcm: Vec<i16> = samples.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect();
+    let pcm = botronka_audio::f32_to_pcm(&samples);
     let mut heard = Vec::new();
     let started = std::time::Instant::now();
     for segment in segments(&pcm, &settings.audio.vad) {
-        let clip: Vec<f32> = segment.samples.iter().map(|&s| f32::from(s) / 32768.0).collect();
+        let clip = botronka_audio::pcm_to_f32(&segment.samples);
         match whisper.transcribe(&clip, Arc::new(AtomicBool::new(false))) {
             Ok(text) => {
                 let text = text.unwrap_or_default();

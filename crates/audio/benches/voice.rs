@@ -69,7 +69,7 @@ fn stt(c: &mut Criterion) {
     let hearing =
         HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&resident)))), inbox };
     runtime.spawn(run_stt(ctx, hearing));
-    let pcm: Vec<i16> = samples.iter().map(|&s| (s * 32767.0) as i16).collect();
+    let pcm = botronka_audio::f32_to_pcm(&samples);
     let mut probe = runtime.block_on(async { Probe::new(&bus) });
     let mut group = c.benchmark_group("hearing");
     group.sample_size(10).measurement_time(Duration::from_secs(20));

@@ -185,7 +185,7 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
             continue;
         };
         let started = ctx.bus.since_start();
-        let samples = clip.samples.iter().map(|&s| f32::from(s) / 32768.0).collect();
+        let samples = crate::pcm_to_f32(&clip.samples);
         let job = tokio::time::timeout(timeout, transcriber.transcribe(samples));
         tokio::pin!(job);
         let result = loop {
@@ -201,13 +201,12 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
             }
         };
         let stt = ctx.bus.since_start().saturating_sub(started);
-        let stt_ms = u32::try_from(stt.as_millis()).unwrap_or(u32::MAX);
         let audio_ms = clip.samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE);
         tracing::info!(
             kind = ?clip.kind,
             audio_ms,
             waited_ms = started.saturating_sub(clip.ended_at).as_millis(),
-            stt_ms,
+            stt_ms = stt.as_millis(),
             "transcribed"
         );
         publish(&ctx, config, &rules, clip, result, stt);

@@ -58,6 +58,16 @@ pub use speech::{PLAYBACK_MARGIN, Prepared, SimVoice, Voice, run_tts};
 /// The sample rate of every frame, clip and model input: whisper and webrtc-vad work at 16 kHz.
 pub const SAMPLE_RATE: u32 = 16_000;
 
+/// 16-bit PCM (the VAD's and the microphone's) as whisper's f32 in −1..1.
+pub fn pcm_to_f32(samples: &[i16]) -> Vec<f32> {
+    samples.iter().map(|&s| f32::from(s) / 32768.0).collect()
+}
+
+/// f32 audio (a WAV's, whisper's) as 16-bit PCM, clipped to full scale.
+pub fn f32_to_pcm(samples: &[f32]) -> Vec<i16> {
+    samples.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect()
+}
+
 /// `[audio]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

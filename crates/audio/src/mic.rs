@@ -138,7 +138,7 @@ impl SimMicrophone {
         )
         .await?;
         let speech = crate::stt::read_wav(wav.path())?;
-        self.hear(&speech.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect::<Vec<_>>());
+        self.hear(&crate::f32_to_pcm(&speech));
         Ok(())
     }
 

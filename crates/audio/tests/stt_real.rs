@@ -37,7 +37,7 @@ fn robot_commands_transcribe_exactly_and_wake_phrases_wake() {
         let audio = with_silence(&[read_wav(&speak(dir.path(), command)).expect("readable")], 0.7);
         let found = segments(&audio, &vad);
         assert_eq!(found.len(), 1, "{command:?}: {} segments", found.len());
-        let samples: Vec<f32> = found[0].samples.iter().map(|&s| f32::from(s) / 32768.0).collect();
+        let samples = botronka_audio::pcm_to_f32(&found[0].samples);
         let started = std::time::Instant::now();
         let text = transcribe(&whisper, &samples);
         eprintln!("stt: {command:?} → {text:?} in {} ms", started.elapsed().as_millis());
@@ -92,7 +92,7 @@ fn with_silence(clips: &[Vec<f32>], gap_s: f64) -> Vec<i16> {
     let gap = vec![0_i16; (16_000.0 * gap_s) as usize];
     let mut audio = gap.clone();
     for clip in clips {
-        audio.extend(clip.iter().map(|&s| (s * 32767.0) as i16));
+        audio.extend(botronka_audio::f32_to_pcm(clip));
         audio.extend_from_slice(&gap);
     }
     audio
