@@ -140,14 +140,10 @@ impl Greeter {
     }
 }
 
-/// The seed §5.3 hold after a greeting: the mic opens for the answer whatever the mode.
+/// The seed §5.3 hold after a greeting: the mic opens for the answer whatever the mode (it stays
+/// shut while the robot speaks, moves or beeps, which `mic_muted` covers, and while the LLM thinks).
 fn held_open(state: &RuntimeState, hold_until: Option<Duration>, now: Duration) -> bool {
-    hold_until.is_some_and(|until| now < until)
-        && state.face_present
-        && !state.mic_muted()
-        && !state.tts_playing
-        && !state.moving
-        && !state.llm_thinking
+    hold_until.is_some_and(|until| now < until) && state.face_present && !state.mic_muted() && !state.llm_thinking
 }
 
 /// Runs until shutdown; without a microphone it only greets (the simulator's text mode hands
