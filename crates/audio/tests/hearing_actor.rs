@@ -255,3 +255,18 @@ async fn a_wake_candidate_that_waited_too_long_is_dropped() {
     clips.send(clip(ClipKind::WakeCandidate)).await.unwrap();
     probe.expect(Duration::from_secs(7), |e| matches!(e, Event::WakePhraseDetected { .. })).await;
 }
+
+#[tokio::test(start_paused = true)]
+async fn after_a_greeting_the_mic_is_held_open_for_the_answer_even_while_the_agent_thinks() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    // The agent is thinking about an earlier turn: normal listening stays shut (seed §5.3).
+    robot.bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a story".into(), stt_ms: 5 });
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    let before = robot.probe.collect_for(Duration::from_millis(700)).await;
+    assert!(!before.iter().any(|e| matches!(e.event, Event::ListeningStarted)), "shut while thinking: {before:?}");
+    let greeting = robot.probe.expect(Duration::from_secs(2), said("Greetings Anna.")).await;
+    let hold = Duration::from_secs_f64(config().greeting.min_open_s);
+    // (a wake probe that began before the face arrived finishes first)
+    let opened = robot.probe.expect(hold, |e| matches!(e, Event::ListeningStarted)).await;
+    assert!(opened.since_start() < greeting.since_start() + hold, "held open for the answer");
+}
