@@ -113,6 +113,15 @@ pub fn main() -> ExitCode {
         Ok(loaded) => loaded,
         Err(error) => {
             eprintln!("botronka: {error}");
+            // The wheels must stop whatever the configuration says: safe-stop still tries.
+            if let Command::SafeStop { sim } = cli.command {
+                let fallback = load(None, &Environ::current()).or_else(|_| load(None, &Environ::default()));
+                if let Ok(fallback) = fallback {
+                    if let Err(error) = safe_stop(&fallback.settings, sim) {
+                        eprintln!("botronka: {error:#}");
+                    }
+                }
+            }
             return ExitCode::from(EXIT_CONFIG);
         }
     };
@@ -149,6 +158,10 @@ fn print_config(loaded: &crate::settings::Loaded) -> anyhow::Result<ExitCode> {
     }
     out.push_str(&toml::to_string(&loaded.settings).context("cannot print the configuration as TOML")?);
     print_stdout(&out);
+    // A missing model is a warning: the configuration is valid, and the rest of the robot works.
+    for missing in crate::parts::missing_parts(&loaded.settings) {
+        eprintln!("botronka: warning: {:?} will not work: {}", missing.part, missing.problem);
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -193,6 +206,7 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let systemd = crate::systemd::Notifier::from_env().map(|notifier| {
             tokio::spawn(crate::systemd::run(bus.clone(), notifier, crate::systemd::watchdog_period(), told.clone()))
         });
+        let announcing = crate::parts::announce(&bus, &crate::parts::missing_parts(&settings));
         let supervisor = children(&settings, &devices, &channels).into_iter().fold(
             Supervisor::new(
                 bus.clone(),
@@ -203,6 +217,9 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
             Supervisor::child,
         );
         let exit = supervisor.run().await;
+        if let Some(announcing) = announcing {
+            announcing.abort();
+        }
         told.cancel();
         if let Some(systemd) = systemd {
             let _ = systemd.await;
@@ -220,8 +237,14 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
 
 /// The last line of defence after a crash the process could not catch (SIGKILL, SIGSEGV, SIGILL in
 /// an inference library): set every motor pin low from a fresh process.
+/// Lowers every pin the robot ever drives: the configured motor pins and, always, the compiled-in
+/// defaults (a changed or broken configuration must not leave the old pins driving).
 fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
-    let pins = crate::app::motor_pins(settings);
+    let defaults = load(None, &Environ::default()).context("the built-in configuration does not load")?;
+    let mut pins: Vec<u8> = crate::app::motor_pins(settings).to_vec();
+    pins.extend(crate::app::motor_pins(&defaults.settings));
+    pins.sort_unstable();
+    pins.dedup();
     if sim {
         let file = &settings.sim.gpio_state_file;
         anyhow::ensure!(!file.is_empty(), "sim.gpio_state_file is not set: there is no simulated GPIO to stop");
@@ -287,7 +310,13 @@ fn chat(
     let vision_config = settings.perception.vision.clone();
     runtime.spawn(async move { botronka_perception::vision::run(vision_ctx, &vision_config, eyes).await });
     let is_owner = trust == botronka_bus::Trust::Owner;
-    let present = Present { person: person.clone(), trust, owner_in_view: is_owner, owner_recently_seen: is_owner };
+    let present = Present {
+        person: person.clone(),
+        trust,
+        owner_in_view: is_owner,
+        owner_alone: is_owner,
+        owner_recently_seen: is_owner,
+    };
     let mut pending = None;
     let started = runtime.block_on(async { tokio::time::Instant::now() });
     let agent = crate::app::agent_settings(settings);

@@ -8,7 +8,7 @@ use anyhow::Context as _;
 use botronka_bus::Trust;
 use botronka_bus::people::PersonName;
 use botronka_perception::face::FaceEngine;
-use botronka_perception::people::{LastOwner, PeopleDb, Person, import_original, mean_unit};
+use botronka_perception::people::{LastOwner, ORIGINAL_MODEL, PeopleDb, Person, import_original, mean_unit};
 use clap::Subcommand;
 
 use crate::settings::Settings;
@@ -96,7 +96,8 @@ pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> 
             out(format!("removed {}\n", removed.name));
         }
         PeopleCommand::Import { face_db, trust_map } => {
-            let people = import_original(&face_db, &trust_map)?;
+            let vision = &settings.perception.vision;
+            let people = import_original(&face_db, &trust_map, vision.default_trust)?;
             let (mut db, _) = PeopleDb::open_recovering(&path)?;
             for person in people {
                 let (name, trust) = (person.name.clone(), person.trust);
@@ -106,6 +107,14 @@ pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> 
                 }
             }
             db.save()?;
+            if vision.embedder != ORIGINAL_MODEL {
+                eprintln!(
+                    "botronka: the imported faces are {ORIGINAL_MODEL} embeddings (the original's recogniser), and this robot recognises with {}: \
+                     nobody imported is recognised until they are enrolled again (botronka people add NAME --trust LEVEL --from-images PHOTO…), \
+                     or set perception.vision.embedder = \"{ORIGINAL_MODEL}\" with the SFace model",
+                    vision.embedder
+                );
+            }
         }
         PeopleCommand::Identify { images, json } => {
             let db = PeopleDb::load(&path)?;

@@ -21,7 +21,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use botronka_actuation::{Input, MotionCore, Output};
-use botronka_bus::motion::{GrammarLimits, MotionAction};
+use botronka_bus::motion::MotionAction;
 use botronka_bus::policy::{MotionPolicy, Requester};
 use botronka_bus::{Emotion, Envelope, Event, RefusalKind, RuntimeState, Source, TurnId};
 use botronka_cognition::gate::judge;
@@ -88,10 +88,6 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
     let mut recorded_emotions: Vec<(Duration, u64, Emotion)> = Vec::new();
     let mut requesters: HashMap<TurnId, Requester> = HashMap::new();
     let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
-    let limits = GrammarLimits {
-        max_drive_s: settings.actuation.motion.max_drive_s,
-        cm_per_s: settings.actuation.motion.cm_per_s,
-    };
     let mut last_tick = Duration::ZERO;
     let mut previous: Option<&Envelope> = None;
     let diverged = |report: &mut Report, envelope: &Envelope, what: String| {
@@ -171,7 +167,7 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
                     .turn
                     .and_then(|turn| requesters.get(&turn).cloned())
                     .unwrap_or(Requester { person: state.person.clone(), trust: state.trust });
-                let verdict = judge(&reply.decision, &requester, policy, limits, envelope.turn);
+                let verdict = judge(&reply.decision, &requester, policy, envelope.turn);
                 report.verdicts += 1;
                 if verdict.allowed() != reply.allowed {
                     let what = format!(

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_bus::RangeReading;
-use botronka_hal::{Frame, WheelCommand};
+use botronka_hal::{FRAME_HEIGHT, FRAME_WIDTH, Frame, WheelCommand};
 
 use crate::app::Devices;
 use crate::settings::Settings;
@@ -41,7 +41,8 @@ fn check(part: &'static str, outcome: Result<String, String>) -> Check {
 }
 
 /// The panel's test pattern: a border and a checkerboard of 8-pixel squares.
-pub fn test_pattern(width: u32, height: u32) -> Frame {
+pub fn test_pattern() -> Frame {
+    let (width, height) = (FRAME_WIDTH, FRAME_HEIGHT);
     let mut frame = Frame::default();
     for y in 0..height {
         for x in 0..width {
@@ -81,9 +82,8 @@ pub async fn run(settings: &Settings, devices: &Devices, motors: bool, i2c: Resu
     checks.push(check(
         "display",
         (devices.display)().map_err(|e| e.to_string()).and_then(|mut panel| {
-            let (width, height) = (settings.feedback.display.width, settings.feedback.display.height);
-            panel.show(&test_pattern(width, height)).map_err(|e| e.to_string())?;
-            Ok(format!("test pattern shown on {width}×{height}"))
+            panel.show(&test_pattern()).map_err(|e| e.to_string())?;
+            Ok(format!("test pattern shown on {FRAME_WIDTH}×{FRAME_HEIGHT}"))
         }),
     ));
     checks.push(check("buzzer", chirp(devices).await));
@@ -111,7 +111,7 @@ async fn pings(settings: &Settings, devices: &Devices) -> Result<String, String>
     let mut readings = Vec::new();
     for _ in 0..10 {
         tokio::time::sleep(period).await;
-        readings.push(sensor.read());
+        readings.push(sensor.read().map_or(RangeReading::Fault { reason: "no new measurement".into() }, |s| s.reading));
     }
     let (stats, failed) = ping_statistics(&readings);
     let measured = readings.iter().filter_map(echo_cm).count();
@@ -236,7 +236,18 @@ fn sim_devices(settings: &Settings) -> anyhow::Result<Devices> {
 async fn robot(settings: &Settings, motors: bool) -> anyhow::Result<Vec<Check>> {
     let devices = Devices::robot(settings);
     let i2c = i2c_scan(settings.feedback.display.i2c_bus, u16::from(settings.feedback.display.address));
-    Ok(run(settings, &devices, motors, i2c).await)
+    let mut checks = vec![check("models", models(settings))];
+    checks.extend(run(settings, &devices, motors, i2c).await);
+    Ok(checks)
+}
+
+/// Every model file a part needs is there and readable; a failure names each missing file.
+pub fn models(settings: &Settings) -> Result<String, String> {
+    let missing = crate::parts::missing_parts(settings);
+    if missing.is_empty() {
+        return Ok(format!("every model file is in {}", settings.paths.models_dir.display()));
+    }
+    Err(missing.iter().map(|m| format!("{:?}: {}", m.part, m.problem)).collect::<Vec<_>>().join("; "))
 }
 
 #[cfg(not(feature = "rpi"))]
@@ -285,7 +296,7 @@ mod tests {
 
     #[test]
     fn the_pattern_has_a_border_and_squares() {
-        let frame = test_pattern(128, 64);
+        let frame = test_pattern();
         assert!(frame.get(0, 0) && frame.get(127, 63) && frame.get(64, 0));
         assert!(frame.get(1, 1) && !frame.get(9, 1) && frame.get(17, 1));
     }

@@ -242,6 +242,57 @@ mod tests {
         path
     }
 
+    /// Every key of `config/default.toml` is read by code other than its declaration and its range
+    /// check: a key that nothing reads is a promise the robot does not keep. (A key whose name is
+    /// shared with a read field elsewhere can slip through; distinct names are the norm here.)
+    #[test]
+    fn every_configuration_key_is_read_somewhere() {
+        fn leaves(table: &toml::Table, path: &str, out: &mut Vec<(String, String)>) {
+            for (key, value) in table {
+                match value {
+                    toml::Value::Table(inner) => leaves(inner, &format!("{path}{key}."), out),
+                    _ => out.push((format!("{path}{key}"), key.clone())),
+                }
+            }
+        }
+        fn sources(dir: &Path, out: &mut String) {
+            let Ok(entries) = std::fs::read_dir(dir) else { return };
+            for entry in entries.flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    sources(&path, out);
+                } else if path.extension().is_some_and(|ext| ext == "rs") {
+                    let text = std::fs::read_to_string(&path).unwrap_or_default();
+                    // Only code: no comments, no field declarations, no range checks.
+                    let code = text.lines().map(str::trim).filter(|line| {
+                        !(line.starts_with("//") || line.starts_with("pub ") || line.contains("check."))
+                    });
+                    for line in code {
+                        out.push_str(line);
+                        out.push('\n');
+                    }
+                }
+            }
+        }
+        let defaults: toml::Table = toml::from_str(DEFAULT_TOML).expect("the defaults parse");
+        let mut keys = Vec::new();
+        leaves(&defaults, "", &mut keys);
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut code = String::new();
+        sources(&root.join("src"), &mut code);
+        for krate in std::fs::read_dir(root.join("crates")).expect("crates").flatten() {
+            sources(&krate.path().join("src"), &mut code);
+        }
+        let read = |key: &str| {
+            let field = format!(".{key}");
+            code.match_indices(&field).any(|(at, _)| {
+                code[at + field.len()..].chars().next().is_none_or(|next| !(next.is_alphanumeric() || next == '_'))
+            })
+        };
+        let unread: Vec<&str> = keys.iter().filter(|(_, key)| !read(key)).map(|(path, _)| path.as_str()).collect();
+        assert!(unread.is_empty(), "keys of config/default.toml that no code reads: {unread:?}");
+    }
+
     #[test]
     fn the_defaults_are_valid_and_hold_the_originals_values() {
         let loaded = load(None, &Environ::default()).expect("defaults load");
@@ -306,7 +357,7 @@ mod tests {
             ("BOTRONKA_CONFIG", path.to_str().expect("utf-8")),
             ("BOTRONKA__ACTUATION__MOTION__MAX_DRIVE_S", "4"),
             ("BOTRONKA_MODELS", "../shared/models"),
-            ("BOTRONKA_REQUIRE_REAL", "1"),
+            ("BOTRONKA_LLAMA_SERVER", "/opt/llama-server"),
         ]);
         let loaded = load(None, &environ).expect("loads");
         assert_eq!(loaded.settings.actuation.motion.max_drive_s, 4.0);

@@ -203,7 +203,7 @@ async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<Authori
     };
     let requester = Requester { person: None, trust };
     let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
-    match authorize(plan, None, &requester, policy, None) {
+    match authorize(plan, Trust::Unknown, &requester, policy, None) {
         Ok(authorized) => {
             if plans.send(authorized).await.is_err() {
                 tracing::warn!("operator: the motion child is not listening");

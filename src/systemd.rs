@@ -1,24 +1,28 @@
-//! systemd integration: `READY=1` once the robot has come up, `WATCHDOG=1` only while it is
-//! healthy, `STOPPING=1` on the way out (`sd_notify` over `$NOTIFY_SOCKET`, no library needed).
+//! systemd integration: `READY=1` once the robot has come up, `WATCHDOG=1` only while its
+//! critical loops turn, `STOPPING=1` on the way out (`sd_notify` over `$NOTIFY_SOCKET`, no library
+//! needed).
 //!
 //! ```text
-//!  bus ──▶ Vitals (pure) ──▶ ready?    every child started, a fresh range reading, no critical child down
+//!  bus ──▶ Vitals (pure) ──▶ ready?    every child started, no critical child down
 //!                      └──▶ healthy?  motion and range running (not failed, not waiting to restart)
-//!                                      and a range reading within `STALE_RANGE`
+//!                                      and the range loop published within `STALE_RANGE`
 //!  every WATCHDOG_USEC / 2: healthy → WATCHDOG=1; otherwise nothing, and systemd restarts the unit
 //! ```
 //!
-//! The motors are not part of readiness (a robot that is told nothing never moves); `botronka
-//! selftest --motors` checks them by hand.
+//! A faulty range finder does not keep the robot down: its loop still publishes (faults), so the
+//! robot comes up in its "no motion" mode (every drive refused aloud, ANGRY with RANGE FAULT) and
+//! talks and shows its face, instead of being killed and restarted forever. The motors are not part
+//! of readiness (a robot that is told nothing never moves); `botronka selftest --motors` checks them
+//! by hand.
 
 use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use botronka_bus::{Bus, Delivery, Envelope, Event, RangeReading, Source};
+use botronka_bus::{Bus, Delivery, Envelope, Event, Source};
 use tokio_util::sync::CancellationToken;
 
-/// A range reading older than this means the range finder has stopped.
+/// No range event (a reading or a fault) for this long means the range loop has stopped.
 pub const STALE_RANGE: Duration = Duration::from_secs(2);
 
 /// What the service manager is told, derived from the bus.
@@ -43,25 +47,27 @@ impl Vitals {
             Event::ActorFailed { child, .. } => {
                 self.down.insert(*child);
             }
-            Event::DistanceMeasured { reading } if !matches!(reading, RangeReading::Fault { .. }) => {
-                self.last_range = Some(envelope.since_start());
-            }
+            Event::DistanceMeasured { .. } => self.last_range = Some(envelope.since_start()),
             _ => {}
         }
     }
 
-    fn range_fresh(&self, now: Duration) -> bool {
+    fn range_loop_turns(&self, now: Duration) -> bool {
         self.last_range.is_some_and(|at| now.saturating_sub(at) <= STALE_RANGE)
     }
 
-    /// The robot is up: every child has started, the range finder measures, nothing critical is down.
-    pub fn ready(&self, now: Duration) -> bool {
-        Source::CHILDREN.iter().all(|child| self.started.contains(child)) && self.healthy(now)
+    fn critical_running(&self) -> bool {
+        CRITICAL.iter().all(|child| self.started.contains(child) && !self.down.contains(child))
     }
 
-    /// The critical children run and the range finder measures.
+    /// The robot is up: every child has started and nothing critical is down.
+    pub fn ready(&self) -> bool {
+        Source::CHILDREN.iter().all(|child| self.started.contains(child)) && self.critical_running()
+    }
+
+    /// The critical children run and the range loop turns (measuring, or reporting its fault).
     pub fn healthy(&self, now: Duration) -> bool {
-        CRITICAL.iter().all(|child| self.started.contains(child) && !self.down.contains(child)) && self.range_fresh(now)
+        self.critical_running() && self.range_loop_turns(now)
     }
 }
 
@@ -102,9 +108,25 @@ pub fn watchdog_period() -> Option<Duration> {
     (usec > 0).then(|| Duration::from_micros(usec))
 }
 
-/// Tells systemd how the robot is until `shutdown`: READY once, WATCHDOG while healthy, STOPPING at the end.
-pub async fn run(bus: Bus, notifier: Notifier, watchdog: Option<Duration>, shutdown: CancellationToken) {
-    let mut events = bus.subscribe("systemd");
+/// Tells systemd how the robot is until `shutdown`: READY once, WATCHDOG while healthy, STOPPING at
+/// the end. It subscribes when called, so nothing published after the call is missed.
+pub fn run(
+    bus: Bus,
+    notifier: Notifier,
+    watchdog: Option<Duration>,
+    shutdown: CancellationToken,
+) -> impl std::future::Future<Output = ()> {
+    let events = bus.subscribe("systemd");
+    tell(bus, events, notifier, watchdog, shutdown)
+}
+
+async fn tell(
+    bus: Bus,
+    mut events: botronka_bus::Subscriber,
+    notifier: Notifier,
+    watchdog: Option<Duration>,
+    shutdown: CancellationToken,
+) {
     let mut vitals = Vitals::default();
     // Half the period, as sd_watchdog_enabled(3) advises; without a watchdog, check readiness often.
     let mut tick = tokio::time::interval(watchdog.map_or(Duration::from_millis(500), |period| period / 2));
@@ -118,7 +140,7 @@ pub async fn run(bus: Bus, notifier: Notifier, watchdog: Option<Duration>, shutd
             },
             _ = tick.tick() => {
                 let now = bus.since_start();
-                if !vitals.ready_sent && vitals.ready(now) {
+                if !vitals.ready_sent && vitals.ready() {
                     notifier.notify("READY=1\nSTATUS=every part is up");
                     vitals.ready_sent = true;
                     tracing::info!("ready: told systemd");
@@ -142,7 +164,7 @@ mod tests {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     use super::*;
-    use botronka_bus::RuntimeState;
+    use botronka_bus::{RangeReading, RuntimeState};
 
     fn publish_all_started(bus: &Bus) {
         for child in Source::CHILDREN {
@@ -154,6 +176,11 @@ mod tests {
         bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::Measured { cm: 80.0 } });
     }
 
+    fn fault(bus: &Bus) {
+        let reading = RangeReading::Fault { reason: "no echo: check the sensor's wiring and power".into() };
+        bus.publish(Source::Range, Event::DistanceMeasured { reading });
+    }
+
     fn recv(socket: &UnixDatagram) -> Vec<String> {
         let mut buffer = [0u8; 256];
         let mut got = Vec::new();
@@ -163,8 +190,8 @@ mod tests {
         got
     }
 
-    /// A range finder measuring every 100 ms while `measuring` is set.
-    fn range_finder(bus: &Bus) -> Arc<AtomicBool> {
+    /// A range loop publishing `reading` every 100 ms while `measuring` is set.
+    fn range_finder(bus: &Bus, reading: fn(&Bus)) -> Arc<AtomicBool> {
         let measuring = Arc::new(AtomicBool::new(false));
         let (bus, flag) = (bus.clone(), Arc::clone(&measuring));
         tokio::spawn(async move {
@@ -172,15 +199,17 @@ mod tests {
             loop {
                 every.tick().await;
                 if flag.load(Ordering::Relaxed) {
-                    range(&bus);
+                    reading(&bus);
                 }
             }
         });
         measuring
     }
 
-    #[tokio::test(start_paused = true)]
-    async fn ready_once_when_everything_is_up_and_the_watchdog_only_while_healthy() {
+    /// A bus and `run` telling a listening socket, with a watchdog of `watchdog`.
+    fn notifying(
+        watchdog: Duration,
+    ) -> (tempfile::TempDir, UnixDatagram, Bus, CancellationToken, tokio::task::JoinHandle<()>) {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("notify");
         let listener = UnixDatagram::bind(&path).unwrap();
@@ -188,8 +217,29 @@ mod tests {
         let bus = Bus::new(256, RuntimeState::default());
         let shutdown = CancellationToken::new();
         let notifier = Notifier::connect(path).unwrap();
-        let task = tokio::spawn(run(bus.clone(), notifier, Some(Duration::from_secs(10)), shutdown.clone()));
-        let measuring = range_finder(&bus);
+        let task = tokio::spawn(run(bus.clone(), notifier, Some(watchdog), shutdown.clone()));
+        (dir, listener, bus, shutdown, task)
+    }
+
+    /// An unplugged HC-SR04 reports faults: the robot still comes up (no motion) and is fed.
+    #[tokio::test(start_paused = true)]
+    async fn a_faulty_range_finder_is_ready_and_fed_without_a_restart_loop() {
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2));
+        let faulting = range_finder(&bus, fault);
+        publish_all_started(&bus);
+        faulting.store(true, Ordering::Relaxed);
+        tokio::time::sleep(Duration::from_secs(10)).await;
+        let told = recv(&listener);
+        assert_eq!(told.iter().filter(|m| m.starts_with("READY=1")).count(), 1, "{told:?}");
+        assert!(told.iter().filter(|m| *m == "WATCHDOG=1").count() >= 9, "fed every second: {told:?}");
+        shutdown.cancel();
+        task.await.unwrap();
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn ready_once_when_everything_is_up_and_the_watchdog_only_while_healthy() {
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(10));
+        let measuring = range_finder(&bus, range);
         let pings = |told: &[String]| told.iter().filter(|m| *m == "WATCHDOG=1").count();
         tokio::time::sleep(Duration::from_secs(6)).await;
         assert!(recv(&listener).is_empty(), "nothing before the robot is up");
@@ -203,7 +253,7 @@ mod tests {
 
         measuring.store(false, Ordering::Relaxed);
         tokio::time::sleep(Duration::from_secs(6)).await;
-        assert_eq!(pings(&recv(&listener)), 0, "the range finder stopped: not fed");
+        assert_eq!(pings(&recv(&listener)), 0, "the range loop stopped: not fed");
 
         measuring.store(true, Ordering::Relaxed);
         bus.publish(
@@ -237,6 +287,6 @@ mod tests {
         }
         let now = bus.since_start();
         assert!(vitals.healthy(now));
-        assert!(!vitals.ready(now));
+        assert!(!vitals.ready());
     }
 }

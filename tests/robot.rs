@@ -146,6 +146,22 @@ fn check_config_prints_the_merged_config_and_the_files() {
     assert_eq!(printed["actuation"]["motion"]["max_drive_s"].as_float(), Some(5.0), "defaults fill the rest");
 }
 
+/// A missing model is a warning naming the file: the configuration itself is valid.
+#[test]
+fn check_config_warns_about_each_missing_model() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["check-config", "--config", &path("test.toml")])
+        .env("BOTRONKA_MODELS", dir.path())
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(0));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for file in ["ggml-tiny.en.bin", "face_detection_yunet.onnx", "dlib_face_recognition_resnet_model_v1.onnx"] {
+        assert!(stderr.contains("warning: ") && stderr.contains(file), "{file}: {stderr}");
+    }
+}
+
 #[test]
 fn an_out_of_range_environment_value_exits_78() {
     let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
@@ -198,10 +214,41 @@ fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
 
     let out = botronka(&["--config", &config, "safe-stop", "--sim"]);
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(String::from_utf8_lossy(&out.stdout), "motor pins 5, 6, 13, 19, 12, 20, 16, 21 set low\n");
+    assert_eq!(String::from_utf8_lossy(&out.stdout), "motor pins 5, 6, 12, 13, 16, 19, 20, 21 set low\n");
     let after = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
     for pin in [5, 6, 13, 19, 12, 20, 16, 21] {
         assert_eq!(after.get(&pin), Some(&false), "motor pin {pin} after safe-stop: {after:?}");
+    }
+}
+
+/// `safe-stop` runs after the unit stops, whatever the configuration: broken, missing or with
+/// changed pins, it lowers the configured pins it can read and the built-in ones always.
+#[test]
+fn safe_stop_lowers_the_pins_whatever_the_configuration() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let gpio = dir.path().join("gpio.json");
+    let driving: std::collections::BTreeMap<u8, bool> = [(5, true), (13, true), (17, true), (26, true)].into();
+    let broken = dir.path().join("broken.toml");
+    std::fs::write(&broken, "[actuation.motion]\nmax_drive_s = 300.0\nturbo = true\n").expect("written");
+    let changed = dir.path().join("changed.toml");
+    std::fs::write(&changed, "[actuation.wheels]\nin1 = 26\n").expect("written");
+    let missing = dir.path().join("missing.toml");
+    for (config, code) in [(&broken, 78), (&missing, 78), (&changed, 0)] {
+        botronka_hal::sim::write_pin_file(&gpio, &driving).expect("pins high");
+        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+            .args(["--config", &config.display().to_string(), "safe-stop", "--sim"])
+            .env("BOTRONKA__SIM__GPIO_STATE_FILE", &gpio)
+            .output()
+            .expect("runs");
+        assert_eq!(out.status.code(), Some(code), "{}: {}", config.display(), String::from_utf8_lossy(&out.stderr));
+        let after = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+        for pin in [5, 13] {
+            assert_eq!(after.get(&pin), Some(&false), "built-in pin {pin} with {}: {after:?}", config.display());
+        }
+        if config == &changed {
+            assert_eq!(after.get(&26), Some(&false), "the configured pin too: {after:?}");
+        }
+        assert_eq!(after.get(&17), Some(&true), "the buzzer pin is not a motor pin");
     }
 }
 
@@ -416,7 +463,7 @@ fn chat_rejects_an_unknown_trust_level() {
 /// points BOTRONKA_LLAMA_SERVER and BOTRONKA_LLM_MODEL at them.
 mod real_llm {
     use super::*;
-    use botronka_cognition::llm::{LlamaServer, Llm, LlmDecision, LlmKind, LlmRequest};
+    use botronka_cognition::llm::{LlamaServer, Llm, LlmDecision, LlmRequest};
     use botronka_cognition::server::{LlamaProcess, ServerError, ServerSettings, ServerSpec, run_llm_server};
     use std::time::Duration;
 
@@ -515,14 +562,41 @@ mod real_llm {
         assert_eq!(server_pid(port), None, "no llama-server left behind");
     }
 
+    /// Routing on 20 utterances: motion requests come back as commands the grammar reads as motion,
+    /// chat without a command. Every completed reply matches the schema.
     #[tokio::test]
     #[ignore = "real engine: cargo xtask test"]
     async fn motion_comes_back_as_commands_and_chat_as_chat() {
         let (_process, client) = start().await;
-        let ask = |utterance: &str| LlmRequest { utterance: utterance.into(), history: Vec::new() };
-        let mut commands = 0;
-        for utterance in ["move forward", "turn left", "go backward", "drive forward for two seconds", "turn right"] {
-            let completion = client.complete(&ask(utterance)).await.expect("a completion");
+        let limits = botronka_bus::motion::GrammarLimits::default();
+        let motion = [
+            "move forward",
+            "turn left",
+            "go backward",
+            "drive forward for two seconds",
+            "turn right",
+            "back up a little",
+            "spin to the left",
+            "go forward please",
+            "reverse for one second",
+            "follow me",
+        ];
+        let chat = [
+            "tell me a joke",
+            "what do ladybugs eat",
+            "how are you today",
+            "what is your favourite colour",
+            "tell me something about ladybugs",
+            "who made you",
+            "do you like music",
+            "what is the capital of france",
+            "sing me a song",
+            "what is two plus two",
+        ];
+        let mut routed = [0, 0];
+        for (utterance, wants_motion) in motion.iter().map(|u| (u, true)).chain(chat.iter().map(|u| (u, false))) {
+            let request = LlmRequest { utterance: (*utterance).into(), history: Vec::new() };
+            let completion = client.complete(&request).await.expect("a completion");
             let completed = completion.finish_reason.as_deref() != Some("length");
             let decision: Option<LlmDecision> = serde_json::from_str(&completion.content).ok();
             assert!(
@@ -535,33 +609,16 @@ mod real_llm {
                 "llm: {utterance:?} → {:?} (prompt {} ms, predicted {} ms, {} tok/s)",
                 completion.content, timings["prompt_ms"], timings["predicted_ms"], timings["predicted_per_second"]
             );
-            if completed && decision.is_some_and(|d| d.kind == LlmKind::Command && d.command.is_some()) {
-                commands += 1;
+            let decided = decision.filter(|_| completed).map(|reply| reply.decision(limits));
+            let moves = decided.as_ref().is_some_and(|d| d.command.is_some_and(|c| c.plan().is_some()));
+            let chats = decided.as_ref().is_some_and(|d| d.command.is_none());
+            if (wants_motion && moves) || (!wants_motion && chats) {
+                routed[usize::from(!wants_motion)] += 1;
             }
         }
-        let mut chats = 0;
-        for utterance in [
-            "tell me a joke",
-            "what do ladybugs eat",
-            "how are you today",
-            "what is your favourite colour",
-            "tell me something about ladybugs",
-        ] {
-            let completion = client.complete(&ask(utterance)).await.expect("a completion");
-            let completed = completion.finish_reason.as_deref() != Some("length");
-            let decision: Option<LlmDecision> = serde_json::from_str(&completion.content).ok();
-            assert!(
-                !completed || decision.is_some(),
-                "a completed reply must match the schema: {:?}",
-                completion.content
-            );
-            eprintln!("llm: {utterance:?} → {:?}", completion.content);
-            if completed && decision.is_some_and(|d| d.command.is_none()) {
-                chats += 1;
-            }
-        }
-        assert!(commands >= 4, "{commands} of 5 motion requests came back as commands");
-        assert!(chats >= 4, "{chats} of 5 chat prompts came back without a command");
+        eprintln!("llm routing: motion {}/10 → commands, chat {}/10 → no command", routed[0], routed[1]);
+        assert!(routed[0] >= 8, "{} of 10 motion requests came back as motion commands", routed[0]);
+        assert!(routed[1] >= 8, "{} of 10 chat prompts came back without a command", routed[1]);
     }
 
     #[tokio::test]
@@ -952,7 +1009,7 @@ mod whole_robot {
         let period = Duration::from_secs_f64(settings.perception.range.sensor_period_s);
         let rules = botronka::app::motion_settings(&settings).rules;
         let limit = rules.forward_limit_cm(0.0);
-        let refused = first(&recording, Duration::from_secs(15), |e| {
+        let refused = first(&recording, Duration::from_secs(19), |e| {
             matches!(e, Event::MotionRefused { kind: botronka_bus::RefusalKind::Obstacle, .. })
         });
         let reading = recording
@@ -977,24 +1034,30 @@ mod whole_robot {
         // The stranger is refused aloud; the owner's question goes to the LLM and is answered aloud.
         first(
             &recording,
-            Duration::from_secs(20),
+            Duration::from_secs(24),
             |e| matches!(e, Event::Say(s) if s.text.contains("only a friend or the owner")),
         );
         let llm = first(
             &recording,
-            Duration::from_secs(31),
+            Duration::from_secs(37),
             |e| matches!(e, Event::ReplyDecided(r) if r.route == Route::Llm),
         );
         let Event::ReplyDecided(reply) = &llm.event else { unreachable!() };
-        assert!(!reply.decision.speak.trim().is_empty() && reply.decision.requires_trust <= 3, "{reply:?}");
-        first(
+        assert!(!reply.decision.speak.trim().is_empty(), "{reply:?}");
+        // What the LLM decided was played, in the turn it answers: its words, or the gate's refusal.
+        let expected = match &reply.refusal {
+            None => reply.decision.speak.clone(),
+            Some(reason) => format!("I cannot do that right now: {reason}."),
+        };
+        let spoken = first(
             &recording,
             llm.since_start(),
-            |e| matches!(e, Event::SpeechFinished(s) if s.text == reply.decision.speak || s.kind == SpeechKind::Reply),
+            |e| matches!(e, Event::SpeechFinished(s) if s.text == expected && s.kind == SpeechKind::Reply),
         );
+        assert_eq!(spoken.turn, llm.turn, "the answer is spoken in its own turn");
 
         // LONELY no sooner than lonely_after_s after the last face; then the wake phrase opens the mic.
-        let lonely = first(&recording, Duration::from_secs(48), |e| {
+        let lonely = first(&recording, Duration::from_secs(56), |e| {
             matches!(e, Event::EmotionShown { emotion: Emotion::Lonely })
         });
         let last_face = recording

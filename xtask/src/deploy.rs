@@ -7,7 +7,7 @@
 //!    ─▶ cargo build --target aarch64-unknown-linux-gnu --features robot
 //!    ─▶ check: ELF machine is AArch64; needed libraries are the robot's system ones;
 //!              `--version` and `check-config` of deploy/botronka.toml under qemu-aarch64-static
-//!    ─▶ bundle: botronka, botronka.service, botronka.toml, install.sh, README.md
+//!    ─▶ bundle: botronka, botronka.service, botronka.toml, install.sh, gemma3.jinja, README.md
 //!    ─▶ DIR:  rsync into DIR/opt/botronka/bundle, install.sh --root DIR, models into DIR/var/lib/botronka/models
 //!       HOST: rsync over ssh, `sudo install.sh` there (enables and restarts the unit), models rsynced
 //! ```
@@ -185,7 +185,7 @@ fn bundle(root: &Path, binary: &Path) -> anyhow::Result<PathBuf> {
         std::fs::copy(from, bundle.join(name)).with_context(|| format!("cannot copy {}", from.display()))
     };
     copy(binary, "botronka")?;
-    for name in ["botronka.service", "botronka.toml", "install.sh"] {
+    for name in ["botronka.service", "botronka.toml", "install.sh", "gemma3.jinja"] {
         copy(&root.join("deploy").join(name), name)?;
     }
     copy(&root.join("README.md"), "README.md")?;

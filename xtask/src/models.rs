@@ -13,6 +13,11 @@
 //! lists them); the rest are recorded the first time and checked every time after. `--base-url`
 //! fetches every file from one place instead (a mirror; the tests serve `../shared/models` on
 //! loopback). Model files are never looked for in package registries.
+//!
+//! The default face embedder has no upstream ONNX: dlib publishes its network in its own format
+//! (`dlib_face_recognition_resnet_model_v1.dat.bz2`). That file is fetched, unpacked with `bunzip2`,
+//! checked against its pinned sum, and converted by [`crate::dlib::convert`]; the result is
+//! byte-identical to the ONNX file in `../shared/models`, so the pinned ONNX sum checks it too.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,18 +34,35 @@ pub struct Model {
     pub url: Option<&'static str>,
     /// Its sha256, where the upstream file is known.
     pub sha256: Option<&'static str>,
+    /// How the upstream file becomes the model file.
+    pub form: Form,
 }
+
+/// What is downloaded for a model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Form {
+    /// The model file itself.
+    AsIs,
+    /// dlib's own serialisation of its face network, bzip2-compressed: `archive` upstream (and in
+    /// a mirror or `--from` folder, where the unpacked `.dat` is taken too), converted to ONNX.
+    DlibNetwork { archive: &'static str, dat_sha256: &'static str },
+}
+
+/// dlib's face recognition network as dlib publishes it.
+const DLIB_ARCHIVE: &str = "dlib_face_recognition_resnet_model_v1.dat.bz2";
 
 pub const MODELS: &[Model] = &[
     Model {
         file: "ggml-tiny.en.bin",
         url: Some("https://huggingface.co/ggerganov/whisper.cpp/resolve/main/ggml-tiny.en.bin"),
         sha256: None,
+        form: Form::AsIs,
     },
     Model {
         file: "ggml-small.en.bin",
         url: Some("https://huggingface.co/ggerganov/whisper.cpp/resolve/main/ggml-small.en.bin"),
         sha256: None,
+        form: Form::AsIs,
     },
     Model {
         file: "face_detection_yunet.onnx",
@@ -48,6 +70,7 @@ pub const MODELS: &[Model] = &[
             "https://github.com/opencv/opencv_zoo/raw/main/models/face_detection_yunet/face_detection_yunet_2023mar.onnx",
         ),
         sha256: Some("8f2383e4dd3cfbb4553ea8718107fc0423210dc964f9f4280604804ed2552fa4"),
+        form: Form::AsIs,
     },
     Model {
         file: "face_recognition_sface_2021dec.onnx",
@@ -55,11 +78,16 @@ pub const MODELS: &[Model] = &[
             "https://github.com/opencv/opencv_zoo/raw/main/models/face_recognition_sface/face_recognition_sface_2021dec.onnx",
         ),
         sha256: None,
+        form: Form::AsIs,
     },
     Model {
         file: "dlib_face_recognition_resnet_model_v1.onnx",
-        url: None,
+        url: Some("http://dlib.net/files/dlib_face_recognition_resnet_model_v1.dat.bz2"),
         sha256: Some("58c1b6b36f58e93406ecbb256b5ff92abe41300845f3905178fc5cd2cabf65a4"),
+        form: Form::DlibNetwork {
+            archive: DLIB_ARCHIVE,
+            dat_sha256: "55533b28a95800a551ba546ba62fe69625c7e95a7061c338adffead08719da30",
+        },
     },
     Model {
         file: "en_US-lessac-medium.onnx",
@@ -67,6 +95,7 @@ pub const MODELS: &[Model] = &[
             "https://huggingface.co/rhasspy/piper-voices/resolve/v1.0.0/en/en_US/lessac/medium/en_US-lessac-medium.onnx",
         ),
         sha256: None,
+        form: Form::AsIs,
     },
     Model {
         file: "en_US-lessac-medium.onnx.json",
@@ -74,13 +103,7 @@ pub const MODELS: &[Model] = &[
             "https://huggingface.co/rhasspy/piper-voices/resolve/v1.0.0/en/en_US/lessac/medium/en_US-lessac-medium.onnx.json",
         ),
         sha256: None,
-    },
-    Model {
-        file: "llm/qwen2.5-0.5b-instruct-q4_k_m.gguf",
-        url: Some(
-            "https://huggingface.co/Qwen/Qwen2.5-0.5B-Instruct-GGUF/resolve/main/qwen2.5-0.5b-instruct-q4_k_m.gguf",
-        ),
-        sha256: None,
+        form: Form::AsIs,
     },
 ];
 
@@ -151,25 +174,25 @@ pub fn fetch(models: &[Model], into: &Path, origin: &Origin) -> anyhow::Result<O
         let temporary = target.with_extension("part");
         let got = match origin {
             Origin::Folder(dir) => {
-                let source = dir.join(model.file);
-                if !source.is_file() {
+                let Some(source) = folder_source(dir, model) else {
                     outcome.missing.push(format!("{} (not in {})", model.file, dir.display()));
                     continue;
-                }
+                };
                 std::fs::copy(&source, &temporary)
                     .map(|_| ())
                     .with_context(|| format!("cannot copy {}", source.display()))
+                    .and_then(|()| if source.ends_with(model.file) { Ok(()) } else { unpack(model, &temporary) })
             }
             Origin::Download { base_url } => {
                 let url = match (base_url, model.url) {
-                    (Some(base), _) => format!("{}/{}", base.trim_end_matches('/'), model.file),
+                    (Some(base), _) => format!("{}/{}", base.trim_end_matches('/'), upstream_name(model)),
                     (None, Some(url)) => url.to_owned(),
                     (None, None) => {
                         outcome.missing.push(format!("{} (no upstream download; copy it with --from)", model.file));
                         continue;
                     }
                 };
-                download(&url, &temporary)
+                download(&url, &temporary).and_then(|()| unpack(model, &temporary))
             }
         };
         if let Err(error) = got {
@@ -191,6 +214,54 @@ pub fn fetch(models: &[Model], into: &Path, origin: &Origin) -> anyhow::Result<O
     }
     write_sums(into, &sums)?;
     Ok(outcome)
+}
+
+/// The name of what is downloaded for `model`.
+fn upstream_name(model: &Model) -> &'static str {
+    match model.form {
+        Form::AsIs => model.file,
+        Form::DlibNetwork { archive, .. } => archive,
+    }
+}
+
+/// In a `--from` folder: the model file itself, else (for a converted model) its archive or the
+/// unpacked `.dat`.
+fn folder_source(dir: &Path, model: &Model) -> Option<PathBuf> {
+    let mut names = vec![model.file];
+    if let Form::DlibNetwork { archive, .. } = model.form {
+        names.extend([archive, archive.trim_end_matches(".bz2")]);
+    }
+    names.into_iter().map(|name| dir.join(name)).find(|path| path.is_file())
+}
+
+/// Turns what was fetched into the model file, in place: dlib's network is unpacked (when it is
+/// still compressed), checked against its pinned sum and converted to ONNX.
+fn unpack(model: &Model, fetched: &Path) -> anyhow::Result<()> {
+    let Form::DlibNetwork { dat_sha256, .. } = model.form else { return Ok(()) };
+    let mut dat = std::fs::read(fetched).with_context(|| format!("cannot read {}", fetched.display()))?;
+    if dat.starts_with(b"BZh") {
+        let out = Command::new("bunzip2")
+            .arg("--stdout")
+            .arg(fetched)
+            .output()
+            .context("cannot run bunzip2 (Debian's bzip2 package)")?;
+        anyhow::ensure!(
+            out.status.success(),
+            "{} is not a bzip2 file: {}",
+            fetched.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+        dat = out.stdout;
+    }
+    std::fs::write(fetched, &dat)?;
+    let actual = sha256(fetched)?;
+    anyhow::ensure!(
+        actual == dat_sha256,
+        "{}: the unpacked network has sha256 {actual}, expected {dat_sha256}",
+        upstream_name(model)
+    );
+    let onnx = crate::dlib::convert(&dat).map_err(|error| anyhow::anyhow!("{}: {error}", upstream_name(model)))?;
+    std::fs::write(fetched, onnx).with_context(|| format!("cannot write {}", fetched.display()))
 }
 
 fn download(url: &str, to: &Path) -> anyhow::Result<()> {
@@ -276,12 +347,50 @@ mod tests {
         assert!(!into.path().join("face_detection_yunet.part").exists());
     }
 
+    /// dlib's network as dlib publishes it (the registry package `face-recognition-models` ships
+    /// the same `.dat`; `cargo xtask test` points BOTRONKA_DLIB_DAT at it), compressed as upstream,
+    /// served on loopback, fetched and converted: byte for byte the reference ONNX, so its
+    /// embeddings on the fixture photos are the reference's exactly.
+    #[test]
+    #[ignore = "real engine: cargo xtask test"]
+    fn the_dlib_network_is_fetched_as_dlib_publishes_it_and_converted_to_the_reference_onnx() {
+        let dat =
+            PathBuf::from(std::env::var_os("BOTRONKA_DLIB_DAT").expect("BOTRONKA_DLIB_DAT: run cargo xtask test"));
+        let served = tempfile::tempdir().unwrap();
+        let compressed = Command::new("bzip2").arg("--stdout").arg(&dat).output().expect("bzip2 runs");
+        assert!(compressed.status.success());
+        std::fs::write(served.path().join(DLIB_ARCHIVE), compressed.stdout).unwrap();
+        let into = tempfile::tempdir().unwrap();
+        let wanted = [model("dlib_face_recognition_resnet_model_v1.onnx")];
+        let origin = Origin::Download { base_url: Some(serve(served.path().to_owned(), 2)) };
+        let outcome = fetch(&wanted, into.path(), &origin).unwrap();
+        assert_eq!(outcome.fetched, ["dlib_face_recognition_resnet_model_v1.onnx"], "{outcome:?}");
+        let converted = std::fs::read(into.path().join("dlib_face_recognition_resnet_model_v1.onnx")).unwrap();
+        let reference = std::fs::read(shared_models().join("dlib_face_recognition_resnet_model_v1.onnx")).unwrap();
+        assert!(converted == reference, "the converted network differs from the reference ONNX");
+        assert!(!into.path().join("dlib_face_recognition_resnet_model_v1.part").exists());
+        // From a folder holding only the unpacked .dat, the same file.
+        let folder = tempfile::tempdir().unwrap();
+        std::fs::copy(&dat, folder.path().join("dlib_face_recognition_resnet_model_v1.dat")).unwrap();
+        let again = tempfile::tempdir().unwrap();
+        fetch(&wanted, again.path(), &Origin::Folder(folder.path().to_owned())).unwrap();
+        assert!(std::fs::read(again.path().join("dlib_face_recognition_resnet_model_v1.onnx")).unwrap() == reference);
+        // A different network is refused and nothing is kept.
+        let mut other = std::fs::read(&dat).unwrap();
+        other[1000] ^= 0xff;
+        std::fs::write(folder.path().join("dlib_face_recognition_resnet_model_v1.dat"), other).unwrap();
+        let refused = tempfile::tempdir().unwrap();
+        let outcome = fetch(&wanted, refused.path(), &Origin::Folder(folder.path().to_owned())).unwrap();
+        assert!(outcome.missing.iter().any(|m| m.contains("expected 55533b28")), "{outcome:?}");
+        assert!(!refused.path().join("dlib_face_recognition_resnet_model_v1.onnx").exists());
+    }
+
     #[test]
     fn from_a_folder_copies_what_it_finds_and_lists_what_is_missing() {
         let into = tempfile::tempdir().unwrap();
         let outcome = fetch(MODELS, into.path(), &Origin::Folder(shared_models())).unwrap();
         assert!(outcome.fetched.contains(&"dlib_face_recognition_resnet_model_v1.onnx"));
-        assert!(outcome.missing.iter().any(|missing| missing.starts_with("llm/qwen2.5-0.5b-instruct-q4_k_m.gguf")));
+        assert!(outcome.missing.iter().any(|missing| missing.starts_with("ggml-small.en.bin")));
         assert!(into.path().join("face_detection_yunet.onnx").is_file());
     }
 }

@@ -75,7 +75,7 @@ fn main() {
         for _ in 0..samples {
             bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::Measured { cm: 200.0 } });
             plans
-                .send(authorize(forward, None, &owner, MotionPolicy::default(), None).expect("allowed"))
+                .send(authorize(forward, Trust::Unknown, &owner, MotionPolicy::default(), None).expect("allowed"))
                 .await
                 .expect("sent");
             while observed.recv().expect("wheels").1 != WheelCommand::Forward {}

@@ -17,7 +17,9 @@
 //! `max_drive_s`. A plan older than `command_ttl_s` on arrival is dropped (a stop never is).
 //! Forward motion is refused and stopped when the front distance is at most
 //! `stop_distance_cm + cm_per_s × sensor_period_s`, or the reading is older than `stale_after_s`, or
-//! the sensor reports a fault. Backward, turning and stopping stay allowed.
+//! the sensor reports a fault. Backward and turning stay allowed near an obstacle, so the robot can
+//! back away; a faulty sensor stops every drive (the "no motion" mode), and only steering and
+//! stopping stay allowed.
 
 use std::time::Duration;
 
@@ -209,6 +211,14 @@ impl MotionCore {
             out.push(Output::Refused { action: plan.action, kind: RefusalKind::Power, reason: POWER_LOW.into() });
             return;
         }
+        if plan.action.drives() || plan.action == MotionAction::Follow {
+            if let Some(reason) = sensor_fault(range) {
+                self.follow = None;
+                self.halt(out);
+                out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
+                return;
+            }
+        }
         // Every other action ends follow mode (seed §9.3).
         self.follow = None;
         match plan.action {
@@ -257,6 +267,11 @@ impl MotionCore {
         if let Some(drive) = self.drive {
             if now >= drive.until {
                 self.halt(out);
+            } else if let Some(reason) = sensor_fault(range) {
+                self.follow = None;
+                self.halt(out);
+                out.push(Output::Refused { action: drive.action, kind: RefusalKind::Sensor, reason });
+                return;
             } else if drive.command == WheelCommand::Forward {
                 if let Some((kind, reason)) = self.forward_blocked(now, range) {
                     self.halt(out);
@@ -320,6 +335,15 @@ impl MotionCore {
         if self.drive.take().is_some() {
             out.push(Output::Wheels(WheelCommand::Stop));
         }
+    }
+}
+
+/// A faulty range finder stops all driving, not only forward: the robot is in its "no motion" mode
+/// until the sensor measures again (steering and stopping stay allowed).
+fn sensor_fault(range: Option<&TimedRange>) -> Option<String> {
+    match range.map(|range| &range.reading) {
+        Some(RangeReading::Fault { .. }) => Some("my distance sensor is not working".into()),
+        _ => None,
     }
 }
 
@@ -480,14 +504,10 @@ mod tests {
     }
 
     #[test]
-    fn forward_is_refused_near_an_obstacle_stale_or_faulty_but_backward_is_not() {
+    fn forward_is_refused_near_an_obstacle_or_stale_but_backward_is_not() {
         let cases = [
             (Some(at(22.5, 1000)), "there is something 22 cm ahead"),
             (Some(at(100.0, 0)), "my distance reading is too old"),
-            (
-                Some(TimedRange { reading: RangeReading::Fault { reason: "no echo".into() }, at: MS(1000) }),
-                "my distance sensor is not working",
-            ),
             (None, "I have no distance reading"),
         ];
         for (range, reason) in cases {
@@ -498,6 +518,28 @@ mod tests {
             let out = core.step(MS(1000), plan(MotionAction::Backward, None), range.as_ref());
             assert_eq!(wheels(&out), [WheelCommand::Backward], "backing away is always allowed");
         }
+    }
+
+    /// A faulty range finder is the "no motion" mode: no drive in any direction, no follow, and a
+    /// drive under way stops; steering and stopping still work, and a good reading ends it.
+    #[test]
+    fn a_faulty_range_finder_refuses_every_drive_but_steering_and_stop() {
+        let fault = TimedRange { reading: RangeReading::Fault { reason: "no echo".into() }, at: MS(1000) };
+        let reason = "my distance sensor is not working";
+        for action in [MotionAction::Forward, MotionAction::Backward, MotionAction::Left, MotionAction::Follow] {
+            let mut core = MotionCore::new(rules());
+            let out = core.step(MS(1000), plan(action, None), Some(&fault));
+            assert_eq!(out, [Output::Refused { action, kind: RefusalKind::Sensor, reason: reason.into() }], "{action}");
+            assert!(!core.driving() && !core.following());
+        }
+        let mut core = MotionCore::new(rules());
+        assert_eq!(core.step(MS(1000), plan(MotionAction::SteerLeft, None), Some(&fault)), [Output::Steer(-1)]);
+        core.step(MS(1000), plan(MotionAction::Backward, None), Some(&at(100.0, 1000)));
+        assert!(core.driving());
+        let out = core.step(MS(1100), Input::Tick, Some(&TimedRange { at: MS(1100), ..fault.clone() }));
+        assert_eq!(wheels(&out), [WheelCommand::Stop], "a drive under way stops when the sensor fails");
+        let out = core.step(MS(1200), plan(MotionAction::Backward, None), Some(&at(100.0, 1200)));
+        assert_eq!(wheels(&out), [WheelCommand::Backward], "a good reading ends the no-motion mode");
     }
 
     #[test]

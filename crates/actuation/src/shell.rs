@@ -9,8 +9,9 @@
 use std::sync::{Arc, Mutex, PoisonError, Weak};
 use std::time::Duration;
 
+use botronka_bus::motion::MotionAction;
 use botronka_bus::policy::AuthorizedMotion;
-use botronka_bus::{AbortOnDrop, ActorContext, Delivery, Event, Source, StopReason};
+use botronka_bus::{AbortOnDrop, ActorContext, Delivery, Event, Source, StopReason, TurnId};
 use botronka_hal::{Steering, WheelCommand, Wheels};
 use tokio::sync::mpsc;
 use tokio::time::{Instant, MissedTickBehavior, sleep_until};
@@ -71,6 +72,8 @@ pub async fn run_motion(
     let started = ctx.bus.started();
     loop {
         let lease_end = core.next_deadline().map(|at| started + at);
+        // The plan this step answers: its turn and action, so the answer lands in the asking turn.
+        let mut answering: Option<(Option<TurnId>, MotionAction)> = None;
         let input = tokio::select! {
             biased;
             () = ctx.shutdown.cancelled() => break,
@@ -90,7 +93,8 @@ pub async fn run_motion(
                     tracing::info!(action = %plan.plan().action, person = ?plan.person(), trust = %plan.trust(), "motion plan");
                     let age = plan.issued_at().elapsed();
                     let age_ms = u64::try_from(age.as_millis()).unwrap_or(u64::MAX);
-                    ctx.bus.publish(Source::Motion, Event::MotionPlanned { plan: *plan.plan(), age_ms });
+                    ctx.bus.publish_in(Source::Motion, plan.turn(), Event::MotionPlanned { plan: *plan.plan(), age_ms });
+                    answering = Some((plan.turn(), plan.plan().action));
                     Input::Plan { plan: *plan.plan(), age }
                 }
                 None => {
@@ -122,15 +126,21 @@ pub async fn run_motion(
             core.set_power_low(state.health.under_voltage);
             state.range.clone()
         };
+        let mut refused = false;
+        let turn = answering.and_then(|(turn, _)| turn);
         for output in core.step(now, input, range.as_ref()) {
             match output {
                 Output::Wheels(command) => deadman.drive(command)?,
                 Output::Steer(side) => steer.aim(side),
                 Output::Refused { action, kind, reason } => {
                     tracing::info!(%action, ?kind, %reason, "motion refused");
-                    ctx.bus.publish(Source::Motion, Event::MotionRefused { action, kind, reason });
+                    refused = true;
+                    ctx.bus.publish_in(Source::Motion, turn, Event::MotionRefused { action, kind, reason });
                 }
             }
+        }
+        if let Some((turn, action)) = answering.filter(|_| !refused) {
+            ctx.bus.publish_in(Source::Motion, turn, Event::MotionAccepted { action });
         }
         let moving = core.driving() || steer.busy;
         if moving != published_moving {

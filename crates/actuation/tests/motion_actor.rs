@@ -70,7 +70,7 @@ fn allowed(text: &str) -> AuthorizedMotion {
     let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
     authorize(
         plan,
-        None,
+        Trust::Unknown,
         &Requester { person: Some("anna".into()), trust: Trust::Owner },
         MotionPolicy::default(),
         None,
@@ -218,4 +218,22 @@ async fn steering_moves_mute_the_microphone_too() {
     // 50 steps of 10 ms: moving for half a second (the original never said so).
     assert_eq!(changes.len(), 2, "{changes:?}");
     assert_eq!(changes[1].0 - changes[0].0, MS(500));
+}
+
+/// The stepper holds the steering energised after its last step, then releases its coils
+/// `release_after` (2 s) later, so they do not heat while nothing steers.
+#[tokio::test(start_paused = true)]
+async fn the_steering_coils_are_released_two_seconds_after_the_last_step() {
+    let rig = rig();
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("steer left")).await.expect("sent");
+    let energised = |world: &SimWorld| [12, 20, 16, 21].into_iter().any(|pin| world.pin(pin));
+    sleep(Duration::from_secs(1)).await;
+    let changes = motion_changes(&rig);
+    let (last_step, _) = *changes.last().expect("steering stopped");
+    let released_at = last_step + Duration::from_secs(2);
+    tokio::time::sleep_until(rig.bus.started() + released_at - MS(20)).await;
+    assert!(energised(&rig.world), "held energised until release_after");
+    tokio::time::sleep_until(rig.bus.started() + released_at + MS(20)).await;
+    assert!(!energised(&rig.world), "released two seconds after the last step");
 }

@@ -142,7 +142,6 @@ pub struct WakeConfig {
     pub names: Vec<String>,
     /// Minimum similarity of a heard word to a name.
     pub name_similarity: f64,
-    pub phrases: Vec<String>,
 }
 
 /// `[audio.stt]` (seed §6).
@@ -249,7 +248,6 @@ impl Validate for WakeConfig {
         check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
         check.require("names", !self.names.is_empty(), || "is empty: expected at least the robot's name".into());
         check.range("name_similarity", self.name_similarity, 0.5..=1.0);
-        check.require("phrases", !self.phrases.is_empty(), || "is empty: expected at least one wake phrase".into());
     }
 }
 

@@ -266,7 +266,6 @@ mod tests {
             candidate_max_age_s: 4.0,
             names: vec!["botronka".into()],
             name_similarity: 0.74,
-            phrases: vec!["hello botronka".into()],
         };
         let probe = Limits::wake_probe(&vad(), &wake);
         assert_eq!((probe.min_open, probe.max_frames), (37, 74));

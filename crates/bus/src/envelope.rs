@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 use crate::event::{Event, Source};
 
 /// Version of the envelope and event JSON; recordings carry it on every line.
-pub const SCHEMA_VERSION: u16 = 1;
+/// Version 2: a decision's command is typed (a motion plan, a beep or a refusal), its trust a name.
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// Identifies one conversation turn, from end of speech to the reply; stale results are dropped by it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

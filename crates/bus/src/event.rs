@@ -8,6 +8,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+use crate::command::Command;
 use crate::motion::MotionAction;
 use crate::people::{PeopleChange, PeopleOutcome};
 use crate::trust::Trust;
@@ -29,6 +30,8 @@ pub enum Event {
     PeopleAnswered(PeopleAnswer),
     /// The body's health changed: power, throttling, temperature, disk, memory (new).
     HealthChanged(BodyHealth),
+    /// A part cannot work: a file it needs is missing or unreadable (checked at start-up).
+    PartMissing { part: Part, file: String },
 
     // --- audio ---
     /// The microphone opened for a normal recording (original `audio_listening_started`).
@@ -78,6 +81,9 @@ pub enum Event {
     /// Actuation received an authorised plan, `age_ms` after the gate allowed it (a record for
     /// replay: plans travel only on actuation's private channel).
     MotionPlanned { plan: crate::motion::MotionPlan, age_ms: u64 },
+    /// Actuation accepted a plan and is carrying it out; published in the plan's turn, so the agent
+    /// says "Moving forward." only once it is true (a refusal is a `MotionRefused` in that turn).
+    MotionAccepted { action: MotionAction },
     /// Play a buzzer pattern (original `buzzer_countdown`).
     Beep { pattern: BeepPattern },
     /// The buzzer started or stopped sounding (original `buzzer_state`).
@@ -128,6 +134,7 @@ impl Event {
             Event::MotionChanged { .. } => "motion_changed",
             Event::MotionRefused { .. } => "motion_refused",
             Event::MotionPlanned { .. } => "motion_planned",
+            Event::MotionAccepted { .. } => "motion_accepted",
             Event::Beep { .. } => "beep",
             Event::BuzzerChanged { .. } => "buzzer_changed",
             Event::EmotionShown { .. } => "emotion_shown",
@@ -138,6 +145,7 @@ impl Event {
             Event::DegradedLeft { .. } => "degraded_left",
             Event::ShutdownStarted { .. } => "shutdown_started",
             Event::HealthChanged(_) => "health_changed",
+            Event::PartMissing { .. } => "part_missing",
         }
     }
 
@@ -149,6 +157,7 @@ impl Event {
         "people_requested",
         "people_answered",
         "health_changed",
+        "part_missing",
         "listening_started",
         "listening_finished",
         "utterance_recorded",
@@ -168,6 +177,7 @@ impl Event {
         "motion_changed",
         "motion_refused",
         "motion_planned",
+        "motion_accepted",
         "beep",
         "buzzer_changed",
         "emotion_shown",
@@ -368,6 +378,11 @@ impl Identity {
             owner_in_view: false,
         }
     }
+
+    /// The presence hold: a face was in view moments ago and none is in this frame.
+    pub fn held(&self) -> bool {
+        self.face_present && self.faces.is_empty()
+    }
 }
 
 /// One detected face.
@@ -415,14 +430,23 @@ pub enum DecisionKind {
     Command,
 }
 
-/// The agent's decision (the LLM's JSON schema, also produced by the fast path).
+/// The agent's decision, from the fast path or from the LLM's reply.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Decision {
     #[serde(rename = "type")]
     pub kind: DecisionKind,
     pub speak: String,
-    pub command: Option<String>,
-    pub requires_trust: u8,
+    /// What to do, parsed once where the request entered; `None` for chat.
+    pub command: Option<Command>,
+    /// The trust the request needs; it can only raise the policy's own bar.
+    pub requires_trust: Trust,
+}
+
+impl Decision {
+    /// A reply that only speaks.
+    pub fn chat(speak: impl Into<String>) -> Decision {
+        Decision { kind: DecisionKind::Chat, speak: speak.into(), command: None, requires_trust: Trust::Unknown }
+    }
 }
 
 /// The agent's reply to one turn (original `agent_reply`).
@@ -457,6 +481,44 @@ pub enum SpeechKind {
     Startup,
     /// A cached fallback when a stage missed its deadline.
     Fallback,
+}
+
+/// A part of the robot that needs a model file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Part {
+    /// The face detector or embedder: nobody is recognised, so the robot never moves.
+    FaceModel,
+    /// Whisper: the robot cannot hear.
+    SpeechModel,
+    /// Piper's voice: the robot speaks with espeak-ng instead.
+    Voice,
+    /// The LLM: only the fast path answers.
+    LanguageModel,
+}
+
+impl Part {
+    pub const ALL: [Part; 4] = [Part::FaceModel, Part::SpeechModel, Part::Voice, Part::LanguageModel];
+
+    /// The display's subtitle while the part is missing.
+    pub fn subtitle(self) -> &'static str {
+        match self {
+            Part::FaceModel => "NO FACE MODEL",
+            Part::SpeechModel => "NO WHISPER",
+            Part::Voice => "NO VOICE",
+            Part::LanguageModel => "NO LLM",
+        }
+    }
+
+    /// What the robot says about it, once.
+    pub fn spoken(self) -> &'static str {
+        match self {
+            Part::FaceModel => "My face model is missing, so I cannot recognise anyone.",
+            Part::SpeechModel => "My speech recognition model is missing, so I cannot hear you.",
+            Part::Voice => "My voice is missing, so I speak with my spare voice.",
+            Part::LanguageModel => "My language model is missing, so I can only do simple things.",
+        }
+    }
 }
 
 /// Why motion was refused or cut short.
@@ -587,11 +649,21 @@ mod tests {
             Event::ActorStarted { child: Source::Vision },
             Event::DistanceMeasured { reading: RangeReading::Measured { cm: 12.5 } },
             Event::IdentityObserved(Identity::nobody()),
+            Event::MotionAccepted { action: MotionAction::Forward },
+            Event::PartMissing { part: Part::Voice, file: "en_US-lessac-medium.onnx".into() },
         ];
         for event in samples {
             let json = serde_json::to_value(&event).expect("events serialise");
             assert_eq!(json["type"], event.type_name());
             assert!(Event::TYPE_NAMES.contains(&event.type_name()));
+        }
+    }
+
+    #[test]
+    fn every_missing_part_has_a_subtitle_that_fits_and_a_sentence() {
+        for part in Part::ALL {
+            assert!(part.subtitle().len() <= 16, "{part:?}");
+            assert!(part.spoken().ends_with('.'), "{part:?}");
         }
     }
 

@@ -37,13 +37,16 @@
 //!
 //! New facts: [`Event::MotionRefused`] (policy gate, interlock, late plans, under-voltage),
 //! [`Event::MotionPlanned`] (a record of each plan actuation received, for replay),
-//! [`Event::EmotionShown`] and [`Event::HealthChanged`] (power, throttling, temperature, disk, memory).
+//! [`Event::MotionAccepted`] (actuation carries a plan out; the agent speaks only then),
+//! [`Event::EmotionShown`], [`Event::HealthChanged`] (power, throttling, temperature, disk, memory)
+//! and [`Event::PartMissing`] (a model file a part needs is missing).
 //!
 //! System events have no original: [`Event::ActorStarted`], [`Event::ActorFailed`],
 //! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],
 //! [`Event::ShutdownStarted`].
 
 mod bus;
+mod command;
 pub mod config;
 mod envelope;
 mod event;
@@ -55,9 +58,10 @@ mod state;
 mod trust;
 
 pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
+pub use command::Command;
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
-    BeepPattern, BodyHealth, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, PeopleAnswer,
+    BeepPattern, BodyHealth, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, Part, PeopleAnswer,
     PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use record::{Recorder, RecordingError, read_recording};

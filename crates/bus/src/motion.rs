@@ -51,6 +51,19 @@ impl MotionAction {
         }
     }
 
+    /// The action as a person asks for it, for spoken answers: "I can't move forward: …".
+    pub fn verb_phrase(self) -> &'static str {
+        match self {
+            MotionAction::Forward => "move forward",
+            MotionAction::Backward => "move backward",
+            MotionAction::Left => "turn left",
+            MotionAction::Right => "turn right",
+            MotionAction::Follow => "follow",
+            MotionAction::Stop => "stop",
+            MotionAction::SteerLeft | MotionAction::SteerRight | MotionAction::SteerCenter => "steer",
+        }
+    }
+
     /// The wheels turn for this action (steering-only and stop actions do not drive).
     pub fn drives(self) -> bool {
         matches!(self, MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right)

@@ -73,16 +73,16 @@ pub struct Refusal {
     pub reason: String,
 }
 
-/// Allows `plan` for `requester`, or says why not.
+/// Allows `plan` for `requester`, or says why not; `requires_trust` can only raise the policy's bar.
 pub fn authorize(
     plan: MotionPlan,
-    requires_trust: Option<Trust>,
+    requires_trust: Trust,
     requester: &Requester,
     policy: MotionPolicy,
     turn: Option<TurnId>,
 ) -> Result<AuthorizedMotion, Refusal> {
     if plan.action != MotionAction::Stop {
-        let needed = requires_trust.map_or(policy.min_motion_trust, |asked| asked.max(policy.min_motion_trust));
+        let needed = requires_trust.max(policy.min_motion_trust);
         if requester.trust < needed {
             let allowed = if needed == Trust::Owner { "only the owner" } else { "only a friend or the owner" };
             let who = match requester.trust {
@@ -91,7 +91,9 @@ pub fn authorize(
                 Trust::Friend => "you are a friend",
                 Trust::Owner => "you are the owner",
             };
-            return Err(Refusal { reason: format!("{allowed} may ask me to {}, and {who}", describe(plan.action)) });
+            return Err(Refusal {
+                reason: format!("{allowed} may ask me to {}, and {who}", plan.action.verb_phrase()),
+            });
         }
     }
     Ok(AuthorizedMotion {
@@ -101,18 +103,6 @@ pub fn authorize(
         trust: requester.trust,
         turn,
     })
-}
-
-fn describe(action: MotionAction) -> &'static str {
-    match action {
-        MotionAction::Forward => "move forward",
-        MotionAction::Backward => "move backward",
-        MotionAction::Left => "turn left",
-        MotionAction::Right => "turn right",
-        MotionAction::Follow => "follow",
-        MotionAction::Stop => "stop",
-        MotionAction::SteerLeft | MotionAction::SteerRight | MotionAction::SteerCenter => "steer",
-    }
 }
 
 #[cfg(test)]
@@ -131,7 +121,7 @@ mod tests {
     #[test]
     fn motion_needs_a_friend() {
         for trust in Trust::ALL {
-            let verdict = authorize(forward(), None, &requester(trust), MotionPolicy::default(), None);
+            let verdict = authorize(forward(), Trust::Unknown, &requester(trust), MotionPolicy::default(), None);
             assert_eq!(verdict.is_ok(), trust >= Trust::Friend, "{trust}");
         }
     }
@@ -140,8 +130,7 @@ mod tests {
     fn stop_is_always_allowed() {
         for trust in Trust::ALL {
             assert!(
-                authorize(MotionPlan::stop(), Some(Trust::Owner), &requester(trust), MotionPolicy::default(), None)
-                    .is_ok()
+                authorize(MotionPlan::stop(), Trust::Owner, &requester(trust), MotionPolicy::default(), None).is_ok()
             );
         }
     }
@@ -149,13 +138,12 @@ mod tests {
     #[test]
     fn requires_trust_only_raises_the_bar() {
         let friend = requester(Trust::Friend);
-        assert!(authorize(forward(), Some(Trust::Unknown), &friend, MotionPolicy::default(), None).is_ok());
+        assert!(authorize(forward(), Trust::Unknown, &friend, MotionPolicy::default(), None).is_ok());
         let refusal =
-            authorize(forward(), Some(Trust::Owner), &friend, MotionPolicy::default(), None).expect_err("owner only");
+            authorize(forward(), Trust::Owner, &friend, MotionPolicy::default(), None).expect_err("owner only");
         assert_eq!(refusal.reason, "only the owner may ask me to move forward, and you are a friend");
         let stranger = Requester { person: None, trust: Trust::Unknown };
-        let refusal =
-            authorize(forward(), Some(Trust::Unknown), &stranger, MotionPolicy::default(), None).expect_err("no");
+        let refusal = authorize(forward(), Trust::Unknown, &stranger, MotionPolicy::default(), None).expect_err("no");
         assert_eq!(refusal.reason, "only a friend or the owner may ask me to move forward, and I do not know you");
     }
 }

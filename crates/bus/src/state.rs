@@ -65,6 +65,8 @@ pub struct RuntimeState {
     pub trust: Trust,
     /// An OWNER's face is in view now (primary or not).
     pub owner_in_view: bool,
+    /// Faces in the newest recognised frame (0 during the presence hold).
+    pub faces_in_view: usize,
     /// When an OWNER's face was last in view.
     pub owner_seen_at: Option<Duration>,
     pub range: Option<TimedRange>,
@@ -84,6 +86,8 @@ pub struct RuntimeState {
     pub degraded: BTreeSet<DegradedMode>,
     /// The body's health as last reported (healthy until the monitor says otherwise).
     pub health: crate::event::BodyHealth,
+    /// Parts whose model file was missing at start-up.
+    pub missing: BTreeSet<crate::event::Part>,
     pub limits: StateLimits,
 }
 
@@ -154,6 +158,9 @@ impl RuntimeState {
             }
             Event::IdentityObserved(identity) => self.observe(identity, now),
             Event::HealthChanged(health) => self.health = health.clone(),
+            Event::PartMissing { part, .. } => {
+                self.missing.insert(*part);
+            }
             Event::ListeningStarted => self.set_mode(AudioMode::Listening, now),
             Event::ListeningFinished => {
                 if self.mode == AudioMode::Listening {
@@ -208,6 +215,7 @@ impl RuntimeState {
             | Event::Beep { .. }
             | Event::MotionRefused { .. }
             | Event::MotionPlanned { .. }
+            | Event::MotionAccepted { .. }
             | Event::EmotionShown { .. }
             | Event::ActorStarted { .. }
             | Event::ActorRestarted { .. }
@@ -221,6 +229,7 @@ impl RuntimeState {
             self.person = identity.name.clone();
             self.trust = identity.trust;
             self.owner_in_view = identity.owner_in_view;
+            self.faces_in_view = identity.faces.len();
         } else {
             self.forget_identity();
         }
@@ -274,6 +283,12 @@ impl RuntimeState {
         self.person = None;
         self.trust = Trust::Unknown;
         self.owner_in_view = false;
+        self.faces_in_view = 0;
+    }
+
+    /// The OWNER is stably the one face in view: who may approve and change who the robot knows.
+    pub fn owner_alone(&self) -> bool {
+        self.trust == Trust::Owner && self.owner_in_view && self.faces_in_view == 1
     }
 
     fn end_thinking(&mut self, now: Duration) {

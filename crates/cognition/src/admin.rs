@@ -3,9 +3,11 @@
 //! ```text
 //!  "my name is Anna" (unknown face, owner seen within the approval window)
 //!        └─▶ asks "Owner, shall I register Anna as a guest?" ─▶ Pending (approval_timeout_s)
-//!  "yes" while Pending and an OWNER is in view ─▶ Register{Anna, GUEST} on the people desk
+//!  "yes" while Pending and the OWNER alone in view ─▶ Register{Anna, GUEST} on the people desk
+//!  "yes" while Pending and anyone beside the OWNER ─▶ "Owner, please step in front of me alone…"
 //!  "no" while Pending ─▶ dropped          Pending expired ─▶ "yes" is an ordinary utterance
-//!  "register Anna as a friend" / "make Anna a friend" / "demote Anna to guest" / "forget Anna" ─▶ OWNER only
+//!  "register Anna as a friend" ─▶ OWNER only (the newcomer is in view too)
+//!  "make Anna a friend" / "demote Anna to guest" / "forget Anna" ─▶ the OWNER alone in view
 //!  "forget me" ─▶ the recognised speaker only
 //! ```
 //!
@@ -129,9 +131,14 @@ pub struct Present {
     pub trust: Trust,
     /// An OWNER is stably in view now.
     pub owner_in_view: bool,
+    /// The OWNER is stably the primary face and the only face in view.
+    pub owner_alone: bool,
     /// An OWNER is in view or was within `owner_approval_window_s`.
     pub owner_recently_seen: bool,
 }
+
+/// Asked when the owner is in view with someone else, who might be the one speaking.
+pub const STEP_IN_ALONE: &str = "Owner, please step in front of me alone and say it again.";
 
 /// A registration waiting for the owner's "yes".
 #[derive(Clone, Debug, PartialEq)]
@@ -208,6 +215,10 @@ pub fn plan_admin(
                     waiting.name
                 )));
             }
+            // With anyone else in view the "yes" may be theirs: the newcomer could approve themself.
+            if !present.owner_alone {
+                return Some(AdminStep::Say(STEP_IN_ALONE.into()));
+            }
             let Pending { name, trust, .. } = pending.take()?;
             AdminStep::Change {
                 first: Some(format!("{name}, please look at me.")),
@@ -220,6 +231,10 @@ pub fn plan_admin(
         }
         AdminIntent::Register { .. } | AdminIntent::SetTrust { .. } | AdminIntent::Forget { .. } if !is_owner => {
             only_owner("change who I know")
+        }
+        // Registering needs the newcomer in view too; changing or forgetting someone needs the owner alone.
+        AdminIntent::SetTrust { .. } | AdminIntent::Forget { .. } if !present.owner_alone => {
+            AdminStep::Say(STEP_IN_ALONE.into())
         }
         AdminIntent::Register { name, trust } => match name {
             Err(error) => bad_name(&error),
@@ -324,8 +339,10 @@ mod tests {
         assert_eq!(error.problem, "expected one to three words");
     }
 
+    /// Who is in view: the primary face `person` with `trust`; an OWNER primary is alone in view.
     fn present(person: Option<&str>, trust: Trust, owner_in_view: bool, owner_recently_seen: bool) -> Present {
-        Present { person: person.map(str::to_owned), trust, owner_in_view, owner_recently_seen }
+        let owner_alone = trust == Trust::Owner && owner_in_view;
+        Present { person: person.map(str::to_owned), trust, owner_in_view, owner_alone, owner_recently_seen }
     }
 
     const TIMEOUT: Duration = Duration::from_secs(20);
@@ -350,7 +367,18 @@ mod tests {
         );
         let Some(AdminStep::Ask { pending: waiting, .. }) = asked else { unreachable!() };
         pending = Some(waiting);
-        let yes = plan_admin(AdminIntent::Yes, &stranger_with_owner, &mut pending, Duration::from_secs(3), TIMEOUT);
+        // A "yes" while the newcomer is still in view may be the newcomer's own: not counted.
+        let not_alone =
+            plan_admin(AdminIntent::Yes, &stranger_with_owner, &mut pending, Duration::from_secs(2), TIMEOUT);
+        assert_eq!(not_alone, Some(AdminStep::Say(STEP_IN_ALONE.into())));
+        assert!(pending.is_some(), "still waiting for the owner");
+        let mut owner_with_guest = present(Some("Yassine"), Trust::Owner, true, true);
+        owner_with_guest.owner_alone = false;
+        let not_alone = plan_admin(AdminIntent::Yes, &owner_with_guest, &mut pending, Duration::from_secs(2), TIMEOUT);
+        assert_eq!(not_alone, Some(AdminStep::Say(STEP_IN_ALONE.into())));
+        // The owner alone in front of the robot says yes.
+        let owner_alone = present(Some("Yassine"), Trust::Owner, true, true);
+        let yes = plan_admin(AdminIntent::Yes, &owner_alone, &mut pending, Duration::from_secs(3), TIMEOUT);
         assert_eq!(
             yes,
             Some(AdminStep::Change {
@@ -432,10 +460,10 @@ mod tests {
     }
 
     proptest! {
-        /// Below OWNER, no utterance changes anyone but the speaker (forget me) or, with the owner's
-        /// "yes", enrols a new face as a guest.
+        /// Below OWNER, no utterance changes anyone but the speaker (forget me): a "yes" counts only
+        /// from the owner alone in view, so a newcomer standing beside them cannot approve themself.
         #[test]
-        fn below_owner_nothing_but_guest_registration_and_forget_me(
+        fn below_owner_nothing_but_forget_me(
             text in "(my name is|register|promote|make|demote|forget|call me|yes|no|set|please|to|as|a|friend|owner|guest|anna|bob|me| ){1,8}",
             trust in proptest::sample::select(vec![Trust::Unknown, Trust::Guest, Trust::Friend]),
             owner_in_view: bool,
@@ -446,7 +474,7 @@ mod tests {
                 && let Some(AdminStep::Change { change, .. }) = plan_admin(intent, &who, &mut pending, Duration::ZERO, TIMEOUT)
             {
                 match change {
-                    PeopleChange::Register { trust, .. } => prop_assert!(trust == Trust::Guest && owner_in_view),
+                    PeopleChange::Register { .. } => prop_assert!(false, "a yes counted without the owner alone in view"),
                     PeopleChange::Forget { name: forgotten } => prop_assert_eq!(forgotten, name("Bob")),
                     PeopleChange::SetTrust { .. } => prop_assert!(false, "trust changed below OWNER"),
                 }

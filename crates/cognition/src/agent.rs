@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use botronka_bus::motion::GrammarLimits;
 use botronka_bus::policy::{MotionPolicy, Requester};
-use botronka_bus::{Decision, DecisionKind, Route, TurnId};
+use botronka_bus::{Decision, Route, TurnId};
 
 use crate::fast::{ClockTime, answer};
 use crate::gate::{Verdict, judge};
@@ -32,10 +32,6 @@ pub struct AgentRules {
     pub limits: GrammarLimits,
 }
 
-fn spoken(speak: &str) -> Decision {
-    Decision { kind: DecisionKind::Chat, speak: speak.into(), command: None, requires_trust: 0 }
-}
-
 /// Decides one utterance with the fast path alone (the fallback when no rule matches).
 pub fn decide(
     utterance: &str,
@@ -47,7 +43,7 @@ pub fn decide(
     let utterance = utterance.trim();
     let (route, decision) = match answer(utterance, rules.limits, clock) {
         Some(fast) => (Route::Fast, fast.decision),
-        None => (Route::Fallback, spoken(FALLBACK)),
+        None => (Route::Fallback, Decision::chat(FALLBACK)),
     };
     finish(utterance, route, decision, requester, rules, turn)
 }
@@ -57,7 +53,7 @@ pub fn administration(utterance: &str, speech: &str) -> Outcome {
     Outcome {
         utterance: utterance.trim().to_owned(),
         route: Route::Fast,
-        decision: spoken(speech),
+        decision: Decision::chat(speech),
         verdict: Verdict { action: Some(crate::gate::Action::Speak), refusal: None, plan: None },
     }
 }
@@ -91,14 +87,14 @@ pub async fn decide_with(
     };
     let request = LlmRequest { utterance: utterance.to_owned(), history };
     let (route, decision) = match tokio::time::timeout(budget, llm.decide(&request)).await {
-        Ok(Ok(decision)) => (Route::Llm, decision),
+        Ok(Ok(reply)) => (Route::Llm, reply.decision(rules.limits)),
         Ok(Err(failure)) => {
             tracing::error!(%failure, utterance, "the LLM gave no usable decision");
-            (Route::Fallback, spoken(FALLBACK))
+            (Route::Fallback, Decision::chat(FALLBACK))
         }
         Err(_) => {
             tracing::error!(?budget, utterance, "the LLM missed the turn's deadline");
-            (Route::Fallback, spoken(TOO_SLOW))
+            (Route::Fallback, Decision::chat(TOO_SLOW))
         }
     };
     finish(utterance, route, decision, ask.requester, rules, ask.turn)
@@ -112,15 +108,16 @@ fn finish(
     rules: AgentRules,
     turn: Option<TurnId>,
 ) -> Outcome {
-    let verdict = judge(&decision, requester, rules.policy, rules.limits, turn);
+    let verdict = judge(&decision, requester, rules.policy, turn);
     Outcome { utterance: utterance.to_owned(), route, decision, verdict }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::llm::{LlmDecision, LlmKind};
     use botronka_bus::Trust;
-    use botronka_bus::motion::MotionAction;
+    use botronka_bus::motion::{MotionAction, parse_motion};
     use proptest::prelude::*;
 
     const NOON: ClockTime = ClockTime { hour: 12, minute: 0 };
@@ -180,7 +177,92 @@ mod tests {
         }
     }
 
+    /// A motion request as a person might say it, and the seconds it states (before the cap):
+    /// decimals and number words, "and a half", every unit spelling, caps and punctuation.
+    fn spoken_motion() -> impl Strategy<Value = (String, f64)> {
+        let number = prop_oneof![
+            (0u32..=80).prop_map(|tenths| (format!("{}", f64::from(tenths) / 10.0), f64::from(tenths) / 10.0)),
+            proptest::sample::select(vec![
+                ("one", 1.0),
+                ("two", 2.0),
+                ("three", 3.0),
+                ("ten", 10.0),
+                ("twenty five", 25.0),
+                ("half a", 0.5),
+                ("one and a half", 1.5),
+                ("two and a half", 2.5),
+                ("a", 1.0),
+                ("a couple of", 2.0),
+            ])
+            .prop_map(|(words, value)| (words.to_owned(), value)),
+        ];
+        // (unit, centimetres per unit; 0 for seconds)
+        let unit = proptest::sample::select(vec![
+            ("s", 0.0),
+            ("sec", 0.0),
+            ("secs", 0.0),
+            ("second", 0.0),
+            ("seconds", 0.0),
+            ("cm", 1.0),
+            ("centimetres", 1.0),
+            ("centimeters", 1.0),
+            ("m", 100.0),
+            ("metre", 100.0),
+            ("metres", 100.0),
+            ("meters", 100.0),
+        ]);
+        let verb = proptest::sample::select(vec![
+            "move forward",
+            "go forward",
+            "drive forward",
+            "forward",
+            "go back",
+            "move backward",
+            "backward",
+            "turn left",
+            "turn right",
+        ]);
+        let lead = proptest::sample::select(vec!["", "please ", "Botronka, ", "can you ", "hey botronka "]);
+        let around = proptest::sample::select(vec![("", ""), ("", "."), ("", "!"), ("(", ")"), ("", "?"), ("", ",")]);
+        let joined = proptest::bool::ANY;
+        let caps = 0u8..3;
+        (lead, verb, proptest::bool::ANY, number, unit, joined, around, caps).prop_map(
+            |(lead, verb, with_for, (number, value), (unit, cm_per_unit), joined, (open, close), caps)| {
+                let digits = number.chars().all(|c| c.is_ascii_digit() || c == '.');
+                let space = if joined && digits { "" } else { " " };
+                let for_ = if with_for { "for " } else { "" };
+                let text = format!("{lead}{verb} {for_}{open}{number}{space}{unit}{close}");
+                let text = match caps {
+                    0 => text,
+                    1 => text.to_uppercase(),
+                    _ => text.split(' ').map(capitalised).collect::<Vec<_>>().join(" "),
+                };
+                let seconds =
+                    if cm_per_unit > 0.0 { value * cm_per_unit / GrammarLimits::default().cm_per_s } else { value };
+                (text, seconds)
+            },
+        )
+    }
+
+    fn capitalised(word: &str) -> String {
+        let mut chars = word.chars();
+        chars.next().map(|first| first.to_uppercase().chain(chars).collect()).unwrap_or_default()
+    }
+
     proptest! {
+        /// The plan the gate hands to actuation is the plan the grammar reads from the utterance, and
+        /// its duration is the one said (capped at `max_drive_s`): parsed once, never re-joined as text.
+        #[test]
+        fn the_plan_actuation_receives_is_the_utterances_plan((text, seconds) in spoken_motion()) {
+            let outcome = as_trust(&text, Trust::Friend);
+            let received = outcome.verdict.motion().map(|motion| *motion.plan());
+            let parsed = parse_motion(&text, GrammarLimits::default());
+            prop_assert_eq!(received, parsed, "{:?}", text);
+            let duration = received.and_then(|plan| plan.duration_s).expect("a stated duration");
+            let expected = seconds.min(GrammarLimits::default().max_drive_s);
+            prop_assert!((duration - expected).abs() < 1e-9, "{:?}: {} s, expected {} s", text, duration, expected);
+        }
+
         /// No utterance gives motion below FRIEND (stopping excepted).
         #[test]
         fn no_motion_below_friend_for_any_utterance(text in "\\PC{0,60}", trust in proptest::sample::select(vec![Trust::Unknown, Trust::Guest])) {
@@ -195,8 +277,9 @@ mod tests {
             requires_trust in 0u8..=255,
             trust in proptest::sample::select(vec![Trust::Unknown, Trust::Guest]),
         ) {
-            let decision = Decision { kind: DecisionKind::Command, speak: String::new(), command, requires_trust };
-            let verdict = judge(&decision, &Requester { person: None, trust }, MotionPolicy::default(), GrammarLimits::default(), None);
+            let reply = LlmDecision { kind: LlmKind::Command, command, speak: "Ok".into(), requires_trust };
+            let decision = reply.decision(GrammarLimits::default());
+            let verdict = judge(&decision, &Requester { person: None, trust }, MotionPolicy::default(), None);
             prop_assert!(verdict.motion().is_none_or(|m| m.plan().action == MotionAction::Stop));
         }
     }

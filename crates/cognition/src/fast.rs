@@ -6,7 +6,7 @@
 //! motion grammar recognises is a fast-path command, so motion never needs the LLM.
 
 use botronka_bus::motion::{GrammarLimits, MotionAction, MotionPlan, parse_motion};
-use botronka_bus::{Decision, DecisionKind};
+use botronka_bus::{Command, Decision, DecisionKind, Trust};
 
 /// The robot's names, for greetings.
 const NAMES: &[&str] = &["botronka", "biedronka"];
@@ -47,9 +47,9 @@ pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<Fas
     }
     let words: Vec<&str> = words.iter().map(String::as_str).collect();
     if let Some(plan) = parse_motion(text, limits).filter(|plan| plan.action == MotionAction::Stop) {
-        return Some(motion(plan, &words));
+        return Some(motion(plan));
     }
-    let chat = |rule, speak: &str| Some(FastAnswer { rule, decision: chat(speak) });
+    let chat = |rule, speak: &str| Some(FastAnswer { rule, decision: Decision::chat(speak) });
     if is_greeting(&words) {
         return chat(Rule::Greeting, "Hi! Botronka the little ladybug is here to help.");
     }
@@ -61,33 +61,28 @@ pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<Fas
     }
     if asks_time(&words) {
         let speak = format!("It is {:02}:{:02}.", clock.hour, clock.minute);
-        return Some(FastAnswer { rule: Rule::Time, decision: chat_owned(speak) });
+        return Some(FastAnswer { rule: Rule::Time, decision: Decision::chat(speak) });
     }
     if has_word(&words, "status") || has_phrase(&words, &["how", "are", "you", "now"]) {
         return chat(Rule::Status, "Checking my status.");
     }
     if asks_system(&words) {
-        let decision = Decision {
-            kind: DecisionKind::Command,
-            speak: String::new(),
-            command: Some(words.join(" ")),
-            requires_trust: 3,
-        };
+        let decision = command(String::new(), Command::System, Trust::Owner);
         return Some(FastAnswer { rule: Rule::System, decision });
     }
     if ["beep", "chirp", "buzz"].iter().any(|word| has_word(&words, word)) {
-        let decision = Decision {
-            kind: DecisionKind::Command,
-            speak: "Beep beep.".into(),
-            command: Some("beep".into()),
-            requires_trust: 0,
-        };
+        let decision = command("Beep beep.".into(), Command::Beep, Trust::Unknown);
         return Some(FastAnswer { rule: Rule::Beep, decision });
     }
-    parse_motion(text, limits).map(|plan| motion(plan, &words))
+    parse_motion(text, limits).map(motion)
 }
 
-fn motion(plan: MotionPlan, words: &[&str]) -> FastAnswer {
+fn command(speak: String, command: Command, requires_trust: Trust) -> Decision {
+    Decision { kind: DecisionKind::Command, speak, command: Some(command), requires_trust }
+}
+
+/// The motion plan exactly as the grammar parsed it from the utterance; anyone may stop the robot.
+fn motion(plan: MotionPlan) -> FastAnswer {
     let speak = match plan.action {
         MotionAction::Stop => "Stopping now.",
         MotionAction::Follow => "Got it. I will follow your distance.",
@@ -99,20 +94,8 @@ fn motion(plan: MotionPlan, words: &[&str]) -> FastAnswer {
         MotionAction::SteerRight => "Steering right.",
         MotionAction::SteerCenter => "Centering my steering.",
     };
-    let (command, requires_trust) =
-        if plan.action == MotionAction::Stop { ("stop".to_owned(), 0) } else { (words.join(" "), 2) };
-    FastAnswer {
-        rule: Rule::Motion(plan.action),
-        decision: Decision { kind: DecisionKind::Command, speak: speak.into(), command: Some(command), requires_trust },
-    }
-}
-
-fn chat(speak: &str) -> Decision {
-    chat_owned(speak.to_owned())
-}
-
-fn chat_owned(speak: String) -> Decision {
-    Decision { kind: DecisionKind::Chat, speak, command: None, requires_trust: 0 }
+    let requires_trust = if plan.action == MotionAction::Stop { Trust::Unknown } else { Trust::Friend };
+    FastAnswer { rule: Rule::Motion(plan.action), decision: command(speak.into(), Command::Move(plan), requires_trust) }
 }
 
 /// "hi", "hello", "hey", alone or with the robot's name (punctuation is gone: "Hello, Botronka." counts).
@@ -251,15 +234,33 @@ mod tests {
         assert_eq!(rule("stop beeping"), Some(Rule::Motion(MotionAction::Stop)), "the original beeped");
         assert_eq!(rule("thanks, now stop"), Some(Rule::Motion(MotionAction::Stop)));
         let stop = answer("stop", GrammarLimits::default(), NOON).expect("stop").decision;
-        assert_eq!((stop.command.as_deref(), stop.requires_trust), (Some("stop"), 0));
+        assert_eq!((stop.command, stop.requires_trust), (Some(Command::Move(MotionPlan::stop())), Trust::Unknown));
     }
 
     #[test]
-    fn motion_commands_carry_their_text_and_need_a_friend() {
+    fn motion_commands_carry_their_plan_and_need_a_friend() {
         let decision =
             answer("Please move forward for two seconds.", GrammarLimits::default(), NOON).expect("motion").decision;
         assert_eq!(decision.kind, DecisionKind::Command);
-        assert_eq!(decision.command.as_deref(), Some("please move forward for two seconds"));
-        assert_eq!(decision.requires_trust, 2);
+        let expected = parse_motion("move forward for 2 seconds", GrammarLimits::default()).expect("motion");
+        assert_eq!(decision.command, Some(Command::Move(expected)));
+        assert_eq!(decision.requires_trust, Trust::Friend);
+    }
+
+    /// The audit's utterances: each quantity reaches the plan unchanged (they used to drive for 5 s).
+    #[test]
+    fn stated_quantities_reach_the_plan_unchanged() {
+        for (text, seconds) in [
+            ("move forward for 0.5 seconds", 0.5),
+            ("turn left for 1.5 seconds", 1.5),
+            ("move forward 0.5 m", 2.0),
+            ("Move forward for 2.5 sec.", 2.5),
+            ("go back for one and a half seconds", 1.5),
+            ("turn right 12.5cm", 0.5),
+        ] {
+            let decision = answer(text, GrammarLimits::default(), NOON).expect("motion").decision;
+            let plan = decision.command.and_then(|command| command.plan().copied()).expect("a plan");
+            assert_eq!(plan.duration_s, Some(seconds), "{text:?}");
+        }
     }
 }

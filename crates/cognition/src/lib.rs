@@ -45,7 +45,7 @@ mod shell;
 pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, administration, decide, decide_with, needs_llm};
 pub use fast::{ClockTime, FastAnswer, Rule, answer, words};
 pub use gate::{Action, Verdict, judge};
-pub use shell::{AgentSettings, PeopleRules, SPEAKING_RESERVE, clock_now, run_agent};
+pub use shell::{AgentSettings, MOTION_ANSWER_TIMEOUT, PeopleRules, SPEAKING_RESERVE, clock_now, run_agent};
 
 /// `[cognition]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

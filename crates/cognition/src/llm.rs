@@ -10,7 +10,8 @@ use std::pin::Pin;
 use std::time::Duration;
 
 use backon::{ExponentialBuilder, Retryable};
-use botronka_bus::{Decision, DecisionKind};
+use botronka_bus::motion::GrammarLimits;
+use botronka_bus::{Command, Decision, DecisionKind, Trust};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -38,6 +39,20 @@ pub struct LlmDecision {
 pub enum LlmKind {
     Chat,
     Command,
+}
+
+impl LlmDecision {
+    /// The robot's decision: the command text parsed once, here, into a typed [`Command`]; the
+    /// trust level named. A chat reply never carries a command.
+    pub fn decision(&self, limits: GrammarLimits) -> Decision {
+        let (kind, command) = match (self.kind, self.command.as_deref()) {
+            (LlmKind::Command, Some(command)) => (DecisionKind::Command, Some(Command::parse(command, limits))),
+            (LlmKind::Command, None) => (DecisionKind::Command, None),
+            (LlmKind::Chat, _) => (DecisionKind::Chat, None),
+        };
+        let requires_trust = Trust::from_level(self.requires_trust.min(Trust::Owner.level())).unwrap_or(Trust::Owner);
+        Decision { kind, speak: self.speak.clone(), command, requires_trust }
+    }
 }
 
 /// The shape the grammar enforces: a command has a command, a chat has none. Generated into the
@@ -127,8 +142,9 @@ pub enum LlmFailure {
 /// Speech the original used when the model gave none (seed §7.6).
 const EMPTY_SPEECH: &str = "I heard you.";
 
-/// Turns the model's message into a decision (seed §7.6, without ever speaking raw JSON).
-pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<Decision, LlmFailure> {
+/// Reads the model's message (seed §7.6, without ever speaking raw JSON). Wrong types where the
+/// robot could act (a command that is not text) are failures; other fields fall back to safe values.
+pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<LlmDecision, LlmFailure> {
     if finish_reason == Some("length") {
         return Err(LlmFailure::Truncated);
     }
@@ -140,12 +156,17 @@ pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<Decisio
         return Err(LlmFailure::Malformed("the JSON is not an object".into()));
     };
     let text = |key: &str| fields.get(key).and_then(Value::as_str).map(str::trim).unwrap_or_default().to_owned();
-    let kind = if text("type").eq_ignore_ascii_case("command") { DecisionKind::Command } else { DecisionKind::Chat };
+    let kind = if text("type").eq_ignore_ascii_case("command") { LlmKind::Command } else { LlmKind::Chat };
     let speak = Some(text("speak")).filter(|speak| !speak.is_empty()).unwrap_or_else(|| EMPTY_SPEECH.to_owned());
     let command = match fields.get("command") {
         Some(Value::String(command)) => Some(command.trim().to_owned()).filter(|command| !command.is_empty()),
         Some(Value::Null) | None => None,
-        Some(other) => Some(other.to_string()),
+        Some(other) => {
+            return Err(LlmFailure::Malformed(format!(
+                "command is {}: expected a string or null",
+                clip(&other.to_string())
+            )));
+        }
     };
     let requires_trust = match fields.get("requires_trust") {
         Some(Value::Number(number)) => number.as_f64().map_or(0, |level| level.clamp(0.0, 3.0) as u8),
@@ -153,8 +174,8 @@ pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<Decisio
         _ => 0,
     };
     // A chat reply never carries a command (seed §7.6).
-    let command = if kind == DecisionKind::Chat { None } else { command };
-    Ok(Decision { kind, speak, command, requires_trust })
+    let command = if kind == LlmKind::Chat { None } else { command };
+    Ok(LlmDecision { kind, command, speak, requires_trust })
 }
 
 fn clip(text: &str) -> String {
@@ -207,7 +228,7 @@ pub trait Llm: Send + Sync {
     fn decide<'a>(
         &'a self,
         request: &'a LlmRequest,
-    ) -> Pin<Box<dyn Future<Output = Result<Decision, LlmFailure>> + Send + 'a>>;
+    ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>>;
 }
 
 /// The settings the client needs (from `[cognition.llm]`).
@@ -323,7 +344,7 @@ impl Llm for LlamaServer {
     fn decide<'a>(
         &'a self,
         request: &'a LlmRequest,
-    ) -> Pin<Box<dyn Future<Output = Result<Decision, LlmFailure>> + Send + 'a>> {
+    ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>> {
         Box::pin(async move {
             let body = self.body(request);
             // Only a connection that could not be made is retried: a slow or wrong answer would only be slower again.
@@ -346,16 +367,31 @@ mod tests {
     use proptest::prelude::*;
 
     fn parsed(content: &str) -> Decision {
-        parse_reply(content, Some("stop")).expect("a decision")
+        parse_reply(content, Some("stop")).expect("a decision").decision(GrammarLimits::default())
     }
 
     #[test]
-    fn a_command_reply() {
+    fn a_command_reply_is_parsed_once_into_a_plan() {
         let decision =
             parsed(r#"{"type":"command","speak":"On it!","command":"move forward 10cm","requires_trust":2}"#);
         assert_eq!(decision.kind, DecisionKind::Command);
-        assert_eq!(decision.command.as_deref(), Some("move forward 10cm"));
-        assert_eq!(decision.requires_trust, 2);
+        let expected = botronka_bus::motion::parse_motion("move forward 10cm", GrammarLimits::default());
+        assert_eq!(decision.command.and_then(|command| command.plan().copied()), expected);
+        assert_eq!(decision.requires_trust, Trust::Friend);
+        let half =
+            parsed(r#"{"type":"command","speak":"Ok","command":"turn left for 1.5 seconds","requires_trust":0}"#);
+        assert_eq!(half.command.and_then(|command| command.plan().and_then(|plan| plan.duration_s)), Some(1.5));
+        let beep = parsed(r#"{"type":"command","speak":"Beep!","command":"beep","requires_trust":0}"#);
+        assert_eq!(beep.command, Some(Command::Beep));
+    }
+
+    /// A command that is not text is not a decision: `["move","forward"]` once drove for 5 s.
+    #[test]
+    fn a_command_of_the_wrong_type_is_a_failure_never_an_action() {
+        for command in [r#"["move","forward"]"#, r#"{"action":"forward"}"#, "5", "true"] {
+            let content = format!(r#"{{"type":"command","speak":"Ok","command":{command},"requires_trust":0}}"#);
+            assert!(matches!(parse_reply(&content, None), Err(LlmFailure::Malformed(_))), "{command}");
+        }
     }
 
     #[test]
@@ -370,10 +406,15 @@ mod tests {
         let decision = parsed(r#"{"type":"DANCE","speak":"  ","command":"  ","requires_trust":"9"}"#);
         assert_eq!(
             decision,
-            Decision { kind: DecisionKind::Chat, speak: "I heard you.".into(), command: None, requires_trust: 3 }
+            Decision {
+                kind: DecisionKind::Chat,
+                speak: "I heard you.".into(),
+                command: None,
+                requires_trust: Trust::Owner
+            }
         );
         let chat = parsed(r#"{"type":"chat","speak":"ok","command":"move forward","requires_trust":-4}"#);
-        assert_eq!((chat.command, chat.requires_trust), (None, 0), "a chat reply never carries a command");
+        assert_eq!((chat.command, chat.requires_trust), (None, Trust::Unknown), "a chat reply never carries a command");
     }
 
     #[test]
@@ -408,8 +449,9 @@ mod tests {
     proptest! {
         #[test]
         fn parsing_never_panics(content in "\\PC{0,200}", finish in proptest::option::of("(stop|length|[a-z]{0,6})")) {
-            if let Ok(decision) = parse_reply(&content, finish.as_deref()) {
-                prop_assert!(decision.requires_trust <= 3);
+            if let Ok(reply) = parse_reply(&content, finish.as_deref()) {
+                prop_assert!(reply.requires_trust <= 3);
+                let decision = reply.decision(GrammarLimits::default());
                 prop_assert!(!decision.speak.is_empty());
                 prop_assert!(decision.kind == DecisionKind::Command || decision.command.is_none());
             }

@@ -3,15 +3,22 @@
 //! Each turn must be answered within `turn_deadline_s` of the end of speech (thesis FR-4): the LLM
 //! gets what is left of that, less [`SPEAKING_RESERVE`] to start speaking; a late LLM reply is
 //! dropped and the robot says it needs more time. `LlmThinkingChanged` brackets every LLM call.
+//!
+//! A motion is spoken only once actuation has answered it: "Moving forward." after its
+//! `MotionAccepted`, "I can't move forward: something is in the way." after its `MotionRefused`
+//! (both in the plan's turn), "…: my motors are not answering." when neither comes within
+//! [`MOTION_ANSWER_TIMEOUT`]. A stop is said at once: it is never refused.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::time::Duration;
 
+use botronka_bus::motion::MotionAction;
 use botronka_bus::people::{PeopleChange, PeopleDesk};
 use botronka_bus::policy::{AuthorizedMotion, Requester};
 use botronka_bus::{
-    ActorContext, BeepPattern, Bus, Delivery, Event, PeopleRequest, Reply, Source, Speech, SpeechKind, TurnId,
+    ActorContext, BeepPattern, Bus, Delivery, Event, PeopleRequest, RefusalKind, Reply, Source, Speech, SpeechKind,
+    Subscriber, TurnId,
 };
 use tokio::sync::mpsc::Sender;
 
@@ -99,6 +106,7 @@ pub async fn run_agent(
             person: state.person.clone(),
             trust: state.trust,
             owner_in_view: state.owner_in_view,
+            owner_alone: state.owner_alone(),
             owner_recently_seen: state.owner_seen_within(now, settings.people.owner_approval_window),
         };
         let admin = parse_admin(text)
@@ -138,24 +146,82 @@ pub async fn run_agent(
             }
             turns.push_back((outcome.utterance.clone(), speech.clone()));
         }
-        reply(&ctx.bus, turn, &outcome, speech);
+        decided(&ctx.bus, turn, &outcome);
         match outcome.verdict.action {
+            Some(Action::Move(motion)) if motion.plan().action == MotionAction::Stop => {
+                // A stop is never refused: said at once.
+                say(&ctx.bus, turn, speech);
+                if plans.send(motion).await.is_err() {
+                    tracing::error!("the motion child is gone; the stop is dropped");
+                }
+            }
+            Some(Action::Move(motion)) => {
+                // Subscribed before the plan leaves, so actuation's answer cannot be missed.
+                let answers = ctx.bus.subscribe("agent-motion");
+                let action = motion.plan().action;
+                let sent = plans.send(motion).await.is_ok();
+                if !sent {
+                    tracing::error!("the motion child is gone; the plan is dropped");
+                }
+                let bus = ctx.bus.clone();
+                tokio::spawn(async move {
+                    let answer = if sent { motion_answer(answers, turn).await } else { None };
+                    say(&bus, turn, motion_speech(action, speech, answer));
+                });
+            }
             Some(Action::Beep) => {
+                say(&ctx.bus, turn, speech);
                 let pattern = BeepPattern::Countdown { steps: 1, interval_s: 0.05 };
                 ctx.bus.publish_in(Source::Agent, turn, Event::Beep { pattern });
             }
-            Some(Action::Move(motion)) => {
-                if plans.send(motion).await.is_err() {
-                    tracing::error!("the motion child is gone; the plan is dropped");
-                }
-            }
-            Some(Action::Speak) | None => {}
+            Some(Action::Speak) | None => say(&ctx.bus, turn, speech),
         }
     }
 }
 
-/// Publishes the decided reply and its speech.
-fn reply(bus: &Bus, turn: Option<TurnId>, outcome: &Outcome, speech: String) {
+/// How long actuation may take to accept or refuse a plan before the robot says it cannot move.
+pub const MOTION_ANSWER_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// What actuation made of the plan sent in `turn`: accepted, or refused with its kind and reason.
+#[derive(Clone, Debug, PartialEq)]
+enum MotionAnswer {
+    Accepted,
+    Refused { kind: RefusalKind, reason: String },
+}
+
+/// Waits for actuation's answer to the plan of `turn`; `None` when none comes in time.
+async fn motion_answer(mut events: Subscriber, turn: Option<TurnId>) -> Option<MotionAnswer> {
+    let wait = async {
+        loop {
+            let Delivery::Event(envelope) = events.recv().await? else { continue };
+            if envelope.source != Source::Motion || envelope.turn != turn {
+                continue;
+            }
+            match &envelope.event {
+                Event::MotionAccepted { .. } => return Some(MotionAnswer::Accepted),
+                Event::MotionRefused { kind, reason, .. } => {
+                    return Some(MotionAnswer::Refused { kind: *kind, reason: reason.clone() });
+                }
+                _ => {}
+            }
+        }
+    };
+    tokio::time::timeout(MOTION_ANSWER_TIMEOUT, wait).await.ok().flatten()
+}
+
+/// What the robot says about a motion: the decided words once actuation carries it out, else why not.
+fn motion_speech(action: MotionAction, decided: String, answer: Option<MotionAnswer>) -> String {
+    let why = match answer {
+        Some(MotionAnswer::Accepted) => return decided,
+        Some(MotionAnswer::Refused { kind: RefusalKind::Obstacle, .. }) => "something is in the way".to_owned(),
+        Some(MotionAnswer::Refused { reason, .. }) => reason,
+        None => "my motors are not answering".to_owned(),
+    };
+    format!("I can't {}: {why}.", action.verb_phrase())
+}
+
+/// Publishes the decided reply (a record; what is spoken follows).
+fn decided(bus: &Bus, turn: Option<TurnId>, outcome: &Outcome) {
     bus.publish_in(
         Source::Agent,
         turn,
@@ -167,7 +233,10 @@ fn reply(bus: &Bus, turn: Option<TurnId>, outcome: &Outcome, speech: String) {
             refusal: outcome.verdict.refusal.clone(),
         }),
     );
-    bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: speech, kind: SpeechKind::Reply }));
+}
+
+fn say(bus: &Bus, turn: Option<TurnId>, text: String) {
+    bus.publish_in(Source::Agent, turn, Event::Say(Speech { text, kind: SpeechKind::Reply }));
 }
 
 /// Speaks an administration step; a change is asked of perception in its own task, so the next
@@ -190,7 +259,8 @@ fn administer(
         AdminStep::Change { first, change } => (first, Some(change)),
     };
     if let Some(speech) = speech {
-        reply(bus, turn, &administration(utterance, &speech), speech);
+        decided(bus, turn, &administration(utterance, &speech));
+        say(bus, turn, speech);
     }
     let Some(change) = change else { return };
     if matches!(change, PeopleChange::Register { .. }) {
@@ -203,7 +273,6 @@ fn administer(
             bus.publish_in(Source::Agent, turn, Event::PeopleRequested(request));
         };
         let outcome = people.ask(change.clone(), answer_timeout, announce).await;
-        let speech = result_speech(&change, &outcome);
-        bus.publish_in(Source::Agent, turn, Event::Say(Speech { text: speech, kind: SpeechKind::Reply }));
+        say(&bus, turn, result_speech(&change, &outcome));
     });
 }

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use botronka_cognition::llm::{LlamaServer, Llm, LlmFailure, LlmRequest, LlmSettings};
+use botronka_cognition::llm::{LlamaServer, Llm, LlmDecision, LlmFailure, LlmRequest, LlmSettings};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 
@@ -54,7 +54,7 @@ fn client(url: String) -> LlamaServer {
     .expect("client")
 }
 
-async fn ask(url: String) -> Result<botronka_bus::Decision, LlmFailure> {
+async fn ask(url: String) -> Result<LlmDecision, LlmFailure> {
     client(url).decide(&LlmRequest { utterance: "tell me a joke".into(), history: Vec::new() }).await
 }
 

@@ -80,11 +80,16 @@ async fn a_server_that_never_gets_ready_times_out_and_is_killed() {
     assert!(error.to_string().contains("did not become ready"), "{error}");
     // kill_on_drop sends SIGKILL: the stand-in is gone.
     tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(!stand_in_running(dir.path()), "the stand-in is still running");
+}
+
+/// A stand-in made by [`script`] in `dir` is still running.
+fn stand_in_running(dir: &Path) -> bool {
     let running = std::process::Command::new("pgrep")
-        .args(["-f", &dir.path().join("llama-server").display().to_string()])
+        .args(["-f", &dir.join("llama-server").display().to_string()])
         .output()
         .unwrap();
-    assert!(running.stdout.is_empty(), "the stand-in is still running");
+    !running.stdout.is_empty()
 }
 
 #[tokio::test]
@@ -102,4 +107,42 @@ async fn an_external_server_is_only_watched_until_shutdown() {
     assert!(!watching.is_finished(), "an unreachable external server is not a failure of this child");
     shutdown.cancel();
     assert!(watching.await.unwrap().is_ok());
+}
+
+/// A server that answers `/health` once (ready) and then only 503 while it keeps running: the
+/// child asks every `health_every`, and fails on the third miss in a row, never before.
+#[tokio::test]
+async fn three_failed_health_checks_in_a_row_fail_the_child_and_stop_the_server() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.gguf");
+    std::fs::write(&model, b"GGUF").unwrap();
+    let log = dir.path().join("health.log");
+    let body = format!(
+        r#"exec python3 -c '
+import sys, http.server
+port = int(sys.argv[sys.argv.index("--port") + 1])
+class Health(http.server.BaseHTTPRequestHandler):
+    answered = 0
+    def do_GET(self):
+        Health.answered += 1
+        with open("{log}", "a") as log:
+            log.write(self.path + "\n")
+        self.send_response(200 if Health.answered == 1 else 503)
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+    def log_message(self, *args):
+        pass
+http.server.HTTPServer(("127.0.0.1", port), Health).serve_forever()
+' "$@""#,
+        log = log.display()
+    );
+    let mut settings = settings(script(dir.path(), &body), model);
+    settings.startup_timeout = Duration::from_secs(10);
+    settings.health_every = Duration::from_millis(300);
+    let error = run_llm_server(ctx(), settings).await.unwrap_err();
+    assert!(matches!(error, ServerError::Unhealthy), "{error}");
+    let asked = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(asked.lines().collect::<Vec<_>>(), ["/health"; 4], "ready once, then exactly three misses");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(!stand_in_running(dir.path()), "the unhealthy server was stopped");
 }

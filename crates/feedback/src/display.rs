@@ -2,24 +2,30 @@
 
 use std::time::Duration;
 
-use botronka_bus::{ActorContext, AudioMode, Delivery, Event, RuntimeState, Source};
+use botronka_bus::{ActorContext, AudioMode, Delivery, Event, RangeReading, RuntimeState, Source};
 use botronka_hal::Display;
 use tokio::time::sleep_until;
 
-use crate::emotion::{EmotionCore, EmotionRules};
+use crate::emotion::{EmotionCore, EmotionRules, InView};
 use crate::face::{Screen, glyph, render};
 use crate::{DisplayConfig, FeedbackError};
 
-/// The subtitle line: a health warning first, then the front distance, then who is in view and
-/// their trust (seed §11.3).
-pub fn subtitle(state: &RuntimeState) -> String {
+/// The subtitle while the range finder reports a fault.
+pub const RANGE_FAULT: &str = "RANGE FAULT";
+
+/// The subtitle line: a health warning and the missing parts first, then the front distance (or RANGE FAULT), then who is in view and
+/// their trust as the display shows them (seed §11.3).
+pub fn subtitle(state: &RuntimeState, in_view: Option<&InView>) -> String {
     let mut parts: Vec<String> = state.health.warning.iter().cloned().collect();
-    if let Some(cm) = state.range.as_ref().and_then(|range| range.reading.cm()) {
-        parts.push(format!("{cm:.0}cm"));
+    parts.extend(state.missing.iter().map(|part| part.subtitle().to_owned()));
+    match state.range.as_ref().map(|range| &range.reading) {
+        Some(RangeReading::Fault { .. }) => parts.push(RANGE_FAULT.into()),
+        Some(reading) => parts.extend(reading.cm().map(|cm| format!("{cm:.0}cm"))),
+        None => {}
     }
-    if state.face_present {
-        parts.push(state.person.clone().unwrap_or_else(|| "UNKNOWN".into()));
-        parts.push(state.trust.as_str().to_owned());
+    if let Some(seen) = in_view {
+        parts.push(seen.name.clone().unwrap_or_else(|| "UNKNOWN".into()));
+        parts.push(seen.trust.as_str().to_owned());
     }
     parts.join(" ")
 }
@@ -55,7 +61,7 @@ pub async fn run_display(
         let snapshot = state.borrow().clone();
         let screen = Screen {
             emotion: core.emotion(now),
-            subtitle: subtitle(&snapshot),
+            subtitle: subtitle(&snapshot, core.in_view()),
             mic_on: snapshot.mode_at(now) == AudioMode::Listening,
         };
         if shown.as_ref() != Some(&screen) {
@@ -80,17 +86,15 @@ pub async fn run_display(
     Ok(())
 }
 
-/// Feeds the machine what the state knows: who is in view, and the range (a restarted display,
-/// and `botronka replay`).
+/// Feeds the machine what the state knows: who is in view, the range and the missing parts (a
+/// restarted display, and `botronka replay`).
 pub fn resync(core: &mut EmotionCore, state: &RuntimeState, now: Duration) {
-    let identity = botronka_bus::Identity {
-        face_present: state.face_present,
-        name: state.person.clone(),
-        trust: state.trust,
-        ..botronka_bus::Identity::nobody()
-    };
-    core.observe(now, Source::Vision, &Event::IdentityObserved(identity));
+    let in_view = state.face_present.then(|| InView { name: state.person.clone(), trust: state.trust });
+    core.see(now, in_view, false);
     if let Some(range) = &state.range {
         core.observe(now, Source::Range, &Event::DistanceMeasured { reading: range.reading.clone() });
+    }
+    for part in &state.missing {
+        core.observe(now, Source::Supervisor, &Event::PartMissing { part: *part, file: String::new() });
     }
 }

@@ -4,7 +4,7 @@
 //!
 //! | emotion | when |
 //! |---|---|
-//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, or the health monitor warns (the subtitle says what: LOW POWER, HOT 82C…) |
+//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, the health monitor warns, the range finder is faulty or a model file is missing (the subtitle says what: LOW POWER, HOT 82C, RANGE FAULT, NO WHISPER…) |
 //! | SLEEPY | nobody in view for `lonely_after_s` and nothing happened for `sleepy_after_s` |
 //! | LONELY | nobody in view for `lonely_after_s` (counted from start-up: the robot no longer starts LONELY) |
 //! | STUCK | forward motion was refused for an obstacle or the sensor (shown `stuck_after_s`), or the distance stayed below `stuck_distance_cm` for `stuck_after_s` |
@@ -19,7 +19,7 @@ use std::collections::BTreeSet;
 use std::time::Duration;
 
 use botronka_bus::motion::MotionAction;
-use botronka_bus::{DegradedMode, Emotion, Event, RangeReading, RefusalKind, Source, Trust};
+use botronka_bus::{DegradedMode, Emotion, Event, Part, RangeReading, RefusalKind, Source, Trust};
 
 /// The timers of the display, from `[feedback.display]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -38,14 +38,25 @@ enum Cause {
     Degraded(DegradedMode),
     /// The health monitor warns (under-voltage, throttling, heat, disk or memory).
     Unwell,
+    /// The range finder reports a fault: nothing drives until it measures again.
+    RangeFault,
+    /// A part's model file is missing (it stays missing until the robot is restarted with it).
+    Missing(Part),
+}
+
+/// Someone the display shows as in view.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct InView {
+    /// Their stable name; `None` while unknown.
+    pub name: Option<String>,
+    pub trust: Trust,
 }
 
 /// The emotion state machine.
 #[derive(Clone, Debug)]
 pub struct EmotionCore {
     rules: EmotionRules,
-    face_present: bool,
-    trust: Trust,
+    in_view: Option<InView>,
     /// The known person greeted for the current visit.
     greeted: Option<String>,
     greeting_until: Option<Duration>,
@@ -61,8 +72,7 @@ impl EmotionCore {
     pub fn new(rules: EmotionRules, now: Duration) -> EmotionCore {
         EmotionCore {
             rules,
-            face_present: false,
-            trust: Trust::Unknown,
+            in_view: None,
             greeted: None,
             greeting_until: None,
             last_face: now,
@@ -78,26 +88,22 @@ impl EmotionCore {
         match event {
             Event::IdentityObserved(identity) => {
                 self.recover(Source::Vision);
-                self.face_present = identity.face_present;
-                self.trust = if identity.face_present { identity.trust } else { Trust::Unknown };
-                if identity.face_present {
-                    self.last_face = now;
-                    self.last_activity = now;
-                    let known = identity.name.clone().filter(|_| identity.trust > Trust::Unknown);
-                    if known.is_some() && known != self.greeted {
-                        self.greeting_until = Some(now + self.rules.greeting_show);
-                        self.greeted = known;
-                    }
+                let seen = identity.face_present.then(|| InView { name: identity.name.clone(), trust: identity.trust });
+                self.see(now, seen, identity.held());
+            }
+            Event::DistanceMeasured { reading } => {
+                if matches!(reading, RangeReading::Fault { .. }) {
+                    self.angry.insert(Cause::RangeFault);
                 } else {
-                    self.greeted = None;
+                    self.angry.remove(&Cause::RangeFault);
+                }
+                match reading {
+                    RangeReading::Measured { cm } if *cm < self.rules.stuck_distance_cm => {
+                        self.below_since.get_or_insert(now);
+                    }
+                    _ => self.below_since = None,
                 }
             }
-            Event::DistanceMeasured { reading } => match reading {
-                RangeReading::Measured { cm } if *cm < self.rules.stuck_distance_cm => {
-                    self.below_since.get_or_insert(now);
-                }
-                _ => self.below_since = None,
-            },
             Event::MotionRefused {
                 action: MotionAction::Forward,
                 kind: RefusalKind::Obstacle | RefusalKind::Sensor,
@@ -122,6 +128,9 @@ impl EmotionCore {
             Event::DegradedLeft { mode } => {
                 self.angry.remove(&Cause::Degraded(*mode));
             }
+            Event::PartMissing { part, .. } => {
+                self.angry.insert(Cause::Missing(*part));
+            }
             Event::HealthChanged(health) => {
                 if health.warning.is_some() {
                     self.angry.insert(Cause::Unwell);
@@ -145,6 +154,35 @@ impl EmotionCore {
         }
     }
 
+    /// Who is in view now (`None`: nobody). During the presence hold (`held`) the face is still
+    /// counted but what was shown stays: the held identity has lost its trust on purpose, and the
+    /// person did not turn into a stranger.
+    pub fn see(&mut self, now: Duration, in_view: Option<InView>, held: bool) {
+        if in_view.is_some() {
+            self.last_face = now;
+            self.last_activity = now;
+        }
+        if held && self.in_view.is_some() {
+            return;
+        }
+        match &in_view {
+            Some(seen) => {
+                let known = seen.name.clone().filter(|_| seen.trust > Trust::Unknown);
+                if known.is_some() && known != self.greeted {
+                    self.greeting_until = Some(now + self.rules.greeting_show);
+                    self.greeted = known;
+                }
+            }
+            None => self.greeted = None,
+        }
+        self.in_view = in_view;
+    }
+
+    /// Who the display shows as in view, with their trust.
+    pub fn in_view(&self) -> Option<&InView> {
+        self.in_view.as_ref()
+    }
+
     fn recover(&mut self, source: Source) {
         self.angry.remove(&Cause::Failing(source));
     }
@@ -154,13 +192,13 @@ impl EmotionCore {
         let since = |at: Duration| now.saturating_sub(at);
         if !self.angry.is_empty() {
             Emotion::Angry
-        } else if !self.face_present && since(self.last_face) >= self.rules.lonely_after {
+        } else if self.in_view.is_none() && since(self.last_face) >= self.rules.lonely_after {
             if since(self.last_activity) >= self.rules.sleepy_after { Emotion::Sleepy } else { Emotion::Lonely }
         } else if self.refused_until.is_some_and(|until| now < until)
             || self.below_since.is_some_and(|below| since(below) >= self.rules.stuck_after)
         {
             Emotion::Stuck
-        } else if self.face_present && self.trust == Trust::Unknown {
+        } else if self.in_view.as_ref().is_some_and(|seen| seen.trust == Trust::Unknown) {
             Emotion::Suspicious
         } else if self.greeting_until.is_some_and(|until| now < until) {
             Emotion::Greeting
@@ -171,8 +209,9 @@ impl EmotionCore {
 
     /// The next moment a timer may change the emotion without any event.
     pub fn next_change(&self, now: Duration) -> Option<Duration> {
-        let lonely = (!self.face_present).then(|| self.last_face + self.rules.lonely_after);
-        let sleepy = (!self.face_present).then(|| self.last_activity.max(self.last_face) + self.rules.sleepy_after);
+        let nobody = self.in_view.is_none();
+        let lonely = nobody.then(|| self.last_face + self.rules.lonely_after);
+        let sleepy = nobody.then(|| self.last_activity.max(self.last_face) + self.rules.sleepy_after);
         let stuck = self.below_since.map(|below| below + self.rules.stuck_after);
         [lonely, sleepy, stuck, self.refused_until, self.greeting_until]
             .into_iter()
@@ -201,16 +240,46 @@ mod tests {
     }
 
     fn seen(name: Option<&str>, trust: Trust) -> Event {
-        Event::IdentityObserved(Identity {
-            face_present: true,
-            name: name.map(str::to_owned),
-            trust,
-            ..Identity::nobody()
-        })
+        Event::IdentityObserved(botronka_testkit::one_face(name, trust))
+    }
+
+    /// The presence hold: the face has just left, its trust is gone.
+    fn held() -> Event {
+        Event::IdentityObserved(Identity { face_present: true, ..Identity::nobody() })
+    }
+
+    #[test]
+    fn the_presence_hold_shows_what_was_shown() {
+        let mut core = EmotionCore::new(rules(), S(0));
+        core.observe(S(1), Source::Vision, &seen(Some("anna"), Trust::Friend));
+        core.observe(S(4), Source::Vision, &held());
+        assert_eq!(core.emotion(S(4)), Emotion::Happy, "not SUSPICIOUS while anna is held");
+        assert_eq!(core.in_view(), Some(&InView { name: Some("anna".into()), trust: Trust::Friend }));
+        core.observe(S(9), Source::Vision, &Event::IdentityObserved(Identity::nobody()));
+        assert_eq!(core.in_view(), None);
+        assert_eq!(core.emotion(MS(15_999)), Emotion::Happy, "lonely counts from the last face, held or not");
+        assert_eq!(core.emotion(S(16)), Emotion::Lonely);
+        // A stranger's hold keeps them a stranger.
+        core.observe(S(30), Source::Vision, &seen(None, Trust::Unknown));
+        core.observe(S(31), Source::Vision, &held());
+        assert_eq!(core.emotion(S(31)), Emotion::Suspicious);
     }
 
     fn distance(cm: f32) -> Event {
         Event::DistanceMeasured { reading: RangeReading::Measured { cm } }
+    }
+
+    #[test]
+    fn a_faulty_range_finder_is_angry_until_it_measures_again() {
+        let mut core = EmotionCore::new(rules(), S(0));
+        core.observe(
+            S(1),
+            Source::Range,
+            &Event::DistanceMeasured { reading: RangeReading::Fault { reason: "no echo".into() } },
+        );
+        assert_eq!(core.emotion(S(1)), Emotion::Angry);
+        core.observe(S(2), Source::Range, &distance(120.0));
+        assert_eq!(core.emotion(S(2)), Emotion::Happy);
     }
 
     #[test]

@@ -33,7 +33,7 @@ mod ssd1306_panel;
 
 pub use buzzer::{GpioBuzzer, run_buzzer, timeline};
 pub use display::{resync, run_display, subtitle};
-pub use emotion::{EmotionCore, EmotionRules};
+pub use emotion::{EmotionCore, EmotionRules, InView};
 pub use face::{Screen, glyph, render};
 pub use ssd1306_panel::Ssd1306Panel;
 
@@ -51,8 +51,6 @@ pub struct FeedbackConfig {
 pub struct DisplayConfig {
     pub i2c_bus: u8,
     pub address: u8,
-    pub width: u32,
-    pub height: u32,
     pub lonely_after_s: f64,
     pub stuck_distance_cm: f32,
     pub stuck_after_s: f64,
@@ -80,8 +78,6 @@ impl Validate for DisplayConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("i2c_bus", self.i2c_bus, 0..=22);
         check.range("address", self.address, 0x03..=0x77);
-        check.require("width", self.width == 128, || format!("{}: expected 128 (SSD1306)", self.width));
-        check.require("height", matches!(self.height, 32 | 64), || format!("{}: expected 32 or 64", self.height));
         check.range("lonely_after_s", self.lonely_after_s, 1.0..=3600.0);
         check.range("stuck_distance_cm", self.stuck_distance_cm, 2.0..=300.0);
         check.range("stuck_after_s", self.stuck_after_s, 0.0..=60.0);

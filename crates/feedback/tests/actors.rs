@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_bus::motion::MotionAction;
-use botronka_bus::{ActorContext, BeepPattern, Emotion, Event, Identity, RangeReading, RefusalKind, Source, Trust};
+use botronka_bus::{ActorContext, BeepPattern, Emotion, Event, RangeReading, RefusalKind, Source, Trust};
 use botronka_feedback::{BuzzerConfig, DisplayConfig, GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::SimDisplay;
 use botronka_hal::sim::{SimConfig, SimPin, SimWorld, WheelWiring};
@@ -18,8 +18,6 @@ fn display_config() -> DisplayConfig {
     DisplayConfig {
         i2c_bus: 1,
         address: 0x3C,
-        width: 128,
-        height: 64,
         lonely_after_s: 12.0,
         stuck_distance_cm: 25.0,
         stuck_after_s: 2.5,
@@ -48,7 +46,7 @@ fn start_display(bus: &botronka_bus::Bus) -> CancellationToken {
 }
 
 fn seen(name: Option<&str>, trust: Trust) -> Event {
-    Event::IdentityObserved(Identity { face_present: true, name: name.map(str::to_owned), trust, ..Identity::nobody() })
+    Event::IdentityObserved(botronka_testkit::one_face(name, trust))
 }
 
 #[tokio::test(start_paused = true)]

@@ -5,12 +5,11 @@
 //! Motor drivers (L298N, stepper) live in `botronka-actuation`, the only crate that touches motor pins;
 //! this crate holds the traits they implement.
 //!
-//! | trait | real driver (issue) | simulation |
+//! | trait | real driver | simulation |
 //! |---|---|---|
 //! | [`Wheels`] | `L298nWheels` in actuation, on rppal pins | the same driver on [`sim::SimPin`]s, which move the `SimWorld` robot |
 //! | [`Steering`] | `StepperSteering` in actuation, on rppal pins | the same driver on [`sim::SimPin`]s |
-//! | [`RangeFinder`] | `HcSr04` (motion issue) | [`sim::SimRangeFinder`] measures the `SimWorld` obstacle |
-//!
+//! | [`RangeFinder`] | `HcSr04` in perception, generic over `embedded-hal` pins | [`sim::SimRangeFinder`] measures the `SimWorld` obstacle |
 //! | [`Display`] | `Ssd1306Panel` in feedback, on I2C | [`SimDisplay`]: PNG frames and a text preview |
 //! | [`Buzzer`] | `GpioBuzzer` in feedback, on an rppal pin | the same driver on a [`sim::SimPin`] |
 //!
@@ -22,7 +21,7 @@ pub mod sim;
 mod wheels;
 
 pub use display::{Buzzer, Display, FRAME_HEIGHT, FRAME_WIDTH, Frame, SimDisplay};
-pub use range::RangeFinder;
+pub use range::{RangeFinder, RangeSample};
 pub use wheels::{Steering, WheelCommand, Wheels};
 
 /// A device could not do what it was asked.

@@ -11,13 +11,16 @@
 //!
 //! Timing rules and their keys:
 //! - the body sampled every `health.period_s` (5 s); a change is published at once;
-//! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up;
+//! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up; a period
+//!   without a measurement taken within it counts as a missed echo, `range.fault_after_pings` in a
+//!   row are a fault (a stalled sensor thread is a fault, never a fresh-looking old reading);
 //! - vision (perception issue): detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
 //!   stability gate `vision.stable_k` of `vision.stable_window`, presence hold `vision.presence_hold_s`,
 //!   database reload every `vision.reload_every_s`, enrolment `vision.enroll_*`.
 //!
 //! Failure behaviour: each child returns an error (or panics) and is restarted by the supervisor;
-//! `range` is critical (motion stops and the process exits when it cannot be kept running), `vision`
+//! `range` is critical (motion stops and the process exits when it cannot be kept running; a sensor
+//! that only reports faults keeps it running, in the "no motion" mode), `vision`
 //! degrades to `no_vision` (everyone UNKNOWN, motion locked), `health` to `no_health` (its last
 //! report stands: a crashed monitor never clears an under-voltage).
 //!

@@ -348,8 +348,9 @@ pub const ORIGINAL_MODEL: &str = "sface";
 
 /// Reads the original's `face_db.json` (name → 128 floats, raw or normalised) and
 /// `trust_map.json` (name → "Guest"/"Friend"/"OWNER"): the people they hold, embeddings
-/// L2-normalised under [`ORIGINAL_MODEL`], trust GUEST where the map has none (the original's default).
-pub fn import_original(face_db: &Path, trust_map: &Path) -> Result<Vec<Person>, PeopleDbError> {
+/// L2-normalised under [`ORIGINAL_MODEL`], trust `default_trust` where the map has none (the
+/// original's default was GUEST).
+pub fn import_original(face_db: &Path, trust_map: &Path, default_trust: Trust) -> Result<Vec<Person>, PeopleDbError> {
     let read = |path: &Path| -> Result<serde_json::Map<String, serde_json::Value>, PeopleDbError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| PeopleDbError::Read { path: path.to_owned(), source })?;
@@ -371,7 +372,7 @@ pub fn import_original(face_db: &Path, trust_map: &Path) -> Result<Vec<Person>, 
             return Err(invalid(face_db, format!("{key:?}: expected a non-zero vector of finite numbers")));
         }
         let trust = match levels.get(&key) {
-            None => Trust::Guest,
+            None => default_trust,
             Some(level) => level
                 .as_str()
                 .and_then(|level| level.parse::<Trust>().ok())
@@ -480,12 +481,12 @@ mod tests {
         let (face_db, trust_map) = (dir.path().join("face_db.json"), dir.path().join("trust_map.json"));
         std::fs::write(&face_db, r#"{"yassine": [3.0, 4.0], "ola": [0.0, 2.0]}"#).unwrap();
         std::fs::write(&trust_map, r#"{"yassine": "OWNER", "ola": "Friend"}"#).unwrap();
-        let people = import_original(&face_db, &trust_map).unwrap();
+        let people = import_original(&face_db, &trust_map, Trust::Guest).unwrap();
         assert_eq!(people.len(), 2);
         let yassine = people.iter().find(|p| p.name.same_as("Yassine")).unwrap();
         assert_eq!((yassine.trust, yassine.embedding(ORIGINAL_MODEL)), (Trust::Owner, Some(&[0.6f32, 0.8][..])));
         std::fs::write(&trust_map, r#"{"yassine": "BOSS"}"#).unwrap();
-        let error = import_original(&face_db, &trust_map).unwrap_err().to_string();
+        let error = import_original(&face_db, &trust_map, Trust::Guest).unwrap_err().to_string();
         assert!(error.contains("trust_map.json") && error.contains("\"BOSS\" is not a trust level"), "{error}");
     }
 

@@ -54,22 +54,32 @@ impl RangeConfig {
 }
 
 /// Publishes one filtered `DistanceMeasured` per sensor period until shutdown (none for a period
-/// whose ping got no echo, until `fault_after_pings` in a row make it a fault).
+/// whose ping got no echo, until `fault_after_pings` in a row make it a fault). A period without a
+/// new measurement, or with one older than a period, counts as a ping without an echo: a stalled
+/// sensor becomes a fault instead of its last reading being published as fresh.
 pub async fn run(ctx: ActorContext, config: &RangeConfig, mut sensor: Box<dyn RangeFinder>) -> Result<(), RangeError> {
     let mut filter = RangeFilter::new(config);
-    let mut ticks = tokio::time::interval(config.period());
+    let period = config.period();
+    let mut ticks = tokio::time::interval(period);
     ticks.set_missed_tick_behavior(MissedTickBehavior::Delay);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = ticks.tick() => {
-                if let Some(reading) = filter.push(sensor.read()) {
+                let raw = match sensor.read() {
+                    Some(sample) if sample.age <= period => sample.reading,
+                    _ => RangeReading::Fault { reason: STALLED.into() },
+                };
+                if let Some(reading) = filter.push(raw) {
                     ctx.bus.publish(Source::Range, Event::DistanceMeasured { reading });
                 }
             }
         }
     }
 }
+
+/// The fault of a range finder that has stopped handing out new measurements.
+pub const STALLED: &str = "the range finder has stopped measuring";
 
 /// A median over the last readings that never hides danger: a closer new reading is reported at
 /// once (a spike towards "far", a missed echo, is what the median removes). A single ping without an
@@ -136,14 +146,47 @@ pub enum RangeError {
 pub(crate) mod tests {
     use super::*;
     use botronka_bus::{Bus, Delivery, RuntimeState};
+    use botronka_hal::RangeSample;
     use tokio_util::sync::CancellationToken;
 
     struct Fixed(f32);
 
     impl RangeFinder for Fixed {
-        fn read(&mut self) -> RangeReading {
-            RangeReading::Measured { cm: self.0 }
+        fn read(&mut self) -> Option<RangeSample> {
+            Some(RangeSample { reading: RangeReading::Measured { cm: self.0 }, age: Duration::ZERO })
         }
+    }
+
+    /// Measures `good` times, then never again (a stalled measuring thread).
+    struct Stalls {
+        good: u32,
+    }
+
+    impl RangeFinder for Stalls {
+        fn read(&mut self) -> Option<RangeSample> {
+            self.good = self.good.checked_sub(1)?;
+            Some(RangeSample { reading: RangeReading::Measured { cm: 80.0 }, age: Duration::from_millis(3) })
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_sensor_that_stops_measuring_becomes_a_fault_after_fault_after_pings_periods() {
+        let bus = Bus::new(64, RuntimeState::default());
+        let mut probe = bus.subscribe("probe");
+        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        tokio::spawn(async move { run(ctx, &config(), Box::new(Stalls { good: 2 })).await });
+        let mut seen = Vec::new();
+        while seen.len() < 3 {
+            if let Some(Delivery::Event(envelope)) = probe.recv().await {
+                if let Event::DistanceMeasured { reading } = &envelope.event {
+                    seen.push((envelope.mono_us, reading.clone()));
+                }
+            }
+        }
+        assert_eq!(seen[0], (0, measured(80.0)));
+        assert_eq!(seen[1], (100_000, measured(80.0)));
+        // Periods 2, 3 and 4 bring nothing new: the third of them is the fault.
+        assert_eq!(seen[2], (400_000, RangeReading::Fault { reason: STALLED.into() }));
     }
 
     pub(crate) fn config() -> RangeConfig {

@@ -139,8 +139,21 @@ async fn the_presence_hold_keeps_the_face_but_never_the_trust() {
     let stranger =
         probe.expect(Duration::from_secs(1), |event| identity(event).is_some_and(|i| !i.faces.is_empty())).await;
     assert_eq!(identity(&stranger.event).unwrap().trust, Trust::Unknown);
+    // The hold lasts presence_hold_s (5 s) from the last frame with a face, to one frame (200 ms).
+    let last_face = stranger.since_start();
     rig.camera.show(&[]);
-    probe.expect(Duration::from_secs(7), |event| identity(event).is_some_and(|i| !i.face_present)).await;
+    let mut held_until = last_face;
+    let nobody = loop {
+        let envelope = probe.expect(Duration::from_secs(7), |event| identity(event).is_some()).await;
+        if !identity(&envelope.event).unwrap().face_present {
+            break envelope;
+        }
+        held_until = envelope.since_start();
+    };
+    let (held, gone) = (held_until - last_face, nobody.since_start() - last_face);
+    assert!(held <= Duration::from_secs(5), "held for {held:?}");
+    assert!(held >= Duration::from_millis(4800), "held for only {held:?}");
+    assert!(gone > Duration::from_secs(5) && gone <= Duration::from_millis(5200), "nobody after {gone:?}");
     rig.shutdown.cancel();
 }
 
@@ -260,12 +273,18 @@ async fn a_database_changed_by_another_writer_is_reloaded() {
             identity(event).is_some_and(|i| !i.faces.is_empty() && i.name.is_none())
         })
         .await;
-    // The CLI adds Bob while the robot runs.
+    // The CLI adds Bob while the robot runs, just after the 2 s check: the next is at 4 s.
+    tokio::time::sleep_until(rig.bus.started() + Duration::from_millis(2100)).await;
     let mut db = PeopleDb::load(&rig.db_path).unwrap();
     db.add(person("bob", Trust::Friend)).unwrap();
     db.save().unwrap();
+    let matched = |i: &Identity| i.faces.first().is_some_and(|face| face.name.as_deref() == Some("Bob"));
+    let first = probe.expect(Duration::from_secs(4), |event| identity(event).is_some_and(matched)).await;
+    let at = first.since_start();
+    assert!(at >= Duration::from_secs(4), "reloaded at {at:?}, before reload_every_s had passed");
+    assert!(at <= Duration::from_millis(4500), "reloaded at {at:?}: expected the first recognised frame after 4 s");
     probe
-        .expect(Duration::from_secs(4), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Bob")))
+        .expect(Duration::from_secs(3), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Bob")))
         .await;
     rig.shutdown.cancel();
 }

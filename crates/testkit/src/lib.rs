@@ -4,11 +4,26 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_bus::{Bus, Delivery, Envelope, Event, RuntimeState, StateLimits, Subscriber};
+use botronka_bus::{Bus, Delivery, Envelope, Event, Face, Identity, RuntimeState, StateLimits, Subscriber, Trust};
 
 /// A bus with the default limits and room for bursts.
 pub fn test_bus() -> Bus {
     Bus::new(1024, RuntimeState::new(StateLimits::default()))
+}
+
+/// One face in view, recognised as `name` with `trust` (stable when named), as vision reports it.
+pub fn one_face(name: Option<&str>, trust: Trust) -> Identity {
+    let name = name.map(str::to_owned);
+    let face = Face { bbox: [100, 80, 120, 120], name: name.clone(), trust, distance: None };
+    Identity {
+        face_present: true,
+        faces: vec![face],
+        stable: name.is_some(),
+        name,
+        trust,
+        owner_in_view: trust == Trust::Owner,
+        ..Identity::nobody()
+    }
 }
 
 /// Watches a bus from the moment it is created.

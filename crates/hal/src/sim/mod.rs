@@ -4,13 +4,12 @@ mod scenario;
 mod world;
 
 use std::sync::Arc;
-
-use botronka_bus::RangeReading;
+use std::time::Duration;
 
 pub use scenario::{ActorFact, Check, Expectation, Scenario, ScenarioError, Step, When, WorldChange};
 pub use world::{Pose, SimConfig, SimWorld, WheelWiring, read_pin_file, write_pin_file};
 
-use crate::RangeFinder;
+use crate::{RangeFinder, RangeSample};
 
 /// A GPIO output pin of the simulated robot (an `embedded-hal` pin, so the real motor drivers run on it).
 #[derive(Debug)]
@@ -54,7 +53,7 @@ impl SimRangeFinder {
 }
 
 impl RangeFinder for SimRangeFinder {
-    fn read(&mut self) -> RangeReading {
-        self.world.range_at(self.world.now())
+    fn read(&mut self) -> Option<RangeSample> {
+        Some(RangeSample { reading: self.world.range_at(self.world.now()), age: Duration::ZERO })
     }
 }
