@@ -617,8 +617,8 @@ mod real_llm {
             }
         }
         eprintln!("llm routing: motion {}/10 → commands, chat {}/10 → no command", routed[0], routed[1]);
-        assert!(routed[0] >= 8, "{} of 10 motion requests came back as motion commands", routed[0]);
-        assert!(routed[1] >= 8, "{} of 10 chat prompts came back without a command", routed[1]);
+        assert!(routed[0] >= 9, "{} of 10 motion requests came back as motion commands", routed[0]);
+        assert!(routed[1] >= 9, "{} of 10 chat prompts came back without a command", routed[1]);
     }
 
     #[tokio::test]

@@ -8,7 +8,7 @@ use botronka_actuation::{
 };
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
-use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust};
+use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust, TurnId};
 use botronka_hal::WheelCommand;
 use botronka_hal::sim::{SimConfig, SimPin, SimWorld, WheelWiring};
 use botronka_testkit::test_bus;
@@ -67,13 +67,17 @@ fn rig() -> Rig {
 }
 
 fn allowed(text: &str) -> AuthorizedMotion {
+    allowed_in(text, None)
+}
+
+fn allowed_in(text: &str, turn: Option<TurnId>) -> AuthorizedMotion {
     let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
     authorize(
         plan,
         Trust::Unknown,
         &Requester { person: Some("anna".into()), trust: Trust::Owner },
         MotionPolicy::default(),
-        None,
+        turn,
     )
     .expect("allowed")
 }
@@ -236,4 +240,44 @@ async fn the_steering_coils_are_released_two_seconds_after_the_last_step() {
     assert!(energised(&rig.world), "held energised until release_after");
     tokio::time::sleep_until(rig.bus.started() + released_at + MS(20)).await;
     assert!(!energised(&rig.world), "released two seconds after the last step");
+}
+
+/// Actuation answers each plan in the plan's turn, so the agent can say what happens; with the
+/// range finder faulty every drive is refused (the "no motion" mode) and nothing turns.
+#[tokio::test(start_paused = true)]
+async fn plans_are_answered_in_their_turn_and_a_faulty_range_finder_refuses_every_drive() {
+    let rig = rig();
+    let clear = clear_path(&rig.bus);
+    sleep(MS(1)).await;
+    let in_turn = |turn: TurnId| -> Vec<Event> {
+        rig.tap.try_iter().filter(|e| e.turn == Some(turn)).map(|e| e.event.clone()).collect()
+    };
+    let turn = rig.bus.next_turn();
+    rig.plans.send(allowed_in("go back for one second", Some(turn))).await.expect("sent");
+    sleep(MS(10)).await;
+    let answered = in_turn(turn);
+    let names: Vec<&str> = answered.iter().map(Event::type_name).collect();
+    assert_eq!(names, ["motion_planned", "motion_accepted"], "{answered:?}");
+    clear.abort();
+    let bus = rig.bus.clone();
+    let _faults = tokio::spawn(async move {
+        let mut ticks = tokio::time::interval(MS(100));
+        loop {
+            ticks.tick().await;
+            let reading = RangeReading::Fault { reason: "no echo".into() };
+            bus.publish(Source::Range, Event::DistanceMeasured { reading });
+        }
+    });
+    sleep(MS(1500)).await;
+    let turn = rig.bus.next_turn();
+    rig.plans.send(allowed_in("go back", Some(turn))).await.expect("sent");
+    sleep(MS(10)).await;
+    let refused = in_turn(turn);
+    assert!(
+        refused.iter().any(|event| matches!(event, Event::MotionRefused { kind: RefusalKind::Sensor, .. })),
+        "{refused:?}"
+    );
+    sleep(MS(500)).await;
+    assert!(![5, 6, 13, 19].into_iter().any(|pin| rig.world.pin(pin)), "the wheels stayed still");
+    rig.shutdown.cancel();
 }
