@@ -71,6 +71,7 @@ impl MotionRules {
         }
         match range.reading {
             RangeReading::Fault { .. } => sensor("my distance sensor is not working"),
+            RangeReading::Measured { cm } if !cm.is_finite() => sensor("my distance reading is not a number"),
             RangeReading::Measured { cm } => {
                 let age = now.saturating_sub(range.at).as_secs_f64();
                 let predicted = f64::from(cm) - (own_cm_per_s + obstacle_cm_per_s.max(0.0)) * age;
@@ -509,6 +510,9 @@ mod tests {
             (Some(at(22.5, 1000)), "there is something 22 cm ahead"),
             (Some(at(100.0, 0)), "my distance reading is too old"),
             (None, "I have no distance reading"),
+            // A NaN distance once let forward motion through: every comparison with it is false.
+            (Some(at(f32::NAN, 1000)), "my distance reading is not a number"),
+            (Some(at(f32::INFINITY, 1000)), "my distance reading is not a number"),
         ];
         for (range, reason) in cases {
             let mut core = MotionCore::new(rules());

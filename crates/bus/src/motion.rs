@@ -131,6 +131,8 @@ pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
     if words.iter().any(|word| matches!(word.as_str(), "stop" | "halt" | "freeze")) {
         return Some(MotionPlan::stop());
     }
+    // Leading words go one by one, and "go ahead and X" is motion only when X is: a loop, never a
+    // recursion, so the work stays linear in the words however often they repeat.
     let mut rest: &[String] = &words;
     loop {
         let before = rest.len();
@@ -139,13 +141,12 @@ pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
                 rest = &rest[lead.len()..];
             }
         }
+        if starts_with(rest, &["go", "ahead", "and"]) {
+            rest = &rest[3..];
+        }
         if rest.len() == before {
             break;
         }
-    }
-    // "go ahead and X" is motion only when X is.
-    if starts_with(rest, &["go", "ahead", "and"]) {
-        return parse_motion(&rest[3..].join(" "), limits);
     }
     let (verb, after) = split_verb(rest)?;
     let clause = first_clause(after);
@@ -503,6 +504,16 @@ mod tests {
     }
 
     /// Every example of seed §9.2, with the corrected outcome where the original was wrong.
+    /// "go ahead and …" repeated thousands of times once recursed (33 s and 452 MB for 2000, a
+    /// stack overflow on a 2 MiB thread): it is a loop now, on this test's default stack.
+    #[test]
+    fn repeated_lead_phrases_are_read_in_linear_time_without_recursion() {
+        let text = format!("{}move forward", "go ahead and ".repeat(20_000));
+        assert_eq!(parse(&text), Some((Forward, None, None)));
+        let text = format!("{}tell me a joke", "please go ahead and ".repeat(20_000));
+        assert_eq!(parse(&text), None);
+    }
+
     #[test]
     fn the_originals_examples_with_corrected_outcomes() {
         let table: &[(&str, Option<Parsed>)] = &[
