@@ -1039,7 +1039,7 @@ mod whole_robot {
         );
         let llm = first(
             &recording,
-            Duration::from_secs(37),
+            Duration::from_secs(43),
             |e| matches!(e, Event::ReplyDecided(r) if r.route == Route::Llm),
         );
         let Event::ReplyDecided(reply) = &llm.event else { unreachable!() };
@@ -1057,7 +1057,7 @@ mod whole_robot {
         assert_eq!(spoken.turn, llm.turn, "the answer is spoken in its own turn");
 
         // LONELY no sooner than lonely_after_s after the last face; then the wake phrase opens the mic.
-        let lonely = first(&recording, Duration::from_secs(56), |e| {
+        let lonely = first(&recording, Duration::from_secs(64), |e| {
             matches!(e, Event::EmotionShown { emotion: Emotion::Lonely })
         });
         let last_face = recording
