@@ -31,6 +31,12 @@ async fn the_built_in_scenario_passes() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn people_talk_over_the_robot_and_stop_it_by_voice_out_of_view() {
+    let report = simulate(&std::fs::read_to_string(data("talking_over.scenario")).expect("readable")).await;
+    assert!(report.passed(), "{}", report.render());
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_failing_expectation_fails_the_run_and_says_why() {
     let report = simulate(&std::fs::read_to_string(data("failing.scenario")).expect("readable")).await;
     assert!(!report.passed());

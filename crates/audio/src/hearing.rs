@@ -11,6 +11,11 @@
 //! owned by its own thread; a job dropped before it ends is cancelled through whisper.cpp's abort
 //! callback), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
 //! The wake window is `wake.window_s` + the STT time (at least 1 s), as in seed §6.3.
+//!
+//! Full duplex: the child follows what the robot says (`SpeechStarted`, `SpeechFinished`,
+//! `SpeechFailed`) and takes the robot's own words out of every transcript recorded meanwhile
+//! ([`OwnVoice`]); a transcript with nothing else in it is published as `OwnVoiceHeard` and goes
+//! no further.
 
 use std::collections::VecDeque;
 use std::future::Future;
@@ -20,10 +25,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use botronka_bus::{ActorContext, BeepPattern, Event, Source, Speech, SpeechKind};
+use botronka_bus::{ActorContext, BeepPattern, Delivery, Event, Source, Speech, SpeechKind, Subscriber};
 use tokio::sync::oneshot;
 
 use crate::listen::{Clip, ClipInbox, ClipKind};
+use crate::own_voice::OwnVoice;
 use crate::stt::{SttError, SttSettings, Whisper};
 use crate::wake::WakeRules;
 use crate::{AudioConfig, SAMPLE_RATE};
@@ -169,6 +175,8 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
     let timeout = Duration::from_secs_f64(config.stt.timeout_s);
     let mut inbox = settings.inbox.lock().await;
     let mut waiting = Waiting::default();
+    let mut speech = ctx.bus.subscribe("stt");
+    let mut own_voice = OwnVoice::new(Duration::from_secs_f64(config.duplex.own_voice_tail_s));
     tracing::info!("speech recogniser ready");
     loop {
         while let Ok(clip) = inbox.try_recv() {
@@ -176,7 +184,9 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
         }
         let Some(clip) = waiting.next(ctx.bus.since_start(), max_age) else {
             tokio::select! {
+                biased;
                 () = ctx.shutdown.cancelled() => return Ok(()),
+                () = follow(&mut speech, &mut own_voice) => {}
                 clip = inbox.recv() => match clip {
                     Some(clip) => waiting.take(clip),
                     None => return Ok(()),
@@ -189,8 +199,11 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
         let job = tokio::time::timeout(timeout, transcriber.transcribe(samples));
         tokio::pin!(job);
         let result = loop {
+            // Biased: what the robot said before the job ended is known when its transcript is judged.
             tokio::select! {
+                biased;
                 () = ctx.shutdown.cancelled() => return Ok(()),
+                () = follow(&mut speech, &mut own_voice) => {}
                 result = &mut job => {
                     break result.unwrap_or_else(|_| Err(SttError::Failed(format!("took longer than {timeout:?}"))));
                 }
@@ -209,7 +222,34 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
             stt_ms = stt.as_millis(),
             "transcribed"
         );
+        let result = result.map(|text| text.and_then(|text| without_own_voice(&ctx, &own_voice, &clip, text)));
         publish(&ctx, config, &rules, clip, result, stt);
+    }
+}
+
+/// Takes in the next event, for what the robot says (never returns once the bus is gone).
+async fn follow(speech: &mut Subscriber, own_voice: &mut OwnVoice) {
+    match speech.recv().await {
+        Some(Delivery::Event(envelope)) => own_voice.follow(&envelope),
+        Some(Delivery::Resync { missed, .. }) => tracing::warn!(missed, "stt missed what the robot said"),
+        None => std::future::pending().await,
+    }
+}
+
+/// The transcript less the robot's own voice; `None` (and `OwnVoiceHeard`) when nothing else is left.
+fn without_own_voice(ctx: &ActorContext, own_voice: &OwnVoice, clip: &Clip, text: String) -> Option<String> {
+    let audio = Duration::from_millis(clip.samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE));
+    match own_voice.strip(&text, clip.ended_at.saturating_sub(audio), clip.ended_at) {
+        Some(left) if left == text => Some(text),
+        Some(left) => {
+            tracing::info!(heard = text, kept = left, "the robot's own words taken out of a transcript");
+            Some(left)
+        }
+        None => {
+            tracing::info!(text, "only the robot's own voice was heard: dropped");
+            ctx.bus.publish_in(Source::Stt, clip.turn, Event::OwnVoiceHeard { text });
+            None
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
 //! | `audio_io` | [`run_audio_io`] ([`listen`]) | a [`Microphone`]'s classified frames, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded` (opens a turn), `WakeCandidateRecorded`, `Say` (greetings); clips to `stt` |
-//! | `stt` | [`run_stt`] ([`hearing`]) | clips (an mpsc the app owns, never the bus) | `UtteranceTranscribed`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
+//! | `stt` | [`run_stt`] ([`hearing`]) | clips (an mpsc the app owns, never the bus), `SpeechStarted/Finished/Failed` (its own voice) | `UtteranceTranscribed`, `OwnVoiceHeard`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
 //! | `tts` | [`run_tts`] | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
 //!
 //! The pieces: [`vad`] (the recording rules, pure, and webrtc-vad), [`mic`] (framing thread,
@@ -17,15 +17,14 @@
 //!
 //! ```text
 //!  mic ─frames─▶ audio_io (VAD recording, only while the state allows) ─clip─▶ stt (whisper thread)
-//!      ─UtteranceTranscribed─▶ agent ─Say─▶ tts (Piper → cache → speaker; the mic muted while it plays)
+//!      ─UtteranceTranscribed─▶ agent ─Say─▶ tts (Piper → cache → speaker; the mic stays open, stt takes the robot's own words out)
 //! ```
 //!
 //! Timing rules and their keys (seed §5, §6, §10):
 //! - VAD: `vad.frame_ms` frames, `vad.pre_roll_ms`, end of speech after `vad.silence_ms`, at least
 //!   `vad.min_speech_ms` of speech, recordings at most `vad.max_record_s`, no-speech give-up after `vad.min_open_s`;
 //! - listening loop polls every `listen.poll_s`, rests `listen.cooldown_s` after a recording;
-//! - greetings `greeting.delay_s` after a face arrives, again only after `greeting.idle_s` without a face,
-//!   then the mic is held open `greeting.min_open_s`;
+//! - greetings `greeting.delay_s` after a face arrives, again only after `greeting.idle_s` without a face;
 //! - wake probes every `wake.poll_s` when nobody is in view, each `wake.min_open_s`–`wake.max_record_s`;
 //!   a detected phrase opens the mic for `wake.window_s` + STT time; candidates older than
 //!   `wake.candidate_max_age_s` are dropped;
@@ -42,6 +41,7 @@ use serde::{Deserialize, Serialize};
 pub mod hearing;
 pub mod listen;
 pub mod mic;
+pub mod own_voice;
 pub mod sound_card;
 mod speech;
 pub mod stt;
@@ -79,6 +79,21 @@ pub struct AudioConfig {
     pub wake: WakeConfig,
     pub stt: SttConfig,
     pub tts: TtsConfig,
+    pub duplex: DuplexConfig,
+}
+
+/// `[audio.duplex]`: listening while the robot talks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DuplexConfig {
+    /// A phrase may reach a recording this long after it stopped playing (room delay, reverberation).
+    pub own_voice_tail_s: f64,
+}
+
+impl Validate for DuplexConfig {
+    fn validate(&self, check: &mut Checker) {
+        check.range("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
+    }
 }
 
 /// `[audio.capture]`.
@@ -119,7 +134,6 @@ pub struct ListenConfig {
 pub struct GreetingConfig {
     pub idle_s: f64,
     pub delay_s: f64,
-    pub min_open_s: f64,
     /// A face that matches a known person is given this long (after `delay_s`) to be recognised
     /// stably before the greeting gives up, so a known person is never asked who they are.
     pub settle_s: f64,
@@ -194,6 +208,7 @@ impl Validate for AudioConfig {
         check.section("wake", &self.wake);
         check.section("stt", &self.stt);
         check.section("tts", &self.tts);
+        check.section("duplex", &self.duplex);
     }
 }
 
@@ -230,7 +245,6 @@ impl Validate for GreetingConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("idle_s", self.idle_s, 0.0..=3600.0);
         check.range("delay_s", self.delay_s, 0.0..=30.0);
-        check.range("min_open_s", self.min_open_s, 0.0..=60.0);
         check.range("settle_s", self.settle_s, 0.0..=30.0);
         check.require("known_template", self.known_template.contains("{name}"), || {
             format!("{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"", self.known_template)

@@ -1,9 +1,9 @@
 //! The `audio_io` child: when to open the microphone, recordings, wake probes and greetings.
 //!
 //! ```text
-//!            ┌──────────── greeting due? ──▶ Say(Greeting), mic held open greeting.min_open_s
+//!            ┌──────────── greeting due? ──▶ Say(Greeting)
 //!            ▼
-//!  ┌─▶ decide ── can_open_mic or held open ──▶ LISTENING: ListeningStarted … ListeningFinished
+//!  ┌─▶ decide ── can_open_mic ──▶ LISTENING: ListeningStarted … ListeningFinished
 //!  │     │                                        speech ──▶ UtteranceRecorded + clip (new turn) ──▶ stt
 //!  │     ├─ wake.enabled and can_probe_wake ──▶ PROBE (no listening events, shorter limits)
 //!  │     │                                        speech ──▶ WakeCandidateRecorded + clip ──▶ stt
@@ -11,12 +11,13 @@
 //!  └──── rest listen.cooldown_s (wake.poll_s after a probe)
 //! ```
 //!
-//! Greetings are spoken when due, also while the mic is open for nobody's words yet (the
-//! greeting's speech then closes it); never while someone is already talking. A recording (or probe) in progress is thrown away the moment the mic is muted — the robot
-//! starts speaking, moving or beeping — so the robot never transcribes itself (the original kept
-//! recording through its own greeting, seed §19). While not recording, captured frames are
-//! discarded. The mic permission comes from the state store ([`RuntimeState::can_open_mic`],
-//! [`RuntimeState::can_probe_wake`]); the greeting hold is this child's own (seed §5.3).
+//! Full duplex: the mic stays open while the robot speaks, thinks and moves, so a person can talk
+//! over it and stop it by voice (the original was deaf then, and held the mic open for a while
+//! after its greeting, seed §5.3, which full duplex makes needless). While the buzzer sounds its
+//! frames count as silence (`mic_muted`). Greetings are spoken when due, never while someone is
+//! already talking. While not recording, captured frames are discarded. The mic permission comes
+//! from the state store ([`RuntimeState::can_open_mic`], [`RuntimeState::can_probe_wake`]); a
+//! probe that has heard nothing yet gives way to listening as soon as that opens.
 //!
 //! Greetings follow seed §5.2 ([`Greeter`]), with one change: when the greeting is due while the
 //! face matches a known person whose name has not passed the stability gate yet, the greeter waits
@@ -140,12 +141,6 @@ impl Greeter {
     }
 }
 
-/// The seed §5.3 hold after a greeting: the mic opens for the answer whatever the mode (it stays
-/// shut while the robot speaks, moves or beeps, which `mic_muted` covers, and while the LLM thinks).
-fn held_open(state: &RuntimeState, hold_until: Option<Duration>, now: Duration) -> bool {
-    hold_until.is_some_and(|until| now < until) && state.face_present && !state.mic_muted() && !state.llm_thinking
-}
-
 /// Runs until shutdown; without a microphone it only greets (the simulator's text mode hands
 /// transcripts to the agent itself). A microphone that fails to open or is lost is reported
 /// (`AudioFailed`) and fails the child, which the supervisor restarts with backoff.
@@ -179,8 +174,6 @@ async fn listen(
         identities: ctx.bus.subscribe("audio_io"),
         state: ctx.bus.watch_state(),
         greeter: Greeter::new(&config.greeting),
-        hold_open: seconds(config.greeting.min_open_s),
-        hold_until: None,
         stream,
         ctx,
     };
@@ -191,7 +184,7 @@ async fn listen(
         let state = ear.state.borrow_and_update().clone();
         let rest = if ear.stream.is_none() {
             seconds(config.listen.poll_s)
-        } else if state.can_open_mic(now) || held_open(&state, ear.hold_until, now) {
+        } else if state.can_open_mic(now) {
             let Some(()) = ear.record(ClipKind::Utterance, normal, clips).await? else { return Ok(()) };
             seconds(config.listen.cooldown_s)
         } else if config.wake.enabled && state.can_probe_wake(now) {
@@ -212,9 +205,6 @@ struct Ear {
     identities: Subscriber,
     state: watch::Receiver<RuntimeState>,
     greeter: Greeter,
-    /// After a greeting the mic is held open this long, until `hold_until`.
-    hold_open: Duration,
-    hold_until: Option<Duration>,
     /// `None` without a microphone.
     stream: Option<FrameStream>,
 }
@@ -227,7 +217,6 @@ impl Ear {
         let now = self.ctx.bus.since_start();
         if let Some(text) = self.greeter.due(now) {
             self.ctx.bus.publish(Source::AudioIo, Event::Say(Speech { text, kind: SpeechKind::Greeting }));
-            self.hold_until = Some(now + self.hold_open);
         }
     }
 
@@ -281,7 +270,10 @@ impl Ear {
                 // A greeting never interrupts someone already talking.
                 _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
-                    Some(Captured::Frame(frame)) => {
+                    Some(Captured::Frame(mut frame)) => {
+                        if self.state.borrow().mic_muted() {
+                            frame.silence();
+                        }
                         if let Some(outcome) = recording.push(&frame) {
                             break Some(outcome);
                         }
@@ -294,14 +286,15 @@ impl Ear {
                     }
                 },
                 changed = self.state.changed() => {
-                    let now = bus.since_start();
-                    let state = self.state.borrow_and_update();
-                    if changed.is_err() || state.mic_muted() {
-                        tracing::info!(?kind, "recording discarded: the robot started speaking, moving or beeping");
-                        break Some(Outcome::NoSpeech);
+                    if changed.is_err() {
+                        break None;
                     }
-                    // Woken (by an earlier probe) before anyone spoke in this one: listen properly now.
-                    if kind == ClipKind::WakeCandidate && state.wake_active(now) && !recording.heard_speech() {
+                    // Woken, approached or moved before anyone spoke in this probe: listen properly now.
+                    let now = bus.since_start();
+                    if kind == ClipKind::WakeCandidate
+                        && self.state.borrow_and_update().can_open_mic(now)
+                        && !recording.heard_speech()
+                    {
                         break Some(Outcome::NoSpeech);
                     }
                 }
@@ -364,7 +357,6 @@ mod tests {
         GreetingConfig {
             idle_s: 20.0,
             delay_s: 0.8,
-            min_open_s: 2.0,
             settle_s: 2.0,
             known_template: "Greetings {name}.".into(),
             unknown_text: "Hi, who are you?".into(),

@@ -2,12 +2,16 @@
 //!
 //! ```text
 //!  start ──▶ voice.warm_up(tts.phrases) ──▶ start-up announcement (when enabled) first
-//!  Say ──▶ queue (FIFO) ──▶ voice.prepare (≤ synthesis_timeout_s) ──▶ SpeechStarted ──▶ voice.play (≤ duration + 2 s) ──▶ SpeechFinished
-//!                                   └─ error or timeout ──▶ SpeechFailed         error or timeout ──▶ SpeechFailed
+//!  Say ──▶ queue (FIFO) ──▶ stale? drop ──▶ voice.prepare (≤ synthesis_timeout_s) ──▶ stale? drop
+//!      ──▶ SpeechStarted ──▶ voice.play (≤ duration + 2 s) ──▶ SpeechFinished
+//!           prepare or play: error or timeout ──▶ SpeechFailed
 //! ```
 //!
-//! The state store mutes the mic from `SpeechStarted` to `SpeechFinished`/`SpeechFailed`, exactly
-//! while the sound plays, so the robot never records itself; a failed or hung playback unmutes it.
+//! A reply is stale once a person has been heard in a newer turn (an `UtteranceTranscribed`
+//! after its own): it is dropped, never spoken late (the original's queue was plain FIFO).
+//! Speech outside a turn (greetings, the start-up announcement) is never stale.
+//! The state store holds `tts_playing` from `SpeechStarted` to `SpeechFinished`/`SpeechFailed`,
+//! exactly while the sound plays; a failed or hung playback ends it.
 //! On the robot the voice is [`SpeakingVoice`](crate::voice::SpeakingVoice) (Piper, cache,
 //! speaker); the simulator's text mode uses [`SimVoice`], which takes as long as the words would.
 
@@ -18,7 +22,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind};
+use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind, TurnId};
 
 use crate::TtsConfig;
 
@@ -93,7 +97,7 @@ pub async fn run_tts(
         return Ok(());
     };
     let mut requests = ctx.bus.subscribe("tts");
-    let mut queue: VecDeque<(Option<botronka_bus::TurnId>, Speech)> = VecDeque::new();
+    let mut queue = Queue::default();
     let startup = config.startup_announcement && !config.startup_text.trim().is_empty();
     let mut phrases = config.phrases.clone();
     if startup && !phrases.contains(&config.startup_text) {
@@ -104,15 +108,15 @@ pub async fn run_tts(
         () = voice.warm_up(&phrases) => {}
     }
     if startup {
-        queue.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Reply }));
+        queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Reply }));
     }
     let synthesis_timeout = Duration::from_secs_f64(config.synthesis_timeout_s);
     loop {
-        let Some((turn, speech)) = queue.pop_front() else {
+        let Some((turn, speech)) = queue.next() else {
             tokio::select! {
                 () = ctx.shutdown.cancelled() => return Ok(()),
                 delivery = requests.recv() => match delivery {
-                    Some(delivery) => take(delivery, &mut queue),
+                    Some(delivery) => queue.take(delivery),
                     None => return Ok(()),
                 },
             }
@@ -125,6 +129,10 @@ pub async fn run_tts(
         let spoken = match prepared {
             Err(_) => Err(format!("synthesis took longer than {synthesis_timeout:?}")),
             Ok(Err(error)) => Err(error),
+            Ok(Ok(_)) if queue.stale(turn) => {
+                tracing::info!(text, "reply dropped: the person has said something newer meanwhile");
+                continue;
+            }
             Ok(Ok(prepared)) => {
                 ctx.bus.publish_in(Source::Tts, turn, Event::SpeechStarted(speech.clone()));
                 let limit = prepared.duration + PLAYBACK_MARGIN;
@@ -147,7 +155,7 @@ pub async fn run_tts(
 async fn serve<T>(
     ctx: &ActorContext,
     requests: &mut botronka_bus::Subscriber,
-    queue: &mut VecDeque<(Option<botronka_bus::TurnId>, Speech)>,
+    queue: &mut Queue,
     work: impl Future<Output = T>,
 ) -> Option<T> {
     tokio::pin!(work);
@@ -156,22 +164,50 @@ async fn serve<T>(
             () = ctx.shutdown.cancelled() => return None,
             done = &mut work => return Some(done),
             delivery = requests.recv() => match delivery {
-                Some(delivery) => take(delivery, queue),
+                Some(delivery) => queue.take(delivery),
                 None => return None,
             },
         }
     }
 }
 
-fn take(delivery: Delivery, queue: &mut VecDeque<(Option<botronka_bus::TurnId>, Speech)>) {
-    match delivery {
-        Delivery::Event(envelope) => {
-            if let Event::Say(speech) = &envelope.event
-                && !speech.text.trim().is_empty()
-            {
-                queue.push_back((envelope.turn, speech.clone()));
+/// What waits to be spoken, and the newest turn a person was heard in.
+#[derive(Debug, Default)]
+struct Queue {
+    waiting: VecDeque<(Option<TurnId>, Speech)>,
+    newest_heard: Option<TurnId>,
+}
+
+impl Queue {
+    fn take(&mut self, delivery: Delivery) {
+        match delivery {
+            Delivery::Event(envelope) => match &envelope.event {
+                Event::Say(speech) if !speech.text.trim().is_empty() => {
+                    self.waiting.push_back((envelope.turn, speech.clone()));
+                }
+                Event::UtteranceTranscribed { .. } => self.newest_heard = self.newest_heard.max(envelope.turn),
+                _ => {}
+            },
+            Delivery::Resync { missed, state } => {
+                tracing::warn!(missed, "the voice missed requests");
+                self.newest_heard = self.newest_heard.max(state.turn);
             }
         }
-        Delivery::Resync { missed, .. } => tracing::warn!(missed, "the voice missed requests"),
+    }
+
+    /// The next request that is not stale.
+    fn next(&mut self) -> Option<(Option<TurnId>, Speech)> {
+        while let Some((turn, speech)) = self.waiting.pop_front() {
+            if !self.stale(turn) {
+                return Some((turn, speech));
+            }
+            tracing::info!(text = speech.text, "reply dropped: the person has said something newer meanwhile");
+        }
+        None
+    }
+
+    /// A reply for a turn older than the newest one a person was heard in.
+    fn stale(&self, turn: Option<TurnId>) -> bool {
+        turn.zip(self.newest_heard).is_some_and(|(turn, newest)| turn < newest)
     }
 }

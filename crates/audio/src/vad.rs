@@ -23,6 +23,14 @@ pub struct Frame {
     pub speech: bool,
 }
 
+impl Frame {
+    /// Hears this frame as silence (it held a sound the robot made itself).
+    pub fn silence(&mut self) {
+        self.samples.fill(0);
+        self.speech = false;
+    }
+}
+
 /// The recording rules, in frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Limits {

@@ -1,6 +1,7 @@
 //! `audio_io` and `stt` together under paused time, with a scripted microphone (frames already
 //! classified) and a fast fake transcriber in place of whisper: greetings, the mic opening only
-//! while the state allows it, a recording thrown away when the robot starts speaking, cooldowns,
+//! while the state allows it, full duplex (speaking and moving never cut a person off, a beep is
+//! heard as silence), cooldowns,
 //! wake probes and the wake window, stale candidates, the STT budget, a lost microphone.
 
 use std::collections::VecDeque;
@@ -146,23 +147,47 @@ async fn a_face_is_greeted_then_heard_and_the_transcript_keeps_the_turn() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_recording_is_thrown_away_when_the_robot_starts_speaking_and_the_mic_stays_shut_meanwhile() {
-    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+async fn a_person_talking_over_the_robot_is_heard_whole_while_it_speaks_and_moves() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "stop" }).await;
     robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    let reply = Speech { text: "Moving forward.".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    robot.bus.publish(Source::Motion, Event::MotionChanged { moving: true });
     robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
     robot.mic.speak(20);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let reply = Speech { text: "Hello".into(), kind: SpeechKind::Reply };
-    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
-    let finished = robot.probe.expect(Duration::from_millis(100), |e| matches!(e, Event::ListeningFinished)).await;
-    let quiet = robot.probe.collect_for(Duration::from_secs(5)).await;
-    assert!(
-        !quiet.iter().any(|e| matches!(e.event, Event::UtteranceRecorded { .. } | Event::ListeningStarted)),
-        "nothing recorded while speaking: {quiet:?}"
-    );
     robot.bus.publish(Source::Tts, Event::SpeechFinished(reply));
-    let reopened = robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::ListeningStarted)).await;
-    assert!(reopened.since_start() >= finished.since_start() + Duration::from_secs(5));
+    let recorded = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    let Event::UtteranceRecorded { duration_ms } = recorded.event else { unreachable!() };
+    assert!(duration_ms >= 600, "all 600 ms of speech are in the clip, not cut when the speech ended: {duration_ms}");
+    robot
+        .probe
+        .expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { text, .. } if text == "stop"))
+        .await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_buzzer_is_heard_as_silence_without_ending_the_recording() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    // A beep alone is no speech.
+    robot.bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
+    robot.mic.speak(20);
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    robot.bus.publish(Source::Buzzer, Event::BuzzerChanged { active: false });
+    let quiet = robot.probe.collect_for(Duration::from_secs(3)).await;
+    assert!(!quiet.iter().any(|e| matches!(e.event, Event::UtteranceRecorded { .. })), "{quiet:?}");
+    // Words, a beep in their middle, more words: one utterance.
+    robot.mic.speak(10);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    robot.bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    robot.bus.publish(Source::Buzzer, Event::BuzzerChanged { active: false });
+    robot.mic.speak(10);
+    let recorded = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    let Event::UtteranceRecorded { duration_ms } = recorded.event else { unreachable!() };
+    assert!(duration_ms >= 800, "both halves and the beep's silence between them: {duration_ms}");
 }
 
 #[tokio::test(start_paused = true)]
@@ -257,16 +282,39 @@ async fn a_wake_candidate_that_waited_too_long_is_dropped() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn after_a_greeting_the_mic_is_held_open_for_the_answer_even_while_the_agent_thinks() {
+async fn after_a_greeting_the_mic_is_open_for_the_answer_even_while_the_agent_thinks() {
     let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
-    // The agent is thinking about an earlier turn: normal listening stays shut (seed §5.3).
+    // The agent is thinking about an earlier turn: full duplex listens all the same.
     robot.bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a story".into(), stt_ms: 5 });
+    robot.bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
     robot.bus.publish(Source::Vision, someone(Some("Anna")));
-    let before = robot.probe.collect_for(Duration::from_millis(700)).await;
-    assert!(!before.iter().any(|e| matches!(e.event, Event::ListeningStarted)), "shut while thinking: {before:?}");
     let greeting = robot.probe.expect(Duration::from_secs(2), said("Greetings Anna.")).await;
-    let hold = Duration::from_secs_f64(config().greeting.min_open_s);
-    // (a wake probe that began before the face arrived finishes first)
-    let opened = robot.probe.expect(hold, |e| matches!(e, Event::ListeningStarted)).await;
-    assert!(opened.since_start() < greeting.since_start() + hold, "held open for the answer");
+    robot.bus.publish(
+        Source::Tts,
+        Event::SpeechStarted(Speech { text: "Greetings Anna.".into(), kind: SpeechKind::Greeting }),
+    );
+    robot.mic.speak(20);
+    let recorded = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    assert!(recorded.since_start() < greeting.since_start() + Duration::from_secs(2), "heard during the greeting");
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_robots_own_voice_is_dropped_and_what_a_person_says_over_it_is_kept() {
+    for (heard, kept) in [("Hello there, Anna.", None), ("Hello there. Stop!", Some("Stop!"))] {
+        let mut robot = start(FakeStt { takes: Duration::from_millis(200), answer: heard }).await;
+        robot.bus.publish(Source::Vision, someone(Some("Anna")));
+        robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+        let reply = Speech { text: "Hello there, Anna.".into(), kind: SpeechKind::Reply };
+        robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+        robot.mic.speak(20);
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        robot.bus.publish(Source::Tts, Event::SpeechFinished(reply));
+        let events = robot.probe.collect_for(Duration::from_secs(3)).await;
+        let transcribed = events.iter().find_map(|e| match &e.event {
+            Event::UtteranceTranscribed { text, .. } => Some(text.as_str()),
+            _ => None,
+        });
+        let own = events.iter().any(|e| matches!(&e.event, Event::OwnVoiceHeard { text } if text == heard));
+        assert_eq!((transcribed, own), (kept, kept.is_none()), "{heard:?}: {events:?}");
+    }
 }

@@ -1,5 +1,6 @@
-//! The TTS child under paused time with the simulated voice: requests in order, one at a time, the
-//! mic muted exactly while speaking, a voice that hangs cut off by the synthesis timeout.
+//! The TTS child under paused time with the simulated voice: requests in order, one at a time,
+//! `tts_playing` held exactly while speaking, a voice that hangs cut off by the synthesis timeout,
+//! replies for an older turn dropped.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -32,7 +33,7 @@ fn say(text: &str) -> Event {
 }
 
 #[tokio::test(start_paused = true)]
-async fn requests_are_spoken_in_order_one_at_a_time_with_the_mic_muted() {
+async fn requests_are_spoken_in_order_one_at_a_time_while_tts_playing_holds() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
@@ -43,13 +44,13 @@ async fn requests_are_spoken_in_order_one_at_a_time_with_the_mic_muted() {
     bus.publish(Source::Agent, say("Hi there."));
     let first = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
     assert!(matches!(&first.event, Event::SpeechStarted(s) if s.text == "Moving forward."));
-    assert!(bus.snapshot().mic_muted(), "muted while speaking");
+    assert!(bus.snapshot().tts_playing, "playing while speaking");
     let done = probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechFinished(_))).await;
     assert_eq!(done.since_start() - first.since_start(), voice.duration("Moving forward."));
     let second = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
     assert!(matches!(&second.event, Event::SpeechStarted(s) if s.text == "Hi there."));
     probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechFinished(_))).await;
-    assert!(!bus.snapshot().mic_muted(), "unmuted after the last phrase");
+    assert!(!bus.snapshot().tts_playing, "done after the last phrase");
 }
 
 /// A voice that hangs in synthesis, or (with `playing`) in playback: fault injection beside the
@@ -89,7 +90,7 @@ async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
         "the announcement first"
     );
     assert_eq!(failed.since_start(), Duration::from_secs(10), "synthesis_timeout_s");
-    assert!(!bus.snapshot().mic_muted());
+    assert!(!bus.snapshot().tts_playing);
 }
 
 #[tokio::test(start_paused = true)]
@@ -101,8 +102,32 @@ async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_unmute
     tokio::task::yield_now().await;
     bus.publish(Source::Agent, say("Hello there."));
     let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
-    assert!(bus.snapshot().mic_muted());
+    assert!(bus.snapshot().tts_playing);
     let failed = probe.expect(Duration::from_secs(6), |e| matches!(e, Event::SpeechFailed { .. })).await;
     assert_eq!(failed.since_start() - started.since_start(), Duration::from_secs(3) + PLAYBACK_MARGIN);
-    assert!(!bus.snapshot().mic_muted(), "a failed playback unmutes the mic");
+    assert!(!bus.snapshot().tts_playing, "a failed playback ends playing");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_reply_for_an_older_turn_is_dropped_not_spoken_late() {
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(SimVoice::default()))).await });
+    tokio::task::yield_now().await;
+    let (older, newer) = (bus.next_turn(), bus.next_turn());
+    bus.publish_in(Source::Agent, None, say("Hello there, nice to see you."));
+    bus.publish_in(Source::Agent, Some(older), say("The moon is far away."));
+    bus.publish_in(Source::Stt, Some(newer), Event::UtteranceTranscribed { text: "stop".into(), stt_ms: 300 });
+    bus.publish_in(Source::Agent, Some(newer), say("Stopping now."));
+    bus.publish_in(Source::Agent, Some(older), say("It is made of rock."));
+    let events = probe.collect_for(Duration::from_secs(10)).await;
+    let spoken: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Event::SpeechStarted(speech) => Some(speech.text.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(spoken, ["Hello there, nice to see you.", "Stopping now."], "outside a turn is never stale");
 }

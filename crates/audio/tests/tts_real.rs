@@ -132,7 +132,7 @@ fn say(text: &str) -> Event {
 
 #[tokio::test]
 #[ignore = "real engine: cargo xtask test"]
-async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_unmutes_the_mic() {
+async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     let (cache, speaker) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
@@ -141,17 +141,17 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_unmutes_the_mic()
     let spoken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(WavSpeaker::new(speaker.path().to_owned()))));
     tokio::spawn(async move { run_tts(ctx, &config, Some(spoken)).await });
     let started = probe.expect(Duration::from_secs(60), |e| matches!(e, Event::SpeechStarted(_))).await;
-    assert!(bus.snapshot().mic_muted());
+    assert!(bus.snapshot().tts_playing);
     let finished = probe.expect(Duration::from_secs(10), |e| matches!(e, Event::SpeechFinished(_))).await;
     eprintln!("tts: the announcement played for {} ms", (finished.since_start() - started.since_start()).as_millis());
-    assert!(!bus.snapshot().mic_muted());
+    assert!(!bus.snapshot().tts_playing);
     bus.publish(Source::Agent, say("Turning left!"));
     probe.expect(Duration::from_secs(10), |e| matches!(e, Event::SpeechFinished(_))).await;
     let replies: Vec<PathBuf> = (1..=2).map(|n| speaker.path().join(format!("reply_{n:03}.wav"))).collect();
     assert!(replies.iter().all(|wav| valid_wav(wav).is_some()), "the sim speaker wrote both replies");
     assert!(words_heard(&replies[1], "Turning left!") >= 0.75);
 
-    // A speaker that fails: the mic is unmuted all the same.
+    // A speaker that fails: playing ends all the same.
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
@@ -162,5 +162,5 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_unmutes_the_mic()
     bus.publish(Source::Agent, say("Hi, who are you?"));
     let failed = probe.expect(Duration::from_secs(30), |e| matches!(e, Event::SpeechFailed { .. })).await;
     eprintln!("tts: {failed:?}");
-    assert!(!bus.snapshot().mic_muted(), "a playback failure unmutes the mic");
+    assert!(!bus.snapshot().tts_playing, "a playback failure ends playing");
 }

@@ -50,6 +50,8 @@ pub enum Event {
     UtteranceTranscribed { text: String, stt_ms: u32 },
     /// Speech could not become text (original `stt_error`).
     TranscriptionFailed { error: String },
+    /// A transcript held only the robot's own voice, heard back while it spoke: dropped.
+    OwnVoiceHeard { text: String },
 
     // --- cognition ---
     /// The agent started or stopped waiting on the LLM (original `llm_thinking`).
@@ -123,6 +125,7 @@ impl Event {
             Event::AudioFailed { .. } => "audio_failed",
             Event::UtteranceTranscribed { .. } => "utterance_transcribed",
             Event::TranscriptionFailed { .. } => "transcription_failed",
+            Event::OwnVoiceHeard { .. } => "own_voice_heard",
             Event::LlmThinkingChanged { .. } => "llm_thinking_changed",
             Event::ReplyDecided(_) => "reply_decided",
             Event::AgentFailed { .. } => "agent_failed",
@@ -166,6 +169,7 @@ impl Event {
         "audio_failed",
         "utterance_transcribed",
         "transcription_failed",
+        "own_voice_heard",
         "llm_thinking_changed",
         "reply_decided",
         "agent_failed",

@@ -124,11 +124,14 @@ const LEADING: &[&[&str]] = &[
     &["just"],
 ];
 
+/// Words that make any utterance a stop, wherever they stand ("no, stop!", "forward stop").
+pub const STOP_ANYWHERE: [&str; 3] = ["stop", "halt", "freeze"];
+
 /// Parses `text` as a motion request.
 pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
     let words = normalise(text);
-    // Stopping is always safe: "stop", "halt" or "freeze" anywhere is a stop ("no, stop!", "forward stop").
-    if words.iter().any(|word| matches!(word.as_str(), "stop" | "halt" | "freeze")) {
+    // Stopping is always safe.
+    if words.iter().any(|word| STOP_ANYWHERE.contains(&word.as_str())) {
         return Some(MotionPlan::stop());
     }
     // Leading words go one by one, and "go ahead and X" is motion only when X is: a loop, never a

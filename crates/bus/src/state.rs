@@ -5,10 +5,12 @@
 //! takes `now` (monotonic time since the bus started) as an argument, so the rules are pure.
 //!
 //! Changes from the original (seed §3, §19):
-//! - `mic_muted` is derived from the flags that mute it, so it can never outlive them.
+//! - Full duplex: the mic stays open while the robot speaks, thinks or moves (the original was
+//!   deaf then, so "stop" could not be said while it drove). Only the buzzer mutes it, and
+//!   `mic_muted` is derived from that flag, so it can never outlive it.
 //! - A TTS error ends SPEAKING like a finished phrase (seed §19.11).
 //! - An agent error, or an agent that never answers within `thinking_timeout`, ends THINKING (seed §19.12).
-//! - Asking whether the mic may open changes nothing (seed §19.16), and a thinking LLM keeps it closed.
+//! - Asking whether the mic may open changes nothing (seed §19.16).
 //! - A failed child's flags are cleared: a crashed TTS cannot keep the mic muted, a crashed vision
 //!   cannot leave a trusted person "in view", a crashed motion actor has stopped its wheels.
 //! - Without vision (degraded), everyone is UNKNOWN.
@@ -74,6 +76,8 @@ pub struct RuntimeState {
     /// When `mode` last changed.
     pub mode_since: Duration,
     pub tts_playing: bool,
+    /// The `audio_io` child is recording (a normal listening window, not a wake probe).
+    pub listening: bool,
     pub llm_thinking: bool,
     /// When `llm_thinking` last became true.
     pub llm_thinking_since: Duration,
@@ -101,9 +105,11 @@ impl RuntimeState {
         RuntimeState { limits, ..RuntimeState::default() }
     }
 
-    /// The mic is muted while anything that makes noise or moves is active.
+    /// What the mic captures now is not speech: the buzzer sounds beside it, loud and with no echo
+    /// reference to cancel (the robot's voice has one, motor hum is left to the VAD). Recording
+    /// goes on through a beep, with the beep heard as silence.
     pub fn mic_muted(&self) -> bool {
-        self.tts_playing || self.moving || self.buzzer_active
+        self.buzzer_active
     }
 
     /// An OWNER is in view, or was within `window` (the owner-approval window).
@@ -131,21 +137,16 @@ impl RuntimeState {
         }
     }
 
-    /// Normal listening may start (seed §3.3, without its side effect, and closed while the LLM thinks).
+    /// Normal listening may run (seed §3.3, without its side effect): someone may be talking to the
+    /// robot — a face is in view, the wake window is open, or the wheels turn (whoever moved it
+    /// may need to stop it, in view or not). Full duplex: whatever the robot is doing meanwhile.
     pub fn can_open_mic(&self, now: Duration) -> bool {
-        (self.face_present || self.wake_active(now))
-            && !self.mic_muted()
-            && !self.llm_busy(now)
-            && matches!(self.mode_at(now), AudioMode::Idle | AudioMode::Engaged)
+        self.face_present || self.wake_active(now) || self.moving
     }
 
-    /// A short wake probe may run (seed §5.4; the wake-listening switch is the audio actor's).
+    /// A short wake probe may run instead (seed §5.4; the wake-listening switch is the audio actor's).
     pub fn can_probe_wake(&self, now: Duration) -> bool {
-        !self.face_present
-            && !self.wake_active(now)
-            && !self.mic_muted()
-            && !self.llm_busy(now)
-            && matches!(self.mode_at(now), AudioMode::Idle | AudioMode::Engaged)
+        !self.can_open_mic(now)
     }
 
     /// Applies one envelope. Never fails: a payload that makes no sense is ignored.
@@ -161,12 +162,13 @@ impl RuntimeState {
             Event::PartMissing { part, .. } => {
                 self.missing.insert(*part);
             }
-            Event::ListeningStarted => self.set_mode(AudioMode::Listening, now),
-            Event::ListeningFinished => {
-                if self.mode == AudioMode::Listening {
-                    self.settle(now);
+            Event::ListeningStarted => {
+                self.listening = true;
+                if matches!(self.mode, AudioMode::Idle | AudioMode::Engaged) {
+                    self.set_mode(AudioMode::Listening, now);
                 }
             }
+            Event::ListeningFinished => self.end_listening(now),
             Event::UtteranceRecorded { .. } => self.turn = envelope.turn.or(self.turn),
             Event::UtteranceTranscribed { .. } => {
                 self.turn = envelope.turn.or(self.turn);
@@ -209,6 +211,7 @@ impl RuntimeState {
             | Event::WakeCandidateRecorded { .. }
             | Event::AudioFailed { .. }
             | Event::TranscriptionFailed { .. }
+            | Event::OwnVoiceHeard { .. }
             | Event::ReplyDecided(_)
             | Event::Say(_)
             | Event::Stop { .. }
@@ -256,11 +259,7 @@ impl RuntimeState {
                 }
             }
             Source::Range => self.range = None,
-            Source::AudioIo => {
-                if self.mode == AudioMode::Listening {
-                    self.settle(now);
-                }
-            }
+            Source::AudioIo => self.end_listening(now),
             Source::Agent => {
                 self.llm_thinking = false;
                 self.end_thinking(now);
@@ -298,6 +297,13 @@ impl RuntimeState {
         }
     }
 
+    fn end_listening(&mut self, now: Duration) {
+        self.listening = false;
+        if self.mode == AudioMode::Listening {
+            self.settle(now);
+        }
+    }
+
     fn end_speaking(&mut self, now: Duration) {
         self.tts_playing = false;
         if self.mode == AudioMode::Speaking {
@@ -314,6 +320,8 @@ impl RuntimeState {
     fn resting_mode(&self, now: Duration) -> AudioMode {
         if self.llm_busy(now) {
             AudioMode::Thinking
+        } else if self.listening {
+            AudioMode::Listening
         } else if self.face_present || self.wake_active(now) {
             AudioMode::Engaged
         } else {

@@ -101,23 +101,53 @@ async fn a_turn_goes_listening_thinking_speaking_and_back() {
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
     bus.publish(Source::AudioIo, Event::ListeningStarted);
     assert_eq!(bus.snapshot().mode, AudioMode::Listening);
-    assert!(!can_open(&bus), "already listening");
     bus.publish(Source::AudioIo, Event::ListeningFinished);
     assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
     let turn = bus.next_turn();
     bus.publish_in(Source::Stt, Some(turn), Event::UtteranceTranscribed { text: "hello".into(), stt_ms: 700 });
     let state = bus.snapshot();
     assert_eq!((state.mode, state.turn), (AudioMode::Thinking, Some(turn)));
-    assert!(!can_open(&bus), "thinking: closed");
     bus.publish_in(Source::Tts, Some(turn), Event::SpeechStarted(speech("Hi!")));
     let state = bus.snapshot();
     assert_eq!(state.mode, AudioMode::Speaking);
-    assert!(state.mic_muted() && state.tts_playing);
+    assert!(state.tts_playing);
     bus.publish_in(Source::Tts, Some(turn), Event::SpeechFinished(speech("Hi!")));
     let state = bus.snapshot();
     assert_eq!(state.mode, AudioMode::Engaged);
-    assert!(!state.mic_muted());
     assert!(can_open(&bus));
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_mic_stays_open_while_the_robot_thinks_speaks_and_moves() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::AudioIo, Event::ListeningStarted);
+    bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
+    bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
+    assert!(can_open(&bus), "thinking");
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Let me think.")));
+    assert!(can_open(&bus) && !bus.snapshot().mic_muted(), "speaking");
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    assert!(can_open(&bus) && !bus.snapshot().mic_muted(), "moving");
+    assert!(bus.snapshot().listening, "the listening window is still open");
+}
+
+#[tokio::test(start_paused = true)]
+async fn listening_while_speaking_keeps_speaking_and_returns_to_listening() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    bus.publish(Source::Tts, Event::SpeechStarted(speech("Hello.")));
+    bus.publish(Source::AudioIo, Event::ListeningStarted);
+    assert_eq!(bus.snapshot().mode, AudioMode::Speaking, "the robot is still talking");
+    bus.publish(Source::Tts, Event::SpeechFinished(speech("Hello.")));
+    assert_eq!(bus.snapshot().mode, AudioMode::Listening);
+    bus.publish(
+        Source::Supervisor,
+        Event::ActorFailed { child: Source::AudioIo, error: "mic lost".into(), panicked: false },
+    );
+    let state = bus.snapshot();
+    assert!(!state.listening);
+    assert_eq!(state.mode, AudioMode::Engaged, "a failed audio_io child is not listening");
 }
 
 #[tokio::test(start_paused = true)]
@@ -150,7 +180,7 @@ async fn an_agent_error_ends_thinking() {
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
     bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
     bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
-    assert!(!can_open(&bus));
+    assert_eq!(bus.snapshot().mode, AudioMode::Thinking);
     bus.publish(Source::Agent, Event::AgentFailed { error: "connection refused".into() });
     let state = bus.snapshot();
     assert!(!state.llm_thinking);
@@ -165,9 +195,10 @@ async fn thinking_without_an_answer_expires_at_the_turn_deadline() {
     bus.publish(Source::Stt, Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 });
     bus.publish(Source::Agent, Event::LlmThinkingChanged { thinking: true });
     advance(Duration::from_millis(14_999)).await;
-    assert!(!can_open(&bus), "the LLM still has time");
+    assert!(bus.snapshot().llm_busy(bus.since_start()), "the LLM still has time");
+    assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Thinking);
     advance(Duration::from_millis(1)).await;
-    assert!(can_open(&bus), "a hung agent cannot keep the robot deaf");
+    assert!(!bus.snapshot().llm_busy(bus.since_start()), "a hung agent cannot keep the robot thinking");
     assert_eq!(bus.snapshot().mode_at(bus.since_start()), AudioMode::Engaged);
 }
 
@@ -181,7 +212,6 @@ async fn a_filler_ending_while_the_llm_thinks_stays_thinking() {
     bus.publish(Source::Tts, Event::SpeechStarted(filler.clone()));
     bus.publish(Source::Tts, Event::SpeechFinished(filler));
     assert_eq!(bus.snapshot().mode, AudioMode::Thinking);
-    assert!(!can_open(&bus));
 }
 
 #[tokio::test(start_paused = true)]
@@ -195,16 +225,23 @@ async fn listening_finished_does_not_override_speaking() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn motion_and_buzzer_mute_exactly_while_active() {
+async fn the_buzzer_mutes_exactly_while_it_sounds() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
-    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
-    assert!(bus.snapshot().mic_muted() && !can_open(&bus));
     bus.publish(Source::Buzzer, Event::BuzzerChanged { active: true });
-    bus.publish(Source::Motion, Event::MotionChanged { moving: false });
-    assert!(bus.snapshot().mic_muted(), "the buzzer still sounds");
+    assert!(bus.snapshot().mic_muted() && can_open(&bus), "muted, but the recording goes on");
     bus.publish(Source::Buzzer, Event::BuzzerChanged { active: false });
-    assert!(!bus.snapshot().mic_muted() && can_open(&bus));
+    assert!(!bus.snapshot().mic_muted());
+}
+
+#[tokio::test(start_paused = true)]
+async fn turning_wheels_keep_the_mic_open_with_nobody_in_view() {
+    let bus = bus();
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    assert!(can_open(&bus), "whoever moved the robot can stop it from anywhere");
+    assert!(!bus.snapshot().can_probe_wake(bus.since_start()), "listening, not probing");
+    bus.publish(Source::Motion, Event::MotionChanged { moving: false });
+    assert!(!can_open(&bus));
 }
 
 #[tokio::test(start_paused = true)]
@@ -244,14 +281,13 @@ async fn without_vision_everyone_is_unknown() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn wake_probes_run_only_when_nobody_is_in_view_and_all_is_quiet() {
+async fn wake_probes_run_only_when_nobody_is_in_view_and_nobody_is_awake() {
     let bus = bus();
     let probe = |bus: &Bus| bus.snapshot().can_probe_wake(bus.since_start());
     assert!(probe(&bus));
     bus.publish(Source::Tts, Event::SpeechStarted(speech("Botronka is waking up")));
-    assert!(!probe(&bus), "speaking");
+    assert!(probe(&bus), "full duplex: also while it speaks");
     bus.publish(Source::Tts, Event::SpeechFinished(speech("Botronka is waking up")));
-    assert!(probe(&bus));
     bus.publish(Source::Vision, seen(None, Trust::Unknown));
     assert!(!probe(&bus), "a face is in view");
     bus.publish(Source::Vision, nobody());

@@ -39,6 +39,11 @@ pub struct ClockTime {
     pub minute: u32,
 }
 
+/// `text` asks the robot to stop (any stop word of the motion grammar).
+pub fn is_stop(text: &str, limits: GrammarLimits) -> bool {
+    parse_motion(text, limits).is_some_and(|plan| plan.action == MotionAction::Stop)
+}
+
 /// Answers `text` if a rule matches (seed §7.2 order, with stop first: stopping always wins).
 pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<FastAnswer> {
     let words = words(text);

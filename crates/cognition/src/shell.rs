@@ -4,6 +4,12 @@
 //! gets what is left of that, less [`SPEAKING_RESERVE`] to start speaking; a late LLM reply is
 //! dropped and the robot says it needs more time. `LlmThinkingChanged` brackets every LLM call.
 //!
+//! Voice stop: while a turn waits for the LLM, newer transcripts are read as they come. A stop is
+//! carried out at once, from anyone, whatever their trust (the fast path answers it); any newer
+//! transcript supersedes the turn in flight: its decision is recorded but neither spoken nor
+//! carried out, and the newer ones are answered in order. So the robot never moves for an old
+//! request after a person has said something since.
+//!
 //! A motion is spoken only once actuation has answered it: "Moving forward." after its
 //! `MotionAccepted`, "I can't move forward: something is in the way." after its `MotionRefused`
 //! (both in the plan's turn), "…: my motors are not answering." when neither comes within
@@ -23,8 +29,8 @@ use botronka_bus::{
 use tokio::sync::mpsc::Sender;
 
 use crate::admin::{AdminStep, Pending, Present, parse_admin, plan_admin, result_speech};
-use crate::agent::{AgentRules, Ask, Outcome, administration, decide_with, needs_llm};
-use crate::fast::ClockTime;
+use crate::agent::{AgentRules, Ask, Outcome, administration, decide, decide_with, needs_llm};
+use crate::fast::{ClockTime, is_stop};
 use crate::gate::Action;
 use crate::llm::Llm;
 
@@ -82,23 +88,21 @@ pub async fn run_agent(
     let mut memory: HashMap<String, VecDeque<(String, String)>> = HashMap::new();
     let mut next_filler = 0;
     let mut pending: Option<Pending> = None;
+    // Transcripts heard while a turn waited for the LLM.
+    let mut backlog: VecDeque<Heard> = VecDeque::new();
     loop {
-        let delivery = tokio::select! {
-            () = ctx.shutdown.cancelled() => return Ok(()),
-            delivery = events.recv() => delivery,
+        let heard = match backlog.pop_front() {
+            Some(heard) => heard,
+            None => match next_transcript(&ctx, &mut events).await {
+                Some(heard) => heard,
+                None => return Ok(()),
+            },
         };
-        let envelope = match delivery {
-            Some(Delivery::Event(envelope)) => envelope,
-            Some(Delivery::Resync { missed, .. }) => {
-                tracing::warn!(missed, "the agent missed transcripts");
-                continue;
-            }
-            None => return Ok(()),
-        };
-        let Event::UtteranceTranscribed { text, stt_ms } = &envelope.event else { continue };
-        let turn = envelope.turn;
-        let speech_ended = envelope.since_start().saturating_sub(Duration::from_millis(u64::from(*stt_ms)));
-        let deadline = speech_ended + settings.turn_deadline;
+        if heard.stopped {
+            continue;
+        }
+        let (text, turn) = (heard.text.as_str(), heard.turn);
+        let deadline = heard.speech_ended + settings.turn_deadline;
         let budget = deadline.saturating_sub(ctx.bus.since_start()).saturating_sub(SPEAKING_RESERVE);
         let state = ctx.bus.snapshot();
         let now = ctx.bus.since_start();
@@ -133,11 +137,21 @@ pub async fn run_agent(
             .map(|turns| turns.iter().cloned().collect())
             .unwrap_or_default();
         let ask = Ask { utterance: text, requester: &requester, clock, turn };
-        let outcome = decide_with(ask, settings.rules, settings.llm.as_deref(), budget, history).await;
+        let deciding = decide_with(ask, settings.rules, settings.llm.as_deref(), budget, history);
+        let waiting = backlog.len();
+        let Some(outcome) = meanwhile(&ctx, &mut events, &mut backlog, &settings, &plans, deciding).await else {
+            return Ok(());
+        };
         if thinking {
             ctx.bus.publish_in(Source::Agent, turn, Event::LlmThinkingChanged { thinking: false });
         }
-        tracing::info!(utterance = %outcome.utterance, route = ?outcome.route, allowed = outcome.verdict.allowed(), "reply decided");
+        let superseded = backlog.len() > waiting;
+        tracing::info!(utterance = %outcome.utterance, route = ?outcome.route, allowed = outcome.verdict.allowed(), superseded, "reply decided");
+        decided(&ctx.bus, turn, &outcome);
+        if superseded {
+            tracing::info!(utterance = %outcome.utterance, "not carried out: the person said something newer meanwhile");
+            continue;
+        }
         let speech = outcome.verdict.speech(&outcome.decision);
         if let Some(name) = &requester.person {
             let turns = memory.entry(name.clone()).or_default();
@@ -146,36 +160,120 @@ pub async fn run_agent(
             }
             turns.push_back((outcome.utterance.clone(), speech.clone()));
         }
-        decided(&ctx.bus, turn, &outcome);
-        match outcome.verdict.action {
-            Some(Action::Move(motion)) if motion.plan().action == MotionAction::Stop => {
-                // A stop is never refused: said at once.
-                say(&ctx.bus, turn, speech);
-                if plans.send(motion).await.is_err() {
-                    tracing::error!("the motion child is gone; the stop is dropped");
+        carry_out(&ctx.bus, &plans, turn, outcome.verdict.action, speech).await;
+    }
+}
+
+/// A transcript for the agent.
+#[derive(Clone, Debug)]
+struct Heard {
+    text: String,
+    turn: Option<TurnId>,
+    /// Bus time at the end of speech, which the turn's deadline counts from.
+    speech_ended: Duration,
+    /// A stop already carried out while another turn was decided.
+    stopped: bool,
+}
+
+impl Heard {
+    fn from_envelope(envelope: &botronka_bus::Envelope) -> Option<Heard> {
+        let Event::UtteranceTranscribed { text, stt_ms } = &envelope.event else { return None };
+        let speech_ended = envelope.since_start().saturating_sub(Duration::from_millis(u64::from(*stt_ms)));
+        Some(Heard { text: text.clone(), turn: envelope.turn, speech_ended, stopped: false })
+    }
+}
+
+/// The next transcript; `None` at shutdown.
+async fn next_transcript(ctx: &ActorContext, events: &mut Subscriber) -> Option<Heard> {
+    loop {
+        let delivery = tokio::select! {
+            () = ctx.shutdown.cancelled() => return None,
+            delivery = events.recv() => delivery?,
+        };
+        match delivery {
+            Delivery::Event(envelope) => {
+                if let Some(heard) = Heard::from_envelope(&envelope) {
+                    return Some(heard);
                 }
             }
-            Some(Action::Move(motion)) => {
-                // Subscribed before the plan leaves, so actuation's answer cannot be missed.
-                let answers = ctx.bus.subscribe("agent-motion");
-                let action = motion.plan().action;
-                let sent = plans.send(motion).await.is_ok();
-                if !sent {
-                    tracing::error!("the motion child is gone; the plan is dropped");
-                }
-                let bus = ctx.bus.clone();
-                tokio::spawn(async move {
-                    let answer = if sent { motion_answer(answers, turn).await } else { None };
-                    say(&bus, turn, motion_speech(action, speech, answer));
-                });
-            }
-            Some(Action::Beep) => {
-                say(&ctx.bus, turn, speech);
-                let pattern = BeepPattern::Countdown { steps: 1, interval_s: 0.05 };
-                ctx.bus.publish_in(Source::Agent, turn, Event::Beep { pattern });
-            }
-            Some(Action::Speak) | None => say(&ctx.bus, turn, speech),
+            Delivery::Resync { missed, .. } => tracing::warn!(missed, "the agent missed transcripts"),
         }
+    }
+}
+
+/// Awaits a turn's decision while reading newer transcripts: a stop is carried out at once, the
+/// others wait in `backlog`. `None` at shutdown.
+async fn meanwhile(
+    ctx: &ActorContext,
+    events: &mut Subscriber,
+    backlog: &mut VecDeque<Heard>,
+    settings: &AgentSettings,
+    plans: &Sender<AuthorizedMotion>,
+    deciding: impl std::future::Future<Output = Outcome>,
+) -> Option<Outcome> {
+    tokio::pin!(deciding);
+    loop {
+        tokio::select! {
+            outcome = &mut deciding => return Some(outcome),
+            heard = next_transcript(ctx, events) => {
+                let mut heard = heard?;
+                if is_stop(&heard.text, settings.rules.limits) {
+                    stop_now(&ctx.bus, plans, &heard, settings.rules).await;
+                    heard.stopped = true;
+                }
+                backlog.push_back(heard);
+            }
+        }
+    }
+}
+
+/// A stop heard while another turn is decided: the fast path's answer, carried out now, for anyone.
+/// It stays in the backlog (marked `stopped`), so the turn in flight counts as superseded.
+async fn stop_now(bus: &Bus, plans: &Sender<AuthorizedMotion>, heard: &Heard, rules: AgentRules) {
+    let requester = Requester { person: None, trust: botronka_bus::Trust::Unknown };
+    let outcome = decide(&heard.text, &requester, rules, clock_now(), heard.turn);
+    tracing::info!(utterance = %outcome.utterance, "stop heard while thinking: carried out at once");
+    decided(bus, heard.turn, &outcome);
+    let speech = outcome.verdict.speech(&outcome.decision);
+    carry_out(bus, plans, heard.turn, outcome.verdict.action, speech).await;
+}
+
+/// Speaks a decided reply and hands its motion or beep on.
+async fn carry_out(
+    bus: &Bus,
+    plans: &Sender<AuthorizedMotion>,
+    turn: Option<TurnId>,
+    action: Option<Action>,
+    speech: String,
+) {
+    match action {
+        Some(Action::Move(motion)) if motion.plan().action == MotionAction::Stop => {
+            // A stop is never refused: said at once.
+            say(bus, turn, speech);
+            if plans.send(motion).await.is_err() {
+                tracing::error!("the motion child is gone; the stop is dropped");
+            }
+        }
+        Some(Action::Move(motion)) => {
+            // Subscribed before the plan leaves, so actuation's answer cannot be missed.
+            let answers = bus.subscribe("agent-motion");
+            let action = motion.plan().action;
+            let sent = plans.send(motion).await.is_ok();
+            if !sent {
+                tracing::error!("the motion child is gone; the plan is dropped");
+            }
+            let bus = bus.clone();
+            tokio::spawn(async move {
+                let answer = if sent { motion_answer(answers, turn).await } else { None };
+                say(&bus, turn, motion_speech(action, speech, answer));
+            });
+        }
+        Some(Action::Beep) => {
+            say(bus, turn, speech);
+            let pattern = BeepPattern::Countdown { steps: 1, interval_s: 0.05 };
+            bus.publish_in(Source::Agent, turn, Event::Beep { pattern });
+        }
+        Some(Action::Speak) | None => say(bus, turn, speech),
     }
 }
 

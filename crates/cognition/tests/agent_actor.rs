@@ -42,18 +42,22 @@ async fn start(settings: AgentSettings) -> Agent {
     Agent { bus, plans, jobs }
 }
 
-#[tokio::test(start_paused = true)]
-async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_turn() {
-    let Agent { bus, plans: mut received, .. } = start(settings()).await;
-    let mut probe = Probe::new(&bus);
-    let anna = Identity {
+/// Anna, a friend, stably recognised.
+fn anna_in_view() -> Event {
+    Event::IdentityObserved(Identity {
         face_present: true,
         name: Some("anna".into()),
         trust: Trust::Friend,
         stable: true,
         ..Identity::nobody()
-    };
-    bus.publish(Source::Vision, Event::IdentityObserved(anna));
+    })
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_friend_in_view_asking_to_move_gets_a_plan_and_a_reply_in_the_same_turn() {
+    let Agent { bus, plans: mut received, .. } = start(settings()).await;
+    let mut probe = Probe::new(&bus);
+    bus.publish(Source::Vision, anna_in_view());
     let turn = bus.next_turn();
     bus.publish_in(
         Source::Stt,
@@ -212,6 +216,47 @@ mod llm_turns {
         assert_eq!((at, reply.route), (14_000, Route::Fallback));
         assert_eq!(said, "I need more time to think.");
         assert_eq!(thinking, [true, false], "the robot does not stay THINKING");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_stop_said_while_the_llm_thinks_is_carried_out_at_once_and_the_old_request_never_moves() {
+        let drive = LlmDecision {
+            kind: LlmKind::Command,
+            command: Some("move forward for three seconds".into()),
+            speak: "Moving forward.".into(),
+            requires_trust: 2,
+        };
+        let fake = Fake { delay: Some(Duration::from_secs(4)), answer: Ok(drive) };
+        let Agent { bus, plans: mut received, .. } =
+            start(AgentSettings { llm: Some(Arc::new(fake)), ..settings() }).await;
+        let tap = bus.tap();
+        bus.publish(Source::Vision, anna_in_view());
+        let asked = bus.next_turn();
+        let text = "could you roll ahead a little";
+        bus.publish_in(Source::Stt, Some(asked), Event::UtteranceTranscribed { text: text.into(), stt_ms: 300 });
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        // Anna has walked out of view; whoever says it, a stop is a stop.
+        bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
+        let stop = bus.next_turn();
+        bus.publish_in(Source::Stt, Some(stop), Event::UtteranceTranscribed { text: "Stop!".into(), stt_ms: 300 });
+        let plan = received.recv().await.expect("the stop");
+        assert_eq!((plan.plan().action, plan.turn()), (MotionAction::Stop, Some(stop)));
+        let stopped_at = tokio::time::Instant::now();
+        tokio::time::sleep(Duration::from_secs(10)).await;
+        assert!(received.try_recv().is_err(), "the older request is never carried out");
+        let events: Vec<_> = tap.try_iter().collect();
+        let said: Vec<(Option<botronka_bus::TurnId>, &str)> = events
+            .iter()
+            .filter_map(|e| match &e.event {
+                Event::Say(speech) => Some((e.turn, speech.text.as_str())),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(said, [(Some(stop), "Stopping now.")]);
+        let decided: Vec<_> =
+            events.iter().filter(|e| matches!(e.event, Event::ReplyDecided(_))).map(|e| e.turn).collect();
+        assert_eq!(decided, [Some(stop), Some(asked)], "both decisions are recorded");
+        assert!(stopped_at.elapsed() >= Duration::from_secs(10));
     }
 
     #[tokio::test(start_paused = true)]

@@ -114,6 +114,7 @@ impl EmotionCore {
             Event::VisionFailed { .. }
             | Event::AudioFailed { .. }
             | Event::TranscriptionFailed { .. }
+            | Event::OwnVoiceHeard { .. }
             | Event::SpeechFailed { .. }
             | Event::AgentFailed { .. } => {
                 self.angry.insert(Cause::Failing(source));

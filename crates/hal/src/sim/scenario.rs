@@ -14,6 +14,7 @@
 //! expect by 4 s: said "moving forward"
 //! expect by 3 s: recognized "anna"
 //! expect by 6 s: wheels stopped
+//! expect from 5 s by 5500 ms: wheels stopped   # seen again between 5 and 5.5 s
 //! expect by 7 s: actor vision restarted
 //! expect never: degraded no_vision
 //! ```
@@ -106,6 +107,8 @@ pub struct Expectation {
 pub enum When {
     /// A matching envelope is published no later than this.
     By(Duration),
+    /// A matching envelope is published between the two times (both included).
+    Between { from: Duration, by: Duration },
     /// No matching envelope is ever published.
     Never,
 }
@@ -185,8 +188,20 @@ fn plain_words(text: &str) -> String {
 impl Expectation {
     /// Checks the expectation against a recording; `Err` says what was seen instead.
     pub fn verify(&self, recording: &[Envelope]) -> Result<(), String> {
-        let first = recording.iter().find(|envelope| self.check.matches(&envelope.event));
+        let from = match self.when {
+            When::Between { from, .. } => from,
+            When::By(_) | When::Never => Duration::ZERO,
+        };
+        let first =
+            recording.iter().find(|envelope| envelope.since_start() >= from && self.check.matches(&envelope.event));
         match (self.when, first) {
+            (When::Between { by, .. }, Some(envelope)) if envelope.since_start() <= by => Ok(()),
+            (When::Between { from, .. }, Some(envelope)) => Err(format!(
+                "first seen after {:.3} s only at {:.3} s",
+                from.as_secs_f64(),
+                envelope.since_start().as_secs_f64()
+            )),
+            (When::Between { from, .. }, None) => Err(format!("never seen after {:.3} s", from.as_secs_f64())),
             (When::By(deadline), Some(envelope)) if envelope.since_start() <= deadline => Ok(()),
             (When::By(_), Some(envelope)) => {
                 Err(format!("first seen only at {:.3} s", envelope.since_start().as_secs_f64()))
@@ -245,7 +260,7 @@ impl Scenario {
             .iter()
             .map(|step| step.at)
             .chain(expectations.iter().filter_map(|e| match e.when {
-                When::By(at) => Some(at),
+                When::By(at) | When::Between { by: at, .. } => Some(at),
                 When::Never => None,
             }))
             .max()
@@ -261,7 +276,7 @@ impl Scenario {
 }
 
 fn expected_timed_line() -> String {
-    "expected `at <time>: <change>`, `expect by <time>: <check>`, `expect never: <check>`, `known \"NAME\" as TRUST` or `duration <time>`".into()
+    "expected `at <time>: <change>`, `expect by <time>: <check>`, `expect from <time> by <time>: <check>`, `expect never: <check>`, `known \"NAME\" as TRUST` or `duration <time>`".into()
 }
 
 /// `2 s`, `2.5s`, `500 ms`.
@@ -316,7 +331,16 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
     let (when, check) = text.split_once(':').ok_or_else(expected_timed_line)?;
     let when = match when.trim() {
         "never" => When::Never,
-        other => When::By(parse_time(other.strip_prefix("by ").ok_or_else(expected_timed_line)?)?),
+        other => match other.strip_prefix("from ").and_then(|rest| rest.split_once(" by ")) {
+            Some((from, by)) => {
+                let (from, by) = (parse_time(from)?, parse_time(by)?);
+                if by < from {
+                    return Err(format!("{other:?}: expected the `by` time after the `from` time"));
+                }
+                When::Between { from, by }
+            }
+            None => When::By(parse_time(other.strip_prefix("by ").ok_or_else(expected_timed_line)?)?),
+        },
     };
     let words: Vec<&str> = check.split_whitespace().collect();
     let check = match words.as_slice() {
@@ -463,6 +487,7 @@ mod tests {
             ("expect by 2 s: event teleported", "line 1", "unknown event type"),
             ("expect soon: wheels stopped", "line 1", "expected `at <time>"),
             ("at 2 minutes: says \"hi\"", "line 1", "seconds or milliseconds"),
+            ("expect from 3 s by 2 s: wheels stopped", "line 1", "the `by` time after the `from` time"),
         ];
         for (text, line, expected) in cases {
             let error = Scenario::parse("bad.scenario", text).expect_err(text).to_string();
@@ -470,6 +495,27 @@ mod tests {
             assert!(error.contains(expected), "{text:?} gave {error}");
         }
     }
+}
+
+#[test]
+fn a_window_expectation_wants_a_match_inside_the_window() {
+    let scenario = Scenario::parse("window", "expect from 5 s by 5500 ms: wheels stopped").expect("parses");
+    let expectation = &scenario.expectations[0];
+    assert_eq!(expectation.when, When::Between { from: Duration::from_secs(5), by: Duration::from_millis(5500) });
+    let stopped_at = |ms: u64| Envelope {
+        schema: botronka_bus::SCHEMA_VERSION,
+        seq: ms,
+        mono_us: ms * 1000,
+        wall_ms: 0,
+        source: Source::Motion,
+        turn: None,
+        event: Event::MotionChanged { moving: false },
+    };
+    assert_eq!(expectation.verify(&[stopped_at(1000), stopped_at(5200)]), Ok(()));
+    let late = expectation.verify(&[stopped_at(1000), stopped_at(5600)]).expect_err("too late");
+    assert!(late.contains("only at 5.600 s"), "{late}");
+    let never = expectation.verify(&[stopped_at(1000)]).expect_err("only before");
+    assert!(never.contains("never seen after 5.000 s"), "{never}");
 }
 
 #[cfg(test)]
