@@ -7,9 +7,10 @@ use std::time::Duration;
 use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
 };
+use botronka_audio::echo::EchoReference;
 use botronka_audio::{
-    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, SimVoice, Voice, clip_channel, run_audio_io,
-    run_stt, run_tts,
+    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, Voice, clip_channel,
+    run_audio_io, run_stt, run_tts,
 };
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
@@ -304,6 +305,8 @@ pub struct Channels {
     /// Speech from `audio_io` to `stt`.
     pub clips: tokio::sync::mpsc::Sender<Clip>,
     pub clip_inbox: ClipInbox,
+    /// What the speaker plays (TTS), for the echo gate (`audio_io`).
+    pub played: EchoReference,
 }
 
 impl Channels {
@@ -311,7 +314,7 @@ impl Channels {
         let (plans, plan_receiver) = botronka_actuation::plan_channel();
         let (people, people_jobs) = PeopleDesk::channel();
         let (clips, clip_inbox) = clip_channel();
-        Channels { plans, plan_receiver, people, people_jobs, clips, clip_inbox }
+        Channels { plans, plan_receiver, people, people_jobs, clips, clip_inbox, played: EchoReference::default() }
     }
 }
 
@@ -360,6 +363,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let desk = channels.people.clone();
     let voice = devices.voice.clone();
     let (microphone, clips) = (devices.microphone.clone(), channels.clips.clone());
+    let (played, played_back) = (channels.played.clone(), channels.played.clone());
     let hearing = HearingSettings {
         audio: settings.audio.clone(),
         load: devices.transcriber.clone(),
@@ -397,8 +401,8 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         })
         .degrades_to(DegradedMode::NoVision),
         child(settings, Source::AudioIo, move |ctx, s| {
-            let (microphone, clips) = (microphone.clone(), clips.clone());
-            async move { run_audio_io(ctx, &s.audio, microphone, clips).await }
+            let (microphone, clips, played) = (microphone.clone(), clips.clone(), played.clone());
+            async move { run_audio_io(ctx, &s.audio, microphone, clips, played).await }
         })
         .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, move |ctx, _| run_stt(ctx, hearing.clone())).degrades_to(DegradedMode::NoHearing),
@@ -408,7 +412,8 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
             .degrades_to(DegradedMode::NoAgent),
         child(settings, Source::Tts, move |ctx, s| {
             let voice = voice.clone();
-            async move { run_tts(ctx, &s.audio.tts, voice).await }
+            let playback = Playback { reference: played_back.clone(), barge_in: s.audio.duplex.barge_in };
+            async move { run_tts(ctx, &s.audio.tts, voice, playback).await }
         })
         .degrades_to(DegradedMode::NoVoice),
         device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {

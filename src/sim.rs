@@ -15,7 +15,7 @@ use botronka_audio::{SimMicrophone, resident_whisper};
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
-use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Trust};
+use botronka_bus::{Bus, Delivery, Envelope, Event, Recorder, RefusalKind, Source, Speech, SpeechKind, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
 use botronka_perception::camera::CameraFaces;
 use botronka_perception::face::FaceEngine;
@@ -83,6 +83,9 @@ pub async fn run(
                 WorldChange::Command { text, trust } => {
                     operator_command(&bus, &settings, &channels.plans, text, *trust).await
                 }
+                WorldChange::RobotSays { text } => {
+                    bus.publish(Source::Simulator, Event::Say(Speech { text: text.clone(), kind: SpeechKind::Reply }));
+                }
                 WorldChange::Says { text } => match &ears {
                     Some(microphone) => say_aloud(microphone, text),
                     None => hear(&bus, text),
@@ -96,6 +99,12 @@ pub async fn run(
     tokio::select! {
         () = timeline => {}
         () = log_world(&world) => {}
+        () = async {
+            match &ears {
+                Some(microphone) => room_follows(&bus, microphone).await,
+                None => std::future::pending().await,
+            }
+        } => {}
         () = interrupt.cancelled() => tracing::warn!("interrupted"),
         exit = &mut supervised => early_exit = Some(exit?),
     }
@@ -160,14 +169,28 @@ fn with_speech(settings: &Settings, devices: &mut Devices) -> anyhow::Result<Sim
         PathBuf::from(&settings.sim.speaker_dir)
     };
     tracing::info!(folder = %speaker_dir.display(), "the simulated speaker writes the robot's replies here");
-    let microphone = SimMicrophone::default();
+    let microphone = SimMicrophone::in_room(settings.sim.room.clone());
     devices.microphone = Some(Arc::new(microphone.clone()));
     devices.transcriber = Some(resident_whisper(&settings.audio, &settings.paths.models_dir));
     let mut paths = settings.paths.clone();
     paths.data_dir = std::env::temp_dir().join("botronka-sim");
-    let speaker = WavSpeaker::new(speaker_dir);
+    let speaker = WavSpeaker::new(speaker_dir).in_room(microphone.clone());
     devices.voice = Some(Arc::new(SpeakingVoice::from_config(&settings.audio.tts, &paths, Box::new(speaker))));
     Ok(microphone)
+}
+
+/// The room hears the robot's motors while the wheels turn and its buzzer while it sounds.
+async fn room_follows(bus: &Bus, microphone: &SimMicrophone) {
+    let mut events = bus.subscribe("room");
+    while let Some(delivery) = events.recv().await {
+        let Delivery::Event(envelope) = delivery else { continue };
+        match envelope.event {
+            Event::MotionChanged { moving } => microphone.set_motor(moving),
+            Event::BuzzerChanged { active } => microphone.set_buzzer(active),
+            _ => {}
+        }
+    }
+    std::future::pending::<()>().await;
 }
 
 /// A person speaks: their words, in espeak-ng's voice, reach the simulated microphone (heard only

@@ -744,21 +744,55 @@ mod real_voice {
     /// The built-in scenario with `sim.audio = "speech"` in real time: the people's words are
     /// spoken into the simulated microphone, cut by the VAD and heard by whisper; the robot's
     /// replies are Piper's WAV files, which whisper understands again.
+    /// The test configuration with `sim.audio = "speech"`: espeak-ng people, whisper, Piper into
+    /// `speaker`, and the simulated room.
+    fn speaking(speaker: &Path) -> Settings {
+        let mut settings = settings().as_ref().clone();
+        settings.sim.audio = "speech".into();
+        settings.sim.speaker_dir = speaker.display().to_string();
+        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
+        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
+        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
+        settings
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     #[ignore = "real engine: cargo xtask test"]
     async fn the_builtin_scenario_speaks_and_listens() {
         let speaker = tempfile::tempdir().expect("temp dir");
-        let mut settings = settings().as_ref().clone();
-        settings.sim.audio = "speech".into();
-        settings.sim.speaker_dir = speaker.path().display().to_string();
-        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
-        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
-        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
         let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
-        let report = sim::run(Arc::new(settings), &scenario, None, CancellationToken::new()).await.expect("runs");
+        let report = sim::run(Arc::new(speaking(speaker.path())), &scenario, None, CancellationToken::new())
+            .await
+            .expect("runs");
         assert!(report.passed(), "{}", report.render());
         let replies = std::fs::read_dir(speaker.path()).expect("the speaker folder").count();
         assert!(replies >= 3, "the announcement, the greeting and the replies are WAV files ({replies})");
+    }
+
+    /// The owner talks over a long reply in the room: it is cut, not finished, and the request heard.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn talking_over_the_robot_in_the_room_cuts_it_and_is_heard() {
+        speak_in_the_room("barge_in.scenario").await;
+    }
+
+    /// Two minutes of the robot's own voice (and its motors) in the room with nobody speaking:
+    /// nothing is heard, decided, woken or cut.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn the_robot_talking_to_itself_in_the_room_hears_and_does_nothing() {
+        speak_in_the_room("self_talk.scenario").await;
+    }
+
+    /// Runs `tests/data/NAME` with speech in the room; every expectation must hold.
+    async fn speak_in_the_room(name: &str) {
+        let speaker = tempfile::tempdir().expect("temp dir");
+        let text = std::fs::read_to_string(data(name)).expect("readable");
+        let scenario = Scenario::parse(name, &text).expect("parses");
+        let report = sim::run(Arc::new(speaking(speaker.path())), &scenario, None, CancellationToken::new())
+            .await
+            .expect("runs");
+        assert!(report.passed(), "{}", report.render());
     }
 
     /// `text` spoken by espeak-ng (22.05 kHz mono) into `dir`.

@@ -38,6 +38,7 @@
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
+pub mod echo;
 pub mod hearing;
 pub mod listen;
 pub mod mic;
@@ -53,7 +54,7 @@ pub mod wake;
 pub use hearing::{HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt};
 pub use listen::{Clip, ClipInbox, ClipKind, clip_channel, run_audio_io};
 pub use mic::{Microphone, SimMicrophone};
-pub use speech::{PLAYBACK_MARGIN, Prepared, SimVoice, Voice, run_tts};
+pub use speech::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, Voice, run_tts};
 
 /// The sample rate of every frame, clip and model input: whisper and webrtc-vad work at 16 kHz.
 pub const SAMPLE_RATE: u32 = 16_000;
@@ -82,17 +83,37 @@ pub struct AudioConfig {
     pub duplex: DuplexConfig,
 }
 
-/// `[audio.duplex]`: listening while the robot talks.
+/// `[audio.duplex]`: listening while the robot talks ([`echo`], [`own_voice`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DuplexConfig {
+    /// A frame at most this fraction of the speaker's peak is its echo (Geigel; 0.5 = 6 dB).
+    pub echo_ratio: f32,
+    /// How long the speaker's sound may take to reach the mic and die away, ms.
+    pub echo_reach_ms: u32,
     /// A phrase may reach a recording this long after it stopped playing (room delay, reverberation).
     pub own_voice_tail_s: f64,
+    /// Someone talking over the robot cuts its playback.
+    pub barge_in: bool,
+    /// After this much speech its own voice does not explain, ms.
+    pub barge_in_ms: u32,
+}
+
+impl DuplexConfig {
+    pub fn echo_gate(&self) -> echo::EchoGate {
+        echo::EchoGate {
+            ratio: self.echo_ratio,
+            reach: std::time::Duration::from_millis(u64::from(self.echo_reach_ms)),
+        }
+    }
 }
 
 impl Validate for DuplexConfig {
     fn validate(&self, check: &mut Checker) {
+        check.range("echo_ratio", self.echo_ratio, 0.0..=4.0);
+        check.range("echo_reach_ms", self.echo_reach_ms, 0..=2000);
         check.range("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
+        check.range("barge_in_ms", self.barge_in_ms, 30..=2000);
     }
 }
 
@@ -113,6 +134,8 @@ pub struct VadConfig {
     pub frame_ms: u32,
     /// webrtc-vad aggressiveness, 0 (least) to 3 (most).
     pub aggressiveness: u8,
+    /// Speech is also this far above the noise floor (the quietest frame of the last second), dB.
+    pub noise_margin_db: f64,
     pub silence_ms: u32,
     pub min_speech_ms: u32,
     pub min_open_s: f64,
@@ -226,6 +249,7 @@ impl Validate for VadConfig {
             format!("{} is not a webrtc-vad frame length: expected 10, 20 or 30", self.frame_ms)
         });
         check.range("aggressiveness", self.aggressiveness, 0..=3);
+        check.range("noise_margin_db", self.noise_margin_db, 0.0..=40.0);
         check.range("silence_ms", self.silence_ms, 100..=5_000);
         check.range("min_speech_ms", self.min_speech_ms, 30..=5_000);
         check.range("min_open_s", self.min_open_s, 0.2..=30.0);

@@ -14,7 +14,9 @@
 //! Full duplex: the mic stays open while the robot speaks, thinks and moves, so a person can talk
 //! over it and stop it by voice (the original was deaf then, and held the mic open for a while
 //! after its greeting, seed §5.3, which full duplex makes needless). While the buzzer sounds its
-//! frames count as silence (`mic_muted`). Greetings are spoken when due, never while someone is
+//! frames count as silence (`mic_muted`), and so do frames the robot's own voice explains
+//! ([`EchoGate`]). Speech its voice does not explain, for `duplex.barge_in_ms` while it plays,
+//! is someone talking over it: `BargeIn`, and the TTS child cuts the phrase. Greetings are spoken when due, never while someone is
 //! already talking. While not recording, captured frames are discarded. The mic permission comes
 //! from the state store ([`RuntimeState::can_open_mic`], [`RuntimeState::can_probe_wake`]); a
 //! probe that has heard nothing yet gives way to listening as soon as that opens.
@@ -28,7 +30,9 @@ use std::time::Duration;
 
 use botronka_bus::{ActorContext, Delivery, Event, Identity, RuntimeState, Source, Speech, SpeechKind, Subscriber};
 use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
 
+use crate::echo::{EchoGate, EchoReference};
 use crate::mic::{Captured, FrameStream, Microphone};
 use crate::vad::{Limits, Outcome, Recording};
 use crate::{AudioConfig, GreetingConfig, SAMPLE_RATE};
@@ -149,9 +153,10 @@ pub async fn run_audio_io(
     config: &AudioConfig,
     microphone: Option<Arc<dyn Microphone>>,
     clips: mpsc::Sender<Clip>,
+    played: EchoReference,
 ) -> Result<(), MicError> {
     let bus = ctx.bus.clone();
-    listen(ctx, config, microphone, &clips).await.inspect_err(|error| {
+    listen(ctx, config, microphone, &clips, played).await.inspect_err(|error| {
         bus.publish(Source::AudioIo, Event::AudioFailed { error: error.to_string() });
     })
 }
@@ -161,6 +166,7 @@ async fn listen(
     config: &AudioConfig,
     microphone: Option<Arc<dyn Microphone>>,
     clips: &mpsc::Sender<Clip>,
+    played: EchoReference,
 ) -> Result<(), MicError> {
     let stream = match microphone {
         Some(microphone) => Some(microphone.open(&config.vad).map_err(MicError::Open)?),
@@ -176,6 +182,12 @@ async fn listen(
         greeter: Greeter::new(&config.greeting),
         stream,
         ctx,
+        echo: Echo {
+            played,
+            gate: config.duplex.echo_gate(),
+            frame: Duration::from_millis(u64::from(config.vad.frame_ms)),
+            barge_in: config.duplex.barge_in.then(|| config.duplex.barge_in_ms.div_ceil(config.vad.frame_ms)),
+        },
     };
     let (normal, probe) = (Limits::normal(&config.vad), Limits::wake_probe(&config.vad, &config.wake));
     loop {
@@ -207,6 +219,16 @@ struct Ear {
     greeter: Greeter,
     /// `None` without a microphone.
     stream: Option<FrameStream>,
+    echo: Echo,
+}
+
+/// The robot's own voice in what the mic hears.
+struct Echo {
+    played: EchoReference,
+    gate: EchoGate,
+    frame: Duration,
+    /// Frames of unexplained speech while the robot plays that make a barge-in; `None`: off.
+    barge_in: Option<u32>,
 }
 
 /// How often a due greeting is looked for while waiting or recording.
@@ -264,6 +286,8 @@ impl Ear {
         }
         let mut recording = Recording::new(limits);
         let mut greeting_check = tokio::time::interval(GREETING_CHECK);
+        // Frames in a row of speech the robot's voice does not explain, while it plays.
+        let mut over_the_robot = 0;
         let outcome = loop {
             tokio::select! {
                 () = self.ctx.shutdown.cancelled() => break None,
@@ -271,8 +295,18 @@ impl Ear {
                 _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
                     Some(Captured::Frame(mut frame)) => {
-                        if self.state.borrow().mic_muted() {
-                            frame.silence();
+                        let playing = {
+                            let state = self.state.borrow();
+                            let echo = self.echo.gate.explains(&self.echo.played, &frame.samples, self.echo.frame, Instant::now());
+                            if state.mic_muted() || echo {
+                                frame.silence();
+                            }
+                            state.tts_playing
+                        };
+                        over_the_robot = if playing && frame.speech { over_the_robot + 1 } else { 0 };
+                        if listening && self.echo.barge_in == Some(over_the_robot) {
+                            tracing::info!("someone is talking over the robot");
+                            bus.publish(Source::AudioIo, Event::BargeIn);
                         }
                         if let Some(outcome) = recording.push(&frame) {
                             break Some(outcome);

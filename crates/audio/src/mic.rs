@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use botronka_bus::AbortOnDrop;
+use botronka_hal::sim::RoomConfig;
 use tokio::sync::mpsc;
 
 use crate::vad::{Classifier, Frame};
@@ -83,11 +84,11 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
     let (raw, raw_in) = std::sync::mpsc::sync_channel::<Raw>(256);
     let (frames, frames_out) = mpsc::channel(FRAME_QUEUE);
     let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;
-    let aggressiveness = vad.aggressiveness;
+    let (aggressiveness, noise_margin_db) = (vad.aggressiveness, vad.noise_margin_db);
     std::thread::Builder::new()
         .name("mic-frames".into())
         .spawn(move || {
-            let mut classifier = Classifier::new(aggressiveness);
+            let mut classifier = Classifier::new(aggressiveness, noise_margin_db);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
             while let Ok(raw) = raw_in.recv() {
                 match raw {
@@ -113,16 +114,71 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
     Ok((raw, frames_out))
 }
 
-/// The simulator's microphone: the room's quiet, and what simulated people say as real audio.
+/// The simulator's microphone: what simulated people say as real audio, and the room.
 ///
 /// `hear` queues 16 kHz speech; the microphone plays it in real time, one frame period after
-/// another, through the same framing and VAD as a device would.
+/// another, through the same framing and VAD as a device would. With a [`RoomConfig`] the robot's
+/// own sounds are mixed in: what its speaker plays ([`SimMicrophone::robot_plays`], at
+/// `voice_level` after `voice_delay_ms`), motor hum while the wheels turn and the buzzer's tone
+/// while it sounds ([`SimMicrophone::set_motor`], [`SimMicrophone::set_buzzer`]).
 #[derive(Clone, Debug, Default)]
 pub struct SimMicrophone {
-    speech: Arc<Mutex<VecDeque<i16>>>,
+    sound: Arc<Mutex<RoomSound>>,
+}
+
+/// What reaches the simulated microphone next.
+#[derive(Debug, Default)]
+struct RoomSound {
+    room: RoomConfig,
+    /// People's speech, queued one utterance after another.
+    people: VecDeque<i16>,
+    /// The robot's voice as the microphone will hear it (level and delay applied), mixed.
+    voice: VecDeque<f32>,
+    motor: bool,
+    buzzer: bool,
+    /// Samples played so far (the buzzer's phase, the noise generator's state).
+    clock: u64,
+    noise: u32,
+}
+
+/// The buzzer's tone in the room, Hz (a square wave).
+const BUZZER_HZ: u64 = 2_000;
+
+impl RoomSound {
+    fn next_frame(&mut self, len: usize) -> Vec<i16> {
+        (0..len)
+            .map(|_| {
+                let mut sample = f32::from(self.people.pop_front().unwrap_or(0)) / 32768.0;
+                sample += self.voice.pop_front().unwrap_or(0.0);
+                if self.motor {
+                    // xorshift32: a hum that is the same in every run.
+                    self.noise ^= self.noise << 13;
+                    self.noise ^= self.noise >> 17;
+                    self.noise ^= self.noise << 5;
+                    sample += self.room.motor_level * (self.noise as f32 / u32::MAX as f32 * 2.0 - 1.0);
+                }
+                if self.buzzer {
+                    let high = (self.clock * BUZZER_HZ * 2 / u64::from(SAMPLE_RATE)) % 2 == 0;
+                    sample += if high { self.room.buzzer_level } else { -self.room.buzzer_level };
+                }
+                self.clock += 1;
+                (sample.clamp(-1.0, 1.0) * 32767.0) as i16
+            })
+            .collect()
+    }
 }
 
 impl SimMicrophone {
+    /// A microphone in a room where the robot's own sounds are heard as `room` says.
+    pub fn in_room(room: RoomConfig) -> SimMicrophone {
+        let sound = RoomSound { room, noise: 0x2545_f491, ..RoomSound::default() };
+        SimMicrophone { sound: Arc::new(Mutex::new(sound)) }
+    }
+
+    fn sound(&self) -> std::sync::MutexGuard<'_, RoomSound> {
+        self.sound.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
     /// Says `text` in a person's voice (espeak-ng, en-us, 150 words a minute) into the microphone.
     pub async fn say(&self, text: &str) -> Result<(), String> {
         // A file, not --stdout: espeak-ng cannot fill in a streamed WAV header's sizes.
@@ -144,16 +200,49 @@ impl SimMicrophone {
 
     /// Queues speech (16 kHz mono), followed by a little silence.
     pub fn hear(&self, samples: &[i16]) {
-        let mut speech = self.speech.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        speech.extend(samples);
-        speech.extend(std::iter::repeat_n(0, SAMPLE_RATE as usize / 5));
+        let mut sound = self.sound();
+        sound.people.extend(samples);
+        sound.people.extend(std::iter::repeat_n(0, SAMPLE_RATE as usize / 5));
+    }
+
+    /// The robot's speaker starts playing `samples` (16 kHz, −1..1) now.
+    pub fn robot_plays(&self, samples: &[f32]) {
+        let mut sound = self.sound();
+        let (level, delay) = (sound.room.voice_level, sound.room.voice_delay_ms as usize * SAMPLE_RATE as usize / 1000);
+        if level == 0.0 {
+            return;
+        }
+        let end = delay + samples.len();
+        if sound.voice.len() < end {
+            sound.voice.resize(end, 0.0);
+        }
+        for (at, sample) in sound.voice.iter_mut().skip(delay).zip(samples) {
+            *at += level * sample;
+        }
+    }
+
+    /// The robot's speaker stops: what it had not played yet never reaches the room.
+    pub fn robot_stops(&self) {
+        let mut sound = self.sound();
+        let delay = sound.room.voice_delay_ms as usize * SAMPLE_RATE as usize / 1000;
+        sound.voice.truncate(delay);
+    }
+
+    /// The wheels start or stop turning.
+    pub fn set_motor(&self, on: bool) {
+        self.sound().motor = on;
+    }
+
+    /// The buzzer starts or stops sounding.
+    pub fn set_buzzer(&self, on: bool) {
+        self.sound().buzzer = on;
     }
 }
 
 impl Microphone for SimMicrophone {
     fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
         let (raw, frames) = spawn_framer(vad)?;
-        let speech = Arc::clone(&self.speech);
+        let sound = Arc::clone(&self.sound);
         let period = Duration::from_millis(u64::from(vad.frame_ms));
         let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;
         let playing = tokio::spawn(async move {
@@ -161,13 +250,7 @@ impl Microphone for SimMicrophone {
             ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
                 ticks.tick().await;
-                let samples: Vec<i16> = {
-                    let mut speech = speech.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-                    let available = frame_samples.min(speech.len());
-                    let mut samples: Vec<i16> = speech.drain(..available).collect();
-                    samples.resize(frame_samples, 0);
-                    samples
-                };
+                let samples = sound.lock().unwrap_or_else(std::sync::PoisonError::into_inner).next_frame(frame_samples);
                 if let Err(std::sync::mpsc::TrySendError::Disconnected(_)) = raw.try_send(Raw::Samples(samples)) {
                     return;
                 }

@@ -60,7 +60,9 @@ impl OwnVoice {
         let at = envelope.since_start();
         match &envelope.event {
             Event::SpeechStarted(speech) => self.started(&speech.text, at),
-            Event::SpeechFinished(speech) | Event::SpeechFailed { speech, .. } => self.ended(&speech.text, at),
+            Event::SpeechFinished(speech) | Event::SpeechFailed { speech, .. } | Event::SpeechInterrupted(speech) => {
+                self.ended(&speech.text, at);
+            }
             _ => {}
         }
     }

@@ -10,6 +10,11 @@
 //! A reply is stale once a person has been heard in a newer turn (an `UtteranceTranscribed`
 //! after its own): it is dropped, never spoken late (the original's queue was plain FIFO).
 //! Speech outside a turn (greetings, the start-up announcement) is never stale.
+//!
+//! Barge-in (`duplex.barge_in`): a phrase playing is cut when someone talks over it — `BargeIn`
+//! from `audio_io`, or a transcript in a newer turn (the simulator's text mode has no sound to
+//! hear) — and `SpeechInterrupted` is published; the cut phrase is not said again. What plays is
+//! recorded in the [`EchoReference`], for `audio_io`'s echo gate.
 //! The state store holds `tts_playing` from `SpeechStarted` to `SpeechFinished`/`SpeechFailed`,
 //! exactly while the sound plays; a failed or hung playback ends it.
 //! On the robot the voice is [`SpeakingVoice`](crate::voice::SpeakingVoice) (Piper, cache,
@@ -25,6 +30,7 @@ use std::time::Duration;
 use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind, TurnId};
 
 use crate::TtsConfig;
+use crate::echo::EchoReference;
 
 type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 
@@ -86,11 +92,21 @@ impl Voice for SimVoice {
     }
 }
 
+/// How the TTS child shares the room with the microphone.
+#[derive(Clone, Debug, Default)]
+pub struct Playback {
+    /// What the speaker plays, for the echo gate.
+    pub reference: EchoReference,
+    /// Someone talking over the robot cuts the phrase.
+    pub barge_in: bool,
+}
+
 /// Runs until shutdown; without a voice it says so and speaks nothing.
 pub async fn run_tts(
     ctx: ActorContext,
     config: &TtsConfig,
     voice: Option<Arc<dyn Voice>>,
+    playback: Playback,
 ) -> Result<(), std::convert::Infallible> {
     let Some(voice) = voice else {
         ctx.idle_until_shutdown(Source::Tts, "no voice in this build: replies are not spoken").await;
@@ -116,7 +132,9 @@ pub async fn run_tts(
             tokio::select! {
                 () = ctx.shutdown.cancelled() => return Ok(()),
                 delivery = requests.recv() => match delivery {
-                    Some(delivery) => queue.take(delivery),
+                    Some(delivery) => {
+                        queue.take(delivery);
+                    }
                     None => return Ok(()),
                 },
             }
@@ -125,7 +143,9 @@ pub async fn run_tts(
         let text = speech.text.trim().to_owned();
         // Requests that arrive meanwhile are queued in order.
         let prepared = tokio::time::timeout(synthesis_timeout, voice.prepare(&text));
-        let Some(prepared) = serve(&ctx, &mut requests, &mut queue, prepared).await else { return Ok(()) };
+        let Served::Done(prepared) = serve(&ctx, &mut requests, &mut queue, prepared, |_| false).await else {
+            return Ok(());
+        };
         let spoken = match prepared {
             Err(_) => Err(format!("synthesis took longer than {synthesis_timeout:?}")),
             Ok(Err(error)) => Err(error),
@@ -135,10 +155,28 @@ pub async fn run_tts(
             }
             Ok(Ok(prepared)) => {
                 ctx.bus.publish_in(Source::Tts, turn, Event::SpeechStarted(speech.clone()));
+                if let Some(wav) = &prepared.wav {
+                    match crate::stt::read_wav(wav) {
+                        Ok(samples) => playback.reference.playing(samples),
+                        Err(error) => tracing::warn!(%error, "the echo gate does not know this phrase"),
+                    }
+                }
                 let limit = prepared.duration + PLAYBACK_MARGIN;
                 let playing = tokio::time::timeout(limit, voice.play(&prepared, &text));
-                let Some(played) = serve(&ctx, &mut requests, &mut queue, playing).await else { return Ok(()) };
-                played.unwrap_or_else(|_| Err(format!("playback took longer than {limit:?}")))
+                let cuts = |heard: &Interruption| playback.barge_in && heard.cuts(turn);
+                let served = serve(&ctx, &mut requests, &mut queue, playing, cuts).await;
+                playback.reference.stopped();
+                match served {
+                    Served::Done(played) => {
+                        played.unwrap_or_else(|_| Err(format!("playback took longer than {limit:?}")))
+                    }
+                    Served::Cut => {
+                        tracing::info!(text, "cut: someone is talking over the robot");
+                        ctx.bus.publish_in(Source::Tts, turn, Event::SpeechInterrupted(speech));
+                        continue;
+                    }
+                    Served::Shutdown => return Ok(()),
+                }
             }
         };
         match spoken {
@@ -151,22 +189,55 @@ pub async fn run_tts(
     }
 }
 
-/// Runs `work` while queueing the requests that arrive; `None` at shutdown.
+/// How `work` ended.
+enum Served<T> {
+    Done(T),
+    /// An interruption `work` gave way to (it was dropped unfinished).
+    Cut,
+    Shutdown,
+}
+
+/// Runs `work` while queueing the requests that arrive, until it is done or what is heard `cuts` it.
 async fn serve<T>(
     ctx: &ActorContext,
     requests: &mut botronka_bus::Subscriber,
     queue: &mut Queue,
     work: impl Future<Output = T>,
-) -> Option<T> {
+    cuts: impl Fn(&Interruption) -> bool,
+) -> Served<T> {
     tokio::pin!(work);
     loop {
         tokio::select! {
-            () = ctx.shutdown.cancelled() => return None,
-            done = &mut work => return Some(done),
+            () = ctx.shutdown.cancelled() => return Served::Shutdown,
+            done = &mut work => return Served::Done(done),
             delivery = requests.recv() => match delivery {
-                Some(delivery) => queue.take(delivery),
-                None => return None,
+                Some(delivery) => {
+                    if queue.take(delivery).is_some_and(|heard| cuts(&heard)) {
+                        return Served::Cut;
+                    }
+                }
+                None => return Served::Shutdown,
             },
+        }
+    }
+}
+
+/// Someone spoke while the robot was talking.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Interruption {
+    /// `audio_io` heard speech the robot's voice does not explain.
+    BargeIn,
+    /// A transcript in this turn.
+    Transcript(Option<TurnId>),
+}
+
+impl Interruption {
+    /// It cuts a phrase of `playing`'s turn: a barge-in always, a transcript when it is newer
+    /// (speech outside a turn is older than every turn).
+    fn cuts(self, playing: Option<TurnId>) -> bool {
+        match self {
+            Interruption::BargeIn => true,
+            Interruption::Transcript(heard) => heard > playing,
         }
     }
 }
@@ -179,18 +250,25 @@ struct Queue {
 }
 
 impl Queue {
-    fn take(&mut self, delivery: Delivery) {
+    /// Takes in a request, or what was heard; says whether someone spoke.
+    fn take(&mut self, delivery: Delivery) -> Option<Interruption> {
         match delivery {
             Delivery::Event(envelope) => match &envelope.event {
                 Event::Say(speech) if !speech.text.trim().is_empty() => {
                     self.waiting.push_back((envelope.turn, speech.clone()));
+                    None
                 }
-                Event::UtteranceTranscribed { .. } => self.newest_heard = self.newest_heard.max(envelope.turn),
-                _ => {}
+                Event::UtteranceTranscribed { .. } => {
+                    self.newest_heard = self.newest_heard.max(envelope.turn);
+                    Some(Interruption::Transcript(envelope.turn))
+                }
+                Event::BargeIn => Some(Interruption::BargeIn),
+                _ => None,
             },
             Delivery::Resync { missed, state } => {
                 tracing::warn!(missed, "the voice missed requests");
                 self.newest_heard = self.newest_heard.max(state.turn);
+                None
             }
         }
     }

@@ -146,10 +146,20 @@ impl Recording {
     }
 }
 
-/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge.
+/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge, and a
+/// noise floor: a frame is speech only if it is also `noise_margin_db` above the quietest frame
+/// of the last [`NOISE_WINDOW`] frames, so a steady hum (the robot's motors, a fan) stops counting
+/// as speech within a second of starting (webrtc-vad alone calls it speech).
 pub struct Classifier {
     vad: webrtc_vad::Vad,
+    /// RMS of the last frames, newest last.
+    recent: std::collections::VecDeque<f64>,
+    /// The factor (in RMS) a frame must be above the floor.
+    margin: f64,
 }
+
+/// Frames the noise floor is the minimum of (about 1 s of 30 ms frames).
+pub const NOISE_WINDOW: usize = 33;
 
 impl std::fmt::Debug for Classifier {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -161,19 +171,29 @@ impl std::fmt::Debug for Classifier {
 const SPEECH_RMS: f64 = 250.0;
 
 impl Classifier {
-    pub fn new(aggressiveness: u8) -> Classifier {
+    pub fn new(aggressiveness: u8, noise_margin_db: f64) -> Classifier {
         let mode = match aggressiveness {
             0 => webrtc_vad::VadMode::Quality,
             1 => webrtc_vad::VadMode::LowBitrate,
             2 => webrtc_vad::VadMode::Aggressive,
             _ => webrtc_vad::VadMode::VeryAggressive,
         };
-        Classifier { vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode) }
+        Classifier {
+            vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode),
+            recent: std::collections::VecDeque::with_capacity(NOISE_WINDOW + 1),
+            margin: 10f64.powf(noise_margin_db / 20.0),
+        }
     }
 
     pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
-        let speech = self.vad.is_voice_segment(&samples).unwrap_or_else(|()| rms(&samples) >= SPEECH_RMS);
-        Frame { samples, speech }
+        let level = rms(&samples);
+        if self.recent.len() == NOISE_WINDOW {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(level);
+        let floor = self.recent.iter().copied().fold(f64::INFINITY, f64::min);
+        let voiced = self.vad.is_voice_segment(&samples).unwrap_or(level >= SPEECH_RMS);
+        Frame { samples, speech: voiced && level >= floor * self.margin }
     }
 }
 
@@ -196,7 +216,7 @@ pub struct Segment {
 /// another back to back, as the microphone would open them.
 pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
     let limits = Limits::normal(vad);
-    let mut classifier = Classifier::new(vad.aggressiveness);
+    let mut classifier = Classifier::new(vad.aggressiveness, vad.noise_margin_db);
     let seconds = |frame: usize| (frame * limits.frame_samples) as f64 / f64::from(SAMPLE_RATE);
     let mut found = Vec::new();
     let mut opened_at = 0;
@@ -231,6 +251,7 @@ mod tests {
         VadConfig {
             frame_ms: 30,
             aggressiveness: 2,
+            noise_margin_db: 10.0,
             silence_ms: 700,
             min_speech_ms: 250,
             min_open_s: 2.0,
@@ -321,10 +342,36 @@ mod tests {
     #[test]
     fn quiet_audio_is_not_speech() {
         // Seed §5.6: RMS about 140 is rejected.
-        let mut classifier = Classifier::new(2);
+        let mut classifier = Classifier::new(2, 10.0);
         let hum: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { 140 } else { -140 }).collect();
         assert!(!classifier.classify(hum).speech);
         assert!(!classifier.classify(vec![0; 480]).speech);
+    }
+
+    #[test]
+    fn a_steady_hum_stops_being_speech_within_the_noise_window_and_speech_over_it_is_speech() {
+        let mut classifier = Classifier::new(2, 10.0);
+        // Loud broadband noise: webrtc-vad calls much of it speech.
+        let mut state = 0x2545_f491_u32;
+        let mut noise = |level: f32| -> Vec<i16> {
+            (0..480)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 17;
+                    state ^= state << 5;
+                    ((state as f32 / u32::MAX as f32 * 2.0 - 1.0) * level) as i16
+                })
+                .collect()
+        };
+        let verdicts: Vec<bool> = (0..100).map(|_| classifier.classify(noise(3000.0)).speech).collect();
+        assert!(verdicts[NOISE_WINDOW..].iter().all(|speech| !speech), "the hum is the floor: {verdicts:?}");
+        let voice: Vec<i16> = noise(3000.0)
+            .iter()
+            .enumerate()
+            .map(|(i, n)| n + (12_000.0 * (2.0 * std::f64::consts::PI * 220.0 * i as f64 / 16_000.0).sin()) as i16)
+            .collect();
+        let over = (0..10).filter(|_| classifier.classify(voice.clone()).speech).count();
+        assert!(over >= 8, "a voice well above the hum is speech ({over} of 10)");
     }
 
     #[test]

@@ -340,16 +340,33 @@ impl Player for Aplay {
 }
 
 /// The simulator's speaker: every phrase becomes a numbered WAV file in `dir` and a line in the log,
-/// and takes as long as the sound.
+/// and takes as long as the sound; in a room, the simulated microphone hears it too.
 #[derive(Debug)]
 pub struct WavSpeaker {
     dir: PathBuf,
     spoken: AtomicU64,
+    room: Option<crate::SimMicrophone>,
 }
 
 impl WavSpeaker {
     pub fn new(dir: PathBuf) -> WavSpeaker {
-        WavSpeaker { dir, spoken: AtomicU64::new(0) }
+        WavSpeaker { dir, spoken: AtomicU64::new(0), room: None }
+    }
+
+    /// What it plays reaches `microphone` through the room.
+    pub fn in_room(self, microphone: crate::SimMicrophone) -> WavSpeaker {
+        WavSpeaker { room: Some(microphone), ..self }
+    }
+}
+
+/// Stops the room hearing a phrase whose playback was dropped before its end.
+struct CutInRoom<'a>(Option<&'a crate::SimMicrophone>);
+
+impl Drop for CutInRoom<'_> {
+    fn drop(&mut self) {
+        if let Some(microphone) = self.0 {
+            microphone.robot_stops();
+        }
     }
 }
 
@@ -363,7 +380,12 @@ impl Player for WavSpeaker {
                 .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
             tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
             tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
+            if let Some(microphone) = &self.room {
+                microphone.robot_plays(&crate::stt::read_wav(wav)?);
+            }
+            let mut cut = CutInRoom(self.room.as_ref());
             tokio::time::sleep(duration).await;
+            cut.0 = None;
             Ok(())
         })
     }

@@ -10,6 +10,7 @@ use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use botronka_audio::echo::EchoReference;
 use botronka_audio::mic::{Captured, FrameStream};
 use botronka_audio::stt::SttError;
 use botronka_audio::vad::Frame;
@@ -36,8 +37,14 @@ struct ScriptedMic {
 
 impl ScriptedMic {
     fn speak(&self, frames: usize) {
+        self.speak_at(frames, 1000);
+    }
+
+    /// Speech frames whose samples are all ±`level`.
+    fn speak_at(&self, frames: usize, level: i16) {
+        let samples: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { level } else { -level }).collect();
         let mut script = self.script.lock().unwrap();
-        script.extend((0..frames).map(|_| Captured::Frame(Frame { samples: vec![1000; 480], speech: true })));
+        script.extend((0..frames).map(|_| Captured::Frame(Frame { samples: samples.clone(), speech: true })));
     }
 
     fn lose(&self) {
@@ -97,6 +104,11 @@ async fn start(stt: FakeStt) -> Robot {
 }
 
 async fn start_with(config: AudioConfig, stt: FakeStt) -> Robot {
+    start_playing(config, stt, EchoReference::default()).await
+}
+
+/// With the speaker's playback in `played`.
+async fn start_playing(config: AudioConfig, stt: FakeStt, played: EchoReference) -> Robot {
     let bus = test_bus();
     let probe = Probe::new(&bus);
     let mic = ScriptedMic::default();
@@ -108,7 +120,7 @@ async fn start_with(config: AudioConfig, stt: FakeStt) -> Robot {
         HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&transcriber)))), inbox };
     tokio::spawn(run_stt(ctx.clone(), hearing));
     let microphone = Arc::new(mic.clone());
-    let audio_io = tokio::spawn(async move { run_audio_io(ctx, &config, Some(microphone), clips).await });
+    let audio_io = tokio::spawn(async move { run_audio_io(ctx, &config, Some(microphone), clips, played).await });
     // Both children subscribe before the test publishes.
     tokio::time::sleep(Duration::from_millis(1)).await;
     Robot { bus, probe, mic, shutdown, audio_io }
@@ -317,4 +329,39 @@ async fn the_robots_own_voice_is_dropped_and_what_a_person_says_over_it_is_kept(
         let own = events.iter().any(|e| matches!(&e.event, Event::OwnVoiceHeard { text } if text == heard));
         assert_eq!((transcribed, own), (kept, kept.is_none()), "{heard:?}: {events:?}");
     }
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_robots_echo_is_silence_and_a_louder_voice_over_it_barges_in_and_is_heard() {
+    let played = EchoReference::default();
+    let mut robot =
+        start_playing(config(), FakeStt { takes: Duration::from_millis(100), answer: "wait a moment" }, played.clone())
+            .await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    let reply = Speech { text: "Let me tell you a long story.".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    played.playing(vec![0.8; 16_000 * 10]);
+    // Its own voice comes back 8 dB down: silence, however long.
+    robot.mic.speak_at(60, 9_800);
+    let echo = robot.probe.collect_for(Duration::from_secs(3)).await;
+    assert!(
+        !echo.iter().any(|e| matches!(e.event, Event::BargeIn | Event::UtteranceRecorded { .. })),
+        "the echo is neither a barge-in nor speech: {echo:?}"
+    );
+    // Someone louder than any echo can be: a barge-in after barge_in_ms, and their words are heard.
+    robot.mic.speak_at(30, 30_000);
+    let onset = tokio::time::Instant::now();
+    robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::BargeIn)).await;
+    let after = onset.elapsed();
+    let barge_in = Duration::from_millis(u64::from(config().duplex.barge_in_ms));
+    // (the first loud frame comes at the mic's next 30 ms tick)
+    let frame = Duration::from_millis(30);
+    assert!(after + frame >= barge_in && after <= barge_in + frame, "barge-in after {after:?}");
+    played.stopped();
+    robot.bus.publish(Source::Tts, Event::SpeechInterrupted(reply));
+    let recorded = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    let Event::UtteranceRecorded { duration_ms } = recorded.event else { unreachable!() };
+    assert!(duration_ms >= 900, "the whole 900 ms of their speech: {duration_ms}");
+    robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
 }

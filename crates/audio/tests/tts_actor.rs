@@ -7,7 +7,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_audio::{PLAYBACK_MARGIN, Prepared, SimVoice, TtsConfig, Voice, run_tts};
+use botronka_audio::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, TtsConfig, Voice, run_tts};
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
 use botronka_testkit::{Probe, test_bus};
 use tokio_util::sync::CancellationToken;
@@ -38,7 +38,7 @@ async fn requests_are_spoken_in_order_one_at_a_time_while_tts_playing_holds() {
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let voice = SimVoice::default();
-    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(voice))).await });
+    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(voice)), Playback::default()).await });
     tokio::task::yield_now().await;
     bus.publish(Source::Agent, say("Moving forward."));
     bus.publish(Source::Agent, say("Hi there."));
@@ -83,7 +83,9 @@ async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let voice = Arc::new(Hanging { in_playback: false });
-    tokio::spawn(async move { run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(voice)).await });
+    tokio::spawn(async move {
+        run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(voice), Playback::default()).await
+    });
     let failed = probe.expect(Duration::from_secs(11), |e| matches!(e, Event::SpeechFailed { .. })).await;
     assert!(
         matches!(&failed.event, Event::SpeechFailed { speech, .. } if speech.text == "Botronka is waking up"),
@@ -98,7 +100,9 @@ async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_unmute
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(Hanging { in_playback: true }))).await });
+    tokio::spawn(async move {
+        run_tts(ctx, &config(), Some(Arc::new(Hanging { in_playback: true })), Playback::default()).await
+    });
     tokio::task::yield_now().await;
     bus.publish(Source::Agent, say("Hello there."));
     let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
@@ -108,13 +112,19 @@ async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_unmute
     assert!(!bus.snapshot().tts_playing, "a failed playback ends playing");
 }
 
+/// A TTS child with the simulated voice on a fresh bus.
+async fn simulated_voice(playback: Playback) -> (botronka_bus::Bus, Probe) {
+    let bus = test_bus();
+    let probe = Probe::new(&bus);
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(SimVoice::default())), playback).await });
+    tokio::task::yield_now().await;
+    (bus, probe)
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_reply_for_an_older_turn_is_dropped_not_spoken_late() {
-    let bus = test_bus();
-    let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(SimVoice::default()))).await });
-    tokio::task::yield_now().await;
+    let (bus, mut probe) = simulated_voice(Playback::default()).await;
     let (older, newer) = (bus.next_turn(), bus.next_turn());
     bus.publish_in(Source::Agent, None, say("Hello there, nice to see you."));
     bus.publish_in(Source::Agent, Some(older), say("The moon is far away."));
@@ -130,4 +140,39 @@ async fn a_reply_for_an_older_turn_is_dropped_not_spoken_late() {
         })
         .collect();
     assert_eq!(spoken, ["Hello there, nice to see you.", "Stopping now."], "outside a turn is never stale");
+}
+
+#[tokio::test(start_paused = true)]
+async fn someone_talking_over_the_robot_cuts_the_phrase_and_it_is_not_said_again() {
+    let (bus, mut probe) = simulated_voice(Playback { barge_in: true, ..Playback::default() }).await;
+    let turn = bus.next_turn();
+    bus.publish_in(
+        Source::Agent,
+        Some(turn),
+        say("The moon is about three hundred and eighty thousand kilometres away."),
+    );
+    let started = probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    bus.publish(Source::AudioIo, Event::BargeIn);
+    let cut = probe.expect(Duration::from_millis(10), |e| matches!(e, Event::SpeechInterrupted(_))).await;
+    assert_eq!(cut.since_start() - started.since_start(), Duration::from_millis(700), "cut at once");
+    assert_eq!(cut.turn, Some(turn));
+    assert!(!bus.snapshot().tts_playing);
+    // Speech outside a turn (a greeting) gives way to the first transcript.
+    bus.publish(Source::AudioIo, say("Greetings Anna, how nice to see you again today."));
+    probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    bus.publish_in(Source::Stt, Some(bus.next_turn()), Event::UtteranceTranscribed { text: "hi".into(), stt_ms: 200 });
+    probe.expect(Duration::from_millis(10), |e| matches!(e, Event::SpeechInterrupted(_))).await;
+    let after = probe.collect_for(Duration::from_secs(10)).await;
+    assert!(!after.iter().any(|e| matches!(e.event, Event::SpeechStarted(_))), "nothing is said again: {after:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn with_barge_in_off_the_robot_finishes_its_phrase() {
+    let (bus, mut probe) = simulated_voice(Playback::default()).await;
+    bus.publish(Source::Agent, say("Hello there."));
+    probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    bus.publish(Source::AudioIo, Event::BargeIn);
+    probe.expect(Duration::from_secs(3), |e| matches!(e, Event::SpeechFinished(_))).await;
 }

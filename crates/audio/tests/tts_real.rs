@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use botronka_audio::voice::{
     Aplay, Espeak, PhraseCache, Piper, Player, SpeakingVoice, Synthesiser, WavSpeaker, valid_wav,
 };
-use botronka_audio::{Voice, run_tts};
+use botronka_audio::{Playback, Voice, run_tts};
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
 use botronka_testkit::{Probe, test_bus};
 use common::{default_audio, engine, heard, normalised, whisper};
@@ -139,7 +139,7 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let config = default_audio().tts;
     let spoken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(WavSpeaker::new(speaker.path().to_owned()))));
-    tokio::spawn(async move { run_tts(ctx, &config, Some(spoken)).await });
+    tokio::spawn(async move { run_tts(ctx, &config, Some(spoken), Playback::default()).await });
     let started = probe.expect(Duration::from_secs(60), |e| matches!(e, Event::SpeechStarted(_))).await;
     assert!(bus.snapshot().tts_playing);
     let finished = probe.expect(Duration::from_secs(10), |e| matches!(e, Event::SpeechFinished(_))).await;
@@ -157,7 +157,7 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let config = botronka_audio::TtsConfig { startup_announcement: false, ..default_audio().tts };
     let broken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(Aplay { device: "no-such-card".into() })));
-    tokio::spawn(async move { run_tts(ctx, &config, Some(broken)).await });
+    tokio::spawn(async move { run_tts(ctx, &config, Some(broken), Playback::default()).await });
     tokio::time::sleep(Duration::from_millis(100)).await;
     bus.publish(Source::Agent, say("Hi, who are you?"));
     let failed = probe.expect(Duration::from_secs(30), |e| matches!(e, Event::SpeechFailed { .. })).await;

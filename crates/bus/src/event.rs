@@ -70,6 +70,10 @@ pub enum Event {
     SpeechFinished(Speech),
     /// Synthesis or playback failed (original `tts_error`).
     SpeechFailed { speech: Speech, error: String },
+    /// Someone talked over the robot: speech its own voice does not explain (barge-in).
+    BargeIn,
+    /// Playback of a phrase was cut because someone talked over it; it is not said again.
+    SpeechInterrupted(Speech),
 
     // --- motion and sound ---
     /// Stop the wheels now; anyone may ask (the stop half of the original `motion_command`).
@@ -133,6 +137,8 @@ impl Event {
             Event::SpeechStarted(_) => "speech_started",
             Event::SpeechFinished(_) => "speech_finished",
             Event::SpeechFailed { .. } => "speech_failed",
+            Event::BargeIn => "barge_in",
+            Event::SpeechInterrupted(_) => "speech_interrupted",
             Event::Stop { .. } => "stop",
             Event::MotionChanged { .. } => "motion_changed",
             Event::MotionRefused { .. } => "motion_refused",
@@ -177,6 +183,8 @@ impl Event {
         "speech_started",
         "speech_finished",
         "speech_failed",
+        "barge_in",
+        "speech_interrupted",
         "stop",
         "motion_changed",
         "motion_refused",

@@ -185,7 +185,9 @@ impl RuntimeState {
                 self.tts_playing = true;
                 self.set_mode(AudioMode::Speaking, now);
             }
-            Event::SpeechFinished(_) | Event::SpeechFailed { .. } => self.end_speaking(now),
+            Event::SpeechFinished(_) | Event::SpeechFailed { .. } | Event::SpeechInterrupted(_) => {
+                self.end_speaking(now);
+            }
             Event::WakePhraseDetected { window_s, .. } => {
                 let window = Duration::try_from_secs_f64(*window_s).unwrap_or(MALFORMED_WAKE_WINDOW);
                 self.wake_until = Some(now + window.max(MIN_WAKE_WINDOW));
@@ -212,6 +214,7 @@ impl RuntimeState {
             | Event::AudioFailed { .. }
             | Event::TranscriptionFailed { .. }
             | Event::OwnVoiceHeard { .. }
+            | Event::BargeIn
             | Event::ReplyDecided(_)
             | Event::Say(_)
             | Event::Stop { .. }

@@ -149,7 +149,7 @@ impl EmotionCore {
                 self.recover(Source::Stt);
                 self.last_activity = now;
             }
-            Event::SpeechFinished(_) => self.recover(Source::Tts),
+            Event::SpeechFinished(_) | Event::SpeechInterrupted(_) => self.recover(Source::Tts),
             Event::ReplyDecided(_) => self.recover(Source::Agent),
             _ => {}
         }

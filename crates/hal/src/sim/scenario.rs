@@ -5,6 +5,7 @@
 //! duration 12 s
 //! at 2 s: person "obama" appears
 //! at 3 s: says "move forward"
+//! at 4 s: robot says "hello"     # the robot is made to speak (its own voice in the room)
 //! at 4 s: obstacle at 60 cm closing at 10 cm/s
 //! at 7 s: obstacle cleared
 //! at 5 s: person "obama" leaves
@@ -61,6 +62,10 @@ pub enum WorldChange {
     Says {
         text: String,
     },
+    /// The robot is made to say something (as if it had decided to): its own voice in the room.
+    RobotSays {
+        text: String,
+    },
     Obstacle {
         distance_cm: f32,
         closing_cm_per_s: f32,
@@ -83,6 +88,7 @@ impl fmt::Display for WorldChange {
             WorldChange::PersonAppears { name } => write!(f, "person {name:?} appears"),
             WorldChange::PersonLeaves { name } => write!(f, "person {name:?} leaves"),
             WorldChange::Says { text } => write!(f, "says {text:?}"),
+            WorldChange::RobotSays { text } => write!(f, "robot says {text:?}"),
             WorldChange::Obstacle { distance_cm, closing_cm_per_s } => {
                 write!(f, "obstacle at {distance_cm} cm closing at {closing_cm_per_s} cm/s")
             }
@@ -306,6 +312,7 @@ fn parse_change(text: &str) -> Result<WorldChange, String> {
         ["person", .., "appears"] => Ok(WorldChange::PersonAppears { name: quoted(text)? }),
         ["person", .., "leaves"] => Ok(WorldChange::PersonLeaves { name: quoted(text)? }),
         ["says", ..] => Ok(WorldChange::Says { text: quoted(text)? }),
+        ["robot", "says", ..] => Ok(WorldChange::RobotSays { text: quoted(text)? }),
         ["obstacle", "cleared"] => Ok(WorldChange::ObstacleCleared),
         ["obstacle", "at", distance, "cm"] => {
             Ok(WorldChange::Obstacle { distance_cm: number(distance, "obstacle distance")?, closing_cm_per_s: 0.0 })
@@ -320,7 +327,7 @@ fn parse_change(text: &str) -> Result<WorldChange, String> {
             trust: trust.parse().map_err(|error: botronka_bus::UnknownTrust| error.to_string())?,
         }),
         _ => Err(format!(
-            "{text:?}: expected `person \"NAME\" appears|leaves`, `says \"TEXT\"`, \
+            "{text:?}: expected `person \"NAME\" appears|leaves`, `says \"TEXT\"`, `robot says \"TEXT\"`, \
              `obstacle at N cm [closing at N cm/s]`, `obstacle cleared`, `crash CHILD` \
              or `command \"TEXT\" as TRUST`"
         )),

@@ -56,6 +56,38 @@ pub struct SimConfig {
     pub audio: String,
     /// Where the simulated speaker writes `reply_NNN.wav` ("" = a temporary folder, logged).
     pub speaker_dir: String,
+    /// What the robot's own sounds do in the room (with `audio = "speech"`).
+    pub room: RoomConfig,
+}
+
+/// The simulated room's acoustics (`[sim.room]`): the robot's voice, its motors and its buzzer
+/// reach the simulated microphone, mixed with what people say. Levels are linear, 1.0 = as loud
+/// as played (voice) or full scale (motor noise, buzzer tone); 0 turns a sound off.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoomConfig {
+    pub voice_level: f32,
+    /// From the speaker to the microphone, ms.
+    pub voice_delay_ms: u32,
+    /// Motor hum (noise) while the wheels turn.
+    pub motor_level: f32,
+    /// The buzzer's tone while it sounds.
+    pub buzzer_level: f32,
+}
+
+impl Default for RoomConfig {
+    fn default() -> RoomConfig {
+        RoomConfig { voice_level: 0.3, voice_delay_ms: 40, motor_level: 0.01, buzzer_level: 0.3 }
+    }
+}
+
+impl botronka_bus::config::Validate for RoomConfig {
+    fn validate(&self, check: &mut botronka_bus::config::Checker) {
+        check.range("voice_level", self.voice_level, 0.0..=2.0);
+        check.range("voice_delay_ms", self.voice_delay_ms, 0..=500);
+        check.range("motor_level", self.motor_level, 0.0..=1.0);
+        check.range("buzzer_level", self.buzzer_level, 0.0..=1.0);
+    }
 }
 
 impl Default for SimConfig {
@@ -76,6 +108,7 @@ impl Default for SimConfig {
             fixtures_dir: "../shared/fixtures/faces".into(),
             audio: "text".into(),
             speaker_dir: String::new(),
+            room: RoomConfig::default(),
         }
     }
 }
@@ -96,6 +129,7 @@ impl botronka_bus::config::Validate for SimConfig {
         check.require("audio", matches!(self.audio.as_str(), "text" | "speech"), || {
             format!("{:?} is not a simulated audio mode: expected text or speech", self.audio)
         });
+        check.section("room", &self.room);
     }
 }
 
