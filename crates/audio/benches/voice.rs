@@ -2,7 +2,9 @@
 //! paths): whisper per short command with the model resident versus loaded per utterance (the
 //! original's way), end of speech → transcript through the `stt` child, and Piper resident versus
 //! a new process per phrase (the original's way). The real-time factor is the resident time over
-//! the clip's length, printed with it.
+//! the clip's length, printed with it. Full duplex: a person's speech onset over the robot's voice
+//! in the simulated room → `BargeIn` through the real `audio_io` child (the original was deaf while
+//! it spoke: it never cut a phrase).
 
 use std::io::Write as _;
 use std::path::Path;
@@ -33,15 +35,73 @@ fn one_thread(config: &AudioConfig) -> SttSettings {
 
 /// "turn left" as espeak-ng says it, 16 kHz mono.
 fn command(dir: &Path) -> Vec<f32> {
-    let wav = dir.join("command.wav");
+    espeak(dir, "turn left")
+}
+
+/// `text` as espeak-ng says it, 16 kHz mono.
+fn espeak(dir: &Path, text: &str) -> Vec<f32> {
+    let wav = dir.join("espeak.wav");
     let status = Command::new("espeak-ng")
         .args(["-v", "en-us", "-s", "150", "-w"])
         .arg(&wav)
-        .arg("turn left")
+        .arg(text)
         .status()
         .expect("espeak-ng (cargo xtask bench installs it)");
     assert!(status.success());
     read_wav(&wav).expect("readable")
+}
+
+/// Speech onset → `BargeIn`: the robot's reply plays in the simulated room (default levels), a
+/// person says "turn left" over it; measured from the first audible sample of their words.
+fn duplex(_: &mut Criterion) {
+    use botronka_audio::echo::EchoReference;
+    use botronka_audio::{SimMicrophone, run_audio_io};
+    use botronka_bus::{Identity, Source, Speech, SpeechKind, Trust};
+
+    let config = default_audio();
+    let dir = tempfile::tempdir().unwrap();
+    let reply = espeak(dir.path(), "The moon is about three hundred and eighty four thousand kilometres away from us.");
+    let person = botronka_audio::f32_to_pcm(&command(dir.path()));
+    let silent_lead = person.iter().position(|s| s.unsigned_abs() > 300).unwrap_or(0);
+    let lead = Duration::from_secs_f64(silent_lead as f64 / 16_000.0);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let bus = test_bus();
+    let microphone = SimMicrophone::in_room(botronka_hal::sim::RoomConfig::default());
+    let played = EchoReference::default();
+    let (clips, inbox) = clip_channel();
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let (mic, reference) = (Arc::new(microphone.clone()), played.clone());
+    let audio = config.clone();
+    runtime.spawn(async move { run_audio_io(ctx, &audio, Some(mic), clips, reference).await });
+    runtime.spawn(async move { while inbox.lock().await.recv().await.is_some() {} });
+    let mut probe = runtime.block_on(async { Probe::new(&bus) });
+    let anna = Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
+    bus.publish(Source::Vision, Event::IdentityObserved(anna));
+    let speech = Speech { text: "The moon is far away.".into(), kind: SpeechKind::Reply };
+    let mut cut_after = Vec::new();
+    for _ in 0..20 {
+        runtime.block_on(async {
+            bus.publish(Source::Tts, Event::SpeechStarted(speech.clone()));
+            played.playing(reply.clone());
+            microphone.robot_plays(&reply);
+            tokio::time::sleep(Duration::from_millis(700)).await;
+            let said = tokio::time::Instant::now();
+            microphone.hear(&person);
+            probe.expect(Duration::from_secs(5), |event| matches!(event, Event::BargeIn)).await;
+            cut_after.push(said.elapsed().saturating_sub(lead).as_secs_f64() * 1000.0);
+            played.stopped();
+            microphone.robot_stops();
+            bus.publish(Source::Tts, Event::SpeechInterrupted(speech.clone()));
+            tokio::time::sleep(Duration::from_secs(2)).await;
+        });
+    }
+    cut_after.sort_by(f64::total_cmp);
+    let (median, p99) = (cut_after[cut_after.len() / 2], cut_after[(cut_after.len() * 99).div_ceil(100) - 1]);
+    println!(
+        "duplex/speech onset to barge-in: median {median:.0} ms, p99 {p99:.0} ms, over {} talks over the robot (barge_in_ms {})",
+        cut_after.len(),
+        config.duplex.barge_in_ms
+    );
 }
 
 fn stt(c: &mut Criterion) {
@@ -119,5 +179,5 @@ fn tts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stt, tts);
+criterion_group!(benches, stt, tts, duplex);
 criterion_main!(benches);

@@ -6,10 +6,11 @@
 //! `audio_io` asks the [`EchoGate`] whether the frame is explained by it: Geigel's double-talk
 //! rule per frame — a frame no louder than `echo_ratio` of the loudest sample the speaker played
 //! within `echo_reach_ms` before it is the robot's own voice coming back (the speaker-to-mic path
-//! loses at least that much), and is silenced before the VAD and the recording see it; a louder
-//! frame is someone else talking, and passes whole. This suppresses the echo rather than
-//! cancelling it: speech said over the robot's loudest syllables can be clipped, which
-//! [`own_voice`](crate::own_voice) and the barge-in that cuts playback make up for.
+//! loses at least that much), and is no speech to the VAD, so echo alone never opens or prolongs
+//! a recording; a louder frame is someone else talking. The sound itself is not cancelled: a
+//! recording that a person's words opened keeps the echo under them, whose words
+//! [`own_voice`](crate::own_voice) takes out of the transcript, and the barge-in cuts the phrase
+//! within `barge_in_ms` of their first unexplained speech.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

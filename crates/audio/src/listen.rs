@@ -14,8 +14,9 @@
 //! Full duplex: the mic stays open while the robot speaks, thinks and moves, so a person can talk
 //! over it and stop it by voice (the original was deaf then, and held the mic open for a while
 //! after its greeting, seed §5.3, which full duplex makes needless). While the buzzer sounds its
-//! frames count as silence (`mic_muted`), and so do frames the robot's own voice explains
-//! ([`EchoGate`]). Speech its voice does not explain, for `duplex.barge_in_ms` while it plays,
+//! frames count as silence (`mic_muted`); frames the robot's own voice explains ([`EchoGate`])
+//! are not speech (their sound is kept, so a person who starts under the robot's voice is heard
+//! whole, and the robot's words in a transcript go to the own-voice filter). Speech its voice does not explain, for `duplex.barge_in_ms` while it plays,
 //! is someone talking over it: `BargeIn`, and the TTS child cuts the phrase. Greetings are spoken when due, never while someone is
 //! already talking. While not recording, captured frames are discarded. The mic permission comes
 //! from the state store ([`RuntimeState::can_open_mic`], [`RuntimeState::can_probe_wake`]); a
@@ -298,8 +299,11 @@ impl Ear {
                         let playing = {
                             let state = self.state.borrow();
                             let echo = self.echo.gate.explains(&self.echo.played, &frame.samples, self.echo.frame, Instant::now());
-                            if state.mic_muted() || echo {
+                            if state.mic_muted() {
                                 frame.silence();
+                            } else if echo {
+                                // Not speech, but kept: the start of someone's words may be under it.
+                                frame.speech = false;
                             }
                             state.tts_playing
                         };

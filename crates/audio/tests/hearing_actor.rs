@@ -332,7 +332,7 @@ async fn the_robots_own_voice_is_dropped_and_what_a_person_says_over_it_is_kept(
 }
 
 #[tokio::test(start_paused = true)]
-async fn the_robots_echo_is_silence_and_a_louder_voice_over_it_barges_in_and_is_heard() {
+async fn the_robots_echo_is_no_speech_and_a_louder_voice_over_it_barges_in_and_is_heard() {
     let played = EchoReference::default();
     let mut robot =
         start_playing(config(), FakeStt { takes: Duration::from_millis(100), answer: "wait a moment" }, played.clone())
@@ -342,7 +342,7 @@ async fn the_robots_echo_is_silence_and_a_louder_voice_over_it_barges_in_and_is_
     let reply = Speech { text: "Let me tell you a long story.".into(), kind: SpeechKind::Reply };
     robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
     played.playing(vec![0.8; 16_000 * 10]);
-    // Its own voice comes back 8 dB down: silence, however long.
+    // Its own voice comes back 8 dB down: no speech, however long.
     robot.mic.speak_at(60, 9_800);
     let echo = robot.probe.collect_for(Duration::from_secs(3)).await;
     assert!(
