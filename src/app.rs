@@ -333,6 +333,8 @@ pub fn motion_settings(settings: &Settings) -> MotionSettings {
             move_duration: seconds(motion.move_duration_s),
             turn_duration: seconds(motion.turn_duration_s),
             max_drive: seconds(motion.max_drive_s),
+            max_backward: seconds(motion.max_backward_s),
+            max_follow_cm: f64::from(settings.perception.range.max_distance_cm),
             command_ttl: seconds(motion.command_ttl_s),
             stop_distance_cm: motion.stop_distance_cm,
             cm_per_s: motion.cm_per_s,

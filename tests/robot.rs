@@ -37,6 +37,26 @@ async fn people_talk_over_the_robot_and_stop_it_by_voice_out_of_view() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn unbounded_follow_targets_are_refused_aloud_and_backing_up_stops_after_a_second() {
+    let report = simulate(
+        r#"duration 12 s
+known "anna" as friend
+at 500 ms: person "anna" appears
+at 4 s: says "follow me at fifty metres"
+at 6 s: says "go back for ten seconds"
+expect by 4500 ms: said "i can't follow: i can only follow at 23 to 300 centimetres"
+expect by 6100 ms: wheels moving
+"#,
+    )
+    .await;
+    assert!(report.passed(), "{}", report.render());
+    let recording = report.world.wheel_log();
+    let back = recording.iter().find(|(_, c)| *c == botronka_hal::WheelCommand::Backward).expect("backed up").0;
+    let stop = recording.iter().rev().find(|(_, c)| *c == botronka_hal::WheelCommand::Stop).expect("stopped").0;
+    assert_eq!(stop - back, std::time::Duration::from_secs(1), "ten seconds asked, one driven: nothing sees behind");
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_failing_expectation_fails_the_run_and_says_why() {
     let report = simulate(&std::fs::read_to_string(data("failing.scenario")).expect("readable")).await;
     assert!(!report.passed());
@@ -923,7 +943,7 @@ async fn a_recorded_run_replays_without_divergence_and_tampering_is_caught() {
         botronka_bus::Event::MotionPlanned { plan, .. }
             if plan.action == botronka_bus::motion::MotionAction::Backward =>
         {
-            plan.duration_s = Some(3.0);
+            plan.duration_s = Some(0.3);
             true
         }
         _ => false,

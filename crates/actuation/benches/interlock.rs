@@ -41,6 +41,8 @@ fn settings() -> MotionSettings {
             move_duration: ms(800),
             turn_duration: ms(600),
             max_drive: Duration::from_secs(5),
+            max_backward: Duration::from_secs(1),
+            max_follow_cm: 300.0,
             command_ttl: ms(500),
             stop_distance_cm: 20.0,
             cm_per_s: 25.0,

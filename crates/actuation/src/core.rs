@@ -33,6 +33,10 @@ pub struct MotionRules {
     pub move_duration: Duration,
     pub turn_duration: Duration,
     pub max_drive: Duration,
+    /// No backward drive lasts longer: no sensor looks behind the robot.
+    pub max_backward: Duration,
+    /// The farthest follow target: what the range finder can measure.
+    pub max_follow_cm: f64,
     pub command_ttl: Duration,
     pub stop_distance_cm: f64,
     pub cm_per_s: f64,
@@ -45,6 +49,20 @@ pub struct MotionRules {
 }
 
 impl MotionRules {
+    /// Why the robot cannot keep `target_cm` from someone, if it cannot: closer than it may drive
+    /// towards anything, or farther than its range finder sees (a NaN or infinite target too).
+    pub fn unfollowable(&self, target_cm: f64) -> Option<String> {
+        let (near, far) = (self.forward_limit_cm(0.0), self.max_follow_cm);
+        (!(near..=far).contains(&target_cm))
+            .then(|| format!("I can only follow at {} to {} centimetres", near.ceil(), far.floor()))
+    }
+
+    /// The distance follow mode keeps when none was said: where the person is, brought within the
+    /// followable range.
+    pub fn kept_distance(&self, measured_cm: f64) -> f64 {
+        measured_cm.clamp(self.forward_limit_cm(0.0), self.max_follow_cm.max(self.forward_limit_cm(0.0)))
+    }
+
     /// Forward motion stops at or below this distance: the stop distance plus one sensor period of
     /// the robot's own travel, plus two periods of an obstacle's own approach towards it.
     pub fn forward_limit_cm(&self, obstacle_cm_per_s: f64) -> f64 {
@@ -227,9 +245,15 @@ impl MotionCore {
             MotionAction::SteerRight => out.push(Output::Steer(1)),
             MotionAction::SteerCenter => out.push(Output::Steer(0)),
             MotionAction::Follow => {
+                if let Some(reason) = plan.follow_target_cm.and_then(|target| self.rules.unfollowable(target)) {
+                    out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
+                    return;
+                }
                 self.halt(out);
                 out.push(Output::Steer(0));
-                let target_cm = plan.follow_target_cm.or_else(|| fresh_cm(now, range, &self.rules));
+                let target_cm = plan
+                    .follow_target_cm
+                    .or_else(|| fresh_cm(now, range, &self.rules).map(|cm| self.rules.kept_distance(cm)));
                 self.follow = Some(Follow { target_cm, last_pulse: None, until: now + self.rules.follow_max });
             }
             MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right => {
@@ -247,7 +271,9 @@ impl MotionCore {
                     }
                 }
                 let stated = plan.duration_s.and_then(|s| Duration::try_from_secs_f64(s).ok());
-                let lease = stated.unwrap_or(default).min(self.rules.max_drive);
+                let limit =
+                    if command == WheelCommand::Backward { self.rules.max_backward } else { self.rules.max_drive };
+                let lease = stated.unwrap_or(default).min(limit);
                 out.push(Output::Steer(side));
                 self.drive_for(now, plan.action, command, lease, out);
             }
@@ -292,7 +318,7 @@ impl MotionCore {
         // Hold still unless the person is measured, fresh and in range.
         let Some(cm) = fresh_cm(now, range, &self.rules) else { return };
         let Some(target) = follow.target_cm else {
-            follow.target_cm = Some(cm);
+            follow.target_cm = Some(self.rules.kept_distance(cm));
             self.follow = Some(follow);
             return;
         };
@@ -311,7 +337,12 @@ impl MotionCore {
         }
         follow.last_pulse = Some(now);
         self.follow = Some(follow);
-        self.drive_for(now, action, command, self.rules.follow_pulse, out);
+        let pulse = if command == WheelCommand::Backward {
+            self.rules.follow_pulse.min(self.rules.max_backward)
+        } else {
+            self.rules.follow_pulse
+        };
+        self.drive_for(now, action, command, pulse, out);
     }
 
     fn drive_for(
@@ -407,6 +438,8 @@ mod tests {
             move_duration: MS(800),
             turn_duration: MS(600),
             max_drive: Duration::from_secs(5),
+            max_backward: Duration::from_secs(1),
+            max_follow_cm: 300.0,
             command_ttl: MS(500),
             stop_distance_cm: 20.0,
             cm_per_s: 25.0,
@@ -482,7 +515,7 @@ mod tests {
     #[test]
     fn stated_durations_are_capped_and_turns_default_shorter() {
         let mut core = MotionCore::new(rules());
-        core.step(MS(0), plan(MotionAction::Backward, Some(100.0)), None);
+        core.step(MS(0), plan(MotionAction::Right, Some(100.0)), None);
         assert_eq!(core.next_deadline(), Some(Duration::from_secs(5)));
         let out = core.step(MS(0), plan(MotionAction::Left, None), None);
         assert_eq!(wheels(&out), [WheelCommand::SpinLeft]);
@@ -630,19 +663,57 @@ mod tests {
             wheels(&core.step(MS(700), Input::Tick, Some(&fault))).is_empty(),
             "the original drove backward on 0.0"
         );
+        // Someone closer than the stop limit: the robot keeps the limit, backing off in short steps.
         let mut close = MotionCore::new(MotionRules { stop_distance_cm: 50.0, ..rules() });
-        close.step(
-            MS(0),
-            Input::Plan {
-                plan: MotionPlan { action: MotionAction::Follow, duration_s: None, follow_target_cm: Some(30.0) },
-                age: Duration::ZERO,
-            },
-            Some(&at(40.0, 0)),
+        let out = close.step(MS(0), plan(MotionAction::Follow, None), Some(&at(40.0, 0)));
+        assert_eq!(wheels(&out), [WheelCommand::Backward]);
+        assert!(close.driving() && close.next_deadline() == Some(MS(500)));
+    }
+
+    fn follow_at(target_cm: f64) -> Input {
+        let plan = MotionPlan { action: MotionAction::Follow, duration_s: None, follow_target_cm: Some(target_cm) };
+        Input::Plan { plan, age: Duration::ZERO }
+    }
+
+    #[test]
+    fn follow_targets_beyond_the_sensor_or_inside_the_stop_limit_are_refused_aloud() {
+        for target in [5_000.0, f64::INFINITY, f64::NAN, 10.0, 22.0] {
+            let mut core = MotionCore::new(rules());
+            let out = core.step(MS(0), follow_at(target), Some(&at(100.0, 0)));
+            assert!(
+                matches!(&out[..], [Output::Refused { kind: RefusalKind::Sensor, reason, .. }]
+                    if reason == "I can only follow at 23 to 300 centimetres"),
+                "{target}: {out:?}"
+            );
+            assert!(!core.following());
+            assert!(wheels(&core.step(MS(600), Input::Tick, Some(&at(30.0, 600)))).is_empty(), "{target}: no pulse");
+        }
+        for target in [23.0, 150.0, 300.0] {
+            let mut core = MotionCore::new(rules());
+            core.step(MS(0), follow_at(target), Some(&at(100.0, 0)));
+            assert!(core.following(), "{target} cm is followable");
+        }
+    }
+
+    #[test]
+    fn backward_drives_and_follow_steps_back_are_capped_at_max_backward() {
+        let mut core = MotionCore::new(rules());
+        let clear = at(200.0, 0);
+        assert_eq!(
+            wheels(&core.step(MS(0), plan(MotionAction::Backward, Some(5.0)), Some(&clear))),
+            [WheelCommand::Backward]
         );
-        assert!(
-            wheels(&close.step(MS(100), Input::Tick, Some(&at(45.0, 100)))).is_empty(),
-            "forward pulses obey the interlock"
+        assert_eq!(core.next_deadline(), Some(Duration::from_secs(1)), "5 s asked, 1 s driven: nothing sees behind");
+        let mut core = MotionCore::new(MotionRules { max_backward: MS(200), ..rules() });
+        core.step(MS(0), follow_at(100.0), Some(&at(100.0, 0)));
+        assert_eq!(wheels(&core.step(MS(100), Input::Tick, Some(&at(60.0, 100)))), [WheelCommand::Backward]);
+        assert_eq!(core.next_deadline(), Some(MS(300)), "a short step back, not a 500 ms pulse");
+        assert_eq!(
+            wheels(&core.step(MS(1000), Input::Tick, Some(&at(140.0, 1000)))),
+            [WheelCommand::Stop, WheelCommand::Forward],
+            "forward pulses keep their length"
         );
+        assert_eq!(core.next_deadline(), Some(MS(1500)));
     }
 
     #[test]

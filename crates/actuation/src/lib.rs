@@ -9,13 +9,17 @@
 //! Timing rules and their keys (motion issue, seed §9):
 //! - a plan older than `motion.command_ttl_s` on arrival is dropped;
 //! - a drive lasts its stated duration, `motion.move_duration_s` / `motion.turn_duration_s` by default,
-//!   never more than `motion.max_drive_s`;
+//!   never more than `motion.max_drive_s`, and backward never more than `motion.max_backward_s`
+//!   (no sensor looks behind the robot; the original reversed as long as it was told);
 //! - the deadman stops the wheels when the loop has not refreshed it within `motion.deadman_s`;
 //! - forward motion stops at `motion.stop_distance_cm` + `motion.cm_per_s` × sensor period, and when the
 //!   reading is older than `motion.stale_after_s` or faulty;
 //! - follow mode pulses `motion.follow_pulse_s`, re-plans every `motion.follow_replan_s`, holds within
 //!   `motion.follow_tolerance_cm`;
-//! - follow mode ends after `motion.follow_max_s` (the original never ended it);
+//! - follow mode ends after `motion.follow_max_s` (the original never ended it); its backward
+//!   steps last at most `motion.max_backward_s`; a said target outside the forward stop limit ..
+//!   `perception.range.max_distance_cm` is refused aloud (the original followed at 50 m, or at
+//!   infinity), and an unsaid one is where the person stands, brought within that range;
 //! - the steering coils are released after `steering.release_after_s` idle;
 //! - while the health monitor reports under-voltage nothing moves: every plan but a stop is refused
 //!   and a drive under way stops.
@@ -85,6 +89,8 @@ pub struct MotionConfig {
     pub move_duration_s: f64,
     pub turn_duration_s: f64,
     pub max_drive_s: f64,
+    /// No backward drive lasts longer (no sensor looks behind), nor a backward step in follow mode.
+    pub max_backward_s: f64,
     pub cm_per_s: f64,
     pub loop_s: f64,
     pub command_ttl_s: f64,
@@ -135,6 +141,7 @@ impl Validate for SteeringConfig {
 impl Validate for MotionConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("max_drive_s", self.max_drive_s, 0.1..=30.0);
+        check.range("max_backward_s", self.max_backward_s, 0.1..=self.max_drive_s.max(0.1));
         check.range("move_duration_s", self.move_duration_s, 0.05..=self.max_drive_s.max(0.1));
         check.range("turn_duration_s", self.turn_duration_s, 0.05..=self.max_drive_s.max(0.1));
         check.range("cm_per_s", self.cm_per_s, 1.0..=200.0);

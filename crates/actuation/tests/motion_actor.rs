@@ -24,6 +24,8 @@ fn settings() -> MotionSettings {
             move_duration: MS(800),
             turn_duration: MS(600),
             max_drive: Duration::from_secs(5),
+            max_backward: Duration::from_secs(1),
+            max_follow_cm: 300.0,
             command_ttl: MS(500),
             stop_distance_cm: 20.0,
             cm_per_s: 25.0,
@@ -126,16 +128,21 @@ async fn a_drive_lasts_exactly_its_lease() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_stated_duration_never_exceeds_max_drive() {
-    let rig = rig();
-    let _range = clear_path(&rig.bus);
-    sleep(MS(1)).await;
-    rig.plans.send(allowed("go back for a hundred seconds")).await.expect("sent");
-    sleep(Duration::from_secs(10)).await;
-    let commands = rig.world.wheel_log();
-    let back = commands.iter().find(|(_, c)| *c == WheelCommand::Backward).expect("drove").0;
-    let stop = commands.iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
-    assert_eq!(stop - back, Duration::from_secs(5));
+async fn a_stated_duration_never_exceeds_max_drive_nor_backward_max_backward() {
+    for (said, moved, drove) in [
+        ("turn left for a hundred seconds", WheelCommand::SpinLeft, Duration::from_secs(5)),
+        ("go back for a hundred seconds", WheelCommand::Backward, Duration::from_secs(1)),
+    ] {
+        let rig = rig();
+        let _range = clear_path(&rig.bus);
+        sleep(MS(1)).await;
+        rig.plans.send(allowed(said)).await.expect("sent");
+        sleep(Duration::from_secs(10)).await;
+        let commands = rig.world.wheel_log();
+        let start = commands.iter().find(|(_, c)| *c == moved).expect("drove").0;
+        let stop = commands.iter().rev().find(|(_, c)| *c == WheelCommand::Stop).expect("stopped").0;
+        assert_eq!(stop - start, drove, "{said}");
+    }
 }
 
 #[tokio::test(start_paused = true)]

@@ -53,6 +53,7 @@ fn espeak(dir: &Path, text: &str) -> Vec<f32> {
 
 /// Speech onset → `BargeIn`: the robot's reply plays in the simulated room (default levels), a
 /// person says "turn left" over it; measured from the first audible sample of their words.
+#[allow(clippy::print_stdout)] // the table row, in the form `cargo xtask bench` reads
 fn duplex(_: &mut Criterion) {
     use botronka_audio::echo::EchoReference;
     use botronka_audio::{SimMicrophone, run_audio_io};
