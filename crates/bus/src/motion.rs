@@ -3,7 +3,8 @@
 //! An utterance is a motion request only when, after leading politeness and address words
 //! ("please", "botronka", "hey", "can you", "could you", "now", …), it
 //! - begins with a motion verb (move, go, drive, turn, rotate, spin, steer, pan, head, reverse,
-//!   back up, come back, follow, stop, halt, freeze, cancel), or
+//!   back up, come back, follow) or a way of saying stop (stop, halt, freeze, cancel, stopping,
+//!   wait, enough, that's enough, hold on, hold it, don't move, do not move), or
 //! - is a bare direction phrase (forward, backward, back, left, right, straight ahead) with at most a
 //!   duration or distance.
 //!
@@ -214,8 +215,13 @@ enum Verb {
 fn split_verb(words: &[String]) -> Option<(Verb, &[String])> {
     let first = words.first()?.as_str();
     let two = |second: &str| words.get(1).is_some_and(|word| word == second);
+    let three = |second: &str, third: &str| two(second) && words.get(2).is_some_and(|word| word == third);
     let verb = match first {
-        "stop" | "halt" | "freeze" | "cancel" => Verb::Stop,
+        "stop" | "halt" | "freeze" | "cancel" | "stopping" | "wait" | "enough" => Verb::Stop,
+        "hold" if two("on") || two("it") => Verb::Stop,
+        "don't" | "dont" if two("move") => Verb::Stop,
+        "do" if three("not", "move") => Verb::Stop,
+        "that's" | "thats" if two("enough") => Verb::Stop,
         "follow" => Verb::Follow,
         "move" | "go" | "drive" => Verb::Drive,
         "turn" | "rotate" | "spin" => Verb::Turn,
@@ -515,6 +521,37 @@ mod tests {
         assert_eq!(parse(&text), Some((Forward, None, None)));
         let text = format!("{}tell me a joke", "please go ahead and ".repeat(20_000));
         assert_eq!(parse(&text), None);
+    }
+
+    #[test]
+    fn every_way_of_saying_stop_stops_and_harmless_speech_around_the_words_does_not() {
+        for stop in [
+            "Wait!",
+            "wait, wait",
+            "Hold on.",
+            "hold it",
+            "Don't move!",
+            "do not move",
+            "Enough.",
+            "okay, that's enough",
+            "Stopping.",
+            "please stop it",
+            "Botronka, hold on a second",
+            "no, freeze",
+        ] {
+            assert_eq!(parse(stop), Some((Stop, None, None)), "{stop:?}");
+        }
+        for harmless in [
+            "I can't wait to see you",
+            "I have had enough of the rain",
+            "tell me when you have had enough",
+            "I will hold the door",
+            "they don't move much",
+            "the waiter is here",
+            "we do not know",
+        ] {
+            assert_eq!(parse(harmless), None, "{harmless:?}");
+        }
     }
 
     #[test]
