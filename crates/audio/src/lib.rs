@@ -32,8 +32,8 @@
 //!
 //! Failure behaviour: a lost microphone fails `audio_io` (the supervisor reopens it with backoff);
 //! a whisper model that does not load fails `stt`; both degrade to `no_hearing`. Piper failing
-//! falls back to espeak-ng for that phrase; `tts` degrades to `no_voice`. The state store unmutes
-//! the mic when speech fails or `tts` does.
+//! falls back to espeak-ng for that phrase; `tts` degrades to `no_voice`. The state store ends
+//! `tts_playing` when speech fails or `tts` does.
 
 use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};

@@ -96,7 +96,7 @@ async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_unmutes() {
+async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_ends_playing() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };

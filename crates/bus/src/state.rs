@@ -11,7 +11,8 @@
 //! - A TTS error ends SPEAKING like a finished phrase (seed §19.11).
 //! - An agent error, or an agent that never answers within `thinking_timeout`, ends THINKING (seed §19.12).
 //! - Asking whether the mic may open changes nothing (seed §19.16).
-//! - A failed child's flags are cleared: a crashed TTS cannot keep the mic muted, a crashed vision
+//! - A failed child's flags are cleared: a crashed TTS cannot stay "speaking", a crashed buzzer
+//!   cannot keep the mic muted, a crashed vision
 //!   cannot leave a trusted person "in view", a crashed motion actor has stopped its wheels.
 //! - Without vision (degraded), everyone is UNKNOWN.
 

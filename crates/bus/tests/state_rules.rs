@@ -151,7 +151,7 @@ async fn listening_while_speaking_keeps_speaking_and_returns_to_listening() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_tts_error_unmutes_and_returns_to_listening() {
+async fn a_tts_error_ends_speaking_and_returns_to_engaged() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
     bus.publish(Source::Tts, Event::SpeechStarted(speech("Hi!")));
