@@ -117,7 +117,8 @@ mod tests {
         }
         let whisper = missing.iter().find(|m| m.part == Part::SpeechModel).expect("whisper");
         assert!(
-            whisper.problem.contains("ggml-tiny.en.bin") && whisper.problem.contains(&dir.path().display().to_string())
+            whisper.problem.contains("ggml-tiny.en-q8_0.bin")
+                && whisper.problem.contains(&dir.path().display().to_string())
         );
         // With every file present, nothing is missing.
         for file in missing.iter().map(|m| dir.path().join(&m.file)) {

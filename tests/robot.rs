@@ -183,7 +183,7 @@ fn check_config_warns_about_each_missing_model() {
         .expect("runs");
     assert_eq!(out.status.code(), Some(0));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    for file in ["ggml-tiny.en.bin", "face_detection_yunet.onnx", "dlib_face_recognition_resnet_model_v1.onnx"] {
+    for file in ["ggml-tiny.en-q8_0.bin", "face_detection_yunet.onnx", "dlib_face_recognition_resnet_model_v1.onnx"] {
         assert!(stderr.contains("warning: ") && stderr.contains(file), "{file}: {stderr}");
     }
 }

@@ -59,6 +59,12 @@ pub const MODELS: &[Model] = &[
         form: Form::AsIs,
     },
     Model {
+        file: "ggml-tiny.en-q8_0.bin",
+        url: Some("https://huggingface.co/ggerganov/whisper.cpp/resolve/main/ggml-tiny.en-q8_0.bin"),
+        sha256: None,
+        form: Form::AsIs,
+    },
+    Model {
         file: "ggml-small.en.bin",
         url: Some("https://huggingface.co/ggerganov/whisper.cpp/resolve/main/ggml-small.en.bin"),
         sha256: None,

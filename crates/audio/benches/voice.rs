@@ -105,6 +105,85 @@ fn duplex(_: &mut Criterion) {
     );
 }
 
+/// The fixed espeak-ng set for word error rates: the robot's commands, questions and wake phrases.
+const ESPEAK_SET: [&str; 20] = [
+    "move forward for two seconds",
+    "turn left",
+    "stop",
+    "what is your name",
+    "who am i",
+    "register me as a new friend",
+    "follow me",
+    "go back",
+    "hello botronka",
+    "wake up botronka",
+    "turn right for three seconds",
+    "what time is it",
+    "tell me something about the moon",
+    "follow me at one metre",
+    "go backward for one second",
+    "make anna a friend",
+    "how far is the wall",
+    "please spin around",
+    "good night",
+    "what can you do",
+];
+
+/// Word-level edit distance between what was said and what was heard (both normalised).
+fn word_errors(said: &str, heard: &str) -> usize {
+    let (said, heard): (Vec<&str>, Vec<&str>) = (said.split_whitespace().collect(), heard.split_whitespace().collect());
+    let mut row: Vec<usize> = (0..=heard.len()).collect();
+    for (i, s) in said.iter().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, h) in heard.iter().enumerate() {
+            let substitution = diagonal + usize::from(s != h);
+            diagonal = row[j + 1];
+            row[j + 1] = substitution.min(row[j] + 1).min(diagonal + 1);
+        }
+    }
+    row[heard.len()]
+}
+
+/// Every STT configuration tried, on the fixed espeak set: word error rate, exact commands, and the
+/// median and p99 time per clip (individual clips, resident model).
+#[allow(clippy::disallowed_methods, clippy::print_stdout)] // wall-clock timing, printed as `cargo xtask bench` reads it
+fn stt_configurations(_: &mut Criterion) {
+    let config = default_audio();
+    let dir = tempfile::tempdir().unwrap();
+    let lead = vec![0.0f32; 16_000 * 3 / 10];
+    let clips: Vec<Vec<f32>> =
+        ESPEAK_SET.iter().map(|text| [&lead[..], &espeak(dir.path(), text), &lead[..]].concat()).collect();
+    let words: usize = ESPEAK_SET.iter().map(|text| text.split_whitespace().count()).sum();
+    for (model, beam_size, threads) in [
+        ("ggml-tiny.en.bin", 5, 1),
+        ("ggml-tiny.en.bin", 1, 1),
+        ("ggml-tiny.en-q8_0.bin", 5, 1),
+        ("ggml-tiny.en-q8_0.bin", 1, 1),
+        ("ggml-tiny.en.bin", 1, 2),
+        ("ggml-tiny.en-q8_0.bin", 1, 2),
+    ] {
+        let settings = SttSettings { threads, beam_size, ..SttSettings::from_config(&config.stt) };
+        let whisper = Whisper::load(&models().join(model), settings).expect("the whisper model (set BOTRONKA_MODELS)");
+        let (mut errors, mut exact, mut times) = (0, 0, Vec::new());
+        for (text, clip) in ESPEAK_SET.iter().zip(&clips) {
+            let started = std::time::Instant::now();
+            let heard = whisper.transcribe(clip, Arc::new(AtomicBool::new(false))).expect("text").unwrap_or_default();
+            times.push(started.elapsed().as_secs_f64() * 1000.0);
+            let (said, heard) = (common::normalised(text), common::normalised(&heard));
+            errors += word_errors(&said, &heard);
+            exact += usize::from(said == heard);
+        }
+        times.sort_by(f64::total_cmp);
+        let (median, p99) = (times[times.len() / 2], times[(times.len() * 99).div_ceil(100) - 1]);
+        println!(
+            "stt configurations/{model} beam {beam_size} threads {threads}: median {median:.0} ms, p99 {p99:.0} ms, WER {:.1} %, {exact} of {} exact",
+            100.0 * errors as f64 / words as f64,
+            clips.len()
+        );
+    }
+}
+
 fn stt(c: &mut Criterion) {
     let config = default_audio();
     let model = models().join(&config.stt.model);
@@ -180,5 +259,5 @@ fn tts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stt, tts, duplex);
+criterion_group!(benches, stt_configurations, stt, tts, duplex);
 criterion_main!(benches);

@@ -190,6 +190,8 @@ pub struct SttConfig {
     pub language: String,
     /// Decoder threads; 0 = cores − 1, at least 1.
     pub threads: u32,
+    /// Beam search width; 1 = greedy decoding.
+    pub beam_size: u32,
     /// Teaches the model the robot's name.
     pub initial_prompt: String,
     /// Shorter transcripts are dropped.
@@ -298,6 +300,7 @@ impl Validate for SttConfig {
         check.range("threads", self.threads, 0..=64);
         check.range("min_text_chars", self.min_text_chars, 0..=100);
         check.range("timeout_s", self.timeout_s, 1.0..=120.0);
+        check.range("beam_size", self.beam_size, 1..=8);
     }
 }
 

@@ -2,7 +2,13 @@
 //! transcribed on a fresh state, cancellable through an abort flag, and cleaned ([`transcript`]).
 //!
 //! Whisper always encodes a 30 s window; for a short clip `audio_ctx` is cut to the clip's length
-//! (plus a margin), which is most of the saving on short commands.
+//! (plus a margin), which is most of the saving on short commands. The decoder gets as many tokens
+//! as the clip can hold ([`max_tokens_for`]): beyond that whisper only repeats itself, which used
+//! to cost seconds on short commands.
+//!
+//! Measured on the fixed espeak-ng set (`cargo xtask bench`, "stt configurations"): greedy decoding
+//! with the token cap hears as many words as beam search, in two thirds of the time; the q8_0
+//! model is as good and faster still.
 //!
 //! [`transcript`]: crate::transcript
 
@@ -21,6 +27,8 @@ pub struct SttSettings {
     pub language: String,
     /// Decoder threads (already resolved: at least 1).
     pub threads: u32,
+    /// Beam search width; 1 is greedy decoding.
+    pub beam_size: u32,
     /// Teaches the model words it does not know ("Botronka is a robot. Hello Botronka.").
     pub initial_prompt: String,
     /// Shorter transcripts are nothing.
@@ -33,6 +41,7 @@ impl SttSettings {
         SttSettings {
             language: stt.language.clone(),
             threads: botronka_bus::config::threads_or_automatic(stt.threads),
+            beam_size: stt.beam_size,
             initial_prompt: stt.initial_prompt.clone(),
             min_text_chars: stt.min_text_chars as usize,
         }
@@ -72,6 +81,13 @@ pub fn audio_ctx_for(samples: usize) -> usize {
     needed.clamp(FULL_AUDIO_CTX / 4, FULL_AUDIO_CTX)
 }
 
+/// Tokens a clip of `samples` can hold: fast speech is about 4 words (5 tokens with punctuation) a
+/// second; more is whisper repeating itself, which costs a decoder step per token.
+pub fn max_tokens_for(samples: usize) -> usize {
+    let seconds = samples as f64 / f64::from(SAMPLE_RATE);
+    (seconds * 6.0).ceil() as usize + 6
+}
+
 /// whisper.cpp asks this between computations; `true` aborts the transcription.
 #[allow(unsafe_code)]
 unsafe extern "C" fn abort_requested(flag: *mut std::ffi::c_void) -> bool {
@@ -98,8 +114,11 @@ impl Whisper {
     pub fn transcribe(&self, samples: &[f32], cancel: Arc<AtomicBool>) -> Result<Option<String>, SttError> {
         let failed = |error: whisper_rs::WhisperError| SttError::Failed(error.to_string());
         let mut state = self.context.create_state().map_err(failed)?;
-        // Beam search as whisper-cli does by default: greedy decoding loses words on short commands.
-        let mut params = FullParams::new(SamplingStrategy::BeamSearch { beam_size: 5, patience: -1.0 });
+        let strategy = match self.settings.beam_size {
+            0 | 1 => SamplingStrategy::Greedy { best_of: 1 },
+            beam => SamplingStrategy::BeamSearch { beam_size: i32::try_from(beam).unwrap_or(5), patience: -1.0 },
+        };
+        let mut params = FullParams::new(strategy);
         params.set_n_threads(i32::try_from(self.settings.threads.max(1)).unwrap_or(1));
         params.set_language(Some(&self.settings.language));
         params.set_translate(false);
@@ -110,6 +129,9 @@ impl Whisper {
         params.set_print_realtime(false);
         params.set_print_timestamps(false);
         params.set_suppress_blank(true);
+        // Without a cap, a short clip can loop ("Turn left. Turn left. …") to the 224-token limit:
+        // seconds of decoding for two words (the 7.1 s "Move forward." of a stressed run).
+        params.set_max_tokens(i32::try_from(max_tokens_for(samples.len())).unwrap_or(i32::MAX));
         if !self.settings.initial_prompt.is_empty() {
             params.set_initial_prompt(&self.settings.initial_prompt);
         }
@@ -192,6 +214,13 @@ mod tests {
         assert_eq!(audio_ctx_for(16_000 * 30), 1500);
         assert_eq!(audio_ctx_for(16_000), 375, "a second: the quarter-window floor");
         assert_eq!(audio_ctx_for(16_000 * 10), 628);
+    }
+
+    #[test]
+    fn the_token_cap_follows_the_clip() {
+        assert_eq!(max_tokens_for(16_000), 12, "a second: two words and their punctuation, with room");
+        assert_eq!(max_tokens_for(16_000 * 5), 36);
+        assert!(max_tokens_for(0) > 0);
     }
 
     #[test]

@@ -28,14 +28,18 @@ pub fn clean(raw: &str, min_chars: usize) -> Option<String> {
     (letters >= min_chars.max(1)).then_some(cleaned)
 }
 
-/// The whole sentence said twice ("botronka is waking up botronka is waking up"): whisper's echo
-/// on short clips, kept once. Phrases of one word ("stop stop") are left as they were said.
+/// The whole sentence said twice ("botronka is waking up botronka is waking up"), perhaps with the
+/// start of a third cut off by the token cap ("wake up, botronka. wake up, botronka. wake up,"):
+/// whisper's echo on short clips, kept once. Phrases of one word ("stop stop") are left as they
+/// were said.
 fn without_echo(words: Vec<&str>) -> Vec<&str> {
     let key = |word: &str| word.trim_matches(|c: char| !c.is_alphanumeric()).to_lowercase();
-    let half = words.len() / 2;
-    let echoed =
-        half >= 2 && words.len() % 2 == 0 && words[..half].iter().zip(&words[half..]).all(|(a, b)| key(a) == key(b));
-    if echoed { words[..half].to_vec() } else { words }
+    let period = (2..=words.len() / 2)
+        .find(|&n| words.iter().enumerate().skip(n).all(|(at, word)| key(word) == key(words[at % n])));
+    match period {
+        Some(n) => words[..n].to_vec(),
+        None => words,
+    }
 }
 
 /// Keeps two of a word or a phrase of up to three words repeated more than twice in a row.
@@ -97,6 +101,9 @@ mod tests {
         assert_eq!(clean(echo, 2).as_deref(), Some("Botronka is waking up."));
         assert_eq!(clean("Hi, who are you? Hi, who are you?", 2).as_deref(), Some("Hi, who are you?"));
         assert_eq!(clean("turn left, turn right", 2).as_deref(), Some("turn left, turn right"));
+        let cut = "Wake up, Botronka. Wake up, Botronka. Wake up,";
+        assert_eq!(clean(cut, 2).as_deref(), Some("Wake up, Botronka."), "a third echo cut off by the token cap");
+        assert_eq!(clean("left right left", 2).as_deref(), Some("left right left"), "no whole repeat: as said");
     }
 
     proptest! {

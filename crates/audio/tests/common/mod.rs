@@ -34,9 +34,8 @@ pub fn engine(variable: &str) -> PathBuf {
 /// tiny.en with the robot's shipped settings, one thread.
 pub fn whisper() -> Whisper {
     let stt = default_audio().stt;
-    let settings =
-        SttSettings { language: stt.language, threads: 1, initial_prompt: stt.initial_prompt, min_text_chars: 2 };
-    Whisper::load(&models().join("ggml-tiny.en.bin"), settings).expect("the real model loads")
+    let settings = SttSettings { threads: 1, ..SttSettings::from_config(&stt) };
+    Whisper::load(&models().join(&stt.model), settings).expect("the real model loads")
 }
 
 /// `text` spoken by espeak-ng into a WAV in `dir`.
