@@ -9,7 +9,7 @@ use botronka_actuation::{
 };
 use botronka_audio::echo::EchoReference;
 use botronka_audio::{
-    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, Voice, clip_channel,
+    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, TurnEnd, Voice, clip_channel,
     run_audio_io, run_stt, run_tts,
 };
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
@@ -307,6 +307,8 @@ pub struct Channels {
     pub clip_inbox: ClipInbox,
     /// What the speaker plays (TTS), for the echo gate (`audio_io`).
     pub played: EchoReference,
+    /// The transcriber `stt` loaded, for `audio_io`'s looks at the end of an utterance.
+    pub transcriber: Arc<tokio::sync::watch::Sender<Option<Arc<dyn botronka_audio::Transcriber>>>>,
 }
 
 impl Channels {
@@ -314,7 +316,16 @@ impl Channels {
         let (plans, plan_receiver) = botronka_actuation::plan_channel();
         let (people, people_jobs) = PeopleDesk::channel();
         let (clips, clip_inbox) = clip_channel();
-        Channels { plans, plan_receiver, people, people_jobs, clips, clip_inbox, played: EchoReference::default() }
+        Channels {
+            plans,
+            plan_receiver,
+            people,
+            people_jobs,
+            clips,
+            clip_inbox,
+            played: EchoReference::default(),
+            transcriber: botronka_audio::transcriber_slot(),
+        }
     }
 }
 
@@ -370,7 +381,10 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         audio: settings.audio.clone(),
         load: devices.transcriber.clone(),
         inbox: Arc::clone(&channels.clip_inbox),
+        loaded: Arc::clone(&channels.transcriber),
     };
+    let turn_end =
+        TurnEnd { transcriber: channels.transcriber.subscribe(), complete: botronka_cognition::turn_end::is_complete };
     let eyes = VisionDevices {
         faces: devices.faces.clone(),
         people_db: settings.paths.people_db.clone(),
@@ -403,8 +417,9 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         })
         .degrades_to(DegradedMode::NoVision),
         child(settings, Source::AudioIo, move |ctx, s| {
-            let (microphone, clips, played) = (microphone.clone(), clips.clone(), played.clone());
-            async move { run_audio_io(ctx, &s.audio, microphone, clips, played).await }
+            let (microphone, clips, played, turn_end) =
+                (microphone.clone(), clips.clone(), played.clone(), turn_end.clone());
+            async move { run_audio_io(ctx, &s.audio, microphone, clips, played, Some(turn_end)).await }
         })
         .degrades_to(DegradedMode::NoHearing),
         child(settings, Source::Stt, move |ctx, _| run_stt(ctx, hearing.clone())).degrades_to(DegradedMode::NoHearing),

@@ -13,11 +13,9 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+use botronka_audio::stt::{SttError, SttSettings, Whisper, read_wav};
 use botronka_audio::voice::{Piper, Synthesiser};
-use botronka_audio::{
-    AudioConfig, Clip, ClipKind, HearingSettings, ResidentWhisper, Transcriber, clip_channel, run_stt,
-};
+use botronka_audio::{AudioConfig, HearingSettings, ResidentWhisper, Transcriber, clip_channel, run_stt};
 use botronka_bus::{ActorContext, Event};
 use botronka_testkit::{Probe, test_bus};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -73,7 +71,7 @@ fn duplex(_: &mut Criterion) {
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let (mic, reference) = (Arc::new(microphone.clone()), played.clone());
     let audio = config.clone();
-    runtime.spawn(async move { run_audio_io(ctx, &audio, Some(mic), clips, reference).await });
+    runtime.spawn(async move { run_audio_io(ctx, &audio, Some(mic), clips, reference, None).await });
     runtime.spawn(async move { while inbox.lock().await.recv().await.is_some() {} });
     let mut probe = runtime.block_on(async { Probe::new(&bus) });
     let anna = Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
@@ -199,31 +197,102 @@ fn stt(c: &mut Criterion) {
         b.iter(|| transcribe(&Whisper::load(&model, one_thread(&config)).expect("loads")))
     });
     group.finish();
+}
 
-    // End of speech → transcript: the clip enters the stt child the moment the recording ends.
-    let runtime = tokio::runtime::Runtime::new().unwrap();
-    let resident: Arc<dyn Transcriber> = Arc::new(ResidentWhisper::load(&model, one_thread(&config)).expect("loads"));
-    let (clips, inbox) = clip_channel();
-    let bus = test_bus();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-    let hearing =
-        HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&resident)))), inbox };
-    runtime.spawn(run_stt(ctx, hearing));
-    let pcm = botronka_audio::f32_to_pcm(&samples);
-    let mut probe = runtime.block_on(async { Probe::new(&bus) });
-    let mut group = c.benchmark_group("hearing");
-    group.sample_size(10).measurement_time(Duration::from_secs(20));
-    group.bench_function("end of speech to transcript", |b| {
-        b.iter(|| {
-            runtime.block_on(async {
-                let ended_at = bus.since_start();
-                let clip = Clip { kind: ClipKind::Utterance, samples: pcm.clone(), turn: None, ended_at };
-                clips.send(clip).await.expect("stt listens");
-                probe.expect(Duration::from_secs(30), |event| matches!(event, Event::UtteranceTranscribed { .. })).await
+/// The original's transcriber: whisper-cli loads the model for every utterance (beam 5, the f16 file).
+#[derive(Debug)]
+struct LoadedPerUtterance {
+    model: std::path::PathBuf,
+    settings: SttSettings,
+}
+
+impl Transcriber for LoadedPerUtterance {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = Result<Option<String>, SttError>> + Send + '_>> {
+        let (model, settings) = (self.model.clone(), self.settings.clone());
+        Box::pin(async move {
+            tokio::task::spawn_blocking(move || {
+                Whisper::load(&model, settings)?.transcribe(&samples, Arc::new(AtomicBool::new(false)))
             })
+            .await
+            .map_err(|error| SttError::Failed(error.to_string()))?
         })
+    }
+}
+
+/// End of speech → transcript through the real `audio_io` and `stt` children, a person speaking
+/// into the simulated microphone: ours (a look at the first pause, a whole request ends after
+/// `complete_silence_ms`, the resident model) beside the original's way (the 0.7 s hangover, the
+/// model loaded per utterance, beam 5), in the same run. Individual utterances, not sample means.
+#[allow(clippy::disallowed_methods, clippy::print_stdout)] // wall-clock timing, printed as `cargo xtask bench` reads it
+fn end_of_speech_to_transcript(_: &mut Criterion) {
+    use botronka_audio::echo::EchoReference;
+    use botronka_audio::{SimMicrophone, TurnEnd, run_audio_io, transcriber_slot};
+    use botronka_bus::{Identity, Source, Trust};
+
+    let dir = tempfile::tempdir().unwrap();
+    let said = ["stop", "what time is it", "move forward for two seconds", "turn left", "tell me about the moon"];
+    let utterances: Vec<(Vec<i16>, Duration)> = said
+        .iter()
+        .map(|text| {
+            let pcm = botronka_audio::f32_to_pcm(&espeak(dir.path(), text));
+            let last = pcm.iter().rposition(|s| s.unsigned_abs() > 300).unwrap_or(pcm.len());
+            let end = Duration::from_secs_f64(last as f64 / 16_000.0);
+            (pcm, end)
+        })
+        .collect();
+    let ours = default_audio();
+    let mut original = default_audio();
+    original.vad.look_ms = 0;
+    original.listen.cooldown_s = 0.2;
+    let models = models();
+    let resident: Arc<dyn Transcriber> =
+        Arc::new(ResidentWhisper::load(&models.join(&ours.stt.model), one_thread(&ours)).expect("loads"));
+    let per_utterance: Arc<dyn Transcriber> = Arc::new(LoadedPerUtterance {
+        model: models.join("ggml-tiny.en.bin"),
+        settings: SttSettings { beam_size: 5, ..one_thread(&ours) },
     });
-    group.finish();
+    for (way, config, transcriber) in [("ours", ours, resident), ("the original's way", original, per_utterance)] {
+        let runtime = tokio::runtime::Runtime::new().unwrap();
+        let bus = test_bus();
+        let microphone = SimMicrophone::default();
+        let (clips, inbox) = clip_channel();
+        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let loaded = transcriber_slot();
+        let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
+        let load: botronka_audio::LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
+        let hearing = HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded };
+        runtime.spawn(run_stt(ctx.clone(), hearing));
+        let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
+        runtime.spawn(async move {
+            run_audio_io(ctx, &audio, Some(mic), clips, EchoReference::default(), Some(turn_end)).await
+        });
+        let mut probe = runtime.block_on(async { Probe::new(&bus) });
+        let anna =
+            Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
+        bus.publish(Source::Vision, Event::IdentityObserved(anna));
+        let mut delays = Vec::new();
+        for _ in 0..4 {
+            for (pcm, speech_end) in &utterances {
+                runtime.block_on(async {
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    let started = tokio::time::Instant::now();
+                    microphone.hear(pcm);
+                    probe.expect(Duration::from_secs(30), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
+                    delays.push(started.elapsed().saturating_sub(*speech_end).as_secs_f64() * 1000.0);
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                });
+            }
+        }
+        delays.sort_by(f64::total_cmp);
+        let (median, p99) = (delays[delays.len() / 2], delays[(delays.len() * 99).div_ceil(100) - 1]);
+        println!(
+            "hearing/end of speech to transcript, {way}: median {median:.0} ms, p99 {p99:.0} ms, over {} utterances",
+            delays.len()
+        );
+    }
 }
 
 fn tts(c: &mut Criterion) {
@@ -259,5 +328,5 @@ fn tts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stt_configurations, stt, tts, duplex);
+criterion_group!(benches, stt_configurations, stt, end_of_speech_to_transcript, tts, duplex);
 criterion_main!(benches);

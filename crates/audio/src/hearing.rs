@@ -12,6 +12,11 @@
 //! callback), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
 //! The wake window is `wake.window_s` + the STT time (at least 1 s), as in seed §6.3.
 //!
+//! A clip that `audio_io` already heard (a look at the end of the utterance, [`crate::endpoint`])
+//! is published with those words at once; one whose look is still running waits for it, within the
+//! same budget, rather than queueing a second transcription behind it. The loaded transcriber is shared for those looks
+//! ([`HearingSettings::loaded`]); its thread takes one job at a time, looks and clips alike.
+//!
 //! Full duplex: the child follows what the robot says (`SpeechStarted`, `SpeechFinished`,
 //! `SpeechFailed`) and takes the robot's own words out of every transcript recorded meanwhile
 //! ([`OwnVoice`]); a transcript with nothing else in it is published as `OwnVoiceHeard` and goes
@@ -28,14 +33,14 @@ use std::time::Duration;
 use botronka_bus::{ActorContext, BeepPattern, Delivery, Event, Source, Speech, SpeechKind, Subscriber};
 use tokio::sync::oneshot;
 
-use crate::listen::{Clip, ClipInbox, ClipKind};
+use crate::listen::{Clip, ClipInbox, ClipKind, Heard};
 use crate::own_voice::OwnVoice;
 use crate::stt::{SttError, SttSettings, Whisper};
 use crate::wake::WakeRules;
 use crate::{AudioConfig, SAMPLE_RATE};
 
 /// Turns 16 kHz mono speech into cleaned text (`None`: no words in it).
-pub trait Transcriber: Send + Sync {
+pub trait Transcriber: Send + Sync + std::fmt::Debug {
     fn transcribe(
         &self,
         samples: Vec<f32>,
@@ -118,6 +123,13 @@ pub struct HearingSettings {
     /// `None` where this build cannot hear.
     pub load: Option<LoadTranscriber>,
     pub inbox: ClipInbox,
+    /// Where the loaded transcriber is shared with `audio_io`, for its looks at the end of an utterance.
+    pub loaded: Arc<tokio::sync::watch::Sender<Option<Arc<dyn Transcriber>>>>,
+}
+
+/// The slot `stt` shares its loaded transcriber through ([`crate::listen::TurnEnd`] reads it).
+pub fn transcriber_slot() -> Arc<tokio::sync::watch::Sender<Option<Arc<dyn Transcriber>>>> {
+    Arc::new(tokio::sync::watch::Sender::new(None))
 }
 
 impl std::fmt::Debug for HearingSettings {
@@ -169,6 +181,7 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
     let transcriber = tokio::task::spawn_blocking(move || load())
         .await
         .map_err(|error| SttError::Failed(format!("loading the model panicked: {error}")))??;
+    settings.loaded.send_replace(Some(Arc::clone(&transcriber)));
     let config = &settings.audio;
     let rules = WakeRules::from_config(&config.wake);
     let max_age = Duration::from_secs_f64(config.wake.candidate_max_age_s);
@@ -182,7 +195,7 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
         while let Ok(clip) = inbox.try_recv() {
             waiting.take(clip);
         }
-        let Some(clip) = waiting.next(ctx.bus.since_start(), max_age) else {
+        let Some(mut clip) = waiting.next(ctx.bus.since_start(), max_age) else {
             tokio::select! {
                 biased;
                 () = ctx.shutdown.cancelled() => return Ok(()),
@@ -196,7 +209,20 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
         };
         let started = ctx.bus.since_start();
         let samples = crate::pcm_to_f32(&clip.samples);
-        let job = tokio::time::timeout(timeout, transcriber.transcribe(samples));
+        let heard = std::mem::replace(&mut clip.heard, Heard::Nothing);
+        let transcriber = &transcriber;
+        let job = tokio::time::timeout(timeout, async move {
+            // A look's words are the transcript; only a clip no look heard is transcribed.
+            let looked = match heard {
+                Heard::Words(words) => Some(words),
+                Heard::Looking(words) => words.await.ok().flatten(),
+                Heard::Nothing => None,
+            };
+            match looked {
+                Some(words) => Ok(Some(words)),
+                None => transcriber.transcribe(samples).await,
+            }
+        });
         tokio::pin!(job);
         let result = loop {
             // Biased: what the robot said before the job ended is known when its transcript is judged.
@@ -289,7 +315,13 @@ mod tests {
     use super::*;
 
     fn clip(kind: ClipKind, ended_at: f64) -> Clip {
-        Clip { kind, samples: Vec::new(), turn: None, ended_at: Duration::from_secs_f64(ended_at) }
+        Clip {
+            kind,
+            samples: Vec::new(),
+            turn: None,
+            ended_at: Duration::from_secs_f64(ended_at),
+            heard: Heard::Nothing,
+        }
     }
 
     #[test]

@@ -8,7 +8,8 @@
 //! | `stt` | [`run_stt`] ([`hearing`]) | clips (an mpsc the app owns, never the bus), `SpeechStarted/Finished/Failed` (its own voice) | `UtteranceTranscribed`, `OwnVoiceHeard`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
 //! | `tts` | [`run_tts`] | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
 //!
-//! The pieces: [`vad`] (the recording rules, pure, and webrtc-vad), [`mic`] (framing thread,
+//! The pieces: [`vad`] (the recording rules, pure, webrtc-vad and the noise floor), [`endpoint`]
+//! (the end of turn, pure), [`mic`] (framing thread,
 //! simulated microphone), [`sound_card`] (cpal microphone with rubato, cpal speaker), [`stt`]
 //! (resident whisper, cancellable), [`transcript`] and [`wake`] (pure), [`voice`] (resident Piper,
 //! espeak-ng fallback, phrase cache, players).
@@ -23,7 +24,8 @@
 //! Timing rules and their keys (seed §5, §6, §10):
 //! - VAD: `vad.frame_ms` frames, `vad.pre_roll_ms`, end of speech after `vad.silence_ms`, at least
 //!   `vad.min_speech_ms` of speech, recordings at most `vad.max_record_s`, no-speech give-up after `vad.min_open_s`;
-//! - listening loop polls every `listen.poll_s`, rests `listen.cooldown_s` after a recording;
+//! - end of turn: a look at `vad.look_ms` of quiet; a whole request ends at `vad.complete_silence_ms`;
+//! - listening loop polls every `listen.poll_s`, rests `listen.cooldown_s` after a recording (none by default);
 //! - greetings `greeting.delay_s` after a face arrives, again only after `greeting.idle_s` without a face;
 //! - wake probes every `wake.poll_s` when nobody is in view, each `wake.min_open_s`–`wake.max_record_s`;
 //!   a detected phrase opens the mic for `wake.window_s` + STT time; candidates older than
@@ -39,6 +41,7 @@ use botronka_bus::config::{Checker, Validate};
 use serde::{Deserialize, Serialize};
 
 pub mod echo;
+pub mod endpoint;
 pub mod hearing;
 pub mod listen;
 pub mod mic;
@@ -51,8 +54,10 @@ pub mod vad;
 pub mod voice;
 pub mod wake;
 
-pub use hearing::{HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt};
-pub use listen::{Clip, ClipInbox, ClipKind, clip_channel, run_audio_io};
+pub use hearing::{
+    HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt, transcriber_slot,
+};
+pub use listen::{Clip, ClipInbox, ClipKind, Heard, TurnEnd, clip_channel, run_audio_io};
 pub use mic::{Microphone, SimMicrophone};
 pub use speech::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, Voice, run_tts};
 
@@ -136,7 +141,12 @@ pub struct VadConfig {
     pub aggressiveness: u8,
     /// Speech is also this far above the noise floor (the quietest frame of the last second), dB.
     pub noise_margin_db: f64,
+    /// End of speech after this much silence (the long hangover, for words that may go on).
     pub silence_ms: u32,
+    /// Quiet after speech that has the words so far transcribed (0: never; the turn ends at `silence_ms`).
+    pub look_ms: u32,
+    /// Quiet that ends an utterance whose words are a whole request.
+    pub complete_silence_ms: u32,
     pub min_speech_ms: u32,
     pub min_open_s: f64,
     pub pre_roll_ms: u32,
@@ -253,6 +263,8 @@ impl Validate for VadConfig {
         check.range("aggressiveness", self.aggressiveness, 0..=3);
         check.range("noise_margin_db", self.noise_margin_db, 0.0..=40.0);
         check.range("silence_ms", self.silence_ms, 100..=5_000);
+        check.range("look_ms", self.look_ms, 0..=self.complete_silence_ms);
+        check.range("complete_silence_ms", self.complete_silence_ms, 30..=self.silence_ms.max(30));
         check.range("min_speech_ms", self.min_speech_ms, 30..=5_000);
         check.range("min_open_s", self.min_open_s, 0.2..=30.0);
         check.range("pre_roll_ms", self.pre_roll_ms, 0..=2_000);

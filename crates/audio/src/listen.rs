@@ -34,8 +34,10 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use crate::echo::{EchoGate, EchoReference};
+use crate::endpoint::{Endpointer, LookLimits, Step};
+use crate::hearing::Transcriber;
 use crate::mic::{Captured, FrameStream, Microphone};
-use crate::vad::{Limits, Outcome, Recording};
+use crate::vad::{Limits, NoiseFloor, Outcome};
 use crate::{AudioConfig, GreetingConfig, SAMPLE_RATE};
 
 /// What a recording was for.
@@ -48,7 +50,7 @@ pub enum ClipKind {
 }
 
 /// Speech on its way from `audio_io` to `stt` (PCM never rides the bus).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Debug)]
 pub struct Clip {
     pub kind: ClipKind,
     pub samples: Vec<i16>,
@@ -56,6 +58,37 @@ pub struct Clip {
     pub turn: Option<botronka_bus::TurnId>,
     /// Bus time when the recording ended (the end of speech, for staleness and the turn deadline).
     pub ended_at: Duration,
+    /// What a look at the end of the utterance heard of it ([`crate::endpoint`]).
+    pub heard: Heard,
+}
+
+/// What a look heard of a whole clip.
+#[derive(Debug)]
+pub enum Heard {
+    /// No look covers the whole clip: `stt` transcribes it.
+    Nothing,
+    /// The look's words: the transcript.
+    Words(String),
+    /// The look is still running: its words come here (`None`: it heard none, and `stt`
+    /// transcribes the clip). Dropping the receiver cancels the look.
+    Looking(tokio::sync::oneshot::Receiver<Option<String>>),
+}
+
+impl Heard {
+    /// The look in flight goes on by itself, until its words are taken or no longer wanted.
+    fn looking(look: Looking) -> Heard {
+        let (words, receiver) = tokio::sync::oneshot::channel();
+        let mut words = words;
+        tokio::spawn(async move {
+            tokio::select! {
+                heard = look => {
+                    let _ = words.send(heard);
+                }
+                () = words.closed() => {}
+            }
+        });
+        Heard::Looking(receiver)
+    }
 }
 
 /// Clips waiting for STT; few, because a person says one thing at a time.
@@ -69,6 +102,27 @@ pub fn clip_channel() -> (mpsc::Sender<Clip>, ClipInbox) {
 
 /// The STT side of the clip channel, shared so a restarted `stt` child takes it up again.
 pub type ClipInbox = Arc<tokio::sync::Mutex<mpsc::Receiver<Clip>>>;
+
+/// The transcriber `stt` has loaded (`None` until it has), shared for the looks at the end of an
+/// utterance.
+pub type LoadedTranscriber = watch::Receiver<Option<Arc<dyn Transcriber>>>;
+
+/// What ends a turn early: the transcriber for looks, and cognition's judgement of the words.
+#[derive(Clone)]
+pub struct TurnEnd {
+    pub transcriber: LoadedTranscriber,
+    /// The words so far are a whole request (`botronka_cognition::turn_end::is_complete`).
+    pub complete: fn(&str) -> bool,
+}
+
+impl std::fmt::Debug for TurnEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TurnEnd").finish_non_exhaustive()
+    }
+}
+
+/// A look in flight: the words so far being transcribed (dropping it cancels the job).
+type Looking = std::pin::Pin<Box<dyn std::future::Future<Output = Option<String>> + Send>>;
 
 /// Why the microphone child stopped.
 #[derive(Debug, thiserror::Error)]
@@ -155,9 +209,10 @@ pub async fn run_audio_io(
     microphone: Option<Arc<dyn Microphone>>,
     clips: mpsc::Sender<Clip>,
     played: EchoReference,
+    turn_end: Option<TurnEnd>,
 ) -> Result<(), MicError> {
     let bus = ctx.bus.clone();
-    listen(ctx, config, microphone, &clips, played).await.inspect_err(|error| {
+    listen(ctx, config, microphone, &clips, played, turn_end).await.inspect_err(|error| {
         bus.publish(Source::AudioIo, Event::AudioFailed { error: error.to_string() });
     })
 }
@@ -168,7 +223,9 @@ async fn listen(
     microphone: Option<Arc<dyn Microphone>>,
     clips: &mpsc::Sender<Clip>,
     played: EchoReference,
+    turn_end: Option<TurnEnd>,
 ) -> Result<(), MicError> {
+    let clips = clips.clone();
     let stream = match microphone {
         Some(microphone) => Some(microphone.open(&config.vad).map_err(MicError::Open)?),
         None => {
@@ -178,6 +235,7 @@ async fn listen(
     };
     let seconds = Duration::from_secs_f64;
     let mut ear = Ear {
+        clips,
         identities: ctx.bus.subscribe("audio_io"),
         state: ctx.bus.watch_state(),
         greeter: Greeter::new(&config.greeting),
@@ -189,6 +247,10 @@ async fn listen(
             frame: Duration::from_millis(u64::from(config.vad.frame_ms)),
             barge_in: config.duplex.barge_in.then(|| config.duplex.barge_in_ms.div_ceil(config.vad.frame_ms)),
         },
+        turn_end,
+        looks: LookLimits::from_config(&config.vad),
+        floor: NoiseFloor::new(config.vad.noise_margin_db),
+        was_moving: false,
     };
     let (normal, probe) = (Limits::normal(&config.vad), Limits::wake_probe(&config.vad, &config.wake));
     loop {
@@ -198,10 +260,10 @@ async fn listen(
         let rest = if ear.stream.is_none() {
             seconds(config.listen.poll_s)
         } else if state.can_open_mic(now) {
-            let Some(()) = ear.record(ClipKind::Utterance, normal, clips).await? else { return Ok(()) };
+            let Some(()) = ear.record(ClipKind::Utterance, normal).await? else { return Ok(()) };
             seconds(config.listen.cooldown_s)
         } else if config.wake.enabled && state.can_probe_wake(now) {
-            let Some(()) = ear.record(ClipKind::WakeCandidate, probe, clips).await? else { return Ok(()) };
+            let Some(()) = ear.record(ClipKind::WakeCandidate, probe).await? else { return Ok(()) };
             seconds(config.wake.poll_s)
         } else {
             seconds(config.listen.poll_s)
@@ -215,12 +277,18 @@ async fn listen(
 /// The child's inputs while it runs.
 struct Ear {
     ctx: ActorContext,
+    clips: mpsc::Sender<Clip>,
     identities: Subscriber,
     state: watch::Receiver<RuntimeState>,
     greeter: Greeter,
     /// `None` without a microphone.
     stream: Option<FrameStream>,
     echo: Echo,
+    turn_end: Option<TurnEnd>,
+    looks: Option<LookLimits>,
+    floor: NoiseFloor,
+    /// The motors were running at the last frame.
+    was_moving: bool,
 }
 
 /// The robot's own voice in what the mic hears.
@@ -252,13 +320,27 @@ impl Ear {
                 () = self.ctx.shutdown.cancelled() => return Ok(None),
                 () = tokio::time::sleep_until(until) => return Ok(Some(())),
                 _ = greeting_check.tick() => self.greet_if_due(),
-                captured = next_frame(&mut self.stream) => lost(captured)?,
+                captured = next_frame(&mut self.stream) => match captured {
+                    Some(Captured::Frame(mut frame)) => self.hear(&mut frame),
+                    other => lost(other)?,
+                },
                 delivery = self.identities.recv() => match delivery {
                     Some(delivery) => self.observe(delivery),
                     None => return Ok(None),
                 },
             }
         }
+    }
+
+    /// The noise floor's verdict on a captured frame, relearned when the motors start (their hum
+    /// is the robot's own, known from the moment it starts).
+    fn hear(&mut self, frame: &mut crate::vad::Frame) {
+        let moving = self.state.borrow().moving;
+        if moving && !self.was_moving {
+            self.floor.relearn();
+        }
+        self.was_moving = moving;
+        self.floor.judge(frame);
     }
 
     fn observe(&mut self, delivery: Delivery) {
@@ -270,12 +352,7 @@ impl Ear {
     }
 
     /// One recording; `None` at shutdown.
-    async fn record(
-        &mut self,
-        kind: ClipKind,
-        limits: Limits,
-        clips: &mpsc::Sender<Clip>,
-    ) -> Result<Option<()>, MicError> {
+    async fn record(&mut self, kind: ClipKind, limits: Limits) -> Result<Option<()>, MicError> {
         let Some(stream) = self.stream.as_mut() else { return Ok(Some(())) };
         if let Some(error) = stream.drain() {
             return Err(MicError::Lost(error));
@@ -285,7 +362,13 @@ impl Ear {
         if listening {
             bus.publish(Source::AudioIo, Event::ListeningStarted);
         }
-        let mut recording = Recording::new(limits);
+        let transcriber = match (&self.turn_end, self.looks) {
+            (Some(turn_end), Some(_)) if listening => turn_end.transcriber.borrow().clone(),
+            _ => None,
+        };
+        let looks = self.looks.filter(|_| transcriber.is_some());
+        let mut recording = Endpointer::new(limits, looks);
+        let mut looking: Option<Looking> = None;
         let mut greeting_check = tokio::time::interval(GREETING_CHECK);
         // Frames in a row of speech the robot's voice does not explain, while it plays.
         let mut over_the_robot = 0;
@@ -296,6 +379,7 @@ impl Ear {
                 _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
                     Some(Captured::Frame(mut frame)) => {
+                        self.hear(&mut frame);
                         let playing = {
                             let state = self.state.borrow();
                             let echo = self.echo.gate.explains(&self.echo.played, &frame.samples, self.echo.frame, Instant::now());
@@ -312,8 +396,21 @@ impl Ear {
                             tracing::info!("someone is talking over the robot");
                             bus.publish(Source::AudioIo, Event::BargeIn);
                         }
-                        if let Some(outcome) = recording.push(&frame) {
-                            break Some(outcome);
+                        match recording.push(&frame) {
+                            Step::Listen => {}
+                            Step::Look(samples) => {
+                                looking = transcriber.clone().map(|transcriber| -> Looking {
+                                    Box::pin(async move {
+                                        transcriber.transcribe(crate::pcm_to_f32(&samples)).await.ok().flatten()
+                                    })
+                                });
+                            }
+                            Step::DropLook => looking = None,
+                            Step::End(outcome, words) => break Some((outcome, words.map_or(Heard::Nothing, Heard::Words))),
+                            Step::EndWhenLooked(outcome) => {
+                                let heard = looking.take().map_or(Heard::Nothing, Heard::looking);
+                                break Some((outcome, heard));
+                            }
                         }
                     }
                     other => {
@@ -323,6 +420,14 @@ impl Ear {
                         lost(other)?;
                     }
                 },
+                words = look_done(&mut looking) => {
+                    looking = None;
+                    let complete = words.as_deref().is_some_and(|text| self.turn_end.as_ref().is_some_and(|end| (end.complete)(text)));
+                    tracing::debug!(?words, complete, "looked at the words so far");
+                    if let Step::End(outcome, words) = recording.heard(words, complete) {
+                        break Some((outcome, words.map_or(Heard::Nothing, Heard::Words)));
+                    }
+                }
                 changed = self.state.changed() => {
                     if changed.is_err() {
                         break None;
@@ -333,7 +438,7 @@ impl Ear {
                         && self.state.borrow_and_update().can_open_mic(now)
                         && !recording.heard_speech()
                     {
-                        break Some(Outcome::NoSpeech);
+                        break Some((Outcome::NoSpeech, Heard::Nothing));
                     }
                 }
                 delivery = self.identities.recv() => match delivery {
@@ -345,7 +450,7 @@ impl Ear {
         if listening {
             bus.publish(Source::AudioIo, Event::ListeningFinished);
         }
-        let Some(outcome) = outcome else { return Ok(None) };
+        let Some((outcome, heard)) = outcome else { return Ok(None) };
         if let Outcome::Speech { samples, .. } = outcome {
             let duration_ms = (samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE)) as u32;
             let turn = match kind {
@@ -359,12 +464,20 @@ impl Ear {
                     None
                 }
             };
-            let clip = Clip { kind, samples, turn, ended_at: bus.since_start() };
-            if clips.try_send(clip).is_err() {
+            let clip = Clip { kind, samples, turn, ended_at: bus.since_start(), heard };
+            if self.clips.try_send(clip).is_err() {
                 tracing::warn!(?kind, "speech dropped: STT is not keeping up");
             }
         }
         Ok(Some(()))
+    }
+}
+
+/// The look's words when it is done; never, without a look in flight.
+async fn look_done(looking: &mut Option<Looking>) -> Option<String> {
+    match looking {
+        Some(look) => look.await,
+        None => std::future::pending().await,
     }
 }
 

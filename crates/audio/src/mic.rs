@@ -84,11 +84,11 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
     let (raw, raw_in) = std::sync::mpsc::sync_channel::<Raw>(256);
     let (frames, frames_out) = mpsc::channel(FRAME_QUEUE);
     let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;
-    let (aggressiveness, noise_margin_db) = (vad.aggressiveness, vad.noise_margin_db);
+    let aggressiveness = vad.aggressiveness;
     std::thread::Builder::new()
         .name("mic-frames".into())
         .spawn(move || {
-            let mut classifier = Classifier::new(aggressiveness, noise_margin_db);
+            let mut classifier = Classifier::new(aggressiveness);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
             while let Ok(raw) = raw_in.recv() {
                 match raw {

@@ -1,10 +1,13 @@
 //! Voice activity: frames classified by webrtc-vad, and the recording rules of seed §5.6.
 //!
 //! ```text
-//!            frame (speech?)                      ┌─ max_record reached ─────────────┐
-//!  open ──▶ Recording::push ──▶ … ──▶ min_open ──┼─ no speech yet ──────────────────┼─▶ Outcome
-//!                                                 └─ speech, then silence_ms quiet ──┘
+//!            frame (speech?)          ┌─ max_record reached ───────────────────┐
+//!  open ──▶ Recording::push ──▶ … ──┼─ no speech by min_open ────────────────┼─▶ Outcome
+//!                                    └─ speech, then silence_ms quiet ────────┘
 //! ```
+//!
+//! (The utterance's end can come sooner: [`crate::endpoint`] ends a complete one after a short
+//! silence.)
 //!
 //! [`Recording`] is pure: frames and their speech flags in, a clip (or "no speech") out. The kept
 //! audio runs from `pre_roll_ms` before the first speech frame to `silence_ms` after the last,
@@ -39,7 +42,7 @@ pub struct Limits {
     /// Trailing silence kept after the last speech frame.
     pub hangover: usize,
     pub min_speech: usize,
-    /// Never stop earlier (unless the stream ends).
+    /// Without speech, the recording gives up after this many frames.
     pub min_open: usize,
     pub max_frames: usize,
     /// Quiet frames after speech that end the recording.
@@ -118,11 +121,24 @@ impl Recording {
             self.first_speech.get_or_insert(index);
             self.last_speech = index;
         }
-        let quiet_after_speech = self.first_speech.map(|_| index - self.last_speech);
+        // Once someone has spoken, their silence ends the recording (the original waited for
+        // min_open as well: up to 1.3 s more after a quick "stop").
         let over = self.frames >= self.limits.max_frames
-            || (self.frames >= self.limits.min_open
-                && quiet_after_speech.is_none_or(|quiet| quiet >= self.limits.end_silence));
+            || match self.quiet_frames() {
+                Some(quiet) => quiet >= self.limits.end_silence,
+                None => self.frames >= self.limits.min_open,
+            };
         over.then(|| self.outcome())
+    }
+
+    /// Frames since the last speech frame (`None` before any speech).
+    pub fn quiet_frames(&self) -> Option<usize> {
+        self.first_speech.map(|_| self.frames - 1 - self.last_speech)
+    }
+
+    /// The recording as if it ended now.
+    pub fn outcome_now(&self) -> Outcome {
+        self.outcome()
     }
 
     /// The stream ended: the recording is over with what it has.
@@ -146,20 +162,10 @@ impl Recording {
     }
 }
 
-/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge, and a
-/// noise floor: a frame is speech only if it is also `noise_margin_db` above the quietest frame
-/// of the last [`NOISE_WINDOW`] frames, so a steady hum (the robot's motors, a fan) stops counting
-/// as speech within a second of starting (webrtc-vad alone calls it speech).
+/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge.
 pub struct Classifier {
     vad: webrtc_vad::Vad,
-    /// RMS of the last frames, newest last.
-    recent: std::collections::VecDeque<f64>,
-    /// The factor (in RMS) a frame must be above the floor.
-    margin: f64,
 }
-
-/// Frames the noise floor is the minimum of (about 1 s of 30 ms frames).
-pub const NOISE_WINDOW: usize = 33;
 
 impl std::fmt::Debug for Classifier {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -171,29 +177,61 @@ impl std::fmt::Debug for Classifier {
 const SPEECH_RMS: f64 = 250.0;
 
 impl Classifier {
-    pub fn new(aggressiveness: u8, noise_margin_db: f64) -> Classifier {
+    pub fn new(aggressiveness: u8) -> Classifier {
         let mode = match aggressiveness {
             0 => webrtc_vad::VadMode::Quality,
             1 => webrtc_vad::VadMode::LowBitrate,
             2 => webrtc_vad::VadMode::Aggressive,
             _ => webrtc_vad::VadMode::VeryAggressive,
         };
-        Classifier {
-            vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode),
+        Classifier { vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode) }
+    }
+
+    pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
+        let speech = self.vad.is_voice_segment(&samples).unwrap_or_else(|()| rms(&samples) >= SPEECH_RMS);
+        Frame { samples, speech }
+    }
+}
+
+/// Frames the noise floor is the minimum of (about 1 s of 30 ms frames).
+pub const NOISE_WINDOW: usize = 33;
+
+/// A frame is speech only if it is also `noise_margin_db` above the quietest frame of the last
+/// [`NOISE_WINDOW`] frames, so a steady hum (a fan) stops counting as speech within a second of
+/// starting (webrtc-vad alone calls it speech). A hum the robot starts itself (its motors) is known
+/// at once: [`NoiseFloor::relearn`] forgets the quiet before it, so not even its first second is
+/// speech (it was: whisper heard "I'm a robot." in the motors' start).
+#[derive(Clone, Debug)]
+pub struct NoiseFloor {
+    /// RMS of the last frames, newest last.
+    recent: std::collections::VecDeque<f64>,
+    /// The factor (in RMS) a frame must be above the floor.
+    margin: f64,
+}
+
+impl NoiseFloor {
+    pub fn new(noise_margin_db: f64) -> NoiseFloor {
+        NoiseFloor {
             recent: std::collections::VecDeque::with_capacity(NOISE_WINDOW + 1),
             margin: 10f64.powf(noise_margin_db / 20.0),
         }
     }
 
-    pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
-        let level = rms(&samples);
+    /// Takes the frame's level into the floor; a frame not above it is no speech.
+    pub fn judge(&mut self, frame: &mut Frame) {
+        let level = rms(&frame.samples);
         if self.recent.len() == NOISE_WINDOW {
             self.recent.pop_front();
         }
         self.recent.push_back(level);
         let floor = self.recent.iter().copied().fold(f64::INFINITY, f64::min);
-        let voiced = self.vad.is_voice_segment(&samples).unwrap_or(level >= SPEECH_RMS);
-        Frame { samples, speech: voiced && level >= floor * self.margin }
+        frame.speech &= level >= floor * self.margin;
+    }
+
+    /// The sound has changed for a known reason (the motors started): the floor is learned anew
+    /// from the next frame.
+    pub fn relearn(&mut self) {
+        self.recent.clear();
     }
 }
 
@@ -216,7 +254,8 @@ pub struct Segment {
 /// another back to back, as the microphone would open them.
 pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
     let limits = Limits::normal(vad);
-    let mut classifier = Classifier::new(vad.aggressiveness, vad.noise_margin_db);
+    let mut classifier = Classifier::new(vad.aggressiveness);
+    let mut floor = NoiseFloor::new(vad.noise_margin_db);
     let seconds = |frame: usize| (frame * limits.frame_samples) as f64 / f64::from(SAMPLE_RATE);
     let mut found = Vec::new();
     let mut opened_at = 0;
@@ -231,7 +270,9 @@ pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
         }
     };
     for (index, chunk) in audio.chunks_exact(limits.frame_samples).enumerate() {
-        if let Some(outcome) = recording.push(&classifier.classify(chunk.to_vec())) {
+        let mut frame = classifier.classify(chunk.to_vec());
+        floor.judge(&mut frame);
+        if let Some(outcome) = recording.push(&frame) {
             collect(outcome, opened_at);
             opened_at = index + 1;
             recording = Recording::new(limits);
@@ -253,6 +294,8 @@ mod tests {
             aggressiveness: 2,
             noise_margin_db: 10.0,
             silence_ms: 700,
+            look_ms: 120,
+            complete_silence_ms: 250,
             min_speech_ms: 250,
             min_open_s: 2.0,
             pre_roll_ms: 180,
@@ -323,10 +366,11 @@ mod tests {
     }
 
     #[test]
-    fn end_of_speech_waits_for_min_open_then_for_silence() {
+    fn end_of_speech_is_silence_even_before_min_open() {
         let limits = Limits::normal(&vad());
-        // Speech ends at frame 9; 700 ms (24 frames) later is frame 33, but min_open is 67 frames.
-        assert_eq!(run(&[(true, 10), (false, 500)], limits).1, 67);
+        // Speech ends at frame 9: 700 ms (24 frames) later, although min_open is 67 frames (the
+        // original waited for frame 67).
+        assert_eq!(run(&[(true, 10), (false, 500)], limits).1, 10 + 24);
         // Speech until frame 79: stops 24 quiet frames later.
         assert_eq!(run(&[(true, 80), (false, 500)], limits).1, 80 + 24);
     }
@@ -342,18 +386,23 @@ mod tests {
     #[test]
     fn quiet_audio_is_not_speech() {
         // Seed §5.6: RMS about 140 is rejected.
-        let mut classifier = Classifier::new(2, 10.0);
+        let mut classifier = Classifier::new(2);
         let hum: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { 140 } else { -140 }).collect();
         assert!(!classifier.classify(hum).speech);
         assert!(!classifier.classify(vec![0; 480]).speech);
     }
 
-    #[test]
-    fn a_steady_hum_stops_being_speech_within_the_noise_window_and_speech_over_it_is_speech() {
-        let mut classifier = Classifier::new(2, 10.0);
-        // Loud broadband noise: webrtc-vad calls much of it speech.
+    /// webrtc-vad's verdict, then the noise floor's.
+    fn heard(classifier: &mut Classifier, floor: &mut NoiseFloor, samples: Vec<i16>) -> bool {
+        let mut frame = classifier.classify(samples);
+        floor.judge(&mut frame);
+        frame.speech
+    }
+
+    /// Broadband noise at `level`, a new stretch on each call.
+    fn noise_source() -> impl FnMut(f32) -> Vec<i16> {
         let mut state = 0x2545_f491_u32;
-        let mut noise = |level: f32| -> Vec<i16> {
+        move |level: f32| -> Vec<i16> {
             (0..480)
                 .map(|_| {
                     state ^= state << 13;
@@ -362,15 +411,37 @@ mod tests {
                     ((state as f32 / u32::MAX as f32 * 2.0 - 1.0) * level) as i16
                 })
                 .collect()
-        };
-        let verdicts: Vec<bool> = (0..100).map(|_| classifier.classify(noise(3000.0)).speech).collect();
+        }
+    }
+
+    #[test]
+    fn a_hum_the_robot_starts_is_never_speech_once_the_floor_relearns() {
+        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0), noise_source());
+        for _ in 0..40 {
+            heard(&mut classifier, &mut floor, noise(30.0));
+        }
+        // Without relearning, the start of a loud hum is speech for up to a second.
+        let mut unknown = floor.clone();
+        let verdicts: Vec<bool> = (0..10).map(|_| heard(&mut classifier, &mut unknown, noise(3000.0))).collect();
+        assert!(verdicts.iter().filter(|speech| **speech).count() >= 5, "{verdicts:?}");
+        floor.relearn();
+        let verdicts: Vec<bool> = (0..40).map(|_| heard(&mut classifier, &mut floor, noise(3000.0))).collect();
+        assert!(verdicts.iter().all(|speech| !speech), "the motors started: their hum is the floor: {verdicts:?}");
+    }
+
+    #[test]
+    fn a_steady_hum_stops_being_speech_within_the_noise_window_and_speech_over_it_is_speech() {
+        let (mut classifier, mut floor) = (Classifier::new(2), NoiseFloor::new(10.0));
+        // Loud broadband noise: webrtc-vad calls much of it speech.
+        let mut noise = noise_source();
+        let verdicts: Vec<bool> = (0..100).map(|_| heard(&mut classifier, &mut floor, noise(3000.0))).collect();
         assert!(verdicts[NOISE_WINDOW..].iter().all(|speech| !speech), "the hum is the floor: {verdicts:?}");
         let voice: Vec<i16> = noise(3000.0)
             .iter()
             .enumerate()
             .map(|(i, n)| n + (12_000.0 * (2.0 * std::f64::consts::PI * 220.0 * i as f64 / 16_000.0).sin()) as i16)
             .collect();
-        let over = (0..10).filter(|_| classifier.classify(voice.clone()).speech).count();
+        let over = (0..10).filter(|_| heard(&mut classifier, &mut floor, voice.clone())).count();
         assert!(over >= 8, "a voice well above the hum is speech ({over} of 10)");
     }
 

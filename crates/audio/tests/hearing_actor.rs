@@ -15,8 +15,8 @@ use botronka_audio::mic::{Captured, FrameStream};
 use botronka_audio::stt::SttError;
 use botronka_audio::vad::Frame;
 use botronka_audio::{
-    AudioConfig, Clip, ClipKind, HearingSettings, Microphone, Transcriber, VadConfig, clip_channel, run_audio_io,
-    run_stt,
+    AudioConfig, Clip, ClipKind, Heard, HearingSettings, LoadTranscriber, Microphone, Transcriber, TurnEnd, VadConfig,
+    clip_channel, run_audio_io, run_stt, transcriber_slot,
 };
 use botronka_bus::{ActorContext, Bus, Event, Face, Identity, Source, Speech, SpeechKind, Trust};
 use botronka_testkit::{Probe, test_bus};
@@ -74,6 +74,7 @@ impl Microphone for ScriptedMic {
 }
 
 /// Hears `answer` in any clip with sound in it, after `takes`; silence is nothing.
+#[derive(Debug)]
 struct FakeStt {
     takes: Duration,
     answer: &'static str,
@@ -116,14 +117,22 @@ async fn start_playing(config: AudioConfig, stt: FakeStt, played: EchoReference)
     let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
     let (clips, inbox) = clip_channel();
     let transcriber: Arc<dyn Transcriber> = Arc::new(stt);
-    let hearing =
-        HearingSettings { audio: config.clone(), load: Some(Arc::new(move || Ok(Arc::clone(&transcriber)))), inbox };
+    let loaded = transcriber_slot();
+    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: whole };
+    let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
+    let hearing = HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded };
     tokio::spawn(run_stt(ctx.clone(), hearing));
     let microphone = Arc::new(mic.clone());
-    let audio_io = tokio::spawn(async move { run_audio_io(ctx, &config, Some(microphone), clips, played).await });
+    let audio_io =
+        tokio::spawn(async move { run_audio_io(ctx, &config, Some(microphone), clips, played, Some(turn_end)).await });
     // Both children subscribe before the test publishes.
     tokio::time::sleep(Duration::from_millis(1)).await;
     Robot { bus, probe, mic, shutdown, audio_io }
+}
+
+/// Cognition's judgement, for these tests: a stop and a question are whole requests.
+fn whole(text: &str) -> bool {
+    text == "stop" || text.ends_with('?')
 }
 
 fn someone(name: Option<&str>) -> Event {
@@ -143,7 +152,10 @@ fn said(text: &str) -> impl Fn(&Event) -> bool + '_ {
 
 #[tokio::test(start_paused = true)]
 async fn a_face_is_greeted_then_heard_and_the_transcript_keeps_the_turn() {
-    let mut robot = start(FakeStt { takes: Duration::from_millis(900), answer: "turn left" }).await;
+    // No looks: the stt child transcribes the clip itself.
+    let mut config = config();
+    config.vad.look_ms = 0;
+    let mut robot = start_with(config, FakeStt { takes: Duration::from_millis(900), answer: "turn left" }).await;
     robot.bus.publish(Source::Vision, someone(Some("Anna")));
     let greeting = robot.probe.expect(Duration::from_secs(2), said("Greetings Anna.")).await;
     assert!(greeting.since_start() >= Duration::from_millis(800), "greeted after greeting.delay_s");
@@ -204,14 +216,76 @@ async fn the_buzzer_is_heard_as_silence_without_ending_the_recording() {
 
 #[tokio::test(start_paused = true)]
 async fn after_a_recording_the_mic_rests_for_the_cooldown() {
-    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+    let mut resting = config();
+    resting.listen.cooldown_s = 0.2;
+    for (config, expected) in [(config(), Duration::ZERO), (resting, Duration::from_millis(200))] {
+        let mut robot = start_with(config, FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
+        robot.bus.publish(Source::Vision, someone(Some("Anna")));
+        robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+        let finished = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningFinished)).await;
+        let next = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningStarted)).await;
+        let rest = next.since_start() - finished.since_start();
+        assert_eq!(rest, expected, "the shipped cooldown is none: nothing said between recordings is lost");
+    }
+}
+
+/// From the end of `frames` of speech scripted now to the transcript: (the delay, its stt_ms).
+async fn speech_end_to_transcript(robot: &mut Robot, frames: usize) -> (Duration, u32) {
+    robot.mic.speak(frames);
+    let spoken = tokio::time::Instant::now() + Duration::from_millis(30 * frames as u64);
+    let heard = robot.probe.expect(Duration::from_secs(5), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
+    let Event::UtteranceTranscribed { stt_ms, .. } = heard.event else { unreachable!() };
+    (tokio::time::Instant::now() - spoken, stt_ms)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_whole_request_ends_the_turn_after_a_short_silence_with_the_words_already_heard() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(100), answer: "stop" }).await;
     robot.bus.publish(Source::Vision, someone(Some("Anna")));
     robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
-    let finished = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningFinished)).await;
-    let next = robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::ListeningStarted)).await;
-    let rest = next.since_start() - finished.since_start();
-    assert!(rest >= Duration::from_secs_f64(config().listen.cooldown_s), "rested {rest:?}");
-    assert!(rest < Duration::from_millis(300), "rested {rest:?}");
+    let (delay, stt_ms) = speech_end_to_transcript(&mut robot, 20).await;
+    let vad = &config().vad;
+    assert!(delay >= Duration::from_millis(u64::from(vad.complete_silence_ms)), "{delay:?}");
+    assert!(
+        delay <= Duration::from_millis(u64::from(vad.complete_silence_ms) + 60),
+        "not the long hangover: {delay:?}"
+    );
+    assert_eq!(stt_ms, 0, "the look's words are the transcript: not transcribed twice");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_look_still_running_at_the_end_is_the_transcript_not_a_second_transcription() {
+    // The look (900 ms) outlasts the long hangover: its words come as soon as it is done.
+    let mut robot = start(FakeStt { takes: Duration::from_millis(900), answer: "turn left" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    let (delay, stt_ms) = speech_end_to_transcript(&mut robot, 20).await;
+    let vad = &config().vad;
+    let looked = Duration::from_millis(u64::from(vad.look_ms) + 900);
+    assert!(delay.abs_diff(looked) <= Duration::from_millis(60), "{delay:?}");
+    let waited = looked - Duration::from_millis(u64::from(vad.silence_ms));
+    assert!(u64::from(stt_ms).abs_diff(waited.as_millis() as u64) <= 60, "waited for the look only: {stt_ms} ms");
+}
+
+#[tokio::test(start_paused = true)]
+async fn words_that_may_go_on_wait_the_long_silence_and_a_pause_mid_sentence_is_not_cut() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(100), answer: "move forward" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    // "move forward" … 450 ms … "for three seconds": one utterance.
+    let mut everything = Probe::new(&robot.bus);
+    robot.mic.speak(20);
+    tokio::time::sleep(Duration::from_millis(20 * 30 + 450)).await;
+    let (delay, stt_ms) = speech_end_to_transcript(&mut robot, 20).await;
+    let recorded: Vec<Event> = (everything.collect_for(Duration::from_millis(1)).await.iter())
+        .filter(|e| matches!(e.event, Event::UtteranceRecorded { .. }))
+        .map(|e| e.event.clone())
+        .collect();
+    let [Event::UtteranceRecorded { duration_ms }] = recorded[..] else { panic!("one utterance: {recorded:?}") };
+    assert!(duration_ms >= 40 * 30 + 450, "both halves and the pause: {duration_ms}");
+    let silence = Duration::from_millis(u64::from(config().vad.silence_ms));
+    assert!(delay >= silence && delay <= silence + Duration::from_millis(60), "the long hangover: {delay:?}");
+    assert_eq!(stt_ms, 0, "the look at the end is reused");
 }
 
 #[tokio::test(start_paused = true)]
@@ -281,9 +355,11 @@ async fn a_wake_candidate_that_waited_too_long_is_dropped() {
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
     let stt: Arc<dyn Transcriber> = Arc::new(FakeStt { takes: Duration::from_secs(6), answer: "Hello Botronka" });
-    let hearing = HearingSettings { audio: config, load: Some(Arc::new(move || Ok(Arc::clone(&stt)))), inbox };
+    let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&stt)));
+    let hearing = HearingSettings { audio: config, load: Some(load), inbox, loaded: transcriber_slot() };
     tokio::spawn(run_stt(ctx, hearing));
-    let clip = |kind| Clip { kind, samples: vec![500; 4800], turn: None, ended_at: bus.since_start() };
+    let clip =
+        |kind| Clip { kind, samples: vec![500; 4800], turn: None, ended_at: bus.since_start(), heard: Heard::Nothing };
     clips.send(clip(ClipKind::Utterance)).await.unwrap();
     tokio::time::sleep(Duration::from_millis(100)).await;
     clips.send(clip(ClipKind::WakeCandidate)).await.unwrap();

@@ -114,3 +114,81 @@ fn three_utterances_separated_by_silence_are_three_segments() {
         assert!(pair[0].1 <= pair[1].0, "segments overlap: {spans:?}");
     }
 }
+
+/// `text` spoken by espeak-ng, without the silence espeak puts around it.
+fn spoken(dir: &std::path::Path, text: &str) -> Vec<i16> {
+    let pcm = botronka_audio::f32_to_pcm(&read_wav(&speak(dir, text)).expect("readable"));
+    let first = pcm.iter().position(|s| s.unsigned_abs() > 300).unwrap_or(0);
+    let last = pcm.iter().rposition(|s| s.unsigned_abs() > 300).map_or(pcm.len(), |at| at + 1);
+    pcm[first..last].to_vec()
+}
+
+/// The real `audio_io` and `stt` children, whisper resident, cognition's end-of-turn judgement,
+/// a person in view speaking into the simulated microphone: what each utterance was heard as.
+/// Outcomes only: how soon each turn ends is the bench's business.
+#[test]
+#[ignore = "real engine: cargo xtask test"]
+fn a_pause_mid_sentence_is_not_cut_and_whole_requests_are_heard_whole() {
+    use botronka_audio::echo::EchoReference;
+    use botronka_audio::{
+        HearingSettings, LoadTranscriber, ResidentWhisper, SimMicrophone, Transcriber, TurnEnd, clip_channel,
+        run_audio_io, run_stt, transcriber_slot,
+    };
+    use botronka_bus::{ActorContext, Event, Identity, Source, Trust};
+    use std::time::Duration;
+
+    let dir = tempfile::tempdir().unwrap();
+    let config = default_audio();
+    let gap = vec![0_i16; 16_000 * 45 / 100];
+    let paused = [spoken(dir.path(), "move forward"), gap, spoken(dir.path(), "for three seconds")].concat();
+    let utterances = [
+        (paused, "move forward for three seconds"),
+        (spoken(dir.path(), "stop"), "stop"),
+        (spoken(dir.path(), "what time is it"), "what time is it"),
+        (spoken(dir.path(), "turn left"), "turn left"),
+    ];
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let bus = botronka_testkit::test_bus();
+        let ctx = ActorContext { bus: bus.clone(), shutdown: tokio_util::sync::CancellationToken::new() };
+        let model = common::models().join(&config.stt.model);
+        let whisper: Arc<dyn Transcriber> =
+            Arc::new(ResidentWhisper::load(&model, common::whisper_settings()).expect("loads"));
+        let (clips, inbox) = clip_channel();
+        let loaded = transcriber_slot();
+        let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
+        let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&whisper)));
+        tokio::spawn(run_stt(ctx.clone(), HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded }));
+        let microphone = SimMicrophone::default();
+        let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
+        tokio::spawn(async move {
+            run_audio_io(ctx, &audio, Some(mic), clips, EchoReference::default(), Some(turn_end)).await
+        });
+        let mut probe = botronka_testkit::Probe::new(&bus);
+        let anna =
+            Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
+        bus.publish(Source::Vision, Event::IdentityObserved(anna));
+        for (pcm, said) in &utterances {
+            tokio::time::sleep(Duration::from_millis(400)).await;
+            microphone.hear(pcm);
+            let mut heard = Vec::new();
+            let mut recorded = 0;
+            // Until two seconds after the first transcript: a cut sentence would be a second one.
+            let mut until = tokio::time::Instant::now() + Duration::from_secs(60);
+            while let Ok(envelope) =
+                tokio::time::timeout_at(until, probe.expect(Duration::from_secs(60), |_| true)).await
+            {
+                match &envelope.event {
+                    Event::UtteranceRecorded { .. } => recorded += 1,
+                    Event::UtteranceTranscribed { text, stt_ms } => {
+                        eprintln!("heard {text:?} ({stt_ms} ms of STT after the end; 0: the look's words)");
+                        heard.push(normalised(text));
+                        until = tokio::time::Instant::now() + Duration::from_secs(2);
+                    }
+                    _ => {}
+                }
+            }
+            assert_eq!((recorded, heard), (1, vec![(*said).to_owned()]), "{said:?}: one utterance, heard whole");
+        }
+    });
+}

@@ -41,6 +41,7 @@ pub mod gate;
 pub mod llm;
 pub mod server;
 mod shell;
+pub mod turn_end;
 
 pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, administration, decide, decide_with, needs_llm};
 pub use fast::{ClockTime, FastAnswer, Rule, answer, words};

@@ -31,11 +31,14 @@ pub fn engine(variable: &str) -> PathBuf {
     path
 }
 
-/// tiny.en with the robot's shipped settings, one thread.
+/// The robot's shipped STT settings on one thread.
+pub fn whisper_settings() -> SttSettings {
+    SttSettings { threads: 1, ..SttSettings::from_config(&default_audio().stt) }
+}
+
+/// The shipped whisper model with the shipped settings, one thread.
 pub fn whisper() -> Whisper {
-    let stt = default_audio().stt;
-    let settings = SttSettings { threads: 1, ..SttSettings::from_config(&stt) };
-    Whisper::load(&models().join(&stt.model), settings).expect("the real model loads")
+    Whisper::load(&models().join(default_audio().stt.model), whisper_settings()).expect("the real model loads")
 }
 
 /// `text` spoken by espeak-ng into a WAV in `dir`.
