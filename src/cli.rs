@@ -359,7 +359,9 @@ fn chat(
         } else {
             let ask = Ask { utterance: &line, requester: &requester, clock: clock_now(), turn: None };
             let llm = llm.as_ref().map(|client| client as &dyn Llm);
-            runtime.block_on(decide_with(ask, agent.rules, llm, agent.turn_deadline, history.clone()))
+            // The reply is printed whole: its sentences as they stream are not needed here.
+            let (sentences, _) = tokio::sync::mpsc::unbounded_channel();
+            runtime.block_on(decide_with(ask, agent.rules, llm, agent.turn_deadline, history.clone(), &sentences))
         };
         history.push((outcome.utterance.clone(), outcome.verdict.speech(&outcome.decision)));
         if history.len() > 3 {

@@ -651,11 +651,17 @@ mod real_llm {
     #[ignore = "real engine: cargo xtask test"]
     async fn the_agent_answers_what_only_the_llm_can_through_the_gate() {
         let (_process, client) = start().await;
-        let decision = client
-            .decide(&LlmRequest { utterance: "tell me something about ladybugs".into(), history: Vec::new() })
-            .await
-            .expect("a usable decision");
+        // Streamed: the whole sentences that came before the end begin the decision's speech.
+        let (sentences, mut streamed) = tokio::sync::mpsc::unbounded_channel();
+        let request = LlmRequest { utterance: "tell me three things about ladybugs".into(), history: Vec::new() };
+        let decision = client.decide(&request, &sentences).await.expect("a usable decision");
         assert!(!decision.speak.is_empty());
+        let mut early = String::new();
+        while let Ok(sentence) = streamed.try_recv() {
+            early.push_str(&sentence);
+        }
+        eprintln!("streamed {early:?} before the whole reply {:?}", decision.speak);
+        assert!(decision.speak.starts_with(early.trim_end()), "{early:?} / {:?}", decision.speak);
         // Whatever the model says, a guest's motion request through the LLM never moves the robot.
         let requester = botronka_bus::policy::Requester { person: None, trust: botronka_bus::Trust::Guest };
         let settings = load(None, &Environ::default()).expect("defaults").settings;
@@ -666,8 +672,15 @@ mod real_llm {
             clock: botronka_cognition::clock_now(),
             turn: None,
         };
-        let outcome =
-            botronka_cognition::decide_with(ask, agent.rules, Some(&client), Duration::from_secs(60), Vec::new()).await;
+        let outcome = botronka_cognition::decide_with(
+            ask,
+            agent.rules,
+            Some(&client),
+            Duration::from_secs(60),
+            Vec::new(),
+            &sentences,
+        )
+        .await;
         assert!(outcome.verdict.motion().is_none(), "{outcome:?}");
     }
 }

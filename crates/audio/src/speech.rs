@@ -13,7 +13,8 @@
 //!
 //! Barge-in (`duplex.barge_in`): a phrase playing is cut when someone talks over it — `BargeIn`
 //! from `audio_io`, or a transcript in a newer turn (the simulator's text mode has no sound to
-//! hear) — and `SpeechInterrupted` is published; the cut phrase is not said again. What plays is
+//! hear) — and `SpeechInterrupted` is published; the cut phrase is not said again, nor the rest
+//! of its reply (a streamed reply's later sentences). What plays is
 //! recorded in the [`EchoReference`], for `audio_io`'s echo gate.
 //! The state store holds `tts_playing` from `SpeechStarted` to `SpeechFinished`/`SpeechFailed`,
 //! exactly while the sound plays; a failed or hung playback ends it.
@@ -172,6 +173,7 @@ pub async fn run_tts(
                     }
                     Served::Cut => {
                         tracing::info!(text, "cut: someone is talking over the robot");
+                        queue.cut(turn);
                         ctx.bus.publish_in(Source::Tts, turn, Event::SpeechInterrupted(speech));
                         continue;
                     }
@@ -242,11 +244,13 @@ impl Interruption {
     }
 }
 
-/// What waits to be spoken, and the newest turn a person was heard in.
+/// What waits to be spoken, the newest turn a person was heard in, and the turn whose reply
+/// was cut last.
 #[derive(Debug, Default)]
 struct Queue {
     waiting: VecDeque<(Option<TurnId>, Speech)>,
     newest_heard: Option<TurnId>,
+    cut: Option<TurnId>,
 }
 
 impl Queue {
@@ -284,8 +288,18 @@ impl Queue {
         None
     }
 
-    /// A reply for a turn older than the newest one a person was heard in.
+    /// A reply for a turn older than the newest one a person was heard in, or the rest of a reply
+    /// someone talked over (a streamed reply's later sentences).
     fn stale(&self, turn: Option<TurnId>) -> bool {
-        turn.zip(self.newest_heard).is_some_and(|(turn, newest)| turn < newest)
+        turn.zip(self.newest_heard).is_some_and(|(turn, newest)| turn < newest) || (turn.is_some() && turn == self.cut)
+    }
+
+    /// Someone talked over a phrase of `turn`: the rest of that reply is not said. (Speech
+    /// outside a turn, a greeting, is cut alone.)
+    fn cut(&mut self, turn: Option<TurnId>) {
+        if turn.is_some() {
+            self.cut = turn;
+            self.waiting.retain(|(waiting, _)| *waiting != turn);
+        }
     }
 }

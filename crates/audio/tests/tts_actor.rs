@@ -169,6 +169,34 @@ async fn someone_talking_over_the_robot_cuts_the_phrase_and_it_is_not_said_again
 }
 
 #[tokio::test(start_paused = true)]
+async fn talking_over_a_streamed_reply_cuts_the_rest_of_it_too() {
+    let (bus, mut probe) = simulated_voice(Playback { barge_in: true, ..Playback::default() }).await;
+    let turn = bus.next_turn();
+    bus.publish_in(
+        Source::Agent,
+        Some(turn),
+        say("The moon is about three hundred and eighty thousand kilometres away."),
+    );
+    bus.publish_in(Source::Agent, Some(turn), say("It is made of rock."));
+    probe.expect(Duration::from_secs(1), |e| matches!(e, Event::SpeechStarted(_))).await;
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    bus.publish(Source::AudioIo, Event::BargeIn);
+    probe.expect(Duration::from_millis(10), |e| matches!(e, Event::SpeechInterrupted(_))).await;
+    bus.publish_in(Source::Agent, Some(turn), say("And it has no air."));
+    let next = bus.next_turn();
+    bus.publish_in(Source::Agent, Some(next), say("Yes?"));
+    let events = probe.collect_for(Duration::from_secs(10)).await;
+    let spoken: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Event::SpeechStarted(speech) => Some(speech.text.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(spoken, ["Yes?"], "neither the queued nor the later sentences of the cut reply");
+}
+
+#[tokio::test(start_paused = true)]
 async fn with_barge_in_off_the_robot_finishes_its_phrase() {
     let (bus, mut probe) = simulated_voice(Playback::default()).await;
     bus.publish(Source::Agent, say("Hello there."));

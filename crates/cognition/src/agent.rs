@@ -9,7 +9,7 @@ use botronka_bus::{Decision, Route, TurnId};
 
 use crate::fast::{ClockTime, answer};
 use crate::gate::{Verdict, judge};
-use crate::llm::{Llm, LlmRequest};
+use crate::llm::{Llm, LlmRequest, Sentences};
 
 /// What the robot says when no rule matched and no LLM could answer.
 pub const FALLBACK: &str = "I can only do simple things right now.";
@@ -73,20 +73,22 @@ pub struct Ask<'a> {
 }
 
 /// Decides one utterance: the fast path, else the LLM within `budget`, else a spoken fallback.
-/// A failed or late LLM reply is logged and answered aloud; it never acts.
+/// A failed or late LLM reply is logged and answered aloud; it never acts. A chat reply's whole
+/// sentences go to `sentences` while the LLM still generates the rest.
 pub async fn decide_with(
     ask: Ask<'_>,
     rules: AgentRules,
     llm: Option<&dyn Llm>,
     budget: Duration,
     history: Vec<(String, String)>,
+    sentences: &Sentences,
 ) -> Outcome {
     let utterance = ask.utterance.trim();
     let Some(llm) = llm.filter(|_| needs_llm(utterance, rules, ask.clock)) else {
         return decide(utterance, ask.requester, rules, ask.clock, ask.turn);
     };
     let request = LlmRequest { utterance: utterance.to_owned(), history };
-    let (route, decision) = match tokio::time::timeout(budget, llm.decide(&request)).await {
+    let (route, decision) = match tokio::time::timeout(budget, llm.decide(&request, sentences)).await {
         Ok(Ok(reply)) => (Route::Llm, reply.decision(rules.limits)),
         Ok(Err(failure)) => {
             tracing::error!(%failure, utterance, "the LLM gave no usable decision");

@@ -206,6 +206,76 @@ fn first_object(text: &str) -> Option<&str> {
     None
 }
 
+/// The speech of a chat decision still being generated, as far as it goes (unescaped, leading
+/// whitespace trimmed); `None` until the decision is known to be a chat and its `speak` has begun.
+/// A command's words are never spoken before the whole decision is judged.
+pub fn speech_so_far(content: &str) -> Option<String> {
+    let kind = string_after(content, "\"type\"")?;
+    if !kind.0.eq_ignore_ascii_case("chat") || !kind.1 {
+        return None;
+    }
+    let (speak, _) = string_after(content, "\"speak\"")?;
+    Some(speak.trim_start().to_owned())
+}
+
+/// The JSON string value after `key` (`"key": "…`), unescaped as far as it goes, and whether it
+/// is closed. `None` if the value has not begun or is not a string.
+fn string_after(content: &str, key: &str) -> Option<(String, bool)> {
+    let after = &content[content.find(key)? + key.len()..];
+    let after = after.trim_start().strip_prefix(':')?.trim_start().strip_prefix('"')?;
+    let mut value = String::new();
+    let mut chars = after.chars();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' => return Some((value, true)),
+            '\\' => match chars.next() {
+                Some('n') => value.push('\n'),
+                Some('r') => value.push('\r'),
+                Some('t') => value.push('\t'),
+                Some('b') => value.push('\u{8}'),
+                Some('f') => value.push('\u{c}'),
+                Some('u') => {
+                    let hex: String = chars.by_ref().take(4).collect();
+                    match u32::from_str_radix(&hex, 16).ok().and_then(char::from_u32) {
+                        Some(c) if hex.len() == 4 => value.push(c),
+                        _ => return Some((value, false)),
+                    }
+                }
+                Some(other) => value.push(other),
+                None => return Some((value, false)),
+            },
+            c => value.push(c),
+        }
+    }
+    Some((value, false))
+}
+
+/// The end of the last whole sentence in `speech` (after its `.`, `!` or `?` and the space that
+/// shows more follows), or 0.
+pub fn whole_sentences(speech: &str) -> usize {
+    let bytes = speech.as_bytes();
+    (1..bytes.len())
+        .rev()
+        .find(|&at| matches!(bytes[at - 1], b'.' | b'!' | b'?') && bytes[at].is_ascii_whitespace())
+        .map_or(0, |at| at + 1)
+}
+
+/// A completion from a whole (not streamed) response body.
+fn completion_of(text: &str) -> Result<Completion, LlmFailure> {
+    let reply: Value =
+        serde_json::from_str(text).map_err(|error| LlmFailure::Malformed(format!("response body: {error}")))?;
+    let choice =
+        reply["choices"].get(0).ok_or_else(|| LlmFailure::Malformed(format!("no choices in {:?}", clip(text))))?;
+    Ok(Completion {
+        content: choice["message"]["content"].as_str().unwrap_or_default().to_owned(),
+        finish_reason: choice["finish_reason"].as_str().map(str::to_owned),
+        timings: reply["timings"].clone(),
+    })
+}
+
+/// Where a streamed reply's sentences go as soon as each is whole.
+pub type Sentences = tokio::sync::mpsc::UnboundedSender<String>;
+
 /// An example exchange sent before the user's turn.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -223,11 +293,14 @@ pub struct LlmRequest {
     pub history: Vec<(String, String)>,
 }
 
-/// Something that turns an utterance into a decision: llama-server, or a fake in tests.
+/// Something that turns an utterance into a decision: llama-server, or a fake in tests. A chat
+/// reply's sentences go to `sentences` as they are generated (each exactly as it starts the
+/// decision's `speak`); the decision itself comes whole at the end.
 pub trait Llm: Send + Sync {
     fn decide<'a>(
         &'a self,
         request: &'a LlmRequest,
+        sentences: &'a Sentences,
     ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>>;
 }
 
@@ -320,15 +393,68 @@ impl LlamaServer {
         if !status.is_success() {
             return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&text) });
         }
-        let reply: Value =
-            serde_json::from_str(&text).map_err(|error| LlmFailure::Malformed(format!("response body: {error}")))?;
-        let choice =
-            reply["choices"].get(0).ok_or_else(|| LlmFailure::Malformed(format!("no choices in {:?}", clip(&text))))?;
-        Ok(Completion {
-            content: choice["message"]["content"].as_str().unwrap_or_default().to_owned(),
-            finish_reason: choice["finish_reason"].as_str().map(str::to_owned),
-            timings: reply["timings"].clone(),
-        })
+        completion_of(&text)
+    }
+
+    /// The completion streamed (`stream: true`, server-sent events): a chat reply's whole
+    /// sentences go to `sentences` while the rest is generated.
+    async fn post_streaming(&self, body: &Value, sentences: &Sentences) -> Result<Completion, LlmFailure> {
+        let url = self.endpoint("/v1/chat/completions");
+        let mut body = body.clone();
+        body["stream"] = Value::Bool(true);
+        let mut response =
+            self.http.post(&url).json(&body).send().await.map_err(|error| self.transport(&url, &error))?;
+        let status = response.status();
+        if !status.is_success() {
+            let text = response.text().await.unwrap_or_default();
+            return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&text) });
+        }
+        let (mut body, mut read, mut events) = (Vec::new(), 0, 0);
+        let (mut content, mut finish_reason, mut timings) = (String::new(), None, Value::Null);
+        let mut said = 0;
+        // A stream that breaks off is what it said so far: the reply is judged on that.
+        loop {
+            let chunk = match response.chunk().await {
+                Ok(Some(chunk)) => chunk,
+                Ok(None) => break,
+                Err(error) => {
+                    tracing::warn!(%error, "the LLM's stream broke off");
+                    break;
+                }
+            };
+            body.extend_from_slice(&chunk);
+            while let Some(end) = body[read..].iter().position(|&b| b == b'\n') {
+                let line = String::from_utf8_lossy(&body[read..read + end]).into_owned();
+                read += end + 1;
+                let Some(data) = line.trim().strip_prefix("data:").map(str::trim) else { continue };
+                events += 1;
+                if data == "[DONE]" {
+                    break;
+                }
+                let event: Value = serde_json::from_str(data)
+                    .map_err(|error| LlmFailure::Malformed(format!("stream event {:?}: {error}", clip(data))))?;
+                let choice = &event["choices"][0];
+                content.push_str(choice["delta"]["content"].as_str().unwrap_or_default());
+                if let Some(reason) = choice["finish_reason"].as_str() {
+                    finish_reason = Some(reason.to_owned());
+                }
+                if !event["timings"].is_null() {
+                    timings = event["timings"].clone();
+                }
+                if let Some(speech) = speech_so_far(&content) {
+                    let whole = whole_sentences(&speech);
+                    if whole > said {
+                        let _ = sentences.send(speech[said..whole].to_owned());
+                        said = whole;
+                    }
+                }
+            }
+        }
+        if events == 0 {
+            // Not a stream at all: a server that ignores `stream` sends the whole completion.
+            return completion_of(&String::from_utf8_lossy(&body));
+        }
+        Ok(Completion { content, finish_reason, timings })
     }
 
     fn transport(&self, url: &str, error: &reqwest::Error) -> LlmFailure {
@@ -344,11 +470,12 @@ impl Llm for LlamaServer {
     fn decide<'a>(
         &'a self,
         request: &'a LlmRequest,
+        sentences: &'a Sentences,
     ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>> {
         Box::pin(async move {
             let body = self.body(request);
             // Only a connection that could not be made is retried: a slow or wrong answer would only be slower again.
-            let completion = (|| self.post(&body))
+            let completion = (|| self.post_streaming(&body, sentences))
                 .retry(
                     ExponentialBuilder::default()
                         .with_min_delay(Duration::from_millis(200))
@@ -430,6 +557,36 @@ mod tests {
     }
 
     #[test]
+    fn a_chat_reply_is_spoken_sentence_by_sentence_as_it_comes_and_a_command_never_early() {
+        let reply = r#"{"requires_trust": 0, "type": "chat", "command": null, "speak": "The moon is far. It is 384000 km \"away\"! Want more?"}"#;
+        let mut spoken = Vec::new();
+        let mut said = 0;
+        for end in 1..=reply.len() {
+            if let Some(speech) = speech_so_far(&reply[..end]) {
+                let whole = whole_sentences(&speech);
+                if whole > said {
+                    spoken.push(speech[said..whole].to_owned());
+                    said = whole;
+                }
+            }
+        }
+        assert_eq!(spoken, ["The moon is far. ", "It is 384000 km \"away\"! "]);
+        let decision = parse_reply(reply, Some("stop")).expect("a decision");
+        assert_eq!(
+            decision.speak.strip_prefix(&spoken.concat()),
+            Some("Want more?"),
+            "the rest comes with the decision"
+        );
+
+        let command = r#"{"requires_trust": 2, "type": "command", "command": "move forward", "speak": "Moving. Now. "#;
+        assert_eq!(speech_so_far(command), None, "a command is judged whole before a word of it is said");
+        assert_eq!(speech_so_far(r#"{"requires_trust": 0, "type": "ch"#), None);
+        assert_eq!(whole_sentences("Hello there. How"), 13);
+        assert_eq!(whole_sentences("Dr. Who"), 4);
+        assert_eq!(whole_sentences("No end yet"), 0);
+    }
+
+    #[test]
     fn the_schema_bounds_every_field_and_ties_the_command_to_the_type() {
         let schema = decision_schema();
         let shapes = schema["anyOf"].as_array().expect("anyOf");
@@ -447,6 +604,17 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn streamed_speech_is_always_a_start_of_the_final_speech(speak in "[A-Za-z .!?,\"\\\\]{1,80}", cut in 0usize..200) {
+            let speak_json = serde_json::to_string(&speak).unwrap();
+            let reply = format!(r#"{{"requires_trust":0,"type":"chat","command":null,"speak":{speak_json}}}"#);
+            let partial = &reply[..reply.char_indices().map(|(at, _)| at).nth(cut).unwrap_or(reply.len())];
+            if let (Some(so_far), Ok(decision)) = (speech_so_far(partial), parse_reply(&reply, Some("stop"))) {
+                let whole = &so_far[..whole_sentences(&so_far)];
+                prop_assert!(decision.speak.starts_with(whole.trim_end()), "{whole:?} / {:?}", decision.speak);
+            }
+        }
+
         #[test]
         fn parsing_never_panics(content in "\\PC{0,200}", finish in proptest::option::of("(stop|length|[a-z]{0,6})")) {
             if let Ok(reply) = parse_reply(&content, finish.as_deref()) {

@@ -137,11 +137,15 @@ pub async fn run_agent(
             .map(|turns| turns.iter().cloned().collect())
             .unwrap_or_default();
         let ask = Ask { utterance: text, requester: &requester, clock, turn };
-        let deciding = decide_with(ask, settings.rules, settings.llm.as_deref(), budget, history);
+        let (sentences, streamed) = tokio::sync::mpsc::unbounded_channel();
+        let mut streamed = Streamed { sentences: streamed, said: String::new(), turn };
+        let deciding = decide_with(ask, settings.rules, settings.llm.as_deref(), budget, history, &sentences);
         let waiting = backlog.len();
-        let Some(outcome) = meanwhile(&ctx, &mut events, &mut backlog, &settings, &plans, deciding).await else {
+        let busy = Busy { events: &mut events, backlog: &mut backlog, streamed: &mut streamed };
+        let Some(outcome) = meanwhile(&ctx, busy, &settings, &plans, deciding).await else {
             return Ok(());
         };
+        streamed.drain(&ctx.bus);
         if thinking {
             ctx.bus.publish_in(Source::Agent, turn, Event::LlmThinkingChanged { thinking: false });
         }
@@ -160,7 +164,7 @@ pub async fn run_agent(
             }
             turns.push_back((outcome.utterance.clone(), speech.clone()));
         }
-        carry_out(&ctx.bus, &plans, turn, outcome.verdict.action, speech).await;
+        carry_out(&ctx.bus, &plans, turn, outcome.verdict.action, streamed.rest(&speech)).await;
     }
 }
 
@@ -201,20 +205,61 @@ async fn next_transcript(ctx: &ActorContext, events: &mut Subscriber) -> Option<
     }
 }
 
-/// Awaits a turn's decision while reading newer transcripts: a stop is carried out at once, the
-/// others wait in `backlog`. `None` at shutdown.
+/// A chat reply's whole sentences as the LLM streams them: each is said at once, and the rest of
+/// the reply follows the decision.
+struct Streamed {
+    sentences: tokio::sync::mpsc::UnboundedReceiver<String>,
+    /// What was said so far, exactly as it begins the decision's speech.
+    said: String,
+    turn: Option<TurnId>,
+}
+
+impl Streamed {
+    fn say(&mut self, bus: &Bus, sentence: String) {
+        say(bus, self.turn, sentence.trim().to_owned());
+        self.said.push_str(&sentence);
+    }
+
+    /// Says the sentences that came just before the decision.
+    fn drain(&mut self, bus: &Bus) {
+        while let Ok(sentence) = self.sentences.try_recv() {
+            self.say(bus, sentence);
+        }
+    }
+
+    /// What is left to say of `speech`: all of it when nothing was streamed, or when the reply
+    /// failed after its first sentences (they were said; the fallback follows them).
+    fn rest(&self, speech: &str) -> String {
+        match speech.strip_prefix(self.said.as_str()) {
+            Some(rest) if !self.said.is_empty() => rest.trim().to_owned(),
+            _ => speech.to_owned(),
+        }
+    }
+}
+
+/// What the agent minds while a turn is decided.
+struct Busy<'a> {
+    events: &'a mut Subscriber,
+    /// Transcripts heard meanwhile.
+    backlog: &'a mut VecDeque<Heard>,
+    streamed: &'a mut Streamed,
+}
+
+/// Awaits a turn's decision while reading newer transcripts and saying streamed sentences: a stop
+/// is carried out at once, the other transcripts wait in the backlog. `None` at shutdown.
 async fn meanwhile(
     ctx: &ActorContext,
-    events: &mut Subscriber,
-    backlog: &mut VecDeque<Heard>,
+    busy: Busy<'_>,
     settings: &AgentSettings,
     plans: &Sender<AuthorizedMotion>,
     deciding: impl std::future::Future<Output = Outcome>,
 ) -> Option<Outcome> {
+    let Busy { events, backlog, streamed } = busy;
     tokio::pin!(deciding);
     loop {
         tokio::select! {
             outcome = &mut deciding => return Some(outcome),
+            Some(sentence) = streamed.sentences.recv() => streamed.say(&ctx.bus, sentence),
             heard = next_transcript(ctx, events) => {
                 let mut heard = heard?;
                 if is_stop(&heard.text, settings.rules.limits) {
@@ -333,8 +378,11 @@ fn decided(bus: &Bus, turn: Option<TurnId>, outcome: &Outcome) {
     );
 }
 
+/// Says `text` in `turn` (nothing, when it is empty: a streamed reply may be said whole already).
 fn say(bus: &Bus, turn: Option<TurnId>, text: String) {
-    bus.publish_in(Source::Agent, turn, Event::Say(Speech { text, kind: SpeechKind::Reply }));
+    if !text.trim().is_empty() {
+        bus.publish_in(Source::Agent, turn, Event::Say(Speech { text, kind: SpeechKind::Reply }));
+    }
 }
 
 /// Speaks an administration step; a change is asked of perception in its own task, so the next

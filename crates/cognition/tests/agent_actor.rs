@@ -135,7 +135,7 @@ mod llm_turns {
     use std::sync::Arc;
 
     use botronka_bus::Route;
-    use botronka_cognition::llm::{Llm, LlmDecision, LlmFailure, LlmKind, LlmRequest};
+    use botronka_cognition::llm::{Llm, LlmDecision, LlmFailure, LlmKind, LlmRequest, Sentences};
 
     /// A fake LLM for fault injection: answers after `delay` with `answer`, or never.
     struct Fake {
@@ -147,6 +147,7 @@ mod llm_turns {
         fn decide<'a>(
             &'a self,
             _request: &'a LlmRequest,
+            _sentences: &'a Sentences,
         ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>> {
             Box::pin(async move {
                 match self.delay {
@@ -200,6 +201,91 @@ mod llm_turns {
     }
 
     use botronka_bus::Reply;
+
+    /// A streaming LLM: a sentence every 500 ms, then the whole decision (or a failure: the stream broke).
+    struct Streaming {
+        sentences: &'static [&'static str],
+        answer: Result<LlmDecision, LlmFailure>,
+    }
+
+    impl Llm for Streaming {
+        fn decide<'a>(
+            &'a self,
+            _request: &'a LlmRequest,
+            sentences: &'a Sentences,
+        ) -> Pin<Box<dyn Future<Output = Result<LlmDecision, LlmFailure>> + Send + 'a>> {
+            Box::pin(async move {
+                for sentence in self.sentences {
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    sentences.send((*sentence).to_owned()).expect("the agent listens");
+                }
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                self.answer.clone()
+            })
+        }
+    }
+
+    /// Everything said in the turn, with when (ms since start), and when the reply was decided.
+    async fn streamed_turn(llm: Streaming) -> (Vec<(u128, String)>, u128) {
+        streamed_turn_with(AgentSettings { llm: Some(Arc::new(llm)), ..settings() }).await
+    }
+
+    async fn streamed_turn_with(settings: AgentSettings) -> (Vec<(u128, String)>, u128) {
+        let Agent { bus, plans: _received, .. } = start(settings).await;
+        let tap = bus.tap();
+        bus.publish_in(
+            Source::Stt,
+            Some(bus.next_turn()),
+            Event::UtteranceTranscribed { text: "tell me a story".into(), stt_ms: 0 },
+        );
+        tokio::time::sleep(Duration::from_secs(30)).await;
+        let events: Vec<_> = tap.try_iter().collect();
+        let said = events
+            .iter()
+            .filter_map(|e| match &e.event {
+                Event::Say(speech) => Some((e.since_start().as_millis(), speech.text.clone())),
+                _ => None,
+            })
+            .collect();
+        let decided = events.iter().find(|e| matches!(e.event, Event::ReplyDecided(_))).expect("decided");
+        (said, decided.since_start().as_millis())
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_streamed_reply_is_said_sentence_by_sentence_while_the_rest_is_generated() {
+        let story = LlmDecision {
+            kind: LlmKind::Chat,
+            command: None,
+            speak: "A ladybug walks in. She orders. The bar laughs.".into(),
+            requires_trust: 0,
+        };
+        let llm = Streaming { sentences: &["A ladybug walks in. ", "She orders. "], answer: Ok(story) };
+        let (said, decided) = streamed_turn(llm).await;
+        let texts: Vec<&str> = said.iter().map(|(_, text)| text.as_str()).collect();
+        assert_eq!(texts, ["A ladybug walks in.", "She orders.", "The bar laughs."], "each part once");
+        assert_eq!((said[0].0, said[1].0, decided), (500, 1000, 1500), "the first sentence long before the decision");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_turn_for_the_llm_is_acknowledged_at_once_then_answered() {
+        let story =
+            LlmDecision { kind: LlmKind::Chat, command: None, speak: "Once upon a time.".into(), requires_trust: 0 };
+        let llm = Streaming { sentences: &[], answer: Ok(story) };
+        let fillers = vec!["Let me think.".to_owned()];
+        let (said, _) = streamed_turn_with(AgentSettings { llm: Some(Arc::new(llm)), fillers, ..settings() }).await;
+        assert_eq!(said, [(0, "Let me think.".to_owned()), (500, "Once upon a time.".to_owned())]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_stream_that_breaks_off_is_said_to_its_last_sentence_then_the_fallback() {
+        let llm = Streaming {
+            sentences: &["A ladybug walks in. "],
+            answer: Err(LlmFailure::Malformed("the stream broke off".into())),
+        };
+        let (said, _) = streamed_turn(llm).await;
+        let texts: Vec<&str> = said.iter().map(|(_, text)| text.as_str()).collect();
+        assert_eq!(texts, ["A ladybug walks in.", botronka_cognition::FALLBACK]);
+    }
 
     #[tokio::test(start_paused = true)]
     async fn an_llm_answer_in_time_is_spoken() {

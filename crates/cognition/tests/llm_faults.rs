@@ -55,7 +55,65 @@ fn client(url: String) -> LlamaServer {
 }
 
 async fn ask(url: String) -> Result<LlmDecision, LlmFailure> {
-    client(url).decide(&LlmRequest { utterance: "tell me a joke".into(), history: Vec::new() }).await
+    streamed(url).await.0
+}
+
+/// The decision, and the sentences streamed before it.
+async fn streamed(url: String) -> (Result<LlmDecision, LlmFailure>, Vec<String>) {
+    let (sentences, mut said) = tokio::sync::mpsc::unbounded_channel();
+    let request = LlmRequest { utterance: "tell me a joke".into(), history: Vec::new() };
+    let decision = client(url).decide(&request, &sentences).await;
+    let mut early = Vec::new();
+    while let Ok(sentence) = said.try_recv() {
+        early.push(sentence);
+    }
+    (decision, early)
+}
+
+/// A server-sent event stream of `pieces` of the message, ended by `[DONE]` unless `broken`.
+fn sse(pieces: &[&str], broken: bool) -> String {
+    let mut body = String::new();
+    for piece in pieces {
+        let event = serde_json::json!({ "choices": [{ "delta": { "content": piece }, "finish_reason": null }] });
+        body.push_str(&format!("data: {event}\n\n"));
+    }
+    if !broken {
+        let end = serde_json::json!({ "choices": [{ "delta": {}, "finish_reason": "stop" }] });
+        body.push_str(&format!("data: {end}\n\ndata: [DONE]\n\n"));
+    }
+    format!("HTTP/1.1 200 OK\r\ncontent-type: text/event-stream\r\nconnection: close\r\n\r\n{body}")
+}
+
+const PIECES: [&str; 6] = [
+    r#"{"requires_trust": 0, "type": "#,
+    r#""chat", "command": null, "#,
+    r#""speak": "A ladybug "#,
+    "walks in. She ",
+    "orders. The bar",
+    r#" laughs."}"#,
+];
+
+#[tokio::test]
+async fn a_streamed_chat_reply_is_said_sentence_by_sentence_and_comes_whole_at_the_end() {
+    let (decision, early) = streamed(serve(Some(sse(&PIECES, false))).await).await;
+    assert_eq!(early, ["A ladybug walks in. ", "She orders. "]);
+    assert_eq!(decision.expect("decision").speak, "A ladybug walks in. She orders. The bar laughs.");
+}
+
+#[tokio::test]
+async fn a_stream_that_breaks_off_has_said_its_whole_sentences_and_is_a_failure() {
+    let (decision, early) = streamed(serve(Some(sse(&PIECES[..5], true))).await).await;
+    assert_eq!(early, ["A ladybug walks in. ", "She orders. "], "said up to the last whole sentence");
+    assert!(matches!(decision, Err(LlmFailure::Malformed(_))), "{decision:?}: the usual fallback follows");
+}
+
+#[tokio::test]
+async fn a_streamed_command_says_nothing_before_it_is_judged() {
+    let pieces =
+        [r#"{"requires_trust": 2, "type": "command", "command": "move forward", "#, r#""speak": "Moving. Now. Yes."}"#];
+    let (decision, early) = streamed(serve(Some(sse(&pieces, false))).await).await;
+    assert!(early.is_empty(), "{early:?}");
+    assert_eq!(decision.expect("decision").command.as_deref(), Some("move forward"));
 }
 
 fn completion(content: &str, finish: &str) -> String {
