@@ -26,6 +26,17 @@ mod common;
 
 use common::{default_audio, engine, models};
 
+/// `cargo bench` measures; `cargo test` (the real-engine phase of `cargo xtask test`) runs each
+/// bench once as a check, so the benches that measure on their own take one round then.
+fn measuring() -> bool {
+    std::env::args().any(|arg| arg == "--bench")
+}
+
+/// How many rounds a bench that measures on its own takes: `measured` under `cargo bench`, 1 under `cargo test`.
+fn rounds(measured: usize) -> usize {
+    if measuring() { measured } else { 1 }
+}
+
 /// The shipped STT settings on one thread (the Pi gives whisper three; this machine has two cores).
 fn one_thread(config: &AudioConfig) -> SttSettings {
     SttSettings { threads: 1, ..SttSettings::from_config(&config.stt) }
@@ -78,7 +89,7 @@ fn duplex(_: &mut Criterion) {
     bus.publish(Source::Vision, Event::IdentityObserved(anna));
     let speech = Speech { text: "The moon is far away.".into(), kind: SpeechKind::Reply };
     let mut cut_after = Vec::new();
-    for _ in 0..20 {
+    for _ in 0..rounds(20) {
         runtime.block_on(async {
             bus.publish(Source::Tts, Event::SpeechStarted(speech.clone()));
             played.playing(reply.clone());
@@ -150,21 +161,23 @@ fn stt_configurations(_: &mut Criterion) {
     let config = default_audio();
     let dir = tempfile::tempdir().unwrap();
     let lead = vec![0.0f32; 16_000 * 3 / 10];
+    let set = &ESPEAK_SET[..rounds(ESPEAK_SET.len())];
     let clips: Vec<Vec<f32>> =
-        ESPEAK_SET.iter().map(|text| [&lead[..], &espeak(dir.path(), text), &lead[..]].concat()).collect();
-    let words: usize = ESPEAK_SET.iter().map(|text| text.split_whitespace().count()).sum();
-    for (model, beam_size, threads) in [
+        set.iter().map(|text| [&lead[..], &espeak(dir.path(), text), &lead[..]].concat()).collect();
+    let words: usize = set.iter().map(|text| text.split_whitespace().count()).sum();
+    let configurations = [
         ("ggml-tiny.en.bin", 5, 1),
         ("ggml-tiny.en.bin", 1, 1),
         ("ggml-tiny.en-q8_0.bin", 5, 1),
         ("ggml-tiny.en-q8_0.bin", 1, 1),
         ("ggml-tiny.en.bin", 1, 2),
         ("ggml-tiny.en-q8_0.bin", 1, 2),
-    ] {
+    ];
+    for &(model, beam_size, threads) in &configurations[..rounds(configurations.len())] {
         let settings = SttSettings { threads, beam_size, ..SttSettings::from_config(&config.stt) };
         let whisper = Whisper::load(&models().join(model), settings).expect("the whisper model (set BOTRONKA_MODELS)");
         let (mut errors, mut exact, mut times) = (0, 0, Vec::new());
-        for (text, clip) in ESPEAK_SET.iter().zip(&clips) {
+        for (text, clip) in set.iter().zip(&clips) {
             let started = std::time::Instant::now();
             let heard = whisper.transcribe(clip, Arc::new(AtomicBool::new(false))).expect("text").unwrap_or_default();
             times.push(started.elapsed().as_secs_f64() * 1000.0);
@@ -274,8 +287,8 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
             Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
         bus.publish(Source::Vision, Event::IdentityObserved(anna));
         let mut delays = Vec::new();
-        for _ in 0..4 {
-            for (pcm, speech_end) in &utterances {
+        for _ in 0..rounds(4) {
+            for (pcm, speech_end) in &utterances[..rounds(utterances.len())] {
                 runtime.block_on(async {
                     tokio::time::sleep(Duration::from_millis(500)).await;
                     let started = tokio::time::Instant::now();
