@@ -122,6 +122,18 @@ async fn simulated_voice(playback: Playback) -> (botronka_bus::Bus, Probe) {
     (bus, probe)
 }
 
+/// The texts whose speech started within `within`, in order.
+async fn started_within(probe: &mut Probe, within: Duration) -> Vec<String> {
+    let events = probe.collect_for(within).await;
+    events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Event::SpeechStarted(speech) => Some(speech.text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_reply_for_an_older_turn_is_dropped_not_spoken_late() {
     let (bus, mut probe) = simulated_voice(Playback::default()).await;
@@ -131,14 +143,7 @@ async fn a_reply_for_an_older_turn_is_dropped_not_spoken_late() {
     bus.publish_in(Source::Stt, Some(newer), Event::UtteranceTranscribed { text: "stop".into(), stt_ms: 300 });
     bus.publish_in(Source::Agent, Some(newer), say("Stopping now."));
     bus.publish_in(Source::Agent, Some(older), say("It is made of rock."));
-    let events = probe.collect_for(Duration::from_secs(10)).await;
-    let spoken: Vec<&str> = events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Event::SpeechStarted(speech) => Some(speech.text.as_str()),
-            _ => None,
-        })
-        .collect();
+    let spoken = started_within(&mut probe, Duration::from_secs(10)).await;
     assert_eq!(spoken, ["Hello there, nice to see you.", "Stopping now."], "outside a turn is never stale");
 }
 
@@ -185,14 +190,7 @@ async fn talking_over_a_streamed_reply_cuts_the_rest_of_it_too() {
     bus.publish_in(Source::Agent, Some(turn), say("And it has no air."));
     let next = bus.next_turn();
     bus.publish_in(Source::Agent, Some(next), say("Yes?"));
-    let events = probe.collect_for(Duration::from_secs(10)).await;
-    let spoken: Vec<&str> = events
-        .iter()
-        .filter_map(|e| match &e.event {
-            Event::SpeechStarted(speech) => Some(speech.text.as_str()),
-            _ => None,
-        })
-        .collect();
+    let spoken = started_within(&mut probe, Duration::from_secs(10)).await;
     assert_eq!(spoken, ["Yes?"], "neither the queued nor the later sentences of the cut reply");
 }
 
