@@ -40,6 +40,18 @@ pub async fn run(
     record: Option<&Path>,
     interrupt: CancellationToken,
 ) -> anyhow::Result<SimReport> {
+    run_refitted(settings, scenario, record, interrupt, |_| {}).await
+}
+
+/// [`run`], with `refit` changing the simulated robot's devices before it starts: the bench runs
+/// the original's speech recogniser and voice in the same world.
+pub async fn run_refitted(
+    settings: Arc<Settings>,
+    scenario: &Scenario,
+    record: Option<&Path>,
+    interrupt: CancellationToken,
+    refit: impl FnOnce(&mut Devices),
+) -> anyhow::Result<SimReport> {
     let engine = match settings.sim.camera.as_str() {
         "photos" => Some(Arc::new(FaceEngine::from_config(&settings.perception.vision, &settings.paths)?)),
         _ => None,
@@ -64,6 +76,7 @@ pub async fn run(
     };
     let mut devices = Devices::simulated(&settings, &world, faces);
     let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &mut devices)).transpose()?;
+    refit(&mut devices);
     let channels = Channels::new();
     let shutdown = CancellationToken::new();
     let supervisor = children(&settings, &devices, &channels).into_iter().fold(
@@ -121,7 +134,11 @@ pub async fn run(
         recorder.finish()?;
     }
     let recording: Vec<Envelope> = tap.try_iter().map(|envelope| envelope.as_ref().clone()).collect();
-    Ok(SimReport::measure(scenario, &recording, exit, bus.since_start(), world))
+    let mut report = SimReport::measure(scenario, &recording, exit, bus.since_start(), world);
+    if let Some(microphone) = &ears {
+        report.speech_ends = microphone.speech_ends().into_iter().map(|end| end - bus.started()).collect();
+    }
+    Ok(report)
 }
 
 /// The settings with `paths.people_db` in `folder`, holding the scenario's known people: a
@@ -273,6 +290,9 @@ pub struct SimReport {
     pub exit: Exit,
     pub expectations: Vec<ExpectationResult>,
     pub facts: Vec<String>,
+    /// With `sim.audio = "speech"`: when each utterance a person said ended (since the bus
+    /// started), in the order they were said; empty otherwise.
+    pub speech_ends: Vec<Duration>,
 }
 
 #[derive(Debug)]
@@ -299,7 +319,15 @@ impl SimReport {
                 outcome: expectation.verify(recording),
             })
             .collect();
-        SimReport { origin: scenario.origin.clone(), world, simulated, exit, expectations, facts: facts(recording) }
+        SimReport {
+            origin: scenario.origin.clone(),
+            world,
+            simulated,
+            exit,
+            expectations,
+            facts: facts(recording),
+            speech_ends: Vec::new(),
+        }
     }
 
     /// Every expectation held and no critical child escalated.

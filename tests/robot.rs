@@ -10,12 +10,14 @@ use botronka::supervisor::Exit;
 use botronka_hal::sim::Scenario;
 use tokio_util::sync::CancellationToken;
 
+mod common;
+
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
 }
 
 fn settings() -> Arc<Settings> {
-    Arc::new(load(Some(&data("test.toml")), &Environ::default()).expect("test config loads").settings)
+    Arc::new(common::test_settings())
 }
 
 async fn simulate(text: &str) -> sim::SimReport {
@@ -770,25 +772,14 @@ mod real_faces {
 mod real_voice {
     use super::*;
 
-    fn engine(variable: &str) -> String {
-        std::env::var(variable).unwrap_or_else(|_| panic!("real engine missing: {variable} (cargo xtask test sets it)"))
+    /// The test configuration with `sim.audio = "speech"`.
+    fn speaking(speaker: &Path) -> Settings {
+        common::speaking(common::test_settings(), speaker)
     }
 
     /// The built-in scenario with `sim.audio = "speech"` in real time: the people's words are
     /// spoken into the simulated microphone, cut by the VAD and heard by whisper; the robot's
     /// replies are Piper's WAV files, which whisper understands again.
-    /// The test configuration with `sim.audio = "speech"`: espeak-ng people, whisper, Piper into
-    /// `speaker`, and the simulated room.
-    fn speaking(speaker: &Path) -> Settings {
-        let mut settings = settings().as_ref().clone();
-        settings.sim.audio = "speech".into();
-        settings.sim.speaker_dir = speaker.display().to_string();
-        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
-        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
-        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
-        settings
-    }
-
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     #[ignore = "real engine: cargo xtask test"]
     async fn the_builtin_scenario_speaks_and_listens() {
@@ -991,10 +982,6 @@ mod whole_robot {
 
     use super::*;
 
-    fn engine(variable: &str) -> String {
-        std::env::var(variable).unwrap_or_else(|_| panic!("real engine missing: {variable} (cargo xtask test sets it)"))
-    }
-
     fn first(recording: &[Envelope], after: Duration, wanted: impl Fn(&Event) -> bool) -> &Envelope {
         recording
             .iter()
@@ -1007,25 +994,11 @@ mod whole_robot {
     async fn the_whole_robot_greets_drives_stops_refuses_answers_gets_lonely_and_wakes() {
         let dir = tempfile::tempdir().expect("temp dir");
         let (speaker, file) = (dir.path().join("speaker"), dir.path().join("run.jsonl"));
-        let port =
-            std::net::TcpListener::bind("127.0.0.1:0").expect("a free port").local_addr().expect("address").port();
-        let mut settings = settings().as_ref().clone();
-        settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
+        let mut settings = common::with_llm(common::speaking(common::test_settings(), &speaker));
         settings.sim.camera = "photos".into();
         settings.sim.fixtures_dir = std::env::var("BOTRONKA_FIXTURES").unwrap_or_else(|_| {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/faces").display().to_string()
         });
-        settings.sim.audio = "speech".into();
-        settings.sim.speaker_dir = speaker.display().to_string();
-        settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
-        settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");
-        let llm = &mut settings.cognition.llm;
-        llm.enabled = true;
-        llm.url = format!("http://127.0.0.1:{port}");
-        llm.server.spawn = true;
-        llm.server.binary = engine("BOTRONKA_LLAMA_SERVER");
-        llm.server.model = engine("BOTRONKA_LLM_MODEL");
-        llm.server.threads = 1;
         let settings = Arc::new(settings);
         let text = std::fs::read_to_string(data("whole_robot.scenario")).expect("readable");
         let scenario = Scenario::parse("whole_robot.scenario", &text).expect("parses");

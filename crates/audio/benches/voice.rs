@@ -6,16 +6,16 @@
 //! in the simulated room → `BargeIn` through the real `audio_io` child (the original was deaf while
 //! it spoke: it never cut a phrase).
 
-use std::io::Write as _;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use botronka_audio::stt::{SttError, SttSettings, Whisper, read_wav};
+use botronka_audio::original::{PiperPerPhrase, WhisperPerUtterance};
+use botronka_audio::stt::{SttSettings, Whisper, read_wav};
 use botronka_audio::voice::{Piper, Synthesiser};
-use botronka_audio::{AudioConfig, HearingSettings, ResidentWhisper, Transcriber, clip_channel, run_stt};
+use botronka_audio::{AudioConfig, ResidentWhisper, Transcriber, clip_channel};
 use botronka_bus::{ActorContext, Event};
 use botronka_testkit::{Probe, test_bus};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -212,38 +212,13 @@ fn stt(c: &mut Criterion) {
     group.finish();
 }
 
-/// The original's transcriber: whisper-cli loads the model for every utterance (beam 5, the f16 file).
-#[derive(Debug)]
-struct LoadedPerUtterance {
-    model: std::path::PathBuf,
-    settings: SttSettings,
-}
-
-impl Transcriber for LoadedPerUtterance {
-    fn transcribe(
-        &self,
-        samples: Vec<f32>,
-    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = Result<Option<String>, SttError>> + Send + '_>> {
-        let (model, settings) = (self.model.clone(), self.settings.clone());
-        Box::pin(async move {
-            tokio::task::spawn_blocking(move || {
-                Whisper::load(&model, settings)?.transcribe(&samples, Arc::new(AtomicBool::new(false)))
-            })
-            .await
-            .map_err(|error| SttError::Failed(error.to_string()))?
-        })
-    }
-}
-
 /// End of speech → transcript through the real `audio_io` and `stt` children, a person speaking
 /// into the simulated microphone: ours (a look at the first pause, a whole request ends after
 /// `complete_silence_ms`, the resident model) beside the original's way (the 0.7 s hangover, the
 /// model loaded per utterance, beam 5), in the same run. Individual utterances, not sample means.
 #[allow(clippy::disallowed_methods, clippy::print_stdout)] // wall-clock timing, printed as `cargo xtask bench` reads it
 fn end_of_speech_to_transcript(_: &mut Criterion) {
-    use botronka_audio::echo::EchoReference;
-    use botronka_audio::{SimMicrophone, TurnEnd, run_audio_io, transcriber_slot};
-    use botronka_bus::{Identity, Source, Trust};
+    use botronka_audio::SimMicrophone;
 
     let dir = tempfile::tempdir().unwrap();
     let said = ["stop", "what time is it", "move forward for two seconds", "turn left", "tell me about the moon"];
@@ -263,29 +238,19 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
     let models = models();
     let resident: Arc<dyn Transcriber> =
         Arc::new(ResidentWhisper::load(&models.join(&ours.stt.model), one_thread(&ours)).expect("loads"));
-    let per_utterance: Arc<dyn Transcriber> = Arc::new(LoadedPerUtterance {
-        model: models.join("ggml-tiny.en.bin"),
-        settings: SttSettings { beam_size: 5, ..one_thread(&ours) },
-    });
+    let per_utterance: Arc<dyn Transcriber> = Arc::new(WhisperPerUtterance::new(
+        models.join("ggml-tiny.en.bin"),
+        SttSettings { beam_size: 5, ..one_thread(&ours) },
+    ));
     for (way, config, transcriber) in [("ours", ours, resident), ("the original's way", original, per_utterance)] {
         let runtime = tokio::runtime::Runtime::new().unwrap();
         let bus = test_bus();
         let microphone = SimMicrophone::default();
-        let (clips, inbox) = clip_channel();
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
-        let loaded = transcriber_slot();
-        let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
-        let load: botronka_audio::LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
-        let hearing = HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded };
-        runtime.spawn(run_stt(ctx.clone(), hearing));
-        let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
-        runtime.spawn(async move {
-            run_audio_io(ctx, &audio, Some(mic), clips, EchoReference::default(), Some(turn_end)).await
+        let mut probe = runtime.block_on(async {
+            let probe = Probe::new(&bus);
+            common::spawn_hearing(&bus, &config, transcriber, &microphone);
+            probe
         });
-        let mut probe = runtime.block_on(async { Probe::new(&bus) });
-        let anna =
-            Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
-        bus.publish(Source::Vision, Event::IdentityObserved(anna));
         let mut delays = Vec::new();
         for _ in 0..rounds(4) {
             for (pcm, speech_end) in &utterances[..rounds(utterances.len())] {
@@ -322,21 +287,9 @@ fn tts(c: &mut Criterion) {
         b.iter(|| runtime.block_on(piper.synthesise(phrase, &out)).expect("synthesised"))
     });
     // The original: `piper -m voice -f out.wav` per phrase, the voice loaded each time.
-    let cli = python.with_file_name("piper");
+    let per_phrase = PiperPerPhrase::new(&python, voice);
     group.bench_function("phrase, new Piper process per phrase", |b| {
-        b.iter(|| {
-            let mut child = Command::new(&cli)
-                .arg("-m")
-                .arg(&voice)
-                .arg("-f")
-                .arg(&out)
-                .stdin(Stdio::piped())
-                .stderr(Stdio::null())
-                .spawn()
-                .expect("the venv's piper command");
-            child.stdin.take().expect("stdin").write_all(format!("{phrase}\n").as_bytes()).expect("text written");
-            assert!(child.wait().expect("piper ends").success());
-        })
+        b.iter(|| runtime.block_on(per_phrase.synthesise(phrase, &out)).expect("synthesised"))
     });
     group.finish();
 }

@@ -7,7 +7,9 @@
 //! rule per frame — a frame no louder than `echo_ratio` of the loudest sample the speaker played
 //! within `echo_reach_ms` before it is the robot's own voice coming back (the speaker-to-mic path
 //! loses at least that much), and is no speech to the VAD, so echo alone never opens or prolongs
-//! a recording; a louder frame is someone else talking. The sound itself is not cancelled: a
+//! a recording; a louder frame is someone else talking. The room's steady noise adds to the echo
+//! (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice over
+//! its own motors' hum is still its own. The sound itself is not cancelled: a
 //! recording that a person's words opened keeps the echo under them, whose words
 //! [`own_voice`](crate::own_voice) takes out of the transcript, and the barge-in cuts the phrase
 //! within `barge_in_ms` of their first unexplained speech.
@@ -73,16 +75,25 @@ pub struct EchoGate {
 }
 
 impl EchoGate {
-    /// The frame that ended `at` holds only what the speaker played.
-    pub fn explains(&self, reference: &EchoReference, frame: &[i16], frame_length: Duration, at: Instant) -> bool {
+    /// The frame that ended `at` holds only what the speaker played, over steady noise whose
+    /// peak is `noise_peak` ([`NoiseFloor::peak`](crate::vad::NoiseFloor::peak)).
+    pub fn explains(
+        &self,
+        reference: &EchoReference,
+        frame: &[i16],
+        frame_length: Duration,
+        at: Instant,
+        noise_peak: f32,
+    ) -> bool {
         let played = reference.peak_between(at.checked_sub(frame_length + self.reach).unwrap_or(at), at);
-        is_echo(frame_peak(frame), played, self.ratio)
+        is_echo(frame_peak(frame), played, self.ratio, noise_peak)
     }
 }
 
-/// Geigel's rule: the mic's peak is no more than `ratio` of what was played.
-pub fn is_echo(heard_peak: f32, played_peak: Option<f32>, ratio: f32) -> bool {
-    played_peak.is_some_and(|played| played > 0.0 && heard_peak <= ratio * played)
+/// Geigel's rule over steady noise: the mic's peak is no more than `ratio` of what was played,
+/// plus the noise's peak. Noise alone, with nothing played, is no echo.
+pub fn is_echo(heard_peak: f32, played_peak: Option<f32>, ratio: f32, noise_peak: f32) -> bool {
+    played_peak.is_some_and(|played| played > 0.0 && heard_peak <= ratio * played + noise_peak)
 }
 
 /// The loudest sample of a frame, 0..1.
@@ -106,11 +117,18 @@ mod tests {
 
     #[test]
     fn geigels_rule() {
-        assert!(is_echo(0.2, Some(0.8), 0.5));
-        assert!(is_echo(0.4, Some(0.8), 0.5), "exactly half");
-        assert!(!is_echo(0.41, Some(0.8), 0.5), "louder than the echo can be: someone talks");
-        assert!(!is_echo(0.0, None, 0.5), "nothing played: nothing to explain");
-        assert!(!is_echo(0.0, Some(0.0), 0.5), "silence played explains nothing");
+        assert!(is_echo(0.2, Some(0.8), 0.5, 0.0));
+        assert!(is_echo(0.4, Some(0.8), 0.5, 0.0), "exactly half");
+        assert!(!is_echo(0.41, Some(0.8), 0.5, 0.0), "louder than the echo can be: someone talks");
+        assert!(!is_echo(0.0, None, 0.5, 0.0), "nothing played: nothing to explain");
+        assert!(!is_echo(0.0, Some(0.0), 0.5, 0.0), "silence played explains nothing");
+    }
+
+    #[test]
+    fn over_the_motors_hum_the_echo_may_be_as_loud_as_both() {
+        assert!(is_echo(0.55, Some(0.8), 0.5, 0.2), "the robot's voice over its hum");
+        assert!(!is_echo(0.65, Some(0.8), 0.5, 0.2), "louder than voice and hum together: someone talks");
+        assert!(!is_echo(0.2, None, 0.5, 0.2), "the hum alone is for the noise floor, not the echo gate");
     }
 
     #[tokio::test(start_paused = true)]
@@ -119,13 +137,13 @@ mod tests {
         reference.playing(vec![0.8; 16_000]);
         tokio::time::advance(Duration::from_millis(500)).await;
         let now = Instant::now();
-        assert!(gate().explains(&reference, &frame(0.3), FRAME, now), "echo at −8 dB");
-        assert!(!gate().explains(&reference, &frame(0.6), FRAME, now), "a person louder than the echo");
+        assert!(gate().explains(&reference, &frame(0.3), FRAME, now, 0.0), "echo at −8 dB");
+        assert!(!gate().explains(&reference, &frame(0.6), FRAME, now, 0.0), "a person louder than the echo");
         reference.stopped();
         tokio::time::advance(Duration::from_millis(200)).await;
-        assert!(gate().explains(&reference, &frame(0.3), FRAME, Instant::now()), "the tail still reaches the mic");
+        assert!(gate().explains(&reference, &frame(0.3), FRAME, Instant::now(), 0.0), "the tail still reaches the mic");
         tokio::time::advance(Duration::from_millis(100)).await;
-        assert!(!gate().explains(&reference, &frame(0.3), FRAME, Instant::now()), "past its reach");
+        assert!(!gate().explains(&reference, &frame(0.3), FRAME, Instant::now(), 0.0), "past its reach");
     }
 
     #[tokio::test(start_paused = true)]

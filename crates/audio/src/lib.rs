@@ -45,6 +45,7 @@ pub mod endpoint;
 pub mod hearing;
 pub mod listen;
 pub mod mic;
+pub mod original;
 pub mod own_voice;
 pub mod sound_card;
 mod speech;

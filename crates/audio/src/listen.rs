@@ -382,7 +382,13 @@ impl Ear {
                         self.hear(&mut frame);
                         let playing = {
                             let state = self.state.borrow();
-                            let echo = self.echo.gate.explains(&self.echo.played, &frame.samples, self.echo.frame, Instant::now());
+                            let echo = self.echo.gate.explains(
+                                &self.echo.played,
+                                &frame.samples,
+                                self.echo.frame,
+                                Instant::now(),
+                                self.floor.peak(),
+                            );
                             if state.mic_muted() {
                                 frame.silence();
                             } else if echo {

@@ -17,6 +17,7 @@ use std::time::Duration;
 use botronka_bus::AbortOnDrop;
 use botronka_hal::sim::RoomConfig;
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 
 use crate::vad::{Classifier, Frame};
 use crate::{SAMPLE_RATE, VadConfig};
@@ -132,6 +133,12 @@ struct RoomSound {
     room: RoomConfig,
     /// People's speech, queued one utterance after another.
     people: VecDeque<i16>,
+    /// People's samples played so far.
+    people_played: u64,
+    /// Where each queued utterance's last audible sample is, counted as `people_played` counts.
+    speech_ends: VecDeque<u64>,
+    /// When the last audible sample of each utterance reached the microphone.
+    finished: Vec<Instant>,
     /// The robot's voice as the microphone will hear it (level and delay applied), mixed.
     voice: VecDeque<f32>,
     motor: bool,
@@ -144,11 +151,17 @@ struct RoomSound {
 /// The buzzer's tone in the room, Hz (a square wave).
 const BUZZER_HZ: u64 = 2_000;
 
+/// A sample louder than this is speech, for telling when a person's words end.
+const AUDIBLE: u16 = 300;
+
 impl RoomSound {
-    fn next_frame(&mut self, len: usize) -> Vec<i16> {
-        (0..len)
+    /// The next `len` samples, heard at `now`.
+    fn next_frame(&mut self, len: usize, now: Instant) -> Vec<i16> {
+        let frame = (0..len)
             .map(|_| {
-                let mut sample = f32::from(self.people.pop_front().unwrap_or(0)) / 32768.0;
+                let person = self.people.pop_front();
+                self.people_played += u64::from(person.is_some());
+                let mut sample = f32::from(person.unwrap_or(0)) / 32768.0;
                 sample += self.voice.pop_front().unwrap_or(0.0);
                 if self.motor {
                     // xorshift32: a hum that is the same in every run.
@@ -164,7 +177,12 @@ impl RoomSound {
                 self.clock += 1;
                 (sample.clamp(-1.0, 1.0) * 32767.0) as i16
             })
-            .collect()
+            .collect();
+        while self.speech_ends.front().is_some_and(|&end| end < self.people_played) {
+            self.speech_ends.pop_front();
+            self.finished.push(now);
+        }
+        frame
     }
 }
 
@@ -201,6 +219,10 @@ impl SimMicrophone {
     /// Queues speech (16 kHz mono), followed by a little silence.
     pub fn hear(&self, samples: &[i16]) {
         let mut sound = self.sound();
+        if let Some(last) = samples.iter().rposition(|sample| sample.unsigned_abs() > AUDIBLE) {
+            let end = sound.people_played + sound.people.len() as u64 + last as u64;
+            sound.speech_ends.push_back(end);
+        }
         sound.people.extend(samples);
         sound.people.extend(std::iter::repeat_n(0, SAMPLE_RATE as usize / 5));
     }
@@ -228,6 +250,12 @@ impl SimMicrophone {
         sound.voice.truncate(delay);
     }
 
+    /// When each utterance [`SimMicrophone::hear`]d so far ended: the frame with its last audible
+    /// sample reached the microphone (within one frame period of the true end).
+    pub fn speech_ends(&self) -> Vec<Instant> {
+        self.sound().finished.clone()
+    }
+
     /// The wheels start or stop turning.
     pub fn set_motor(&self, on: bool) {
         self.sound().motor = on;
@@ -250,12 +278,36 @@ impl Microphone for SimMicrophone {
             ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
                 ticks.tick().await;
-                let samples = sound.lock().unwrap_or_else(std::sync::PoisonError::into_inner).next_frame(frame_samples);
+                let samples = sound
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .next_frame(frame_samples, Instant::now());
                 if let Err(std::sync::mpsc::TrySendError::Disconnected(_)) = raw.try_send(Raw::Samples(samples)) {
                     return;
                 }
             }
         });
         Ok(FrameStream::new(frames, Box::new(AbortOnDrop(playing))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_utterance_ends_with_the_frame_that_holds_its_last_audible_sample() {
+        let microphone = SimMicrophone::default();
+        let words: Vec<i16> = [vec![0; 100], vec![5_000; 400], vec![10; 100]].concat();
+        microphone.hear(&words);
+        microphone.hear(&words);
+        let start = Instant::now();
+        let heard_at = |frame: u32| start + Duration::from_millis(30) * frame;
+        for frame in 0..10 {
+            microphone.sound().next_frame(480, heard_at(frame));
+        }
+        // Each utterance is 600 samples and 0.2 s (3 200 samples) of silence: the last loud
+        // samples are 499 (frame 1 of 480) and 3 800 + 499 (frame 8).
+        assert_eq!(microphone.speech_ends(), [heard_at(1), heard_at(8)]);
     }
 }

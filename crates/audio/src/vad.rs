@@ -203,8 +203,8 @@ pub const NOISE_WINDOW: usize = 33;
 /// speech (it was: whisper heard "I'm a robot." in the motors' start).
 #[derive(Clone, Debug)]
 pub struct NoiseFloor {
-    /// RMS of the last frames, newest last.
-    recent: std::collections::VecDeque<f64>,
+    /// RMS and peak (0..1) of the last frames, newest last.
+    recent: std::collections::VecDeque<(f64, f32)>,
     /// The factor (in RMS) a frame must be above the floor.
     margin: f64,
 }
@@ -223,9 +223,15 @@ impl NoiseFloor {
         if self.recent.len() == NOISE_WINDOW {
             self.recent.pop_front();
         }
-        self.recent.push_back(level);
-        let floor = self.recent.iter().copied().fold(f64::INFINITY, f64::min);
+        self.recent.push_back((level, crate::echo::frame_peak(&frame.samples)));
+        let floor = self.recent.iter().map(|(rms, _)| *rms).fold(f64::INFINITY, f64::min);
         frame.speech &= level >= floor * self.margin;
+    }
+
+    /// The steady noise's peak (0..1): the least of the recent frames' peaks, 0 before any frame.
+    /// The echo gate allows for it (the motors' hum under the robot's voice).
+    pub fn peak(&self) -> f32 {
+        self.recent.iter().map(|(_, peak)| *peak).reduce(f32::min).unwrap_or(0.0)
     }
 
     /// The sound has changed for a known reason (the motors started): the floor is learned anew
@@ -427,6 +433,22 @@ mod tests {
         floor.relearn();
         let verdicts: Vec<bool> = (0..40).map(|_| heard(&mut classifier, &mut floor, noise(3000.0))).collect();
         assert!(verdicts.iter().all(|speech| !speech), "the motors started: their hum is the floor: {verdicts:?}");
+    }
+
+    #[test]
+    fn the_noise_peak_is_the_quietest_recent_frames_peak_and_relearning_forgets_it() {
+        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0), noise_source());
+        assert_eq!(floor.peak(), 0.0, "nothing heard yet");
+        for _ in 0..NOISE_WINDOW {
+            heard(&mut classifier, &mut floor, noise(3000.0));
+        }
+        let hum = floor.peak();
+        assert!((0.08..=3000.0 / 32768.0).contains(&hum), "about the hum's peak: {hum}");
+        let voice: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { 20_000 } else { -20_000 }).collect();
+        heard(&mut classifier, &mut floor, voice);
+        assert_eq!(floor.peak(), hum, "a loud frame does not raise the floor");
+        floor.relearn();
+        assert_eq!(floor.peak(), 0.0);
     }
 
     #[test]

@@ -309,6 +309,15 @@ impl Synthesiser for Espeak {
     }
 }
 
+/// Makes the sound of each phrase (into the phrase cache), logging those that fail.
+pub(crate) async fn prepare_each(voice: &dyn Voice, phrases: &[String]) {
+    for phrase in phrases.iter().filter(|phrase| !phrase.trim().is_empty()) {
+        if let Err(error) = voice.prepare(phrase).await {
+            tracing::warn!(%error, phrase, "phrase not pre-synthesised");
+        }
+    }
+}
+
 /// Runs a tool to its end (killed if the caller gives up); a failure says what it printed.
 pub(crate) async fn run_tool(command: &mut Command) -> Result<(), String> {
     let program = command.as_std().get_program().to_string_lossy().into_owned();
@@ -439,11 +448,7 @@ impl Voice for SpeakingVoice {
             {
                 tracing::warn!(%error, "Piper is unavailable: espeak-ng speaks until it starts");
             }
-            for phrase in phrases.iter().filter(|phrase| !phrase.trim().is_empty()) {
-                if let Err(error) = self.prepare(phrase).await {
-                    tracing::warn!(%error, phrase, "phrase not pre-synthesised");
-                }
-            }
+            prepare_each(self, phrases).await;
         })
     }
 

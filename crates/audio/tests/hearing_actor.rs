@@ -441,3 +441,27 @@ async fn the_robots_echo_is_no_speech_and_a_louder_voice_over_it_barges_in_and_i
     assert!(duration_ms >= 900, "the whole 900 ms of their speech: {duration_ms}");
     robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
 }
+
+#[tokio::test(start_paused = true)]
+async fn the_robots_voice_over_its_motors_hum_is_no_speech_and_a_person_over_both_barges_in() {
+    let played = EchoReference::default();
+    let mut robot =
+        start_playing(config(), FakeStt { takes: Duration::from_millis(100), answer: "stop" }, played.clone()).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    let reply = Speech { text: "Moving forward, and telling you a story.".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    played.playing(vec![0.8; 16_000 * 10]);
+    // The hum (peak 0.09), then the robot's voice over it: its echo 8 dB down plus the hum peaks at
+    // 0.46, above the 0.4 that the echo alone may reach.
+    robot.mic.speak_at(40, 3_000);
+    robot.mic.speak_at(20, 15_000);
+    let heard = robot.probe.collect_for(Duration::from_secs(2)).await;
+    assert!(
+        !heard.iter().any(|e| matches!(e.event, Event::BargeIn | Event::UtteranceRecorded { .. })),
+        "voice and hum are the robot's own: {heard:?}"
+    );
+    robot.mic.speak_at(30, 30_000);
+    robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::BargeIn)).await;
+}

@@ -129,12 +129,8 @@ fn spoken(dir: &std::path::Path, text: &str) -> Vec<i16> {
 #[test]
 #[ignore = "real engine: cargo xtask test"]
 fn a_pause_mid_sentence_is_not_cut_and_whole_requests_are_heard_whole() {
-    use botronka_audio::echo::EchoReference;
-    use botronka_audio::{
-        HearingSettings, LoadTranscriber, ResidentWhisper, SimMicrophone, Transcriber, TurnEnd, clip_channel,
-        run_audio_io, run_stt, transcriber_slot,
-    };
-    use botronka_bus::{ActorContext, Event, Identity, Source, Trust};
+    use botronka_audio::{ResidentWhisper, SimMicrophone, Transcriber};
+    use botronka_bus::Event;
     use std::time::Duration;
 
     let dir = tempfile::tempdir().unwrap();
@@ -150,24 +146,12 @@ fn a_pause_mid_sentence_is_not_cut_and_whole_requests_are_heard_whole() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
         let bus = botronka_testkit::test_bus();
-        let ctx = ActorContext { bus: bus.clone(), shutdown: tokio_util::sync::CancellationToken::new() };
         let model = common::models().join(&config.stt.model);
         let whisper: Arc<dyn Transcriber> =
             Arc::new(ResidentWhisper::load(&model, common::whisper_settings()).expect("loads"));
-        let (clips, inbox) = clip_channel();
-        let loaded = transcriber_slot();
-        let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
-        let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&whisper)));
-        tokio::spawn(run_stt(ctx.clone(), HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded }));
         let microphone = SimMicrophone::default();
-        let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
-        tokio::spawn(async move {
-            run_audio_io(ctx, &audio, Some(mic), clips, EchoReference::default(), Some(turn_end)).await
-        });
         let mut probe = botronka_testkit::Probe::new(&bus);
-        let anna =
-            Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
-        bus.publish(Source::Vision, Event::IdentityObserved(anna));
+        common::spawn_hearing(&bus, &config, whisper, &microphone);
         for (pcm, said) in &utterances {
             tokio::time::sleep(Duration::from_millis(400)).await;
             microphone.hear(pcm);

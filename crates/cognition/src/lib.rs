@@ -96,6 +96,9 @@ pub struct LlmConfig {
     pub retries: u32,
     /// Sampling seed, so the same question gets the same answer.
     pub seed: i64,
+    /// Ask for the completion streamed and say a chat reply's whole sentences while the rest is
+    /// generated; off, the whole reply comes first (the original's way).
+    pub stream: bool,
     pub server: server::LlmServerConfig,
 }
 
@@ -125,6 +128,7 @@ impl LlmConfig {
             connect_timeout: std::time::Duration::from_secs_f64(self.connect_timeout_s),
             request_timeout: std::time::Duration::from_secs_f64(self.timeout_s),
             retries: self.retries,
+            stream: self.stream,
         }
     }
 }

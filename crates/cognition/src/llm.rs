@@ -317,6 +317,8 @@ pub struct LlmSettings {
     pub connect_timeout: Duration,
     pub request_timeout: Duration,
     pub retries: u32,
+    /// Streamed completions (`stream: true`), said sentence by sentence.
+    pub stream: bool,
 }
 
 /// A completion as llama-server sent it.
@@ -378,6 +380,15 @@ impl LlamaServer {
             "seed": self.settings.seed,
             "response_format": { "type": "json_schema", "json_schema": { "name": "decision", "schema": self.schema } },
         })
+    }
+
+    /// Fills the server's prompt cache with what every request begins with (the system prompt and
+    /// the examples), so the first question after start-up does not wait for them: one request
+    /// that generates a single token.
+    pub async fn warm_up(&self) -> Result<(), LlmFailure> {
+        let mut body = self.body(&LlmRequest { utterance: "hello".into(), history: Vec::new() });
+        body["max_tokens"] = json!(1);
+        self.post(&body).await.map(|_| ())
     }
 
     /// One completion as the server sent it, before parsing into a decision.
@@ -475,14 +486,16 @@ impl Llm for LlamaServer {
         Box::pin(async move {
             let body = self.body(request);
             // Only a connection that could not be made is retried: a slow or wrong answer would only be slower again.
-            let completion = (|| self.post_streaming(&body, sentences))
-                .retry(
-                    ExponentialBuilder::default()
-                        .with_min_delay(Duration::from_millis(200))
-                        .with_max_times(self.settings.retries as usize),
-                )
-                .when(|failure| matches!(failure, LlmFailure::Unreachable { .. }))
-                .await?;
+            let completion = (|| async {
+                if self.settings.stream { self.post_streaming(&body, sentences).await } else { self.post(&body).await }
+            })
+            .retry(
+                ExponentialBuilder::default()
+                    .with_min_delay(Duration::from_millis(200))
+                    .with_max_times(self.settings.retries as usize),
+            )
+            .when(|failure| matches!(failure, LlmFailure::Unreachable { .. }))
+            .await?;
             parse_reply(&completion.content, completion.finish_reason.as_deref())
         })
     }

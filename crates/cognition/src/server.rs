@@ -2,7 +2,8 @@
 //!
 //! ```text
 //!  external (spawn = false) ── reports readiness changes of `llm.url`, never restarts anything
-//!  spawned  (spawn = true)  ── start ─▶ wait for /health (≤ startup_timeout_s) ─▶ Ready
+//!  spawned  (spawn = true)  ── start ─▶ wait for /health (≤ startup_timeout_s)
+//!        ─▶ warm the prompt cache (one request of the system prompt and examples) ─▶ Ready
 //!        Ready ── exits ─────────────────▶ error: the supervisor restarts it with backoff
 //!        Ready ── /health fails 3× in a row (every health_every_s) ─▶ killed, error, restarted
 //!        any   ── shutdown ─────────────▶ killed and reaped, Ok
@@ -186,6 +187,16 @@ pub async fn run_llm_server(ctx: ActorContext, settings: ServerSettings) -> Resu
         ready = process.wait_ready(&client, settings.startup_timeout) => ready.map_err(ServerError::NotReady)?,
     }
     tracing::info!(url = process.url(), "llama-server is ready");
+    tokio::select! {
+        () = ctx.shutdown.cancelled() => {
+            process.stop().await;
+            return Ok(());
+        }
+        warmed = client.warm_up() => match warmed {
+            Ok(()) => tracing::info!("llama-server's prompt cache holds the system prompt and the examples"),
+            Err(error) => tracing::warn!(%error, "llama-server's prompt cache was not warmed"),
+        },
+    }
     let mut health = tokio::time::interval(settings.health_every);
     health.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut failures = 0;

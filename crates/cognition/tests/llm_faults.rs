@@ -2,6 +2,7 @@
 //! purpose: what the real server cannot do on demand (garbage, hangs, errors, being absent).
 //! Real time, short timeouts; the real server is tested in `llama_server.rs`.
 
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use botronka_cognition::llm::{LlamaServer, Llm, LlmDecision, LlmFailure, LlmRequest, LlmSettings};
@@ -10,15 +11,23 @@ use tokio::net::TcpListener;
 
 /// Serves every connection with `respond` (or holds it open when `None`); returns the base URL.
 async fn serve(respond: Option<String>) -> String {
+    serve_recording(respond).await.0
+}
+
+/// [`serve`], keeping each request as it arrived.
+async fn serve_recording(respond: Option<String>) -> (String, Arc<Mutex<Vec<String>>>) {
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("loopback port");
     let url = format!("http://{}", listener.local_addr().expect("address"));
+    let requests = Arc::new(Mutex::new(Vec::new()));
+    let kept = Arc::clone(&requests);
     tokio::spawn(async move {
         loop {
             let Ok((mut socket, _)) = listener.accept().await else { return };
-            let respond = respond.clone();
+            let (respond, kept) = (respond.clone(), Arc::clone(&kept));
             tokio::spawn(async move {
                 let mut request = vec![0; 65536];
-                let _ = socket.read(&mut request).await;
+                let read = socket.read(&mut request).await.unwrap_or(0);
+                kept.lock().expect("requests").push(String::from_utf8_lossy(&request[..read]).into_owned());
                 match respond {
                     Some(response) => {
                         let _ = socket.write_all(response.as_bytes()).await;
@@ -28,7 +37,7 @@ async fn serve(respond: Option<String>) -> String {
             });
         }
     });
-    url
+    (url, requests)
 }
 
 fn http(status: &str, body: &str) -> String {
@@ -39,7 +48,11 @@ fn http(status: &str, body: &str) -> String {
 }
 
 fn client(url: String) -> LlamaServer {
-    LlamaServer::new(LlmSettings {
+    LlamaServer::new(settings(url)).expect("client")
+}
+
+fn settings(url: String) -> LlmSettings {
+    LlmSettings {
         url,
         model: "local".into(),
         system_prompt: "You are Botronka.".into(),
@@ -50,8 +63,8 @@ fn client(url: String) -> LlamaServer {
         connect_timeout: Duration::from_millis(500),
         request_timeout: Duration::from_millis(800),
         retries: 2,
-    })
-    .expect("client")
+        stream: true,
+    }
 }
 
 async fn ask(url: String) -> Result<LlmDecision, LlmFailure> {
@@ -114,6 +127,20 @@ async fn a_streamed_command_says_nothing_before_it_is_judged() {
     let (decision, early) = streamed(serve(Some(sse(&pieces, false))).await).await;
     assert!(early.is_empty(), "{early:?}");
     assert_eq!(decision.expect("decision").command.as_deref(), Some("move forward"));
+}
+
+#[tokio::test]
+async fn with_streaming_off_the_whole_reply_is_asked_for_and_nothing_is_said_before_it() {
+    let reply = r#"{"type":"chat","speak":"A ladybug walks in. She orders.","command":null,"requires_trust":0}"#;
+    let (url, requests) = serve_recording(Some(completion(reply, "stop"))).await;
+    let client = LlamaServer::new(LlmSettings { stream: false, ..settings(url) }).expect("client");
+    let (sentences, mut said) = tokio::sync::mpsc::unbounded_channel();
+    let request = LlmRequest { utterance: "tell me a joke".into(), history: Vec::new() };
+    let decision = client.decide(&request, &sentences).await.expect("decision");
+    assert_eq!(decision.speak, "A ladybug walks in. She orders.");
+    assert!(said.try_recv().is_err(), "nothing said before the decision");
+    let requests = requests.lock().expect("requests");
+    assert!(!requests[0].contains(r#""stream""#), "{}", requests[0]);
 }
 
 fn completion(content: &str, finish: &str) -> String {

@@ -27,6 +27,7 @@ fn client(port: u16) -> LlmSettings {
         connect_timeout: Duration::from_millis(200),
         request_timeout: Duration::from_secs(1),
         retries: 0,
+        stream: true,
     }
 }
 
@@ -145,4 +146,54 @@ http.server.HTTPServer(("127.0.0.1", port), Health).serve_forever()
     assert_eq!(asked.lines().collect::<Vec<_>>(), ["/health"; 4], "ready once, then exactly three misses");
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(!stand_in_running(dir.path()), "the unhealthy server was stopped");
+}
+
+#[tokio::test]
+async fn once_ready_the_prompt_cache_is_warmed_with_what_every_request_begins_with() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.gguf");
+    std::fs::write(&model, b"GGUF").unwrap();
+    let log = dir.path().join("requests.log");
+    let body = format!(
+        r#"exec python3 -c '
+import sys, http.server
+port = int(sys.argv[sys.argv.index("--port") + 1])
+class Server(http.server.BaseHTTPRequestHandler):
+    def do_GET(self):
+        self.send_response(200)
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+    def do_POST(self):
+        body = self.rfile.read(int(self.headers["Content-Length"]))
+        with open("{log}", "ab") as log:
+            log.write(self.path.encode() + b" " + body + b"\n")
+        self.send_response(500)
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+    def log_message(self, *args):
+        pass
+http.server.HTTPServer(("127.0.0.1", port), Server).serve_forever()
+' "$@""#,
+        log = log.display()
+    );
+    let mut settings = settings(script(dir.path(), &body), model);
+    settings.startup_timeout = Duration::from_secs(10);
+    let ctx = ctx();
+    let shutdown = ctx.shutdown.clone();
+    let child = tokio::spawn(run_llm_server(ctx, settings));
+    let mut asked = String::new();
+    for _ in 0..100 {
+        asked = std::fs::read_to_string(&log).unwrap_or_default();
+        if !asked.is_empty() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    shutdown.cancel();
+    child.await.unwrap().expect("a failed warm-up is only a warning: the server still serves");
+    let (path, request) = asked.trim().split_once(' ').expect("one request was made");
+    assert_eq!(path, "/v1/chat/completions");
+    let request: serde_json::Value = serde_json::from_str(request).expect("JSON");
+    assert_eq!(request["messages"][0]["content"], "You are a robot.", "it begins as every request does");
+    assert_eq!(request["max_tokens"], 1);
 }

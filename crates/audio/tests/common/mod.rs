@@ -5,8 +5,14 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use botronka_audio::AudioConfig;
+use botronka_audio::echo::EchoReference;
 use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+use botronka_audio::{
+    AudioConfig, HearingSettings, LoadTranscriber, SimMicrophone, Transcriber, TurnEnd, clip_channel, run_audio_io,
+    run_stt, transcriber_slot,
+};
+use botronka_bus::{ActorContext, Bus, Event, Identity, Source, Trust};
+use tokio_util::sync::CancellationToken;
 
 /// The shipped `[audio]` section.
 pub fn default_audio() -> AudioConfig {
@@ -75,4 +81,22 @@ pub fn transcribe(whisper: &Whisper, samples: &[f32]) -> String {
 /// What whisper hears in a WAV file (any rate).
 pub fn heard(whisper: &Whisper, wav: &Path) -> String {
     transcribe(whisper, &read_wav(wav).expect("readable"))
+}
+
+/// The real `audio_io` and `stt` children on `bus` (spawned on the current runtime), hearing
+/// `microphone` through `transcriber` with cognition's end-of-turn judgement, and a friend in
+/// view, so the mic is open.
+pub fn spawn_hearing(bus: &Bus, config: &AudioConfig, transcriber: Arc<dyn Transcriber>, microphone: &SimMicrophone) {
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let (clips, inbox) = clip_channel();
+    let loaded = transcriber_slot();
+    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
+    let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
+    tokio::spawn(run_stt(ctx.clone(), HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded }));
+    let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
+    tokio::spawn(
+        async move { run_audio_io(ctx, &audio, Some(mic), clips, EchoReference::default(), Some(turn_end)).await },
+    );
+    let anna = Identity { face_present: true, name: Some("anna".into()), trust: Trust::Friend, ..Identity::nobody() };
+    bus.publish(Source::Vision, Event::IdentityObserved(anna));
 }
