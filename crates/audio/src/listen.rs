@@ -251,6 +251,8 @@ async fn listen(
         looks: LookLimits::from_config(&config.vad),
         floor: NoiseFloor::new(config.vad.noise_margin_db),
         was_moving: false,
+        relearn_due: false,
+        since_speech: u32::MAX,
     };
     let (normal, probe) = (Limits::normal(&config.vad), Limits::wake_probe(&config.vad, &config.wake));
     loop {
@@ -289,7 +291,14 @@ struct Ear {
     floor: NoiseFloor,
     /// The motors were running at the last frame.
     was_moving: bool,
+    /// The motors started: the noise floor is relearned at the next pause in speech.
+    relearn_due: bool,
+    /// Frames since the last one that was speech (the final verdict, echo gate included).
+    since_speech: u32,
 }
+
+/// Frames without speech that make a pause in someone's talking (150 ms).
+const TALK_PAUSE_FRAMES: u32 = 5;
 
 /// The robot's own voice in what the mic hears.
 struct Echo {
@@ -321,7 +330,10 @@ impl Ear {
                 () = tokio::time::sleep_until(until) => return Ok(Some(())),
                 _ = greeting_check.tick() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
-                    Some(Captured::Frame(mut frame)) => self.hear(&mut frame),
+                    Some(Captured::Frame(mut frame)) => {
+                        self.hear(&mut frame);
+                        self.heard(frame.speech);
+                    }
                     other => lost(other)?,
                 },
                 delivery = self.identities.recv() => match delivery {
@@ -333,14 +345,24 @@ impl Ear {
     }
 
     /// The noise floor's verdict on a captured frame, relearned when the motors start (their hum
-    /// is the robot's own, known from the moment it starts).
+    /// is the robot's own, known from the moment it starts). Someone talking as they start (a
+    /// "stop!" as the robot sets off) must not become the floor: the relearn waits for a pause in
+    /// their words, and until then the hum may count as speech (the floor learns it within
+    /// [`NOISE_WINDOW`](crate::vad::NOISE_WINDOW) frames anyway).
     fn hear(&mut self, frame: &mut crate::vad::Frame) {
         let moving = self.state.borrow().moving;
-        if moving && !self.was_moving {
-            self.floor.relearn();
-        }
+        self.relearn_due |= moving && !self.was_moving;
         self.was_moving = moving;
+        if self.relearn_due && self.since_speech >= TALK_PAUSE_FRAMES {
+            self.floor.relearn();
+            self.relearn_due = false;
+        }
         self.floor.judge(frame);
+    }
+
+    /// Keeps the final verdict on a frame, for telling when someone pauses.
+    fn heard(&mut self, speech: bool) {
+        self.since_speech = if speech { 0 } else { self.since_speech.saturating_add(1) };
     }
 
     fn observe(&mut self, delivery: Delivery) {
@@ -397,6 +419,7 @@ impl Ear {
                             }
                             state.tts_playing
                         };
+                        self.heard(frame.speech);
                         over_the_robot = if playing && frame.speech { over_the_robot + 1 } else { 0 };
                         if listening && self.echo.barge_in == Some(over_the_robot) {
                             tracing::info!("someone is talking over the robot");

@@ -465,3 +465,20 @@ async fn the_robots_voice_over_its_motors_hum_is_no_speech_and_a_person_over_bot
     robot.mic.speak_at(30, 30_000);
     robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::BargeIn)).await;
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_person_talking_as_the_motors_start_is_heard_their_words_never_become_the_noise_floor() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "stop" }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    // "stop!" as the robot sets off: their words, then the motors' hum.
+    robot.mic.speak_at(15, 8_000);
+    robot.mic.speak_at(60, 2_000);
+    tokio::time::sleep(Duration::from_millis(95)).await;
+    robot.bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    robot.probe.expect(Duration::from_secs(5), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
+    robot
+        .probe
+        .expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { text, .. } if text == "stop"))
+        .await;
+}
