@@ -110,7 +110,12 @@ fn measure(recording: &[Envelope], speech_ends: &[Duration]) -> Figures {
     for (end, words) in speech_ends.iter().zip(SAID.iter().map(|(_, words)| *words).cycle()) {
         let Some(heard) = after(*end, &|event| matches!(event, Event::UtteranceTranscribed { .. })) else { continue };
         if words == "stop" {
-            // Only a stop heard while the wheels turned (not one before a slow start).
+            // Only a stop heard as one while the wheels turned (not one before a slow start, nor
+            // one garbled by the robot's own words over it: "Stomping Ford.").
+            let Event::UtteranceTranscribed { text, .. } = &heard.event else { continue };
+            if !text.to_lowercase().contains("stop") {
+                continue;
+            }
             let moving = recording
                 .iter()
                 .take_while(|envelope| envelope.seq < heard.seq)
