@@ -315,6 +315,7 @@ fn chat(
         trust,
         owner_in_view: is_owner,
         owner_alone: is_owner,
+        alone: true,
         owner_recently_seen: is_owner,
     };
     let mut pending = None;

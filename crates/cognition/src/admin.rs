@@ -6,9 +6,10 @@
 //!  "yes" while Pending and the OWNER alone in view ─▶ Register{Anna, GUEST} on the people desk
 //!  "yes" while Pending and anyone beside the OWNER ─▶ "Owner, please step in front of me alone…"
 //!  "no" while Pending ─▶ dropped          Pending expired ─▶ "yes" is an ordinary utterance
-//!  "register Anna as a friend" ─▶ OWNER only (the newcomer is in view too)
+//!  "register Anna as a friend" ─▶ OWNER only: alone, done; with anyone else in view (who may be
+//!        the one speaking) asked back ─▶ Pending, and the "yes" needs the OWNER alone
 //!  "make Anna a friend" / "demote Anna to guest" / "forget Anna" ─▶ the OWNER alone in view
-//!  "forget me" ─▶ the recognised speaker only
+//!  "forget me" ─▶ the recognised speaker alone in view
 //! ```
 //!
 //! Everything is decided from the state store's identity, never from the utterance: saying "I am
@@ -133,6 +134,8 @@ pub struct Present {
     pub owner_in_view: bool,
     /// The OWNER is stably the primary face and the only face in view.
     pub owner_alone: bool,
+    /// One face is in view: whoever speaks is the primary face.
+    pub alone: bool,
     /// An OWNER is in view or was within `owner_approval_window_s`.
     pub owner_recently_seen: bool,
 }
@@ -238,9 +241,14 @@ pub fn plan_admin(
         }
         AdminIntent::Register { name, trust } => match name {
             Err(error) => bad_name(&error),
-            Ok(name) => AdminStep::Change {
+            Ok(name) if present.owner_alone => AdminStep::Change {
                 first: Some(format!("{name}, please look at me.")),
                 change: PeopleChange::Register { name, trust },
+            },
+            // The newcomer beside the owner could be the one asking ("register Eve as an owner").
+            Ok(name) => AdminStep::Ask {
+                question: format!("Owner, shall I register {name} as {}?", article(trust)),
+                pending: Pending { name, trust, asked_at: now },
             },
         },
         AdminIntent::SetTrust { name, trust } => match name {
@@ -251,6 +259,10 @@ pub fn plan_admin(
             Err(error) => bad_name(&error),
             Ok(name) => AdminStep::Change { first: None, change: PeopleChange::Forget { name } },
         },
+        // With anyone else in view "forget me" may not be the recognised face's words.
+        AdminIntent::ForgetMe if present.person.is_some() && !present.alone => {
+            AdminStep::Say("Please step in front of me alone and say it again.".into())
+        }
         AdminIntent::ForgetMe => match present.person.as_deref().map(PersonName::parse) {
             Some(Ok(name)) => AdminStep::Change { first: None, change: PeopleChange::Forget { name } },
             _ => AdminStep::Say("I do not know you, so there is nothing to forget.".into()),
@@ -339,10 +351,19 @@ mod tests {
         assert_eq!(error.problem, "expected one to three words");
     }
 
-    /// Who is in view: the primary face `person` with `trust`; an OWNER primary is alone in view.
+    /// Who is in view: the primary face `person` with `trust`, alone unless it is a stranger (who
+    /// is seen with the owner when `owner_in_view`).
     fn present(person: Option<&str>, trust: Trust, owner_in_view: bool, owner_recently_seen: bool) -> Present {
+        let alone = person.is_some() || !owner_in_view;
         let owner_alone = trust == Trust::Owner && owner_in_view;
-        Present { person: person.map(str::to_owned), trust, owner_in_view, owner_alone, owner_recently_seen }
+        Present { person: person.map(str::to_owned), trust, owner_in_view, owner_alone, alone, owner_recently_seen }
+    }
+
+    /// `present` with someone else in view too.
+    fn with_someone(mut present: Present) -> Present {
+        present.alone = false;
+        present.owner_alone = false;
+        present
     }
 
     const TIMEOUT: Duration = Duration::from_secs(20);
@@ -372,8 +393,7 @@ mod tests {
             plan_admin(AdminIntent::Yes, &stranger_with_owner, &mut pending, Duration::from_secs(2), TIMEOUT);
         assert_eq!(not_alone, Some(AdminStep::Say(STEP_IN_ALONE.into())));
         assert!(pending.is_some(), "still waiting for the owner");
-        let mut owner_with_guest = present(Some("Yassine"), Trust::Owner, true, true);
-        owner_with_guest.owner_alone = false;
+        let owner_with_guest = with_someone(present(Some("Yassine"), Trust::Owner, true, true));
         let not_alone = plan_admin(AdminIntent::Yes, &owner_with_guest, &mut pending, Duration::from_secs(2), TIMEOUT);
         assert_eq!(not_alone, Some(AdminStep::Say(STEP_IN_ALONE.into())));
         // The owner alone in front of the robot says yes.
@@ -445,6 +465,52 @@ mod tests {
             plan_admin(AdminIntent::ForgetMe, &stranger, &mut pending, Duration::ZERO, TIMEOUT),
             Some(AdminStep::Say(_))
         ));
+    }
+
+    #[test]
+    fn the_owner_alone_registers_at_once_and_beside_someone_who_may_be_asking_confirms_alone() {
+        let owner = present(Some("Yassine"), Trust::Owner, true, true);
+        let mut pending = None;
+        let register = parse_admin("register Bob as a friend").unwrap();
+        assert_eq!(
+            plan_admin(register, &owner, &mut pending, Duration::ZERO, TIMEOUT),
+            Some(AdminStep::Change {
+                first: Some("Bob, please look at me.".into()),
+                change: PeopleChange::Register { name: name("Bob"), trust: Trust::Friend },
+            })
+        );
+        // Eve stands beside the owner and asks herself.
+        let owner_with_eve = with_someone(owner.clone());
+        let asked = plan_admin(
+            parse_admin("register eve as an owner").unwrap(),
+            &owner_with_eve,
+            &mut pending,
+            Duration::ZERO,
+            TIMEOUT,
+        );
+        let Some(AdminStep::Ask { question, pending: waiting }) = asked else { panic!("asked back: {asked:?}") };
+        assert_eq!(question, "Owner, shall I register Eve as an owner?");
+        pending = Some(waiting);
+        let her_yes = plan_admin(AdminIntent::Yes, &owner_with_eve, &mut pending, Duration::from_secs(1), TIMEOUT);
+        assert_eq!(her_yes, Some(AdminStep::Say(STEP_IN_ALONE.into())), "a yes beside the owner may be hers");
+        let owners_yes = plan_admin(AdminIntent::Yes, &owner, &mut pending, Duration::from_secs(2), TIMEOUT);
+        assert!(matches!(
+            owners_yes,
+            Some(AdminStep::Change { change: PeopleChange::Register { trust: Trust::Owner, .. }, .. })
+        ));
+    }
+
+    #[test]
+    fn beside_someone_the_owner_changes_and_forgets_nobody_and_forget_me_needs_the_speaker_alone() {
+        let owner_with_eve = with_someone(present(Some("Yassine"), Trust::Owner, true, true));
+        let mut pending = None;
+        for text in ["make eve an owner", "promote eve to friend", "demote anna to guest", "forget anna", "forget me"] {
+            let step = plan_admin(parse_admin(text).unwrap(), &owner_with_eve, &mut pending, Duration::ZERO, TIMEOUT);
+            assert!(matches!(step, Some(AdminStep::Say(_))), "{text:?}: {step:?}");
+        }
+        let anna_with_bob = with_someone(present(Some("Anna"), Trust::Guest, false, false));
+        let forget_me = plan_admin(AdminIntent::ForgetMe, &anna_with_bob, &mut pending, Duration::ZERO, TIMEOUT);
+        assert!(matches!(forget_me, Some(AdminStep::Say(_))), "Bob may be the one asking: {forget_me:?}");
     }
 
     #[test]

@@ -111,6 +111,7 @@ pub async fn run_agent(
             trust: state.trust,
             owner_in_view: state.owner_in_view,
             owner_alone: state.owner_alone(),
+            alone: state.faces_in_view == 1,
             owner_recently_seen: state.owner_seen_within(now, settings.people.owner_approval_window),
         };
         let admin = parse_admin(text)
