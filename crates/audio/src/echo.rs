@@ -7,9 +7,9 @@
 //! rule per frame — a frame no louder than `echo_ratio` of the loudest sample the speaker played
 //! within `echo_reach_ms` before it is the robot's own voice coming back (the speaker-to-mic path
 //! loses at least that much), and is no speech to the VAD, so echo alone never opens or prolongs
-//! a recording; a louder frame is someone else talking. The room's steady noise adds to the echo
-//! (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice over
-//! its own motors' hum is still its own. The sound itself is not cancelled: a
+//! a recording; a louder frame is someone else talking. While the motors run their hum adds to the
+//! echo (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice
+//! over its own hum is still its own. The sound itself is not cancelled: a
 //! recording that a person's words opened keeps the echo under them, whose words
 //! [`own_voice`](crate::own_voice) takes out of the transcript, and the barge-in cuts the phrase
 //! within `barge_in_ms` of their first unexplained speech.

@@ -404,12 +404,15 @@ impl Ear {
                         self.hear(&mut frame);
                         let playing = {
                             let state = self.state.borrow();
+                            // The motors' hum under the robot's voice; without them the floor would
+                            // be the echo itself while the robot talks on, and blunt the barge-in.
+                            let hum = if state.moving { self.floor.peak() } else { 0.0 };
                             let echo = self.echo.gate.explains(
                                 &self.echo.played,
                                 &frame.samples,
                                 self.echo.frame,
                                 Instant::now(),
-                                self.floor.peak(),
+                                hum,
                             );
                             if state.mic_muted() {
                                 frame.silence();

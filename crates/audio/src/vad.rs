@@ -229,7 +229,7 @@ impl NoiseFloor {
     }
 
     /// The steady noise's peak (0..1): the least of the recent frames' peaks, 0 before any frame.
-    /// The echo gate allows for it (the motors' hum under the robot's voice).
+    /// The echo gate allows for it while the motors run (their hum under the robot's voice).
     pub fn peak(&self) -> f32 {
         self.recent.iter().map(|(_, peak)| *peak).reduce(f32::min).unwrap_or(0.0)
     }
