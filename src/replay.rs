@@ -130,7 +130,8 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
                 replayed_motion.push((at, MotionFact::Moving(moving)));
             }
         };
-        while let Some(next) = [core.next_deadline(), Some(last_tick + motion.loop_period)].into_iter().flatten().min()
+        while let Some(next) =
+            [core.next_deadline(state.range.as_ref()), Some(last_tick + motion.loop_period)].into_iter().flatten().min()
         {
             if next > now {
                 break;

@@ -99,6 +99,34 @@ impl MotionRules {
             RangeReading::BeyondRange { .. } => None,
         }
     }
+
+    /// When [`Self::forward_blocked`] must be asked again if no reading comes: the first millisecond
+    /// at which the gap predicted from this reading is at the limit, or the reading is stale. `None`
+    /// when forward motion is blocked by the reading already (a fault, a missing reading).
+    pub fn forward_check_at(
+        &self,
+        range: Option<&TimedRange>,
+        own_cm_per_s: f64,
+        obstacle_cm_per_s: f64,
+    ) -> Option<Duration> {
+        let range = range?;
+        let stale = range.at + self.stale_after + Duration::from_millis(1);
+        match range.reading {
+            RangeReading::Measured { cm } if cm.is_finite() => {
+                let closing = own_cm_per_s + obstacle_cm_per_s.max(0.0);
+                let margin = f64::from(cm) - self.forward_limit_cm(obstacle_cm_per_s);
+                if closing <= 0.0 {
+                    return Some(stale);
+                }
+                // Rounded up to the next whole millisecond: at that instant the prediction is past the limit.
+                let millis = (margin.max(0.0) / closing * 1000.0).floor() + 1.0;
+                let crossing = Duration::try_from_secs_f64(millis / 1000.0).map_or(stale, |gap| range.at + gap);
+                Some(crossing.min(stale))
+            }
+            RangeReading::BeyondRange { .. } => Some(stale),
+            RangeReading::Measured { .. } | RangeReading::Fault { .. } => None,
+        }
+    }
 }
 
 /// What the core is told.
@@ -166,12 +194,18 @@ impl MotionCore {
     }
 
     fn forward_blocked(&self, now: Duration, range: Option<&TimedRange>) -> Option<(RefusalKind, String)> {
-        let own_speed = if self.drive.is_some_and(|drive| drive.command == WheelCommand::Forward) {
-            self.rules.cm_per_s
-        } else {
-            0.0
-        };
-        self.rules.forward_blocked(now, range, own_speed, self.approach.closing_cm_per_s() - own_speed)
+        let (own, obstacle) = self.speeds();
+        self.rules.forward_blocked(now, range, own, obstacle)
+    }
+
+    /// The robot's own speed towards what is ahead, and the obstacle's own approach, cm/s.
+    fn speeds(&self) -> (f64, f64) {
+        let own = if self.forward() { self.rules.cm_per_s } else { 0.0 };
+        (own, self.approach.closing_cm_per_s() - own)
+    }
+
+    fn forward(&self) -> bool {
+        self.drive.is_some_and(|drive| drive.command == WheelCommand::Forward)
     }
 
     pub fn rules(&self) -> &MotionRules {
@@ -187,9 +221,15 @@ impl MotionCore {
         self.follow.is_some()
     }
 
-    /// The next moment a tick must happen even if nothing else does: the end of the current lease.
-    pub fn next_deadline(&self) -> Option<Duration> {
-        self.drive.map(|drive| drive.until)
+    /// The next moment a tick must happen even if nothing else does: the end of the current lease,
+    /// and while driving forward, the moment the gap predicted from `range` (the latest reading)
+    /// reaches the limit or the reading goes stale, so an interlock stop never waits for the loop's
+    /// next period.
+    pub fn next_deadline(&self, range: Option<&TimedRange>) -> Option<Duration> {
+        let drive = self.drive?;
+        let (own, obstacle) = self.speeds();
+        let interlock = self.forward().then(|| self.rules.forward_check_at(range, own, obstacle)).flatten();
+        Some(interlock.map_or(drive.until, |at| at.min(drive.until)))
     }
 
     /// Advances the machine; `range` is the latest reading from the state `watch`.
@@ -506,7 +546,7 @@ mod tests {
         let out = core.step(MS(0), plan(MotionAction::Forward, None), Some(&at(100.0, 0)));
         assert_eq!(wheels(&out), [WheelCommand::Forward]);
         assert!(out.contains(&Output::Steer(0)), "forward centres the steering");
-        assert_eq!(core.next_deadline(), Some(MS(800)));
+        assert_eq!(core.next_deadline(Some(&at(100.0, 700))), Some(MS(800)), "far and fresh: the lease ends first");
         assert!(wheels(&core.step(MS(799), Input::Tick, Some(&at(100.0, 700)))).is_empty());
         assert_eq!(wheels(&core.step(MS(800), Input::Tick, Some(&at(100.0, 800)))), [WheelCommand::Stop]);
         assert!(!core.driving());
@@ -516,11 +556,11 @@ mod tests {
     fn stated_durations_are_capped_and_turns_default_shorter() {
         let mut core = MotionCore::new(rules());
         core.step(MS(0), plan(MotionAction::Right, Some(100.0)), None);
-        assert_eq!(core.next_deadline(), Some(Duration::from_secs(5)));
+        assert_eq!(core.next_deadline(None), Some(Duration::from_secs(5)));
         let out = core.step(MS(0), plan(MotionAction::Left, None), None);
         assert_eq!(wheels(&out), [WheelCommand::SpinLeft]);
         assert!(out.contains(&Output::Steer(-1)));
-        assert_eq!(core.next_deadline(), Some(MS(600)));
+        assert_eq!(core.next_deadline(None), Some(MS(600)));
     }
 
     #[test]
@@ -615,6 +655,44 @@ mod tests {
     }
 
     #[test]
+    fn the_loop_is_woken_the_millisecond_the_predicted_gap_reaches_the_limit() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(26.0, 0)));
+        // 3.5 cm above the 22.5 cm limit at 25 cm/s: 140 ms, not the loop's next period.
+        let deadline = core.next_deadline(Some(&at(26.0, 0))).expect("driving");
+        assert_eq!(deadline, MS(141));
+        assert!(core.step(MS(139), Input::Tick, Some(&at(26.0, 0))).is_empty());
+        assert_eq!(wheels(&core.step(deadline, Input::Tick, Some(&at(26.0, 0)))), [WheelCommand::Stop]);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_interlock_deadline_is_never_late_and_never_early(
+            cm in 0.0f32..400.0,
+            reading_ms in 0u64..10_000,
+            own in 1.0f64..60.0,
+            obstacle in -20.0f64..60.0,
+        ) {
+            let rules = rules();
+            let reading = at(cm, reading_ms);
+            let deadline = rules.forward_check_at(Some(&reading), own, obstacle).expect("a measured reading");
+            proptest::prop_assert!(rules.forward_blocked(deadline, Some(&reading), own, obstacle).is_some());
+            if let Some(before) = deadline.checked_sub(MS(2)).filter(|before| *before >= reading.at) {
+                proptest::prop_assert!(rules.forward_blocked(before, Some(&reading), own, obstacle).is_none());
+            }
+        }
+    }
+
+    #[test]
+    fn without_new_readings_the_loop_is_woken_when_the_last_one_goes_stale() {
+        let mut core = MotionCore::new(rules());
+        core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(200.0, 0)));
+        assert_eq!(core.next_deadline(Some(&at(200.0, 0))), Some(MS(301)));
+        let beyond = TimedRange { reading: RangeReading::BeyondRange { max_cm: 300.0 }, at: MS(100) };
+        assert_eq!(core.next_deadline(Some(&beyond)), Some(MS(401)), "nothing in range goes stale too");
+    }
+
+    #[test]
     fn a_range_that_goes_stale_stops_a_forward_drive() {
         let mut core = MotionCore::new(rules());
         core.step(MS(0), plan(MotionAction::Forward, Some(3.0)), Some(&at(200.0, 0)));
@@ -639,7 +717,7 @@ mod tests {
         assert!(wheels(&core.step(MS(100), Input::Tick, Some(&at(84.0, 100)))).is_empty());
         // The person walked away: a forward pulse of 500 ms.
         assert_eq!(wheels(&core.step(MS(200), Input::Tick, Some(&at(100.0, 200)))), [WheelCommand::Forward]);
-        assert_eq!(core.next_deadline(), Some(MS(700)));
+        assert_eq!(core.next_deadline(Some(&at(100.0, 600))), Some(MS(700)));
         assert_eq!(
             wheels(&core.step(MS(700), Input::Tick, Some(&at(90.0, 700)))),
             [WheelCommand::Stop, WheelCommand::Forward],
@@ -667,7 +745,7 @@ mod tests {
         let mut close = MotionCore::new(MotionRules { stop_distance_cm: 50.0, ..rules() });
         let out = close.step(MS(0), plan(MotionAction::Follow, None), Some(&at(40.0, 0)));
         assert_eq!(wheels(&out), [WheelCommand::Backward]);
-        assert!(close.driving() && close.next_deadline() == Some(MS(500)));
+        assert!(close.driving() && close.next_deadline(Some(&at(40.0, 0))) == Some(MS(500)));
     }
 
     fn follow_at(target_cm: f64) -> Input {
@@ -703,17 +781,21 @@ mod tests {
             wheels(&core.step(MS(0), plan(MotionAction::Backward, Some(5.0)), Some(&clear))),
             [WheelCommand::Backward]
         );
-        assert_eq!(core.next_deadline(), Some(Duration::from_secs(1)), "5 s asked, 1 s driven: nothing sees behind");
+        assert_eq!(
+            core.next_deadline(Some(&clear)),
+            Some(Duration::from_secs(1)),
+            "5 s asked, 1 s driven: nothing sees behind"
+        );
         let mut core = MotionCore::new(MotionRules { max_backward: MS(200), ..rules() });
         core.step(MS(0), follow_at(100.0), Some(&at(100.0, 0)));
         assert_eq!(wheels(&core.step(MS(100), Input::Tick, Some(&at(60.0, 100)))), [WheelCommand::Backward]);
-        assert_eq!(core.next_deadline(), Some(MS(300)), "a short step back, not a 500 ms pulse");
+        assert_eq!(core.next_deadline(Some(&at(60.0, 100))), Some(MS(300)), "a short step back, not a 500 ms pulse");
         assert_eq!(
             wheels(&core.step(MS(1000), Input::Tick, Some(&at(140.0, 1000)))),
             [WheelCommand::Stop, WheelCommand::Forward],
             "forward pulses keep their length"
         );
-        assert_eq!(core.next_deadline(), Some(MS(1500)));
+        assert_eq!(core.next_deadline(Some(&at(140.0, 1400))), Some(MS(1500)));
     }
 
     #[test]

@@ -71,7 +71,7 @@ pub async fn run_motion(
     let mut published_moving = false;
     let started = ctx.bus.started();
     loop {
-        let lease_end = core.next_deadline().map(|at| started + at);
+        let deadline = core.next_deadline(state.borrow().range.as_ref()).map(|at| started + at);
         // The plan this step answers: its turn and action, so the answer lands in the asking turn.
         let mut answering: Option<(Option<TurnId>, MotionAction)> = None;
         let input = tokio::select! {
@@ -102,7 +102,7 @@ pub async fn run_motion(
                     continue;
                 }
             },
-            () = sleep_until(lease_end.unwrap_or_else(Instant::now)), if lease_end.is_some() => Input::Tick,
+            () = sleep_until(deadline.unwrap_or_else(Instant::now)), if deadline.is_some() => Input::Tick,
             changed = state.changed() => match changed {
                 Ok(()) => Input::Tick,
                 Err(_) => break,
