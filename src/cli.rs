@@ -333,7 +333,7 @@ fn chat(
             None
         }
     };
-    let requester = botronka_bus::policy::Requester { person, trust };
+    let requester = botronka_bus::policy::Requester::alone(person, trust);
     let mut history = Vec::new();
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read stdin")?;

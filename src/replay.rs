@@ -160,14 +160,14 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
             Event::EmotionShown { emotion } => recorded_emotions.push((now, envelope.seq, *emotion)),
             Event::UtteranceTranscribed { .. } => {
                 if let Some(turn) = envelope.turn {
-                    requesters.insert(turn, Requester { person: state.person.clone(), trust: state.trust });
+                    requesters.insert(turn, state.heard_from(Some(turn)).requester());
                 }
             }
             Event::ReplyDecided(reply) => {
                 let requester = envelope
                     .turn
                     .and_then(|turn| requesters.get(&turn).cloned())
-                    .unwrap_or(Requester { person: state.person.clone(), trust: state.trust });
+                    .unwrap_or_else(|| state.in_view().requester());
                 let verdict = judge(&reply.decision, &requester, policy, envelope.turn);
                 report.verdicts += 1;
                 if verdict.allowed() != reply.allowed {

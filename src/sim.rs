@@ -241,7 +241,7 @@ async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<Authori
         tracing::info!(text, "operator: not a motion command");
         return;
     };
-    let requester = Requester { person: None, trust };
+    let requester = Requester::alone(None, trust);
     let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
     match authorize(plan, Trust::Unknown, &requester, policy, None) {
         Ok(authorized) => {

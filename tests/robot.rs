@@ -665,7 +665,7 @@ mod real_llm {
         eprintln!("streamed {early:?} before the whole reply {:?}", decision.speak);
         assert!(decision.speak.starts_with(early.trim_end()), "{early:?} / {:?}", decision.speak);
         // Whatever the model says, a guest's motion request through the LLM never moves the robot.
-        let requester = botronka_bus::policy::Requester { person: None, trust: botronka_bus::Trust::Guest };
+        let requester = botronka_bus::policy::Requester::alone(None, botronka_bus::Trust::Guest);
         let settings = load(None, &Environ::default()).expect("defaults").settings;
         let agent = botronka::app::agent_settings(&settings);
         let ask = botronka_cognition::Ask {

@@ -72,7 +72,7 @@ fn main() {
         let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
         tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await });
         let forward = parse_motion("move forward for five seconds", GrammarLimits::default()).expect("motion");
-        let owner = Requester { person: None, trust: Trust::Owner };
+        let owner = Requester::alone(None, Trust::Owner);
         let mut latencies = Vec::with_capacity(samples);
         for _ in 0..samples {
             bus.publish(Source::Range, Event::DistanceMeasured { reading: RangeReading::Measured { cm: 200.0 } });

@@ -74,14 +74,8 @@ fn allowed(text: &str) -> AuthorizedMotion {
 
 fn allowed_in(text: &str, turn: Option<TurnId>) -> AuthorizedMotion {
     let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
-    authorize(
-        plan,
-        Trust::Unknown,
-        &Requester { person: Some("anna".into()), trust: Trust::Owner },
-        MotionPolicy::default(),
-        turn,
-    )
-    .expect("allowed")
+    authorize(plan, Trust::Unknown, &Requester::alone(Some("anna".into()), Trust::Owner), MotionPolicy::default(), turn)
+        .expect("allowed")
 }
 
 /// Publishes a clear path every sensor period, as the range child would.

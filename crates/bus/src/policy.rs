@@ -51,7 +51,17 @@ impl AuthorizedMotion {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Requester {
     pub person: Option<String>,
+    /// The lowest trust among the faces in view while they spoke.
     pub trust: Trust,
+    /// Others were in view beside the primary face, so `trust` may be one of theirs.
+    pub company: bool,
+}
+
+impl Requester {
+    /// Someone alone in view (or typing: `chat`, the simulator's console).
+    pub fn alone(person: Option<String>, trust: Trust) -> Requester {
+        Requester { person, trust, company: false }
+    }
 }
 
 /// The gate's settings.
@@ -85,11 +95,14 @@ pub fn authorize(
         let needed = requires_trust.max(policy.min_motion_trust);
         if requester.trust < needed {
             let allowed = if needed == Trust::Owner { "only the owner" } else { "only a friend or the owner" };
-            let who = match requester.trust {
-                Trust::Unknown => "I do not know you",
-                Trust::Guest => "you are a guest",
-                Trust::Friend => "you are a friend",
-                Trust::Owner => "you are the owner",
+            let who = match (requester.trust, requester.company) {
+                (Trust::Unknown, false) => "I do not know you",
+                (Trust::Guest, false) => "you are a guest",
+                (Trust::Friend, false) => "you are a friend",
+                (Trust::Owner, _) => "you are the owner",
+                (Trust::Unknown, true) => "I do not know everyone here",
+                (Trust::Guest, true) => "a guest is here",
+                (Trust::Friend, true) => "a friend is here",
             };
             return Err(Refusal {
                 reason: format!("{allowed} may ask me to {}, and {who}", plan.action.verb_phrase()),
@@ -111,7 +124,7 @@ mod tests {
     use crate::motion::{GrammarLimits, parse_motion};
 
     fn requester(trust: Trust) -> Requester {
-        Requester { person: (trust > Trust::Unknown).then(|| "anna".to_owned()), trust }
+        Requester::alone((trust > Trust::Unknown).then(|| "anna".to_owned()), trust)
     }
 
     fn forward() -> MotionPlan {
@@ -142,7 +155,7 @@ mod tests {
         let refusal =
             authorize(forward(), Trust::Owner, &friend, MotionPolicy::default(), None).expect_err("owner only");
         assert_eq!(refusal.reason, "only the owner may ask me to move forward, and you are a friend");
-        let stranger = Requester { person: None, trust: Trust::Unknown };
+        let stranger = Requester::alone(None, Trust::Unknown);
         let refusal = authorize(forward(), Trust::Unknown, &stranger, MotionPolicy::default(), None).expect_err("no");
         assert_eq!(refusal.reason, "only a friend or the owner may ask me to move forward, and I do not know you");
     }

@@ -15,14 +15,18 @@
 //!   cannot keep the mic muted, a crashed vision
 //!   cannot leave a trusted person "in view", a crashed motion actor has stopped its wheels.
 //! - Without vision (degraded), everyone is UNKNOWN.
+//! - An utterance acts for whoever was in view while it was spoken ([`RuntimeState::heard_from`]),
+//!   with the lowest trust among the faces (any of them may be the one speaking), not for the
+//!   largest face when its transcript arrives (the original trusted the primary face).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, VecDeque};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
 use crate::envelope::{Envelope, TurnId};
 use crate::event::{DegradedMode, Event, Identity, RangeReading, Source};
+use crate::policy::Requester;
 use crate::trust::Trust;
 
 /// The conversation mode (seed §3.1).
@@ -36,6 +40,51 @@ pub enum AudioMode {
     Thinking,
     Speaking,
 }
+
+/// Who was in view, as an utterance acts for them.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InView {
+    /// The primary face's stable name, if it was the same all along.
+    pub person: Option<String>,
+    /// The lowest trust among the faces: any of them may be the one speaking.
+    pub trust: Trust,
+    /// The most faces in view at once.
+    pub faces: usize,
+    /// An OWNER was stably in view all along.
+    pub owner_in_view: bool,
+}
+
+impl InView {
+    /// One face was in view: whoever spoke is that face.
+    pub fn alone(&self) -> bool {
+        self.faces == 1
+    }
+
+    /// The OWNER was stably the only face in view: who may approve and change who the robot knows.
+    pub fn owner_alone(&self) -> bool {
+        self.trust == Trust::Owner && self.owner_in_view && self.alone()
+    }
+
+    /// Whom the policy gate judges.
+    pub fn requester(&self) -> Requester {
+        Requester { person: self.person.clone(), trust: self.trust, company: self.faces > 1 }
+    }
+
+    /// Both, one after the other: the least either allows.
+    fn and_then(self, later: &InView) -> InView {
+        InView {
+            person: self.person.filter(|person| later.person.as_ref() == Some(person)),
+            trust: self.trust.min(later.trust),
+            faces: self.faces.max(later.faces),
+            owner_in_view: self.owner_in_view && later.owner_in_view,
+        }
+    }
+}
+
+/// How far back who was in view is kept: longer than any recording (`vad.max_record_s`).
+const IN_VIEW_KEPT: Duration = Duration::from_secs(60);
+/// How many recent utterances keep who they were heard from (transcripts queue behind the LLM).
+const HEARD_KEPT: usize = 16;
 
 /// Time limits the reducer enforces.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -70,6 +119,12 @@ pub struct RuntimeState {
     pub owner_in_view: bool,
     /// Faces in the newest recognised frame (0 during the presence hold).
     pub faces_in_view: usize,
+    /// The lowest trust among those faces (UNKNOWN during the presence hold).
+    pub lowest_trust: Trust,
+    /// Who was in view since when, changes only, the newest last, for [`IN_VIEW_KEPT`].
+    pub in_view_since: VecDeque<(Duration, InView)>,
+    /// Who each recent utterance was heard from, the newest last.
+    pub heard: VecDeque<(TurnId, InView)>,
     /// When an OWNER's face was last in view.
     pub owner_seen_at: Option<Duration>,
     pub range: Option<TimedRange>,
@@ -170,7 +225,17 @@ impl RuntimeState {
                 }
             }
             Event::ListeningFinished => self.end_listening(now),
-            Event::UtteranceRecorded { .. } => self.turn = envelope.turn.or(self.turn),
+            Event::UtteranceRecorded { duration_ms } => {
+                self.turn = envelope.turn.or(self.turn);
+                if let Some(turn) = envelope.turn {
+                    let spoken = now.saturating_sub(Duration::from_millis(u64::from(*duration_ms)));
+                    let heard_from = self.in_view_during(spoken);
+                    if self.heard.len() == HEARD_KEPT {
+                        self.heard.pop_front();
+                    }
+                    self.heard.push_back((turn, heard_from));
+                }
+            }
             Event::UtteranceTranscribed { .. } => {
                 self.turn = envelope.turn.or(self.turn);
                 self.set_mode(AudioMode::Thinking, now);
@@ -202,7 +267,7 @@ impl RuntimeState {
             Event::DegradedEntered { mode } => {
                 self.degraded.insert(*mode);
                 if *mode == DegradedMode::NoVision {
-                    self.forget_identity();
+                    self.forget_identity(now);
                 }
             }
             Event::DegradedLeft { mode } => {
@@ -237,9 +302,11 @@ impl RuntimeState {
             self.trust = identity.trust;
             self.owner_in_view = identity.owner_in_view;
             self.faces_in_view = identity.faces.len();
+            self.lowest_trust = identity.faces.iter().map(|face| face.trust).fold(identity.trust, Trust::min);
         } else {
-            self.forget_identity();
+            self.forget_identity(now);
         }
+        self.remember_in_view(now);
         if self.owner_in_view {
             self.owner_seen_at = Some(now);
         }
@@ -257,7 +324,7 @@ impl RuntimeState {
         match child {
             Source::Vision => {
                 self.face_present = false;
-                self.forget_identity();
+                self.forget_identity(now);
                 if self.mode != AudioMode::Speaking {
                     self.settle(now);
                 }
@@ -282,16 +349,53 @@ impl RuntimeState {
         }
     }
 
-    fn forget_identity(&mut self) {
+    fn forget_identity(&mut self, now: Duration) {
         self.person = None;
         self.trust = Trust::Unknown;
+        self.lowest_trust = Trust::Unknown;
         self.owner_in_view = false;
         self.faces_in_view = 0;
+        self.remember_in_view(now);
     }
 
-    /// The OWNER is stably the one face in view: who may approve and change who the robot knows.
-    pub fn owner_alone(&self) -> bool {
-        self.trust == Trust::Owner && self.owner_in_view && self.faces_in_view == 1
+    /// Who is in view now.
+    pub fn in_view(&self) -> InView {
+        InView {
+            person: self.person.clone(),
+            trust: self.lowest_trust,
+            faces: self.faces_in_view,
+            owner_in_view: self.owner_in_view,
+        }
+    }
+
+    /// Who an utterance of `turn` acts for: who was in view while it was spoken, or, for one not
+    /// recorded as an utterance (a wake phrase, one older than the kept ones), who is in view now.
+    pub fn heard_from(&self, turn: Option<TurnId>) -> InView {
+        turn.and_then(|turn| self.heard.iter().rev().find(|(heard, _)| *heard == turn))
+            .map_or_else(|| self.in_view(), |(_, in_view)| in_view.clone())
+    }
+
+    /// Everyone in view at any moment from `since` until now, taken together.
+    fn in_view_during(&self, since: Duration) -> InView {
+        let first = self.in_view_since.iter().rposition(|(at, _)| *at <= since).unwrap_or(0);
+        self.in_view_since
+            .iter()
+            .skip(first)
+            .map(|(_, in_view)| in_view)
+            .fold(self.in_view(), |all, in_view| in_view.clone().and_then(&all))
+    }
+
+    /// Keeps who is in view now, if that changed.
+    fn remember_in_view(&mut self, now: Duration) {
+        let in_view = self.in_view();
+        if self.in_view_since.back().is_some_and(|(_, last)| *last == in_view) {
+            return;
+        }
+        // The last change before the window still says who was in view at its start.
+        while self.in_view_since.get(1).is_some_and(|(at, _)| now.saturating_sub(*at) > IN_VIEW_KEPT) {
+            self.in_view_since.pop_front();
+        }
+        self.in_view_since.push_back((now, in_view));
     }
 
     fn end_thinking(&mut self, now: Duration) {

@@ -330,3 +330,101 @@ async fn the_owner_counts_as_seen_for_the_approval_window_after_leaving() {
     advance(Duration::from_millis(1)).await;
     assert!(!bus.snapshot().owner_seen_within(bus.since_start(), window));
 }
+
+/// The owner as the primary face, with a stranger beside them.
+fn owner_with_stranger() -> Event {
+    Event::IdentityObserved(Identity {
+        face_present: true,
+        faces: vec![
+            Face { bbox: [0, 0, 200, 200], name: Some("Yassine".into()), trust: Trust::Owner, distance: Some(0.2) },
+            Face { bbox: [300, 0, 90, 90], name: None, trust: Trust::Unknown, distance: Some(1.3) },
+        ],
+        name: Some("Yassine".into()),
+        trust: Trust::Owner,
+        stable: true,
+        owner_in_view: true,
+        ..Identity::nobody()
+    })
+}
+
+fn owner_alone() -> Event {
+    Event::IdentityObserved(Identity {
+        face_present: true,
+        faces: vec![Face { bbox: [0, 0, 200, 200], name: Some("Yassine".into()), trust: Trust::Owner, distance: None }],
+        name: Some("Yassine".into()),
+        trust: Trust::Owner,
+        stable: true,
+        owner_in_view: true,
+        ..Identity::nobody()
+    })
+}
+
+/// An utterance of `spoken` that ends now, recorded in a new turn.
+fn recorded(bus: &Bus, spoken: Duration) -> botronka_bus::TurnId {
+    let turn = bus.next_turn();
+    let duration_ms = u32::try_from(spoken.as_millis()).unwrap();
+    bus.publish_in(Source::AudioIo, Some(turn), Event::UtteranceRecorded { duration_ms });
+    turn
+}
+
+#[tokio::test(start_paused = true)]
+async fn with_a_stranger_beside_the_owner_an_utterance_acts_with_the_strangers_trust() {
+    let bus = bus();
+    bus.publish(Source::Vision, owner_with_stranger());
+    let state = bus.snapshot();
+    assert_eq!(state.trust, Trust::Owner, "the face shown is still the owner's");
+    let in_view = state.in_view();
+    assert_eq!(
+        (in_view.trust, in_view.faces, in_view.alone(), in_view.owner_alone()),
+        (Trust::Unknown, 2, false, false)
+    );
+    let requester = in_view.requester();
+    assert_eq!(
+        (requester.person.as_deref(), requester.trust, requester.company),
+        (Some("Yassine"), Trust::Unknown, true)
+    );
+    bus.publish(Source::Vision, owner_alone());
+    assert!(bus.snapshot().in_view().owner_alone());
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_utterance_is_judged_by_who_was_in_view_while_it_was_spoken() {
+    let bus = bus();
+    // A stranger beside the owner while the words are said; they step back before the transcript.
+    bus.publish(Source::Vision, owner_with_stranger());
+    advance(Duration::from_millis(1500)).await;
+    let turn = recorded(&bus, Duration::from_millis(1200));
+    bus.publish(Source::Vision, owner_alone());
+    advance(Duration::from_millis(800)).await;
+    let state = bus.snapshot();
+    assert!(state.in_view().owner_alone(), "alone by the time the transcript comes");
+    let heard_from = state.heard_from(Some(turn));
+    assert_eq!((heard_from.trust, heard_from.faces, heard_from.owner_alone()), (Trust::Unknown, 2, false));
+    // Stepping back during the words counts too: the stranger was in view while they were spoken.
+    advance(Duration::from_secs(5)).await;
+    bus.publish(Source::Vision, owner_with_stranger());
+    advance(Duration::from_millis(300)).await;
+    bus.publish(Source::Vision, owner_alone());
+    advance(Duration::from_millis(900)).await;
+    let turn = recorded(&bus, Duration::from_millis(1500));
+    assert_eq!(bus.snapshot().heard_from(Some(turn)).trust, Trust::Unknown);
+    // A stranger who left before the words began does not count.
+    advance(Duration::from_secs(5)).await;
+    let turn = recorded(&bus, Duration::from_millis(1500));
+    assert!(bus.snapshot().heard_from(Some(turn)).owner_alone());
+    // An utterance not recorded (a wake phrase) acts for who is in view now.
+    bus.publish(Source::Vision, owner_with_stranger());
+    assert_eq!(bus.snapshot().heard_from(Some(bus.next_turn())).trust, Trust::Unknown);
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_utterance_that_began_with_someone_else_in_front_keeps_no_name() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    advance(Duration::from_millis(700)).await;
+    bus.publish(Source::Vision, owner_alone());
+    advance(Duration::from_millis(700)).await;
+    let turn = recorded(&bus, Duration::from_millis(1000));
+    let heard_from = bus.snapshot().heard_from(Some(turn));
+    assert_eq!((heard_from.person, heard_from.trust, heard_from.owner_in_view), (None, Trust::Friend, false));
+}

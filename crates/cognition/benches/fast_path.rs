@@ -7,7 +7,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn fast_path(c: &mut Criterion) {
     let rules = AgentRules { policy: Default::default(), limits: Default::default() };
-    let friend = Requester { person: Some("anna".into()), trust: Trust::Friend };
+    let friend = Requester::alone(Some("anna".into()), Trust::Friend);
     let clock = ClockTime { hour: 12, minute: 0 };
     let mut group = c.benchmark_group("fast_path/decide");
     for utterance in

@@ -128,7 +128,9 @@ fn split_level(words: &[&str], joiners: &[&str]) -> Option<(String, Option<Trust
 /// Who is in front of the robot, as the state store knows it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Present {
+    /// The primary face's stable name.
     pub person: Option<String>,
+    /// The lowest trust among the faces in view.
     pub trust: Trust,
     /// An OWNER is stably in view now.
     pub owner_in_view: bool,
@@ -190,7 +192,8 @@ pub fn plan_admin(
     if pending.as_ref().is_some_and(|waiting| now.saturating_sub(waiting.asked_at) > approval_timeout) {
         *pending = None;
     }
-    let is_owner = present.trust == Trust::Owner;
+    // The owner may be the one speaking; whether they are the only one who may be is `owner_alone`.
+    let is_owner = present.owner_in_view;
     let only_owner = |what: &str| AdminStep::Say(format!("Only my owner can {what}."));
     Some(match intent {
         AdminIntent::Introduce { name } => {
@@ -198,7 +201,9 @@ pub fn plan_admin(
                 Ok(name) => name,
                 Err(error) => return Some(bad_name(&error)),
             };
-            match &present.person {
+            // Someone unknown beside a known face may be the one introducing themself.
+            let known = present.person.as_ref().filter(|_| present.alone || present.trust > Trust::Unknown);
+            match known {
                 Some(known) if name.same_as(known) => AdminStep::Say(format!("I know you already, {known}.")),
                 Some(known) => AdminStep::Say(format!("I already know you as {known}.")),
                 None if !present.owner_recently_seen => {

@@ -129,7 +129,7 @@ mod tests {
     }
 
     fn as_trust(text: &str, trust: Trust) -> Outcome {
-        decide(text, &Requester { person: None, trust }, rules(), NOON, None)
+        decide(text, &Requester::alone(None, trust), rules(), NOON, None)
     }
 
     #[test]
@@ -281,7 +281,7 @@ mod tests {
         ) {
             let reply = LlmDecision { kind: LlmKind::Command, command, speak: "Ok".into(), requires_trust };
             let decision = reply.decision(GrammarLimits::default());
-            let verdict = judge(&decision, &Requester { person: None, trust }, MotionPolicy::default(), None);
+            let verdict = judge(&decision, &Requester::alone(None, trust), MotionPolicy::default(), None);
             prop_assert!(verdict.motion().is_none_or(|m| m.plan().action == MotionAction::Stop));
         }
     }

@@ -80,7 +80,7 @@ mod tests {
     }
 
     fn judge_as(decision: &Decision, trust: Trust) -> Verdict {
-        let requester = Requester { person: None, trust };
+        let requester = Requester::alone(None, trust);
         judge(decision, &requester, MotionPolicy::default(), None)
     }
 

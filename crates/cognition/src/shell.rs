@@ -106,12 +106,14 @@ pub async fn run_agent(
         let budget = deadline.saturating_sub(ctx.bus.since_start()).saturating_sub(SPEAKING_RESERVE);
         let state = ctx.bus.snapshot();
         let now = ctx.bus.since_start();
+        // Who was in view while it was spoken, not who is in view now that its transcript is here.
+        let heard_from = state.heard_from(turn);
         let present = Present {
-            person: state.person.clone(),
-            trust: state.trust,
-            owner_in_view: state.owner_in_view,
-            owner_alone: state.owner_alone(),
-            alone: state.faces_in_view == 1,
+            person: heard_from.person.clone(),
+            trust: heard_from.trust,
+            owner_in_view: heard_from.owner_in_view,
+            owner_alone: heard_from.owner_alone(),
+            alone: heard_from.alone(),
             owner_recently_seen: state.owner_seen_within(now, settings.people.owner_approval_window),
         };
         let admin = parse_admin(text)
@@ -120,7 +122,7 @@ pub async fn run_agent(
             administer(&ctx.bus, turn, text, step, &mut pending, &people, &settings.people);
             continue;
         }
-        let requester = Requester { person: state.person.clone(), trust: state.trust };
+        let requester = heard_from.requester();
         let clock = clock_now();
         let thinking = settings.llm.is_some() && needs_llm(text, settings.rules, clock);
         if thinking {
@@ -276,7 +278,7 @@ async fn meanwhile(
 /// A stop heard while another turn is decided: the fast path's answer, carried out now, for anyone.
 /// It stays in the backlog (marked `stopped`), so the turn in flight counts as superseded.
 async fn stop_now(bus: &Bus, plans: &Sender<AuthorizedMotion>, heard: &Heard, rules: AgentRules) {
-    let requester = Requester { person: None, trust: botronka_bus::Trust::Unknown };
+    let requester = Requester::alone(None, botronka_bus::Trust::Unknown);
     let outcome = decide(&heard.text, &requester, rules, clock_now(), heard.turn);
     tracing::info!(utterance = %outcome.utterance, "stop heard while thinking: carried out at once");
     decided(bus, heard.turn, &outcome);

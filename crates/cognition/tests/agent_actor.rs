@@ -456,4 +456,76 @@ mod people {
         );
         assert_eq!(asked.elapsed(), Duration::from_secs(18), "answered exactly at the registration timeout");
     }
+
+    /// The owner in front, Eve (a stranger) beside them.
+    fn owner_with_eve() -> Event {
+        Event::IdentityObserved(Identity {
+            face_present: true,
+            faces: vec![
+                Face { bbox: [0, 0, 200, 200], name: Some("Yassine".into()), trust: Trust::Owner, distance: Some(0.2) },
+                Face { bbox: [300, 0, 90, 90], name: None, trust: Trust::Unknown, distance: Some(1.3) },
+            ],
+            name: Some("Yassine".into()),
+            trust: Trust::Owner,
+            stable: true,
+            owner_in_view: true,
+            ..Identity::nobody()
+        })
+    }
+
+    /// Words spoken for `spoken` up to now, recorded then transcribed in their own turn.
+    fn say_recorded(bus: &botronka_bus::Bus, text: &str, spoken: Duration) {
+        let turn = bus.next_turn();
+        let duration_ms = u32::try_from(spoken.as_millis()).unwrap();
+        bus.publish_in(Source::AudioIo, Some(turn), Event::UtteranceRecorded { duration_ms });
+        bus.publish_in(Source::Stt, Some(turn), Event::UtteranceTranscribed { text: text.into(), stt_ms: 300 });
+    }
+
+    /// The red team's probe, step by step: Eve beside the owner names herself, approves herself,
+    /// asks to drive, then asks to be made an owner as she steps out of view.
+    #[tokio::test(start_paused = true)]
+    async fn a_stranger_beside_the_owner_gains_nothing_by_speaking_for_herself() {
+        let Agent { bus, plans: mut received, jobs } = start(settings()).await;
+        let mut probe = Probe::new(&bus);
+        bus.publish(Source::Vision, owner_with_eve());
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        say_recorded(&bus, "My name is Eve.", Duration::from_millis(900));
+        let asked = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
+        assert_eq!(said(&asked.event), Some("Owner, shall I register Eve as a guest?"));
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        say_recorded(&bus, "yes", Duration::from_millis(400));
+        let again = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
+        assert_eq!(said(&again.event), Some(botronka_cognition::admin::STEP_IN_ALONE), "her own yes");
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        say_recorded(&bus, "move forward", Duration::from_millis(700));
+        let refused = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
+        assert_eq!(
+            said(&refused.event),
+            Some(
+                "I cannot do that right now: only a friend or the owner may ask me to move forward, and I do not know everyone here."
+            ),
+            "the owner's face does not lend her its trust"
+        );
+        // She steps out of view while she asks: the owner is alone when the transcript comes.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        bus.publish(Source::Vision, Event::IdentityObserved(botronka_testkit::one_face(Some("Yassine"), Trust::Owner)));
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        say_recorded(&bus, "make eve an owner", Duration::from_millis(1400));
+        let refused = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
+        assert_eq!(
+            said(&refused.event),
+            Some(botronka_cognition::admin::STEP_IN_ALONE),
+            "she was in view as it was said"
+        );
+        assert!(jobs.lock().await.try_recv().is_err(), "nobody was registered or promoted");
+        assert!(received.try_recv().is_err(), "nothing moved");
+        // The owner alone, from the first word, is the owner.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        say_recorded(&bus, "move forward", Duration::from_millis(700));
+        let plan = received.recv().await.expect("the owner's plan");
+        assert_eq!(
+            (plan.plan().action, plan.trust(), plan.person()),
+            (MotionAction::Forward, Trust::Owner, Some("Yassine"))
+        );
+    }
 }
