@@ -137,7 +137,14 @@ pub enum LlmFailure {
     Truncated,
     #[error("the reply is not a decision: {0}")]
     Malformed(String),
+    #[error("llama-server sent more than {limit} bytes; a decision is far smaller")]
+    TooLarge { limit: usize },
 }
+
+/// The most a whole (unstreamed) reply may hold: a decision is a few hundred bytes.
+pub const MAX_REPLY_BYTES: usize = 64 * 1024;
+/// The most a streamed reply may hold: each token comes wrapped in an event of a few hundred bytes.
+pub const MAX_STREAM_BYTES: usize = 1024 * 1024;
 
 /// Speech the original used when the model gave none (seed §7.6).
 const EMPTY_SPEECH: &str = "I heard you.";
@@ -398,13 +405,27 @@ impl LlamaServer {
 
     async fn post(&self, body: &Value) -> Result<Completion, LlmFailure> {
         let url = self.endpoint("/v1/chat/completions");
-        let response = self.http.post(&url).json(body).send().await.map_err(|error| self.transport(&url, &error))?;
+        let mut response =
+            self.http.post(&url).json(body).send().await.map_err(|error| self.transport(&url, &error))?;
         let status = response.status();
-        let text = response.text().await.map_err(|error| self.transport(&url, &error))?;
+        let body = self.read_whole(&url, &mut response).await?;
+        let text = String::from_utf8_lossy(&body);
         if !status.is_success() {
             return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&text) });
         }
         completion_of(&text)
+    }
+
+    /// A whole reply's body, refused past [`MAX_REPLY_BYTES`] (the client's timeout covers it all).
+    async fn read_whole(&self, url: &str, response: &mut reqwest::Response) -> Result<Vec<u8>, LlmFailure> {
+        let mut body = Vec::new();
+        while let Some(chunk) = response.chunk().await.map_err(|error| self.transport(url, &error))? {
+            if body.len() + chunk.len() > MAX_REPLY_BYTES {
+                return Err(LlmFailure::TooLarge { limit: MAX_REPLY_BYTES });
+            }
+            body.extend_from_slice(&chunk);
+        }
+        Ok(body)
     }
 
     /// The completion streamed (`stream: true`, server-sent events): a chat reply's whole
@@ -417,8 +438,8 @@ impl LlamaServer {
             self.http.post(&url).json(&body).send().await.map_err(|error| self.transport(&url, &error))?;
         let status = response.status();
         if !status.is_success() {
-            let text = response.text().await.unwrap_or_default();
-            return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&text) });
+            let text = self.read_whole(&url, &mut response).await.unwrap_or_default();
+            return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&String::from_utf8_lossy(&text)) });
         }
         let (mut body, mut read, mut events) = (Vec::new(), 0, 0);
         let (mut content, mut finish_reason, mut timings) = (String::new(), None, Value::Null);
@@ -433,6 +454,9 @@ impl LlamaServer {
                     break;
                 }
             };
+            if body.len() + chunk.len() > MAX_STREAM_BYTES {
+                return Err(LlmFailure::TooLarge { limit: MAX_STREAM_BYTES });
+            }
             body.extend_from_slice(&chunk);
             while let Some(end) = body[read..].iter().position(|&b| b == b'\n') {
                 let line = String::from_utf8_lossy(&body[read..read + end]).into_owned();

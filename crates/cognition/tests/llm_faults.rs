@@ -184,6 +184,59 @@ async fn a_hanging_server_times_out() {
     assert!(matches!(ask(url).await, Err(LlmFailure::Timeout(_))));
 }
 
+/// Answers every request with a 200 whose body never ends: 8 KiB at a time, or a byte per `drip`.
+async fn serve_endless(drip: Option<Duration>) -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").await.expect("loopback port");
+    let url = format!("http://{}", listener.local_addr().expect("address"));
+    tokio::spawn(async move {
+        loop {
+            let Ok((mut socket, _)) = listener.accept().await else { return };
+            tokio::spawn(async move {
+                let mut request = vec![0; 65536];
+                let _ = socket.read(&mut request).await;
+                let head = "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n";
+                if socket.write_all(head.as_bytes()).await.is_err() {
+                    return;
+                }
+                loop {
+                    let written = match drip {
+                        Some(pause) => {
+                            tokio::time::sleep(pause).await;
+                            socket.write_all(b" ").await
+                        }
+                        None => socket.write_all(&[b'x'; 8192]).await,
+                    };
+                    if written.is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    url
+}
+
+#[tokio::test]
+async fn an_endless_reply_is_cut_at_its_size_limit_streamed_or_not() {
+    let failure = ask(serve_endless(None).await).await.expect_err("endless");
+    assert_eq!(failure, LlmFailure::TooLarge { limit: botronka_cognition::llm::MAX_STREAM_BYTES });
+    let whole = LlamaServer::new(LlmSettings { stream: false, ..settings(serve_endless(None).await) }).expect("client");
+    let (sentences, _said) = tokio::sync::mpsc::unbounded_channel();
+    let request = LlmRequest { utterance: "tell me a joke".into(), history: Vec::new() };
+    let failure = whole.decide(&request, &sentences).await.expect_err("endless");
+    assert_eq!(failure, LlmFailure::TooLarge { limit: botronka_cognition::llm::MAX_REPLY_BYTES });
+    assert_eq!(failure.to_string(), "llama-server sent more than 65536 bytes; a decision is far smaller");
+}
+
+#[tokio::test]
+async fn a_reply_that_drips_forever_ends_at_the_request_timeout() {
+    let started = tokio::time::Instant::now();
+    let failure = ask(serve_endless(Some(Duration::from_millis(50))).await).await.expect_err("never complete");
+    assert!(!matches!(failure, LlmFailure::TooLarge { .. }), "{failure}");
+    // 800 ms per try, three tries and their backoff: far from the minutes an unbounded read took.
+    assert!(started.elapsed() < Duration::from_secs(10), "{:?}: {failure}", started.elapsed());
+}
+
 #[tokio::test]
 async fn a_refused_connection_is_retried_then_reported() {
     // Bind and drop: nothing listens on this port any more.
