@@ -92,6 +92,58 @@ impl Validate for Settings {
         check.section("actuation", &self.actuation);
         check.section("feedback", &self.feedback);
         check.section("sim", &self.sim);
+        self.check_across_sections(check);
+    }
+}
+
+impl Settings {
+    /// Every GPIO pin the robot uses, by its full key.
+    fn gpio_pins(&self) -> Vec<(String, u8)> {
+        let (wheels, steering) = (&self.actuation.wheels, &self.actuation.steering);
+        let range = &self.perception.range;
+        let mut pins: Vec<(String, u8)> = [
+            ("actuation.wheels.in1", wheels.in1),
+            ("actuation.wheels.in2", wheels.in2),
+            ("actuation.wheels.in3", wheels.in3),
+            ("actuation.wheels.in4", wheels.in4),
+            ("actuation.steering.ia1", steering.ia1),
+            ("actuation.steering.ia2", steering.ia2),
+            ("actuation.steering.ib1", steering.ib1),
+            ("actuation.steering.ib2", steering.ib2),
+            ("perception.range.trigger_pin", range.trigger_pin),
+            ("perception.range.echo_pin", range.echo_pin),
+            ("feedback.buzzer.pin", self.feedback.buzzer.pin),
+        ]
+        .into_iter()
+        .map(|(key, pin)| (key.to_owned(), pin))
+        .collect();
+        // The Pi's I2C bus 1 is GPIO 2 (SDA) and 3 (SCL).
+        if self.feedback.display.i2c_bus == 1 {
+            pins.push(("feedback.display.i2c_bus (SDA)".into(), 2));
+            pins.push(("feedback.display.i2c_bus (SCL)".into(), 3));
+        }
+        pins
+    }
+
+    /// Rules that join two sections; each rejection names both keys.
+    fn check_across_sections(&self, check: &mut Checker) {
+        // A pin shared by two parts lets one drive the other past its rules: a buzzer on a wheel
+        // input turns the wheel with every beep, with no plan and no gate.
+        let pins = self.gpio_pins();
+        let section = |key: &str| key.rsplit_once('.').map_or(String::new(), |(section, _)| section.to_owned());
+        for (index, (key, pin)) in pins.iter().enumerate() {
+            let shared = pins[..index].iter().find(|(other, earlier)| earlier == pin && section(other) != section(key));
+            if let Some((other, _)) = shared {
+                check.reject(key, format!("GPIO {pin} is also {other}: expected a pin of its own"));
+            }
+        }
+        let (simulated, measured) = (self.sim.sensor_period_s, self.perception.range.sensor_period_s);
+        check.require("sim.sensor_period_s", simulated == measured, || {
+            format!(
+                "{simulated} differs from perception.range.sensor_period_s ({measured}): expected the same period, \
+                 which the interlock's margin is computed from"
+            )
+        });
     }
 }
 
@@ -333,6 +385,32 @@ mod tests {
         let error = load(Some(&path), &Environ::default()).expect_err("out of range").to_string();
         assert!(error.contains("actuation.motion.max_drive_s: 100 is out of range: expected 0.1 to 30"), "{error}");
         assert!(error.contains("audio.vad.aggressiveness: 7 is out of range: expected 0 to 3"), "{error}");
+    }
+
+    #[test]
+    fn a_pin_shared_by_two_parts_is_rejected_naming_both_keys() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[feedback.buzzer]\npin = 5\n[perception.range]\necho_pin = 3\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("shared pins").to_string();
+        assert!(
+            error.contains("feedback.buzzer.pin: GPIO 5 is also actuation.wheels.in1: expected a pin of its own"),
+            "a beep would turn the left wheel: {error}"
+        );
+        assert!(error.contains("feedback.display.i2c_bus (SCL): GPIO 3 is also perception.range.echo_pin"), "{error}");
+        let path = write(&dir, "[feedback.display]\ni2c_bus = 3\n[perception.range]\necho_pin = 3\n");
+        load(Some(&path), &Environ::default()).expect("I2C bus 3 leaves GPIO 3 free");
+    }
+
+    #[test]
+    fn the_simulated_sensor_measures_at_perceptions_period_and_plans_live_at_most_a_second() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[sim]\nsensor_period_s = 0.3\n[actuation.motion]\ncommand_ttl_s = 2.0\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("inconsistent").to_string();
+        assert!(
+            error.contains("sim.sensor_period_s: 0.3 differs from perception.range.sensor_period_s (0.1)"),
+            "{error}"
+        );
+        assert!(error.contains("actuation.motion.command_ttl_s: 2 is out of range: expected 0.05 to 1"), "{error}");
     }
 
     #[test]

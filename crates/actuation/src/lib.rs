@@ -146,7 +146,7 @@ impl Validate for MotionConfig {
         check.range("turn_duration_s", self.turn_duration_s, 0.05..=self.max_drive_s.max(0.1));
         check.range("cm_per_s", self.cm_per_s, 1.0..=200.0);
         check.range("loop_s", self.loop_s, 0.01..=0.2);
-        check.range("command_ttl_s", self.command_ttl_s, 0.05..=5.0);
+        check.range("command_ttl_s", self.command_ttl_s, 0.05..=1.0);
         check.range("deadman_s", self.deadman_s, 0.05..=2.0);
         check.range("stop_distance_cm", self.stop_distance_cm, 5.0..=200.0);
         check.range("stale_after_s", self.stale_after_s, 0.05..=5.0);
