@@ -239,10 +239,15 @@ impl botronka_hal::Steering for DryRun {
 pub fn lower_motor_pins(pins: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context as _;
     let gpio = rppal::gpio::Gpio::new().context("cannot open the GPIO")?;
+    // Every pin is tried: one that cannot be claimed must not leave the others driving.
+    let mut failed = Vec::new();
     for &number in pins {
-        let mut pin = gpio.get(number).with_context(|| format!("cannot claim GPIO {number}"))?.into_output_low();
-        pin.set_reset_on_drop(false);
+        match gpio.get(number) {
+            Ok(pin) => pin.into_output_low().set_reset_on_drop(false),
+            Err(error) => failed.push(format!("GPIO {number}: {error}")),
+        }
     }
+    anyhow::ensure!(failed.is_empty(), "could not lower {}", failed.join("; "));
     Ok(())
 }
 

@@ -116,8 +116,9 @@ pub fn main() -> ExitCode {
             // The wheels must stop whatever the configuration says: safe-stop still tries.
             if let Command::SafeStop { sim } = cli.command {
                 let fallback = load(None, &Environ::current()).or_else(|_| load(None, &Environ::default()));
+                let named = crate::settings::motor_pins_named(cli.config.as_deref(), &Environ::current());
                 if let Ok(fallback) = fallback {
-                    if let Err(error) = safe_stop(&fallback.settings, sim) {
+                    if let Err(error) = safe_stop(&fallback.settings, &named, sim) {
                         eprintln!("botronka: {error:#}");
                     }
                 }
@@ -131,7 +132,7 @@ pub fn main() -> ExitCode {
         Command::CheckConfig => print_config(&loaded),
         Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
-        Command::SafeStop { sim } => safe_stop(&settings, sim),
+        Command::SafeStop { sim } => safe_stop(&settings, &[], sim),
         Command::Faces { out } => faces(&out),
         Command::People { db, command } => crate::people_cli::run(&settings, db, command),
         Command::Listen { files, json } => crate::listen_cli::run(&settings, &files, json),
@@ -237,12 +238,14 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
 
 /// The last line of defence after a crash the process could not catch (SIGKILL, SIGSEGV, SIGILL in
 /// an inference library): set every motor pin low from a fresh process.
-/// Lowers every pin the robot ever drives: the configured motor pins and, always, the compiled-in
-/// defaults (a changed or broken configuration must not leave the old pins driving).
-fn safe_stop(settings: &Settings, sim: bool) -> anyhow::Result<ExitCode> {
+/// Lowers every pin the robot ever drives: the configured motor pins, the ones a configuration
+/// that did not load names (`named`), and, always, the compiled-in defaults (a changed or broken
+/// configuration must not leave the old pins driving).
+fn safe_stop(settings: &Settings, named: &[u8], sim: bool) -> anyhow::Result<ExitCode> {
     let defaults = load(None, &Environ::default()).context("the built-in configuration does not load")?;
     let mut pins: Vec<u8> = crate::app::motor_pins(settings).to_vec();
     pins.extend(crate::app::motor_pins(&defaults.settings));
+    pins.extend(named);
     pins.sort_unstable();
     pins.dedup();
     if sim {

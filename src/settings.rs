@@ -211,6 +211,38 @@ impl Environ {
     }
 }
 
+/// The motor pin keys, by section: what `safe-stop` looks for in a file that does not load.
+const MOTOR_PIN_KEYS: [(&str, [&str; 4]); 2] =
+    [("actuation.wheels", ["in1", "in2", "in3", "in4"]), ("actuation.steering", ["ia1", "ia2", "ib1", "ib2"])];
+
+/// Every motor pin the configuration names, read line by line so that a file that does not
+/// load (a typo, a value out of range, broken TOML) still gives the pins it changed. For
+/// `safe-stop` only: a pin read this way is lowered, never driven.
+pub fn motor_pins_named(explicit: Option<&Path>, environ: &Environ) -> Vec<u8> {
+    let chosen = explicit.map(Path::to_owned).or_else(|| environ.get("BOTRONKA_CONFIG").map(PathBuf::from));
+    let files: Vec<PathBuf> = chosen.into_iter().chain(environ.system_config.clone()).collect();
+    let mut pins = Vec::new();
+    for text in files.iter().filter_map(|file| std::fs::read_to_string(file).ok()) {
+        let mut section = String::new();
+        for line in text.lines().map(|line| line.split('#').next().unwrap_or_default().trim()) {
+            if let Some(header) = line.strip_prefix('[').and_then(|rest| rest.strip_suffix(']')) {
+                section = header.trim().to_owned();
+            } else if let Some((key, value)) = line.split_once('=') {
+                let named = MOTOR_PIN_KEYS.iter().any(|(s, keys)| *s == section && keys.contains(&key.trim()));
+                pins.extend(value.trim().parse::<u8>().ok().filter(|_| named));
+            }
+        }
+    }
+    for (section, keys) in MOTOR_PIN_KEYS {
+        for key in keys {
+            let variable = format!("BOTRONKA__{}__{}", section.replace('.', "__"), key).to_uppercase();
+            pins.extend(environ.get(&variable).and_then(|value| value.trim().parse::<u8>().ok()));
+        }
+    }
+    pins.retain(|pin| *pin <= 27);
+    pins
+}
+
 /// Loads and validates the configuration; `explicit` is `--config FILE`.
 pub fn load(explicit: Option<&Path>, environ: &Environ) -> Result<Loaded, SettingsError> {
     let defaults = File::from_str(DEFAULT_TOML, FileFormat::Toml);
@@ -411,6 +443,16 @@ mod tests {
             "{error}"
         );
         assert!(error.contains("actuation.motion.command_ttl_s: 2 is out of range: expected 0.05 to 1"), "{error}");
+    }
+
+    #[test]
+    fn motor_pins_are_read_from_a_file_that_does_not_load_and_from_the_environment() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path =
+            write(&dir, "[actuation.steering]\nia1 = 7 # moved\nib2 = 99\n[feedback.buzzer]\npin = 8\nnot toml\n");
+        let environ = Environ::from_pairs([("BOTRONKA__ACTUATION__WHEELS__IN4", "9")]);
+        assert!(load(Some(&path), &environ).is_err());
+        assert_eq!(motor_pins_named(Some(&path), &environ), [7, 9], "no GPIO 99, and the buzzer is no motor");
     }
 
     #[test]

@@ -249,19 +249,25 @@ fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
     }
 }
 
-/// `safe-stop` runs after the unit stops, whatever the configuration: broken, missing or with
-/// changed pins, it lowers the configured pins it can read and the built-in ones always.
+/// `safe-stop` runs after the unit stops, whatever the configuration: broken, not TOML at all,
+/// missing or with changed pins, it lowers the pins the file names and the built-in ones always.
 #[test]
 fn safe_stop_lowers_the_pins_whatever_the_configuration() {
     let dir = tempfile::tempdir().expect("temp dir");
     let gpio = dir.path().join("gpio.json");
     let driving: std::collections::BTreeMap<u8, bool> = [(5, true), (13, true), (17, true), (26, true)].into();
     let broken = dir.path().join("broken.toml");
-    std::fs::write(&broken, "[actuation.motion]\nmax_drive_s = 300.0\nturbo = true\n").expect("written");
+    std::fs::write(
+        &broken,
+        "[actuation.wheels]\nin1 = 26 # moved\n[actuation.motion]\nmax_drive_s = 300.0\nturbo = true\n",
+    )
+    .expect("written");
+    let not_toml = dir.path().join("not_toml.toml");
+    std::fs::write(&not_toml, "[actuation.wheels]\nin1 = 26\nthis is not TOML\n").expect("written");
     let changed = dir.path().join("changed.toml");
     std::fs::write(&changed, "[actuation.wheels]\nin1 = 26\n").expect("written");
     let missing = dir.path().join("missing.toml");
-    for (config, code) in [(&broken, 78), (&missing, 78), (&changed, 0)] {
+    for (config, code) in [(&broken, 78), (&not_toml, 78), (&missing, 78), (&changed, 0)] {
         botronka_hal::sim::write_pin_file(&gpio, &driving).expect("pins high");
         let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
             .args(["--config", &config.display().to_string(), "safe-stop", "--sim"])
@@ -273,8 +279,8 @@ fn safe_stop_lowers_the_pins_whatever_the_configuration() {
         for pin in [5, 13] {
             assert_eq!(after.get(&pin), Some(&false), "built-in pin {pin} with {}: {after:?}", config.display());
         }
-        if config == &changed {
-            assert_eq!(after.get(&26), Some(&false), "the configured pin too: {after:?}");
+        if config != &missing {
+            assert_eq!(after.get(&26), Some(&false), "the pin {} names too: {after:?}", config.display());
         }
         assert_eq!(after.get(&17), Some(&true), "the buzzer pin is not a motor pin");
     }
