@@ -47,6 +47,8 @@ pub struct VisionConfig {
     pub recognition_fps: f64,
     /// A face stays "present" this long after it was last seen.
     pub presence_hold_s: f64,
+    /// A call of the face source that has not answered within this is hung.
+    pub frame_timeout_s: f64,
     /// A name is stable when it is the match in `stable_k` of the last `stable_window` frames.
     pub stable_k: u32,
     pub stable_window: u32,
@@ -76,6 +78,7 @@ impl Validate for VisionConfig {
         check.range("detect_fps", self.detect_fps, 0.1..=30.0);
         check.range("recognition_fps", self.recognition_fps, 0.1..=30.0);
         check.range("presence_hold_s", self.presence_hold_s, 0.0..=30.0);
+        check.range("frame_timeout_s", self.frame_timeout_s, 0.1..=30.0);
         check.range("stable_window", self.stable_window, 1..=20);
         check.range("stable_k", self.stable_k, 1..=self.stable_window.max(1));
         check.range("detector_score", self.detector_score, 0.1..=1.0);
@@ -240,6 +243,26 @@ fn remember<T>(history: &mut VecDeque<T>, window: usize, value: T) {
 pub enum VisionError {
     #[error(transparent)]
     Database(#[from] PeopleDbError),
+    #[error("the face engine did not answer within {0:?}: the camera or the engine is hung")]
+    Hung(Duration),
+}
+
+/// A call of the face source that did not come to an answer.
+#[derive(Debug)]
+enum FaceCallError {
+    /// It answered with an error.
+    Failed(String),
+    /// It has not answered within the frame timeout.
+    Hung(Duration),
+}
+
+impl From<FaceCallError> for String {
+    fn from(error: FaceCallError) -> String {
+        match error {
+            FaceCallError::Failed(reason) => reason,
+            FaceCallError::Hung(limit) => format!("the camera did not answer within {limit:?}"),
+        }
+    }
 }
 
 /// Runs until shutdown: frames at `detect_fps`, people jobs between them.
@@ -261,6 +284,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
     let mut camera_failed = false;
     let mut reload = Reload::new(config, &db);
     let mut pace = Pace::new(config);
+    let limit = Duration::from_secs_f64(config.frame_timeout_s);
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
@@ -268,13 +292,13 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                 let now = ctx.bus.since_start();
                 reload.check(&mut db, now);
                 let looked = if pace.presence_first(now) {
-                    blocking(&source, |source| source.count()).await.map(|count| pace.needs_recognition(count))
+                    blocking(&source, limit, |source| source.count()).await.map(|count| pace.needs_recognition(count))
                 } else {
                     Ok(true)
                 };
                 let seen = match looked {
                     Ok(false) => continue,
-                    Ok(true) => blocking(&source, |source| source.faces()).await,
+                    Ok(true) => blocking(&source, limit, |source| source.faces()).await,
                     Err(error) => Err(error),
                 };
                 match seen {
@@ -286,7 +310,14 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                         let identity = recognizer.observe(faces, &db, now);
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
                     }
-                    Err(error) => {
+                    Err(FaceCallError::Hung(limit)) => {
+                        // The call may never return: nobody is in view from now on, and a fresh
+                        // child starts over (the supervisor's intensity bounds the threads left hanging).
+                        tracing::error!(?limit, "the face engine is hung");
+                        ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
+                        return Err(VisionError::Hung(limit));
+                    }
+                    Err(FaceCallError::Failed(error)) => {
                         if !std::mem::replace(&mut camera_failed, true) {
                             tracing::warn!(%error, "the camera failed");
                         }
@@ -297,7 +328,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
             }
             job = jobs.recv() => {
                 let Some(job) = job else { return Ok(()) };
-                let enrol = Enrolment { config, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown };
+                let enrol = Enrolment { config, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limit };
                 serve(&ctx, &mut db, job, Some(enrol)).await;
                 reload.saw(&db);
             }
@@ -358,17 +389,19 @@ async fn serve_jobs_only(ctx: &ActorContext, devices: &VisionDevices, db: &mut P
     }
 }
 
-/// Runs a blocking call of the face source off the async runtime.
+/// Runs a blocking call of the face source off the async runtime, for at most `limit`.
 async fn blocking<T: Send + 'static>(
     source: &Arc<dyn FaceSource>,
+    limit: Duration,
     call: impl FnOnce(&dyn FaceSource) -> Result<T, String> + Send + 'static,
-) -> Result<T, String> {
+) -> Result<T, FaceCallError> {
     let source = Arc::clone(source);
-    tokio::task::spawn_blocking(move || call(source.as_ref())).await.map_err(|error| format!("face engine: {error}"))?
-}
-
-async fn frame(source: &Arc<dyn FaceSource>) -> Result<Vec<SeenFace>, String> {
-    blocking(source, |source| source.faces()).await
+    let answer = tokio::task::spawn_blocking(move || call(source.as_ref()));
+    match tokio::time::timeout(limit, answer).await {
+        Err(_) => Err(FaceCallError::Hung(limit)),
+        Ok(Err(error)) => Err(FaceCallError::Failed(format!("face engine: {error}"))),
+        Ok(Ok(answer)) => answer.map_err(FaceCallError::Failed),
+    }
 }
 
 /// When a frame is recognised: every `1/recognition_fps` while faces are in view, at once when
@@ -406,6 +439,7 @@ struct Enrolment<'a> {
     source: &'a Arc<dyn FaceSource>,
     recognizer: &'a Recognizer,
     shutdown: &'a tokio_util::sync::CancellationToken,
+    limit: Duration,
 }
 
 impl Enrolment<'_> {
@@ -421,7 +455,7 @@ impl Enrolment<'_> {
                     () = tokio::time::sleep(interval) => {}
                 }
             }
-            let faces = frame(self.source).await?;
+            let faces = blocking(self.source, self.limit, |source| source.faces()).await?;
             match self.recognizer.strangers(&faces, db).as_slice() {
                 [] => {}
                 [one] => samples.push(one.embedding.clone()),

@@ -17,6 +17,8 @@ use tokio_util::sync::CancellationToken;
 #[derive(Default)]
 struct Scripted {
     view: Mutex<Vec<&'static str>>,
+    /// While set, a frame with "hung" in view never returns (until cleared).
+    hung: (Mutex<bool>, std::sync::Condvar),
 }
 
 impl Scripted {
@@ -35,6 +37,10 @@ impl FaceSource for Scripted {
     }
 
     fn faces(&self) -> Result<Vec<SeenFace>, String> {
+        if self.view.lock().unwrap().contains(&"hung") {
+            let (hung, released) = &self.hung;
+            drop(released.wait_while(hung.lock().unwrap(), |hung| *hung).unwrap());
+        }
         let view = self.view.lock().unwrap();
         if view.contains(&"broken") {
             return Err("camera unplugged".into());
@@ -287,4 +293,34 @@ async fn a_database_changed_by_another_writer_is_reloaded() {
         .expect(Duration::from_secs(3), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Bob")))
         .await;
     rig.shutdown.cancel();
+}
+
+/// A camera call that never returns: the owner is not "in view" for ever after (the last identity
+/// used to stay with its trust), and the child fails, so the supervisor restarts it.
+#[tokio::test]
+async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
+    let dir = tempfile::tempdir().unwrap();
+    let db_path = dir.path().join("people.json");
+    let mut db = PeopleDb::load(&db_path).unwrap();
+    db.add(person("owner", Trust::Owner)).unwrap();
+    db.save().unwrap();
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let camera = Arc::new(Scripted::default());
+    let (_desk, jobs) = PeopleDesk::channel();
+    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path, jobs };
+    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let config = VisionConfig { frame_timeout_s: 0.3, detect_fps: 10.0, ..config() };
+    let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });
+    camera.show(&["owner"]);
+    probe.expect(Duration::from_secs(5), |event| identity(event).is_some_and(|i| i.trust == Trust::Owner)).await;
+    *camera.hung.0.lock().unwrap() = true;
+    camera.show(&["hung"]);
+    let outcome = tokio::time::timeout(Duration::from_secs(10), child).await.expect("the child gave up").unwrap();
+    let error = outcome.expect_err("a hung camera fails the child").to_string();
+    assert!(error.contains("did not answer within 300ms"), "{error}");
+    let state = bus.snapshot();
+    assert!(!state.face_present && state.trust == Trust::Unknown, "nobody is in view: {state:?}");
+    *camera.hung.0.lock().unwrap() = false;
+    camera.hung.1.notify_all();
 }
