@@ -407,7 +407,8 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
         })
-        .critical(),
+        .critical()
+        .beats_within(settings.supervisor.hung_after()),
         device_child(settings, Source::Buzzer, &devices.buzzer, |ctx, s, buzzer| async move {
             run_buzzer(ctx, &s.feedback.buzzer, buzzer).await
         })
@@ -442,7 +443,8 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
             let plans = Arc::clone(&plans);
             async move { run_motion(ctx, &motion, motors, plans).await }
         })
-        .critical(),
+        .critical()
+        .beats_within(settings.supervisor.hung_after()),
     ]
 }
 

@@ -202,13 +202,21 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let channels = crate::app::Channels::new();
         let shutdown = CancellationToken::new();
         tokio::spawn(cancel_on_signal(shutdown.clone()));
+        let children = children(&settings, &devices, &channels);
         // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
         let told = shutdown.child_token();
+        let hearts = children
+            .iter()
+            .filter(|child| child.critical)
+            .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
+            .collect();
+        let vitals = crate::systemd::Vitals::watching(hearts);
         let systemd = crate::systemd::Notifier::from_env().map(|notifier| {
-            tokio::spawn(crate::systemd::run(bus.clone(), notifier, crate::systemd::watchdog_period(), told.clone()))
+            let period = crate::systemd::watchdog_period();
+            tokio::spawn(crate::systemd::run(bus.clone(), notifier, period, vitals, told.clone()))
         });
         let announcing = crate::parts::announce(&bus, &crate::parts::missing_parts(&settings));
-        let supervisor = children(&settings, &devices, &channels).into_iter().fold(
+        let supervisor = children.into_iter().fold(
             Supervisor::new(
                 bus.clone(),
                 settings.supervisor.clone(),
@@ -306,10 +314,10 @@ fn chat(
     let (desk, jobs) = botronka_bus::people::PeopleDesk::channel();
     let eyes =
         botronka_perception::vision::VisionDevices { faces: None, people_db: settings.paths.people_db.clone(), jobs };
-    let vision_ctx = botronka_bus::ActorContext {
-        bus: botronka_bus::Bus::new(64, crate::app::initial_state(settings)),
-        shutdown: CancellationToken::new(),
-    };
+    let vision_ctx = botronka_bus::ActorContext::new(
+        botronka_bus::Bus::new(64, crate::app::initial_state(settings)),
+        CancellationToken::new(),
+    );
     let vision_config = settings.perception.vision.clone();
     runtime.spawn(async move { botronka_perception::vision::run(vision_ctx, &vision_config, eyes).await });
     let is_owner = trust == botronka_bus::Trust::Owner;

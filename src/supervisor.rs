@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Bus, DegradedMode, Event, Source, StopReason};
+use botronka_bus::{ActorContext, Bus, DegradedMode, Event, Heartbeat, Source, StopReason};
 use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast;
 use tokio::task::{JoinError, JoinSet};
@@ -44,6 +44,8 @@ pub struct SupervisorConfig {
     pub backoff_factor: f64,
     /// How long children get to finish after shutdown is requested.
     pub shutdown_grace_s: f64,
+    /// A beating child silent this long is hung.
+    pub hung_after_s: f64,
 }
 
 impl Validate for SupervisorConfig {
@@ -54,6 +56,7 @@ impl Validate for SupervisorConfig {
         check.range("backoff_max_s", self.backoff_max_s, self.backoff_initial_s.max(0.0)..=600.0);
         check.range("backoff_factor", self.backoff_factor, 1.0..=10.0);
         check.range("shutdown_grace_s", self.shutdown_grace_s, 0.0..=30.0);
+        check.range("hung_after_s", self.hung_after_s, 0.2..=30.0);
     }
 }
 
@@ -63,6 +66,11 @@ impl SupervisorConfig {
         let exponent = i32::try_from(consecutive.saturating_sub(1)).unwrap_or(i32::MAX);
         let seconds = (self.backoff_initial_s * self.backoff_factor.powi(exponent)).min(self.backoff_max_s);
         Duration::try_from_secs_f64(seconds).unwrap_or(Duration::ZERO)
+    }
+
+    /// How long a beating child may be silent before it counts as hung.
+    pub fn hung_after(&self) -> Duration {
+        Duration::from_secs_f64(self.hung_after_s)
     }
 
     fn window(&self) -> Duration {
@@ -85,6 +93,8 @@ pub struct ChildSpec {
     pub critical: bool,
     /// The mode the robot runs in while this non-critical child is beyond its intensity.
     pub degraded: Option<DegradedMode>,
+    /// A child whose loop must keep turning: silent past the deadline, it is aborted and restarted.
+    pub heartbeat: Option<(Heartbeat, Duration)>,
     pub start: ChildStart,
 }
 
@@ -94,6 +104,7 @@ impl std::fmt::Debug for ChildSpec {
             .field("id", &self.id)
             .field("critical", &self.critical)
             .field("degraded", &self.degraded)
+            .field("heartbeat", &self.heartbeat.as_ref().map(|(_, deadline)| deadline))
             .finish_non_exhaustive()
     }
 }
@@ -110,6 +121,7 @@ impl ChildSpec {
             id,
             critical: false,
             degraded: None,
+            heartbeat: None,
             start: Arc::new(move |ctx| {
                 let run = start(ctx);
                 Box::pin(async move { run.await.map_err(Into::into) })
@@ -123,6 +135,11 @@ impl ChildSpec {
 
     pub fn degrades_to(self, mode: DegradedMode) -> ChildSpec {
         ChildSpec { degraded: Some(mode), ..self }
+    }
+
+    /// The child beats `ctx.heartbeat` every turn of its loop, at most `deadline` apart.
+    pub fn beats_within(self, deadline: Duration) -> ChildSpec {
+        ChildSpec { heartbeat: Some((Heartbeat::new(), deadline)), ..self }
     }
 }
 
@@ -286,7 +303,11 @@ impl Monitor {
     async fn run_once(&mut self, started: Instant, degraded: &mut bool) -> Outcome {
         let child = self.spec.id;
         let token = self.shutdown.child_token();
-        let ctx = ActorContext { bus: self.bus.clone(), shutdown: token.clone() };
+        let mut ctx = ActorContext::new(self.bus.clone(), token.clone());
+        if let Some((heart, _)) = &self.spec.heartbeat {
+            heart.beat();
+            ctx.heartbeat = heart.clone();
+        }
         let run = (self.spec.start)(ctx);
         let mut crashes = self.crashes.resubscribe();
         let mut task = tokio::spawn(async move {
@@ -296,9 +317,22 @@ impl Monitor {
             }
         });
         let stable_at = started + self.config.window();
+        let mut pulse = self.spec.heartbeat.as_ref().map(|(_, deadline)| tokio::time::interval(*deadline / 4));
         loop {
             tokio::select! {
                 joined = &mut task => return self.outcome(joined),
+                _ = async { pulse.as_mut()?.tick().await; Some(()) }, if pulse.is_some() => {
+                    if let Some((heart, deadline)) = &self.spec.heartbeat {
+                        let silent = heart.silent_for();
+                        if silent > *deadline {
+                            // An abort takes effect at the task's next await; a loop blocked for good
+                            // stays behind, and its replacement finds its devices still taken.
+                            task.abort();
+                            let error = format!("hung: its loop has not turned for {silent:?} (deadline {deadline:?})");
+                            return Outcome::Failed { error, panicked: false };
+                        }
+                    }
+                }
                 () = self.shutdown.cancelled() => {
                     let grace = Duration::from_secs_f64(self.config.shutdown_grace_s);
                     if tokio::time::timeout(grace, &mut task).await.is_err() {
@@ -365,6 +399,7 @@ mod tests {
             backoff_max_s: 1.0,
             backoff_factor: 2.0,
             shutdown_grace_s: 0.5,
+            hung_after_s: 1.0,
         }
     }
 
@@ -536,6 +571,57 @@ mod tests {
             all.iter()
                 .any(|e| matches!(&e.event, Event::ActorFailed { error, panicked: false, .. } if error == "boom"))
         );
+    }
+
+    /// A loop that stops turning keeps its task alive: its silence is what fails it.
+    #[tokio::test(start_paused = true)]
+    async fn a_child_silent_past_its_heartbeat_deadline_is_aborted_and_restarted() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let starts = Arc::new(AtomicU32::new(0));
+        let counter = Arc::clone(&starts);
+        // The first run beats for 500 ms, then waits for ever without beating; the second beats on.
+        let stalling = ChildSpec::new(Source::Motion, move |ctx: ActorContext| {
+            let attempt = counter.fetch_add(1, Ordering::SeqCst);
+            async move {
+                for _ in 0..10 {
+                    ctx.heartbeat.beat();
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                if attempt == 0 {
+                    std::future::pending::<()>().await;
+                }
+                loop {
+                    ctx.heartbeat.beat();
+                    tokio::select! {
+                        () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
+                        () = tokio::time::sleep(Duration::from_millis(50)) => {}
+                    }
+                }
+            }
+        })
+        .critical()
+        .beats_within(Duration::from_secs(1));
+        let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(stalling);
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_secs(10)).await;
+        shutdown.cancel();
+        assert_eq!(run.await.expect("joined"), Exit::Shutdown, "restarted once, then fine");
+        let all = events(&tap);
+        let failed: Vec<(u64, &str)> = all
+            .iter()
+            .filter_map(|e| match &e.event {
+                Event::ActorFailed { error, .. } => Some((e.mono_us / 1000, error.as_str())),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(failed.len(), 1, "{failed:?}");
+        let (at, error) = failed[0];
+        // Last beat at 450 ms; looked at every 250 ms; silent past 1 s at the 1500 ms look.
+        assert_eq!(at, 1500, "{error}");
+        assert!(error.starts_with("hung: its loop has not turned for"), "{error}");
+        assert_eq!(starts.load(Ordering::SeqCst), 2);
     }
 
     #[tokio::test(start_paused = true)]

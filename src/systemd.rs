@@ -4,8 +4,10 @@
 //!
 //! ```text
 //!  bus ──▶ Vitals (pure) ──▶ ready?    every child started, no critical child down
-//!                      └──▶ healthy?  motion and range running (not failed, not waiting to restart)
-//!                                      and the range loop published within `STALE_RANGE`
+//!                      └──▶ healthy?  motion and range running (not failed, not waiting to restart),
+//!                                      the range loop published within `STALE_RANGE`, and every
+//!                                      critical heartbeat beat within its deadline (a blocked loop
+//!                                      is not running, though its task is)
 //!  every WATCHDOG_USEC / 2: healthy → WATCHDOG=1; otherwise nothing, and systemd restarts the unit
 //! ```
 //!
@@ -19,7 +21,7 @@ use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use botronka_bus::{Bus, Delivery, Envelope, Event, Source};
+use botronka_bus::{Bus, Delivery, Envelope, Event, Heartbeat, Source};
 use tokio_util::sync::CancellationToken;
 
 /// No range event (a reading or a fault) for this long means the range loop has stopped.
@@ -32,12 +34,19 @@ pub struct Vitals {
     down: std::collections::BTreeSet<Source>,
     last_range: Option<Duration>,
     ready_sent: bool,
+    /// The critical loops' heartbeats, with how long each may be silent.
+    hearts: Vec<(Source, Heartbeat, Duration)>,
 }
 
 /// The children the robot cannot run without: a watchdog ping needs both running.
 const CRITICAL: [Source; 2] = [Source::Motion, Source::Range];
 
 impl Vitals {
+    /// Vitals that also need these loops to beat.
+    pub fn watching(hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
+        Vitals { hearts, ..Vitals::default() }
+    }
+
     pub fn observe(&mut self, envelope: &Envelope) {
         match &envelope.event {
             Event::ActorStarted { child } => {
@@ -65,9 +74,19 @@ impl Vitals {
         Source::CHILDREN.iter().all(|child| self.started.contains(child)) && self.critical_running()
     }
 
-    /// The critical children run and the range loop turns (measuring, or reporting its fault).
+    /// The loops whose heartbeat is silent past its deadline.
+    pub fn hung(&self) -> Vec<Source> {
+        self.hearts
+            .iter()
+            .filter(|(_, heart, deadline)| heart.silent_for() > *deadline)
+            .map(|(child, ..)| *child)
+            .collect()
+    }
+
+    /// The critical children run, their loops beat, and the range loop turns (measuring, or
+    /// reporting its fault).
     pub fn healthy(&self, now: Duration) -> bool {
-        self.critical_running() && self.range_loop_turns(now)
+        self.critical_running() && self.range_loop_turns(now) && self.hung().is_empty()
     }
 }
 
@@ -92,7 +111,10 @@ impl Notifier {
         if address.as_os_str().as_encoded_bytes().starts_with(b"@") {
             return Err(std::io::Error::new(std::io::ErrorKind::Unsupported, "abstract NOTIFY_SOCKET"));
         }
-        Ok(Notifier { socket: UnixDatagram::unbound()?, address })
+        let socket = UnixDatagram::unbound()?;
+        // A full queue must never block the runtime: the message is dropped and logged instead.
+        socket.set_nonblocking(true)?;
+        Ok(Notifier { socket, address })
     }
 
     pub fn notify(&self, state: &str) {
@@ -114,10 +136,11 @@ pub fn run(
     bus: Bus,
     notifier: Notifier,
     watchdog: Option<Duration>,
+    vitals: Vitals,
     shutdown: CancellationToken,
 ) -> impl std::future::Future<Output = ()> {
     let events = bus.subscribe("systemd");
-    tell(bus, events, notifier, watchdog, shutdown)
+    tell(bus, events, notifier, watchdog, vitals, shutdown)
 }
 
 async fn tell(
@@ -125,9 +148,9 @@ async fn tell(
     mut events: botronka_bus::Subscriber,
     notifier: Notifier,
     watchdog: Option<Duration>,
+    mut vitals: Vitals,
     shutdown: CancellationToken,
 ) {
-    let mut vitals = Vitals::default();
     // Half the period, as sd_watchdog_enabled(3) advises; without a watchdog, check readiness often.
     let mut tick = tokio::time::interval(watchdog.map_or(Duration::from_millis(500), |period| period / 2));
     loop {
@@ -149,7 +172,7 @@ async fn tell(
                     if vitals.healthy(now) {
                         notifier.notify("WATCHDOG=1");
                     } else {
-                        tracing::warn!("not healthy: the systemd watchdog is not fed");
+                        tracing::warn!(hung = ?vitals.hung(), "not healthy: the systemd watchdog is not fed");
                     }
                 }
             }
@@ -209,6 +232,7 @@ mod tests {
     /// A bus and `run` telling a listening socket, with a watchdog of `watchdog`.
     fn notifying(
         watchdog: Duration,
+        vitals: Vitals,
     ) -> (tempfile::TempDir, UnixDatagram, Bus, CancellationToken, tokio::task::JoinHandle<()>) {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("notify");
@@ -217,14 +241,14 @@ mod tests {
         let bus = Bus::new(256, RuntimeState::default());
         let shutdown = CancellationToken::new();
         let notifier = Notifier::connect(path).unwrap();
-        let task = tokio::spawn(run(bus.clone(), notifier, Some(watchdog), shutdown.clone()));
+        let task = tokio::spawn(run(bus.clone(), notifier, Some(watchdog), vitals, shutdown.clone()));
         (dir, listener, bus, shutdown, task)
     }
 
     /// An unplugged HC-SR04 reports faults: the robot still comes up (no motion) and is fed.
     #[tokio::test(start_paused = true)]
     async fn a_faulty_range_finder_is_ready_and_fed_without_a_restart_loop() {
-        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2));
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2), Vitals::default());
         let faulting = range_finder(&bus, fault);
         publish_all_started(&bus);
         faulting.store(true, Ordering::Relaxed);
@@ -238,7 +262,7 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn ready_once_when_everything_is_up_and_the_watchdog_only_while_healthy() {
-        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(10));
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(10), Vitals::default());
         let measuring = range_finder(&bus, range);
         let pings = |told: &[String]| told.iter().filter(|m| *m == "WATCHDOG=1").count();
         tokio::time::sleep(Duration::from_secs(6)).await;
@@ -271,6 +295,41 @@ mod tests {
         shutdown.cancel();
         task.await.unwrap();
         assert_eq!(recv(&listener).last().map(String::as_str), Some("STOPPING=1"));
+    }
+
+    /// A motion loop blocked in a call keeps its task, so it still counts as started: its
+    /// heartbeat is what tells, and systemd is not fed while it is silent.
+    #[tokio::test(start_paused = true)]
+    async fn a_critical_loop_that_stops_beating_starves_the_watchdog() {
+        let heart = Heartbeat::new();
+        let vitals = Vitals::watching(vec![(Source::Motion, heart.clone(), Duration::from_secs(1))]);
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2), vitals);
+        let measuring = range_finder(&bus, range);
+        measuring.store(true, Ordering::Relaxed);
+        publish_all_started(&bus);
+        let beating = Arc::new(AtomicBool::new(true));
+        let flag = Arc::clone(&beating);
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                if flag.load(Ordering::Relaxed) {
+                    heart.beat();
+                }
+            }
+        });
+        let pings = |told: &[String]| told.iter().filter(|m| *m == "WATCHDOG=1").count();
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        assert!(pings(&recv(&listener)) >= 4, "beating: fed every second");
+        beating.store(false, Ordering::Relaxed);
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        recv(&listener);
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        assert_eq!(pings(&recv(&listener)), 0, "silent past its deadline: not fed");
+        beating.store(true, Ordering::Relaxed);
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        assert!(pings(&recv(&listener)) >= 2, "beating again: fed again");
+        shutdown.cancel();
+        task.await.unwrap();
     }
 
     #[test]

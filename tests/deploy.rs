@@ -22,7 +22,9 @@ fn setting(unit: &str, key: &str) -> Option<String> {
 fn the_unit_is_a_notify_service_with_a_watchdog_that_never_restarts_a_bad_configuration() {
     let unit = unit();
     assert_eq!(setting(&unit, "Type").as_deref(), Some("notify"));
-    assert!(setting(&unit, "WatchdogSec").is_some());
+    // A freeze must stop the wheels within about 2 s: the watchdog, then SIGKILL if SIGABRT cannot act.
+    assert_eq!(setting(&unit, "WatchdogSec").as_deref(), Some("2s"));
+    assert_eq!(setting(&unit, "TimeoutAbortSec").as_deref(), Some("500ms"));
     assert_eq!(setting(&unit, "Restart").as_deref(), Some("on-failure"));
     assert_eq!(setting(&unit, "RestartPreventExitStatus").as_deref(), Some("78"));
     assert!(setting(&unit, "ExecStopPost").is_some_and(|command| command.ends_with("safe-stop")));

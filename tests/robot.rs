@@ -571,7 +571,7 @@ mod real_llm {
         let client = LlamaServer::new(client_settings(port)).expect("client");
         let bus = botronka_bus::Bus::new(64, botronka_bus::RuntimeState::default());
         // A crash: the child reports the exit, so the supervisor restarts it.
-        let ctx = botronka_bus::ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let ctx = botronka_bus::ActorContext::new(bus.clone(), CancellationToken::new());
         let crashed = tokio::spawn(run_llm_server(ctx, settings.clone()));
         while !client.ready().await {
             tokio::time::sleep(Duration::from_millis(200)).await;
@@ -585,7 +585,7 @@ mod real_llm {
         assert!(reported, "{outcome:?}");
         // A shutdown: the server is stopped and reaped.
         let shutdown = CancellationToken::new();
-        let ctx = botronka_bus::ActorContext { bus, shutdown: shutdown.clone() };
+        let ctx = botronka_bus::ActorContext::new(bus, shutdown.clone());
         let running = tokio::spawn(run_llm_server(ctx, settings));
         while !client.ready().await {
             tokio::time::sleep(Duration::from_millis(200)).await;

@@ -69,7 +69,7 @@ fn main() {
         let (commands, observed) = mpsc::channel();
         let (plans, receiver) = plan_channel();
         let devices = MotionDevices { wheels: Box::new(TimedWheels(commands)), steering: Box::new(NoSteering) };
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
         tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await });
         let forward = parse_motion("move forward for five seconds", GrammarLimits::default()).expect("motion");
         let owner = Requester::alone(None, Trust::Owner);

@@ -119,6 +119,7 @@ pub async fn run_motion(
             }
         };
         deadman.feed();
+        ctx.heartbeat.beat();
         let input = if deadman.take_trip() { Input::Stop(StopReason::Doubt) } else { input };
         let now = ctx.bus.since_start();
         let range = {

@@ -63,7 +63,7 @@ fn rig() -> Rig {
     };
     let (plans, receiver) = plan_channel();
     let shutdown = CancellationToken::new();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await.expect("motion runs") });
     Rig { bus, world, plans, shutdown, tap }
 }

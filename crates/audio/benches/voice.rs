@@ -79,7 +79,7 @@ fn duplex(_: &mut Criterion) {
     let microphone = SimMicrophone::in_room(botronka_hal::sim::RoomConfig::default());
     let played = EchoReference::default();
     let (clips, inbox) = clip_channel();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let (mic, reference) = (Arc::new(microphone.clone()), played.clone());
     let audio = config.clone();
     runtime.spawn(async move { run_audio_io(ctx, &audio, Some(mic), clips, reference, None).await });

@@ -114,7 +114,7 @@ async fn start_playing(config: AudioConfig, stt: FakeStt, played: EchoReference)
     let probe = Probe::new(&bus);
     let mic = ScriptedMic::default();
     let shutdown = CancellationToken::new();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     let (clips, inbox) = clip_channel();
     let transcriber: Arc<dyn Transcriber> = Arc::new(stt);
     let loaded = transcriber_slot();
@@ -353,7 +353,7 @@ async fn a_wake_candidate_that_waited_too_long_is_dropped() {
     let (clips, inbox) = clip_channel();
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let stt: Arc<dyn Transcriber> = Arc::new(FakeStt { takes: Duration::from_secs(6), answer: "Hello Botronka" });
     let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&stt)));
     let hearing = HearingSettings { audio: config, load: Some(load), inbox, loaded: transcriber_slot() };

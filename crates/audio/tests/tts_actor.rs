@@ -36,7 +36,7 @@ fn say(text: &str) -> Event {
 async fn requests_are_spoken_in_order_one_at_a_time_while_tts_playing_holds() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let voice = SimVoice::default();
     tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(voice)), Playback::default()).await });
     tokio::task::yield_now().await;
@@ -81,7 +81,7 @@ impl Voice for Hanging {
 async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let voice = Arc::new(Hanging { in_playback: false });
     tokio::spawn(async move {
         run_tts(ctx, &TtsConfig { startup_announcement: true, ..config() }, Some(voice), Playback::default()).await
@@ -99,7 +99,7 @@ async fn a_voice_hanging_in_synthesis_fails_after_the_timeout_without_muting() {
 async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_ends_playing() {
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     tokio::spawn(async move {
         run_tts(ctx, &config(), Some(Arc::new(Hanging { in_playback: true })), Playback::default()).await
     });
@@ -116,7 +116,7 @@ async fn a_playback_that_hangs_is_cut_off_after_its_duration_plus_2_s_and_ends_p
 async fn simulated_voice(playback: Playback) -> (botronka_bus::Bus, Probe) {
     let bus = test_bus();
     let probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     tokio::spawn(async move { run_tts(ctx, &config(), Some(Arc::new(SimVoice::default())), playback).await });
     tokio::task::yield_now().await;
     (bus, probe)

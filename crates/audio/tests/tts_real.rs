@@ -136,7 +136,7 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     let (cache, speaker) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = default_audio().tts;
     let spoken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(WavSpeaker::new(speaker.path().to_owned()))));
     tokio::spawn(async move { run_tts(ctx, &config, Some(spoken), Playback::default()).await });
@@ -154,7 +154,7 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     // A speaker that fails: playing ends all the same.
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = botronka_audio::TtsConfig { startup_announcement: false, ..default_audio().tts };
     let broken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(Aplay { device: "no-such-card".into() })));
     tokio::spawn(async move { run_tts(ctx, &config, Some(broken), Playback::default()).await });

@@ -50,6 +50,7 @@ mod command;
 pub mod config;
 mod envelope;
 mod event;
+mod heartbeat;
 pub mod motion;
 pub mod people;
 pub mod policy;
@@ -64,6 +65,7 @@ pub use event::{
     BeepPattern, BodyHealth, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, Part, PeopleAnswer,
     PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
+pub use heartbeat::Heartbeat;
 pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
 pub use trust::{Trust, UnknownTrust};
@@ -74,9 +76,17 @@ pub struct ActorContext {
     pub bus: Bus,
     /// Cancelled when the process shuts down; an actor returns `Ok(())` promptly after.
     pub shutdown: tokio_util::sync::CancellationToken,
+    /// Beaten by a child whose loop must keep turning (the supervisor watches it when the
+    /// child's spec says so); nobody watches it otherwise.
+    pub heartbeat: Heartbeat,
 }
 
 impl ActorContext {
+    /// A context whose heartbeat nobody watches.
+    pub fn new(bus: Bus, shutdown: tokio_util::sync::CancellationToken) -> ActorContext {
+        ActorContext { bus, shutdown, heartbeat: Heartbeat::new() }
+    }
+
     /// For a child that has nothing to do in this build: says so once, then waits for shutdown.
     pub async fn idle_until_shutdown(&self, child: Source, missing: &str) {
         tracing::info!(%child, "{missing}");

@@ -36,7 +36,7 @@ async fn start(settings: AgentSettings) -> Agent {
     let bus = test_bus();
     let (plan_sender, plans) = tokio::sync::mpsc::channel(4);
     let (desk, jobs) = PeopleDesk::channel();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     tokio::spawn(run_agent(ctx, settings, plan_sender, desk));
     tokio::task::yield_now().await;
     Agent { bus, plans, jobs }

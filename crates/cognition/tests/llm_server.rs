@@ -50,7 +50,7 @@ fn settings(binary: PathBuf, model: PathBuf) -> ServerSettings {
 }
 
 fn ctx() -> ActorContext {
-    ActorContext { bus: test_bus(), shutdown: CancellationToken::new() }
+    ActorContext::new(test_bus(), CancellationToken::new())
 }
 
 #[tokio::test]
@@ -96,7 +96,7 @@ fn stand_in_running(dir: &Path) -> bool {
 #[tokio::test]
 async fn an_external_server_is_only_watched_until_shutdown() {
     let shutdown = CancellationToken::new();
-    let ctx = ActorContext { bus: test_bus(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(test_bus(), shutdown.clone());
     let external = ServerSettings {
         spawn: None,
         client: client(free_port()),

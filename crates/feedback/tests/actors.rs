@@ -38,7 +38,7 @@ fn emotions(tap: &std::sync::mpsc::Receiver<Arc<botronka_bus::Envelope>>) -> Vec
 
 fn start_display(bus: &botronka_bus::Bus) -> CancellationToken {
     let shutdown = CancellationToken::new();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     tokio::spawn(async move {
         run_display(ctx, &display_config(), Box::new(SimDisplay::new(None))).await.expect("display runs")
     });
@@ -124,7 +124,7 @@ async fn buzzer_patterns_play_on_their_own_time_and_mute_while_they_sound() {
         Vec::new(),
     ));
     let buzzer = GpioBuzzer::new(SimPin::new(Arc::clone(&world), 17)).expect("buzzer");
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = BuzzerConfig { pin: 17, too_close_cm: 15.0 };
     tokio::spawn(async move { run_buzzer(ctx, &config, Box::new(buzzer)).await.expect("buzzer runs") });
     sleep(MS(1000)).await;
@@ -155,7 +155,7 @@ async fn the_too_close_warning_sounds_once_per_approach() {
         Vec::new(),
     ));
     let buzzer = GpioBuzzer::new(SimPin::new(Arc::clone(&world), 17)).expect("buzzer");
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = BuzzerConfig { pin: 17, too_close_cm: 15.0 };
     tokio::spawn(async move { run_buzzer(ctx, &config, Box::new(buzzer)).await.expect("buzzer runs") });
     sleep(MS(10)).await;

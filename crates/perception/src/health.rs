@@ -253,7 +253,7 @@ mod tests {
     async fn a_flag_sequence_publishes_only_the_changes_and_the_state_keeps_the_last() {
         let bus = botronka_bus::Bus::new(64, botronka_bus::RuntimeState::default());
         let mut probe = bus.subscribe("test");
-        let ctx = ActorContext { bus: bus.clone(), shutdown: tokio_util::sync::CancellationToken::new() };
+        let ctx = ActorContext::new(bus.clone(), tokio_util::sync::CancellationToken::new());
         let body = Sequence(std::sync::Mutex::new(vec![
             sample(0, 50.0),
             sample(0, 50.5),

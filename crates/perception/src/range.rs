@@ -66,6 +66,7 @@ pub async fn run(ctx: ActorContext, config: &RangeConfig, mut sensor: Box<dyn Ra
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = ticks.tick() => {
+                ctx.heartbeat.beat();
                 let raw = match sensor.read() {
                     Some(sample) if sample.age <= period => sample.reading,
                     _ => RangeReading::Fault { reason: STALLED.into() },
@@ -173,7 +174,7 @@ pub(crate) mod tests {
     async fn a_sensor_that_stops_measuring_becomes_a_fault_after_fault_after_pings_periods() {
         let bus = Bus::new(64, RuntimeState::default());
         let mut probe = bus.subscribe("probe");
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
         tokio::spawn(async move { run(ctx, &config(), Box::new(Stalls { good: 2 })).await });
         let mut seen = Vec::new();
         while seen.len() < 3 {
@@ -239,7 +240,7 @@ pub(crate) mod tests {
     async fn publishes_one_reading_per_period() {
         let bus = Bus::new(64, RuntimeState::default());
         let mut probe = bus.subscribe("probe");
-        let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+        let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
         let shutdown = ctx.shutdown.clone();
         let task = tokio::spawn(async move { run(ctx, &config(), Box::new(Fixed(42.0))).await });
         let mut stamps = Vec::new();

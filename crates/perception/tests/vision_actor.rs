@@ -89,7 +89,7 @@ fn start(people: Vec<Person>) -> Rig {
     let (desk, jobs) = PeopleDesk::channel();
     let shutdown = CancellationToken::new();
     let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), jobs };
-    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
     Rig { bus, camera, desk, db_path, shutdown, _dir: dir }
 }
@@ -256,7 +256,7 @@ async fn a_corrupt_database_is_moved_aside_reported_and_the_robot_starts_empty()
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let shutdown = CancellationToken::new();
-    let ctx = ActorContext { bus: bus.clone(), shutdown: shutdown.clone() };
+    let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
     let reported = probe.expect(Duration::from_secs(1), |event| matches!(event, Event::VisionFailed { .. })).await;
     let Event::VisionFailed { error } = &reported.event else { unreachable!() };
@@ -309,7 +309,7 @@ async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
     let camera = Arc::new(Scripted::default());
     let (_desk, jobs) = PeopleDesk::channel();
     let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path, jobs };
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = VisionConfig { frame_timeout_s: 0.3, detect_fps: 10.0, ..config() };
     let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });
     camera.show(&["owner"]);

@@ -87,7 +87,7 @@ pub fn heard(whisper: &Whisper, wav: &Path) -> String {
 /// `microphone` through `transcriber` with cognition's end-of-turn judgement, and a friend in
 /// view, so the mic is open.
 pub fn spawn_hearing(bus: &Bus, config: &AudioConfig, transcriber: Arc<dyn Transcriber>, microphone: &SimMicrophone) {
-    let ctx = ActorContext { bus: bus.clone(), shutdown: CancellationToken::new() };
+    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let (clips, inbox) = clip_channel();
     let loaded = transcriber_slot();
     let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
