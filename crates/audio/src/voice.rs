@@ -382,6 +382,13 @@ impl Drop for CutInRoom<'_> {
 impl Player for WavSpeaker {
     fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>> {
         Box::pin(async move {
+            // The sound starts first, as a sound card's would: the echo reference was stamped just
+            // before this call, and a slow disk must not push the voice past its reach.
+            let ends = tokio::time::Instant::now() + duration;
+            if let Some(microphone) = &self.room {
+                microphone.robot_plays(&crate::stt::read_wav(wav)?);
+            }
+            let mut cut = CutInRoom(self.room.as_ref());
             let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;
             let out = self.dir.join(format!("reply_{number:03}.wav"));
             tokio::fs::create_dir_all(&self.dir)
@@ -389,11 +396,7 @@ impl Player for WavSpeaker {
                 .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
             tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
             tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
-            if let Some(microphone) = &self.room {
-                microphone.robot_plays(&crate::stt::read_wav(wav)?);
-            }
-            let mut cut = CutInRoom(self.room.as_ref());
-            tokio::time::sleep(duration).await;
+            tokio::time::sleep_until(ends).await;
             cut.0 = None;
             Ok(())
         })
