@@ -597,6 +597,21 @@ mod tests {
         }
     }
 
+    /// Decided: spinning in place stays allowed however close the obstacle is. The wheels turn
+    /// opposite ways, so the robot turns within its own footprint and travels towards nothing; it
+    /// is how a robot stuck facing a wall gets away (with backing off, capped at `max_backward`).
+    #[test]
+    fn spinning_in_place_is_allowed_right_next_to_an_obstacle() {
+        for (action, command) in
+            [(MotionAction::Left, WheelCommand::SpinLeft), (MotionAction::Right, WheelCommand::SpinRight)]
+        {
+            let mut core = MotionCore::new(rules());
+            let out = core.step(MS(1000), plan(action, None), Some(&at(5.0, 1000)));
+            assert_eq!(wheels(&out), [command], "{action:?} at 5 cm");
+            assert!(core.step(MS(1100), Input::Tick, Some(&at(5.0, 1100))).is_empty(), "not stopped by the interlock");
+        }
+    }
+
     /// A faulty range finder is the "no motion" mode: no drive in any direction, no follow, and a
     /// drive under way stops; steering and stopping still work, and a good reading ends it.
     #[test]
