@@ -393,6 +393,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let eyes = VisionDevices {
         faces: devices.faces.clone(),
         people_db: settings.paths.people_db.clone(),
+        recovers: true,
         jobs: Arc::clone(&channels.people_jobs),
     };
     let agent = agent_settings(settings);

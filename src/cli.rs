@@ -312,8 +312,12 @@ fn chat(
     let runtime = runtime()?;
     // People administration goes to a vision child without a camera on the configured database.
     let (desk, jobs) = botronka_bus::people::PeopleDesk::channel();
-    let eyes =
-        botronka_perception::vision::VisionDevices { faces: None, people_db: settings.paths.people_db.clone(), jobs };
+    let eyes = botronka_perception::vision::VisionDevices {
+        faces: None,
+        people_db: settings.paths.people_db.clone(),
+        recovers: false,
+        jobs,
+    };
     let vision_ctx = botronka_bus::ActorContext::new(
         botronka_bus::Bus::new(64, crate::app::initial_state(settings)),
         CancellationToken::new(),
@@ -447,7 +451,16 @@ async fn cancel_on_signal(token: CancellationToken) {
     token.cancel();
 }
 
-#[allow(clippy::print_stdout)] // stdout is where command output goes
+/// Command output; a closed pipe ends the command quietly instead of a panic.
 pub(crate) fn print_stdout(text: &str) {
-    print!("{text}");
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    if let Err(error) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        // The reader went away (`botronka people list | head`): the command is over, quietly.
+        if error.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("botronka: cannot write to stdout: {error}");
+        std::process::exit(1);
+    }
 }

@@ -52,6 +52,13 @@ pub enum PeopleCommand {
     },
 }
 
+/// The database at `path` under its write lock, for one change. A file that is not a people
+/// database is refused with the error and left as it is (only the robot moves a corrupt one aside).
+fn open_for_writing(path: &Path) -> anyhow::Result<(PeopleDb, botronka_perception::people::WriteLock)> {
+    let lock = PeopleDb::lock(path)?;
+    Ok((PeopleDb::load(path)?, lock))
+}
+
 /// Runs a `people` subcommand against `db` (or `paths.people_db`).
 pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> anyhow::Result<ExitCode> {
     let path = db.unwrap_or_else(|| settings.paths.people_db.clone());
@@ -69,28 +76,29 @@ pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> 
         }
         PeopleCommand::Add { name, trust, from_images } => {
             let name = PersonName::parse(&name)?;
-            let (mut db, recovered) = PeopleDb::open_recovering(&path)?;
-            if let Some(report) = recovered {
-                eprintln!("botronka: {report}");
-            }
-            anyhow::ensure!(db.find(name.as_str()).is_none(), "{name} is already in {}", path.display());
+            anyhow::ensure!(
+                PeopleDb::load(&path)?.find(name.as_str()).is_none(),
+                "{name} is already in {}",
+                path.display()
+            );
             let engine = FaceEngine::from_config(&settings.perception.vision, &settings.paths)?;
             let (embedding, samples) = enrol_from_images(&engine, &from_images)?;
             let model = engine.embedder().name();
+            let (mut db, _lock) = open_for_writing(&path)?;
             db.add(Person::new(name.clone(), trust, model, embedding, samples))?;
             db.save()?;
             out(format!("added {name} as {trust} from {samples} photos ({model})\n"));
         }
         PeopleCommand::Promote { name, level } => {
             let name = PersonName::parse(&name)?;
-            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            let (mut db, _lock) = open_for_writing(&path)?;
             let before = db.set_trust(&name, level, LastOwner::Allow)?;
             db.save()?;
             out(format!("{name}: {before} → {level}\n"));
         }
         PeopleCommand::Remove { name } => {
             let name = PersonName::parse(&name)?;
-            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            let (mut db, _lock) = open_for_writing(&path)?;
             let removed = db.remove(&name, LastOwner::Allow)?;
             db.save()?;
             out(format!("removed {}\n", removed.name));
@@ -98,7 +106,7 @@ pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> 
         PeopleCommand::Import { face_db, trust_map } => {
             let vision = &settings.perception.vision;
             let people = import_original(&face_db, &trust_map, vision.default_trust)?;
-            let (mut db, _) = PeopleDb::open_recovering(&path)?;
+            let (mut db, _lock) = open_for_writing(&path)?;
             for person in people {
                 let (name, trust) = (person.name.clone(), person.trust);
                 match db.add(person) {

@@ -286,6 +286,130 @@ fn safe_stop_lowers_the_pins_whatever_the_configuration() {
     }
 }
 
+/// `botronka people --db FILE ARGS` with the test configuration (no face engine needed).
+fn people_cli(db: &Path, args: &[&str]) -> std::process::Output {
+    let mut all = vec!["--config".to_owned(), path("test.toml"), "people".into(), "--db".into()];
+    all.push(db.display().to_string());
+    all.extend(args.iter().map(|arg| (*arg).to_owned()));
+    botronka(&all.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+fn people_file(people: &[(&str, &str)]) -> String {
+    let listed: Vec<String> = people
+        .iter()
+        .map(|(name, trust)| {
+            format!(r#"{{"name": "{name}", "trust": "{trust}", "embeddings": {{"dlib": [0.6, 0.8]}}, "samples": 1, "enrolled_ms": 0}}"#)
+        })
+        .collect();
+    format!(r#"{{"schema": 1, "people": [{}]}}"#, listed.join(", "))
+}
+
+#[test]
+fn a_people_command_on_a_file_that_is_no_people_database_is_refused_and_moves_nothing() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let config = dir.path().join("robot.toml");
+    std::fs::write(&config, "[actuation.wheels]\nin1 = 5\n").expect("written");
+    let out = people_cli(&config, &["promote", "anna", "friend"]);
+    assert_eq!(out.status.code(), Some(1));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains(&format!("the people database {} is not valid", config.display())), "{said}");
+    assert_eq!(std::fs::read_to_string(&config).expect("still there"), "[actuation.wheels]\nin1 = 5\n");
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|name| name.contains("corrupt")), "{names:?}");
+}
+
+/// Two writers at once (the robot and the CLI, or two CLIs) never lose each other's change.
+#[test]
+fn people_writers_at_once_lose_no_change() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db = dir.path().join("people.json");
+    std::fs::write(&db, people_file(&[("Yassine", "OWNER"), ("Anna", "GUEST"), ("Bob", "GUEST")])).expect("written");
+    let writers: Vec<_> = ["anna", "bob"]
+        .into_iter()
+        .map(|name| {
+            let db = db.clone();
+            std::thread::spawn(move || {
+                (0..12)
+                    .map(|round| people_cli(&db, &["promote", name, if round % 2 == 0 { "guest" } else { "friend" }]))
+                    .filter(|out| out.status.code() != Some(0))
+                    .map(|out| String::from_utf8_lossy(&out.stderr).into_owned())
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    for writer in writers {
+        assert_eq!(writer.join().expect("writer"), Vec::<String>::new(), "every write succeeded");
+    }
+    let listed = people_cli(&db, &["list"]);
+    let listed = String::from_utf8_lossy(&listed.stdout);
+    assert!(
+        listed.contains("Anna\tFRIEND") && listed.contains("Bob\tFRIEND"),
+        "each writer's last change stands: {listed}"
+    );
+}
+
+#[test]
+fn an_import_of_the_originals_files_reads_back_and_a_mixed_one_is_refused_by_name() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (db, faces, trust) =
+        (dir.path().join("people.json"), dir.path().join("face_db.json"), dir.path().join("trust_map.json"));
+    std::fs::write(&faces, r#"{"anna": [0.1, 0.2, 0.3, 0.4], "Bob": [0.4, 0.3, 0.2, 0.1]}"#).expect("written");
+    std::fs::write(&trust, r#"{"anna": "Friend", "Bob": "OWNER"}"#).expect("written");
+    let imported = people_cli(
+        &db,
+        &["import", "--face-db", &faces.display().to_string(), "--trust-map", &trust.display().to_string()],
+    );
+    assert_eq!(imported.status.code(), Some(0), "{}", String::from_utf8_lossy(&imported.stderr));
+    let listed = people_cli(&db, &["list"]);
+    assert_eq!(listed.status.code(), Some(0), "what import wrote loads: {}", String::from_utf8_lossy(&listed.stderr));
+    let listed = String::from_utf8_lossy(&listed.stdout);
+    assert!(listed.contains("Anna\tFRIEND\tsface") && listed.contains("Bob\tOWNER\tsface"), "{listed}");
+    let before = std::fs::read_to_string(&db).expect("readable");
+    std::fs::write(&faces, r#"{"carl": [0.1, 0.2, 0.3, 0.4], "dora": [0.5, 0.5]}"#).expect("written");
+    let mixed = people_cli(
+        &db,
+        &["import", "--face-db", &faces.display().to_string(), "--trust-map", &trust.display().to_string()],
+    );
+    assert_eq!(mixed.status.code(), Some(1));
+    let said = String::from_utf8_lossy(&mixed.stderr);
+    assert!(said.contains(r#""dora": expected 4 numbers like the others, found 2"#), "{said}");
+    assert_eq!(std::fs::read_to_string(&db).expect("readable"), before, "nothing imported");
+}
+
+/// `botronka people list | head -1`: the reader goes away, the command ends quietly.
+#[test]
+fn output_into_a_closed_pipe_ends_quietly() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db = dir.path().join("people.json");
+    let people: Vec<String> = (0..6000u32)
+        .map(|n| {
+            // A name is letters: the digits of n spelt a to j.
+            let letters: String =
+                n.to_string().chars().filter_map(|d| char::from_digit(d.to_digit(10)? + 10, 20)).collect();
+            format!("Anna {letters}")
+        })
+        .collect();
+    let listed: Vec<(&str, &str)> = people.iter().map(|name| (name.as_str(), "GUEST")).collect();
+    std::fs::write(&db, people_file(&listed)).expect("written");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["--config", &path("test.toml"), "people", "--db"])
+        .arg(&db)
+        .arg("list")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starts");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("ends");
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{said}");
+    assert!(!said.contains("panicked"), "{said}");
+}
+
 #[test]
 fn safe_stop_without_real_gpio_says_why() {
     let out = botronka(&["--config", &path("test.toml"), "safe-stop"]);
@@ -401,6 +525,23 @@ fn replies(out: &std::process::Output) -> Vec<serde_json::Value> {
 fn chat(trust: &str, lines: &str) -> Vec<serde_json::Value> {
     let dir = tempfile::tempdir().expect("temp dir");
     replies(&chat_as(&["--trust", trust], &dir.path().join("people.json"), lines))
+}
+
+/// `chat` reads the robot's database but never recovers it: a corrupt file stays where it is.
+#[test]
+fn chat_on_a_corrupt_people_database_leaves_it_where_it_is() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db_path = dir.path().join("people.json");
+    std::fs::write(&db_path, "{\"schema\": 1, \"people\": [{\"na").expect("written");
+    let answered = replies(&chat_as(&["--trust", "owner"], &db_path, "hello\n"));
+    assert_eq!(answered.len(), 1, "{answered:?}");
+    assert_eq!(std::fs::read_to_string(&db_path).expect("still there"), "{\"schema\": 1, \"people\": [{\"na");
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|name| name.contains("corrupt")), "{names:?}");
 }
 
 #[test]

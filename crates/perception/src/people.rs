@@ -8,15 +8,23 @@
 //!
 //! Embeddings are kept per face model (`dlib`, `sface`, `sim`): each model matches only its own.
 //!
-//! Writing is atomic with a backup: the new content goes to `<file>.tmp`, is synced, the current file
-//! is copied to `<file>.bak`, and the temporary file is renamed over the original (then the folder is
+//! Writing is atomic with a backup: the new content goes to a temporary file of this writer's own
+//! (`<file>.tmp-XXXXXX`, mode 0600 or the file's own mode: it holds biometric data), is synced; the
+//! current file becomes `<file>.bak` atomically (a hard link renamed into place, so a full disk
+//! cannot tear it), and the temporary file is renamed over the original (then the folder is
 //! synced). A reader sees the old file or the new one, never half of either; a crash at any point
-//! leaves a whole database at `<file>` or, before the first write finished, at `<file>.bak`.
+//! leaves a whole database at `<file>` or, before the first write finished, at `<file>.bak`. A
+//! database that would not load is never written.
+//!
+//! Writers take the advisory lock `<file>.lock` ([`PeopleDb::lock`]) around read, change and save,
+//! so two writers (the robot and `botronka people`) never lose each other's change.
 //!
 //! Reading never repairs: a file that is not a database is an error naming the file and what was
-//! expected, and nothing overwrites it. A missing file is an empty database (a new robot).
+//! expected, and nothing overwrites it. A missing file is an empty database (a new robot). Only
+//! the robot's own writer recovers ([`PeopleDb::open_recovering`]): it moves a corrupt file aside,
+//! writes the backup back in its place, and removes temporary files a killed writer left.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -123,8 +131,21 @@ pub enum PeopleDbError {
         "the people database {path} is not valid: {problem} (expected {{\"schema\": 1, \"people\": [{{\"name\", \"trust\", \"embeddings\": {{MODEL: [numbers]}}, \"samples\", \"enrolled_ms\"}}]}})"
     )]
     Invalid { path: PathBuf, problem: String },
-    #[error("cannot write the people database {path}: {source}")]
+    #[error("cannot write the people database {path}: {}", describe_write(source))]
     Write { path: PathBuf, source: std::io::Error },
+}
+
+fn describe_write(error: &std::io::Error) -> String {
+    match error.kind() {
+        std::io::ErrorKind::StorageFull => "the disk is full (free some space; the last saved version is kept)".into(),
+        _ => error.to_string(),
+    }
+}
+
+/// The database's write lock, held while alive (`flock` on `<file>.lock`).
+#[derive(Debug)]
+pub struct WriteLock {
+    _file: std::fs::File,
 }
 
 /// Why a change was not made; spoken after "I could not …".
@@ -176,6 +197,8 @@ impl PeopleDb {
     /// `<file>.corrupt-<ms>` (nothing is lost) and the backup is used when it is valid, else an empty
     /// database; the second value says what happened. Only an unreadable file is an error.
     pub fn open_recovering(path: &Path) -> Result<(PeopleDb, Option<String>), PeopleDbError> {
+        let _lock = PeopleDb::lock(path)?;
+        remove_stray_temporaries(path);
         let problem = match PeopleDb::load(path) {
             Ok(db) => return Ok((db, None)),
             Err(PeopleDbError::Invalid { problem, .. }) => problem,
@@ -190,12 +213,32 @@ impl PeopleDb {
             Ok(db) if backup.exists() => (db.people, format!("the backup {}", backup.display())),
             _ => (Vec::new(), "an empty database".to_owned()),
         };
+        let recovered = PeopleDb { path: path.to_owned(), people };
+        // Written back at once, so the next start does not begin empty beside a good backup.
+        recovered.save()?;
         let report = format!(
             "the people database {} was not valid ({problem}); it was moved to {} and the robot starts with {used}",
             path.display(),
             aside.display()
         );
-        Ok((PeopleDb { path: path.to_owned(), people }, Some(report)))
+        Ok((recovered, Some(report)))
+    }
+
+    /// Takes the database's write lock, waiting for another writer to finish.
+    pub fn lock(path: &Path) -> Result<WriteLock, PeopleDbError> {
+        let write_error = |source| PeopleDbError::Write { path: path.to_owned(), source };
+        if let Some(folder) = path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
+            std::fs::create_dir_all(folder).map_err(write_error)?;
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(sibling(path, "lock"))
+            .map_err(write_error)?;
+        rustix::fs::flock(&file, rustix::fs::FlockOperation::LockExclusive)
+            .map_err(|errno| write_error(errno.into()))?;
+        Ok(WriteLock { _file: file })
     }
 
     /// The file's modification time, to notice a change by another writer (the CLI).
@@ -207,7 +250,8 @@ impl PeopleDb {
     /// are non-empty, finite and of one length.
     fn check(&self) -> Result<(), String> {
         let mut dimensions: BTreeMap<&str, usize> = BTreeMap::new();
-        for (at, person) in self.people.iter().enumerate() {
+        let mut names = HashSet::with_capacity(self.people.len());
+        for person in &self.people {
             if person.embeddings.is_empty() {
                 return Err(format!("{} has no embedding", person.name));
             }
@@ -220,7 +264,7 @@ impl PeopleDb {
                     return Err(format!("{} has a {model} embedding with a value that is not a number", person.name));
                 }
             }
-            if self.people[..at].iter().any(|earlier| earlier.name.same_as(person.name.as_str())) {
+            if !names.insert(person.name.as_str().to_lowercase()) {
                 return Err(format!("{} is listed twice", person.name));
             }
         }
@@ -303,26 +347,31 @@ impl PeopleDb {
         matches!(owners.as_slice(), [only] if only.name.same_as(name.as_str()))
     }
 
-    /// Writes the database atomically, keeping the previous file as `<file>.bak`.
+    /// Writes the database atomically, keeping the previous file as `<file>.bak`. Call it under
+    /// [`PeopleDb::lock`] when another writer may run.
     pub fn save(&self) -> Result<(), PeopleDbError> {
+        use std::os::unix::fs::PermissionsExt as _;
+        self.check().map_err(|problem| PeopleDbError::Invalid { path: self.path.clone(), problem })?;
         let write_error = |source| PeopleDbError::Write { path: self.path.clone(), source };
         let file = PeopleFile { schema: PEOPLE_SCHEMA, people: self.people.clone() };
         let mut text = serde_json::to_string_pretty(&file).expect("a people file always serialises");
         text.push('\n');
-        let temporary = sibling(&self.path, "tmp");
-        if let Some(folder) = self.path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
-            std::fs::create_dir_all(folder).map_err(write_error)?;
-        }
-        let mut out = std::fs::File::create(&temporary).map_err(write_error)?;
-        out.write_all(text.as_bytes()).and_then(|()| out.sync_all()).map_err(write_error)?;
-        drop(out);
+        let folder = match self.path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
+            Some(folder) => folder.to_owned(),
+            None => PathBuf::from("."),
+        };
+        std::fs::create_dir_all(&folder).map_err(write_error)?;
+        let prefix = format!("{}.tmp-", self.path.file_name().unwrap_or_default().to_string_lossy());
+        // Removed on any error below: a failed write leaves nothing behind.
+        let mut out = tempfile::Builder::new().prefix(&prefix).tempfile_in(&folder).map_err(write_error)?;
+        let mode = std::fs::metadata(&self.path).map_or(0o600, |meta| meta.permissions().mode() & 0o777);
+        out.as_file().set_permissions(std::fs::Permissions::from_mode(mode)).map_err(write_error)?;
+        out.write_all(text.as_bytes()).and_then(|()| out.as_file().sync_all()).map_err(write_error)?;
         if self.path.exists() {
-            std::fs::copy(&self.path, sibling(&self.path, "bak")).map_err(write_error)?;
+            keep_as_backup(&self.path).map_err(write_error)?;
         }
-        std::fs::rename(&temporary, &self.path).map_err(write_error)?;
-        if let Some(folder) = self.path.parent().filter(|folder| !folder.as_os_str().is_empty()) {
-            std::fs::File::open(folder).and_then(|folder| folder.sync_all()).map_err(write_error)?;
-        }
+        out.persist(&self.path).map_err(|error| write_error(error.error))?;
+        std::fs::File::open(&folder).and_then(|folder| folder.sync_all()).map_err(write_error)?;
         Ok(())
     }
 }
@@ -378,10 +427,50 @@ pub fn import_original(face_db: &Path, trust_map: &Path, default_trust: Trust) -
                 .and_then(|level| level.parse::<Trust>().ok())
                 .ok_or_else(|| invalid(trust_map, format!("{key:?}: {level} is not a trust level")))?,
         };
+        if let Some(first) = people.first().and_then(|first: &Person| first.embedding(ORIGINAL_MODEL)) {
+            if first.len() != embedding.len() {
+                let expected = first.len();
+                return Err(invalid(
+                    face_db,
+                    format!("{key:?}: expected {expected} numbers like the others, found {}", embedding.len()),
+                ));
+            }
+        }
         let unit = embedding.iter().map(|x| x / norm).collect();
         people.push(Person::new(name, trust, ORIGINAL_MODEL, unit, 1));
     }
     Ok(people)
+}
+
+/// Makes `path`'s current content `<path>.bak`, atomically: a hard link (no space needed, so a
+/// full disk cannot tear it) or else a synced copy, renamed into place.
+fn keep_as_backup(path: &Path) -> std::io::Result<()> {
+    let (backup, staged) = (sibling(path, "bak"), sibling(path, "bak.tmp"));
+    let _ = std::fs::remove_file(&staged);
+    if std::fs::hard_link(path, &staged).is_err() {
+        std::fs::copy(path, &staged)?;
+        std::fs::File::open(&staged)?.sync_all()?;
+    }
+    std::fs::rename(&staged, &backup)
+}
+
+/// Removes what a writer killed mid-save left: its temporary file, a staged backup.
+fn remove_stray_temporaries(path: &Path) {
+    let Some(name) = path.file_name().map(|name| name.to_string_lossy().into_owned()) else { return };
+    let folder = path.parent().filter(|folder| !folder.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let Ok(entries) = std::fs::read_dir(folder) else { return };
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let stray = file.strip_prefix(&name).is_some_and(|rest| rest.starts_with(".tmp") || rest == ".bak.tmp");
+        if stray {
+            match std::fs::remove_file(entry.path()) {
+                Ok(()) => tracing::info!(file = %entry.path().display(), "removed what an interrupted save left"),
+                Err(error) => {
+                    tracing::warn!(%error, file = %entry.path().display(), "cannot remove a stray temporary file")
+                }
+            }
+        }
+    }
 }
 
 /// `people.json` → `people.json.<suffix>`.
@@ -468,11 +557,99 @@ mod tests {
             .collect();
         assert_eq!(aside.len(), 1, "the corrupt file is kept aside");
         assert_eq!(std::fs::read_to_string(aside[0].path()).unwrap(), "{\"schema\": 1, \"people\": [{\"na");
+        // Written back at once: the next start finds the owner on disk, and reports nothing.
+        assert_eq!(PeopleDb::load(&path).unwrap().people().len(), 1, "recovered to disk");
+        let (again, report) = PeopleDb::open_recovering(&path).unwrap();
+        assert_eq!((again.people().len(), report), (1, None), "a second restart in a row");
         // No backup at all: an empty database.
         std::fs::remove_file(sibling(&path, "bak")).unwrap();
         std::fs::write(&path, "garbage").unwrap();
         let (empty, report) = PeopleDb::open_recovering(&path).unwrap();
         assert!(empty.people().is_empty() && report.unwrap().contains("an empty database"));
+    }
+
+    fn files_in(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> =
+            std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn the_database_is_private_and_keeps_its_mode_and_a_save_leaves_no_temporary_file() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        let mode = |path: &Path| std::fs::metadata(path).unwrap().permissions().mode() & 0o777;
+        let mut db = PeopleDb::load(&path).unwrap();
+        db.add(person("Yassine", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        assert_eq!(mode(&path), 0o600, "biometric data: only its owner reads it");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o640)).unwrap();
+        db.add(person("Anna", Trust::Guest)).unwrap();
+        db.save().unwrap();
+        assert_eq!(mode(&path), 0o640, "a mode set by hand is kept");
+        assert_eq!(files_in(dir.path()), ["people.json", "people.json.bak"]);
+        assert_eq!(PeopleDb::load(&sibling(&path, "bak")).unwrap().people().len(), 1, "the previous version, whole");
+    }
+
+    #[test]
+    fn a_database_that_would_not_load_is_never_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        let mut db = PeopleDb::load(&path).unwrap();
+        db.add(person("Yassine", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        let before = std::fs::read_to_string(&path).unwrap();
+        db.add(Person::new(PersonName::parse("Anna").unwrap(), Trust::Guest, "dlib", vec![1.0, 0.0, 0.0], 1)).unwrap();
+        let error = db.save().unwrap_err().to_string();
+        assert!(error.contains("Anna has a dlib embedding of 3 numbers"), "{error}");
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), before, "untouched");
+        assert_eq!(files_in(dir.path()), ["people.json"], "no temporary file, no backup of a write that never was");
+    }
+
+    #[test]
+    fn what_a_killed_writer_left_is_removed_when_the_robot_opens_the_database() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        let mut db = PeopleDb::load(&path).unwrap();
+        db.add(person("Yassine", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        for stray in ["people.json.tmp", "people.json.tmp-a1B2c3", "people.json.bak.tmp"] {
+            std::fs::write(dir.path().join(stray), "half a database").unwrap();
+        }
+        std::fs::write(dir.path().join("people.json.notes"), "not ours to remove").unwrap();
+        PeopleDb::open_recovering(&path).unwrap();
+        assert_eq!(files_in(dir.path()), ["people.json", "people.json.lock", "people.json.notes"]);
+    }
+
+    #[test]
+    fn a_full_disk_is_said_in_words() {
+        let error = PeopleDbError::Write {
+            path: "/var/lib/botronka/people.json".into(),
+            source: std::io::Error::from(std::io::ErrorKind::StorageFull),
+        };
+        assert_eq!(
+            error.to_string(),
+            "cannot write the people database /var/lib/botronka/people.json: the disk is full (free some space; the last saved version is kept)"
+        );
+    }
+
+    #[test]
+    fn a_lock_waits_for_the_writer_holding_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("people.json");
+        let held = PeopleDb::lock(&path).unwrap();
+        let (taken, waited) = std::sync::mpsc::channel();
+        let other = path.clone();
+        let writer = std::thread::spawn(move || {
+            let _second = PeopleDb::lock(&other).unwrap();
+            taken.send(()).unwrap();
+        });
+        assert!(waited.recv_timeout(std::time::Duration::from_millis(200)).is_err(), "waits while held");
+        drop(held);
+        waited.recv().expect("taken once released");
+        writer.join().unwrap();
     }
 
     #[test]

@@ -136,6 +136,9 @@ pub struct VisionDevices {
     /// `None` where this build has no camera pipeline: nobody is ever in view.
     pub faces: Option<Arc<dyn FaceSource>>,
     pub people_db: PathBuf,
+    /// The robot's own database: a corrupt file is moved aside and recovered from its backup.
+    /// Otherwise (`botronka chat`) it is an error, and the file is left as it is.
+    pub recovers: bool,
     pub jobs: PeopleJobs,
 }
 
@@ -267,7 +270,11 @@ impl From<FaceCallError> for String {
 
 /// Runs until shutdown: frames at `detect_fps`, people jobs between them.
 pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevices) -> Result<(), VisionError> {
-    let (mut db, recovered) = PeopleDb::open_recovering(&devices.people_db)?;
+    let (mut db, recovered) = if devices.recovers {
+        PeopleDb::open_recovering(&devices.people_db)?
+    } else {
+        (PeopleDb::load(&devices.people_db)?, None)
+    };
     if let Some(report) = recovered {
         tracing::error!("{report}");
         ctx.bus.publish(Source::Vision, Event::VisionFailed { error: report });
@@ -474,8 +481,25 @@ impl Enrolment<'_> {
     }
 }
 
-/// Does one job, saves, answers, and records the answer on the bus.
+/// Does one job, saves, answers, and records the answer on the bus. The change is made to the file
+/// as it is now, under its write lock: `botronka people` may have changed it since it was read.
 async fn serve(ctx: &ActorContext, db: &mut PeopleDb, job: PeopleJob, enrolment: Option<Enrolment<'_>>) {
+    let path = db.path().to_owned();
+    let lock = match tokio::task::spawn_blocking(move || PeopleDb::lock(&path)).await {
+        Ok(Ok(lock)) => Some(lock),
+        Ok(Err(error)) => {
+            tracing::error!(%error, "no write lock on the people database: changing it regardless");
+            None
+        }
+        Err(error) => {
+            tracing::error!(%error, "no write lock on the people database: changing it regardless");
+            None
+        }
+    };
+    match PeopleDb::load(db.path()) {
+        Ok(fresh) => *db = fresh,
+        Err(error) => tracing::error!(%error, "the people database did not load; changing the one in memory"),
+    }
     let outcome = match change(db, job.change, enrolment).await {
         Ok((updated, outcome)) => match updated.save() {
             Ok(()) => {
@@ -489,6 +513,7 @@ async fn serve(ctx: &ActorContext, db: &mut PeopleDb, job: PeopleJob, enrolment:
         },
         Err(reason) => PeopleOutcome::Refused { reason },
     };
+    drop(lock);
     tracing::info!(request_id = job.request_id, ?outcome, "people job done");
     ctx.bus.publish(
         Source::Vision,

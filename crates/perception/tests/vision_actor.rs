@@ -88,7 +88,7 @@ fn start(people: Vec<Person>) -> Rig {
     let camera = Arc::new(Scripted::default());
     let (desk, jobs) = PeopleDesk::channel();
     let shutdown = CancellationToken::new();
-    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), jobs };
+    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), recovers: true, jobs };
     let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
     Rig { bus, camera, desk, db_path, shutdown, _dir: dir }
@@ -252,7 +252,7 @@ async fn a_corrupt_database_is_moved_aside_reported_and_the_robot_starts_empty()
     let db_path = dir.path().join("people.json");
     std::fs::write(&db_path, "{broken").unwrap();
     let (_desk, jobs) = PeopleDesk::channel();
-    let devices = VisionDevices { faces: None, people_db: db_path.clone(), jobs };
+    let devices = VisionDevices { faces: None, people_db: db_path.clone(), recovers: true, jobs };
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let shutdown = CancellationToken::new();
@@ -308,7 +308,7 @@ async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
     let mut probe = Probe::new(&bus);
     let camera = Arc::new(Scripted::default());
     let (_desk, jobs) = PeopleDesk::channel();
-    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path, jobs };
+    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path, recovers: true, jobs };
     let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = VisionConfig { frame_timeout_s: 0.3, detect_fps: 10.0, ..config() };
     let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });
