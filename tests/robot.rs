@@ -206,39 +206,75 @@ fn usage_errors_exit_2() {
     assert_eq!(botronka(&["fly"]).status.code(), Some(2));
 }
 
-/// A process killed mid-drive cannot stop its own wheels; `safe-stop` from a fresh process does.
-#[test]
+fn wheels_driving(levels: &std::collections::BTreeMap<u8, bool>) -> bool {
+    levels.get(&5) == Some(&true) && levels.get(&13) == Some(&true)
+}
+
+/// `botronka sim` driving forward, its simulated GPIO mirrored to a file: the process, the file and
+/// the config, once the wheels turn.
 #[allow(clippy::disallowed_methods)] // polls another process's file with real sleeps
-fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let gpio = dir.path().join("gpio.json");
-    let config = dir.path().join("botronka.toml");
+fn driving_sim(dir: &Path) -> (std::process::Child, std::path::PathBuf, String) {
+    let gpio = dir.join("gpio.json");
+    let config = dir.join("botronka.toml");
     let toml = format!(
         "[log]\nfilter = \"warn\"\nformat = \"human\"\n[sim]\ngpio_state_file = {:?}\n",
         gpio.display().to_string()
     );
     std::fs::write(&config, toml).expect("config written");
-    let scenario = dir.path().join("drive.scenario");
+    let scenario = dir.join("drive.scenario");
     std::fs::write(&scenario, "duration 30 s\nat 200 ms: command \"move forward for five seconds\" as owner\n")
         .expect("scenario written");
     let config = config.display().to_string();
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
         .args(["--config", &config, "sim", "--scenario", &scenario.display().to_string()])
         .stdout(std::process::Stdio::null())
         .spawn()
         .expect("sim starts");
-    let driving =
-        |levels: &std::collections::BTreeMap<u8, bool>| levels.get(&5) == Some(&true) && levels.get(&13) == Some(&true);
     let mut waited = 0;
-    while !botronka_hal::sim::read_pin_file(&gpio).is_ok_and(|levels| driving(&levels)) {
+    while !botronka_hal::sim::read_pin_file(&gpio).is_ok_and(|levels| wheels_driving(&levels)) {
         assert!(waited < 200, "the simulated robot never started driving");
         std::thread::sleep(std::time::Duration::from_millis(50));
         waited += 1;
     }
+    (sim, gpio, config)
+}
+
+/// R16: SIGTERM while driving stops the wheels, every child is joined, and the process exits on
+/// its own (no safe-stop needed).
+#[test]
+#[allow(clippy::disallowed_methods)] // waits for another process with real sleeps
+fn a_sigterm_while_driving_stops_the_wheels_and_ends_the_process() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (mut sim, gpio, _config) = driving_sim(dir.path());
+    let sent = Command::new("kill").args(["-TERM", &sim.id().to_string()]).status().expect("kill runs");
+    assert!(sent.success());
+    let mut waited = 0;
+    let status = loop {
+        if let Some(status) = sim.try_wait().expect("waitable") {
+            break status;
+        }
+        // The children get supervisor.shutdown_grace_s (2 s); far past that the process is stuck.
+        assert!(waited < 1000, "still running 20 s after SIGTERM");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        waited += 1;
+    };
+    assert!(status.code().is_some(), "ended by itself, not by a signal: {status:?}");
+    let after = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+    for pin in [5, 6, 13, 19] {
+        assert_eq!(after.get(&pin), Some(&false), "wheel pin {pin} after SIGTERM: {after:?}");
+    }
+}
+
+/// A process killed mid-drive cannot stop its own wheels; `safe-stop` from a fresh process does.
+#[test]
+#[allow(clippy::disallowed_methods)] // polls another process's file with real sleeps
+fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (mut sim, gpio, config) = driving_sim(dir.path());
     sim.kill().expect("SIGKILL");
     sim.wait().expect("reaped");
     let left = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
-    assert!(driving(&left), "the killed process left the wheels driving: {left:?}");
+    assert!(wheels_driving(&left), "the killed process left the wheels driving: {left:?}");
 
     let out = botronka(&["--config", &config, "safe-stop", "--sim"]);
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));

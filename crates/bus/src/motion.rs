@@ -129,11 +129,19 @@ const LEADING: &[&[&str]] = &[
 pub const STOP_ANYWHERE: [&str; 3] = ["stop", "halt", "freeze"];
 
 /// Parses `text` as a motion request.
+/// The longest utterance that may still be a motion command, in words.
+pub const MAX_COMMAND_WORDS: usize = 48;
+
 pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
     let words = normalise(text);
     // Stopping is always safe.
     if words.iter().any(|word| STOP_ANYWHERE.contains(&word.as_str())) {
         return Some(MotionPlan::stop());
+    }
+    // A command is a sentence, not a speech: past this many words nothing is motion (a stop
+    // still is, above), so a hostile text costs one pass over it.
+    if words.len() > MAX_COMMAND_WORDS {
+        return None;
     }
     // Leading words go one by one, and "go ahead and X" is motion only when X is: a loop, never a
     // recursion, so the work stays linear in the words however often they repeat.
@@ -512,15 +520,19 @@ mod tests {
         parse_motion(text, GrammarLimits::default()).map(|plan| (plan.action, plan.duration_s, plan.follow_target_cm))
     }
 
-    /// Every example of seed §9.2, with the corrected outcome where the original was wrong.
     /// "go ahead and …" repeated thousands of times once recursed (33 s and 452 MB for 2000, a
-    /// stack overflow on a 2 MiB thread): it is a loop now, on this test's default stack.
+    /// stack overflow on a 2 MiB thread): it is a loop now, and a text longer than any command
+    /// is no motion at all (but a stop anywhere in it still stops).
     #[test]
     fn repeated_lead_phrases_are_read_in_linear_time_without_recursion() {
-        let text = format!("{}move forward", "go ahead and ".repeat(20_000));
+        let text = format!("{}move forward", "go ahead and ".repeat(10));
         assert_eq!(parse(&text), Some((Forward, None, None)));
+        let text = format!("{}move forward", "go ahead and ".repeat(20_000));
+        assert_eq!(parse(&text), None, "longer than any command");
         let text = format!("{}tell me a joke", "please go ahead and ".repeat(20_000));
         assert_eq!(parse(&text), None);
+        let text = format!("{}stop", "go ahead and ".repeat(20_000));
+        assert_eq!(parse(&text), Some((Stop, None, None)), "stopping is always safe");
     }
 
     #[test]
@@ -554,6 +566,7 @@ mod tests {
         }
     }
 
+    /// Every example of seed §9.2, with the corrected outcome where the original was wrong.
     #[test]
     fn the_originals_examples_with_corrected_outcomes() {
         let table: &[(&str, Option<Parsed>)] = &[

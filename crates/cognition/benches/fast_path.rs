@@ -18,6 +18,15 @@ fn fast_path(c: &mut Criterion) {
         });
     }
     group.finish();
+    // Hostile input stays linear: 10 kB of "go ahead and" (it once recursed), and 10 kB of words.
+    let mut hostile = c.benchmark_group("fast_path/decide 10 kB");
+    for (name, unit) in [("go ahead and", "go ahead and "), ("words", "please turn the lights on ")] {
+        let text = unit.repeat(10_000 / unit.len());
+        hostile.bench_with_input(BenchmarkId::from_parameter(name), &text, |b, text| {
+            b.iter(|| decide(text, &friend, rules, clock, None));
+        });
+    }
+    hostile.finish();
 }
 
 criterion_group!(benches, fast_path);
