@@ -34,6 +34,12 @@ fn the_unit_is_a_notify_service_with_a_watchdog_that_never_restarts_a_bad_config
         assert!(groups.split_whitespace().any(|g| g == group), "{group} missing from {groups}");
     }
     assert!(setting(&unit, "DevicePolicy").is_none(), "devices come from the groups: no device filter");
+    assert_eq!(setting(&unit, "UMask").as_deref(), Some("0077"), "its files are its own");
+    assert_eq!(
+        (setting(&unit, "IPAddressDeny").as_deref(), setting(&unit, "IPAddressAllow").as_deref()),
+        (Some("any"), Some("localhost")),
+        "IP on loopback only"
+    );
 }
 
 #[test]
