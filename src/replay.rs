@@ -75,6 +75,9 @@ enum MotionFact {
     Refused(MotionAction, RefusalKind),
 }
 
+/// The longest gap between two envelopes a replay crosses.
+const MAX_GAP: Duration = Duration::from_secs(3600);
+
 /// Replays `recording` with `settings` (the configuration it was recorded with).
 pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
     let mut report = Report { envelopes: recording.len(), ..Report::default() };
@@ -107,6 +110,17 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
             }
             if now < before.since_start() {
                 diverged(&mut report, envelope, "time goes backwards".into());
+            }
+            // A robot records several events a second (a range reading every period): a gap of an
+            // hour is a forged or broken stamp, and replaying the ticks across it would take for ever.
+            let gap = now.saturating_sub(before.since_start());
+            if gap > MAX_GAP {
+                let what = format!(
+                    "time jumps by {:.0} s: a recording has events every fraction of a second",
+                    gap.as_secs_f64()
+                );
+                diverged(&mut report, envelope, what);
+                break;
             }
         }
         previous = Some(envelope);

@@ -1152,6 +1152,19 @@ fn replay_reads_a_recording_made_with_record_and_reports_no_divergence() {
     let missing = botronka(&["--config", &path("test.toml"), "replay", "/nonexistent/run.jsonl"]);
     assert_eq!(missing.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run.jsonl"));
+    // A forged stamp a century ahead is reported, not replayed tick by tick for ever.
+    let text = std::fs::read_to_string(file).expect("readable");
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    let middle = lines.len() / 2;
+    let mut forged: serde_json::Value = serde_json::from_str(&lines[middle]).expect("a JSON line");
+    forged["mono_us"] = serde_json::json!(3_155_760_000_000_000u64);
+    lines[middle] = forged.to_string();
+    let forged_file = dir.path().join("forged.jsonl");
+    std::fs::write(&forged_file, lines.join("\n") + "\n").expect("written");
+    let out = botronka(&["--config", &path("test.toml"), "replay", forged_file.to_str().expect("utf-8")]);
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(said.contains("time jumps by 3155760000 s"), "{said}");
 }
 
 /// The whole-robot scenario (`tests/data/whole_robot.scenario`) with every real component but the

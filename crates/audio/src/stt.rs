@@ -169,8 +169,18 @@ impl Whisper {
 pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
     let reader = hound::WavReader::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
     let (mono, rate) = decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    if !(MIN_WAV_RATE..=MAX_WAV_RATE).contains(&rate) {
+        return Err(format!(
+            "cannot read {}: its header says {rate} Hz: expected {MIN_WAV_RATE} to {MAX_WAV_RATE} Hz",
+            path.display()
+        ));
+    }
     Ok(resample(&mono, rate, SAMPLE_RATE))
 }
+
+/// The sample rates a WAV may have (telephone to studio).
+const MIN_WAV_RATE: u32 = 4_000;
+const MAX_WAV_RATE: u32 = 384_000;
 
 /// A WAV's samples as mono f32 at its own rate (channels averaged).
 pub fn decode_mono<R: std::io::Read>(mut reader: hound::WavReader<R>) -> Result<(Vec<f32>, u32), hound::Error> {
@@ -192,6 +202,9 @@ pub fn resample(samples: &[f32], from: u32, to: u32) -> Vec<f32> {
     if from == to || samples.is_empty() {
         return samples.to_vec();
     }
+    if from == 0 || to == 0 {
+        return Vec::new();
+    }
     let ratio = f64::from(from) / f64::from(to);
     let len = (samples.len() as f64 / ratio).floor() as usize;
     (0..len)
@@ -208,6 +221,31 @@ pub fn resample(samples: &[f32], from: u32, to: u32) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_wav_whose_header_says_0_hz_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("zero.wav");
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: 16_000,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut writer = hound::WavWriter::create(&path, spec).unwrap();
+        for _ in 0..1600 {
+            writer.write_sample(0i16).unwrap();
+        }
+        writer.finalize().unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        // The sample rate, and the byte rate that must agree with it.
+        bytes[24..28].copy_from_slice(&0u32.to_le_bytes());
+        bytes[28..32].copy_from_slice(&0u32.to_le_bytes());
+        std::fs::write(&path, bytes).unwrap();
+        let error = read_wav(&path).unwrap_err();
+        assert!(error.contains("zero.wav") && error.contains("0 Hz: expected 4000 to 384000 Hz"), "{error}");
+        assert!(resample(&[0.5; 10], 0, SAMPLE_RATE).is_empty(), "no endless resampling");
+    }
 
     #[test]
     fn short_clips_get_a_short_encoder_window() {
