@@ -224,6 +224,8 @@ pub struct TtsConfig {
     pub fallback_voice: String,
     /// Synthesised phrases, in `paths.data_dir` unless absolute.
     pub cache_dir: String,
+    /// The phrase cache holds at most this much; the phrases said longest ago go first.
+    pub cache_max_mb: u32,
     /// `cpal` or `aplay`.
     pub player: String,
     /// ALSA playback device; empty for the default device.
@@ -328,5 +330,6 @@ impl Validate for TtsConfig {
             "is empty: expected an espeak-ng voice such as \"en-us\"".into()
         });
         check.require("cache_dir", !self.cache_dir.trim().is_empty(), || "is empty: expected a folder".into());
+        check.range("cache_max_mb", self.cache_max_mb, 1..=100_000);
     }
 }

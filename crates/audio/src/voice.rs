@@ -72,13 +72,45 @@ pub fn valid_wav(path: &Path) -> Option<Duration> {
 #[derive(Clone, Debug)]
 pub struct PhraseCache {
     dir: PathBuf,
+    /// At most this many bytes of phrases; the least recently said go first.
+    max_bytes: u64,
 }
 
 static TEMPORARY: AtomicU64 = AtomicU64::new(0);
 
 impl PhraseCache {
+    /// A cache without a bound.
     pub fn new(dir: PathBuf) -> PhraseCache {
-        PhraseCache { dir }
+        PhraseCache { dir, max_bytes: u64::MAX }
+    }
+
+    /// The same cache, holding at most `max_bytes` of phrases.
+    pub fn holding_at_most(self, max_bytes: u64) -> PhraseCache {
+        PhraseCache { max_bytes, ..self }
+    }
+
+    /// Removes the phrases said longest ago (by modification time, renewed on every use) until
+    /// the cache holds at most `max_bytes`; `keep` is never removed.
+    fn prune(&self, keep: &Path) {
+        let Ok(entries) = std::fs::read_dir(&self.dir) else { return };
+        let mut phrases: Vec<(std::time::SystemTime, u64, PathBuf)> = entries
+            .flatten()
+            .filter(|entry| entry.file_name().to_string_lossy().starts_with("phrase_"))
+            .filter_map(|entry| {
+                let meta = entry.metadata().ok()?;
+                Some((meta.modified().ok()?, meta.len(), entry.path()))
+            })
+            .collect();
+        let mut total: u64 = phrases.iter().map(|(_, size, _)| size).sum();
+        phrases.sort();
+        for (_, size, path) in phrases {
+            if total <= self.max_bytes {
+                break;
+            }
+            if path != keep && std::fs::remove_file(&path).is_ok() {
+                total = total.saturating_sub(size);
+            }
+        }
     }
 
     /// Where `text` in voice `voice_id` is kept.
@@ -90,6 +122,10 @@ impl PhraseCache {
     pub async fn get_or_make(&self, synth: &dyn Synthesiser, text: &str) -> Result<Prepared, String> {
         let path = self.path(synth.voice_id(), text);
         if let Some(duration) = valid_wav(&path) {
+            // Said again: the last to go.
+            if let Ok(file) = std::fs::File::options().append(true).open(&path) {
+                let _ = file.set_modified(std::time::SystemTime::now());
+            }
             return Ok(Prepared { wav: Some(path), duration, cached: true });
         }
         tokio::fs::create_dir_all(&self.dir)
@@ -114,6 +150,7 @@ impl PhraseCache {
         tokio::fs::rename(&temporary, &path)
             .await
             .map_err(|error| format!("cannot store {} in the phrase cache: {error}", path.display()))?;
+        self.prune(&path);
         Ok(Prepared { wav: Some(path), duration, cached: false })
     }
 }
@@ -430,7 +467,8 @@ impl SpeakingVoice {
             .inspect_err(|error| tracing::warn!(%error, "no Piper voice: espeak-ng speaks"))
             .ok()
             .map(Arc::new);
-        let cache = PhraseCache::new(paths.data_dir.join(&tts.cache_dir));
+        let cache = PhraseCache::new(paths.data_dir.join(&tts.cache_dir))
+            .holding_at_most(u64::from(tts.cache_max_mb) * 1024 * 1024);
         SpeakingVoice::new(piper, Espeak::new(&tts.fallback_voice), cache, player)
     }
 }
@@ -487,6 +525,49 @@ mod tests {
         assert_ne!(a, cache.path("piper:lessac:2", "Hi, who are you?"), "another voice, another entry");
         assert_ne!(a, cache.path("piper:joe:1", "Hi, who are you"));
         assert_ne!(digest(&[b"ab", b"c"]), digest(&[b"a", b"bc"]));
+    }
+
+    /// Writes a second of silence for any text.
+    struct Silence;
+
+    impl Synthesiser for Silence {
+        fn voice_id(&self) -> &str {
+            "silence:1"
+        }
+
+        fn synthesise<'a>(&'a self, _text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+            Box::pin(async move {
+                let spec = hound::WavSpec {
+                    channels: 1,
+                    sample_rate: 16_000,
+                    bits_per_sample: 16,
+                    sample_format: hound::SampleFormat::Int,
+                };
+                let mut writer = hound::WavWriter::create(out, spec).map_err(|error| error.to_string())?;
+                for _ in 0..16_000 {
+                    writer.write_sample(0i16).map_err(|error| error.to_string())?;
+                }
+                writer.finalize().map_err(|error| error.to_string())
+            })
+        }
+    }
+
+    #[tokio::test]
+    async fn the_cache_keeps_to_its_size_and_lets_the_phrase_said_longest_ago_go() {
+        let dir = tempfile::tempdir().unwrap();
+        // Each phrase is 32 kB: room for two and a half.
+        let cache = PhraseCache::new(dir.path().to_owned()).holding_at_most(80_000);
+        let made = |text: &'static str| {
+            let cache = cache.clone();
+            async move { cache.get_or_make(&Silence, text).await.unwrap() }
+        };
+        let first = made("first").await;
+        let second = made("second").await;
+        assert!(made("first").await.cached, "said again: from the cache, and renewed");
+        let third = made("third").await;
+        let kept = |prepared: &Prepared| prepared.wav.as_ref().is_some_and(|wav| wav.exists());
+        assert_eq!((kept(&first), kept(&second), kept(&third)), (true, false, true), "the second went");
+        assert!(!made("second").await.cached, "made again when said again");
     }
 
     #[test]

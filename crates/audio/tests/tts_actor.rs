@@ -19,6 +19,7 @@ fn config() -> TtsConfig {
         threads: 1,
         fallback_voice: "en-us".into(),
         cache_dir: "tts-cache".into(),
+        cache_max_mb: 200,
         player: "cpal".into(),
         device: String::new(),
         startup_announcement: false,
