@@ -485,12 +485,10 @@ impl Enrolment<'_> {
 /// as it is now, under its write lock: `botronka people` may have changed it since it was read.
 async fn serve(ctx: &ActorContext, db: &mut PeopleDb, job: PeopleJob, enrolment: Option<Enrolment<'_>>) {
     let path = db.path().to_owned();
-    let lock = match tokio::task::spawn_blocking(move || PeopleDb::lock(&path)).await {
-        Ok(Ok(lock)) => Some(lock),
-        Ok(Err(error)) => {
-            tracing::error!(%error, "no write lock on the people database: changing it regardless");
-            None
-        }
+    let locked = tokio::task::spawn_blocking(move || PeopleDb::lock(&path)).await;
+    let lock = match locked.map_err(|error| error.to_string()).and_then(|lock| lock.map_err(|error| error.to_string()))
+    {
+        Ok(lock) => Some(lock),
         Err(error) => {
             tracing::error!(%error, "no write lock on the people database: changing it regardless");
             None
