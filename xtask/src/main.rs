@@ -1,7 +1,8 @@
 //! `cargo xtask`: the workflows that are not plain cargo.
 //!
 //! - `cargo xtask sim [ARGS…]`: prepare what the simulator needs, then run `botronka sim` in release.
-//! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, real engines included.
+//! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, the fuzz targets at length and
+//!   the real engines included.
 //! - `cargo xtask bench`: every benchmark.
 //! - `cargo xtask faces`: the emotion PNGs in `docs/faces`.
 //! - `cargo xtask deploy --host HOST|DIR [--dry-run]`: the robot binary for aarch64, to the robot.
@@ -247,6 +248,18 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     })?;
     let fast = phases
         .run("tests", || run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"])))?;
+    // The fuzz targets (tests/fuzz.rs) again, far longer than the plain `cargo test` does: the case
+    // count, not the clock, bounds the run (about a minute here).
+    let fuzzed = phases.run("fuzz", || {
+        run_counting(cargo(&env).env("PROPTEST_CASES", FUZZ_CASES.to_string()).args([
+            "test",
+            "-p",
+            "botronka",
+            "--all-features",
+            "--test",
+            "fuzz",
+        ]))
+    })?;
     // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`. The test binaries are already
     // built; run each with `--ignored` so the summary can say how many each crate has. A test whose
     // engine is missing fails (each reads its engine's variable with `expect`). One at a time: each
@@ -291,9 +304,13 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     for (krate, count) in &real {
         println!("  {krate:<24} {count}");
     }
+    println!("fuzz targets: {fuzzed}, {FUZZ_CASES} damaged inputs each");
     println!("\n{} passed, 0 failed", fast + real.values().sum::<u64>());
     Ok(())
 }
+
+/// Damaged inputs per fuzz target in `cargo xtask test`.
+const FUZZ_CASES: u32 = 50_000;
 
 /// The environment every cargo command of a task runs with.
 struct Env {

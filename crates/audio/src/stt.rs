@@ -167,13 +167,19 @@ impl Whisper {
 
 /// Reads a WAV file as 16 kHz mono f32 (any rate, any channel count, 16/24/32-bit or float).
 pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
-    let reader = hound::WavReader::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
-    let (mono, rate) = decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    let file = std::fs::File::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
+    decode_wav(std::io::BufReader::new(file)).map_err(|error| format!("cannot read {}: {error}", path.display()))
+}
+
+/// A WAV's bytes as 16 kHz mono f32; the error says what in them is wrong.
+pub fn decode_wav<R: std::io::Read>(source: R) -> Result<Vec<f32>, String> {
+    let reader = hound::WavReader::new(source).map_err(|error| error.to_string())?;
+    let (mono, rate) = decode_mono(reader).map_err(|error| error.to_string())?;
     if !(MIN_WAV_RATE..=MAX_WAV_RATE).contains(&rate) {
-        return Err(format!(
-            "cannot read {}: its header says {rate} Hz: expected {MIN_WAV_RATE} to {MAX_WAV_RATE} Hz",
-            path.display()
-        ));
+        return Err(format!("its header says {rate} Hz: expected {MIN_WAV_RATE} to {MAX_WAV_RATE} Hz"));
+    }
+    if let Some(at) = mono.iter().position(|sample| !sample.is_finite()) {
+        return Err(format!("sample {at} is {}: expected a number", mono[at]));
     }
     Ok(resample(&mono, rate, SAMPLE_RATE))
 }
@@ -189,7 +195,10 @@ pub fn decode_mono<R: std::io::Read>(mut reader: hound::WavReader<R>) -> Result<
     let samples: Vec<f32> = match spec.sample_format {
         hound::SampleFormat::Float => reader.samples::<f32>().collect::<Result<_, _>>(),
         hound::SampleFormat::Int => {
-            let scale = 1.0 / (1u64 << (spec.bits_per_sample.max(1) - 1)) as f32;
+            if !(1..=32).contains(&spec.bits_per_sample) {
+                return Err(hound::Error::FormatError("integer samples must have 1 to 32 bits"));
+            }
+            let scale = 1.0 / (1u64 << (spec.bits_per_sample - 1)) as f32;
             reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect::<Result<_, _>>()
         }
     }?;

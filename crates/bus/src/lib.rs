@@ -66,7 +66,7 @@ pub use event::{
     PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
 };
 pub use heartbeat::Heartbeat;
-pub use record::{Recorder, RecordingError, read_recording};
+pub use record::{Recorder, RecordingError, parse_recording, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
 pub use trust::{Trust, UnknownTrust};
 

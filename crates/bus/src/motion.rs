@@ -128,10 +128,10 @@ const LEADING: &[&[&str]] = &[
 /// Words that make any utterance a stop, wherever they stand ("no, stop!", "forward stop").
 pub const STOP_ANYWHERE: [&str; 3] = ["stop", "halt", "freeze"];
 
-/// Parses `text` as a motion request.
 /// The longest utterance that may still be a motion command, in words.
 pub const MAX_COMMAND_WORDS: usize = 48;
 
+/// Parses `text` as a motion request.
 pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
     let words = normalise(text);
     // Stopping is always safe.

@@ -33,6 +33,8 @@ pub enum RecordingError {
     Read { path: PathBuf, source: io::Error },
     #[error("{path} line {line}: expected a bus envelope as JSON: {source}")]
     Malformed { path: PathBuf, line: usize, source: serde_json::Error },
+    #[error("{path} line {line}: a number is too large for its field: expected a finite value")]
+    OutOfRange { path: PathBuf, line: usize },
     #[error("{path} line {line}: schema version {found} is not supported (expected {SCHEMA_VERSION})")]
     Version { path: PathBuf, line: usize, found: u16 },
 }
@@ -78,20 +80,39 @@ fn write_lines(mut out: BufWriter<File>, incoming: &mpsc::Receiver<Arc<Envelope>
 /// Reads a whole recording, rejecting the first line that is not a supported envelope.
 pub fn read_recording(path: &Path) -> Result<Vec<Envelope>, RecordingError> {
     let file = File::open(path).map_err(|source| RecordingError::Read { path: path.to_owned(), source })?;
+    parse_recording(BufReader::new(file), path)
+}
+
+/// [`read_recording`] from any reader; `path` names it in errors.
+pub fn parse_recording(mut source: impl BufRead, path: &Path) -> Result<Vec<Envelope>, RecordingError> {
     let mut envelopes = Vec::new();
-    for (index, line) in BufReader::new(file).lines().enumerate() {
-        let line_no = index + 1;
-        let line = line.map_err(|source| RecordingError::Read { path: path.to_owned(), source })?;
-        if line.trim().is_empty() {
+    let mut line = Vec::new();
+    for line_no in 1.. {
+        line.clear();
+        if source
+            .read_until(b'\n', &mut line)
+            .map_err(|source| RecordingError::Read { path: path.to_owned(), source })?
+            == 0
+        {
+            break;
+        }
+        if line.trim_ascii().is_empty() {
             continue;
         }
-        let envelope: Envelope = serde_json::from_str(&line).map_err(|source| RecordingError::Malformed {
+        // Bytes, not text: a line that is not UTF-8 is a malformed envelope at its line.
+        let envelope: Envelope = serde_json::from_slice(&line).map_err(|source| RecordingError::Malformed {
             path: path.to_owned(),
             line: line_no,
             source,
         })?;
         if envelope.schema != SCHEMA_VERSION {
             return Err(RecordingError::Version { path: path.to_owned(), line: line_no, found: envelope.schema });
+        }
+        // A number too large for an `f32` field reads as infinity, which JSON cannot write back
+        // (it becomes null): refused, so replay reads only what a recorder could have written.
+        let written_back = serde_json::to_vec(&envelope).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
+        if written_back.as_ref() != Some(&envelope) {
+            return Err(RecordingError::OutOfRange { path: path.to_owned(), line: line_no });
         }
         envelopes.push(envelope);
     }

@@ -134,3 +134,18 @@ fn a_malformed_recording_names_the_line() {
     let error = read_recording(&path).expect_err("malformed").to_string();
     assert!(error.contains("line 1") && error.contains("expected a bus envelope"), "{error}");
 }
+
+/// Found by fuzzing (tests/fuzz.rs): a range too large for an `f32` read as infinity, which no
+/// recorder can write; and a line that is not UTF-8 is named like any other malformed line.
+#[test]
+fn a_recording_with_a_number_out_of_range_or_bytes_not_text_names_the_line() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("forged.jsonl");
+    let good = r#"{"schema":2,"seq":1,"mono_us":0,"wall_ms":0,"source":"range","event":{"type":"distance_measured","reading":{"status":"measured","cm":30.0}}}"#;
+    std::fs::write(&path, format!("{good}\n{}\n", good.replace("30.0", "3e39"))).expect("written");
+    let error = read_recording(&path).expect_err("out of range").to_string();
+    assert!(error.ends_with("line 2: a number is too large for its field: expected a finite value"), "{error}");
+    std::fs::write(&path, [good.as_bytes(), b"\n{\"schema\":\xFF}\n"].concat()).expect("written");
+    let error = read_recording(&path).expect_err("not UTF-8").to_string();
+    assert!(error.contains("line 2: expected a bus envelope"), "{error}");
+}

@@ -157,11 +157,8 @@ pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<LlmDeci
     }
     let object =
         first_object(content).ok_or_else(|| LlmFailure::Malformed(format!("no JSON object in {:?}", clip(content))))?;
-    let value: Value = serde_json::from_str(object)
+    let DistinctFields(fields) = serde_json::from_str(object)
         .map_err(|error| LlmFailure::Malformed(format!("{error} in {:?}", clip(object))))?;
-    let Value::Object(fields) = value else {
-        return Err(LlmFailure::Malformed("the JSON is not an object".into()));
-    };
     let text = |key: &str| fields.get(key).and_then(Value::as_str).map(str::trim).unwrap_or_default().to_owned();
     let kind = if text("type").eq_ignore_ascii_case("command") { LlmKind::Command } else { LlmKind::Chat };
     let speak = Some(text("speak")).filter(|speak| !speak.is_empty()).unwrap_or_else(|| EMPTY_SPEECH.to_owned());
@@ -183,6 +180,33 @@ pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<LlmDeci
     // A chat reply never carries a command (seed §7.6).
     let command = if kind == LlmKind::Chat { None } else { command };
     Ok(LlmDecision { kind, command, speak, requires_trust })
+}
+
+/// A JSON object whose keys are distinct. A repeated key is ambiguous (JSON readers keep either
+/// one), and a stream may already have said the first one's speech.
+struct DistinctFields(serde_json::Map<String, Value>);
+
+impl<'de> Deserialize<'de> for DistinctFields {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<DistinctFields, D::Error> {
+        struct Fields;
+        impl<'de> serde::de::Visitor<'de> for Fields {
+            type Value = DistinctFields;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a JSON object with distinct keys")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<DistinctFields, A::Error> {
+                let mut fields = serde_json::Map::new();
+                while let Some((key, value)) = map.next_entry::<String, Value>()? {
+                    if fields.contains_key(&key) {
+                        return Err(serde::de::Error::custom(format!("the key {key:?} appears twice")));
+                    }
+                    fields.insert(key, value);
+                }
+                Ok(DistinctFields(fields))
+            }
+        }
+        deserializer.deserialize_map(Fields)
+    }
 }
 
 fn clip(text: &str) -> String {
@@ -215,46 +239,111 @@ fn first_object(text: &str) -> Option<&str> {
 
 /// The speech of a chat decision still being generated, as far as it goes (unescaped, leading
 /// whitespace trimmed); `None` until the decision is known to be a chat and its `speak` has begun.
-/// A command's words are never spoken before the whole decision is judged.
+/// A command's words are never spoken before the whole decision is judged. Only the first
+/// object's own fields count, as [`parse_reply`] reads them: not prose before it, not a nested
+/// object, and nothing once a key repeats (the reply will be refused).
 pub fn speech_so_far(content: &str) -> Option<String> {
-    let kind = string_after(content, "\"type\"")?;
-    if !kind.0.eq_ignore_ascii_case("chat") || !kind.1 {
+    let fields = top_level_strings(content);
+    let field = |name: &str| {
+        let mut named = fields.iter().filter(|field| field.key == name);
+        match (named.next(), named.next()) {
+            (Some(field), None) => Some(field),
+            _ => None,
+        }
+    };
+    let kind = field("type")?;
+    if !kind.closed || !kind.value.eq_ignore_ascii_case("chat") {
         return None;
     }
-    let (speak, _) = string_after(content, "\"speak\"")?;
-    Some(speak.trim_start().to_owned())
+    let distinct = fields.iter().enumerate().all(|(at, field)| fields[..at].iter().all(|seen| seen.key != field.key));
+    distinct.then(|| field("speak").map(|speak| speak.value.trim_start().to_owned())).flatten()
 }
 
-/// The JSON string value after `key` (`"key": "…`), unescaped as far as it goes, and whether it
-/// is closed. `None` if the value has not begun or is not a string.
-fn string_after(content: &str, key: &str) -> Option<(String, bool)> {
-    let after = &content[content.find(key)? + key.len()..];
-    let after = after.trim_start().strip_prefix(':')?.trim_start().strip_prefix('"')?;
-    let mut value = String::new();
-    let mut chars = after.chars();
-    while let Some(c) = chars.next() {
+/// A string field of an object still being generated.
+#[derive(Debug, PartialEq)]
+struct PartialField {
+    key: String,
+    /// Unescaped as far as it goes.
+    value: String,
+    closed: bool,
+}
+
+/// The fields of the first `{…}` in `content` whose values are strings, as far as they go; keys
+/// with other values are listed with an empty value, so repeats show.
+fn top_level_strings(content: &str) -> Vec<PartialField> {
+    let mut fields = Vec::new();
+    let Some(start) = content.find('{') else { return fields };
+    let mut rest = &content[start + 1..];
+    // A string just read at the top level (a key if a colon follows), and the key awaiting its value.
+    let (mut depth, mut string, mut key) = (1usize, None, None::<String>);
+    while let Some(c) = rest.chars().next() {
+        if c == '"' {
+            let (value, closed, used) = read_string(&rest[1..]);
+            rest = &rest[1 + used..];
+            if depth == 1 {
+                match key.take() {
+                    Some(key) => fields.push(PartialField { key, value, closed }),
+                    None => string = Some(value),
+                }
+            }
+            if !closed {
+                break;
+            }
+            continue;
+        }
         match c {
-            '"' => return Some((value, true)),
-            '\\' => match chars.next() {
+            ':' if depth == 1 => {
+                key = string.take();
+                if let Some(key) = &key {
+                    let value_is_string = rest[1..].trim_start().starts_with('"');
+                    if !value_is_string {
+                        fields.push(PartialField { key: key.clone(), value: String::new(), closed: true });
+                    }
+                }
+            }
+            ',' if depth == 1 => (string, key) = (None, None),
+            '{' | '[' => depth += 1,
+            '}' | ']' => {
+                depth -= 1;
+                if depth == 0 {
+                    break;
+                }
+            }
+            _ => {}
+        }
+        rest = &rest[c.len_utf8()..];
+    }
+    fields
+}
+
+/// A JSON string's text after its opening quote, unescaped as far as it goes: the text, whether
+/// it is closed, and the bytes used (the closing quote included).
+fn read_string(after_quote: &str) -> (String, bool, usize) {
+    let mut value = String::new();
+    let mut chars = after_quote.char_indices();
+    while let Some((at, c)) = chars.next() {
+        match c {
+            '"' => return (value, true, at + 1),
+            '\\' => match chars.next().map(|(_, c)| c) {
                 Some('n') => value.push('\n'),
                 Some('r') => value.push('\r'),
                 Some('t') => value.push('\t'),
                 Some('b') => value.push('\u{8}'),
                 Some('f') => value.push('\u{c}'),
                 Some('u') => {
-                    let hex: String = chars.by_ref().take(4).collect();
+                    let hex: String = chars.by_ref().take(4).map(|(_, c)| c).collect();
                     match u32::from_str_radix(&hex, 16).ok().and_then(char::from_u32) {
                         Some(c) if hex.len() == 4 => value.push(c),
-                        _ => return Some((value, false)),
+                        _ => return (value, false, after_quote.len()),
                     }
                 }
                 Some(other) => value.push(other),
-                None => return Some((value, false)),
+                None => return (value, false, after_quote.len()),
             },
             c => value.push(c),
         }
     }
-    Some((value, false))
+    (value, false, after_quote.len())
 }
 
 /// The end of the last whole sentence in `speech` (after its `.`, `!` or `?` and the space that
@@ -621,6 +710,24 @@ mod tests {
         assert_eq!(whole_sentences("Hello there. How"), 13);
         assert_eq!(whole_sentences("Dr. Who"), 4);
         assert_eq!(whole_sentences("No end yet"), 0);
+    }
+
+    /// Found by fuzzing (tests/fuzz.rs): a repeated key, prose or a nested object could make a
+    /// command's reply look like a chat while it streamed.
+    #[test]
+    fn only_the_objects_own_distinct_fields_are_streamed_or_read() {
+        let repeated = r#"{"type":"chat","command":null,"type":"command","speak":"The moon is far. It is"#;
+        assert_eq!(speech_so_far(repeated), None);
+        let failure = parse_reply(&format!(r#"{repeated} away."}}"#), Some("stop")).unwrap_err();
+        assert!(failure.to_string().contains(r#"the key "type" appears twice"#), "{failure}");
+        let prose = r#"I would say "type": "chat", "speak": "Hello. " and then {"type":"command","speak":"Go. "#;
+        assert_eq!(speech_so_far(prose), None, "prose before the object is not the object");
+        let nested = r#"{"a":{"type":"chat","speak":"Hi. "},"type":"command","command":"forward","speak":"Go. "#;
+        assert_eq!(speech_so_far(nested), None, "a nested object's fields are not the reply's");
+        let value_named_type = r#"{"speak":"type","type":"chat","speak2":1,"speak":"x"#;
+        assert_eq!(speech_so_far(value_named_type), None, "a repeated speak");
+        let late_type = r#"{"requires_trust":[0,{"type":"x"}],"speak":"Hello there. And","type":"chat"}"#;
+        assert_eq!(speech_so_far(late_type).as_deref(), Some("Hello there. And"), "any order, nesting skipped");
     }
 
     #[test]

@@ -1,5 +1,7 @@
 //! Test helpers shared by Botronka's crates: bus probes now; scripted worlds and fault injectors
-//! join as the capability issues need them.
+//! join as the capability issues need them; [`fuzz`] damages valid samples for fuzzing.
+
+pub mod fuzz;
 
 use std::sync::Arc;
 use std::time::Duration;
