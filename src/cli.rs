@@ -205,16 +205,7 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
         let children = children(&settings, &devices, &channels);
         // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
         let told = shutdown.child_token();
-        let hearts = children
-            .iter()
-            .filter(|child| child.critical)
-            .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
-            .collect();
-        let vitals = crate::systemd::Vitals::watching(hearts);
-        let systemd = crate::systemd::Notifier::from_env().map(|notifier| {
-            let period = crate::systemd::watchdog_period();
-            tokio::spawn(crate::systemd::run(bus.clone(), notifier, period, vitals, told.clone()))
-        });
+        let systemd = crate::systemd::attend(&bus, &children, told.clone());
         let announcing = crate::parts::announce(&bus, &crate::parts::missing_parts(&settings));
         let supervisor = children.into_iter().fold(
             Supervisor::new(

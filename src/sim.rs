@@ -79,7 +79,11 @@ pub async fn run_refitted(
     refit(&mut devices);
     let channels = Channels::new();
     let shutdown = CancellationToken::new();
-    let supervisor = children(&settings, &devices, &channels).into_iter().fold(
+    let children = children(&settings, &devices, &channels);
+    // A simulator run by systemd is watched like the robot (READY, the watchdog).
+    let told = shutdown.child_token();
+    let systemd = crate::systemd::attend(&bus, &children, told.clone());
+    let supervisor = children.into_iter().fold(
         Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
         Supervisor::child,
     );
@@ -129,6 +133,10 @@ pub async fn run_refitted(
             supervised.await?
         }
     };
+    told.cancel();
+    if let Some(systemd) = systemd {
+        let _ = systemd.await;
+    }
     bus.close_taps();
     if let Some(recorder) = recorder {
         recorder.finish()?;

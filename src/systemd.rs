@@ -130,6 +130,23 @@ pub fn watchdog_period() -> Option<Duration> {
     (usec > 0).then(|| Duration::from_micros(usec))
 }
 
+/// When systemd started us (`NOTIFY_SOCKET`): tells it how the robot made of `children` is, until
+/// `shutdown`, watching the critical children's heartbeats. `botronka run` and `botronka sim` both
+/// call it before their supervisor starts.
+pub fn attend(
+    bus: &Bus,
+    children: &[crate::supervisor::ChildSpec],
+    shutdown: CancellationToken,
+) -> Option<tokio::task::JoinHandle<()>> {
+    let notifier = Notifier::from_env()?;
+    let hearts = children
+        .iter()
+        .filter(|child| child.critical)
+        .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
+        .collect();
+    Some(tokio::spawn(run(bus.clone(), notifier, watchdog_period(), Vitals::watching(hearts), shutdown)))
+}
+
 /// Tells systemd how the robot is until `shutdown`: READY once, WATCHDOG while healthy, STOPPING at
 /// the end. It subscribes when called, so nothing published after the call is missed.
 pub fn run(

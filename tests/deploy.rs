@@ -23,7 +23,7 @@ fn the_unit_is_a_notify_service_with_a_watchdog_that_never_restarts_a_bad_config
     let unit = unit();
     assert_eq!(setting(&unit, "Type").as_deref(), Some("notify"));
     // A freeze must stop the wheels within about 2 s: the watchdog, then SIGKILL if SIGABRT cannot act.
-    assert_eq!(setting(&unit, "WatchdogSec").as_deref(), Some("2s"));
+    assert_eq!(setting(&unit, "WatchdogSec").as_deref(), Some("1500ms"));
     assert_eq!(setting(&unit, "TimeoutAbortSec").as_deref(), Some("500ms"));
     assert_eq!(setting(&unit, "Restart").as_deref(), Some("on-failure"));
     assert_eq!(setting(&unit, "RestartPreventExitStatus").as_deref(), Some("78"));

@@ -212,8 +212,16 @@ fn wheels_driving(levels: &std::collections::BTreeMap<u8, bool>) -> bool {
 
 /// `botronka sim` driving forward, its simulated GPIO mirrored to a file: the process, the file and
 /// the config, once the wheels turn.
-#[allow(clippy::disallowed_methods)] // polls another process's file with real sleeps
 fn driving_sim(dir: &Path) -> (std::process::Child, std::path::PathBuf, String) {
+    driving_sim_with(dir, &[])
+}
+
+/// [`driving_sim`] with more environment variables.
+#[allow(clippy::disallowed_methods)] // polls another process's file with real sleeps
+fn driving_sim_with(
+    dir: &Path,
+    environment: &[(&str, &std::ffi::OsStr)],
+) -> (std::process::Child, std::path::PathBuf, String) {
     let gpio = dir.join("gpio.json");
     let config = dir.join("botronka.toml");
     let toml = format!(
@@ -227,6 +235,7 @@ fn driving_sim(dir: &Path) -> (std::process::Child, std::path::PathBuf, String) 
     let config = config.display().to_string();
     let sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
         .args(["--config", &config, "sim", "--scenario", &scenario.display().to_string()])
+        .envs(environment.iter().copied())
         .stdout(std::process::Stdio::null())
         .spawn()
         .expect("sim starts");
@@ -283,6 +292,87 @@ fn safe_stop_lowers_every_motor_pin_after_a_sigkill_mid_drive() {
     for pin in [5, 6, 13, 19, 12, 20, 16, 21] {
         assert_eq!(after.get(&pin), Some(&false), "motor pin {pin} after safe-stop: {after:?}");
     }
+}
+
+/// A duration as the unit file writes it (`2s`, `500ms`).
+fn unit_duration(unit: &str, key: &str) -> std::time::Duration {
+    let value = unit
+        .lines()
+        .find_map(|line| line.strip_prefix(key).and_then(|rest| rest.strip_prefix('=')))
+        .unwrap_or_else(|| panic!("the unit sets {key}"));
+    let (number, scale) = match value.strip_suffix("ms") {
+        Some(ms) => (ms, 0.001),
+        None => (value.strip_suffix('s').unwrap_or_else(|| panic!("{key}={value}: seconds or ms")), 1.0),
+    };
+    std::time::Duration::from_secs_f64(number.parse::<f64>().expect("a number") * scale)
+}
+
+/// R22: a frozen process (SIGSTOP) stops the wheels within about 2 s. Its watchdog pings stop, and
+/// the service manager does what the shipped unit says: after `WatchdogSec` without a ping, SIGABRT
+/// (`WatchdogSignal`'s default), SIGKILL after `TimeoutAbortSec`, then `ExecStopPost`, `safe-stop`.
+/// systemd is not PID 1 on a build machine, so the test plays it over a real `NOTIFY_SOCKET`, with
+/// the timings read from deploy/botronka.service.
+#[test]
+#[allow(clippy::disallowed_methods)] // plays the service manager with real time
+fn a_frozen_process_has_its_wheels_stopped_by_the_watchdog_within_about_two_seconds() {
+    use std::os::unix::net::UnixDatagram;
+    use std::time::{Duration, Instant};
+
+    let unit = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/botronka.service"))
+        .expect("the unit");
+    let (watchdog, abort) = (unit_duration(&unit, "WatchdogSec"), unit_duration(&unit, "TimeoutAbortSec"));
+    assert!(watchdog + abort <= Duration::from_millis(2500), "a freeze may drive for {watchdog:?} + {abort:?}");
+    assert!(unit.contains("ExecStopPost=/usr/local/bin/botronka --config /etc/botronka/botronka.toml safe-stop"));
+
+    let dir = tempfile::tempdir().expect("temp dir");
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).expect("a notify socket");
+    socket.set_read_timeout(Some(Duration::from_millis(20))).expect("a timeout");
+    let usec = watchdog.as_micros().to_string();
+    let (mut sim, gpio, config) = driving_sim_with(
+        dir.path(),
+        &[("NOTIFY_SOCKET", socket_path.as_os_str()), ("WATCHDOG_USEC", std::ffi::OsStr::new(&usec))],
+    );
+    let (mut ready, mut last_ping) = (false, None);
+    let listen = |ready: &mut bool, last_ping: &mut Option<Instant>| {
+        let mut message = [0u8; 256];
+        while let Ok(length) = socket.recv(&mut message) {
+            let text = String::from_utf8_lossy(&message[..length]);
+            *ready |= text.lines().any(|line| line == "READY=1");
+            if text.lines().any(|line| line == "WATCHDOG=1") {
+                *last_ping = Some(Instant::now());
+            }
+        }
+    };
+    let waiting = Instant::now();
+    while !(ready && last_ping.is_some()) {
+        assert!(waiting.elapsed() < Duration::from_secs(30), "the simulator never told us it was ready and well");
+        listen(&mut ready, &mut last_ping);
+    }
+
+    let sent = Command::new("kill").args(["-STOP", &sim.id().to_string()]).status().expect("kill runs");
+    assert!(sent.success());
+    let frozen = Instant::now();
+    // The manager's side: the pings stop; past WatchdogSec it aborts, then kills.
+    while last_ping.expect("pinged").elapsed() < watchdog {
+        listen(&mut ready, &mut last_ping);
+        assert!(frozen.elapsed() < Duration::from_secs(10), "a frozen process kept feeding the watchdog");
+    }
+    let abort_sent = Command::new("kill").args(["-ABRT", &sim.id().to_string()]).status().expect("kill runs");
+    assert!(abort_sent.success());
+    std::thread::sleep(abort);
+    let frozen_pins = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+    assert!(wheels_driving(&frozen_pins), "frozen, only the manager can stop the wheels: {frozen_pins:?}");
+    sim.kill().expect("SIGKILL");
+    sim.wait().expect("reaped");
+    let out = botronka(&["--config", &config, "safe-stop", "--sim"]);
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let stopped = frozen.elapsed();
+    let after = botronka_hal::sim::read_pin_file(&gpio).expect("readable");
+    assert!(!wheels_driving(&after), "{after:?}");
+    // The figure for the note; timing depends on the machine, so only a gross bound is checked.
+    eprintln!("a frozen process: wheels stopped {stopped:?} after the freeze");
+    assert!(stopped < watchdog + abort + Duration::from_secs(5), "{stopped:?}");
 }
 
 /// `safe-stop` runs after the unit stops, whatever the configuration: broken, not TOML at all,

@@ -698,6 +698,53 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// R2: a forward drive with room to spare is never stopped early, however the sensor's and
+        /// the loop's periods jitter (±30 %) and the readings are noisy (±1 cm). The loop wakes on
+        /// its jittered tick, on each reading and at the interlock's deadline, as the actor does.
+        #[test]
+        fn jitter_of_the_sensor_and_the_loop_never_stops_a_drive_with_room(
+            seconds in 0.5f64..4.0,
+            spare_cm in 0.0f64..150.0,
+            sensor in proptest::collection::vec(0.7f64..1.3, 64),
+            ticks in proptest::collection::vec(0.7f64..1.3, 128),
+            noise in proptest::collection::vec(-1.0f64..1.0, 64),
+        ) {
+            let rules = rules();
+            // At the lease's end the gap is still 3.5 cm above the 22.5 cm limit, plus the spare.
+            let start_cm = rules.forward_limit_cm(0.0) + 3.5 + rules.cm_per_s * seconds + spare_cm;
+            let gap_at = |t: Duration| start_cm - rules.cm_per_s * t.as_secs_f64().min(seconds);
+            let jittered = |period: Duration, factor: f64| period.mul_f64(factor);
+            let mut core = MotionCore::new(rules);
+            let mut reading = TimedRange { reading: RangeReading::Measured { cm: start_cm as f32 }, at: MS(0) };
+            let started = core.step(MS(0), plan(MotionAction::Forward, Some(seconds)), Some(&reading));
+            proptest::prop_assert_eq!(wheels(&started), [WheelCommand::Forward]);
+            let (mut next_reading, mut next_tick) = (jittered(rules.sensor_period, sensor[0]), jittered(MS(50), ticks[0]));
+            let (mut readings, mut tick_count) = (1, 1);
+            let end = Duration::from_secs_f64(seconds);
+            while core.driving() {
+                let deadline = core.next_deadline(Some(&reading)).unwrap_or(Duration::MAX);
+                let now = next_reading.min(next_tick).min(deadline);
+                if now == next_reading {
+                    let cm = gap_at(now) + noise[readings % noise.len()];
+                    reading = TimedRange { reading: RangeReading::Measured { cm: cm as f32 }, at: now };
+                    next_reading += jittered(rules.sensor_period, sensor[readings % sensor.len()]);
+                    readings += 1;
+                }
+                if now == next_tick {
+                    next_tick += jittered(MS(50), ticks[tick_count % ticks.len()]);
+                    tick_count += 1;
+                }
+                let out = core.step(now, Input::Tick, Some(&reading));
+                let refused = out.iter().find(|output| matches!(output, Output::Refused { .. }));
+                proptest::prop_assert!(refused.is_none(), "at {now:?} of {end:?}: {refused:?}");
+                if wheels(&out).contains(&WheelCommand::Stop) {
+                    proptest::prop_assert!(now >= end, "stopped at {now:?}, {:.1} cm ahead, before {end:?}", gap_at(now));
+                }
+            }
+        }
+    }
+
     #[test]
     fn without_new_readings_the_loop_is_woken_when_the_last_one_goes_stale() {
         let mut core = MotionCore::new(rules());
