@@ -43,6 +43,15 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         scenario: Option<PathBuf>,
     },
+    /// The simulator for a while in a world that keeps changing, with a random fault every minute:
+    /// prints memory growth, live tasks, tick lateness and whether every fault was recovered in time.
+    Soak {
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        minutes: u32,
+        /// Seed of the world and its faults: the same seed, the same run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Print the merged configuration and the files merged, or the errors.
     CheckConfig,
     /// Talk to the agent in text, one utterance per line on stdin, as someone with the given trust.
@@ -131,6 +140,7 @@ pub fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::CheckConfig => print_config(&loaded),
         Command::Sim { scenario } => simulate(settings, scenario.as_deref(), cli.record.as_deref()),
+        Command::Soak { minutes, seed } => soak(settings, minutes, seed),
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, &[], sim),
         Command::Faces { out } => faces(&out),
@@ -179,6 +189,16 @@ fn simulate(settings: Arc<Settings>, scenario: Option<&Path>, record: Option<&Pa
         let interrupt = CancellationToken::new();
         tokio::spawn(cancel_on_signal(interrupt.clone()));
         crate::sim::run(settings, &scenario, record, interrupt).await
+    })?;
+    print_stdout(&report.render());
+    Ok(if report.passed() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+fn soak(settings: Arc<Settings>, minutes: u32, seed: u64) -> anyhow::Result<ExitCode> {
+    let report = runtime()?.block_on(async {
+        let interrupt = CancellationToken::new();
+        tokio::spawn(cancel_on_signal(interrupt.clone()));
+        crate::soak::soak(settings, minutes, seed, interrupt).await
     })?;
     print_stdout(&report.render());
     Ok(if report.passed() { ExitCode::SUCCESS } else { ExitCode::FAILURE })

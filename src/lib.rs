@@ -13,5 +13,6 @@ pub mod replay;
 pub mod selftest;
 pub mod settings;
 pub mod sim;
+pub mod soak;
 pub mod supervisor;
 pub mod systemd;

@@ -32,6 +32,16 @@ async fn the_built_in_scenario_passes() {
     assert_eq!(report.exit, Exit::Shutdown);
 }
 
+/// R21 in simulated time: the soak's world and faults hold its expectations (the real-time soak
+/// is `cargo xtask soak`, ten minutes of it in `cargo xtask test`).
+#[tokio::test(start_paused = true)]
+async fn a_soak_recovers_every_fault_and_leaks_no_tasks() {
+    let report = botronka::soak::soak(settings(), 3, 5, CancellationToken::new()).await.expect("runs");
+    assert!(report.passed(), "{}", report.render());
+    assert_eq!(report.faults, 3);
+    assert!(report.samples.len() >= 18 && report.lateness.len() > 3000, "{}", report.render());
+}
+
 #[tokio::test(start_paused = true)]
 async fn people_talk_over_the_robot_and_stop_it_by_voice_out_of_view() {
     let report = simulate(&std::fs::read_to_string(data("talking_over.scenario")).expect("readable")).await;

@@ -4,6 +4,7 @@
 //! - `cargo xtask test [--yes]`: prepare, then fmt, clippy and the whole suite, the fuzz targets at length and
 //!   the real engines included.
 //! - `cargo xtask bench`: every benchmark.
+//! - `cargo xtask soak [--minutes N] [--seed S]`: the simulator in real time with a fault a minute (R21).
 //! - `cargo xtask faces`: the emotion PNGs in `docs/faces`.
 //! - `cargo xtask deploy --host HOST|DIR [--dry-run]`: the robot binary for aarch64, to the robot.
 //! - `cargo xtask models [--from DIR]`: the robot's models from upstream, checked by sha256.
@@ -53,6 +54,16 @@ enum Task {
         /// Install missing apt packages without asking.
         #[arg(long)]
         yes: bool,
+    },
+    /// Run the simulator for a while with a random fault every minute, and print what it measured:
+    /// memory growth, live tasks, tick lateness, faults recovered within their bounds.
+    Soak {
+        #[arg(long)]
+        yes: bool,
+        #[arg(long, default_value_t = 10)]
+        minutes: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Draw the seven emotion faces into docs/faces (PNG), as the README shows them.
     Faces,
@@ -168,6 +179,12 @@ fn main() -> anyhow::Result<()> {
             std::process::exit(status.code().unwrap_or(1));
         }
         Task::Test { yes } => test(&root, yes, &mut phases),
+        Task::Soak { yes, minutes, seed } => {
+            let env = prepare(&root, yes, &mut phases)?;
+            phases.run("soak", || soak(&env, minutes, seed))?;
+            phases.print();
+            Ok(())
+        }
         Task::Models { from, into, base_url } => {
             let into = match into {
                 Some(into) => into,
@@ -260,6 +277,8 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
             "fuzz",
         ]))
     })?;
+    // R21: ten minutes of the simulator with a fault a minute, in real time.
+    phases.run("soak", || soak(&env, SOAK_MINUTES, 1))?;
     // Real-engine tests are `#[ignore = "real engine: cargo xtask test"]`. The test binaries are already
     // built; run each with `--ignored` so the summary can say how many each crate has. A test whose
     // engine is missing fails (each reads its engine's variable with `expect`). One at a time: each
@@ -308,6 +327,20 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     println!("\n{} passed, 0 failed", fast + real.values().sum::<u64>());
     Ok(())
 }
+
+/// `botronka soak` in the dev build (the one the tests built), the fast path answering: it measures
+/// the runtime, not the engines. Fails when a fault was not recovered in time or tasks leak.
+fn soak(env: &Env, minutes: u32, seed: u64) -> anyhow::Result<()> {
+    let (minutes, seed) = (minutes.to_string(), seed.to_string());
+    run(cargo(env)
+        .args(["run", "--quiet", "--all-features", "--bin", "botronka", "--", "soak", "--minutes", &minutes])
+        .args(["--seed", &seed])
+        .env("BOTRONKA__COGNITION__LLM__ENABLED", "false")
+        .env("BOTRONKA__LOG__FILTER", "error"))
+}
+
+/// Minutes of the soak in `cargo xtask test`.
+const SOAK_MINUTES: u32 = 10;
 
 /// Damaged inputs per fuzz target in `cargo xtask test`.
 const FUZZ_CASES: u32 = 50_000;
