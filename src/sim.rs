@@ -97,6 +97,7 @@ pub async fn run_refitted(
             tracing::info!(target: "world", "world at {:.3} s: {}", step.at.as_secs_f64(), step.change);
             match &step.change {
                 WorldChange::Crash { child } => faults.crash(*child),
+                WorldChange::Hang { child } => faults.hang(*child),
                 WorldChange::Command { text, trust } => {
                     operator_command(&bus, &settings, &channels.plans, text, *trust).await
                 }

@@ -3,8 +3,9 @@
 //!
 //! ```text
 //!  world(seed) ──▶ a scenario: each minute someone comes, talks, drives, meets an obstacle and
-//!                  leaves, and one random child crashes; each crash expects that child restarted
-//!                  within its bound (the first restart's backoff plus RECOVERY_MARGIN)
+//!                  leaves, and one child crashes (or, a third of the time, a beating loop
+//!                  hangs); each fault expects that child restarted within its bound (the first
+//!                  restart's backoff plus RECOVERY_MARGIN; a hang adds the heartbeat's deadline)
 //!  sim::run ──────▶ the expectations (faults recovered, never into an obstacle)
 //!  sampler, every SAMPLE_PERIOD ──▶ resident memory, live tokio tasks, threads
 //!  probe, every PROBE_PERIOD ─────▶ how late a timer tick fires (what the motion loop's ticks see)
@@ -20,7 +21,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use botronka_bus::Source;
-use botronka_hal::sim::Scenario;
+use botronka_hal::sim::{Scenario, WorldChange};
 use tokio_util::sync::CancellationToken;
 
 use crate::settings::Settings;
@@ -132,6 +133,10 @@ impl Dice {
     }
 }
 
+/// The children whose loops beat a heartbeat (`ChildSpec::beats_within` in `app::children`):
+/// only their hangs are caught, so only they are hung.
+const BEATING: [Source; 2] = [Source::Motion, Source::Range];
+
 const PEOPLE: [&str; 3] = ["olek", "anna", "stranger"];
 const TRUSTS: [&str; 4] = ["owner", "friend", "guest", "unknown"];
 const SAYINGS: [&str; 10] = [
@@ -152,7 +157,10 @@ const COMMANDS: [&str; 4] = ["move forward for three seconds", "turn right", "go
 pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
     let mut dice = Dice(seed);
     let first_restart = Duration::from_secs_f64(settings.supervisor.backoff_initial_s);
-    let bound = first_restart + RECOVERY_MARGIN;
+    let crash_bound = first_restart + RECOVERY_MARGIN;
+    // A hang is seen when the heartbeat has been silent past its deadline, at the next look.
+    let hung_after = settings.supervisor.hung_after();
+    let hang_bound = hung_after + hung_after / 4 + crash_bound;
     let mut text = String::new();
     let _ = writeln!(text, "# A soak of {minutes} min (seed {seed}): one fault a minute.");
     let _ = writeln!(text, "duration {} s", u64::from(minutes) * 60 + 5);
@@ -171,12 +179,17 @@ pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
         let _ = writeln!(text, "at {} ms: command \"{}\" as {}", at(10), dice.pick(&COMMANDS), dice.pick(&TRUSTS));
         let _ = writeln!(text, "at {} ms: says \"{}\"", at(16), dice.pick(&SAYINGS));
         let _ = writeln!(text, "at {} ms: obstacle cleared", at(20));
-        let crash_at = at(25) + dice.below(20_000);
-        let child = dice.pick(&Source::CHILDREN);
-        let _ = writeln!(text, "at {crash_at} ms: crash {child}");
+        // The fault may land while the robot drives (from 10 s) or not; a third are hangs.
+        let fault_at = at(11) + dice.below(34_000);
+        let (fault, child, bound) = if dice.below(3) == 0 {
+            ("hang", *dice.pick(&BEATING), hang_bound)
+        } else {
+            ("crash", *dice.pick(&Source::CHILDREN), crash_bound)
+        };
+        let _ = writeln!(text, "at {fault_at} ms: {fault} {child}");
         expectations.push(format!(
-            "expect from {crash_at} ms by {} ms: actor {child} restarted",
-            crash_at + bound.as_millis() as u64
+            "expect from {fault_at} ms by {} ms: actor {child} restarted",
+            fault_at + bound.as_millis() as u64
         ));
         let _ = writeln!(text, "at {} ms: command \"{}\" as {}", at(48), dice.pick(&COMMANDS), dice.pick(&TRUSTS));
         let _ = writeln!(text, "at {} ms: person \"{person}\" leaves", at(52));
@@ -195,11 +208,7 @@ pub async fn soak(
 ) -> anyhow::Result<SoakReport> {
     let text = scenario(minutes, seed, &settings);
     let scenario = Scenario::parse("soak", &text).context("the generated soak scenario")?;
-    let faults = scenario
-        .timeline
-        .iter()
-        .filter(|step| matches!(step.change, botronka_hal::sim::WorldChange::Crash { .. }))
-        .count();
+    let faults = scenario.timeline.iter().filter(|step| is_fault(&step.change)).count();
     let stop = CancellationToken::new();
     let sampler = tokio::spawn(sample_every(SAMPLE_PERIOD, stop.clone()));
     let probe = tokio::spawn(probe_lateness(PROBE_PERIOD, stop.clone()));
@@ -209,6 +218,10 @@ pub async fn soak(
     let mut lateness = probe.await.context("the lateness probe")?;
     lateness.sort_unstable();
     Ok(SoakReport { minutes, seed, sim: sim?, faults, samples, lateness })
+}
+
+fn is_fault(change: &WorldChange) -> bool {
+    matches!(change, WorldChange::Crash { .. } | WorldChange::Hang { .. })
 }
 
 async fn sample_every(period: Duration, stop: CancellationToken) -> Vec<Sample> {
@@ -260,21 +273,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_soak_world_is_reproducible_and_crashes_one_child_a_minute() {
+    fn the_soak_world_is_reproducible_and_breaks_one_child_a_minute() {
         let settings =
             crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings;
         let text = scenario(3, 11, &settings);
         assert_eq!(text, scenario(3, 11, &settings), "the same seed, the same world");
         assert_ne!(text, scenario(3, 12, &settings));
         let parsed = Scenario::parse("soak", &text).expect("parses");
-        let crashes: Vec<_> = parsed
-            .timeline
-            .iter()
-            .filter(|step| matches!(step.change, botronka_hal::sim::WorldChange::Crash { .. }))
-            .map(|step| step.at)
-            .collect();
-        assert_eq!(crashes.len(), 3);
-        for (minute, at) in crashes.iter().enumerate() {
+        let faults: Vec<_> = parsed.timeline.iter().filter(|step| is_fault(&step.change)).map(|step| step.at).collect();
+        assert_eq!(faults.len(), 3);
+        let hangs = (0..40).filter(|seed| scenario(1, *seed, &settings).contains(": hang ")).count();
+        assert!((5..=25).contains(&hangs), "about a third of the faults are hangs: {hangs} of 40");
+        for (minute, at) in faults.iter().enumerate() {
             assert!(
                 (Duration::from_secs(60 * minute as u64)..Duration::from_secs(60 * (minute as u64 + 1))).contains(at)
             );

@@ -152,16 +152,35 @@ pub enum Exit {
     Escalated { child: Source },
 }
 
-/// Makes a running child panic on request (the simulator's `crash` lines, fault-injection tests).
+/// What an injected fault does to a running child.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fault {
+    /// The child panics.
+    Crash,
+    /// The child's future is no longer polled: its loop stops turning where it waits, its
+    /// heartbeat goes silent, and the tasks it spawned (the wheels' deadman) go on.
+    Hang,
+}
+
+/// Injects faults into running children on request (the simulator's `crash` and `hang` lines,
+/// fault-injection tests).
 #[derive(Clone, Debug)]
 pub struct FaultInjector {
-    crashes: broadcast::Sender<Source>,
+    faults: broadcast::Sender<(Source, Fault)>,
 }
 
 impl FaultInjector {
     pub fn crash(&self, child: Source) {
-        // Nobody running under that name is not an error: there is simply nothing to crash.
-        let _ = self.crashes.send(child);
+        self.inject(child, Fault::Crash);
+    }
+
+    pub fn hang(&self, child: Source) {
+        self.inject(child, Fault::Hang);
+    }
+
+    fn inject(&self, child: Source, fault: Fault) {
+        // Nobody running under that name is not an error: there is simply nothing to break.
+        let _ = self.faults.send((child, fault));
     }
 }
 
@@ -175,7 +194,7 @@ pub struct Supervisor {
     children: Vec<ChildSpec>,
     shutdown: CancellationToken,
     safe_stop: SafeStop,
-    crashes: broadcast::Sender<Source>,
+    faults: broadcast::Sender<(Source, Fault)>,
 }
 
 impl std::fmt::Debug for Supervisor {
@@ -187,8 +206,8 @@ impl std::fmt::Debug for Supervisor {
 impl Supervisor {
     /// `shutdown` ends the run when cancelled; `safe_stop` runs on escalation.
     pub fn new(bus: Bus, config: SupervisorConfig, shutdown: CancellationToken, safe_stop: SafeStop) -> Supervisor {
-        let (crashes, _) = broadcast::channel(16);
-        Supervisor { bus, config, children: Vec::new(), shutdown, safe_stop, crashes }
+        let (faults, _) = broadcast::channel(16);
+        Supervisor { bus, config, children: Vec::new(), shutdown, safe_stop, faults }
     }
 
     pub fn child(mut self, spec: ChildSpec) -> Supervisor {
@@ -197,19 +216,19 @@ impl Supervisor {
     }
 
     pub fn fault_injector(&self) -> FaultInjector {
-        FaultInjector { crashes: self.crashes.clone() }
+        FaultInjector { faults: self.faults.clone() }
     }
 
     /// Starts every child in order and supervises them until shutdown or escalation.
     pub async fn run(self) -> Exit {
-        let Supervisor { bus, config, children, shutdown, safe_stop, crashes } = self;
+        let Supervisor { bus, config, children, shutdown, safe_stop, faults } = self;
         let mut monitors = JoinSet::new();
         for spec in children {
             let monitor = Monitor {
                 bus: bus.clone(),
                 config: config.clone(),
                 shutdown: shutdown.clone(),
-                crashes: crashes.subscribe(),
+                faults: faults.subscribe(),
                 spec,
             };
             monitors.spawn(monitor.run());
@@ -241,7 +260,7 @@ struct Monitor {
     bus: Bus,
     config: SupervisorConfig,
     shutdown: CancellationToken,
-    crashes: broadcast::Receiver<Source>,
+    faults: broadcast::Receiver<(Source, Fault)>,
     spec: ChildSpec,
 }
 
@@ -309,11 +328,17 @@ impl Monitor {
             ctx.heartbeat = heart.clone();
         }
         let run = (self.spec.start)(ctx);
-        let mut crashes = self.crashes.resubscribe();
+        let mut faults = self.faults.resubscribe();
         let mut task = tokio::spawn(async move {
             tokio::select! {
                 result = run => result,
-                () = crash_requested(&mut crashes, child) => panic!("injected fault: {child} crashed on request"),
+                fault = fault_requested(&mut faults, child) => match fault {
+                    Fault::Crash => panic!("injected fault: {child} crashed on request"),
+                    Fault::Hang => {
+                        tracing::warn!(%child, "injected fault: hangs on request");
+                        std::future::pending().await
+                    }
+                },
             }
         });
         let stable_at = started + self.config.window();
@@ -362,10 +387,10 @@ impl Monitor {
     }
 }
 
-async fn crash_requested(crashes: &mut broadcast::Receiver<Source>, child: Source) {
+async fn fault_requested(faults: &mut broadcast::Receiver<(Source, Fault)>, child: Source) -> Fault {
     loop {
-        match crashes.recv().await {
-            Ok(target) if target == child => return,
+        match faults.recv().await {
+            Ok((target, fault)) if target == child => return fault,
             Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => {}
             Err(broadcast::error::RecvError::Closed) => std::future::pending::<()>().await,
         }
@@ -642,6 +667,38 @@ mod tests {
         assert_eq!(
             names,
             [("actor_started", 0), ("actor_failed", 1000), ("actor_restarted", 1100), ("actor_started", 1100)]
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn an_injected_hang_silences_the_heartbeat_and_the_child_is_restarted() {
+        let bus = test_bus();
+        let tap = bus.tap();
+        let shutdown = CancellationToken::new();
+        let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| async move {
+            loop {
+                ctx.heartbeat.beat();
+                tokio::select! {
+                    () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
+                    () = tokio::time::sleep(Duration::from_millis(50)) => {}
+                }
+            }
+        })
+        .critical()
+        .beats_within(Duration::from_secs(1));
+        let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(beating);
+        let faults = supervisor.fault_injector();
+        let run = tokio::spawn(supervisor.run());
+        tokio::time::sleep(Duration::from_millis(1020)).await;
+        faults.hang(Source::Motion);
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        shutdown.cancel();
+        assert_eq!(run.await.expect("joined"), Exit::Shutdown);
+        let names: Vec<(&str, u64)> = events(&tap).iter().map(|e| (e.event.type_name(), e.mono_us / 1000)).collect();
+        // Last beat at 1000 ms; looked at every 250 ms; silent past 1 s at the 2250 ms look.
+        assert_eq!(
+            names,
+            [("actor_started", 0), ("actor_failed", 2250), ("actor_restarted", 2350), ("actor_started", 2350)]
         );
     }
 

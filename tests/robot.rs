@@ -36,10 +36,12 @@ async fn the_built_in_scenario_passes() {
 /// is `cargo xtask soak`, ten minutes of it in `cargo xtask test`).
 #[tokio::test(start_paused = true)]
 async fn a_soak_recovers_every_fault_and_leaks_no_tasks() {
-    let report = botronka::soak::soak(settings(), 3, 5, CancellationToken::new()).await.expect("runs");
-    assert!(report.passed(), "{}", report.render());
-    assert_eq!(report.faults, 3);
-    assert!(report.samples.len() >= 18 && report.lateness.len() > 3000, "{}", report.render());
+    for seed in 1..=6 {
+        let report = botronka::soak::soak(settings(), 3, seed, CancellationToken::new()).await.expect("runs");
+        assert!(report.passed(), "seed {seed}: {}", report.render());
+        assert_eq!(report.faults, 3);
+        assert!(report.samples.len() >= 18 && report.lateness.len() > 3000, "{}", report.render());
+    }
 }
 
 #[tokio::test(start_paused = true)]

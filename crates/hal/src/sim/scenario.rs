@@ -10,6 +10,7 @@
 //! at 7 s: obstacle cleared
 //! at 5 s: person "obama" leaves
 //! at 6 s: crash vision
+//! at 6 s: hang motion              # its loop stops turning: the heartbeat catches it
 //! at 8 s: command "move forward for two seconds" as owner
 //! known "anna" as friend          # in the simulated people database from the start
 //! expect by 4 s: said "moving forward"
@@ -75,6 +76,10 @@ pub enum WorldChange {
     Crash {
         child: Source,
     },
+    /// Fault injection: the child's loop stops turning (only a child with a heartbeat is caught).
+    Hang {
+        child: Source,
+    },
     /// An operator with this trust gives a command through the console (the policy gate decides).
     Command {
         text: String,
@@ -94,6 +99,7 @@ impl fmt::Display for WorldChange {
             }
             WorldChange::ObstacleCleared => f.write_str("obstacle cleared"),
             WorldChange::Crash { child } => write!(f, "crash {child}"),
+            WorldChange::Hang { child } => write!(f, "hang {child}"),
             WorldChange::Command { text, trust } => write!(f, "command {text:?} as {trust}"),
         }
     }
@@ -322,14 +328,15 @@ fn parse_change(text: &str) -> Result<WorldChange, String> {
             closing_cm_per_s: number(speed, "closing speed")?,
         }),
         ["crash", child] => Ok(WorldChange::Crash { child: child_named(child)? }),
+        ["hang", child] => Ok(WorldChange::Hang { child: child_named(child)? }),
         ["command", .., "as", trust] => Ok(WorldChange::Command {
             text: quoted(text)?,
             trust: trust.parse().map_err(|error: botronka_bus::UnknownTrust| error.to_string())?,
         }),
         _ => Err(format!(
             "{text:?}: expected `person \"NAME\" appears|leaves`, `says \"TEXT\"`, `robot says \"TEXT\"`, \
-             `obstacle at N cm [closing at N cm/s]`, `obstacle cleared`, `crash CHILD` \
-             or `command \"TEXT\" as TRUST`"
+             `obstacle at N cm [closing at N cm/s]`, `obstacle cleared`, `crash CHILD`, \
+             `hang CHILD` or `command \"TEXT\" as TRUST`"
         )),
     }
 }
@@ -446,6 +453,7 @@ mod tests {
         at 3 s: says "move forward"   # trailing comment
         at 4 s: obstacle at 60 cm closing at 10 cm/s
         at 500 ms: crash vision
+        at 600 ms: hang range
         at 5 s: command "move forward" as friend
         expect by 6 s: wheels stopped
         by 7.5s: actor vision restarted
@@ -461,6 +469,7 @@ mod tests {
             changes,
             vec![
                 (Duration::from_millis(500), WorldChange::Crash { child: Source::Vision }),
+                (Duration::from_millis(600), WorldChange::Hang { child: Source::Range }),
                 (Duration::from_secs(2), WorldChange::PersonAppears { name: "obama".into() }),
                 (Duration::from_secs(3), WorldChange::Says { text: "move forward".into() }),
                 (Duration::from_secs(4), WorldChange::Obstacle { distance_cm: 60.0, closing_cm_per_s: 10.0 }),
