@@ -128,8 +128,15 @@ impl<'de> Deserialize<'de> for PersonName {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "action", rename_all = "snake_case")]
 pub enum PeopleChange {
-    /// Enrol the one face in view that matches nobody under `name` with `trust`.
-    Register { name: PersonName, trust: Trust },
+    /// Enrol the one face that matches nobody under `name` with `trust`: the one in view now, or
+    /// the one vision saw in the seconds before `introduced_at_ms` (bus time), when the newcomer
+    /// asked and then stepped aside for the owner's "yes".
+    Register {
+        name: PersonName,
+        trust: Trust,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        introduced_at_ms: Option<u64>,
+    },
     /// Change the trust of an existing person.
     SetTrust { name: PersonName, trust: Trust },
     /// Remove a person.

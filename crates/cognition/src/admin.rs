@@ -227,10 +227,12 @@ pub fn plan_admin(
             if !present.owner_alone {
                 return Some(AdminStep::Say(STEP_IN_ALONE.into()));
             }
-            let Pending { name, trust, .. } = pending.take()?;
+            // The newcomer has stepped aside: vision enrols the face it saw when they asked.
+            let Pending { name, trust, asked_at } = pending.take()?;
+            let introduced_at_ms = Some(u64::try_from(asked_at.as_millis()).unwrap_or(u64::MAX));
             AdminStep::Change {
-                first: Some(format!("{name}, please look at me.")),
-                change: PeopleChange::Register { name, trust },
+                first: Some(format!("Registering {name}.")),
+                change: PeopleChange::Register { name, trust, introduced_at_ms },
             }
         }
         AdminIntent::No => {
@@ -248,7 +250,7 @@ pub fn plan_admin(
             Err(error) => bad_name(&error),
             Ok(name) if present.owner_alone => AdminStep::Change {
                 first: Some(format!("{name}, please look at me.")),
-                change: PeopleChange::Register { name, trust },
+                change: PeopleChange::Register { name, trust, introduced_at_ms: None },
             },
             // The newcomer beside the owner could be the one asking ("register Eve as an owner").
             Ok(name) => AdminStep::Ask {
@@ -407,9 +409,10 @@ mod tests {
         assert_eq!(
             yes,
             Some(AdminStep::Change {
-                first: Some("Anna, please look at me.".into()),
-                change: PeopleChange::Register { name: name("Anna"), trust: Trust::Guest },
-            })
+                first: Some("Registering Anna.".into()),
+                change: PeopleChange::Register { name: name("Anna"), trust: Trust::Guest, introduced_at_ms: Some(0) },
+            }),
+            "Anna need not come back: vision enrols the face it saw when she asked"
         );
         assert_eq!(pending, None, "answered");
     }
@@ -481,7 +484,7 @@ mod tests {
             plan_admin(register, &owner, &mut pending, Duration::ZERO, TIMEOUT),
             Some(AdminStep::Change {
                 first: Some("Bob, please look at me.".into()),
-                change: PeopleChange::Register { name: name("Bob"), trust: Trust::Friend },
+                change: PeopleChange::Register { name: name("Bob"), trust: Trust::Friend, introduced_at_ms: None },
             })
         );
         // Eve stands beside the owner and asks herself.
@@ -520,7 +523,7 @@ mod tests {
 
     #[test]
     fn results_are_spoken_with_the_name_confirmed() {
-        let register = PeopleChange::Register { name: name("anna"), trust: Trust::Guest };
+        let register = PeopleChange::Register { name: name("anna"), trust: Trust::Guest, introduced_at_ms: None };
         let done = PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Guest) };
         assert_eq!(result_speech(&register, &done), "Anna has been registered as a guest.");
         let refused = PeopleOutcome::Refused { reason: "Anna is already registered".into() };

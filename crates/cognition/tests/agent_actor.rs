@@ -406,11 +406,18 @@ mod people {
         bus.publish(Source::Vision, Event::IdentityObserved(botronka_testkit::one_face(Some("Yassine"), Trust::Owner)));
         say(&bus, "yes");
         let look = probe.expect(Duration::from_secs(1), |event| said(event).is_some()).await;
-        assert_eq!(said(&look.event), Some("Anna, please look at me."));
+        assert_eq!(said(&look.event), Some("Registering Anna."));
         probe.expect(Duration::from_secs(1), |event| matches!(event, Event::Beep { .. })).await;
         let job = jobs.lock().await.recv().await.expect("a job");
         let anna = PersonName::parse("anna").unwrap();
-        assert_eq!(job.change, PeopleChange::Register { name: anna.clone(), trust: Trust::Guest });
+        let PeopleChange::Register { introduced_at_ms: Some(asked_ms), .. } = job.change else {
+            panic!("a registration from when Anna asked: {:?}", job.change)
+        };
+        assert_eq!(
+            job.change,
+            PeopleChange::Register { name: anna.clone(), trust: Trust::Guest, introduced_at_ms: Some(asked_ms) }
+        );
+        assert!(asked_ms <= asked.mono_us / 1000, "asked at {asked_ms} ms, said at {} µs", asked.mono_us);
         // While perception samples the face, a stop is still answered at once.
         say(&bus, "stop");
         let stopping = probe.expect(Duration::from_millis(100), |event| said(event).is_some()).await;

@@ -16,6 +16,9 @@
 //! People jobs run between frames. Registration samples the one face that matches nobody:
 //! `enroll_samples` frames `enroll_interval_s` apart, at most `enroll_max_attempts` frames, refused
 //! when no new face or more than one is in view; the samples' mean, L2-normalised, is stored.
+//! A registration approved after the newcomer stepped aside (`introduced_at_ms`) is enrolled from
+//! the frames of the [`INTRODUCTION_LOOKBACK`] before they asked, when each of those showed that one
+//! stranger and no other ([`StrangersSeen`], kept in memory for [`STRANGERS_KEPT`] only).
 //!
 //! The face source is the camera and face engine (perception issue) on the robot, and the simulated
 //! world's faces in `botronka sim`; without one the actor still serves the people database and
@@ -292,6 +295,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
     let mut reload = Reload::new(config, &db);
     let mut pace = Pace::new(config);
     let limit = Duration::from_secs_f64(config.frame_timeout_s);
+    let mut strangers_seen = StrangersSeen::default();
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
@@ -314,6 +318,8 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                             tracing::info!("the camera is back");
                         }
                         pace.recognised(now, faces.len());
+                        let strangers = recognizer.strangers(&faces, &db).iter().map(|face| face.embedding.clone()).collect();
+                        strangers_seen.saw(now, strangers);
                         let identity = recognizer.observe(faces, &db, now);
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
                     }
@@ -335,7 +341,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
             }
             job = jobs.recv() => {
                 let Some(job) = job else { return Ok(()) };
-                let enrol = Enrolment { config, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limit };
+                let enrol = Enrolment { config, seen: &strangers_seen, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limit };
                 serve(&ctx, &mut db, job, Some(enrol)).await;
                 reload.saw(&db);
             }
@@ -440,9 +446,48 @@ impl Pace {
     }
 }
 
+/// How far back before a newcomer asked to be registered their face is looked for.
+pub const INTRODUCTION_LOOKBACK: Duration = Duration::from_secs(10);
+/// How long strangers' faces stay in memory: the lookback plus the owner's time to approve
+/// (`cognition.agent.approval_timeout_s`, 20 s by default), with room. Never written anywhere.
+pub const STRANGERS_KEPT: Duration = Duration::from_secs(45);
+
+/// The embeddings of the strangers in each recognised frame lately, newest last.
+#[derive(Debug, Default)]
+pub struct StrangersSeen {
+    frames: VecDeque<(Duration, Vec<Vec<f32>>)>,
+}
+
+impl StrangersSeen {
+    /// A frame at `now` with these strangers in it (none is a frame too: it shows who was not there).
+    pub fn saw(&mut self, now: Duration, strangers: Vec<Vec<f32>>) {
+        while self.frames.front().is_some_and(|(at, _)| now.saturating_sub(*at) > STRANGERS_KEPT) {
+            self.frames.pop_front();
+        }
+        self.frames.push_back((now, strangers));
+    }
+
+    /// The last `wanted` looks at the one stranger in view in the lookback before `asked_at`: only
+    /// when no frame then showed two strangers, and every look matches the latest by `metric`
+    /// (one newcomer, not two in turn).
+    pub fn the_one_before(&self, asked_at: Duration, wanted: usize, metric: Metric) -> Option<Vec<Vec<f32>>> {
+        let from = asked_at.saturating_sub(INTRODUCTION_LOOKBACK);
+        let frames: Vec<&Vec<Vec<f32>>> =
+            self.frames.iter().filter(|(at, _)| (from..=asked_at).contains(at)).map(|(_, faces)| faces).collect();
+        if frames.iter().any(|faces| faces.len() > 1) {
+            return None;
+        }
+        let looks: Vec<&Vec<f32>> = frames.iter().filter_map(|faces| faces.first()).collect();
+        let latest = *looks.last()?;
+        let last: Vec<Vec<f32>> = looks.iter().rev().take(wanted).map(|look| (*look).clone()).collect();
+        (last.len() == wanted && last.iter().all(|look| metric.compare(look, latest).1)).then_some(last)
+    }
+}
+
 /// What registration needs to sample a new face.
 struct Enrolment<'a> {
     config: &'a VisionConfig,
+    seen: &'a StrangersSeen,
     source: &'a Arc<dyn FaceSource>,
     recognizer: &'a Recognizer,
     shutdown: &'a tokio_util::sync::CancellationToken,
@@ -450,9 +495,18 @@ struct Enrolment<'a> {
 }
 
 impl Enrolment<'_> {
-    /// The mean embedding of the one face in view that matches nobody.
-    async fn sample(&self, db: &PeopleDb) -> Result<(Vec<f32>, u32), String> {
+    /// The mean embedding of the newcomer: as seen before `introduced_at` when they still match
+    /// nobody, else sampled from the one face in view that matches nobody.
+    async fn sample(&self, db: &PeopleDb, introduced_at: Option<Duration>) -> Result<(Vec<f32>, u32), String> {
         let wanted = self.config.enroll_samples as usize;
+        let metric = self.source.metric();
+        let remembered = introduced_at
+            .and_then(|at| self.seen.the_one_before(at, wanted, metric))
+            .filter(|looks| looks.iter().all(|look| db.closest(self.source.model(), metric, look).0.is_none()));
+        if let Some(looks) = remembered {
+            tracing::info!(samples = looks.len(), "enrolling the newcomer as seen when they asked");
+            return Ok((mean_unit(&looks), wanted as u32));
+        }
         let interval = Duration::from_secs_f64(self.config.enroll_interval_s);
         let mut samples: Vec<Vec<f32>> = Vec::new();
         for attempt in 0..self.config.enroll_max_attempts {
@@ -530,12 +584,12 @@ async fn change(
     let mut updated = db.clone();
     let refused = |error: ChangeRefused| error.to_string();
     let outcome = match change {
-        PeopleChange::Register { name, trust } => {
+        PeopleChange::Register { name, trust, introduced_at_ms } => {
             if db.find(name.as_str()).is_some() {
                 return Err(refused(ChangeRefused::AlreadyRegistered(name)));
             }
             let enrolment = enrolment.ok_or_else(|| "I cannot see faces in this build".to_owned())?;
-            let (embedding, samples) = enrolment.sample(db).await?;
+            let (embedding, samples) = enrolment.sample(db, introduced_at_ms.map(Duration::from_millis)).await?;
             let model = enrolment.source.model();
             updated.add(Person::new(name.clone(), trust, model, embedding, samples)).map_err(refused)?;
             PeopleOutcome::Done { name, trust: Some(trust) }
@@ -551,4 +605,51 @@ async fn change(
         }
     };
     Ok((updated, outcome))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const METRIC: Metric = Metric::Euclidean { max: 0.6 };
+    const S: fn(u64) -> Duration = Duration::from_secs;
+
+    fn face(x: f32) -> Vec<f32> {
+        vec![x, 0.0, 0.0]
+    }
+
+    #[test]
+    fn the_newcomer_is_the_one_stranger_seen_in_the_lookback_before_they_asked() {
+        let mut seen = StrangersSeen::default();
+        for second in 0..6 {
+            seen.saw(S(second), if second < 4 { vec![face(1.0 + second as f32 * 0.01)] } else { Vec::new() });
+        }
+        let looks = seen.the_one_before(S(5), 3, METRIC).expect("three looks at her");
+        assert_eq!(looks, [face(1.03), face(1.02), face(1.01)], "the latest three");
+        assert_eq!(seen.the_one_before(S(5), 5, METRIC), None, "only four looks");
+        assert_eq!(seen.the_one_before(S(30), 3, METRIC), None, "she asked more than the lookback before");
+    }
+
+    #[test]
+    fn two_strangers_at_once_or_in_turn_are_no_newcomer() {
+        let mut together = StrangersSeen::default();
+        together.saw(S(1), vec![face(1.0)]);
+        together.saw(S(2), vec![face(1.0), face(5.0)]);
+        together.saw(S(3), vec![face(1.0)]);
+        together.saw(S(4), vec![face(1.0)]);
+        assert_eq!(together.the_one_before(S(4), 3, METRIC), None, "someone else stood beside her");
+        let mut in_turn = StrangersSeen::default();
+        for (second, x) in [(1, 1.0), (2, 1.0), (3, 5.0)] {
+            in_turn.saw(S(second), vec![face(x)]);
+        }
+        assert_eq!(in_turn.the_one_before(S(3), 3, METRIC), None, "two people one after the other");
+    }
+
+    #[test]
+    fn strangers_are_forgotten_after_a_while() {
+        let mut seen = StrangersSeen::default();
+        seen.saw(S(0), vec![face(1.0)]);
+        seen.saw(STRANGERS_KEPT + S(1), Vec::new());
+        assert_eq!(seen.frames.len(), 1, "the old frame is gone from memory");
+    }
 }

@@ -167,7 +167,8 @@ async fn the_presence_hold_keeps_the_face_but_never_the_trust() {
 async fn registration_samples_the_one_new_face_and_saves_it() {
     let rig = start(vec![person("owner", Trust::Owner)]);
     rig.camera.show(&["owner", "anna"]);
-    let outcome = ask(&rig, PeopleChange::Register { name: name("anna"), trust: Trust::Guest }).await;
+    let outcome =
+        ask(&rig, PeopleChange::Register { name: name("anna"), trust: Trust::Guest, introduced_at_ms: None }).await;
     assert_eq!(outcome, PeopleOutcome::Done { name: name("Anna"), trust: Some(Trust::Guest) });
     let db = PeopleDb::load(&rig.db_path).unwrap();
     let anna = db.find("ANNA").expect("saved");
@@ -190,21 +191,56 @@ async fn registration_samples_the_one_new_face_and_saves_it() {
     rig.shutdown.cancel();
 }
 
+/// The newcomer asked beside the owner, then stepped aside so the owner's "yes" was alone: the face
+/// seen when she asked is enrolled, without her coming back.
+#[tokio::test(start_paused = true)]
+async fn an_approved_newcomer_is_enrolled_as_seen_when_she_asked() {
+    let rig = start(vec![person("owner", Trust::Owner)]);
+    rig.camera.show(&["owner", "eve"]);
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let asked_ms = rig.bus.since_start().as_millis() as u64;
+    rig.camera.show(&["owner"]);
+    tokio::time::sleep(Duration::from_secs(8)).await;
+    let change = PeopleChange::Register { name: name("eve"), trust: Trust::Guest, introduced_at_ms: Some(asked_ms) };
+    let outcome = ask(&rig, change).await;
+    assert_eq!(outcome, PeopleOutcome::Done { name: name("Eve"), trust: Some(Trust::Guest) });
+    let mut probe = Probe::new(&rig.bus);
+    rig.camera.show(&["eve"]);
+    probe
+        .expect(Duration::from_secs(2), |event| identity(event).is_some_and(|i| i.name.as_deref() == Some("Eve")))
+        .await;
+    // Two strangers beside the owner when she asked: no telling which is Eve, so the face must be
+    // in view now, and it is not.
+    rig.camera.show(&["owner", "bob", "carol"]);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let asked_ms = rig.bus.since_start().as_millis() as u64;
+    rig.camera.show(&["owner"]);
+    let change = PeopleChange::Register { name: name("bob"), trust: Trust::Guest, introduced_at_ms: Some(asked_ms) };
+    assert_eq!(
+        ask(&rig, change).await,
+        PeopleOutcome::Refused { reason: "I do not see a face I do not know yet".into() }
+    );
+    rig.shutdown.cancel();
+}
+
 #[tokio::test(start_paused = true)]
 async fn registration_is_refused_without_exactly_one_new_face_and_never_overwrites() {
     let rig = start(vec![person("owner", Trust::Owner), person("anna", Trust::Guest)]);
     let before = std::fs::read_to_string(&rig.db_path).unwrap();
     rig.camera.show(&["owner"]);
-    let none = ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest }).await;
+    let none =
+        ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest, introduced_at_ms: None }).await;
     assert_eq!(none, PeopleOutcome::Refused { reason: "I do not see a face I do not know yet".into() });
     rig.camera.show(&["owner", "bob", "carol"]);
-    let two = ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest }).await;
+    let two =
+        ask(&rig, PeopleChange::Register { name: name("bob"), trust: Trust::Guest, introduced_at_ms: None }).await;
     assert_eq!(
         two,
         PeopleOutcome::Refused { reason: "I see 2 new faces; only the new person should be in view".into() }
     );
     rig.camera.show(&["bob"]);
-    let taken = ask(&rig, PeopleChange::Register { name: name("ANNA"), trust: Trust::Owner }).await;
+    let taken =
+        ask(&rig, PeopleChange::Register { name: name("ANNA"), trust: Trust::Owner, introduced_at_ms: None }).await;
     assert_eq!(taken, PeopleOutcome::Refused { reason: "Anna is already registered".into() });
     assert_eq!(std::fs::read_to_string(&rig.db_path).unwrap(), before, "nothing was written");
     rig.shutdown.cancel();
