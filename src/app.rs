@@ -257,6 +257,11 @@ pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
     anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
 }
 
+/// The channels an MCAP recording (`--record FILE.mcap`) adds for viewers, beside the events.
+pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::mcap::View>> {
+    vec![Box::new(botronka_bus::record::mcap::RangeView), Box::new(botronka_feedback::DisplayView)]
+}
+
 /// The agent's settings: its rules, the LLM client when enabled, the turn deadline, the fillers.
 pub fn agent_settings(settings: &Settings) -> AgentSettings {
     let (agent, llm, motion) = (&settings.cognition.agent, &settings.cognition.llm, &settings.actuation.motion);

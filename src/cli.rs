@@ -26,7 +26,7 @@ struct Cli {
     /// Log format on stderr (overrides log.format).
     #[arg(long, global = true, value_enum)]
     log_format: Option<LogFormat>,
-    /// Write every bus envelope to FILE as JSON lines.
+    /// Write every bus envelope to FILE: JSON lines for `.jsonl`, MCAP (Foxglove, Lichtblick) for `.mcap`.
     #[arg(long, global = true, value_name = "FILE")]
     record: Option<PathBuf>,
     #[command(subcommand)]
@@ -217,7 +217,9 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
 
     runtime()?.block_on(async {
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
-        let recorder = record.map(|path| botronka_bus::Recorder::start(path, bus.tap())).transpose()?;
+        let recorder = record
+            .map(|path| botronka_bus::Recorder::start(path, bus.tap(), crate::app::recording_views()))
+            .transpose()?;
         let devices = Devices::robot(&settings);
         let channels = crate::app::Channels::new();
         let shutdown = CancellationToken::new();

@@ -91,6 +91,13 @@ impl SoakReport {
                 if minutes > 0.0 { grown / 1024.0 / minutes } else { 0.0 },
             );
         }
+        let per_minute: Vec<String> = self
+            .samples
+            .iter()
+            .filter(|sample| sample.at.as_secs() % 60 < SAMPLE_PERIOD.as_secs())
+            .map(|sample| format!("{:.1}", sample.resident_kb as f64 / 1024.0))
+            .collect();
+        let _ = writeln!(out, "  resident memory at each minute (MB): {}", per_minute.join(" "));
         if let Some((baseline, most)) = self.task_growth() {
             let verdict = if most <= baseline + TASK_SLACK { "no leak" } else { "GROWING" };
             let _ = writeln!(out, "  live tasks: at most {baseline} in the first minute, {most} after it ({verdict})");

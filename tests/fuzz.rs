@@ -10,8 +10,9 @@ use std::path::Path;
 use std::sync::{Arc, LazyLock};
 
 use botronka::sim;
+use botronka_bus::Envelope;
 use botronka_bus::motion::{GrammarLimits, MotionAction, parse_motion};
-use botronka_bus::{Envelope, parse_recording};
+use botronka_bus::record::{jsonl, mcap};
 use botronka_cognition::llm::{LlmKind, parse_reply, speech_so_far, whole_sentences};
 use botronka_hal::sim::Scenario;
 use botronka_testkit::fuzz::{damaged, damaged_text};
@@ -81,6 +82,31 @@ fn window(lines: &[&str], start: usize) -> Vec<u8> {
     bytes.push(b'\n');
     bytes
 }
+
+/// The same windows as MCAP files, as the recorder writes them.
+static MCAP_SAMPLES: LazyLock<Vec<Vec<u8>>> = LazyLock::new(|| {
+    let dir = tempfile::tempdir().expect("temp dir");
+    RECORDING_SAMPLES
+        .iter()
+        .enumerate()
+        .map(|(at, window)| {
+            let envelopes = jsonl::parse(Cursor::new(window), Path::new("window")).expect("a window reads");
+            let file = dir.path().join(format!("{at}.mcap"));
+            let (tap, taken) = std::sync::mpsc::channel();
+            let recorder =
+                botronka_bus::Recorder::start(&file, taken, botronka::app::recording_views()).expect("a recorder");
+            for envelope in envelopes {
+                tap.send(Arc::new(envelope)).expect("recording");
+            }
+            drop(tap);
+            recorder.finish().expect("written");
+            std::fs::read(&file).expect("readable")
+        })
+        .collect()
+});
+
+const MCAP_TOKENS: &[&[u8]] =
+    &[b"\x89MCAP0\r\n", b"\x01", b"\x03", b"\x04", b"\x05", b"\x06", b"zstd", b"json", b"/botronka/event/"];
 
 const RECORDING_TOKENS: &[&[u8]] = &[
     b"\n",
@@ -184,7 +210,7 @@ proptest! {
         bytes in damaged(RECORDING_SAMPLES.clone(), RECORDING_TOKENS)
     ) {
         let path = Path::new("fuzzed.jsonl");
-        match parse_recording(Cursor::new(&bytes), path) {
+        match jsonl::parse(Cursor::new(&bytes), path) {
             Ok(envelopes) => {
                 for envelope in &envelopes {
                     let again: Envelope = serde_json::from_str(&serde_json::to_string(envelope).expect("serialises"))
@@ -195,6 +221,23 @@ proptest! {
                 prop_assert!(!report.render().is_empty());
             }
             Err(error) => prop_assert!(error.to_string().starts_with("fuzzed.jsonl line "), "{error}"),
+        }
+    }
+
+    #[test]
+    fn damaged_mcap_recordings_are_refused_or_replay_without_panic(bytes in damaged(MCAP_SAMPLES.clone(), MCAP_TOKENS)) {
+        let path = Path::new("fuzzed.mcap");
+        match mcap::parse(&bytes, path) {
+            Ok(envelopes) => {
+                for envelope in &envelopes {
+                    let again: Envelope = serde_json::from_str(&serde_json::to_string(envelope).expect("serialises"))
+                        .expect("what was read is written back readable");
+                    prop_assert_eq!(&again, envelope);
+                }
+                let report = botronka::replay::replay(&common::test_settings(), &envelopes);
+                prop_assert!(!report.render().is_empty());
+            }
+            Err(error) => prop_assert!(error.to_string().starts_with("fuzzed.mcap"), "{error}"),
         }
     }
 

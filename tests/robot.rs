@@ -1191,16 +1191,24 @@ fn selftest_checks_every_simulated_part_and_passes() {
     assert!(report.ends_with("8 of 8 parts pass\n"), "{report}");
 }
 
-/// The built-in scenario recorded, then replayed into the pure cores: the same decisions; a
-/// recording with a different emotion, a missing plan or a forged verdict is caught where it differs.
+/// The built-in scenario recorded (as JSON lines and as MCAP), then replayed into the pure cores:
+/// the same decisions; a recording with a different emotion, a missing plan or a forged verdict is
+/// caught where it differs.
 #[tokio::test(start_paused = true)]
 async fn a_recorded_run_replays_without_divergence_and_tampering_is_caught() {
+    for name in ["run.jsonl", "run.mcap"] {
+        replays_without_divergence_and_catches_tampering(name).await;
+    }
+}
+
+async fn replays_without_divergence_and_catches_tampering(name: &str) {
     let dir = tempfile::tempdir().expect("temp dir");
-    let file = dir.path().join("run.jsonl");
+    let file = dir.path().join(name);
     let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
     let report = sim::run(settings(), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
     assert!(report.passed(), "{}", report.render());
     let recording = botronka_bus::read_recording(&file).expect("readable");
+    assert!(recording.windows(2).all(|pair| pair[0].seq < pair[1].seq), "{name}: in publication order");
     let clean = botronka::replay::replay(&settings(), &recording);
     assert_eq!(clean.divergence, None, "{}", clean.render());
     assert!(clean.emotions >= 5 && clean.verdicts >= 2 && clean.motion_outputs >= 6, "{}", clean.render());
@@ -1238,6 +1246,54 @@ async fn a_recorded_run_replays_without_divergence_and_tampering_is_caught() {
         _ => false,
     });
     assert!(plan.render().contains("motion:"), "{}", plan.render());
+}
+
+/// An MCAP recording read by the PyPI `mcap` package, a reader nobody here wrote: a channel per
+/// event kind with its JSON Schema, the same messages the bus carried, each valid against its schema
+/// (the PyPI `jsonschema` package).
+#[tokio::test(start_paused = true)]
+#[ignore = "real engine: cargo xtask test"]
+async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fits_its_schema() {
+    let python = common::engine("BOTRONKA_PEER_PYTHON");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("run.mcap");
+    let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
+    let report = sim::run(settings(), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
+    assert!(report.passed(), "{}", report.render());
+    let recording = botronka_bus::read_recording(&file).expect("readable");
+    let mut carried = std::collections::BTreeMap::<String, u64>::new();
+    for envelope in &recording {
+        *carried.entry(botronka_bus::record::mcap::topic(envelope.event.type_name())).or_default() += 1;
+    }
+    let out = Command::new(python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/read_mcap.py"))
+        .arg(&file)
+        .output()
+        .expect("python runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    let read: serde_json::Value = serde_json::from_str(&stdout).expect("the reader prints JSON");
+    assert!(read["library"].as_str().is_some_and(|library| library.starts_with("botronka ")), "{read}");
+    let channels = read["channels"].as_object().expect("channels");
+    let mut counted: std::collections::BTreeMap<String, u64> =
+        channels.iter().map(|(topic, channel)| (topic.clone(), channel["messages"].as_u64().unwrap_or(0))).collect();
+    let ranges = counted.remove(botronka_bus::record::mcap::RANGE_TOPIC).expect("the range channel");
+    let frames = counted.remove(botronka_feedback::recording::DISPLAY_TOPIC).expect("the display channel");
+    assert_eq!(counted, carried, "one channel per event kind, with every message");
+    assert_eq!(Some(&ranges), carried.get("/botronka/event/distance_measured"), "each reading as a number too");
+    assert_eq!(Some(&frames), carried.get("/botronka/event/screen_shown"), "each screen as a PNG");
+    let total = recording.len() as u64 + ranges + frames;
+    assert_eq!((read["messages"].as_u64(), read["summary_message_count"].as_u64()), (Some(total), Some(total)));
+    for (topic, channel) in channels {
+        assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(channel["message_encoding"], "json", "{topic}");
+        let schema = match topic.strip_prefix(botronka_bus::record::mcap::EVENT_TOPICS) {
+            Some(kind) => format!("botronka.{kind}"),
+            None if topic == botronka_bus::record::mcap::RANGE_TOPIC => "botronka.Range".to_owned(),
+            None => "foxglove.CompressedImage".to_owned(),
+        };
+        assert_eq!(channel["schema"], schema, "{topic}");
+    }
 }
 
 #[test]

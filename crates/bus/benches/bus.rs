@@ -77,5 +77,38 @@ fn throughput(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, latency, throughput);
+/// Recording a batch of the robot's commonest envelopes (range readings, then who is in view) to
+/// a file, from the publisher's hand-over to the file synced: JSON lines against MCAP.
+fn recording(c: &mut Criterion) {
+    const BATCH: u64 = 1_000;
+    let bus = Bus::new(64, RuntimeState::default());
+    let envelopes: Vec<std::sync::Arc<botronka_bus::Envelope>> = (0..BATCH)
+        .map(|i| match i % 5 {
+            4 => bus.publish(Source::Vision, Event::IdentityObserved(botronka_bus::Identity::nobody())),
+            _ => bus.publish(Source::Range, reading()),
+        })
+        .collect();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut group = c.benchmark_group("recording/per_event");
+    group.throughput(Throughput::Elements(BATCH));
+    for name in ["run.jsonl", "run.mcap"] {
+        let path = dir.path().join(name);
+        group.bench_function(BenchmarkId::from_parameter(name), |b| {
+            b.iter(|| {
+                let (tap, taken) = std::sync::mpsc::channel();
+                let recorder =
+                    botronka_bus::Recorder::start(&path, taken, vec![Box::new(botronka_bus::record::mcap::RangeView)])
+                        .expect("recorder");
+                for envelope in &envelopes {
+                    tap.send(std::sync::Arc::clone(envelope)).expect("recording");
+                }
+                drop(tap);
+                recorder.finish().expect("written")
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, latency, throughput, recording);
 criterion_main!(benches);

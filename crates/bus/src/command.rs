@@ -5,12 +5,13 @@
 //! reply is read. From then on the command travels as this value; nothing turns it back into text
 //! and parses it again, so a stated quantity ("0.5 seconds") reaches the wheels unchanged.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::motion::{GrammarLimits, MotionPlan, parse_motion};
 
 /// A decided command.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Command {
     /// Drive, turn, steer, follow or stop, as the motion grammar parsed it.

@@ -3,6 +3,7 @@
 use std::fmt;
 use std::time::Duration;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::event::{Event, Source};
@@ -12,7 +13,7 @@ use crate::event::{Event, Source};
 pub const SCHEMA_VERSION: u16 = 2;
 
 /// Identifies one conversation turn, from end of speech to the reply; stale results are dropped by it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(transparent)]
 pub struct TurnId(pub u64);
 
@@ -23,7 +24,7 @@ impl fmt::Display for TurnId {
 }
 
 /// One published event with its ordering and timing facts.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Envelope {
     /// [`SCHEMA_VERSION`] of the writer.
     pub schema: u16,

@@ -6,6 +6,7 @@
 
 use std::fmt;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::command::Command;
@@ -14,7 +15,7 @@ use crate::people::{PeopleChange, PeopleOutcome};
 use crate::trust::Trust;
 
 /// Every message on the broadcast bus.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Event {
     // --- perception ---
@@ -96,6 +97,8 @@ pub enum Event {
     BuzzerChanged { active: bool },
     /// The display shows a new emotion.
     EmotionShown { emotion: Emotion },
+    /// The display shows a new screen: any change of emotion, subtitle or mic line.
+    ScreenShown(Screen),
 
     // --- system ---
     /// A supervised child started (first start and every restart).
@@ -147,6 +150,7 @@ impl Event {
             Event::Beep { .. } => "beep",
             Event::BuzzerChanged { .. } => "buzzer_changed",
             Event::EmotionShown { .. } => "emotion_shown",
+            Event::ScreenShown(_) => "screen_shown",
             Event::ActorStarted { .. } => "actor_started",
             Event::ActorFailed { .. } => "actor_failed",
             Event::ActorRestarted { .. } => "actor_restarted",
@@ -193,6 +197,7 @@ impl Event {
         "beep",
         "buzzer_changed",
         "emotion_shown",
+        "screen_shown",
         "actor_started",
         "actor_failed",
         "actor_restarted",
@@ -203,7 +208,7 @@ impl Event {
 }
 
 /// Who published an envelope: one of the eleven supervised activities, or the runtime around them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Source {
     Vision,
@@ -290,7 +295,7 @@ impl fmt::Display for Source {
 }
 
 /// The named ways the robot keeps working without one of its non-critical children.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DegradedMode {
     /// Vision is down: everyone is UNKNOWN, so motion is locked.
@@ -327,7 +332,7 @@ impl DegradedMode {
 }
 
 /// One reading of the front range finder.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum RangeReading {
     /// An echo came back from `cm` away.
@@ -350,7 +355,7 @@ impl RangeReading {
 }
 
 /// Who vision sees now (the original's `vision_identity` payload, with every face).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Identity {
     /// A face is in view (or held for the presence hold).
     pub face_present: bool,
@@ -398,7 +403,7 @@ impl Identity {
 }
 
 /// One detected face.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Face {
     /// `[x, y, w, h]` in frame pixels.
     pub bbox: [i32; 4],
@@ -409,21 +414,21 @@ pub struct Face {
 }
 
 /// A change asked of perception, as recorded on the bus (the job itself travels on the people desk).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PeopleRequest {
     pub request_id: u64,
     pub change: PeopleChange,
 }
 
 /// Perception's answer to a `PeopleRequest`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PeopleAnswer {
     pub request_id: u64,
     pub outcome: PeopleOutcome,
 }
 
 /// How the agent reached a decision.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Route {
     /// A fast-path rule matched.
@@ -435,7 +440,7 @@ pub enum Route {
 }
 
 /// What the agent decided to say and do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DecisionKind {
     Chat,
@@ -443,7 +448,7 @@ pub enum DecisionKind {
 }
 
 /// The agent's decision, from the fast path or from the LLM's reply.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Decision {
     #[serde(rename = "type")]
     pub kind: DecisionKind,
@@ -462,7 +467,7 @@ impl Decision {
 }
 
 /// The agent's reply to one turn (original `agent_reply`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Reply {
     pub user_text: String,
     pub route: Route,
@@ -474,13 +479,13 @@ pub struct Reply {
 }
 
 /// A phrase to speak, being spoken or spoken.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Speech {
     pub text: String,
     pub kind: SpeechKind,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SpeechKind {
     /// The agent's answer to a turn.
@@ -496,7 +501,7 @@ pub enum SpeechKind {
 }
 
 /// A part of the robot that needs a model file.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Part {
     /// The face detector or embedder: nobody is recognised, so the robot never moves.
@@ -534,7 +539,7 @@ impl Part {
 }
 
 /// Why motion was refused or cut short.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RefusalKind {
     /// The person asking may not do that (policy gate).
@@ -550,7 +555,7 @@ pub enum RefusalKind {
 }
 
 /// The body's health, as the health monitor last sampled it.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct BodyHealth {
     /// The firmware reports under-voltage now (`get_throttled` bit 0).
     pub under_voltage: bool,
@@ -569,8 +574,17 @@ pub struct BodyHealth {
     pub warning: Option<String>,
 }
 
+/// What the OLED shows: the emotion, the subtitle line and the microphone line.
+/// `botronka_feedback::render` draws it into the panel's frame, the same pixels wherever it is shown.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct Screen {
+    pub emotion: Emotion,
+    pub subtitle: String,
+    pub mic_on: bool,
+}
+
 /// What the OLED face shows (seed §11.2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
 pub enum Emotion {
     Greeting,
@@ -618,7 +632,7 @@ impl fmt::Display for Emotion {
 }
 
 /// Why someone asked the wheels to stop.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// A person said stop (or the console did).
@@ -634,7 +648,7 @@ pub enum StopReason {
 }
 
 /// Buzzer patterns of the original (seed §12.1).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "pattern", rename_all = "snake_case")]
 pub enum BeepPattern {
     /// On for `on_s`, then off.

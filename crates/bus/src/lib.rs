@@ -54,7 +54,7 @@ mod heartbeat;
 pub mod motion;
 pub mod people;
 pub mod policy;
-mod record;
+pub mod record;
 mod state;
 mod trust;
 
@@ -63,10 +63,10 @@ pub use command::Command;
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{
     BeepPattern, BodyHealth, Decision, DecisionKind, DegradedMode, Emotion, Event, Face, Identity, Part, PeopleAnswer,
-    PeopleRequest, RangeReading, RefusalKind, Reply, Route, Source, Speech, SpeechKind, StopReason,
+    PeopleRequest, RangeReading, RefusalKind, Reply, Route, Screen, Source, Speech, SpeechKind, StopReason,
 };
 pub use heartbeat::Heartbeat;
-pub use record::{Recorder, RecordingError, parse_recording, read_recording};
+pub use record::{Recorder, RecordingError, read_recording};
 pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
 pub use trust::{Trust, UnknownTrust};
 

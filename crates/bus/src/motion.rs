@@ -17,10 +17,11 @@
 
 use std::fmt;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// What the robot is asked to do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MotionAction {
     Forward,
@@ -78,7 +79,7 @@ impl fmt::Display for MotionAction {
 }
 
 /// A parsed motion request.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct MotionPlan {
     pub action: MotionAction,
     /// The stated duration (or distance as time), after the cap; `None`: the action's default applies.

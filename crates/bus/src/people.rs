@@ -11,6 +11,7 @@ use std::fmt;
 use std::sync::Arc;
 use std::time::Duration;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use tokio::sync::{Mutex, mpsc, oneshot};
 
@@ -117,6 +118,16 @@ impl Serialize for PersonName {
     }
 }
 
+impl JsonSchema for PersonName {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "PersonName".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({ "type": "string", "minLength": 1, "description": "one to three words of letters" })
+    }
+}
+
 impl<'de> Deserialize<'de> for PersonName {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<PersonName, D::Error> {
         let text = String::deserialize(deserializer)?;
@@ -125,7 +136,7 @@ impl<'de> Deserialize<'de> for PersonName {
 }
 
 /// A change to the people database.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "action", rename_all = "snake_case")]
 pub enum PeopleChange {
     /// Enrol the one face that matches nobody under `name` with `trust`: the one in view now, or
@@ -144,7 +155,7 @@ pub enum PeopleChange {
 }
 
 /// How a change ended.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "outcome", rename_all = "snake_case")]
 pub enum PeopleOutcome {
     /// Done; `trust` is the person's trust now (`None` once forgotten).

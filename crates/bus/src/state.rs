@@ -22,6 +22,7 @@
 use std::collections::{BTreeSet, VecDeque};
 use std::time::Duration;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::envelope::{Envelope, TurnId};
@@ -30,7 +31,7 @@ use crate::policy::Requester;
 use crate::trust::Trust;
 
 /// The conversation mode (seed §3.1).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
 pub enum AudioMode {
     #[default]
@@ -42,7 +43,7 @@ pub enum AudioMode {
 }
 
 /// Who was in view, as an utterance acts for them.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct InView {
     /// The primary face's stable name, if it was the same all along.
     pub person: Option<String>,
@@ -87,7 +88,7 @@ const IN_VIEW_KEPT: Duration = Duration::from_secs(60);
 const HEARD_KEPT: usize = 16;
 
 /// Time limits the reducer enforces.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StateLimits {
     /// THINKING without an answer for this long counts as over (the turn deadline has passed).
     pub thinking_timeout: Duration,
@@ -100,14 +101,14 @@ impl Default for StateLimits {
 }
 
 /// A range reading and when it was published.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TimedRange {
     pub reading: RangeReading,
     pub at: Duration,
 }
 
 /// What every actor agrees on (seed §3.1).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RuntimeState {
     /// Sequence number of the last envelope applied.
     pub seq: u64,
@@ -289,6 +290,7 @@ impl RuntimeState {
             | Event::MotionPlanned { .. }
             | Event::MotionAccepted { .. }
             | Event::EmotionShown { .. }
+            | Event::ScreenShown(_)
             | Event::ActorStarted { .. }
             | Event::ActorRestarted { .. }
             | Event::ShutdownStarted { .. } => {}

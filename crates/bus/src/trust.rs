@@ -67,6 +67,17 @@ impl Serialize for Trust {
     }
 }
 
+impl schemars::JsonSchema for Trust {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Trust".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let names: Vec<&str> = Trust::ALL.iter().map(|trust| trust.as_str()).collect();
+        schemars::json_schema!({ "type": "string", "enum": names })
+    }
+}
+
 impl<'de> Deserialize<'de> for Trust {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Trust, D::Error> {
         let text = String::deserialize(deserializer)?;

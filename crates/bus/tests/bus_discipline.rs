@@ -111,7 +111,7 @@ async fn a_recording_reads_back_identically() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("bus.jsonl");
     let bus = Bus::new(64, RuntimeState::default());
-    let recorder = Recorder::start(&path, bus.tap()).expect("recorder");
+    let recorder = Recorder::start(&path, bus.tap(), Vec::new()).expect("recorder");
     let turn = bus.next_turn();
     let published = [
         bus.publish(Source::Range, reading(12.5)),
@@ -124,6 +124,33 @@ async fn a_recording_reads_back_identically() {
     let read = read_recording(&path).expect("readable");
     let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();
     assert_eq!(read, expected);
+}
+
+/// What an MCAP recording reads back is what the bus carried, in order (the range channel for
+/// viewers aside), and a name that is neither
+/// `.jsonl` nor `.mcap` is refused before anything is written.
+#[tokio::test]
+async fn an_mcap_recording_reads_back_what_the_bus_carried() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("run.mcap");
+    let bus = Bus::new(64, RuntimeState::default());
+    let views: Vec<Box<dyn botronka_bus::record::mcap::View>> = vec![Box::new(botronka_bus::record::mcap::RangeView)];
+    let recorder = Recorder::start(&path, bus.tap(), views).expect("recorder");
+    let published = [
+        bus.publish(Source::Range, reading(42.5)),
+        bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody())),
+        bus.publish(Source::Range, reading(40.0)),
+    ];
+    bus.close_taps();
+    assert_eq!(recorder.finish().expect("flushed"), 3);
+    assert!(std::fs::read(&path).expect("written").starts_with(b"\x89MCAP0\r\n"));
+    let read = read_recording(&path).expect("readable");
+    let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();
+    assert_eq!(read, expected);
+    let error =
+        Recorder::start(&dir.path().join("run.txt"), bus.tap(), Vec::new()).expect_err("no such format").to_string();
+    assert!(error.ends_with("run.txt: expected a file name ending in .jsonl or .mcap"), "{error}");
+    assert!(!dir.path().join("run.txt").exists());
 }
 
 #[test]

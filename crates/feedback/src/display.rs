@@ -2,12 +2,12 @@
 
 use std::time::Duration;
 
-use botronka_bus::{ActorContext, AudioMode, Delivery, Event, RangeReading, RuntimeState, Source};
+use botronka_bus::{ActorContext, AudioMode, Delivery, Event, RangeReading, RuntimeState, Screen, Source};
 use botronka_hal::Display;
 use tokio::time::sleep_until;
 
 use crate::emotion::{EmotionCore, EmotionRules, InView};
-use crate::face::{Screen, glyph, render};
+use crate::face::{glyph, render};
 use crate::{DisplayConfig, FeedbackError};
 
 /// The subtitle while the range finder reports a fault.
@@ -70,6 +70,7 @@ pub async fn run_display(
                 tracing::info!(emotion = %screen.emotion, face = glyph(screen.emotion), subtitle = %screen.subtitle, "display");
                 ctx.bus.publish(Source::Display, Event::EmotionShown { emotion: screen.emotion });
             }
+            ctx.bus.publish(Source::Display, Event::ScreenShown(screen.clone()));
             shown = Some(screen);
         }
         let wake = core.next_change(now).map(|at| started + at);

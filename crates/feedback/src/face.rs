@@ -3,7 +3,7 @@
 //! Layout (128×64): the name at the top, the glyph in a large font below it, the subtitle and the
 //! mic line at the bottom, on separate rows (the original's overlapped by a pixel or two).
 
-use botronka_bus::Emotion;
+use botronka_bus::{Emotion, Screen};
 use botronka_hal::Frame;
 use embedded_graphics::mono_font::MonoTextStyle;
 use embedded_graphics::mono_font::ascii::{FONT_6X10, FONT_10X20};
@@ -26,14 +26,6 @@ pub fn glyph(emotion: Emotion) -> &'static str {
 
 /// The subtitle fits the panel's width in the small font.
 pub const SUBTITLE_CHARS: usize = 21;
-
-/// What the panel shows.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Screen {
-    pub emotion: Emotion,
-    pub subtitle: String,
-    pub mic_on: bool,
-}
 
 /// Renders a screen into a frame.
 pub fn render(screen: &Screen) -> Frame {

@@ -29,12 +29,15 @@ mod buzzer;
 mod display;
 mod emotion;
 mod face;
+pub mod recording;
 mod ssd1306_panel;
 
+pub use botronka_bus::Screen;
 pub use buzzer::{GpioBuzzer, run_buzzer, timeline};
 pub use display::{resync, run_display, subtitle};
 pub use emotion::{EmotionCore, EmotionRules, InView};
-pub use face::{Screen, glyph, render};
+pub use face::{glyph, render};
+pub use recording::DisplayView;
 pub use ssd1306_panel::Ssd1306Panel;
 
 /// `[feedback]`.

@@ -54,13 +54,19 @@ impl Frame {
 
     /// Writes the frame as a PNG, each pixel `scale`×`scale`, lit pixels white on black.
     pub fn write_png(&self, path: &Path, scale: u32) -> Result<(), HalError> {
+        let failed = |error: String| HalError::Device { device: "PNG", reason: format!("{}: {error}", path.display()) };
+        std::fs::write(path, self.to_png(scale).map_err(failed)?).map_err(|error| failed(error.to_string()))
+    }
+
+    /// The frame as a grayscale PNG, each pixel `scale` × `scale`.
+    pub fn to_png(&self, scale: u32) -> Result<Vec<u8>, String> {
         let scale = scale.max(1);
         let image = image::GrayImage::from_fn(FRAME_WIDTH * scale, FRAME_HEIGHT * scale, |x, y| {
             image::Luma([if self.get(x / scale, y / scale) { 255 } else { 0 }])
         });
-        image
-            .save(path)
-            .map_err(|error| HalError::Device { device: "PNG", reason: format!("{}: {error}", path.display()) })
+        let mut png = std::io::Cursor::new(Vec::new());
+        image.write_to(&mut png, image::ImageFormat::Png).map_err(|error| error.to_string())?;
+        Ok(png.into_inner())
     }
 
     /// A terminal preview: two pixel rows per character with half blocks.

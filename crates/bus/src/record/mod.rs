@@ -1,0 +1,175 @@
+//! Recording the bus, and reading a recording back. The file's extension chooses the format:
+//!
+//! - `.jsonl`: one [`Envelope`] per line, in publication order, each carrying its `schema` version
+//!   ([`jsonl`]);
+//! - `.mcap`: MCAP, the format of ROS 2 bags that Foxglove and Lichtblick open, one channel per
+//!   event kind with a JSON Schema generated from the types; each message is the whole envelope, so
+//!   replay loses nothing ([`mcap`]).
+//!
+//! The writer runs on its own thread so a slow disk never delays a publisher. It flushes at least
+//! every [`FLUSH_EVERY`] (and when the bus is quiet), so a crash loses at most the last moments.
+//! Reading tells the formats apart by their first bytes, not the name.
+
+use std::fs::File;
+use std::io::{self, BufReader, BufWriter};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crate::envelope::{Envelope, SCHEMA_VERSION};
+
+pub mod jsonl;
+pub mod mcap;
+
+/// The longest a recorded envelope waits in memory before it is handed to the disk.
+pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+/// Writes the envelopes of a bus tap to a recording from a background thread.
+#[derive(Debug)]
+pub struct Recorder {
+    writer: JoinHandle<Result<u64, RecordingError>>,
+    path: PathBuf,
+}
+
+/// Why a recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("cannot record to {path}: expected a file name ending in .jsonl or .mcap")]
+    UnknownFormat { path: PathBuf },
+    #[error("cannot create recording {path}: {source}")]
+    Create { path: PathBuf, source: io::Error },
+    #[error("cannot write recording {path}: {source}")]
+    Write { path: PathBuf, source: io::Error },
+    #[error("cannot read recording {path}: {source}")]
+    Read { path: PathBuf, source: io::Error },
+    #[error("{path} line {line}: expected a bus envelope as JSON: {source}")]
+    Malformed { path: PathBuf, line: usize, source: serde_json::Error },
+    #[error("{path} line {line}: a number is too large for its field: expected a finite value")]
+    OutOfRange { path: PathBuf, line: usize },
+    #[error("{path} line {line}: schema version {found} is not supported (expected {SCHEMA_VERSION})")]
+    Version { path: PathBuf, line: usize, found: u16 },
+    #[error("{path}: not a readable MCAP file: {source}")]
+    Mcap { path: PathBuf, source: ::mcap::McapError },
+    #[error("{path} message {index} on {topic}: {problem}")]
+    MalformedMessage { path: PathBuf, index: usize, topic: String, problem: String },
+}
+
+/// The formats a recording can have.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    JsonLines,
+    Mcap,
+}
+
+impl Format {
+    /// The format `path`'s extension asks for.
+    pub fn of(path: &Path) -> Result<Format, RecordingError> {
+        match path.extension().and_then(|extension| extension.to_str()) {
+            Some("jsonl") => Ok(Format::JsonLines),
+            Some("mcap") => Ok(Format::Mcap),
+            _ => Err(RecordingError::UnknownFormat { path: path.to_owned() }),
+        }
+    }
+}
+
+/// Where the writer thread puts envelopes.
+trait Sink {
+    fn write(&mut self, envelope: &Envelope) -> io::Result<()>;
+    fn flush(&mut self) -> io::Result<()>;
+    /// Writes what ends the file and syncs it.
+    fn finish(self: Box<Self>) -> io::Result<()>;
+}
+
+impl Recorder {
+    /// Creates (or truncates) `path` and writes everything `tap` receives (see
+    /// [`Bus::tap`](crate::Bus::tap)), in the format its extension names; an MCAP file gets the
+    /// channels of `views` too.
+    pub fn start(
+        path: &Path,
+        tap: mpsc::Receiver<Arc<Envelope>>,
+        views: Vec<Box<dyn mcap::View>>,
+    ) -> Result<Recorder, RecordingError> {
+        let format = Format::of(path)?;
+        let file = File::create(path).map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
+        let sink: Box<dyn Sink + Send> = match format {
+            Format::JsonLines => Box::new(jsonl::JsonLines::new(BufWriter::new(file))),
+            Format::Mcap => Box::new(
+                mcap::McapSink::new(BufWriter::new(file), views)
+                    .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?,
+            ),
+        };
+        let written_to = path.to_owned();
+        let writer = std::thread::Builder::new()
+            .name("bus-recorder".into())
+            .spawn(move || write_all(sink, &tap).map_err(|source| RecordingError::Write { path: written_to, source }))
+            .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
+        Ok(Recorder { writer, path: path.to_owned() })
+    }
+
+    /// Waits until the tap is closed ([`Bus::close_taps`](crate::Bus::close_taps)) and everything is on disk;
+    /// returns the number of envelopes written.
+    pub fn finish(self) -> Result<u64, RecordingError> {
+        self.writer.join().unwrap_or_else(|_| {
+            Err(RecordingError::Write { path: self.path, source: io::Error::other("recorder thread panicked") })
+        })
+    }
+}
+
+#[allow(clippy::disallowed_methods)] // the recorder's own thread, outside the runtime, keeps wall time
+fn write_all(mut sink: Box<dyn Sink + Send>, incoming: &mpsc::Receiver<Arc<Envelope>>) -> io::Result<u64> {
+    let mut written = 0;
+    let mut flushed = std::time::Instant::now();
+    loop {
+        let wait = FLUSH_EVERY.saturating_sub(flushed.elapsed());
+        match incoming.recv_timeout(wait) {
+            Ok(envelope) => {
+                sink.write(&envelope)?;
+                written += 1;
+                if flushed.elapsed() < FLUSH_EVERY {
+                    continue;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        sink.flush()?;
+        flushed = std::time::Instant::now();
+    }
+    sink.finish()?;
+    Ok(written)
+}
+
+/// Reads a whole recording of either format, rejecting the first record that is not a supported
+/// envelope.
+pub fn read_recording(path: &Path) -> Result<Vec<Envelope>, RecordingError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordingError::Read { path: path.to_owned(), source })?;
+    if bytes.starts_with(::mcap::MAGIC) {
+        mcap::parse(&bytes, path)
+    } else {
+        jsonl::parse(BufReader::new(bytes.as_slice()), path)
+    }
+}
+
+/// An envelope from its JSON, checked as every reader checks it; `Err` says what is wrong.
+fn envelope_from(json: &[u8]) -> Result<Envelope, EnvelopeProblem> {
+    let envelope: Envelope = serde_json::from_slice(json).map_err(EnvelopeProblem::Malformed)?;
+    if envelope.schema != SCHEMA_VERSION {
+        return Err(EnvelopeProblem::Version(envelope.schema));
+    }
+    // A number too large for an `f32` field reads as infinity, which JSON cannot write back (it
+    // becomes null): refused, so replay reads only what a recorder could have written.
+    let written_back = serde_json::to_vec(&envelope).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
+    if written_back.as_ref() != Some(&envelope) {
+        return Err(EnvelopeProblem::OutOfRange);
+    }
+    Ok(envelope)
+}
+
+#[derive(Debug)]
+enum EnvelopeProblem {
+    Malformed(serde_json::Error),
+    OutOfRange,
+    Version(u16),
+}
