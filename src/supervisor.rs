@@ -617,13 +617,7 @@ mod tests {
                 if attempt == 0 {
                     std::future::pending::<()>().await;
                 }
-                loop {
-                    ctx.heartbeat.beat();
-                    tokio::select! {
-                        () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
-                        () = tokio::time::sleep(Duration::from_millis(50)) => {}
-                    }
-                }
+                beat_until_shutdown(ctx).await
             }
         })
         .critical()
@@ -670,22 +664,25 @@ mod tests {
         );
     }
 
+    /// A loop that beats every 50 ms until shutdown.
+    async fn beat_until_shutdown(ctx: ActorContext) -> Result<(), Boom> {
+        loop {
+            ctx.heartbeat.beat();
+            tokio::select! {
+                () = ctx.shutdown.cancelled() => return Ok(()),
+                () = tokio::time::sleep(Duration::from_millis(50)) => {}
+            }
+        }
+    }
+
     #[tokio::test(start_paused = true)]
     async fn an_injected_hang_silences_the_heartbeat_and_the_child_is_restarted() {
         let bus = test_bus();
         let tap = bus.tap();
         let shutdown = CancellationToken::new();
-        let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| async move {
-            loop {
-                ctx.heartbeat.beat();
-                tokio::select! {
-                    () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
-                    () = tokio::time::sleep(Duration::from_millis(50)) => {}
-                }
-            }
-        })
-        .critical()
-        .beats_within(Duration::from_secs(1));
+        let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| beat_until_shutdown(ctx))
+            .critical()
+            .beats_within(Duration::from_secs(1));
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(beating);
         let faults = supervisor.fault_injector();
         let run = tokio::spawn(supervisor.run());

@@ -17,7 +17,7 @@ use botronka_cognition::llm::{LlmKind, parse_reply, speech_so_far, whole_sentenc
 use botronka_hal::sim::Scenario;
 use botronka_testkit::fuzz::{damaged, damaged_text};
 use proptest::prelude::*;
-use proptest::test_runner::FileFailurePersistence;
+use proptest::test_runner::{FileFailurePersistence, TestCaseError};
 use tokio_util::sync::CancellationToken;
 
 mod common;
@@ -187,6 +187,27 @@ const COMMAND_TOKENS: &[&[u8]] = &[
     b"!",
 ];
 
+/// A recording that read is what a recorder could have written, and replays; one that did not
+/// says where, starting with `named`.
+fn read_back_and_replayed(
+    read: Result<Vec<Envelope>, botronka_bus::RecordingError>,
+    named: &str,
+) -> Result<(), TestCaseError> {
+    match read {
+        Ok(envelopes) => {
+            for envelope in &envelopes {
+                let again: Envelope = serde_json::from_str(&serde_json::to_string(envelope).expect("serialises"))
+                    .expect("what was read is written back readable");
+                prop_assert_eq!(&again, envelope);
+            }
+            let report = botronka::replay::replay(&common::test_settings(), &envelopes);
+            prop_assert!(!report.render().is_empty());
+        }
+        Err(error) => prop_assert!(error.to_string().starts_with(named), "{error}"),
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig {
         failure_persistence: Some(Box::new(FileFailurePersistence::Direct("tests/fuzz.proptest-regressions"))),
@@ -210,35 +231,12 @@ proptest! {
         bytes in damaged(RECORDING_SAMPLES.clone(), RECORDING_TOKENS)
     ) {
         let path = Path::new("fuzzed.jsonl");
-        match jsonl::parse(Cursor::new(&bytes), path) {
-            Ok(envelopes) => {
-                for envelope in &envelopes {
-                    let again: Envelope = serde_json::from_str(&serde_json::to_string(envelope).expect("serialises"))
-                        .expect("what was read is written back readable");
-                    prop_assert_eq!(&again, envelope);
-                }
-                let report = botronka::replay::replay(&common::test_settings(), &envelopes);
-                prop_assert!(!report.render().is_empty());
-            }
-            Err(error) => prop_assert!(error.to_string().starts_with("fuzzed.jsonl line "), "{error}"),
-        }
+        read_back_and_replayed(jsonl::parse(Cursor::new(&bytes), path), "fuzzed.jsonl line ")?;
     }
 
     #[test]
     fn damaged_mcap_recordings_are_refused_or_replay_without_panic(bytes in damaged(MCAP_SAMPLES.clone(), MCAP_TOKENS)) {
-        let path = Path::new("fuzzed.mcap");
-        match mcap::parse(&bytes, path) {
-            Ok(envelopes) => {
-                for envelope in &envelopes {
-                    let again: Envelope = serde_json::from_str(&serde_json::to_string(envelope).expect("serialises"))
-                        .expect("what was read is written back readable");
-                    prop_assert_eq!(&again, envelope);
-                }
-                let report = botronka::replay::replay(&common::test_settings(), &envelopes);
-                prop_assert!(!report.render().is_empty());
-            }
-            Err(error) => prop_assert!(error.to_string().starts_with("fuzzed.mcap"), "{error}"),
-        }
+        read_back_and_replayed(mcap::parse(&bytes, Path::new("fuzzed.mcap")), "fuzzed.mcap")?;
     }
 
     #[test]
