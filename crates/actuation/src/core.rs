@@ -304,7 +304,12 @@ impl MotionCore {
                     _ => (WheelCommand::SpinRight, 1, self.rules.turn_duration),
                 };
                 if command == WheelCommand::Forward {
-                    if let Some((kind, reason)) = self.forward_blocked(now, range) {
+                    // Judged at the speed the drive would have, as `check` will judge it the moment
+                    // the wheels turn: never a drive started only to be stopped in the same step.
+                    let obstacle =
+                        self.approach.closing_cm_per_s() - if self.forward() { self.rules.cm_per_s } else { 0.0 };
+                    if let Some((kind, reason)) = self.rules.forward_blocked(now, range, self.rules.cm_per_s, obstacle)
+                    {
                         self.halt(out);
                         out.push(Output::Refused { action: plan.action, kind, reason });
                         return;
@@ -667,6 +672,23 @@ mod tests {
         assert!(core.step(MS(250), Input::Tick, Some(&at(30.0, 0))).is_empty());
         let out = core.step(MS(300), Input::Tick, Some(&at(30.0, 0)));
         assert_eq!(wheels(&out), [WheelCommand::Stop], "30 − 7.5 = 22.5 cm: at the limit");
+    }
+
+    /// Found replaying a real-time run: standing 23 cm from a wall with a 90 ms old reading, a
+    /// forward plan was started (own speed 0) and stopped in the same step (own speed 25 cm/s): a
+    /// wheel pulse, a steering move and "moving" for 2 ms. It is refused up front now.
+    #[test]
+    fn a_forward_plan_the_interlock_would_stop_at_once_is_refused_without_a_pulse() {
+        let mut core = MotionCore::new(rules());
+        let reading = at(23.5, 0);
+        let out = core.step(MS(90), plan(MotionAction::Forward, None), Some(&reading));
+        assert!(
+            matches!(&out[..], [Output::Refused { kind: RefusalKind::Obstacle, .. }]),
+            "23.5 − 25 × 0.09 = 21.25 cm ahead once moving: {out:?}"
+        );
+        assert!(!core.driving());
+        let room = core.step(MS(90), plan(MotionAction::Forward, None), Some(&at(26.0, 0)));
+        assert_eq!(wheels(&room), [WheelCommand::Forward], "26 − 2.25 = 23.75 cm: room to start");
     }
 
     #[test]
