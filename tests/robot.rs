@@ -442,6 +442,13 @@ fn people_file(people: &[(&str, &str)]) -> String {
     format!(r#"{{"schema": 1, "people": [{}]}}"#, listed.join(", "))
 }
 
+/// No file in `dir` was moved aside as a corrupt database.
+fn assert_nothing_moved_aside(dir: &Path) {
+    let names: Vec<String> =
+        std::fs::read_dir(dir).expect("dir").flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    assert!(!names.iter().any(|name| name.contains("corrupt")), "{names:?}");
+}
+
 #[test]
 fn a_people_command_on_a_file_that_is_no_people_database_is_refused_and_moves_nothing() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -452,12 +459,7 @@ fn a_people_command_on_a_file_that_is_no_people_database_is_refused_and_moves_no
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(said.contains(&format!("the people database {} is not valid", config.display())), "{said}");
     assert_eq!(std::fs::read_to_string(&config).expect("still there"), "[actuation.wheels]\nin1 = 5\n");
-    let names: Vec<String> = std::fs::read_dir(dir.path())
-        .expect("dir")
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    assert!(!names.iter().any(|name| name.contains("corrupt")), "{names:?}");
+    assert_nothing_moved_aside(dir.path());
 }
 
 /// Two writers at once (the robot and the CLI, or two CLIs) never lose each other's change.
@@ -674,12 +676,7 @@ fn chat_on_a_corrupt_people_database_leaves_it_where_it_is() {
     let answered = replies(&chat_as(&["--trust", "owner"], &db_path, "hello\n"));
     assert_eq!(answered.len(), 1, "{answered:?}");
     assert_eq!(std::fs::read_to_string(&db_path).expect("still there"), "{\"schema\": 1, \"people\": [{\"na");
-    let names: Vec<String> = std::fs::read_dir(dir.path())
-        .expect("dir")
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    assert!(!names.iter().any(|name| name.contains("corrupt")), "{names:?}");
+    assert_nothing_moved_aside(dir.path());
 }
 
 #[test]
