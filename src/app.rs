@@ -258,8 +258,8 @@ pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
 }
 
 /// The channels an MCAP recording (`--record FILE.mcap`) adds for viewers, beside the events.
-pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::mcap::View>> {
-    vec![Box::new(botronka_bus::record::mcap::RangeView), Box::new(botronka_feedback::DisplayView)]
+pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::channels::View>> {
+    vec![Box::new(botronka_bus::record::channels::RangeView), Box::new(botronka_feedback::DisplayView)]
 }
 
 /// The agent's settings: its rules, the LLM client when enabled, the turn deadline, the fillers.
@@ -379,7 +379,8 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
-/// The eleven children in start order: motion and the range finder are critical, the others degrade.
+/// The children in start order: the eleven of [`Source::CHILDREN`], and the live Foxglove view when
+/// enabled. Motion and the range finder are critical, the others degrade.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
@@ -404,7 +405,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let agent = agent_settings(settings);
     let llm_server = llm_server_settings(settings);
     let body = Arc::clone(&devices.body);
-    vec![
+    let mut children = vec![
         child(settings, Source::Health, move |ctx, s| {
             let body = Arc::clone(&body);
             async move { health::run(ctx, &s.perception.health, body).await }
@@ -451,7 +452,16 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         })
         .critical()
         .beats_within(settings.supervisor.hung_after()),
-    ]
+    ];
+    if settings.interop.foxglove.enabled {
+        children.push(
+            child(settings, Source::Foxglove, |ctx, s| async move {
+                botronka_foxglove::run(ctx, &s.interop.foxglove, recording_views(), crate::logging::lines()).await
+            })
+            .degrades_to(DegradedMode::NoLiveView),
+        );
+    }
+    children
 }
 
 /// A child that needs only the settings.
@@ -490,19 +500,25 @@ mod tests {
     use super::*;
     use botronka_hal::sim::SimConfig;
 
-    #[test]
-    fn the_eleven_children_start_in_order_with_motion_and_range_critical() {
-        let settings = Arc::new(
-            crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings,
-        );
+    fn children_of(settings: &Arc<Settings>) -> Vec<ChildSpec> {
         let world = Arc::new(SimWorld::new(
             tokio::time::Instant::now(),
             SimConfig::default(),
-            wheel_wiring(&settings),
+            wheel_wiring(settings),
             Vec::new(),
         ));
         let faces = Arc::new(botronka_perception::sim_faces::WorldFaces::new(Arc::clone(&world)));
-        let children = children(&settings, &Devices::simulated(&settings, &world, faces), &Channels::new());
+        children(settings, &Devices::simulated(settings, &world, faces), &Channels::new())
+    }
+
+    fn default_settings() -> Settings {
+        crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings
+    }
+
+    #[test]
+    fn the_eleven_children_start_in_order_with_motion_and_range_critical() {
+        let settings = Arc::new(default_settings());
+        let children = children_of(&settings);
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
         assert_eq!(ids, Source::CHILDREN);
         for child in &children {
@@ -510,5 +526,17 @@ mod tests {
             assert_eq!(child.critical, critical, "{}", child.id);
             assert_eq!(child.degraded.is_none(), critical, "{} has a degraded mode unless critical", child.id);
         }
+    }
+
+    #[test]
+    fn the_live_view_is_a_twelfth_child_that_degrades_only_when_enabled() {
+        let mut settings = default_settings();
+        settings.interop.foxglove.enabled = true;
+        let children = children_of(&Arc::new(settings));
+        let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
+        assert_eq!(ids[..11], Source::CHILDREN);
+        let live = &children[11];
+        assert_eq!((live.id, live.critical, live.degraded), (Source::Foxglove, false, Some(DegradedMode::NoLiveView)));
+        assert_eq!(children.len(), 12);
     }
 }

@@ -126,10 +126,10 @@ pub fn main() -> ExitCode {
             if let Command::SafeStop { sim } = cli.command {
                 let fallback = load(None, &Environ::current()).or_else(|_| load(None, &Environ::default()));
                 let named = crate::settings::motor_pins_named(cli.config.as_deref(), &Environ::current());
-                if let Ok(fallback) = fallback {
-                    if let Err(error) = safe_stop(&fallback.settings, &named, sim) {
-                        eprintln!("botronka: {error:#}");
-                    }
+                if let Ok(fallback) = fallback
+                    && let Err(error) = safe_stop(&fallback.settings, &named, sim)
+                {
+                    eprintln!("botronka: {error:#}");
                 }
             }
             return ExitCode::from(EXIT_CONFIG);
@@ -218,7 +218,14 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
     runtime()?.block_on(async {
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
         let recorder = record
-            .map(|path| botronka_bus::Recorder::start(path, bus.tap(), crate::app::recording_views()))
+            .map(|path| {
+                botronka_bus::Recorder::start(
+                    path,
+                    bus.tap(),
+                    crate::app::recording_views(),
+                    Some(crate::logging::lines()),
+                )
+            })
             .transpose()?;
         let devices = Devices::robot(&settings);
         let channels = crate::app::Channels::new();

@@ -20,6 +20,7 @@ use botronka_audio::AudioConfig;
 use botronka_bus::config::{Checker, ConfigIssue, Paths, Validate};
 use botronka_cognition::CognitionConfig;
 use botronka_feedback::FeedbackConfig;
+use botronka_foxglove::FoxgloveConfig;
 use botronka_hal::sim::SimConfig;
 use botronka_perception::PerceptionConfig;
 use config::{Config, Environment, File, FileFormat, Value, ValueKind};
@@ -46,7 +47,15 @@ pub struct Settings {
     pub cognition: CognitionConfig,
     pub actuation: ActuationConfig,
     pub feedback: FeedbackConfig,
+    pub interop: InteropConfig,
     pub sim: SimConfig,
+}
+
+/// `[interop]`: the robot in other people's tools.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InteropConfig {
+    pub foxglove: FoxgloveConfig,
 }
 
 /// `[log]`.
@@ -91,6 +100,7 @@ impl Validate for Settings {
         check.section("cognition", &self.cognition);
         check.section("actuation", &self.actuation);
         check.section("feedback", &self.feedback);
+        check.section("interop.foxglove", &self.interop.foxglove);
         check.section("sim", &self.sim);
         self.check_across_sections(check);
     }
@@ -417,6 +427,21 @@ mod tests {
         let error = load(Some(&path), &Environ::default()).expect_err("out of range").to_string();
         assert!(error.contains("actuation.motion.max_drive_s: 100 is out of range: expected 0.1 to 30"), "{error}");
         assert!(error.contains("audio.vad.aggressiveness: 7 is out of range: expected 0 to 3"), "{error}");
+    }
+
+    #[test]
+    fn the_live_view_is_off_on_loopback_by_default_and_its_address_must_be_one() {
+        let defaults = load(None, &Environ::default()).expect("defaults load").settings.interop.foxglove;
+        assert_eq!((defaults.enabled, defaults.bind.as_str(), defaults.port), (false, "127.0.0.1", 8765));
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[interop.foxglove]\nbind = \"localhost:8765\"\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("not an address").to_string();
+        assert!(
+            error.contains(
+                "interop.foxglove.bind: \"localhost:8765\" is not an IP address: expected one such as 127.0.0.1"
+            ),
+            "{error}"
+        );
     }
 
     #[test]

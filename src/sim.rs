@@ -60,7 +60,9 @@ pub async fn run_refitted(
     let settings = Arc::new(with_known_people(&settings, scenario, people.path(), engine.as_deref())?);
     let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
     let tap = bus.tap();
-    let recorder = record.map(|path| Recorder::start(path, bus.tap(), crate::app::recording_views())).transpose()?;
+    let recorder = record
+        .map(|path| Recorder::start(path, bus.tap(), crate::app::recording_views(), Some(crate::logging::lines())))
+        .transpose()?;
     let world = Arc::new(SimWorld::new(
         bus.started(),
         settings.sim.clone(),

@@ -28,8 +28,10 @@ use tokio_util::sync::CancellationToken;
 pub const STALE_RANGE: Duration = Duration::from_secs(2);
 
 /// What the service manager is told, derived from the bus.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct Vitals {
+    /// The robot's children, each with whether it is critical.
+    children: Vec<(Source, bool)>,
     started: std::collections::BTreeSet<Source>,
     down: std::collections::BTreeSet<Source>,
     last_range: Option<Duration>,
@@ -38,13 +40,28 @@ pub struct Vitals {
     hearts: Vec<(Source, Heartbeat, Duration)>,
 }
 
-/// The children the robot cannot run without: a watchdog ping needs both running.
-const CRITICAL: [Source; 2] = [Source::Motion, Source::Range];
-
 impl Vitals {
-    /// Vitals that also need these loops to beat.
-    pub fn watching(hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
-        Vitals { hearts, ..Vitals::default() }
+    /// The vitals of a robot made of `children` (each with whether it is critical: a watchdog ping
+    /// needs every critical child running), whose `hearts` must beat within their deadlines.
+    pub fn new(children: Vec<(Source, bool)>, hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
+        Vitals {
+            children,
+            started: Default::default(),
+            down: Default::default(),
+            last_range: None,
+            ready_sent: false,
+            hearts,
+        }
+    }
+
+    /// The vitals of the robot the supervisor runs `children` for: the critical ones' heartbeats watched.
+    pub fn of(children: &[crate::supervisor::ChildSpec]) -> Vitals {
+        let hearts = children
+            .iter()
+            .filter(|child| child.critical)
+            .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
+            .collect();
+        Vitals::new(children.iter().map(|child| (child.id, child.critical)).collect(), hearts)
     }
 
     pub fn observe(&mut self, envelope: &Envelope) {
@@ -66,12 +83,13 @@ impl Vitals {
     }
 
     fn critical_running(&self) -> bool {
-        CRITICAL.iter().all(|child| self.started.contains(child) && !self.down.contains(child))
+        let mut critical = self.children.iter().filter(|(_, critical)| *critical);
+        critical.all(|(child, _)| self.started.contains(child) && !self.down.contains(child))
     }
 
     /// The robot is up: every child has started and nothing critical is down.
     pub fn ready(&self) -> bool {
-        Source::CHILDREN.iter().all(|child| self.started.contains(child)) && self.critical_running()
+        self.children.iter().all(|(child, _)| self.started.contains(child)) && self.critical_running()
     }
 
     /// The loops whose heartbeat is silent past its deadline.
@@ -139,12 +157,7 @@ pub fn attend(
     shutdown: CancellationToken,
 ) -> Option<tokio::task::JoinHandle<()>> {
     let notifier = Notifier::from_env()?;
-    let hearts = children
-        .iter()
-        .filter(|child| child.critical)
-        .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
-        .collect();
-    Some(tokio::spawn(run(bus.clone(), notifier, watchdog_period(), Vitals::watching(hearts), shutdown)))
+    Some(tokio::spawn(run(bus.clone(), notifier, watchdog_period(), Vitals::of(children), shutdown)))
 }
 
 /// Tells systemd how the robot is until `shutdown`: READY once, WATCHDOG while healthy, STOPPING at
@@ -206,6 +219,12 @@ mod tests {
     use super::*;
     use botronka_bus::{RangeReading, RuntimeState};
 
+    /// The robot's eleven children, motion and range critical.
+    fn robot(hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
+        let children = Source::CHILDREN.map(|child| (child, matches!(child, Source::Motion | Source::Range)));
+        Vitals::new(children.to_vec(), hearts)
+    }
+
     fn publish_all_started(bus: &Bus) {
         for child in Source::CHILDREN {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
@@ -265,7 +284,7 @@ mod tests {
     /// An unplugged HC-SR04 reports faults: the robot still comes up (no motion) and is fed.
     #[tokio::test(start_paused = true)]
     async fn a_faulty_range_finder_is_ready_and_fed_without_a_restart_loop() {
-        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2), Vitals::default());
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2), robot(Vec::new()));
         let faulting = range_finder(&bus, fault);
         publish_all_started(&bus);
         faulting.store(true, Ordering::Relaxed);
@@ -279,7 +298,7 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn ready_once_when_everything_is_up_and_the_watchdog_only_while_healthy() {
-        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(10), Vitals::default());
+        let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(10), robot(Vec::new()));
         let measuring = range_finder(&bus, range);
         let pings = |told: &[String]| told.iter().filter(|m| *m == "WATCHDOG=1").count();
         tokio::time::sleep(Duration::from_secs(6)).await;
@@ -319,7 +338,7 @@ mod tests {
     #[tokio::test(start_paused = true)]
     async fn a_critical_loop_that_stops_beating_starves_the_watchdog() {
         let heart = Heartbeat::new();
-        let vitals = Vitals::watching(vec![(Source::Motion, heart.clone(), Duration::from_secs(1))]);
+        let vitals = robot(vec![(Source::Motion, heart.clone(), Duration::from_secs(1))]);
         let (_dir, listener, bus, shutdown, task) = notifying(Duration::from_secs(2), vitals);
         let measuring = range_finder(&bus, range);
         measuring.store(true, Ordering::Relaxed);
@@ -357,7 +376,7 @@ mod tests {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
         }
         range(&bus);
-        let mut vitals = Vitals::default();
+        let mut vitals = robot(Vec::new());
         while let Ok(envelope) = tap.try_recv() {
             vitals.observe(&envelope);
         }

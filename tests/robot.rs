@@ -1252,6 +1252,8 @@ async fn replays_without_divergence_and_catches_tampering(name: &str) {
 #[ignore = "real engine: cargo xtask test"]
 async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fits_its_schema() {
     let python = common::engine("BOTRONKA_PEER_PYTHON");
+    // The log goes into the recording as `botronka run` and `botronka sim` log.
+    botronka::logging::init(botronka::settings::LogFormat::Human, "warn,world=info");
     let dir = tempfile::tempdir().expect("temp dir");
     let file = dir.path().join("run.mcap");
     let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
@@ -1260,7 +1262,7 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
     let recording = botronka_bus::read_recording(&file).expect("readable");
     let mut carried = std::collections::BTreeMap::<String, u64>::new();
     for envelope in &recording {
-        *carried.entry(botronka_bus::record::mcap::topic(envelope.event.type_name())).or_default() += 1;
+        *carried.entry(botronka_bus::record::channels::topic(envelope.event.type_name())).or_default() += 1;
     }
     let out = Command::new(python)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/read_mcap.py"))
@@ -1274,23 +1276,84 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
     let channels = read["channels"].as_object().expect("channels");
     let mut counted: std::collections::BTreeMap<String, u64> =
         channels.iter().map(|(topic, channel)| (topic.clone(), channel["messages"].as_u64().unwrap_or(0))).collect();
-    let ranges = counted.remove(botronka_bus::record::mcap::RANGE_TOPIC).expect("the range channel");
+    let ranges = counted.remove(botronka_bus::record::channels::RANGE_TOPIC).expect("the range channel");
     let frames = counted.remove(botronka_feedback::recording::DISPLAY_TOPIC).expect("the display channel");
+    let lines = counted.remove(botronka_bus::record::channels::LOG_TOPIC).expect("the log channel");
+    let world_changes = scenario.timeline.len() as u64;
+    assert!(lines >= world_changes, "each change of the world is logged: {lines} lines, {world_changes} changes");
     assert_eq!(counted, carried, "one channel per event kind, with every message");
     assert_eq!(Some(&ranges), carried.get("/botronka/event/distance_measured"), "each reading as a number too");
     assert_eq!(Some(&frames), carried.get("/botronka/event/screen_shown"), "each screen as a PNG");
-    let total = recording.len() as u64 + ranges + frames;
+    let total = recording.len() as u64 + ranges + frames + lines;
     assert_eq!((read["messages"].as_u64(), read["summary_message_count"].as_u64()), (Some(total), Some(total)));
     for (topic, channel) in channels {
         assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
         assert_eq!(channel["message_encoding"], "json", "{topic}");
-        let schema = match topic.strip_prefix(botronka_bus::record::mcap::EVENT_TOPICS) {
+        let schema = match topic.strip_prefix(botronka_bus::record::channels::EVENT_TOPICS) {
             Some(kind) => format!("botronka.{kind}"),
-            None if topic == botronka_bus::record::mcap::RANGE_TOPIC => "botronka.Range".to_owned(),
+            None if topic == botronka_bus::record::channels::RANGE_TOPIC => "botronka.Range".to_owned(),
+            None if topic == botronka_bus::record::channels::LOG_TOPIC => "foxglove.Log".to_owned(),
             None => "foxglove.CompressedImage".to_owned(),
         };
         assert_eq!(channel["schema"], schema, "{topic}");
     }
+}
+
+/// The live Foxglove view of `botronka sim`, watched by a client nobody here wrote (PyPI
+/// `websockets`, speaking the Foxglove protocol): every channel of a recording is advertised, and
+/// the display, the range, an event kind and the log bring messages valid against their schemas.
+#[test]
+#[ignore = "real engine: cargo xtask test"]
+fn a_foxglove_client_watches_the_simulator_live() {
+    let python = common::engine("BOTRONKA_PEER_PYTHON");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scenario = dir.path().join("live.scenario");
+    std::fs::write(
+        &scenario,
+        "duration 20 s\nknown \"anna\" as owner\nat 0 s: person \"anna\" appears\n\
+         at 1 s: obstacle at 80 cm\nat 2 s: command \"move forward for one second\" as owner\n\
+         at 6 s: person \"anna\" leaves\nat 9 s: person \"anna\" appears\nat 12 s: obstacle at 40 cm\n",
+    )
+    .expect("scenario written");
+    let port =
+        std::net::TcpListener::bind("127.0.0.1:0").and_then(|free| free.local_addr()).expect("a free port").port();
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["--config", &path("test.toml"), "sim", "--scenario", &scenario.display().to_string()])
+        .env_remove("RUST_LOG")
+        .env("BOTRONKA__INTEROP__FOXGLOVE__ENABLED", "true")
+        .env("BOTRONKA__INTEROP__FOXGLOVE__PORT", port.to_string())
+        .env("BOTRONKA__LOG__FILTER", "info")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("sim starts");
+    let topics = ["/botronka/display", "/botronka/range", "/botronka/event/distance_measured", "/botronka/log"];
+    let out = Command::new(python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/foxglove_client.py"))
+        .args([format!("ws://127.0.0.1:{port}"), "4".into()])
+        .args(topics)
+        .output()
+        .expect("python runs");
+    let _ = sim.kill();
+    let log = sim.wait_with_output().map(|out| String::from_utf8_lossy(&out.stderr).into_owned()).unwrap_or_default();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}\nthe simulator's log:\n{log}", String::from_utf8_lossy(&out.stderr));
+    let watched: serde_json::Value = serde_json::from_str(&stdout).expect("the client prints JSON");
+    assert_eq!(watched["subprotocol"], "foxglove.sdk.v1", "{watched}");
+    assert!(watched["server"].as_str().is_some_and(|name| name.starts_with("botronka ")), "{watched}");
+    let advertised = watched["advertised"].as_object().expect("advertised channels");
+    for kind in botronka_bus::Event::TYPE_NAMES {
+        let topic = botronka_bus::record::channels::topic(kind);
+        assert_eq!(advertised.get(&topic).and_then(|schema| schema.as_str()), Some(&*format!("botronka.{kind}")));
+    }
+    assert_eq!(advertised["/botronka/display"], "foxglove.CompressedImage");
+    assert_eq!(advertised["/botronka/range"], "botronka.Range");
+    assert_eq!(advertised["/botronka/log"], "foxglove.Log");
+    for topic in topics {
+        assert!(watched["received"][topic].as_u64().is_some_and(|n| n > 0), "{topic}: {watched}\n{log}");
+    }
+    assert_eq!(watched["first"]["/botronka/display"]["format"], "png");
+    assert!(watched["first"]["/botronka/log"]["message"].as_str().is_some_and(|line| !line.is_empty()), "{watched}");
 }
 
 #[test]

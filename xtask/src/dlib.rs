@@ -1128,11 +1128,11 @@ mod tests {
         for i in (0..header_end).chain((header_end..dat.len()).step_by(104_729)) {
             for flip in [0x01u8, 0x80, 0xff] {
                 corrupt[i] ^= flip;
-                if let Ok(net) = parse(&corrupt) {
-                    if built < 20 {
-                        let _ = build_onnx(&corrupt, &net);
-                        built += 1;
-                    }
+                if let Ok(net) = parse(&corrupt)
+                    && built < 20
+                {
+                    let _ = build_onnx(&corrupt, &net);
+                    built += 1;
                 }
                 corrupt[i] ^= flip;
             }

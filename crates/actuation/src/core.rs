@@ -270,13 +270,13 @@ impl MotionCore {
             out.push(Output::Refused { action: plan.action, kind: RefusalKind::Power, reason: POWER_LOW.into() });
             return;
         }
-        if plan.action.drives() || plan.action == MotionAction::Follow {
-            if let Some(reason) = sensor_fault(range) {
-                self.follow = None;
-                self.halt(out);
-                out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
-                return;
-            }
+        if (plan.action.drives() || plan.action == MotionAction::Follow)
+            && let Some(reason) = sensor_fault(range)
+        {
+            self.follow = None;
+            self.halt(out);
+            out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
+            return;
         }
         // Every other action ends follow mode (seed §9.3).
         self.follow = None;
@@ -344,11 +344,11 @@ impl MotionCore {
                 self.halt(out);
                 out.push(Output::Refused { action: drive.action, kind: RefusalKind::Sensor, reason });
                 return;
-            } else if drive.command == WheelCommand::Forward {
-                if let Some((kind, reason)) = self.forward_blocked(now, range) {
-                    self.halt(out);
-                    out.push(Output::Refused { action: drive.action, kind, reason });
-                }
+            } else if drive.command == WheelCommand::Forward
+                && let Some((kind, reason)) = self.forward_blocked(now, range)
+            {
+                self.halt(out);
+                out.push(Output::Refused { action: drive.action, kind, reason });
             }
         }
         let Some(mut follow) = self.follow else { return };

@@ -171,7 +171,7 @@ impl RoomSound {
                     sample += self.room.motor_level * (self.noise as f32 / u32::MAX as f32 * 2.0 - 1.0);
                 }
                 if self.buzzer {
-                    let high = (self.clock * BUZZER_HZ * 2 / u64::from(SAMPLE_RATE)) % 2 == 0;
+                    let high = (self.clock * BUZZER_HZ * 2 / u64::from(SAMPLE_RATE)).is_multiple_of(2);
                     sample += if high { self.room.buzzer_level } else { -self.room.buzzer_level };
                 }
                 self.clock += 1;

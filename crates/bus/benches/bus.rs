@@ -96,9 +96,13 @@ fn recording(c: &mut Criterion) {
         group.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter(|| {
                 let (tap, taken) = std::sync::mpsc::channel();
-                let recorder =
-                    botronka_bus::Recorder::start(&path, taken, vec![Box::new(botronka_bus::record::mcap::RangeView)])
-                        .expect("recorder");
+                let recorder = botronka_bus::Recorder::start(
+                    &path,
+                    taken,
+                    vec![Box::new(botronka_bus::record::channels::RangeView)],
+                    None,
+                )
+                .expect("recorder");
                 for envelope in &envelopes {
                     tap.send(std::sync::Arc::clone(envelope)).expect("recording");
                 }

@@ -227,6 +227,8 @@ pub enum Source {
     Supervisor,
     Simulator,
     Console,
+    /// The live Foxglove view (optional: only when `[interop.foxglove] enabled`).
+    Foxglove,
 }
 
 impl Source {
@@ -262,6 +264,7 @@ impl Source {
             Source::Supervisor => "supervisor",
             Source::Simulator => "simulator",
             Source::Console => "console",
+            Source::Foxglove => "foxglove",
         }
     }
 
@@ -270,7 +273,7 @@ impl Source {
         Source::ALL.into_iter().find(|source| source.name() == name)
     }
 
-    const ALL: [Source; 14] = [
+    const ALL: [Source; 15] = [
         Source::Vision,
         Source::Range,
         Source::AudioIo,
@@ -285,6 +288,7 @@ impl Source {
         Source::Supervisor,
         Source::Simulator,
         Source::Console,
+        Source::Foxglove,
     ];
 }
 
@@ -314,6 +318,8 @@ pub enum DegradedMode {
     NoLlm,
     /// The health monitor is down: power and temperature are not watched.
     NoHealth,
+    /// The live Foxglove view is down: nobody can watch it live.
+    NoLiveView,
 }
 
 impl DegradedMode {
@@ -327,6 +333,7 @@ impl DegradedMode {
             DegradedMode::NoBuzzer => "no buzzer: patterns are not played",
             DegradedMode::NoLlm => "no LLM: the fast path answers alone",
             DegradedMode::NoHealth => "no health monitor: power and temperature are not watched",
+            DegradedMode::NoLiveView => "no live view: Foxglove cannot connect",
         }
     }
 }

@@ -421,11 +421,12 @@ fn read_number(words: &[String]) -> Option<(f64, usize)> {
     let mut value = word_value(first)?;
     let mut used = 1;
     // "twenty five", "one hundred".
-    if (20.0..100.0).contains(&value) && value % 10.0 == 0.0 {
-        if let Some(unit) = words.get(used).and_then(|word| word_value(word)).filter(|unit| *unit < 10.0) {
-            value += unit;
-            used += 1;
-        }
+    if (20.0..100.0).contains(&value)
+        && value % 10.0 == 0.0
+        && let Some(unit) = words.get(used).and_then(|word| word_value(word)).filter(|unit| *unit < 10.0)
+    {
+        value += unit;
+        used += 1;
     }
     if words.get(used).is_some_and(|word| word == "hundred") {
         value *= 100.0;

@@ -347,7 +347,8 @@ impl RuntimeState {
             | Source::Llm
             | Source::Supervisor
             | Source::Simulator
-            | Source::Console => {}
+            | Source::Console
+            | Source::Foxglove => {}
         }
     }
 

@@ -111,7 +111,7 @@ async fn a_recording_reads_back_identically() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("bus.jsonl");
     let bus = Bus::new(64, RuntimeState::default());
-    let recorder = Recorder::start(&path, bus.tap(), Vec::new()).expect("recorder");
+    let recorder = Recorder::start(&path, bus.tap(), Vec::new(), None).expect("recorder");
     let turn = bus.next_turn();
     let published = [
         bus.publish(Source::Range, reading(12.5)),
@@ -134,8 +134,9 @@ async fn an_mcap_recording_reads_back_what_the_bus_carried() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
     let bus = Bus::new(64, RuntimeState::default());
-    let views: Vec<Box<dyn botronka_bus::record::mcap::View>> = vec![Box::new(botronka_bus::record::mcap::RangeView)];
-    let recorder = Recorder::start(&path, bus.tap(), views).expect("recorder");
+    let views: Vec<Box<dyn botronka_bus::record::channels::View>> =
+        vec![Box::new(botronka_bus::record::channels::RangeView)];
+    let recorder = Recorder::start(&path, bus.tap(), views, None).expect("recorder");
     let published = [
         bus.publish(Source::Range, reading(42.5)),
         bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody())),
@@ -147,8 +148,9 @@ async fn an_mcap_recording_reads_back_what_the_bus_carried() {
     let read = read_recording(&path).expect("readable");
     let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();
     assert_eq!(read, expected);
-    let error =
-        Recorder::start(&dir.path().join("run.txt"), bus.tap(), Vec::new()).expect_err("no such format").to_string();
+    let error = Recorder::start(&dir.path().join("run.txt"), bus.tap(), Vec::new(), None)
+        .expect_err("no such format")
+        .to_string();
     assert!(error.ends_with("run.txt: expected a file name ending in .jsonl or .mcap"), "{error}");
     assert!(!dir.path().join("run.txt").exists());
 }

@@ -127,11 +127,10 @@ pub async fn run_buzzer(
                 }
             }
             () = sleep_until(next_step.unwrap_or_else(Instant::now)), if next_step.is_some() => {
-                if steps.is_empty() {
-                    if let Some(pattern) = queue.pop_front() {
+                if steps.is_empty()
+                    && let Some(pattern) = queue.pop_front() {
                         steps.extend(timeline(&pattern));
                     }
-                }
                 match steps.pop_front() {
                     Some((on, duration)) => {
                         buzzer.0.set(on).map_err(FeedbackError::Buzzer)?;

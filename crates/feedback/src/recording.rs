@@ -4,7 +4,7 @@
 //! viewer sees exactly what the robot's face showed and when.
 
 use base64::Engine as _;
-use botronka_bus::record::mcap::{View, ViewChannel, foxglove_time};
+use botronka_bus::record::channels::{ChannelSpec, View, foxglove_time, time_schema};
 use botronka_bus::{Envelope, Event};
 use serde_json::{Value, json};
 
@@ -18,8 +18,8 @@ pub const DISPLAY_TOPIC: &str = "/botronka/display";
 pub struct DisplayView;
 
 impl View for DisplayView {
-    fn channel(&self) -> ViewChannel {
-        ViewChannel {
+    fn channel(&self) -> ChannelSpec {
+        ChannelSpec {
             topic: DISPLAY_TOPIC.into(),
             schema_name: "foxglove.CompressedImage".into(),
             schema: compressed_image_schema(),
@@ -43,18 +43,13 @@ impl View for DisplayView {
 
 /// Foxglove's `CompressedImage` as JSON Schema, as its JSON message encoding has it (bytes in base64).
 pub fn compressed_image_schema() -> Value {
-    let time = json!({
-        "type": "object",
-        "properties": { "sec": { "type": "integer", "minimum": 0 }, "nsec": { "type": "integer", "minimum": 0 } },
-        "required": ["sec", "nsec"]
-    });
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "foxglove.CompressedImage",
         "description": "A compressed image",
         "type": "object",
         "properties": {
-            "timestamp": time,
+            "timestamp": time_schema(),
             "frame_id": { "type": "string" },
             "data": { "type": "string", "contentEncoding": "base64" },
             "format": { "type": "string" }

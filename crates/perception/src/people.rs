@@ -427,14 +427,14 @@ pub fn import_original(face_db: &Path, trust_map: &Path, default_trust: Trust) -
                 .and_then(|level| level.parse::<Trust>().ok())
                 .ok_or_else(|| invalid(trust_map, format!("{key:?}: {level} is not a trust level")))?,
         };
-        if let Some(first) = people.first().and_then(|first: &Person| first.embedding(ORIGINAL_MODEL)) {
-            if first.len() != embedding.len() {
-                let expected = first.len();
-                return Err(invalid(
-                    face_db,
-                    format!("{key:?}: expected {expected} numbers like the others, found {}", embedding.len()),
-                ));
-            }
+        if let Some(first) = people.first().and_then(|first: &Person| first.embedding(ORIGINAL_MODEL))
+            && first.len() != embedding.len()
+        {
+            let expected = first.len();
+            return Err(invalid(
+                face_db,
+                format!("{key:?}: expected {expected} numbers like the others, found {}", embedding.len()),
+            ));
         }
         let unit = embedding.iter().map(|x| x / norm).collect();
         people.push(Person::new(name, trust, ORIGINAL_MODEL, unit, 1));

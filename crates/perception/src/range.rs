@@ -178,10 +178,10 @@ pub(crate) mod tests {
         tokio::spawn(async move { run(ctx, &config(), Box::new(Stalls { good: 2 })).await });
         let mut seen = Vec::new();
         while seen.len() < 3 {
-            if let Some(Delivery::Event(envelope)) = probe.recv().await {
-                if let Event::DistanceMeasured { reading } = &envelope.event {
-                    seen.push((envelope.mono_us, reading.clone()));
-                }
+            if let Some(Delivery::Event(envelope)) = probe.recv().await
+                && let Event::DistanceMeasured { reading } = &envelope.event
+            {
+                seen.push((envelope.mono_us, reading.clone()));
             }
         }
         assert_eq!(seen[0], (0, measured(80.0)));

@@ -2,9 +2,9 @@
 //!
 //! - `.jsonl`: one [`Envelope`] per line, in publication order, each carrying its `schema` version
 //!   ([`jsonl`]);
-//! - `.mcap`: MCAP, the format of ROS 2 bags that Foxglove and Lichtblick open, one channel per
-//!   event kind with a JSON Schema generated from the types; each message is the whole envelope, so
-//!   replay loses nothing ([`mcap`]).
+//! - `.mcap`: MCAP, the format of ROS 2 bags that Foxglove and Lichtblick open, on the channels a
+//!   viewer sees ([`channels`]): one per event kind with a JSON Schema generated from the types,
+//!   each message the whole envelope so replay loses nothing, the views' and the log ([`mcap`]).
 //!
 //! The writer runs on its own thread so a slow disk never delays a publisher. It flushes at least
 //! every [`FLUSH_EVERY`] (and when the bus is quiet), so a crash loses at most the last moments.
@@ -20,6 +20,7 @@ use std::time::Duration;
 
 use crate::envelope::{Envelope, SCHEMA_VERSION};
 
+pub mod channels;
 pub mod jsonl;
 pub mod mcap;
 
@@ -77,6 +78,10 @@ impl Format {
 /// Where the writer thread puts envelopes.
 trait Sink {
     fn write(&mut self, envelope: &Envelope) -> io::Result<()>;
+    /// Writes a log line, if the format keeps them (JSON lines keep the bus only).
+    fn write_log(&mut self, _line: &channels::LogLine) -> io::Result<()> {
+        Ok(())
+    }
     fn flush(&mut self) -> io::Result<()>;
     /// Writes what ends the file and syncs it.
     fn finish(self: Box<Self>) -> io::Result<()>;
@@ -85,25 +90,28 @@ trait Sink {
 impl Recorder {
     /// Creates (or truncates) `path` and writes everything `tap` receives (see
     /// [`Bus::tap`](crate::Bus::tap)), in the format its extension names; an MCAP file gets the
-    /// channels of `views` too.
+    /// channels of `views` too, and the lines `logs` receives (each written by the next flush).
     pub fn start(
         path: &Path,
         tap: mpsc::Receiver<Arc<Envelope>>,
-        views: Vec<Box<dyn mcap::View>>,
+        views: Vec<Box<dyn channels::View>>,
+        logs: Option<channels::LogLines>,
     ) -> Result<Recorder, RecordingError> {
         let format = Format::of(path)?;
         let file = File::create(path).map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
         let sink: Box<dyn Sink + Send> = match format {
             Format::JsonLines => Box::new(jsonl::JsonLines::new(BufWriter::new(file))),
             Format::Mcap => Box::new(
-                mcap::McapSink::new(BufWriter::new(file), views)
+                mcap::McapSink::new(BufWriter::new(file), channels::Channels::new(views))
                     .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?,
             ),
         };
         let written_to = path.to_owned();
         let writer = std::thread::Builder::new()
             .name("bus-recorder".into())
-            .spawn(move || write_all(sink, &tap).map_err(|source| RecordingError::Write { path: written_to, source }))
+            .spawn(move || {
+                write_all(sink, &tap, logs).map_err(|source| RecordingError::Write { path: written_to, source })
+            })
             .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
         Ok(Recorder { writer, path: path.to_owned() })
     }
@@ -118,7 +126,11 @@ impl Recorder {
 }
 
 #[allow(clippy::disallowed_methods)] // the recorder's own thread, outside the runtime, keeps wall time
-fn write_all(mut sink: Box<dyn Sink + Send>, incoming: &mpsc::Receiver<Arc<Envelope>>) -> io::Result<u64> {
+fn write_all(
+    mut sink: Box<dyn Sink + Send>,
+    incoming: &mpsc::Receiver<Arc<Envelope>>,
+    mut logs: Option<channels::LogLines>,
+) -> io::Result<u64> {
     let mut written = 0;
     let mut flushed = std::time::Instant::now();
     loop {
@@ -134,11 +146,31 @@ fn write_all(mut sink: Box<dyn Sink + Send>, incoming: &mpsc::Receiver<Arc<Envel
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
+        write_logs(sink.as_mut(), &mut logs)?;
         sink.flush()?;
         flushed = std::time::Instant::now();
     }
+    write_logs(sink.as_mut(), &mut logs)?;
     sink.finish()?;
     Ok(written)
+}
+
+/// Writes the log lines that have come since the last call (a burst beyond the broadcast's
+/// capacity loses its oldest lines, never delays the bus).
+fn write_logs(sink: &mut (dyn Sink + Send), logs: &mut Option<channels::LogLines>) -> io::Result<()> {
+    use tokio::sync::broadcast::error::TryRecvError;
+    let Some(receiver) = logs else { return Ok(()) };
+    loop {
+        match receiver.try_recv() {
+            Ok(line) => sink.write_log(&line)?,
+            Err(TryRecvError::Lagged(_)) => continue,
+            Err(TryRecvError::Empty) => return Ok(()),
+            Err(TryRecvError::Closed) => {
+                *logs = None;
+                return Ok(());
+            }
+        }
+    }
 }
 
 /// Reads a whole recording of either format, rejecting the first record that is not a supported

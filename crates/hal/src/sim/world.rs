@@ -254,10 +254,10 @@ impl SimWorld {
                 self.command_wheels(command);
             }
         }
-        if !self.config.gpio_state_file.is_empty() {
-            if let Err(error) = write_pin_file(Path::new(&self.config.gpio_state_file), &levels) {
-                tracing::warn!(%error, file = self.config.gpio_state_file, "cannot mirror the simulated GPIO");
-            }
+        if !self.config.gpio_state_file.is_empty()
+            && let Err(error) = write_pin_file(Path::new(&self.config.gpio_state_file), &levels)
+        {
+            tracing::warn!(%error, file = self.config.gpio_state_file, "cannot mirror the simulated GPIO");
         }
     }
 
