@@ -13,6 +13,7 @@ use botronka_audio::{
     run_audio_io, run_stt, run_tts,
 };
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
+use botronka_bus::record::channels::{CameraSnapshot, Feeds};
 use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
 use botronka_cognition::server::{ServerSettings, ServerSpec, run_llm_server};
@@ -257,7 +258,7 @@ pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
     anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
 }
 
-/// The channels an MCAP recording (`--record FILE.mcap`) adds for viewers, beside the events.
+/// The channels an MCAP recording (`--record FILE.mcap`) and the live view add for viewers, derived from the events.
 pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::channels::View>> {
     vec![Box::new(botronka_bus::record::channels::RangeView), Box::new(botronka_feedback::DisplayView)]
 }
@@ -319,6 +320,8 @@ pub struct Channels {
     pub played: EchoReference,
     /// The transcriber `stt` loaded, for `audio_io`'s looks at the end of an utterance.
     pub transcriber: Arc<tokio::sync::watch::Sender<Option<Arc<dyn botronka_audio::Transcriber>>>>,
+    /// The camera's snapshots (vision takes them when `snapshot_every_s` asks), for viewers.
+    pub camera: tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>,
 }
 
 impl Channels {
@@ -335,7 +338,14 @@ impl Channels {
             clip_inbox,
             played: EchoReference::default(),
             transcriber: botronka_audio::transcriber_slot(),
+            camera: tokio::sync::broadcast::channel(SNAPSHOTS_KEPT).0,
         }
+    }
+
+    /// What viewers (a recording, the live view) get besides the bus: the views of the events,
+    /// the log's lines, and the camera's snapshots.
+    pub fn viewer_feeds(&self) -> Feeds {
+        Feeds { views: recording_views(), logs: Some(crate::logging::lines()), camera: Some(self.camera.subscribe()) }
     }
 }
 
@@ -344,6 +354,9 @@ impl Default for Channels {
         Channels::new()
     }
 }
+
+/// How many camera snapshots wait for a slow viewer before the oldest are lost.
+const SNAPSHOTS_KEPT: usize = 16;
 
 /// The motion shell's settings from the configuration.
 pub fn motion_settings(settings: &Settings) -> MotionSettings {
@@ -401,6 +414,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         people_db: settings.paths.people_db.clone(),
         recovers: true,
         jobs: Arc::clone(&channels.people_jobs),
+        snapshots: Some(channels.camera.clone()),
     };
     let agent = agent_settings(settings);
     let llm_server = llm_server_settings(settings);
@@ -454,9 +468,11 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         .beats_within(settings.supervisor.hung_after()),
     ];
     if settings.interop.foxglove.enabled {
+        let channels = channels.clone();
         children.push(
-            child(settings, Source::Foxglove, |ctx, s| async move {
-                botronka_foxglove::run(ctx, &s.interop.foxglove, recording_views(), crate::logging::lines()).await
+            child(settings, Source::Foxglove, move |ctx, s| {
+                let feeds = channels.viewer_feeds();
+                async move { botronka_foxglove::run(ctx, &s.interop.foxglove, feeds).await }
             })
             .degrades_to(DegradedMode::NoLiveView),
         );

@@ -217,18 +217,10 @@ fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<E
 
     runtime()?.block_on(async {
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
-        let recorder = record
-            .map(|path| {
-                botronka_bus::Recorder::start(
-                    path,
-                    bus.tap(),
-                    crate::app::recording_views(),
-                    Some(crate::logging::lines()),
-                )
-            })
-            .transpose()?;
-        let devices = Devices::robot(&settings);
         let channels = crate::app::Channels::new();
+        let recorder =
+            record.map(|path| botronka_bus::Recorder::start(path, bus.tap(), channels.viewer_feeds())).transpose()?;
+        let devices = Devices::robot(&settings);
         let shutdown = CancellationToken::new();
         tokio::spawn(cancel_on_signal(shutdown.clone()));
         let children = children(&settings, &devices, &channels);
@@ -337,6 +329,7 @@ fn chat(
         people_db: settings.paths.people_db.clone(),
         recovers: false,
         jobs,
+        snapshots: None,
     };
     let vision_ctx = botronka_bus::ActorContext::new(
         botronka_bus::Bus::new(64, crate::app::initial_state(settings)),

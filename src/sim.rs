@@ -60,9 +60,8 @@ pub async fn run_refitted(
     let settings = Arc::new(with_known_people(&settings, scenario, people.path(), engine.as_deref())?);
     let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
     let tap = bus.tap();
-    let recorder = record
-        .map(|path| Recorder::start(path, bus.tap(), crate::app::recording_views(), Some(crate::logging::lines())))
-        .transpose()?;
+    let channels = Channels::new();
+    let recorder = record.map(|path| Recorder::start(path, bus.tap(), channels.viewer_feeds())).transpose()?;
     let world = Arc::new(SimWorld::new(
         bus.started(),
         settings.sim.clone(),
@@ -79,7 +78,6 @@ pub async fn run_refitted(
     let mut devices = Devices::simulated(&settings, &world, faces);
     let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &mut devices)).transpose()?;
     refit(&mut devices);
-    let channels = Channels::new();
     let shutdown = CancellationToken::new();
     let children = children(&settings, &devices, &channels);
     // A simulator run by systemd is watched like the robot (READY, the watchdog).

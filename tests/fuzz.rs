@@ -93,7 +93,7 @@ static MCAP_SAMPLES: LazyLock<Vec<Vec<u8>>> = LazyLock::new(|| {
             let envelopes = jsonl::parse(Cursor::new(window), Path::new("window")).expect("a window reads");
             let file = dir.path().join(format!("{at}.mcap"));
             let (tap, taken) = std::sync::mpsc::channel();
-            let recorder = botronka_bus::Recorder::start(&file, taken, botronka::app::recording_views(), None)
+            let recorder = botronka_bus::Recorder::start(&file, taken, botronka::app::Channels::new().viewer_feeds())
                 .expect("a recorder");
             for envelope in envelopes {
                 tap.send(Arc::new(envelope)).expect("recording");

@@ -1179,13 +1179,21 @@ mod real_voice {
 
 #[test]
 fn selftest_checks_every_simulated_part_and_passes() {
-    let out = botronka(&["--config", &path("test.toml"), "selftest", "--sim", "--motors"]);
+    let data = tempfile::tempdir().expect("temp dir");
+    let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        .args(["--config", &path("test.toml"), "selftest", "--sim", "--motors"])
+        .env_remove("RUST_LOG")
+        .env("BOTRONKA__PATHS__DATA_DIR", data.path())
+        .output()
+        .expect("botronka runs");
     let report = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{report}{}", String::from_utf8_lossy(&out.stderr));
     for part in ["i2c", "display", "buzzer", "range", "camera", "microphone", "speaker", "motors"] {
         assert!(report.lines().any(|line| line.starts_with("ok") && line.contains(part)), "{part}: {report}");
     }
     assert!(report.ends_with("8 of 8 parts pass\n"), "{report}");
+    let frame = image::open(data.path().join("selftest-frame.png")).expect("the simulated camera's frame, saved");
+    assert_eq!((frame.width(), frame.height()), (640, 480));
 }
 
 /// The built-in scenario recorded (as JSON lines and as MCAP), then replayed into the pure cores:
@@ -1257,7 +1265,10 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
     let dir = tempfile::tempdir().expect("temp dir");
     let file = dir.path().join("run.mcap");
     let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
-    let report = sim::run(settings(), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
+    let mut snapshotting = settings().as_ref().clone();
+    snapshotting.perception.vision.snapshot_every_s = 2.0;
+    let report =
+        sim::run(Arc::new(snapshotting), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
     assert!(report.passed(), "{}", report.render());
     let recording = botronka_bus::read_recording(&file).expect("readable");
     let mut carried = std::collections::BTreeMap::<String, u64>::new();
@@ -1279,12 +1290,17 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
     let ranges = counted.remove(botronka_bus::record::channels::RANGE_TOPIC).expect("the range channel");
     let frames = counted.remove(botronka_feedback::recording::DISPLAY_TOPIC).expect("the display channel");
     let lines = counted.remove(botronka_bus::record::channels::LOG_TOPIC).expect("the log channel");
+    let pictures = counted.remove(botronka_bus::record::channels::CAMERA_TOPIC).expect("the camera");
+    let annotated = counted.remove(botronka_bus::record::channels::CAMERA_FACES_TOPIC).expect("the faces");
+    let seconds = scenario.duration.as_secs();
+    assert!((seconds / 2 - 1..=seconds / 2 + 1).contains(&pictures), "one every 2 s: {pictures} in {seconds} s");
+    assert_eq!(annotated, pictures, "each picture has its faces");
     let world_changes = scenario.timeline.len() as u64;
     assert!(lines >= world_changes, "each change of the world is logged: {lines} lines, {world_changes} changes");
     assert_eq!(counted, carried, "one channel per event kind, with every message");
     assert_eq!(Some(&ranges), carried.get("/botronka/event/distance_measured"), "each reading as a number too");
     assert_eq!(Some(&frames), carried.get("/botronka/event/screen_shown"), "each screen as a PNG");
-    let total = recording.len() as u64 + ranges + frames + lines;
+    let total = recording.len() as u64 + ranges + frames + lines + pictures + annotated;
     assert_eq!((read["messages"].as_u64(), read["summary_message_count"].as_u64()), (Some(total), Some(total)));
     for (topic, channel) in channels {
         assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
@@ -1293,6 +1309,9 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
             Some(kind) => format!("botronka.{kind}"),
             None if topic == botronka_bus::record::channels::RANGE_TOPIC => "botronka.Range".to_owned(),
             None if topic == botronka_bus::record::channels::LOG_TOPIC => "foxglove.Log".to_owned(),
+            None if topic == botronka_bus::record::channels::CAMERA_FACES_TOPIC => {
+                "foxglove.ImageAnnotations".to_owned()
+            }
             None => "foxglove.CompressedImage".to_owned(),
         };
         assert_eq!(channel["schema"], schema, "{topic}");
@@ -1301,7 +1320,8 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
 
 /// The live Foxglove view of `botronka sim`, watched by a client nobody here wrote (PyPI
 /// `websockets`, speaking the Foxglove protocol): every channel of a recording is advertised, and
-/// the display, the range, an event kind and the log bring messages valid against their schemas.
+/// the display, the range, an event kind, the log and the camera with its faces bring messages
+/// valid against their schemas.
 #[test]
 #[ignore = "real engine: cargo xtask test"]
 fn a_foxglove_client_watches_the_simulator_live() {
@@ -1312,7 +1332,7 @@ fn a_foxglove_client_watches_the_simulator_live() {
         &scenario,
         "duration 20 s\nknown \"anna\" as owner\nat 0 s: person \"anna\" appears\n\
          at 1 s: obstacle at 80 cm\nat 2 s: command \"move forward for one second\" as owner\n\
-         at 6 s: person \"anna\" leaves\nat 9 s: person \"anna\" appears\nat 12 s: obstacle at 40 cm\n",
+         at 12 s: obstacle at 40 cm\nat 15 s: person \"anna\" leaves\n",
     )
     .expect("scenario written");
     let port =
@@ -1323,11 +1343,19 @@ fn a_foxglove_client_watches_the_simulator_live() {
         .env("BOTRONKA__INTEROP__FOXGLOVE__ENABLED", "true")
         .env("BOTRONKA__INTEROP__FOXGLOVE__PORT", port.to_string())
         .env("BOTRONKA__LOG__FILTER", "info")
+        .env("BOTRONKA__PERCEPTION__VISION__SNAPSHOT_EVERY_S", "1")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("sim starts");
-    let topics = ["/botronka/display", "/botronka/range", "/botronka/event/distance_measured", "/botronka/log"];
+    let topics = [
+        "/botronka/display",
+        "/botronka/range",
+        "/botronka/event/distance_measured",
+        "/botronka/log",
+        "/botronka/camera",
+        "/botronka/camera/faces",
+    ];
     let out = Command::new(python)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/foxglove_client.py"))
         .args([format!("ws://127.0.0.1:{port}"), "4".into()])
@@ -1339,8 +1367,8 @@ fn a_foxglove_client_watches_the_simulator_live() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}{}\nthe simulator's log:\n{log}", String::from_utf8_lossy(&out.stderr));
     let watched: serde_json::Value = serde_json::from_str(&stdout).expect("the client prints JSON");
-    assert_eq!(watched["subprotocol"], "foxglove.sdk.v1", "{watched}");
-    assert!(watched["server"].as_str().is_some_and(|name| name.starts_with("botronka ")), "{watched}");
+    assert_eq!(watched["subprotocol"], "foxglove.sdk.v1", "{}", watched["server"]);
+    assert!(watched["server"].as_str().is_some_and(|name| name.starts_with("botronka ")), "{}", watched["server"]);
     let advertised = watched["advertised"].as_object().expect("advertised channels");
     for kind in botronka_bus::Event::TYPE_NAMES {
         let topic = botronka_bus::record::channels::topic(kind);
@@ -1349,11 +1377,17 @@ fn a_foxglove_client_watches_the_simulator_live() {
     assert_eq!(advertised["/botronka/display"], "foxglove.CompressedImage");
     assert_eq!(advertised["/botronka/range"], "botronka.Range");
     assert_eq!(advertised["/botronka/log"], "foxglove.Log");
+    assert_eq!(advertised["/botronka/camera"], "foxglove.CompressedImage");
+    assert_eq!(advertised["/botronka/camera/faces"], "foxglove.ImageAnnotations");
     for topic in topics {
-        assert!(watched["received"][topic].as_u64().is_some_and(|n| n > 0), "{topic}: {watched}\n{log}");
+        assert!(watched["received"][topic].as_u64().is_some_and(|n| n > 0), "{topic}: {}\n{log}", watched["received"]);
     }
     assert_eq!(watched["first"]["/botronka/display"]["format"], "png");
-    assert!(watched["first"]["/botronka/log"]["message"].as_str().is_some_and(|line| !line.is_empty()), "{watched}");
+    assert_eq!(watched["first"]["/botronka/camera"]["format"], "jpeg");
+    let faces = &watched["last"]["/botronka/camera/faces"];
+    assert_eq!(faces["texts"][0]["text"], "Anna OWNER", "{faces}");
+    let line = &watched["first"]["/botronka/log"];
+    assert!(line["message"].as_str().is_some_and(|line| !line.is_empty()), "{line}");
 }
 
 #[test]

@@ -8,7 +8,7 @@ each against its channel's JSON Schema (the PyPI `jsonschema` package).
 Connects as soon as the server listens (it retries for SECONDS), then listens until every topic
 has brought a message and SECONDS have passed since connecting, or twice SECONDS overall. Prints
 one JSON object: {"subprotocol", "server", "advertised": {topic: schema name}, "received":
-{topic: n}, "first": {topic: message}, "invalid": [...]}.
+{topic: n}, "first": {topic: message}, "last": {topic: message}, "invalid": [...]}.
 """
 
 import asyncio
@@ -37,7 +37,7 @@ async def connect(url, patience):
 
 async def watch(url, seconds, topics):
     started = time.monotonic()
-    report = {"server": None, "advertised": {}, "received": {}, "first": {}, "invalid": []}
+    report = {"server": None, "advertised": {}, "received": {}, "first": {}, "last": {}, "invalid": []}
     async with await connect(url, seconds) as socket:
         report["subprotocol"] = socket.subprotocol
         connected = time.monotonic()
@@ -76,6 +76,7 @@ async def watch(url, seconds, topics):
             topic = channel["topic"]
             report["received"][topic] = report["received"].get(topic, 0) + 1
             report["first"].setdefault(topic, payload)
+            report["last"][topic] = payload
             for error in validators[subscription].iter_errors(payload):
                 report["invalid"].append({"topic": topic, "error": error.message})
     return report

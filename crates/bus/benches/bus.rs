@@ -96,13 +96,10 @@ fn recording(c: &mut Criterion) {
         group.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter(|| {
                 let (tap, taken) = std::sync::mpsc::channel();
-                let recorder = botronka_bus::Recorder::start(
-                    &path,
-                    taken,
-                    vec![Box::new(botronka_bus::record::channels::RangeView)],
-                    None,
-                )
-                .expect("recorder");
+                let views: Vec<Box<dyn botronka_bus::record::channels::View>> =
+                    vec![Box::new(botronka_bus::record::channels::RangeView)];
+                let feeds = botronka_bus::record::channels::Feeds { views, ..Default::default() };
+                let recorder = botronka_bus::Recorder::start(&path, taken, feeds).expect("recorder");
                 for envelope in &envelopes {
                     tap.send(std::sync::Arc::clone(envelope)).expect("recording");
                 }

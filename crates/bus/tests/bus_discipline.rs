@@ -2,6 +2,7 @@
 
 use std::time::Duration;
 
+use botronka_bus::record::channels::Feeds;
 use botronka_bus::{
     Bus, Delivery, Event, Identity, RangeReading, Recorder, RuntimeState, Source, Trust, read_recording,
 };
@@ -111,7 +112,7 @@ async fn a_recording_reads_back_identically() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("bus.jsonl");
     let bus = Bus::new(64, RuntimeState::default());
-    let recorder = Recorder::start(&path, bus.tap(), Vec::new(), None).expect("recorder");
+    let recorder = Recorder::start(&path, bus.tap(), Feeds::default()).expect("recorder");
     let turn = bus.next_turn();
     let published = [
         bus.publish(Source::Range, reading(12.5)),
@@ -126,29 +127,58 @@ async fn a_recording_reads_back_identically() {
     assert_eq!(read, expected);
 }
 
-/// What an MCAP recording reads back is what the bus carried, in order (the range channel for
-/// viewers aside), and a name that is neither
-/// `.jsonl` nor `.mcap` is refused before anything is written.
+/// What an MCAP recording reads back is what the bus carried, in order (the channels for viewers
+/// aside: the range, the log and the camera are there too, on their own schemas), and a name that
+/// is neither `.jsonl` nor `.mcap` is refused before anything is written.
 #[tokio::test]
 async fn an_mcap_recording_reads_back_what_the_bus_carried() {
+    use botronka_bus::record::channels::{CameraSnapshot, LogLevel, LogLine, RangeView};
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
     let bus = Bus::new(64, RuntimeState::default());
-    let views: Vec<Box<dyn botronka_bus::record::channels::View>> =
-        vec![Box::new(botronka_bus::record::channels::RangeView)];
-    let recorder = Recorder::start(&path, bus.tap(), views, None).expect("recorder");
+    let (log, logs) = tokio::sync::broadcast::channel(8);
+    let (camera, snapshots) = tokio::sync::broadcast::channel(8);
+    let feeds = Feeds { views: vec![Box::new(RangeView)], logs: Some(logs), camera: Some(snapshots) };
+    let recorder = Recorder::start(&path, bus.tap(), feeds).expect("recorder");
+    let line = LogLine {
+        time_ns: 1_000,
+        level: LogLevel::Warning,
+        target: "world".into(),
+        message: "obstacle".into(),
+        file: None,
+        line: None,
+    };
+    log.send(std::sync::Arc::new(line)).expect("a listener");
+    let face =
+        botronka_bus::Face { bbox: [1, 2, 3, 4], name: Some("anna".into()), trust: Trust::Friend, distance: None };
     let published = [
         bus.publish(Source::Range, reading(42.5)),
         bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody())),
         bus.publish(Source::Range, reading(40.0)),
     ];
+    let taken_at = published[0].mono_us + 2;
+    let snapshot = CameraSnapshot { mono_us: taken_at, jpeg: vec![0xff, 0xd8], width: 8, height: 8, faces: vec![face] };
+    camera.send(std::sync::Arc::new(snapshot)).expect("a listener");
     bus.close_taps();
     assert_eq!(recorder.finish().expect("flushed"), 3);
-    assert!(std::fs::read(&path).expect("written").starts_with(b"\x89MCAP0\r\n"));
+    let bytes = std::fs::read(&path).expect("written");
+    assert!(bytes.starts_with(b"\x89MCAP0\r\n"));
     let read = read_recording(&path).expect("readable");
     let expected: Vec<_> = published.iter().map(|envelope| envelope.as_ref().clone()).collect();
     assert_eq!(read, expected);
-    let error = Recorder::start(&dir.path().join("run.txt"), bus.tap(), Vec::new(), None)
+    let mut viewed = std::collections::BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).expect("MCAP") {
+        let message = message.expect("a message");
+        let schema = message.channel.schema.as_ref().map(|schema| schema.name.clone()).unwrap_or_default();
+        viewed.insert(message.channel.topic.clone(), (schema, message.log_time));
+    }
+    assert_eq!(viewed["/botronka/log"], ("foxglove.Log".to_owned(), 1_000));
+    // On the events' timeline: the first envelope's time, 2 µs later.
+    let first = published[0].wall_ms * 1_000_000 - published[0].mono_us * 1000 + taken_at * 1000;
+    assert_eq!(viewed["/botronka/camera"], ("foxglove.CompressedImage".to_owned(), first));
+    assert_eq!(viewed["/botronka/camera/faces"], ("foxglove.ImageAnnotations".to_owned(), first));
+    assert_eq!(viewed["/botronka/range"].0, "botronka.Range");
+    let error = Recorder::start(&dir.path().join("run.txt"), bus.tap(), Feeds::default())
         .expect_err("no such format")
         .to_string();
     assert!(error.ends_with("run.txt: expected a file name ending in .jsonl or .mcap"), "{error}");

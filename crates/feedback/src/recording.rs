@@ -3,10 +3,9 @@
 //! 300 bytes, where a `RawImage` would take 11 kB of base64 each time a distance changes), so a
 //! viewer sees exactly what the robot's face showed and when.
 
-use base64::Engine as _;
-use botronka_bus::record::channels::{ChannelSpec, View, foxglove_time, time_schema};
+use botronka_bus::record::channels::{ChannelSpec, View, compressed_image, compressed_image_schema};
 use botronka_bus::{Envelope, Event};
-use serde_json::{Value, json};
+use serde_json::Value;
 
 use crate::face::render;
 
@@ -32,36 +31,16 @@ impl View for DisplayView {
             .to_png(1)
             .inspect_err(|error| tracing::error!(%error, "the display frame did not encode; not recorded"))
             .ok()?;
-        Some(json!({
-            "timestamp": foxglove_time(time_ns),
-            "frame_id": "oled",
-            "format": "png",
-            "data": base64::engine::general_purpose::STANDARD.encode(png),
-        }))
+        Some(compressed_image(time_ns, "oled", "png", &png))
     }
-}
-
-/// Foxglove's `CompressedImage` as JSON Schema, as its JSON message encoding has it (bytes in base64).
-pub fn compressed_image_schema() -> Value {
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "foxglove.CompressedImage",
-        "description": "A compressed image",
-        "type": "object",
-        "properties": {
-            "timestamp": time_schema(),
-            "frame_id": { "type": "string" },
-            "data": { "type": "string", "contentEncoding": "base64" },
-            "format": { "type": "string" }
-        },
-        "required": ["timestamp", "frame_id", "data", "format"]
-    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use base64::Engine as _;
     use botronka_bus::{Bus, Emotion, RuntimeState, Screen, Source};
+    use serde_json::json;
 
     #[test]
     fn a_screen_becomes_the_panels_own_pixels_as_a_png() {

@@ -16,6 +16,7 @@
 //!    │                  watches does not render) ─▶ each client's queue ─┘
 //!    ├─ bus resync (this child fell behind) ─▶ nothing: what was missed is gone from a live view
 //!    ├─ log line ─▶ /botronka/log ─┘
+//!    ├─ camera snapshot ─▶ /botronka/camera and its faces ─┘
 //!    └─ shutdown ─▶ the server stops, its clients are closed
 //! ```
 //!
@@ -28,7 +29,7 @@ use std::net::IpAddr;
 use std::sync::Arc;
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::record::channels::{ChannelKey, Channels, LogLines, Message, View};
+use botronka_bus::record::channels::{ChannelKey, Channels, Feeds, Message};
 use botronka_bus::{ActorContext, Delivery};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
 use serde::{Deserialize, Serialize};
@@ -66,16 +67,12 @@ pub enum LiveViewError {
     Channel { topic: String, source: foxglove::FoxgloveError },
 }
 
-/// Serves the live view until shutdown; `views` are the channels a recording adds for viewers,
-/// `logs` the log's lines.
-pub async fn run(
-    ctx: ActorContext,
-    config: &FoxgloveConfig,
-    views: Vec<Box<dyn View>>,
-    mut logs: LogLines,
-) -> Result<(), LiveViewError> {
+/// Serves the live view until shutdown: the bus and the `feeds` (views, log lines, camera
+/// snapshots), as a recording has them.
+pub async fn run(ctx: ActorContext, config: &FoxgloveConfig, feeds: Feeds) -> Result<(), LiveViewError> {
     // Subscribed before the server exists: nothing published while it binds is missed.
     let mut bus = ctx.bus.subscribe("foxglove");
+    let Feeds { views, mut logs, mut camera } = feeds;
     let mut live = LiveChannels::open(Channels::new(views))?;
     let server = Server::start(config, &live.context).await?;
     tracing::info!(
@@ -95,11 +92,25 @@ pub async fn run(
                 }
                 None => return Ok(()),
             },
-            line = logs.recv(), if !logs.is_closed() => match line {
+            line = next(&mut logs) => match line {
                 Ok(line) => live.log(&Channels::log_message(&line)),
-                Err(RecvError::Lagged(_) | RecvError::Closed) => {}
+                Err(RecvError::Lagged(_)) => {}
+                Err(RecvError::Closed) => logs = None,
+            },
+            snapshot = next(&mut camera) => match snapshot {
+                Ok(snapshot) => live.show(&snapshot),
+                Err(RecvError::Lagged(_)) => {}
+                Err(RecvError::Closed) => camera = None,
             },
         }
+    }
+}
+
+/// The next item of `feed`; never, without one.
+async fn next<T: Clone>(feed: &mut Option<tokio::sync::broadcast::Receiver<T>>) -> Result<T, RecvError> {
+    match feed {
+        Some(feed) => feed.recv().await,
+        None => std::future::pending().await,
     }
 }
 
@@ -166,6 +177,10 @@ impl LiveChannels {
         for message in self.channels.messages(envelope, watched) {
             self.log(&message);
         }
+    }
+
+    fn show(&self, snapshot: &botronka_bus::record::channels::CameraSnapshot) {
+        self.channels.snapshot_messages(snapshot).iter().for_each(|message| self.log(message));
     }
 
     fn log(&self, message: &Message) {

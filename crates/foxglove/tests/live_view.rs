@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use botronka_bus::record::channels::{RANGE_TOPIC, RangeView};
+use botronka_bus::record::channels::{Feeds, RANGE_TOPIC, RangeView};
 use botronka_bus::{ActorContext, Bus, Event, RangeReading, RuntimeState, Source};
 use botronka_foxglove::{FoxgloveConfig, LiveViewError};
 use futures_util::{SinkExt as _, StreamExt as _};
@@ -26,8 +26,8 @@ fn serve(port: u16) -> Serving {
     let shutdown = CancellationToken::new();
     let ctx = ActorContext::new(bus.clone(), shutdown.clone());
     let config = FoxgloveConfig { enabled: true, bind: "127.0.0.1".into(), port, client_backlog: 16 };
-    let logs = tokio::sync::broadcast::channel(4).1;
-    let task = tokio::spawn(async move { botronka_foxglove::run(ctx, &config, vec![Box::new(RangeView)], logs).await });
+    let feeds = Feeds { views: vec![Box::new(RangeView)], ..Feeds::default() };
+    let task = tokio::spawn(async move { botronka_foxglove::run(ctx, &config, feeds).await });
     Serving { bus, shutdown, task }
 }
 

@@ -45,12 +45,39 @@ impl FaceSource for WorldFaces {
         Ok(people
             .iter()
             .zip(0..)
-            .map(|(name, at)| {
-                let side = (220 - 40 * at).max(40);
-                SeenFace { bbox: [40 + 200 * at, 60, side, side], embedding: sim_embedding(name) }
-            })
+            .map(|(name, at)| SeenFace { bbox: face_box(at), embedding: sim_embedding(name) })
             .collect())
     }
+
+    /// The room at 640×480: a wall, a floor, and each person in view as a plain face in its box.
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+        let people = self.world.people_at(self.world.now());
+        let boxes: Vec<[i32; 4]> = people.iter().zip(0..).map(|(_, at)| face_box(at)).collect();
+        let inside = |x: i32, y: i32, [left, top, width, height]: [i32; 4]| {
+            (left..left + width).contains(&x) && (top..top + height).contains(&y)
+        };
+        Ok(Some(image::RgbImage::from_fn(640, 480, |x, y| {
+            let (x, y) = (x as i32, y as i32);
+            let face = boxes.iter().find(|&&bbox| inside(x, y, bbox));
+            match face {
+                Some(&[left, top, side, _]) => {
+                    let eye = |at: i32| (x - (left + side * at / 10)).abs() < side / 14;
+                    let eyes = (y - (top + side * 2 / 5)).abs() < side / 14 && (eye(3) || eye(7));
+                    let mouth =
+                        (y - (top + side * 3 / 4)).abs() < side / 30 && (x - (left + side / 2)).abs() < side / 5;
+                    if eyes || mouth { image::Rgb([60, 40, 30]) } else { image::Rgb([225, 185, 150]) }
+                }
+                None if y < 330 => image::Rgb([170, 185, 200]),
+                None => image::Rgb([120, 100, 80]),
+            }
+        })))
+    }
+}
+
+/// Where the `at`th person in view is in the frame: the first the largest.
+fn face_box(at: i32) -> [i32; 4] {
+    let side = (220 - 40 * at).max(40);
+    [40 + 200 * at, 60, side, side]
 }
 
 /// The simulated face of `name`: a unit vector from a hash of the name.

@@ -31,6 +31,7 @@ use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
 use botronka_bus::people::{PeopleChange, PeopleJob, PeopleJobs, PeopleOutcome, PersonName};
+use botronka_bus::record::channels::CameraSnapshot;
 use botronka_bus::{ActorContext, Event, Face, Identity, PeopleAnswer, Source, Trust};
 use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
@@ -72,6 +73,8 @@ pub struct VisionConfig {
     pub enroll_samples: u32,
     pub enroll_max_attempts: u32,
     pub enroll_interval_s: f64,
+    /// A camera snapshot for viewers (a recording, the live view) this often; 0: never.
+    pub snapshot_every_s: f64,
 }
 
 impl Validate for VisionConfig {
@@ -99,6 +102,10 @@ impl Validate for VisionConfig {
         check.range("enroll_samples", self.enroll_samples, 1..=20);
         check.range("enroll_max_attempts", self.enroll_max_attempts, self.enroll_samples.max(1)..=100);
         check.range("enroll_interval_s", self.enroll_interval_s, 0.0..=5.0);
+        let every = self.snapshot_every_s;
+        check.require("snapshot_every_s", every == 0.0 || (0.5..=60.0).contains(&every), || {
+            format!("{every} is out of range: expected 0 (no snapshots) or 0.5 to 60")
+        });
     }
 }
 
@@ -143,6 +150,8 @@ pub struct VisionDevices {
     /// Otherwise (`botronka chat`) it is an error, and the file is left as it is.
     pub recovers: bool,
     pub jobs: PeopleJobs,
+    /// Where camera snapshots go, when `snapshot_every_s` asks for them.
+    pub snapshots: Option<tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>>,
 }
 
 impl std::fmt::Debug for VisionDevices {
@@ -296,12 +305,17 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
     let mut pace = Pace::new(config);
     let limit = Duration::from_secs_f64(config.frame_timeout_s);
     let mut strangers_seen = StrangersSeen::default();
+    let mut snapshots = Snapshots::new(config, devices.snapshots.clone());
+    let mut in_view: Vec<Face> = Vec::new();
     loop {
         tokio::select! {
             () = ctx.shutdown.cancelled() => return Ok(()),
             _ = frames.tick() => {
                 let now = ctx.bus.since_start();
                 reload.check(&mut db, now);
+                if let Some(snapshots) = snapshots.as_mut().filter(|snapshots| snapshots.due(now)) {
+                    snapshots.take(&source, limit, &in_view, now).await;
+                }
                 let looked = if pace.presence_first(now) {
                     blocking(&source, limit, |source| source.count()).await.map(|count| pace.needs_recognition(count))
                 } else {
@@ -321,6 +335,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                         let strangers = recognizer.strangers(&faces, &db).iter().map(|face| face.embedding.clone()).collect();
                         strangers_seen.saw(now, strangers);
                         let identity = recognizer.observe(faces, &db, now);
+                        in_view.clone_from(&identity.faces);
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
                     }
                     Err(FaceCallError::Hung(limit)) => {
@@ -334,6 +349,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                         if !std::mem::replace(&mut camera_failed, true) {
                             tracing::warn!(%error, "the camera failed");
                         }
+                        in_view.clear();
                         ctx.bus.publish(Source::Vision, Event::VisionFailed { error });
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
                     }
@@ -398,6 +414,54 @@ async fn serve_jobs_only(ctx: &ActorContext, devices: &VisionDevices, db: &mut P
                 let Some(job) = job else { return Ok(()) };
                 serve(ctx, db, job, None).await;
             }
+        }
+    }
+}
+
+/// Camera snapshots for viewers: every `snapshot_every_s`, the newest frame as a JPEG with the
+/// faces vision last reported (a failed or empty snapshot is skipped; the face calls judge the camera).
+struct Snapshots {
+    every: Duration,
+    last: Option<Duration>,
+    out: tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>,
+}
+
+/// JPEG quality of a snapshot: about 30 kB at 640×480.
+const SNAPSHOT_QUALITY: u8 = 75;
+
+impl Snapshots {
+    /// `None` when snapshots are off, or nobody takes them.
+    fn new(
+        config: &VisionConfig,
+        out: Option<tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>>,
+    ) -> Option<Snapshots> {
+        let out = out.filter(|_| config.snapshot_every_s > 0.0)?;
+        Some(Snapshots { every: Duration::from_secs_f64(config.snapshot_every_s), last: None, out })
+    }
+
+    fn due(&self, now: Duration) -> bool {
+        self.last.is_none_or(|last| now.saturating_sub(last) >= self.every)
+    }
+
+    async fn take(&mut self, source: &Arc<dyn FaceSource>, limit: Duration, faces: &[Face], now: Duration) {
+        self.last = Some(now);
+        let taken = blocking(source, limit, |source| {
+            let Some(frame) = source.snapshot()? else { return Ok(None) };
+            let mut jpeg = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
+                .encode_image(&frame)
+                .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
+            Ok(Some((jpeg, frame.width(), frame.height())))
+        });
+        match taken.await {
+            Ok(Some((jpeg, width, height))) => {
+                let mono_us = u64::try_from(now.as_micros()).unwrap_or(u64::MAX);
+                let snapshot = CameraSnapshot { mono_us, jpeg, width, height, faces: faces.to_vec() };
+                // Nobody watching is not an error: the snapshot is simply not kept.
+                drop(self.out.send(Arc::new(snapshot)));
+            }
+            Ok(None) => {}
+            Err(error) => tracing::debug!(?error, "no camera snapshot"),
         }
     }
 }

@@ -51,6 +51,10 @@ impl FaceSource for Scripted {
             .map(|(name, at)| SeenFace { bbox: [0, 0, 200 - 50 * at, 200 - 50 * at], embedding: sim_embedding(name) })
             .collect())
     }
+
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+        Ok(Some(image::RgbImage::from_pixel(64, 48, image::Rgb([200, 100, 50]))))
+    }
 }
 
 fn config() -> VisionConfig {
@@ -77,6 +81,12 @@ struct Rig {
 }
 
 fn start(people: Vec<Person>) -> Rig {
+    start_with(people, config(), None)
+}
+
+type SnapshotSender = tokio::sync::broadcast::Sender<Arc<botronka_bus::record::channels::CameraSnapshot>>;
+
+fn start_with(people: Vec<Person>, config: VisionConfig, snapshots: Option<SnapshotSender>) -> Rig {
     let dir = tempfile::tempdir().unwrap();
     let db_path = dir.path().join("people.json");
     let mut db = PeopleDb::load(&db_path).unwrap();
@@ -88,10 +98,40 @@ fn start(people: Vec<Person>) -> Rig {
     let camera = Arc::new(Scripted::default());
     let (desk, jobs) = PeopleDesk::channel();
     let shutdown = CancellationToken::new();
-    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), recovers: true, jobs };
+    let devices =
+        VisionDevices { faces: Some(camera.clone()), people_db: db_path.clone(), recovers: true, jobs, snapshots };
     let ctx = ActorContext::new(bus.clone(), shutdown.clone());
-    tokio::spawn(async move { vision::run(ctx, &config(), devices).await });
+    tokio::spawn(async move { vision::run(ctx, &config, devices).await });
     Rig { bus, camera, desk, db_path, shutdown, _dir: dir }
+}
+
+/// Snapshots come every `snapshot_every_s`, never more often, as JPEG with the faces vision last
+/// reported (name and trust); with the default 0 there are none.
+#[tokio::test(start_paused = true)]
+async fn camera_snapshots_come_at_their_period_with_the_named_faces_and_not_by_default() {
+    let (out, mut taken) = tokio::sync::broadcast::channel(64);
+    let off = start_with(vec![], config(), Some(out.clone()));
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    assert!(taken.try_recv().is_err(), "snapshot_every_s = 0: no snapshot");
+    off.shutdown.cancel();
+
+    let rig =
+        start_with(vec![person("anna", Trust::Friend)], VisionConfig { snapshot_every_s: 1.0, ..config() }, Some(out));
+    rig.camera.show(&["anna"]);
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    rig.shutdown.cancel();
+    let mut snapshots = Vec::new();
+    while let Ok(snapshot) = taken.try_recv() {
+        snapshots.push(snapshot);
+    }
+    let at: Vec<u64> = snapshots.iter().map(|snapshot| snapshot.mono_us).collect();
+    assert!(at.windows(2).all(|pair| pair[1] - pair[0] >= 1_000_000), "{at:?}");
+    assert!((6..=7).contains(&at.len()), "one a second: {at:?}");
+    let last = snapshots.last().expect("a snapshot");
+    let picture = image::load_from_memory(&last.jpeg).expect("a JPEG").to_rgb8();
+    assert_eq!((picture.dimensions(), last.width, last.height), ((64, 48), 64, 48));
+    let faces: Vec<(Option<&str>, Trust)> = last.faces.iter().map(|face| (face.name.as_deref(), face.trust)).collect();
+    assert_eq!(faces, [(Some("Anna"), Trust::Friend)], "named once stable");
 }
 
 fn identity(event: &Event) -> Option<&Identity> {
@@ -288,7 +328,7 @@ async fn a_corrupt_database_is_moved_aside_reported_and_the_robot_starts_empty()
     let db_path = dir.path().join("people.json");
     std::fs::write(&db_path, "{broken").unwrap();
     let (_desk, jobs) = PeopleDesk::channel();
-    let devices = VisionDevices { faces: None, people_db: db_path.clone(), recovers: true, jobs };
+    let devices = VisionDevices { faces: None, people_db: db_path.clone(), recovers: true, jobs, snapshots: None };
     let bus = test_bus();
     let mut probe = Probe::new(&bus);
     let shutdown = CancellationToken::new();
@@ -344,7 +384,8 @@ async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
     let mut probe = Probe::new(&bus);
     let camera = Arc::new(Scripted::default());
     let (_desk, jobs) = PeopleDesk::channel();
-    let devices = VisionDevices { faces: Some(camera.clone()), people_db: db_path, recovers: true, jobs };
+    let devices =
+        VisionDevices { faces: Some(camera.clone()), people_db: db_path, recovers: true, jobs, snapshots: None };
     let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = VisionConfig { frame_timeout_s: 0.3, detect_fps: 10.0, ..config() };
     let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });

@@ -11,16 +11,23 @@
 //!   [`RangeView`] gives each range reading again as a plain number on [`RANGE_TOPIC`], for plots;
 //!   the display's view gives the OLED frame as an image.
 //! - [`LOG_TOPIC`]: the log lines ([`LogLine`]) as `foxglove.Log`.
+//! - [`CAMERA_TOPIC`]: camera snapshots ([`CameraSnapshot`], when `[perception.vision]
+//!   snapshot_every_s` turns them on) as `foxglove.CompressedImage` JPEG, and on
+//!   [`CAMERA_FACES_TOPIC`] the faces in them as `foxglove.ImageAnnotations`: a box coloured by
+//!   trust, the name and trust above it.
 //!
-//! [`Channels`] turns envelopes and log lines into [`Message`]s for these channels; the MCAP
-//! recorder and the live Foxglove server are its two users.
+//! [`Channels`] turns envelopes, log lines and snapshots into [`Message`]s for these channels
+//! ([`Feeds`] brings the last two); the MCAP recorder and the live Foxglove server are its users.
 
 use std::sync::Arc;
 
 use serde_json::Value;
 
+use base64::Engine as _;
+
 use crate::envelope::Envelope;
-use crate::event::{Event, RangeReading};
+use crate::event::{Event, Face, RangeReading};
+use crate::trust::Trust;
 
 /// Where the events' channels are: one topic per event kind below it.
 pub const EVENT_TOPICS: &str = "/botronka/event/";
@@ -161,6 +168,10 @@ pub enum ChannelKey {
     View(usize),
     /// The log.
     Log,
+    /// The camera's snapshots.
+    Camera,
+    /// The faces in them.
+    CameraFaces,
 }
 
 /// A message for one channel: JSON, stamped in nanoseconds since the epoch.
@@ -192,10 +203,11 @@ impl Channels {
         Channels { views, epoch_ns: None }
     }
 
-    /// Every channel there is: each event kind's, each view's, the log.
+    /// Every channel there is: each event kind's, each view's, the log, the camera's.
     pub fn keys(&self) -> Vec<ChannelKey> {
         let events = Event::TYPE_NAMES.iter().map(|kind| ChannelKey::Event(kind));
-        events.chain((0..self.views.len()).map(ChannelKey::View)).chain([ChannelKey::Log]).collect()
+        let others = [ChannelKey::Log, ChannelKey::Camera, ChannelKey::CameraFaces];
+        events.chain((0..self.views.len()).map(ChannelKey::View)).chain(others).collect()
     }
 
     /// How a viewer is told of the channel `key`.
@@ -210,6 +222,16 @@ impl Channels {
             ChannelKey::Log => {
                 ChannelSpec { topic: LOG_TOPIC.into(), schema_name: "foxglove.Log".into(), schema: log_schema() }
             }
+            ChannelKey::Camera => ChannelSpec {
+                topic: CAMERA_TOPIC.into(),
+                schema_name: "foxglove.CompressedImage".into(),
+                schema: compressed_image_schema(),
+            },
+            ChannelKey::CameraFaces => ChannelSpec {
+                topic: CAMERA_FACES_TOPIC.into(),
+                schema_name: "foxglove.ImageAnnotations".into(),
+                schema: image_annotations_schema(),
+            },
         }
     }
 
@@ -241,6 +263,199 @@ impl Channels {
         let data = serde_json::to_vec(&line.to_foxglove()).unwrap_or_default();
         Message { key: ChannelKey::Log, sequence: 0, time_ns: line.time_ns, data }
     }
+
+    /// A snapshot's picture on [`CAMERA_TOPIC`] and its faces on [`CAMERA_FACES_TOPIC`].
+    pub fn snapshot_messages(&self, snapshot: &CameraSnapshot) -> [Message; 2] {
+        let time_ns = self.epoch_ns.unwrap_or(0).saturating_add(snapshot.mono_us.saturating_mul(1000));
+        let time = foxglove_time(time_ns);
+        let image = compressed_image(time_ns, CAMERA_FRAME, "jpeg", &snapshot.jpeg);
+        let (boxes, labels): (Vec<Value>, Vec<Value>) = snapshot
+            .faces
+            .iter()
+            .map(|face| {
+                let [x, y, w, h] = face.bbox.map(f64::from);
+                let colour = trust_colour(face.trust);
+                let corners = [(x, y), (x + w, y), (x + w, y + h), (x, y + h)]
+                    .map(|(x, y)| serde_json::json!({ "x": x, "y": y }));
+                let outline = serde_json::json!({
+                    "timestamp": time, "type": 2, "points": corners, "outline_color": colour,
+                    "outline_colors": [], "fill_color": rgba(0.0, 0.0, 0.0, 0.0), "thickness": 3.0
+                });
+                let name = face.name.as_deref().unwrap_or("unknown");
+                let label = serde_json::json!({
+                    "timestamp": time, "position": { "x": x, "y": (y - 4.0).max(16.0) },
+                    "text": format!("{name} {}", face.trust), "font_size": 16.0,
+                    "text_color": rgba(1.0, 1.0, 1.0, 1.0), "background_color": colour
+                });
+                (outline, label)
+            })
+            .unzip();
+        let faces = serde_json::json!({ "circles": [], "points": boxes, "texts": labels });
+        let message = |key, value: &Value| Message {
+            key,
+            sequence: 0,
+            time_ns,
+            data: serde_json::to_vec(value).unwrap_or_default(),
+        };
+        [message(ChannelKey::Camera, &image), message(ChannelKey::CameraFaces, &faces)]
+    }
+}
+
+/// What reaches viewers besides the bus's envelopes.
+#[derive(Default)]
+pub struct Feeds {
+    /// Channels derived from the events.
+    pub views: Vec<Box<dyn View>>,
+    /// The log's lines.
+    pub logs: Option<LogLines>,
+    /// The camera's snapshots.
+    pub camera: Option<Snapshots>,
+}
+
+impl std::fmt::Debug for Feeds {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Feeds")
+            .field("views", &self.views.len())
+            .field("logs", &self.logs.is_some())
+            .field("camera", &self.camera.is_some())
+            .finish()
+    }
+}
+
+/// Where the camera's snapshots are.
+pub const CAMERA_TOPIC: &str = "/botronka/camera";
+/// Where the faces in them are.
+pub const CAMERA_FACES_TOPIC: &str = "/botronka/camera/faces";
+/// The frame id of the camera's images.
+const CAMERA_FRAME: &str = "camera";
+
+/// A picture from the camera for viewers, with the faces vision last reported in it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraSnapshot {
+    /// When it was taken, in µs since the bus started (as an envelope's `mono_us`), so it sits on
+    /// the events' timeline.
+    pub mono_us: u64,
+    pub jpeg: Vec<u8>,
+    pub width: u32,
+    pub height: u32,
+    /// Boxes in this picture's pixels, names and trust.
+    pub faces: Vec<Face>,
+}
+
+/// The camera's snapshots from now on (a lagging receiver misses the oldest).
+pub type Snapshots = tokio::sync::broadcast::Receiver<Arc<CameraSnapshot>>;
+
+/// A face's box colour: red for UNKNOWN, amber for GUEST, green for FRIEND, blue for OWNER.
+fn trust_colour(trust: Trust) -> Value {
+    match trust {
+        Trust::Unknown => rgba(0.9, 0.2, 0.2, 1.0),
+        Trust::Guest => rgba(0.95, 0.65, 0.1, 1.0),
+        Trust::Friend => rgba(0.2, 0.75, 0.3, 1.0),
+        Trust::Owner => rgba(0.25, 0.5, 0.95, 1.0),
+    }
+}
+
+fn rgba(r: f64, g: f64, b: f64, a: f64) -> Value {
+    serde_json::json!({ "r": r, "g": g, "b": b, "a": a })
+}
+
+/// A `foxglove.CompressedImage` message: `bytes` of `format` (`png`, `jpeg`) in base64, as
+/// Foxglove's JSON encoding has bytes.
+pub fn compressed_image(time_ns: u64, frame_id: &str, format: &str, bytes: &[u8]) -> Value {
+    serde_json::json!({
+        "timestamp": foxglove_time(time_ns),
+        "frame_id": frame_id,
+        "format": format,
+        "data": base64::engine::general_purpose::STANDARD.encode(bytes),
+    })
+}
+
+/// Foxglove's `CompressedImage` as JSON Schema, as its JSON message encoding has it.
+pub fn compressed_image_schema() -> Value {
+    serde_json::json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "foxglove.CompressedImage",
+        "description": "A compressed image",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": { "type": "string" },
+            "data": { "type": "string", "contentEncoding": "base64" },
+            "format": { "type": "string" }
+        },
+        "required": ["timestamp", "frame_id", "data", "format"]
+    })
+}
+
+/// Foxglove's `ImageAnnotations` as JSON Schema: circles, point sets (a face's box is a line
+/// loop) and texts.
+pub fn image_annotations_schema() -> Value {
+    let point = serde_json::json!({
+        "type": "object",
+        "properties": { "x": { "type": "number" }, "y": { "type": "number" } },
+        "required": ["x", "y"]
+    });
+    let colour = serde_json::json!({
+        "type": "object",
+        "properties": {
+            "r": { "type": "number" }, "g": { "type": "number" }, "b": { "type": "number" }, "a": { "type": "number" }
+        },
+        "required": ["r", "g", "b", "a"]
+    });
+    serde_json::json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "foxglove.ImageAnnotations",
+        "description": "Array of annotations for a 2D image",
+        "type": "object",
+        "properties": {
+            "circles": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "timestamp": time_schema(), "position": point, "diameter": { "type": "number" },
+                        "thickness": { "type": "number" }, "fill_color": colour, "outline_color": colour
+                    },
+                    "required": ["timestamp", "position", "diameter", "thickness", "fill_color", "outline_color"]
+                }
+            },
+            "points": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "timestamp": time_schema(),
+                        "type": {
+                            "title": "foxglove.PointsAnnotationType", "type": "integer",
+                            "oneOf": [
+                                { "title": "UNKNOWN", "const": 0 }, { "title": "POINTS", "const": 1 },
+                                { "title": "LINE_LOOP", "const": 2 }, { "title": "LINE_STRIP", "const": 3 },
+                                { "title": "LINE_LIST", "const": 4 }
+                            ]
+                        },
+                        "points": { "type": "array", "items": point },
+                        "outline_color": colour,
+                        "outline_colors": { "type": "array", "items": colour },
+                        "fill_color": colour,
+                        "thickness": { "type": "number" }
+                    },
+                    "required": ["timestamp", "type", "points", "outline_color", "outline_colors", "fill_color", "thickness"]
+                }
+            },
+            "texts": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "timestamp": time_schema(), "position": point, "text": { "type": "string" },
+                        "font_size": { "type": "number" }, "text_color": colour, "background_color": colour
+                    },
+                    "required": ["timestamp", "position", "text", "font_size", "text_color", "background_color"]
+                }
+            }
+        },
+        "required": ["circles", "points", "texts"]
+    })
 }
 
 /// Where the log lines are.

@@ -10,7 +10,7 @@ use std::fs::File;
 use std::io::{self, BufWriter};
 use std::path::Path;
 
-use super::channels::{ChannelKey, Channels, EVENT_TOPICS, LogLine, Message, topic};
+use super::channels::{CameraSnapshot, ChannelKey, Channels, EVENT_TOPICS, LogLine, Message, topic};
 use super::{EnvelopeProblem, RecordingError, Sink, envelope_from};
 use crate::envelope::Envelope;
 
@@ -76,6 +76,10 @@ impl Sink for McapSink {
 
     fn write_log(&mut self, line: &LogLine) -> io::Result<()> {
         self.write_message(&Channels::log_message(line))
+    }
+
+    fn write_snapshot(&mut self, snapshot: &CameraSnapshot) -> io::Result<()> {
+        self.channels.snapshot_messages(snapshot).iter().try_for_each(|message| self.write_message(message))
     }
 
     fn flush(&mut self) -> io::Result<()> {

@@ -82,6 +82,10 @@ trait Sink {
     fn write_log(&mut self, _line: &channels::LogLine) -> io::Result<()> {
         Ok(())
     }
+    /// Writes a camera snapshot, if the format keeps them.
+    fn write_snapshot(&mut self, _snapshot: &channels::CameraSnapshot) -> io::Result<()> {
+        Ok(())
+    }
     fn flush(&mut self) -> io::Result<()>;
     /// Writes what ends the file and syncs it.
     fn finish(self: Box<Self>) -> io::Result<()>;
@@ -90,13 +94,14 @@ trait Sink {
 impl Recorder {
     /// Creates (or truncates) `path` and writes everything `tap` receives (see
     /// [`Bus::tap`](crate::Bus::tap)), in the format its extension names; an MCAP file gets the
-    /// channels of `views` too, and the lines `logs` receives (each written by the next flush).
+    /// channels of the `feeds` too: their views, and the log lines and camera snapshots that come
+    /// (each written by the next flush).
     pub fn start(
         path: &Path,
         tap: mpsc::Receiver<Arc<Envelope>>,
-        views: Vec<Box<dyn channels::View>>,
-        logs: Option<channels::LogLines>,
+        feeds: channels::Feeds,
     ) -> Result<Recorder, RecordingError> {
+        let channels::Feeds { views, logs, camera } = feeds;
         let format = Format::of(path)?;
         let file = File::create(path).map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
         let sink: Box<dyn Sink + Send> = match format {
@@ -110,7 +115,7 @@ impl Recorder {
         let writer = std::thread::Builder::new()
             .name("bus-recorder".into())
             .spawn(move || {
-                write_all(sink, &tap, logs).map_err(|source| RecordingError::Write { path: written_to, source })
+                write_all(sink, &tap, logs, camera).map_err(|source| RecordingError::Write { path: written_to, source })
             })
             .map_err(|source| RecordingError::Create { path: path.to_owned(), source })?;
         Ok(Recorder { writer, path: path.to_owned() })
@@ -130,6 +135,7 @@ fn write_all(
     mut sink: Box<dyn Sink + Send>,
     incoming: &mpsc::Receiver<Arc<Envelope>>,
     mut logs: Option<channels::LogLines>,
+    mut camera: Option<channels::Snapshots>,
 ) -> io::Result<u64> {
     let mut written = 0;
     let mut flushed = std::time::Instant::now();
@@ -146,27 +152,32 @@ fn write_all(
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
-        write_logs(sink.as_mut(), &mut logs)?;
+        drain(&mut logs, |line| sink.write_log(line))?;
+        drain(&mut camera, |snapshot| sink.write_snapshot(snapshot))?;
         sink.flush()?;
         flushed = std::time::Instant::now();
     }
-    write_logs(sink.as_mut(), &mut logs)?;
+    drain(&mut logs, |line| sink.write_log(line))?;
+    drain(&mut camera, |snapshot| sink.write_snapshot(snapshot))?;
     sink.finish()?;
     Ok(written)
 }
 
-/// Writes the log lines that have come since the last call (a burst beyond the broadcast's
-/// capacity loses its oldest lines, never delays the bus).
-fn write_logs(sink: &mut (dyn Sink + Send), logs: &mut Option<channels::LogLines>) -> io::Result<()> {
+/// Writes what has come on `feed` since the last call (a burst beyond the broadcast's capacity
+/// loses its oldest items, never delays the bus).
+fn drain<T>(
+    feed: &mut Option<tokio::sync::broadcast::Receiver<Arc<T>>>,
+    mut write: impl FnMut(&T) -> io::Result<()>,
+) -> io::Result<()> {
     use tokio::sync::broadcast::error::TryRecvError;
-    let Some(receiver) = logs else { return Ok(()) };
+    let Some(receiver) = feed else { return Ok(()) };
     loop {
         match receiver.try_recv() {
-            Ok(line) => sink.write_log(&line)?,
+            Ok(item) => write(&item)?,
             Err(TryRecvError::Lagged(_)) => continue,
             Err(TryRecvError::Empty) => return Ok(()),
             Err(TryRecvError::Closed) => {
-                *logs = None;
+                *feed = None;
                 return Ok(());
             }
         }
