@@ -402,57 +402,51 @@ pub fn image_annotations_schema() -> Value {
         },
         "required": ["r", "g", "b", "a"]
     });
+    let list_of = |properties: Value, required: &[&str]| {
+        serde_json::json!({
+            "type": "array",
+            "items": { "type": "object", "properties": properties, "required": required }
+        })
+    };
     serde_json::json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "foxglove.ImageAnnotations",
         "description": "Array of annotations for a 2D image",
         "type": "object",
         "properties": {
-            "circles": {
-                "type": "array",
-                "items": {
-                    "type": "object",
-                    "properties": {
-                        "timestamp": time_schema(), "position": point, "diameter": { "type": "number" },
-                        "thickness": { "type": "number" }, "fill_color": colour, "outline_color": colour
+            "circles": list_of(
+                serde_json::json!({
+                    "timestamp": time_schema(), "position": point, "diameter": { "type": "number" },
+                    "thickness": { "type": "number" }, "fill_color": colour, "outline_color": colour
+                }),
+                &["timestamp", "position", "diameter", "thickness", "fill_color", "outline_color"],
+            ),
+            "points": list_of(
+                serde_json::json!({
+                    "timestamp": time_schema(),
+                    "type": {
+                        "title": "foxglove.PointsAnnotationType", "type": "integer",
+                        "oneOf": [
+                            { "title": "UNKNOWN", "const": 0 }, { "title": "POINTS", "const": 1 },
+                            { "title": "LINE_LOOP", "const": 2 }, { "title": "LINE_STRIP", "const": 3 },
+                            { "title": "LINE_LIST", "const": 4 }
+                        ]
                     },
-                    "required": ["timestamp", "position", "diameter", "thickness", "fill_color", "outline_color"]
-                }
-            },
-            "points": {
-                "type": "array",
-                "items": {
-                    "type": "object",
-                    "properties": {
-                        "timestamp": time_schema(),
-                        "type": {
-                            "title": "foxglove.PointsAnnotationType", "type": "integer",
-                            "oneOf": [
-                                { "title": "UNKNOWN", "const": 0 }, { "title": "POINTS", "const": 1 },
-                                { "title": "LINE_LOOP", "const": 2 }, { "title": "LINE_STRIP", "const": 3 },
-                                { "title": "LINE_LIST", "const": 4 }
-                            ]
-                        },
-                        "points": { "type": "array", "items": point },
-                        "outline_color": colour,
-                        "outline_colors": { "type": "array", "items": colour },
-                        "fill_color": colour,
-                        "thickness": { "type": "number" }
-                    },
-                    "required": ["timestamp", "type", "points", "outline_color", "outline_colors", "fill_color", "thickness"]
-                }
-            },
-            "texts": {
-                "type": "array",
-                "items": {
-                    "type": "object",
-                    "properties": {
-                        "timestamp": time_schema(), "position": point, "text": { "type": "string" },
-                        "font_size": { "type": "number" }, "text_color": colour, "background_color": colour
-                    },
-                    "required": ["timestamp", "position", "text", "font_size", "text_color", "background_color"]
-                }
-            }
+                    "points": { "type": "array", "items": point },
+                    "outline_color": colour,
+                    "outline_colors": { "type": "array", "items": colour },
+                    "fill_color": colour,
+                    "thickness": { "type": "number" }
+                }),
+                &["timestamp", "type", "points", "outline_color", "outline_colors", "fill_color", "thickness"],
+            ),
+            "texts": list_of(
+                serde_json::json!({
+                    "timestamp": time_schema(), "position": point, "text": { "type": "string" },
+                    "font_size": { "type": "number" }, "text_color": colour, "background_color": colour
+                }),
+                &["timestamp", "position", "text", "font_size", "text_color", "background_color"],
+            )
         },
         "required": ["circles", "points", "texts"]
     })
