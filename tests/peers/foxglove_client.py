@@ -3,7 +3,7 @@ live Botronka: it connects offering the protocol's subprotocol, reads the server
 advertised channels, subscribes to some topics, and counts the messages each brings, validating
 each against its channel's JSON Schema (the PyPI `jsonschema` package).
 
-    foxglove_client.py URL SECONDS TOPIC...
+    foxglove_client.py URL SECONDS TOPIC...     (TOPIC `*`: every advertised channel)
 
 Connects as soon as the server listens (it retries for SECONDS), then listens until every topic
 has brought a message and SECONDS have passed since connecting, or twice SECONDS overall. Prints
@@ -44,7 +44,8 @@ async def watch(url, seconds, topics):
         channels, validators, subscribed = {}, {}, {}
         while True:
             now = time.monotonic()
-            done = now - connected >= seconds and all(report["received"].get(topic) for topic in topics)
+            received = report["received"]
+            done = now - connected >= seconds and all(received.get(topic) for topic in topics if topic != "*")
             if done or now - started >= 2 * seconds:
                 break
             try:
@@ -60,7 +61,7 @@ async def watch(url, seconds, topics):
                     for channel in message["channels"]:
                         channels[channel["id"]] = channel
                         report["advertised"][channel["topic"]] = channel["schemaName"]
-                        if channel["topic"] in topics:
+                        if channel["topic"] in topics or "*" in topics:
                             subscription = len(subscribed) + 1
                             subscribed[subscription] = channel
                             validators[subscription] = jsonschema.Draft202012Validator(json.loads(channel["schema"]))
