@@ -12,6 +12,7 @@ use botronka_hal::sim::Scenario;
 use clap::{Parser, Subcommand};
 use tokio_util::sync::CancellationToken;
 
+use crate::output::print_stdout;
 use crate::settings::{Environ, LogFormat, Settings, load};
 
 /// Exit code for a configuration that cannot be used (sysexits' EX_CONFIG; systemd does not restart on it).
@@ -57,7 +58,7 @@ enum Command {
     /// Talk to the agent in text, one utterance per line on stdin, as someone with the given trust.
     Chat {
         /// The trust of the person talking: unknown, guest, friend or owner (any case).
-        #[arg(long, value_name = "LEVEL", default_value = "unknown", value_parser = parse_trust)]
+        #[arg(long, value_name = "LEVEL", default_value = "unknown")]
         trust: botronka_bus::Trust,
         /// Talk as this person of the people database (their name and trust); overrides --trust.
         #[arg(long = "as", value_name = "NAME", conflicts_with = "trust")]
@@ -287,10 +288,6 @@ fn safe_stop(settings: &Settings, named: &[u8], sim: bool) -> anyhow::Result<Exi
     Ok(ExitCode::SUCCESS)
 }
 
-pub(crate) fn parse_trust(text: &str) -> Result<botronka_bus::Trust, botronka_bus::UnknownTrust> {
-    text.parse()
-}
-
 /// The real agent and policy on typed text: how people try the robot without a microphone, and how
 /// the agent is tested end to end.
 fn chat(
@@ -462,18 +459,4 @@ async fn cancel_on_signal(token: CancellationToken) {
     }
     tracing::info!("signal received; shutting down");
     token.cancel();
-}
-
-/// Command output; a closed pipe ends the command quietly instead of a panic.
-pub(crate) fn print_stdout(text: &str) {
-    use std::io::Write as _;
-    let mut out = std::io::stdout().lock();
-    if let Err(error) = out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        // The reader went away (`botronka people list | head`): the command is over, quietly.
-        if error.kind() == std::io::ErrorKind::BrokenPipe {
-            std::process::exit(0);
-        }
-        eprintln!("botronka: cannot write to stdout: {error}");
-        std::process::exit(1);
-    }
 }

@@ -7,6 +7,7 @@ pub mod app;
 pub mod cli;
 pub mod listen_cli;
 pub mod logging;
+pub mod output;
 pub mod parts;
 pub mod people_cli;
 pub mod replay;

@@ -45,7 +45,7 @@ pub fn run(settings: &Settings, files: &[PathBuf], json: bool) -> anyhow::Result
         let report = listen(&whisper, &rules, settings, file);
         failed |= matches!(report, Report::Failed { .. });
         let text = if json { format!("{}\n", serde_json::to_string(&report)?) } else { describe(&report) };
-        crate::cli::print_stdout(&text);
+        crate::output::print_stdout(&text);
     }
     Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
 }

@@ -20,18 +20,14 @@ pub enum PeopleCommand {
     /// Enrol a person from photos (the largest face of each image is theirs).
     Add {
         name: String,
-        #[arg(long, value_name = "LEVEL", value_parser = crate::cli::parse_trust)]
+        #[arg(long, value_name = "LEVEL")]
         trust: Trust,
         /// A folder of .jpg/.jpeg/.png photos of this person.
         #[arg(long, value_name = "DIR")]
         from_images: PathBuf,
     },
     /// Set a person's trust level (the command line may change the last OWNER).
-    Promote {
-        name: String,
-        #[arg(value_parser = crate::cli::parse_trust)]
-        level: Trust,
-    },
+    Promote { name: String, level: Trust },
     /// Forget a person.
     Remove { name: String },
     /// Import the original robot's `face_db.json` and `trust_map.json` (SFace embeddings); names
@@ -62,7 +58,7 @@ fn open_for_writing(path: &Path) -> anyhow::Result<(PeopleDb, botronka_perceptio
 /// Runs a `people` subcommand against `db` (or `paths.people_db`).
 pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> anyhow::Result<ExitCode> {
     let path = db.unwrap_or_else(|| settings.paths.people_db.clone());
-    let out = |text: String| crate::cli::print_stdout(&text);
+    let out = |text: String| crate::output::print_stdout(&text);
     match command {
         PeopleCommand::List => {
             let db = PeopleDb::load(&path)?;

@@ -293,6 +293,6 @@ impl Emotions {
 pub fn main(settings: &Settings, file: &Path) -> anyhow::Result<ExitCode> {
     let recording = botronka_bus::read_recording(file)?;
     let report = replay(settings, &recording);
-    crate::cli::print_stdout(&report.render());
+    crate::output::print_stdout(&report.render());
     Ok(if report.divergence.is_none() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

@@ -213,7 +213,7 @@ pub fn main(settings: Arc<Settings>, motors: bool, sim: bool) -> anyhow::Result<
             robot(&settings, motors).await
         }
     })?;
-    crate::cli::print_stdout(&render(&checks));
+    crate::output::print_stdout(&render(&checks));
     Ok(if checks.iter().all(|c| c.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 

@@ -1,9 +1,10 @@
 //! Botronka's hardware layer: narrow device traits, their simulations, and the `SimWorld`.
 //!
-//! Real drivers are named after their part and sit behind the `rpi` feature; simulations are named
+//! This crate holds no driver: the real ones live in the crate of the part they serve (motors in
+//! `botronka-actuation`, the only crate that touches motor pins; the range finder in perception;
+//! the OLED and buzzer in feedback), generic over `embedded-hal` pins or buses, with the Raspberry
+//! Pi's own (rppal, linux-embedded-hal) behind those crates' `rpi` feature. Simulations are named
 //! `SimXxx` and are always compiled, so the simulator is the same program with a different HAL.
-//! Motor drivers (L298N, stepper) live in `botronka-actuation`, the only crate that touches motor pins;
-//! this crate holds the traits they implement.
 //!
 //! | trait | real driver | simulation |
 //! |---|---|---|
@@ -13,7 +14,8 @@
 //! | [`Display`] | `Ssd1306Panel` in feedback, on I2C | [`SimDisplay`]: PNG frames and a text preview |
 //! | [`Buzzer`] | `GpioBuzzer` in feedback, on an rppal pin | the same driver on a [`sim::SimPin`] |
 //!
-//! Cameras, microphones and speakers get their traits with the issues that build their actors.
+//! Cameras, microphones and speakers have their traits beside their actors (perception's
+//! `FaceSource`, audio's `Microphone` and `Player`), as only those actors use them.
 
 mod display;
 mod range;
