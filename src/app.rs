@@ -356,7 +356,7 @@ impl Default for Channels {
 }
 
 /// How many camera snapshots wait for a slow viewer before the oldest are lost.
-const SNAPSHOTS_KEPT: usize = 16;
+const SNAPSHOTS_KEPT: usize = 32;
 
 /// The motion shell's settings from the configuration.
 pub fn motion_settings(settings: &Settings) -> MotionSettings {

@@ -139,26 +139,29 @@ fn write_all(
 ) -> io::Result<u64> {
     let mut written = 0;
     let mut flushed = std::time::Instant::now();
+    // The feeds are drained at every wake, so a burst of snapshots between two flushes stays
+    // within their broadcast's capacity.
+    let mut drain_feeds = |sink: &mut Box<dyn Sink + Send>| {
+        drain(&mut logs, |line| sink.write_log(line))?;
+        drain(&mut camera, |snapshot| sink.write_snapshot(snapshot))
+    };
     loop {
         let wait = FLUSH_EVERY.saturating_sub(flushed.elapsed());
         match incoming.recv_timeout(wait) {
             Ok(envelope) => {
                 sink.write(&envelope)?;
                 written += 1;
-                if flushed.elapsed() < FLUSH_EVERY {
-                    continue;
-                }
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
-        drain(&mut logs, |line| sink.write_log(line))?;
-        drain(&mut camera, |snapshot| sink.write_snapshot(snapshot))?;
-        sink.flush()?;
-        flushed = std::time::Instant::now();
+        drain_feeds(&mut sink)?;
+        if flushed.elapsed() >= FLUSH_EVERY {
+            sink.flush()?;
+            flushed = std::time::Instant::now();
+        }
     }
-    drain(&mut logs, |line| sink.write_log(line))?;
-    drain(&mut camera, |snapshot| sink.write_snapshot(snapshot))?;
+    drain_feeds(&mut sink)?;
     sink.finish()?;
     Ok(written)
 }
