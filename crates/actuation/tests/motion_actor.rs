@@ -213,14 +213,16 @@ async fn shutdown_stops_the_wheels() {
     assert!(!rig.world.pin(5) && !rig.world.pin(13));
 }
 
+/// A steering move is motion like a drive: `MotionChanged` on and off around its 50 steps, so the
+/// state store knows the robot moves (the original's steering sent no motion state).
 #[tokio::test(start_paused = true)]
-async fn steering_moves_mute_the_microphone_too() {
+async fn a_steering_move_is_reported_as_motion_for_its_half_second() {
     let rig = rig();
     sleep(MS(1)).await;
     rig.plans.send(allowed("steer left")).await.expect("sent");
     sleep(Duration::from_secs(1)).await;
     let changes = motion_changes(&rig);
-    // 50 steps of 10 ms: moving for half a second (the original never said so).
+    // 50 steps of 10 ms: moving for half a second.
     assert_eq!(changes.len(), 2, "{changes:?}");
     assert_eq!(changes[1].0 - changes[0].0, MS(500));
 }
