@@ -93,7 +93,7 @@ pub async fn run(ctx: ActorContext, config: &FoxgloveConfig, feeds: Feeds) -> Re
                 None => return Ok(()),
             },
             line = next(&mut logs) => match line {
-                Ok(line) => live.log(&Channels::log_message(&line)),
+                Ok(line) => live.log_line(&line),
                 Err(RecvError::Lagged(_)) => {}
                 Err(RecvError::Closed) => logs = None,
             },
@@ -170,6 +170,11 @@ impl LiveChannels {
         Ok(LiveChannels { context, channels, opened })
     }
 
+    /// Some client subscribed to the channel `key`.
+    fn watched(&self, key: ChannelKey) -> bool {
+        self.opened.get(&key).is_some_and(|channel| channel.has_sinks())
+    }
+
     /// Sends what `envelope` shows to the clients subscribed to its channels.
     fn publish(&mut self, envelope: &botronka_bus::Envelope) {
         let opened = &self.opened;
@@ -179,8 +184,18 @@ impl LiveChannels {
         }
     }
 
+    /// Sends a snapshot, when a client watches the camera (a JPEG in base64 is not made for nobody).
     fn show(&self, snapshot: &botronka_bus::record::channels::CameraSnapshot) {
-        self.channels.snapshot_messages(snapshot).iter().for_each(|message| self.log(message));
+        if self.watched(ChannelKey::Camera) || self.watched(ChannelKey::CameraFaces) {
+            self.channels.snapshot_messages(snapshot).iter().for_each(|message| self.log(message));
+        }
+    }
+
+    /// Sends a log line, when a client watches the log.
+    fn log_line(&self, line: &botronka_bus::record::channels::LogLine) {
+        if self.watched(ChannelKey::Log) {
+            self.log(&Channels::log_message(line));
+        }
     }
 
     fn log(&self, message: &Message) {

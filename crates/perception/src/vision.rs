@@ -439,8 +439,9 @@ impl Snapshots {
         Some(Snapshots { every: Duration::from_secs_f64(config.snapshot_every_s), last: None, out })
     }
 
+    /// A snapshot is due, and someone (a recording, the live view) takes it: no frame is encoded for nobody.
     fn due(&self, now: Duration) -> bool {
-        self.last.is_none_or(|last| now.saturating_sub(last) >= self.every)
+        self.out.receiver_count() > 0 && self.last.is_none_or(|last| now.saturating_sub(last) >= self.every)
     }
 
     async fn take(&mut self, source: &Arc<dyn FaceSource>, limit: Duration, faces: &[Face], now: Duration) {

@@ -19,6 +19,8 @@ struct Scripted {
     view: Mutex<Vec<&'static str>>,
     /// While set, a frame with "hung" in view never returns (until cleared).
     hung: (Mutex<bool>, std::sync::Condvar),
+    /// How many snapshots the camera was asked for.
+    snapshots_taken: std::sync::atomic::AtomicUsize,
 }
 
 impl Scripted {
@@ -53,6 +55,7 @@ impl FaceSource for Scripted {
     }
 
     fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+        self.snapshots_taken.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Ok(Some(image::RgbImage::from_pixel(64, 48, image::Rgb([200, 100, 50]))))
     }
 }
@@ -114,6 +117,13 @@ async fn camera_snapshots_come_at_their_period_with_the_named_faces_and_not_by_d
     tokio::time::sleep(Duration::from_secs(5)).await;
     assert!(taken.try_recv().is_err(), "snapshot_every_s = 0: no snapshot");
     off.shutdown.cancel();
+
+    let (unwatched, _) = tokio::sync::broadcast::channel(4);
+    let unread = start_with(vec![], VisionConfig { snapshot_every_s: 1.0, ..config() }, Some(unwatched));
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let asked = unread.camera.snapshots_taken.load(std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(asked, 0, "nobody takes snapshots: no frame is encoded");
+    unread.shutdown.cancel();
 
     let rig =
         start_with(vec![person("anna", Trust::Friend)], VisionConfig { snapshot_every_s: 1.0, ..config() }, Some(out));
