@@ -147,7 +147,7 @@ async fn microphone(settings: &Settings, devices: &Devices) -> Result<String, St
     let (mut squares, mut samples, mut peak, mut speech) = (0.0_f64, 0_usize, 0_i32, 0);
     for _ in 0..frames_wanted {
         match tokio::time::timeout(Duration::from_secs(2), stream.recv()).await {
-            Ok(Some(botronka_audio::mic::Captured::Frame(frame))) => {
+            Ok(Some(botronka_audio::mic::Captured::Frame { frame, .. })) => {
                 squares += frame.samples.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>();
                 samples += frame.samples.len();
                 peak = peak.max(frame.samples.iter().map(|&s| i32::from(s).abs()).max().unwrap_or(0));

@@ -15,7 +15,7 @@ use botronka_audio::{SimMicrophone, resident_whisper};
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
-use botronka_bus::{Bus, Delivery, Envelope, Event, Recorder, RefusalKind, Source, Speech, SpeechKind, Trust};
+use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Speech, SpeechKind, Trust};
 use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
 use botronka_perception::camera::CameraFaces;
 use botronka_perception::face::FaceEngine;
@@ -76,7 +76,7 @@ pub async fn run_refitted(
         None => Arc::new(WorldFaces::new(Arc::clone(&world))),
     };
     let mut devices = Devices::simulated(&settings, &world, faces);
-    let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &mut devices)).transpose()?;
+    let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &bus, &mut devices)).transpose()?;
     refit(&mut devices);
     let shutdown = CancellationToken::new();
     let children = children(&settings, &devices, &channels);
@@ -117,12 +117,6 @@ pub async fn run_refitted(
     tokio::select! {
         () = timeline => {}
         () = log_world(&world) => {}
-        () = async {
-            match &ears {
-                Some(microphone) => room_follows(&bus, microphone).await,
-                None => std::future::pending().await,
-            }
-        } => {}
         () = interrupt.cancelled() => tracing::warn!("interrupted"),
         exit = &mut supervised => early_exit = Some(exit?),
     }
@@ -188,7 +182,7 @@ fn with_known_people(
 
 /// `sim.audio = "speech"`: the simulated microphone and whisper hear the people, the robot's real
 /// voice speaks into WAV files (kept after the run, so they can be listened to).
-fn with_speech(settings: &Settings, devices: &mut Devices) -> anyhow::Result<SimMicrophone> {
+fn with_speech(settings: &Settings, bus: &Bus, devices: &mut Devices) -> anyhow::Result<SimMicrophone> {
     let speaker_dir = if settings.sim.speaker_dir.is_empty() {
         tempfile::Builder::new().prefix("botronka-sim-speaker-").tempdir()?.keep()
     } else {
@@ -196,6 +190,7 @@ fn with_speech(settings: &Settings, devices: &mut Devices) -> anyhow::Result<Sim
     };
     tracing::info!(folder = %speaker_dir.display(), "the simulated speaker writes the robot's replies here");
     let microphone = SimMicrophone::in_room(settings.sim.room.clone());
+    microphone.hears_the_robot(bus);
     devices.microphone = Some(Arc::new(microphone.clone()));
     devices.transcriber = Some(resident_whisper(&settings.audio, &settings.paths.models_dir));
     let mut paths = settings.paths.clone();
@@ -203,20 +198,6 @@ fn with_speech(settings: &Settings, devices: &mut Devices) -> anyhow::Result<Sim
     let speaker = WavSpeaker::new(speaker_dir).in_room(microphone.clone());
     devices.voice = Some(Arc::new(SpeakingVoice::from_config(&settings.audio.tts, &paths, Box::new(speaker))));
     Ok(microphone)
-}
-
-/// The room hears the robot's motors while the wheels turn and its buzzer while it sounds.
-async fn room_follows(bus: &Bus, microphone: &SimMicrophone) {
-    let mut events = bus.subscribe("room");
-    while let Some(delivery) = events.recv().await {
-        let Delivery::Event(envelope) = delivery else { continue };
-        match envelope.event {
-            Event::MotionChanged { moving } => microphone.set_motor(moving),
-            Event::BuzzerChanged { active } => microphone.set_buzzer(active),
-            _ => {}
-        }
-    }
-    std::future::pending::<()>().await;
 }
 
 /// A person speaks: their words, in espeak-ng's voice, reach the simulated microphone (heard only

@@ -251,7 +251,7 @@ async fn listen(
         looks: LookLimits::from_config(&config.vad),
         floor: NoiseFloor::new(config.vad.noise_margin_db),
         was_moving: false,
-        relearn_due: false,
+        hum_due: None,
         since_speech: u32::MAX,
     };
     let (normal, probe) = (Limits::normal(&config.vad), Limits::wake_probe(&config.vad, &config.wake));
@@ -291,14 +291,23 @@ struct Ear {
     floor: NoiseFloor,
     /// The motors were running at the last frame.
     was_moving: bool,
-    /// The motors started: the noise floor is relearned at the next pause in speech.
-    relearn_due: bool,
+    /// The motors started and the noise floor has not learned their hum yet.
+    hum_due: Option<HumDue>,
     /// Frames since the last one that was speech (the final verdict, echo gate included).
     since_speech: u32,
 }
 
 /// Frames without speech that make a pause in someone's talking (150 ms).
 const TALK_PAUSE_FRAMES: u32 = 5;
+
+/// The motors started: the noise floor is to learn their hum.
+#[derive(Clone, Copy, Debug)]
+struct HumDue {
+    /// When they started, on the frames' clock.
+    started: Instant,
+    /// Someone was talking as they started: the floor waits for a pause in their words.
+    over_talk: bool,
+}
 
 /// The robot's own voice in what the mic hears.
 struct Echo {
@@ -330,9 +339,9 @@ impl Ear {
                 () = tokio::time::sleep_until(until) => return Ok(Some(())),
                 _ = greeting_check.tick() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
-                    Some(Captured::Frame(mut frame)) => {
-                        self.hear(&mut frame);
-                        self.heard(frame.speech);
+                    Some(Captured::Frame { mut frame, at }) => {
+                        self.hear(&mut frame, at);
+                        self.heard(frame.speech, at);
                     }
                     other => lost(other)?,
                 },
@@ -344,25 +353,46 @@ impl Ear {
         }
     }
 
-    /// The noise floor's verdict on a captured frame, relearned when the motors start (their hum
-    /// is the robot's own, known from the moment it starts). Someone talking as they start (a
-    /// "stop!" as the robot sets off) must not become the floor: the relearn waits for a pause in
-    /// their words, and until then the hum may count as speech (the floor learns it within
+    /// The noise floor's verdict on a frame captured `at`, relearned when the motors start (their
+    /// hum is the robot's own, known from the moment it starts).
+    ///
+    /// The floor is relearned from the first frame captured wholly after the start, however late
+    /// it is read: relearned from a frame captured before (queued while the machine was busy),
+    /// it would stay below the hum, and the hum would be speech for a second (whisper heard "I'm
+    /// a robot." in it). Someone talking as the motors start (a "stop!" as the robot sets off)
+    /// must not become the floor: the relearn waits for a pause in their words, and until then
+    /// the hum may count as speech (the floor learns it within
     /// [`NOISE_WINDOW`](crate::vad::NOISE_WINDOW) frames anyway).
-    fn hear(&mut self, frame: &mut crate::vad::Frame) {
-        let moving = self.state.borrow().moving;
-        self.relearn_due |= moving && !self.was_moving;
+    fn hear(&mut self, frame: &mut crate::vad::Frame, at: Instant) {
+        let (moving, since) = {
+            let state = self.state.borrow();
+            (state.moving, state.moving_since)
+        };
+        if !moving {
+            self.hum_due = None;
+        } else if !self.was_moving {
+            let started = self.ctx.bus.started() + since;
+            self.hum_due = Some(HumDue { started, over_talk: self.since_speech < TALK_PAUSE_FRAMES });
+        }
         self.was_moving = moving;
-        if self.relearn_due && self.since_speech >= TALK_PAUSE_FRAMES {
+        if let Some(due) = self.hum_due
+            && at.checked_sub(self.echo.frame).is_some_and(|first_sample| first_sample >= due.started)
+            && (!due.over_talk || self.since_speech >= TALK_PAUSE_FRAMES)
+        {
             self.floor.relearn();
-            self.relearn_due = false;
+            self.hum_due = None;
         }
         self.floor.judge(frame);
     }
 
-    /// Keeps the final verdict on a frame, for telling when someone pauses.
-    fn heard(&mut self, speech: bool) {
+    /// Keeps the final verdict on a frame captured `at`, for telling when someone pauses.
+    fn heard(&mut self, speech: bool, at: Instant) {
         self.since_speech = if speech { 0 } else { self.since_speech.saturating_add(1) };
+        if let Some(due) = &mut self.hum_due
+            && at <= due.started
+        {
+            due.over_talk = self.since_speech < TALK_PAUSE_FRAMES;
+        }
     }
 
     fn observe(&mut self, delivery: Delivery) {
@@ -400,8 +430,8 @@ impl Ear {
                 // A greeting never interrupts someone already talking.
                 _ = greeting_check.tick(), if !recording.heard_speech() => self.greet_if_due(),
                 captured = next_frame(&mut self.stream) => match captured {
-                    Some(Captured::Frame(mut frame)) => {
-                        self.hear(&mut frame);
+                    Some(Captured::Frame { mut frame, at }) => {
+                        self.hear(&mut frame, at);
                         let playing = {
                             let state = self.state.borrow();
                             // The motors' hum under the robot's voice; without them the floor would
@@ -411,7 +441,7 @@ impl Ear {
                                 &self.echo.played,
                                 &frame.samples,
                                 self.echo.frame,
-                                Instant::now(),
+                                at,
                                 hum,
                             );
                             if state.mic_muted() {
@@ -422,7 +452,7 @@ impl Ear {
                             }
                             state.tts_playing
                         };
-                        self.heard(frame.speech);
+                        self.heard(frame.speech, at);
                         over_the_robot = if playing && frame.speech { over_the_robot + 1 } else { 0 };
                         if listening && self.echo.barge_in == Some(over_the_robot) {
                             tracing::info!("someone is talking over the robot");
@@ -524,7 +554,7 @@ async fn next_frame(stream: &mut Option<FrameStream>) -> Option<Captured> {
 /// A stream item outside a recording: frames are discarded, a lost device is an error.
 fn lost(captured: Option<Captured>) -> Result<(), MicError> {
     match captured {
-        Some(Captured::Frame(_)) => Ok(()),
+        Some(Captured::Frame { .. }) => Ok(()),
         Some(Captured::Lost(error)) => Err(MicError::Lost(error)),
         None => Err(MicError::Lost("the capture stream ended".into())),
     }

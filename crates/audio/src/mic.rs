@@ -14,9 +14,9 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use botronka_bus::AbortOnDrop;
+use botronka_bus::{AbortOnDrop, Bus, RuntimeState};
 use botronka_hal::sim::RoomConfig;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use crate::vad::{Classifier, Frame};
@@ -25,7 +25,9 @@ use crate::{SAMPLE_RATE, VadConfig};
 /// What a microphone delivers.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Captured {
-    Frame(Frame),
+    /// A frame, and when its last sample was captured (the echo gate compares it with what the
+    /// speaker played then, however late `audio_io` reads it).
+    Frame { frame: Frame, at: Instant },
     /// The device failed; no frames follow.
     Lost(String),
 }
@@ -75,7 +77,11 @@ pub trait Microphone: Send + Sync {
 /// Raw 16 kHz mono audio for the framing thread.
 #[derive(Debug)]
 pub enum Raw {
-    Samples(Vec<i16>),
+    /// Samples, and when the last of them was captured.
+    Samples {
+        samples: Vec<i16>,
+        at: Instant,
+    },
     Lost(String),
 }
 
@@ -91,13 +97,20 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
         .spawn(move || {
             let mut classifier = Classifier::new(aggressiveness);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
+            let mut last_at: Option<Instant> = None;
             while let Ok(raw) = raw_in.recv() {
                 match raw {
-                    Raw::Samples(samples) => {
+                    Raw::Samples { samples, at } => {
                         pending.extend_from_slice(&samples);
                         let whole = pending.len() / frame_samples * frame_samples;
-                        for chunk in pending[..whole].chunks_exact(frame_samples) {
-                            match frames.try_send(Captured::Frame(classifier.classify(chunk.to_vec()))) {
+                        for (index, chunk) in pending[..whole].chunks_exact(frame_samples).enumerate() {
+                            // The samples captured after this frame's last one.
+                            let later = pending.len() - (index + 1) * frame_samples;
+                            // Never before the frame before (a device may hand over audio in bursts).
+                            let at = at.checked_sub(samples_last(later)).unwrap_or(at);
+                            let at = *last_at.insert(last_at.map_or(at, |last| at.max(last)));
+                            let frame = classifier.classify(chunk.to_vec());
+                            match frames.try_send(Captured::Frame { frame, at }) {
                                 Ok(()) | Err(mpsc::error::TrySendError::Full(_)) => {}
                                 Err(mpsc::error::TrySendError::Closed(_)) => return,
                             }
@@ -115,13 +128,21 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
     Ok((raw, frames_out))
 }
 
+/// How long `samples` samples at 16 kHz last.
+fn samples_last(samples: usize) -> Duration {
+    Duration::from_secs_f64(samples as f64 / f64::from(SAMPLE_RATE))
+}
+
 /// The simulator's microphone: what simulated people say as real audio, and the room.
 ///
-/// `hear` queues 16 kHz speech; the microphone plays it in real time, one frame period after
-/// another, through the same framing and VAD as a device would. With a [`RoomConfig`] the robot's
+/// `hear` queues 16 kHz speech; the microphone plays it in real time through the same framing
+/// and VAD as a device would. The room keeps its own clock, as a sound card does: a frame for
+/// every frame period that has passed, stamped with when it ends, so a busy machine delays
+/// frames but never slows or shifts the room's sound against the speaker's. With a [`RoomConfig`] the robot's
 /// own sounds are mixed in: what its speaker plays ([`SimMicrophone::robot_plays`], at
 /// `voice_level` after `voice_delay_ms`), motor hum while the wheels turn and the buzzer's tone
-/// while it sounds ([`SimMicrophone::set_motor`], [`SimMicrophone::set_buzzer`]).
+/// while it sounds, as the state says ([`SimMicrophone::hears_the_robot`]): the hum starts with
+/// the sample of the state's `moving_since`, however late the room reads it.
 #[derive(Clone, Debug, Default)]
 pub struct SimMicrophone {
     sound: Arc<Mutex<RoomSound>>,
@@ -141,10 +162,12 @@ struct RoomSound {
     finished: Vec<Instant>,
     /// The robot's voice as the microphone will hear it (level and delay applied), mixed.
     voice: VecDeque<f32>,
-    motor: bool,
-    buzzer: bool,
+    /// The robot's state, for its motors and buzzer, and the instant its clock counts from.
+    robot: Option<(watch::Receiver<RuntimeState>, Instant)>,
     /// Samples played so far (the buzzer's phase, the noise generator's state).
     clock: u64,
+    /// When the last sample played so far was heard.
+    heard_until: Option<Instant>,
     noise: u32,
 }
 
@@ -155,22 +178,33 @@ const BUZZER_HZ: u64 = 2_000;
 const AUDIBLE: u16 = 300;
 
 impl RoomSound {
-    /// The next `len` samples, heard at `now`.
+    /// The next `len` samples, the last of them heard at `now`.
     fn next_frame(&mut self, len: usize, now: Instant) -> Vec<i16> {
+        self.heard_until = Some(now);
+        let (motor, buzzer) = match &self.robot {
+            Some((state, started)) => {
+                let state = state.borrow();
+                (Some((state.moving, *started + state.moving_since)), state.buzzer_active)
+            }
+            None => (None, false),
+        };
+        let first = now.checked_sub(samples_last(len.saturating_sub(1))).unwrap_or(now);
         let frame = (0..len)
-            .map(|_| {
+            .map(|index| {
+                let at = first + samples_last(index);
+                let motor = motor.is_some_and(|(moving, since)| if moving { at >= since } else { at < since });
                 let person = self.people.pop_front();
                 self.people_played += u64::from(person.is_some());
                 let mut sample = f32::from(person.unwrap_or(0)) / 32768.0;
                 sample += self.voice.pop_front().unwrap_or(0.0);
-                if self.motor {
+                if motor {
                     // xorshift32: a hum that is the same in every run.
                     self.noise ^= self.noise << 13;
                     self.noise ^= self.noise >> 17;
                     self.noise ^= self.noise << 5;
                     sample += self.room.motor_level * (self.noise as f32 / u32::MAX as f32 * 2.0 - 1.0);
                 }
-                if self.buzzer {
+                if buzzer {
                     let high = (self.clock * BUZZER_HZ * 2 / u64::from(SAMPLE_RATE)).is_multiple_of(2);
                     sample += if high { self.room.buzzer_level } else { -self.room.buzzer_level };
                 }
@@ -183,6 +217,17 @@ impl RoomSound {
             self.finished.push(now);
         }
         frame
+    }
+}
+
+impl RoomSound {
+    /// How many samples from the next one to be heard the speaker's sound of now reaches the mic:
+    /// `voice_delay_ms`, plus the time that passed since the last sample was heard.
+    fn voice_reaches_mic(&self) -> usize {
+        let since_heard =
+            self.heard_until.map_or(Duration::ZERO, |heard| Instant::now().saturating_duration_since(heard));
+        let delay = Duration::from_millis(u64::from(self.room.voice_delay_ms)) + since_heard;
+        (delay.as_secs_f64() * f64::from(SAMPLE_RATE)) as usize
     }
 }
 
@@ -230,10 +275,11 @@ impl SimMicrophone {
     /// The robot's speaker starts playing `samples` (16 kHz, −1..1) now.
     pub fn robot_plays(&self, samples: &[f32]) {
         let mut sound = self.sound();
-        let (level, delay) = (sound.room.voice_level, sound.room.voice_delay_ms as usize * SAMPLE_RATE as usize / 1000);
+        let level = sound.room.voice_level;
         if level == 0.0 {
             return;
         }
+        let delay = sound.voice_reaches_mic();
         let end = delay + samples.len();
         if sound.voice.len() < end {
             sound.voice.resize(end, 0.0);
@@ -246,7 +292,7 @@ impl SimMicrophone {
     /// The robot's speaker stops: what it had not played yet never reaches the room.
     pub fn robot_stops(&self) {
         let mut sound = self.sound();
-        let delay = sound.room.voice_delay_ms as usize * SAMPLE_RATE as usize / 1000;
+        let delay = sound.voice_reaches_mic();
         sound.voice.truncate(delay);
     }
 
@@ -256,14 +302,10 @@ impl SimMicrophone {
         self.sound().finished.clone()
     }
 
-    /// The wheels start or stop turning.
-    pub fn set_motor(&self, on: bool) {
-        self.sound().motor = on;
-    }
-
-    /// The buzzer starts or stops sounding.
-    pub fn set_buzzer(&self, on: bool) {
-        self.sound().buzzer = on;
+    /// The room hears the motors while `bus`'s state says the wheels turn (from `moving_since`
+    /// on) and the buzzer while it says it sounds.
+    pub fn hears_the_robot(&self, bus: &Bus) {
+        self.sound().robot = Some((bus.watch_state(), bus.started()));
     }
 }
 
@@ -274,15 +316,14 @@ impl Microphone for SimMicrophone {
         let period = Duration::from_millis(u64::from(vad.frame_ms));
         let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;
         let playing = tokio::spawn(async move {
+            // Missed ticks come at once (`Burst`): the room's clock never falls behind.
             let mut ticks = tokio::time::interval(period);
-            ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
-                ticks.tick().await;
-                let samples = sound
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .next_frame(frame_samples, Instant::now());
-                if let Err(std::sync::mpsc::TrySendError::Disconnected(_)) = raw.try_send(Raw::Samples(samples)) {
+                let at = ticks.tick().await;
+                let samples =
+                    sound.lock().unwrap_or_else(std::sync::PoisonError::into_inner).next_frame(frame_samples, at);
+                if let Err(std::sync::mpsc::TrySendError::Disconnected(_)) = raw.try_send(Raw::Samples { samples, at })
+                {
                     return;
                 }
             }

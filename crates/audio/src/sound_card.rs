@@ -53,7 +53,8 @@ pub struct CpalMicrophone {
 
 /// Device audio handed from the cpal callback to the capture thread.
 enum Captured {
-    Chunk(Vec<f32>),
+    /// Mono samples, and when the callback received them (the last one's capture).
+    Chunk(Vec<f32>, tokio::time::Instant),
     Failed(String),
 }
 
@@ -85,9 +86,9 @@ impl Microphone for CpalMicrophone {
                 };
                 for captured in incoming {
                     match captured {
-                        Captured::Chunk(samples) => {
+                        Captured::Chunk(samples, at) => {
                             let pcm: Vec<i16> = to_16k.push(&samples).into_iter().map(i16::from_sample).collect();
-                            if !pcm.is_empty() && raw.send(Raw::Samples(pcm)).is_err() {
+                            if !pcm.is_empty() && raw.send(Raw::Samples { samples: pcm, at }).is_err() {
                                 break;
                             }
                         }
@@ -135,7 +136,7 @@ fn start_capture(name: &str, chunks: std::sync::mpsc::SyncSender<Captured>) -> R
                     .chunks(channels)
                     .map(|frame| frame.iter().map(|&s| f32::from_sample(s)).sum::<f32>() / channels as f32)
                     .collect();
-                let _ = chunks.try_send(Captured::Chunk(mono));
+                let _ = chunks.try_send(Captured::Chunk(mono, tokio::time::Instant::now()));
             },
             on_error,
             Some(Duration::from_millis(500)),

@@ -21,6 +21,7 @@ use botronka_audio::{
 use botronka_bus::{ActorContext, Bus, Event, Face, Identity, Source, Speech, SpeechKind, Trust};
 use botronka_testkit::{Probe, test_bus};
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 mod common;
@@ -30,9 +31,12 @@ fn config() -> AudioConfig {
 }
 
 /// Frames at the real pace: silence unless speech was scripted; `lose` ends the stream with an error.
+/// Each frame is stamped with when it was captured; `lag` makes them reach `audio_io` late, as on
+/// a busy machine.
 #[derive(Clone, Default)]
 struct ScriptedMic {
     script: Arc<Mutex<VecDeque<Captured>>>,
+    lag: Arc<Mutex<Duration>>,
 }
 
 impl ScriptedMic {
@@ -44,7 +48,17 @@ impl ScriptedMic {
     fn speak_at(&self, frames: usize, level: i16) {
         let samples: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { level } else { -level }).collect();
         let mut script = self.script.lock().unwrap();
-        script.extend((0..frames).map(|_| Captured::Frame(Frame { samples: samples.clone(), speech: true })));
+        script.extend(
+            (0..frames).map(|_| Captured::Frame {
+                frame: Frame { samples: samples.clone(), speech: true },
+                at: Instant::now(),
+            }),
+        );
+    }
+
+    /// Frames captured from now on reach `audio_io` `lag` after their capture.
+    fn lag(&self, lag: Duration) {
+        *self.lag.lock().unwrap() = lag;
     }
 
     fn lose(&self) {
@@ -55,17 +69,25 @@ impl ScriptedMic {
 impl Microphone for ScriptedMic {
     fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
         let (frames, stream) = mpsc::channel(64);
-        let script = Arc::clone(&self.script);
+        let (script, lag) = (Arc::clone(&self.script), Arc::clone(&self.lag));
         let period = Duration::from_millis(u64::from(vad.frame_ms));
         let task = tokio::spawn(async move {
             let mut ticks = tokio::time::interval(period);
+            let mut on_their_way = VecDeque::new();
             loop {
-                ticks.tick().await;
-                let next = script.lock().unwrap().pop_front();
-                let captured = next.unwrap_or(Captured::Frame(Frame { samples: vec![0; 480], speech: false }));
-                let lost = matches!(captured, Captured::Lost(_));
-                if frames.try_send(captured).is_err() && lost {
-                    return;
+                let now = ticks.tick().await;
+                let captured = match script.lock().unwrap().pop_front() {
+                    Some(Captured::Frame { frame, .. }) => Captured::Frame { frame, at: now },
+                    Some(lost) => lost,
+                    None => Captured::Frame { frame: Frame { samples: vec![0; 480], speech: false }, at: now },
+                };
+                on_their_way.push_back((now + *lag.lock().unwrap(), captured));
+                while on_their_way.front().is_some_and(|(arrives, _)| *arrives <= now) {
+                    let (_, captured) = on_their_way.pop_front().expect("one is due");
+                    let lost = matches!(captured, Captured::Lost(_));
+                    if frames.try_send(captured).is_err() && lost {
+                        return;
+                    }
                 }
             }
         });
@@ -481,4 +503,48 @@ async fn a_person_talking_as_the_motors_start_is_heard_their_words_never_become_
         .probe
         .expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { text, .. } if text == "stop"))
         .await;
+}
+
+/// On a busy machine frames reach `audio_io` late: the quiet captured before the motors started,
+/// read after they did, is not the floor their hum is judged by.
+#[tokio::test(start_paused = true)]
+async fn the_motors_hum_is_no_speech_when_the_frames_before_it_are_read_late() {
+    let mut robot = start(FakeStt { takes: Duration::from_millis(10), answer: "I'm a robot." }).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.mic.lag(Duration::from_millis(300));
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    robot.bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    // webrtc-vad calls a loud hum speech; only the floor tells it apart.
+    robot.mic.speak_at(100, 2_000);
+    let heard = robot.probe.collect_for(Duration::from_secs(4)).await;
+    assert!(
+        !heard.iter().any(|e| matches!(e.event, Event::UtteranceRecorded { .. })),
+        "the hum is the robot's own: {heard:?}"
+    );
+}
+
+/// On a busy machine frames reach `audio_io` late: the robot's echo is judged against what the
+/// speaker played when it was captured, not when it is read.
+#[tokio::test(start_paused = true)]
+async fn the_robots_echo_read_late_is_still_its_own() {
+    let played = EchoReference::default();
+    let mut robot =
+        start_playing(config(), FakeStt { takes: Duration::from_millis(10), answer: "a long story" }, played.clone())
+            .await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    robot.mic.lag(Duration::from_millis(700));
+    let reply = Speech { text: "Let me tell you a long story.".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    played.playing(vec![0.8; 16_000]);
+    robot.mic.speak_at(33, 9_800);
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    played.stopped();
+    robot.bus.publish(Source::Tts, Event::SpeechFinished(reply));
+    let heard = robot.probe.collect_for(Duration::from_secs(4)).await;
+    assert!(
+        !heard.iter().any(|e| matches!(e.event, Event::BargeIn | Event::UtteranceRecorded { .. })),
+        "its own voice, however late it is read: {heard:?}"
+    );
 }

@@ -81,13 +81,14 @@ async fn capture() {
     let mut frames = Vec::new();
     while frames.len() < 40 {
         match tokio::time::timeout(Duration::from_secs(5), stream.recv()).await.expect("frames arrive") {
-            Some(Captured::Frame(frame)) => frames.push(frame),
+            Some(Captured::Frame { frame, at }) => frames.push((frame, at)),
             other => panic!("the capture stopped: {other:?}"),
         }
     }
-    assert!(frames.iter().all(|frame| frame.samples.len() == 480), "30 ms frames at 16 kHz");
+    assert!(frames.iter().all(|(frame, _)| frame.samples.len() == 480), "30 ms frames at 16 kHz");
+    assert!(frames.windows(2).all(|pair| pair[0].1 <= pair[1].1), "each frame captured after the one before");
     // Past the resampler's start-up delay, the tone comes through at its level.
-    let samples: Vec<i16> = frames[10..30].iter().flat_map(|frame| frame.samples.iter().copied()).collect();
+    let samples: Vec<i16> = frames[10..30].iter().flat_map(|(frame, _)| frame.samples.iter().copied()).collect();
     let rms = (samples.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / samples.len() as f64).sqrt();
     assert!((5000.0..6300.0).contains(&rms), "tone RMS {rms:.0}, expected about 5657");
 }

@@ -139,6 +139,8 @@ pub struct RuntimeState {
     /// When `llm_thinking` last became true.
     pub llm_thinking_since: Duration,
     pub moving: bool,
+    /// When `moving` last changed: the motors' sound starts and ends then.
+    pub moving_since: Duration,
     pub buzzer_active: bool,
     /// End of the wake window, if one was opened.
     pub wake_until: Option<Duration>,
@@ -262,7 +264,7 @@ impl RuntimeState {
                     self.set_mode(AudioMode::Engaged, now);
                 }
             }
-            Event::MotionChanged { moving } => self.moving = *moving,
+            Event::MotionChanged { moving } => self.set_moving(*moving, now),
             Event::BuzzerChanged { active } => self.buzzer_active = *active,
             Event::ActorFailed { child, .. } => self.child_failed(*child, now),
             Event::DegradedEntered { mode } => {
@@ -322,6 +324,13 @@ impl RuntimeState {
     }
 
     /// Clears what a failed child owned: its work has ended with it.
+    fn set_moving(&mut self, moving: bool, now: Duration) {
+        if moving != self.moving {
+            self.moving = moving;
+            self.moving_since = now;
+        }
+    }
+
     fn child_failed(&mut self, child: Source, now: Duration) {
         match child {
             Source::Vision => {
@@ -338,7 +347,7 @@ impl RuntimeState {
                 self.end_thinking(now);
             }
             Source::Tts => self.end_speaking(now),
-            Source::Motion => self.moving = false,
+            Source::Motion => self.set_moving(false, now),
             Source::Buzzer => self.buzzer_active = false,
             // The last health report stands: a crashed monitor must not clear an under-voltage.
             Source::Health

@@ -245,6 +245,20 @@ async fn turning_wheels_keep_the_mic_open_with_nobody_in_view() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn the_state_knows_since_when_the_wheels_turn_or_stand() {
+    let bus = bus();
+    advance(Duration::from_secs(2)).await;
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    assert_eq!(bus.snapshot().moving_since, Duration::from_secs(2));
+    advance(Duration::from_secs(1)).await;
+    bus.publish(Source::Motion, Event::MotionChanged { moving: true });
+    assert_eq!(bus.snapshot().moving_since, Duration::from_secs(2), "still the same start");
+    bus.publish(Source::Supervisor, Event::ActorFailed { child: Source::Motion, error: "boom".into(), panicked: true });
+    let state = bus.snapshot();
+    assert_eq!((state.moving, state.moving_since), (false, Duration::from_secs(3)), "stopped with its child");
+}
+
+#[tokio::test(start_paused = true)]
 async fn crashed_motion_and_buzzer_children_release_their_mute() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
