@@ -397,7 +397,7 @@ impl Ear {
 
     fn observe(&mut self, delivery: Delivery) {
         if let Delivery::Event(envelope) = delivery
-            && let Event::IdentityObserved(identity) = &envelope.event
+            && let Some(identity) = envelope.observed_identity()
         {
             self.greeter.observe(identity, envelope.since_start());
         }

@@ -6,7 +6,7 @@ use std::time::Duration;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::event::{Event, Source};
+use crate::event::{Event, Identity, Source};
 
 /// Version of the envelope and event JSON; recordings carry it on every line.
 /// Version 2: a decision's command is typed (a motion plan, a beep or a refusal), its trust a name.
@@ -45,5 +45,15 @@ impl Envelope {
     /// Monotonic time since the bus started.
     pub fn since_start(&self) -> Duration {
         Duration::from_micros(self.mono_us)
+    }
+
+    /// Who is in view, if this is the vision child's observation. Trust comes from faces the
+    /// vision child recognised, never from a publisher that says so: an `IdentityObserved` from
+    /// any other source (a console, a forged or replayed event) is no observation.
+    pub fn observed_identity(&self) -> Option<&Identity> {
+        match &self.event {
+            Event::IdentityObserved(identity) if self.source == Source::Vision => Some(identity),
+            _ => None,
+        }
     }
 }

@@ -273,7 +273,8 @@ impl Source {
         Source::ALL.into_iter().find(|source| source.name() == name)
     }
 
-    const ALL: [Source; 15] = [
+    /// Every source, children and others.
+    pub const ALL: [Source; 15] = [
         Source::Vision,
         Source::Range,
         Source::AudioIo,

@@ -216,7 +216,11 @@ impl RuntimeState {
             Event::DistanceMeasured { reading } => {
                 self.range = Some(TimedRange { reading: reading.clone(), at: now });
             }
-            Event::IdentityObserved(identity) => self.observe(identity, now),
+            Event::IdentityObserved(_) => {
+                if let Some(identity) = envelope.observed_identity() {
+                    self.observe(identity, now);
+                }
+            }
             Event::HealthChanged(health) => self.health = health.clone(),
             Event::PartMissing { part, .. } => {
                 self.missing.insert(*part);
@@ -323,7 +327,6 @@ impl RuntimeState {
         }
     }
 
-    /// Clears what a failed child owned: its work has ended with it.
     fn set_moving(&mut self, moving: bool, now: Duration) {
         if moving != self.moving {
             self.moving = moving;
@@ -331,6 +334,7 @@ impl RuntimeState {
         }
     }
 
+    /// Clears what a failed child owned: its work has ended with it.
     fn child_failed(&mut self, child: Source, now: Duration) {
         match child {
             Source::Vision => {

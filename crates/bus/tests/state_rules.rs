@@ -245,6 +245,20 @@ async fn turning_wheels_keep_the_mic_open_with_nobody_in_view() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn only_the_vision_child_says_who_is_in_view() {
+    let bus = bus();
+    for forger in Source::ALL.into_iter().filter(|source| *source != Source::Vision) {
+        bus.publish(forger, seen(Some("mallory"), Trust::Owner));
+        let state = bus.snapshot();
+        assert!(!state.face_present && state.person.is_none() && state.trust == Trust::Unknown, "from {forger}");
+    }
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Owner));
+    assert_eq!(bus.snapshot().trust, Trust::Owner);
+    bus.publish(Source::Console, nobody());
+    assert!(bus.snapshot().face_present, "nor can anyone else say that nobody is there");
+}
+
+#[tokio::test(start_paused = true)]
 async fn the_state_knows_since_when_the_wheels_turn_or_stand() {
     let bus = bus();
     advance(Duration::from_secs(2)).await;

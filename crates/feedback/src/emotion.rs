@@ -86,7 +86,7 @@ impl EmotionCore {
     /// Takes in one event.
     pub fn observe(&mut self, now: Duration, source: Source, event: &Event) {
         match event {
-            Event::IdentityObserved(identity) => {
+            Event::IdentityObserved(identity) if source == Source::Vision => {
                 self.recover(Source::Vision);
                 let seen = identity.face_present.then(|| InView { name: identity.name.clone(), trust: identity.trust });
                 self.see(now, seen, identity.held());
@@ -264,6 +264,16 @@ mod tests {
         core.observe(S(30), Source::Vision, &seen(None, Trust::Unknown));
         core.observe(S(31), Source::Vision, &held());
         assert_eq!(core.emotion(S(31)), Emotion::Suspicious);
+    }
+
+    #[test]
+    fn a_face_reported_by_anyone_but_vision_is_not_seen() {
+        let mut core = EmotionCore::new(rules(), S(0));
+        core.observe(S(1), Source::Console, &seen(Some("mallory"), Trust::Owner));
+        assert_eq!(core.in_view(), None);
+        core.observe(S(2), Source::Vision, &seen(Some("anna"), Trust::Friend));
+        core.observe(S(3), Source::Simulator, &Event::IdentityObserved(Identity::nobody()));
+        assert_eq!(core.in_view(), Some(&InView { name: Some("anna".into()), trust: Trust::Friend }));
     }
 
     fn distance(cm: f32) -> Event {
