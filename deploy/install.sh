@@ -5,7 +5,7 @@
 #
 # Into DIR (default /): the `botronka` user and group, membership of gpio, i2c, video and audio,
 # /usr/local/bin/botronka, the unit, /etc/botronka/botronka.toml (only if missing), the models
-# folder /var/lib/botronka/models, and the venv /opt/botronka/venv with Piper and llama-server
+# folder /var/lib/botronka/models, the console's token /var/lib/botronka/console-token, and the venv /opt/botronka/venv with Piper and llama-server
 # (skipped with --no-venv). Installing into / also enables and (re)starts the service; it is
 # refused on a machine that is not a Raspberry Pi (aarch64) unless --root is given explicitly.
 # Tests run it only against a temporary root.
@@ -58,6 +58,12 @@ else
 fi
 install -d -m 0750 "$(at /var/lib/botronka)" "$(at /var/lib/botronka/models)" "$(at /var/lib/botronka/models/llm)"
 install -m 0644 "$here/gemma3.jinja" "$(at /var/lib/botronka/models/llm/gemma3.jinja)"
+# The web console's login token: made once, readable by the robot's user only
+# (`botronka console-token` prints it).
+token=$(at /var/lib/botronka/console-token)
+if [ ! -e "$token" ]; then
+    (umask 077 && od -An -N32 -tx1 /dev/urandom | tr -d ' \n' > "$token" && echo >> "$token")
+fi
 chown -R "$uid:$gid" "$(at /var/lib/botronka)"
 [ -e "$here/../README.md" ] && install -D -m 0644 "$here/../README.md" "$(at /usr/local/share/doc/botronka/README.md)"
 

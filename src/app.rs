@@ -392,8 +392,8 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
-/// The children in start order: the eleven of [`Source::CHILDREN`], and the live Foxglove view when
-/// enabled. Motion and the range finder are critical, the others degrade.
+/// The children in start order: the eleven of [`Source::CHILDREN`], the console and the live
+/// Foxglove view when enabled. Motion and the range finder are critical, the others degrade.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
@@ -467,6 +467,16 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         .critical()
         .beats_within(settings.supervisor.hung_after()),
     ];
+    if settings.console.enabled {
+        let parts = console_parts(settings, channels, children.iter().map(|child| child.id).collect());
+        children.push(
+            child(settings, Source::Console, move |ctx, s| {
+                let parts = parts();
+                async move { botronka_console::run(ctx, &s.console, parts).await }
+            })
+            .degrades_to(DegradedMode::NoConsole),
+        );
+    }
     if settings.interop.foxglove.enabled {
         let channels = channels.clone();
         children.push(
@@ -478,6 +488,47 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         );
     }
     children
+}
+
+/// What each run of the console child is given: the robot's own capabilities (the people desk,
+/// the bus), the database read only, the panel's renderer, the log and the camera's snapshots.
+fn console_parts(
+    settings: &Settings,
+    channels: &Channels,
+    children: Vec<Source>,
+) -> impl Fn() -> botronka_console::ConsoleParts + Send + Sync + 'static {
+    let token_file = botronka_console::token_path(&settings.paths.data_dir);
+    let (people, camera) = (channels.people.clone(), channels.camera.clone());
+    let people_db = settings.paths.people_db.clone();
+    let snapshot_every_s = settings.perception.vision.snapshot_every_s;
+    let people_timeout = Duration::from_secs_f64(settings.cognition.agent.registration_timeout_s);
+    move || {
+        let people_db = people_db.clone();
+        botronka_console::ConsoleParts {
+            token_file: token_file.clone(),
+            people: people.clone(),
+            list_people: Arc::new(move || {
+                let db = botronka_perception::people::PeopleDb::load(&people_db).map_err(|error| error.to_string())?;
+                Ok(db
+                    .people()
+                    .iter()
+                    .map(|person| botronka_console::Person {
+                        name: person.name.to_string(),
+                        trust: person.trust,
+                        photos: person.samples as usize,
+                    })
+                    .collect())
+            }),
+            screen_png: Arc::new(|screen| {
+                botronka_feedback::render(screen).to_png(3).map_err(|error| error.to_string())
+            }),
+            children: children.clone(),
+            logs: Some(crate::logging::lines()),
+            camera: Some(camera.clone()),
+            snapshot_every_s,
+            people_timeout,
+        }
+    }
 }
 
 /// A child that needs only the settings.
@@ -532,25 +583,28 @@ mod tests {
     }
 
     #[test]
-    fn the_eleven_children_start_in_order_with_motion_and_range_critical() {
+    fn the_eleven_children_start_in_order_with_motion_and_range_critical_then_the_console() {
         let settings = Arc::new(default_settings());
         let children = children_of(&settings);
         let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
-        assert_eq!(ids, Source::CHILDREN);
+        assert_eq!(ids[..11], Source::CHILDREN);
+        assert_eq!(ids[11..], [Source::Console], "the console is on unless turned off");
         for child in &children {
             let critical = matches!(child.id, Source::Motion | Source::Range);
             assert_eq!(child.critical, critical, "{}", child.id);
             assert_eq!(child.degraded.is_none(), critical, "{} has a degraded mode unless critical", child.id);
         }
+        assert_eq!(children[11].degraded, Some(DegradedMode::NoConsole));
     }
 
     #[test]
-    fn the_live_view_is_a_twelfth_child_that_degrades_only_when_enabled() {
+    fn the_console_and_the_live_view_are_children_only_when_enabled() {
         let mut settings = default_settings();
+        settings.console.enabled = false;
+        let ids: Vec<Source> = children_of(&Arc::new(settings.clone())).iter().map(|child| child.id).collect();
+        assert_eq!(ids, Source::CHILDREN);
         settings.interop.foxglove.enabled = true;
         let children = children_of(&Arc::new(settings));
-        let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
-        assert_eq!(ids[..11], Source::CHILDREN);
         let live = &children[11];
         assert_eq!((live.id, live.critical, live.degraded), (Source::Foxglove, false, Some(DegradedMode::NoLiveView)));
         assert_eq!(children.len(), 12);

@@ -108,12 +108,20 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
+    /// Print the web console's login token (`paths.data_dir/console-token`), creating it when missing.
+    ConsoleToken,
     /// Set every motor pin low, whatever state the robot was left in (systemd's ExecStopPost).
     SafeStop {
         /// Act on the simulator's GPIO state file (`sim.gpio_state_file`) instead of the real pins.
         #[arg(long)]
         sim: bool,
     },
+}
+
+fn console_token(settings: &Settings) -> anyhow::Result<ExitCode> {
+    let token = botronka_console::auth::load_or_create_token(&botronka_console::token_path(&settings.paths.data_dir))?;
+    crate::output::print_stdout(&format!("{token}\n"));
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Parses the command line, runs the command, and returns its exit code.
@@ -145,6 +153,7 @@ pub fn main() -> ExitCode {
         Command::Run => run_robot(Arc::clone(&settings), cli.record.as_deref()),
         Command::SafeStop { sim } => safe_stop(&settings, &[], sim),
         Command::Faces { out } => faces(&out),
+        Command::ConsoleToken => console_token(&settings),
         Command::People { db, command } => crate::people_cli::run(&settings, db, command),
         Command::Listen { files, json } => crate::listen_cli::run(&settings, &files, json),
         Command::Replay { file } => crate::replay::main(&settings, &file),

@@ -19,6 +19,7 @@ use botronka_actuation::ActuationConfig;
 use botronka_audio::AudioConfig;
 use botronka_bus::config::{Checker, ConfigIssue, Paths, Validate};
 use botronka_cognition::CognitionConfig;
+use botronka_console::ConsoleConfig;
 use botronka_feedback::FeedbackConfig;
 use botronka_foxglove::FoxgloveConfig;
 use botronka_hal::sim::SimConfig;
@@ -48,6 +49,7 @@ pub struct Settings {
     pub actuation: ActuationConfig,
     pub feedback: FeedbackConfig,
     pub interop: InteropConfig,
+    pub console: ConsoleConfig,
     pub sim: SimConfig,
 }
 
@@ -101,6 +103,7 @@ impl Validate for Settings {
         check.section("actuation", &self.actuation);
         check.section("feedback", &self.feedback);
         check.section("interop.foxglove", &self.interop.foxglove);
+        check.section("console", &self.console);
         check.section("sim", &self.sim);
         self.check_across_sections(check);
     }

@@ -104,6 +104,11 @@ fn install_sh_sets_up_a_root_and_keeps_the_robots_own_configuration() {
         .expect("uid");
     use std::os::unix::fs::MetadataExt as _;
     assert_eq!(std::fs::metadata(at("/var/lib/botronka/models")).expect("models").uid(), uid);
+    let token_file = at("/var/lib/botronka/console-token");
+    let token = std::fs::read_to_string(&token_file).expect("the console's token");
+    assert_eq!(botronka_console::auth::parse_token(&token).map(|token| token.len()), Ok(64), "{token:?}");
+    let made = std::fs::metadata(&token_file).expect("token");
+    assert_eq!((made.mode() & 0o777, made.uid()), (0o600, uid), "the robot's user alone reads it");
     let installed = Command::new(at("/usr/local/bin/botronka")).arg("--version").output().expect("runs");
     assert!(installed.status.success());
 
@@ -116,6 +121,7 @@ fn install_sh_sets_up_a_root_and_keeps_the_robots_own_configuration() {
         "[log]\nfilter = \"debug\"\n"
     );
     assert_eq!(std::fs::read_to_string(at("/etc/passwd")).expect("passwd"), passwd, "the user is created once");
+    assert_eq!(std::fs::read_to_string(&token_file).expect("kept"), token, "the token is made once");
 }
 
 #[test]

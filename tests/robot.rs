@@ -164,6 +164,24 @@ fn sim_rejects_a_malformed_scenario_naming_the_line() {
 }
 
 #[test]
+fn console_token_prints_the_token_it_made_once() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let token = || {
+        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+            .args(["--config", &path("test.toml"), "console-token"])
+            .env("BOTRONKA__PATHS__DATA_DIR", dir.path())
+            .output()
+            .expect("botronka runs");
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).expect("text")
+    };
+    let first = token();
+    assert_eq!(first.trim().len(), 64, "{first:?}");
+    assert_eq!(token(), first, "the same token every time");
+    assert_eq!(std::fs::read_to_string(dir.path().join("console-token")).expect("kept"), first);
+}
+
+#[test]
 fn check_config_with_an_unknown_key_exits_78_and_names_it() {
     let dir = tempfile::tempdir().expect("temp dir");
     let config = dir.path().join("botronka.toml");

@@ -107,8 +107,10 @@ enum Task {
 
 /// Debian packages the build and the real-engine tests need: OpenCV and clang for the `opencv` face
 /// backend (which `--all-features` builds), cmake for whisper.cpp, ALSA for cpal (and `aplay`),
-/// espeak-ng and sox for real speech.
+/// espeak-ng and sox for real speech, chromium and its WebDriver for the console's browser tests.
 const APT_PACKAGES: &[&str] = &[
+    "chromium",
+    "chromium-driver",
     "g++",
     "python3-venv",
     "libopencv-dev",
@@ -163,11 +165,22 @@ fn main() -> anyhow::Result<()> {
     match cli.task {
         Task::Sim { yes, args } => {
             let env = prepare(&root, yes, &mut phases)?;
-            let mut command = cargo(&env);
-            command.args(["run", "--release", "--quiet", "--bin", "botronka", "--", "sim"]).args(args);
+            let botronka = || {
+                let mut command = cargo(&env);
+                command.args(["run", "--release", "--quiet", "--bin", "botronka", "--"]);
+                // The simulator's state (the console's token) in the cache, not the robot's folder.
+                if std::env::var_os("BOTRONKA__PATHS__DATA_DIR").is_none() {
+                    command.env("BOTRONKA__PATHS__DATA_DIR", env.target_dir.join("sim-data"));
+                }
+                command
+            };
+            let token = run_output(botronka().arg("console-token"))?;
+            eprintln!("xtask: the console is at http://127.0.0.1:8080, its token {}", token.trim());
+            let mut command = botronka();
+            command.arg("sim").args(args);
             // The simulated robot thinks with the real llama-server and model from the cached venv,
             // hears with the real VAD and whisper, and speaks with Piper, unless the caller
-            // configured otherwise; it serves the live Foxglove view on loopback.
+            // configured otherwise; it serves the console and the live Foxglove view on loopback.
             let engines = [
                 ("BOTRONKA__INTEROP__FOXGLOVE__ENABLED", Some("true".to_owned())),
                 ("BOTRONKA__COGNITION__LLM__SERVER__SPAWN", Some("true".to_owned())),
@@ -344,6 +357,9 @@ fn soak(env: &Env, minutes: u32, seed: u64) -> anyhow::Result<()> {
         .args(["soak", "--minutes", &minutes, "--seed", &seed])
         .env("BOTRONKA__COGNITION__LLM__ENABLED", "false")
         .env("BOTRONKA__LOG__FILTER", "error")
+        // The console runs as on the robot, on a free port, its token in the build's folder.
+        .env("BOTRONKA__CONSOLE__PORT", "0")
+        .env("BOTRONKA__PATHS__DATA_DIR", env.target_dir.join("soak-data"))
         // The injected crashes are panics: their messages, not a backtrace each.
         .env("RUST_BACKTRACE", "0"))
 }
@@ -514,6 +530,16 @@ fn run(command: &mut Command) -> anyhow::Result<()> {
         bail!("{shown} failed ({status})");
     }
     Ok(())
+}
+
+/// Runs `command` and returns what it printed on stdout.
+fn run_output(command: &mut Command) -> anyhow::Result<String> {
+    let shown = format!("{command:?}");
+    let out = command.stderr(Stdio::inherit()).output().with_context(|| format!("cannot start {shown}"))?;
+    if !out.status.success() {
+        bail!("{shown} failed ({})", out.status);
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
 /// Runs a `cargo test`, passing its output through, and returns the number of tests that passed.

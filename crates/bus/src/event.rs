@@ -321,6 +321,8 @@ pub enum DegradedMode {
     NoHealth,
     /// The live Foxglove view is down: nobody can watch it live.
     NoLiveView,
+    /// The web console is down: nobody can watch or stop the robot from a browser.
+    NoConsole,
 }
 
 impl DegradedMode {
@@ -335,6 +337,7 @@ impl DegradedMode {
             DegradedMode::NoLlm => "no LLM: the fast path answers alone",
             DegradedMode::NoHealth => "no health monitor: power and temperature are not watched",
             DegradedMode::NoLiveView => "no live view: Foxglove cannot connect",
+            DegradedMode::NoConsole => "no console: the web console is not served",
         }
     }
 }

@@ -1,0 +1,258 @@
+//! The console's pages, rendered on the robot (maud); `assets/console.js` keeps them live.
+
+use std::sync::Arc;
+
+use botronka_bus::{RuntimeState, Trust};
+use maud::{DOCTYPE, Markup, PreEscaped, html};
+
+use crate::live::LiveView;
+use crate::{Line, Person};
+
+const STYLE: &str = include_str!("../assets/console.css");
+
+fn page(title: &str, csrf: Option<&str>, body: Markup) -> Markup {
+    html! {
+        (DOCTYPE)
+        html lang="en" {
+            head {
+                meta charset="utf-8";
+                meta name="viewport" content="width=device-width, initial-scale=1";
+                title { "Botronka · " (title) }
+                style { (PreEscaped(STYLE)) }
+            }
+            body {
+                @if let Some(csrf) = csrf {
+                    nav {
+                        strong { "Botronka" }
+                        a href="/" { "Live" }
+                        a href="/camera" { "Camera" }
+                        a href="/people" { "People" }
+                        a href="/events" { "Events" }
+                        a href="/logs" { "Logs" }
+                        form method="post" action="/logout" class="logout" {
+                            input type="hidden" name="csrf" value=(csrf);
+                            button type="submit" { "Log out" }
+                        }
+                    }
+                }
+                main data-csrf=[csrf] { (body) }
+                @if csrf.is_some() {
+                    script src="/console.js" {}
+                }
+            }
+        }
+    }
+}
+
+pub(crate) fn login(problem: Option<&str>) -> Markup {
+    page(
+        "Log in",
+        None,
+        html! {
+            h1 { "Botronka console" }
+            p { "Enter the console's token (on the robot: " code { "botronka console-token" } ")." }
+            @if let Some(problem) = problem {
+                p.problem role="alert" { (problem) }
+            }
+            form method="post" action="/login" {
+                input type="password" name="token" id="token" autocomplete="current-password" required autofocus;
+                button type="submit" id="login" { "Log in" }
+            }
+        },
+    )
+}
+
+fn stop_button(csrf: &str) -> Markup {
+    html! {
+        form method="post" action="/stop" id="stop-form" {
+            input type="hidden" name="csrf" value=(csrf);
+            button type="submit" id="stop" class="stop" { "STOP" }
+        }
+        p id="stop-status" aria-live="polite" {}
+    }
+}
+
+pub(crate) fn live(csrf: &str, view: &LiveView) -> Markup {
+    let yes_no = |on: bool| if on { "yes" } else { "no" };
+    page(
+        "Live",
+        Some(csrf),
+        html! {
+            div.live data-page="live" {
+                section.face {
+                    img id="oled" src={ "/display.png?screen=" (view.screen) } alt="the OLED face" width="384" height="192";
+                    p { span data-field="emotion" { (view.emotion) } " · " span data-field="subtitle" { (view.subtitle) } }
+                    p { "Mic " span data-field="mic_on" { (if view.mic_on { "open" } else { "closed" }) } }
+                }
+                section { (stop_button(csrf)) }
+                section {
+                    h2 { "Now" }
+                    dl {
+                        dt { "In view" } dd data-field="in_view" { (in_view(view)) }
+                        dt { "Conversation" } dd data-field="mode" { (view.mode) }
+                        dt { "Listening" } dd data-field="listening" { (yes_no(view.listening)) }
+                        dt { "Speaking" } dd data-field="speaking" { (yes_no(view.speaking)) }
+                        dt { "Thinking" } dd data-field="thinking" { (yes_no(view.thinking)) }
+                        dt { "Wheels" } dd data-field="moving" { (if view.moving { "moving" } else { "still" }) }
+                        dt { "Front distance" } dd data-field="range" { (view.range) }
+                        dt { "Health" } dd data-field="health" { (joined(&view.health, "fine")) }
+                        dt { "Degraded" } dd data-field="degraded" { (joined(&view.degraded, "none")) }
+                    }
+                }
+                section {
+                    h2 { "Children" }
+                    table id="children" {
+                        thead { tr { th { "child" } th { "running" } th { "restarts" } th { "last failure" } } }
+                        tbody {
+                            @for child in &view.children {
+                                tr {
+                                    td { (child.name) }
+                                    td { (yes_no(child.row.running)) }
+                                    td { (child.row.restarts) }
+                                    td { (child.row.failure.as_deref().unwrap_or("")) }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        },
+    )
+}
+
+/// Who is in view, as the Live page words it (the script words it the same way).
+pub(crate) fn in_view(view: &LiveView) -> String {
+    match (&view.in_view.person, view.in_view.face) {
+        (Some(person), _) => format!("{person} ({})", view.in_view.trust),
+        (None, true) => format!("someone ({})", view.in_view.trust),
+        (None, false) => "nobody".to_owned(),
+    }
+}
+
+fn joined(items: &[String], none: &str) -> String {
+    if items.is_empty() { none.to_owned() } else { items.join("; ") }
+}
+
+fn trust_options(options: &[Trust], selected: Trust) -> Markup {
+    html! {
+        @for trust in options {
+            option value=(trust) selected[*trust == selected] { (trust) }
+        }
+    }
+}
+
+pub(crate) fn people(
+    csrf: &str,
+    listed: Result<Vec<Person>, String>,
+    state: &RuntimeState,
+    notice: Option<&str>,
+) -> Markup {
+    let one_stranger = state.face_present && state.person.is_none() && state.faces_in_view <= 1;
+    page(
+        "People",
+        Some(csrf),
+        html! {
+            h1 { "People" }
+            @if let Some(notice) = notice {
+                p.notice id="notice" role="status" { (notice) }
+            }
+            @match listed {
+                Err(problem) => p.problem { "The people database cannot be read: " (problem) },
+                Ok(people) if people.is_empty() => p { "Nobody is known yet." },
+                Ok(people) => table id="people" {
+                    thead { tr { th { "name" } th { "trust" } th { "photos" } th { "change trust" } th {} } }
+                    tbody {
+                        @for person in &people {
+                            tr data-person=(person.name) {
+                                td { (person.name) }
+                                td.trust { (person.trust) }
+                                td { (person.photos) }
+                                td {
+                                    form method="post" action="/people/trust" {
+                                        input type="hidden" name="csrf" value=(csrf);
+                                        input type="hidden" name="name" value=(person.name);
+                                        select name="trust" { (trust_options(&[Trust::Guest, Trust::Friend, Trust::Owner], person.trust)) }
+                                        button type="submit" { "Set" }
+                                    }
+                                }
+                                td {
+                                    form method="post" action="/people/forget" data-confirm={ "Forget " (person.name) "?" } {
+                                        input type="hidden" name="csrf" value=(csrf);
+                                        input type="hidden" name="name" value=(person.name);
+                                        button type="submit" { "Forget" }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                },
+            }
+            p.hint { "The last OWNER stays: promote someone else first." }
+            h2 { "Enrol the face in view" }
+            @if one_stranger {
+                form method="post" action="/people/enrol" data-confirm="Enrol the face in view under this name?" {
+                    input type="hidden" name="csrf" value=(csrf);
+                    label { "Name " input type="text" name="name" required maxlength="62"; }
+                    select name="trust" { (trust_options(&[Trust::Guest, Trust::Friend], Trust::Guest)) }
+                    button type="submit" { "Enrol" }
+                }
+            } @else {
+                p { "Enrolling needs exactly one unknown face in view." }
+            }
+        },
+    )
+}
+
+pub(crate) fn camera(csrf: &str, on: bool, every_s: f64) -> Markup {
+    page(
+        "Camera",
+        Some(csrf),
+        html! {
+            h1 { "Camera" }
+            @if on {
+                p.indicator id="camera-on" { "● Camera snapshots are on: one every " (every_s) " s while this page is open." }
+                div.camera data-page="camera" {
+                    img id="snapshot" alt="the newest camera snapshot";
+                    svg id="boxes" {}
+                }
+            } @else {
+                p id="camera-off" { "Camera snapshots are off (" code { "[perception.vision] snapshot_every_s" } " = 0)." }
+            }
+        },
+    )
+}
+
+pub(crate) fn events(csrf: &str, kind: Option<&str>, recent: &[Arc<Line>]) -> Markup {
+    page(
+        "Events",
+        Some(csrf),
+        html! {
+            h1 { "Events" }
+            form method="get" action="/events" {
+                label { "Kind " select name="kind" {
+                    option value="" selected[kind.is_none()] { "every kind" }
+                    @for name in botronka_bus::Event::TYPE_NAMES {
+                        option value=(name) selected[kind == Some(*name)] { (name) }
+                    }
+                } }
+                button type="submit" { "Show" }
+            }
+            table id="lines" data-page="events" data-stream={ "/events/stream" @if let Some(kind) = kind { "?kind=" (kind) } } {
+                tbody { @for line in recent { tr { td { code { (line.json) } } } } }
+            }
+        },
+    )
+}
+
+pub(crate) fn logs(csrf: &str, recent: &[Arc<Line>]) -> Markup {
+    page(
+        "Logs",
+        Some(csrf),
+        html! {
+            h1 { "Log" }
+            table id="lines" data-page="logs" data-stream="/logs/stream" {
+                tbody { @for line in recent { tr class=(line.kind) { td { code { (line.json) } } } } }
+            }
+        },
+    )
+}
