@@ -264,16 +264,10 @@ async fn set_trust(
     headers: HeaderMap,
     body: Bytes,
 ) -> Response {
-    let change = checked_form(&session, &headers, &body, &["name", "trust"]).and_then(|form| {
-        Ok(PeopleChange::SetTrust {
-            name: form.name("name").map_err(bad_form)?,
-            trust: form.trust("trust", &SETTABLE).map_err(bad_form)?,
-        })
-    });
-    match change {
-        Ok(change) => ask(&app, &session, change).await,
-        Err(response) => response,
-    }
+    change_people(&app, &session, &headers, &body, &["name", "trust"], |form| {
+        Ok(PeopleChange::SetTrust { name: form.name("name")?, trust: form.trust("trust", &SETTABLE)? })
+    })
+    .await
 }
 
 async fn forget(
@@ -282,12 +276,10 @@ async fn forget(
     headers: HeaderMap,
     body: Bytes,
 ) -> Response {
-    let change = checked_form(&session, &headers, &body, &["name"])
-        .and_then(|form| Ok(PeopleChange::Forget { name: form.name("name").map_err(bad_form)? }));
-    match change {
-        Ok(change) => ask(&app, &session, change).await,
-        Err(response) => response,
-    }
+    change_people(&app, &session, &headers, &body, &["name"], |form| {
+        Ok(PeopleChange::Forget { name: form.name("name")? })
+    })
+    .await
 }
 
 async fn enrol(
@@ -296,15 +288,24 @@ async fn enrol(
     headers: HeaderMap,
     body: Bytes,
 ) -> Response {
-    let change = checked_form(&session, &headers, &body, &["name", "trust"]).and_then(|form| {
-        Ok(PeopleChange::Register {
-            name: form.name("name").map_err(bad_form)?,
-            trust: form.trust("trust", &ENROLLABLE).map_err(bad_form)?,
-            introduced_at_ms: None,
-        })
-    });
-    match change {
-        Ok(change) => ask(&app, &session, change).await,
+    change_people(&app, &session, &headers, &body, &["name", "trust"], |form| {
+        let (name, trust) = (form.name("name")?, form.trust("trust", &ENROLLABLE)?);
+        Ok(PeopleChange::Register { name, trust, introduced_at_ms: None })
+    })
+    .await
+}
+
+/// The change a session's form (`fields` and its CSRF token) asks for, asked of the desk.
+async fn change_people(
+    app: &App,
+    session: &LoggedIn,
+    headers: &HeaderMap,
+    body: &[u8],
+    fields: &[&str],
+    change: impl FnOnce(&Form) -> Result<PeopleChange, FormError>,
+) -> Response {
+    match checked_form(session, headers, body, fields).and_then(|form| change(&form).map_err(bad_form)) {
+        Ok(change) => ask(app, session, change).await,
         Err(response) => response,
     }
 }
