@@ -991,7 +991,7 @@ mod real_llm {
 mod real_faces {
     use super::*;
 
-    fn fixtures() -> PathBuf {
+    pub(super) fn fixtures() -> PathBuf {
         let dir = std::env::var_os("BOTRONKA_FIXTURES")
             .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/faces"), PathBuf::from);
         assert!(dir.is_dir(), "real engine missing: the fixture photos {} (set BOTRONKA_FIXTURES)", dir.display());
@@ -1606,5 +1606,201 @@ mod whole_robot {
 
         let replayed = botronka::replay::replay(&settings, &recording);
         assert_eq!(replayed.divergence, None, "{}", replayed.render());
+    }
+}
+
+/// The console in Debian's chromium, driven through chromedriver, against the simulator with the
+/// photo camera: logging in, the face turning GREETING, STOP while the wheels turn, the camera's
+/// boxed face, promoting a person. With `BOTRONKA_SCREENSHOTS=DIR` each page is saved there as a
+/// PNG (`docs/console` holds the README's).
+mod console_in_a_browser {
+    use std::time::Duration;
+
+    use botronka_bus::{Envelope, Event, Source};
+    use fantoccini::{Client, ClientBuilder, Locator};
+
+    use super::*;
+
+    const TOKEN: &str = "c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00";
+    /// Generous for a busy machine: the browser waits for what it expects, never for a fixed time.
+    const WAIT: Duration = Duration::from_secs(40);
+
+    /// chromedriver, stopped with the test.
+    struct Driver(std::process::Child);
+
+    impl Drop for Driver {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+
+    fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0").expect("a free port").local_addr().expect("bound").port()
+    }
+
+    /// Headless chromium through chromedriver.
+    async fn browser() -> (Driver, Client) {
+        let port = free_port();
+        let driver = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("real engine missing: chromedriver (cargo xtask test installs chromium-driver)");
+        let driver = Driver(driver);
+        let mut capabilities = serde_json::Map::new();
+        let arguments =
+            ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1280,1000"];
+        capabilities.insert("goog:chromeOptions".into(), serde_json::json!({ "args": arguments }));
+        for _ in 0..100 {
+            let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+            let client = ClientBuilder::new(connector)
+                .capabilities(capabilities.clone())
+                .connect(&format!("http://127.0.0.1:{port}"))
+                .await;
+            if let Ok(client) = client {
+                return (driver, client);
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        panic!("chromedriver on port {port} did not start chromium");
+    }
+
+    /// Waits until `css`'s text is `wanted`.
+    async fn until_text(client: &Client, css: &str, wanted: &str) {
+        let mut last = String::new();
+        let waited = tokio::time::timeout(WAIT, async {
+            loop {
+                if let Ok(element) = client.find(Locator::Css(css)).await {
+                    last = element.text().await.unwrap_or_default();
+                    if last.contains(wanted) {
+                        return;
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        })
+        .await;
+        assert!(waited.is_ok(), "{css} never showed {wanted:?} (last {last:?})");
+    }
+
+    async fn screenshot(client: &Client, name: &str) {
+        if let Some(dir) = std::env::var_os("BOTRONKA_SCREENSHOTS") {
+            let png = client.screenshot().await.expect("a screenshot");
+            std::fs::create_dir_all(&dir).expect("the screenshots' folder");
+            std::fs::write(Path::new(&dir).join(format!("{name}.png")), png).expect("saved");
+        }
+    }
+
+    const SCENARIO: &str = "duration 120 s
+known \"obama\" as owner
+known \"biden\" as guest
+at 12 s: person \"obama\" appears
+at 22 s: command \"move forward for twenty seconds\" as owner
+expect by 20 s: recognized \"obama\"
+";
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real engine: cargo xtask test"]
+    async fn a_person_watches_stops_and_manages_the_robot_from_chromium() {
+        // The console's own lines, for its Logs page (the other tests log nothing).
+        botronka::logging::init(botronka::settings::LogFormat::Human, "warn,botronka_console=info");
+        let (_driver, client) = browser().await;
+        let data_dir = tempfile::tempdir().expect("temp dir");
+        std::fs::write(data_dir.path().join("console-token"), format!("{TOKEN}\n")).expect("token");
+        let recording = data_dir.path().join("run.jsonl");
+        let mut settings = settings().as_ref().clone();
+        let port = free_port();
+        settings.console.enabled = true;
+        settings.console.port = port;
+        settings.paths.data_dir = data_dir.path().to_owned();
+        settings.sim.camera = "photos".into();
+        settings.sim.fixtures_dir = real_faces::fixtures().display().to_string();
+        settings.paths.models_dir = common::engine("BOTRONKA_MODELS").into();
+        settings.perception.vision.snapshot_every_s = 0.5;
+        settings.actuation.motion.max_drive_s = 20.0;
+        let scenario = Scenario::parse("console", SCENARIO).expect("parses");
+        let interrupt = CancellationToken::new();
+        let (stop_sim, record) = (interrupt.clone(), recording.clone());
+        let simulation = tokio::spawn(async move {
+            sim::run(Arc::new(settings), &scenario, Some(&record), stop_sim).await.expect("runs")
+        });
+        let console = format!("http://127.0.0.1:{port}");
+        let up = tokio::time::timeout(WAIT, async {
+            while tokio::net::TcpStream::connect(("127.0.0.1", port)).await.is_err() {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        });
+        up.await.expect("the console serves");
+
+        // A wrong token is refused; the right one opens the Live page.
+        client.goto(&format!("{console}/people")).await.expect("opens");
+        client
+            .find(Locator::Css("#token"))
+            .await
+            .expect("the login page")
+            .send_keys("not-the-token")
+            .await
+            .expect("typed");
+        client.find(Locator::Css("#login")).await.expect("button").click().await.expect("clicked");
+        until_text(&client, ".problem", "That is not the console").await;
+        screenshot(&client, "login").await;
+        client.find(Locator::Css("#token")).await.expect("the login page").send_keys(TOKEN).await.expect("typed");
+        client.find(Locator::Css("#login")).await.expect("button").click().await.expect("clicked");
+        until_text(&client, "[data-field=mode]", "").await;
+
+        // The owner appears: the face greets them, live.
+        until_text(&client, "[data-field=emotion]", "GREETING").await;
+        until_text(&client, "[data-field=in_view]", "Obama (OWNER)").await;
+        screenshot(&client, "live").await;
+
+        // The owner's command turns the wheels; STOP stops them.
+        until_text(&client, "[data-field=moving]", "moving").await;
+        client.find(Locator::Css("#stop")).await.expect("STOP").click().await.expect("clicked");
+        until_text(&client, "[data-field=moving]", "still").await;
+        until_text(&client, "#stop-status", "Stop sent").await;
+
+        // The camera page shows the owner's face boxed, named and trusted.
+        client.goto(&format!("{console}/camera")).await.expect("opens");
+        until_text(&client, "#boxes", "Obama OWNER").await;
+        screenshot(&client, "camera").await;
+
+        // Promoting the guest changes the database.
+        client.goto(&format!("{console}/people")).await.expect("opens");
+        let row = client.find(Locator::Css("tr[data-person=Biden]")).await.expect("Biden is listed");
+        row.find(Locator::Css("select")).await.expect("a trust menu").select_by_value("FRIEND").await.expect("chosen");
+        row.find(Locator::Css("button")).await.expect("Set").click().await.expect("clicked");
+        until_text(&client, "#notice", "Biden is FRIEND now.").await;
+        until_text(&client, "tr[data-person=Biden] .trust", "FRIEND").await;
+        screenshot(&client, "people").await;
+
+        client.goto(&format!("{console}/events")).await.expect("opens");
+        until_text(&client, "#lines", "distance_measured").await;
+        screenshot(&client, "events").await;
+        client.goto(&format!("{console}/logs")).await.expect("opens");
+        until_text(&client, "#lines", "console: STOP").await;
+        screenshot(&client, "logs").await;
+        client.close().await.expect("closed");
+
+        interrupt.cancel();
+        let report = simulation.await.expect("the simulation ends");
+        assert!(report.passed(), "{}", report.render());
+        let envelopes: Vec<Envelope> = botronka_bus::read_recording(&recording).expect("reads back");
+        let stop = envelopes
+            .iter()
+            .find(|e| e.source == Source::Console && matches!(e.event, Event::Stop { .. }))
+            .expect("the console's STOP is on the bus");
+        let stopped = envelopes
+            .iter()
+            .find(|e| e.seq > stop.seq && matches!(e.event, Event::MotionChanged { moving: false }))
+            .expect("the wheels stopped after it");
+        let planned_end = Duration::from_secs(22 + 20);
+        assert!(stopped.since_start() < planned_end, "stopped by STOP, not by the plan's end: {stopped:?}");
+        let promoted = envelopes.iter().any(|e| {
+            matches!(&e.event, Event::PeopleAnswered(answer)
+                if matches!(&answer.outcome, botronka_bus::people::PeopleOutcome::Done { name, trust: Some(botronka_bus::Trust::Friend) } if name.as_str() == "Biden"))
+        });
+        assert!(promoted, "perception made Biden a FRIEND");
     }
 }

@@ -119,27 +119,26 @@ function camera() {
 function lines(table) {
   const body = table.querySelector("tbody");
   const stream = new EventSource(table.dataset.stream);
-  const add = (value, kind) => {
-    const row = document.createElement("tr");
+  const add = (cells, kind) => {
+    const row = body.insertRow(0);
     if (kind) row.className = kind;
-    const td = document.createElement("td");
-    const code = document.createElement("code");
-    code.textContent = value;
-    td.appendChild(code);
-    row.appendChild(td);
-    body.appendChild(row);
-    while (body.rows.length > 200) body.deleteRow(0);
+    cells.forEach((value, index) => {
+      const td = row.insertCell();
+      if (index === 3) {
+        const code = document.createElement("code");
+        code.textContent = value;
+        td.appendChild(code);
+      } else {
+        td.textContent = value;
+      }
+    });
+    while (body.rows.length > 200) body.deleteRow(-1);
   };
   stream.addEventListener("line", (message) => {
-    let kind = "";
-    try {
-      kind = (JSON.parse(message.data).level || "").toLowerCase();
-    } catch (error) {
-      kind = "";
-    }
-    add(message.data, kind);
+    const line = JSON.parse(message.data);
+    add([line.at, line.kind, line.origin, line.what], line.kind);
   });
-  stream.addEventListener("missed", (message) => add(`… ${message.data} lines missed (this page fell behind)`, "warn"));
+  stream.addEventListener("missed", (message) => add(["", "missed", "", `${message.data} lines (this page fell behind)`], "warn"));
 }
 
 const page = document.querySelector("[data-page]");

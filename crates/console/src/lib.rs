@@ -131,11 +131,27 @@ const STREAM_BACKLOG: usize = 256;
 const CAMERA_INTEREST: Duration = Duration::from_secs(3);
 
 /// One line of the Events or Logs page, serialised once for every stream.
-#[derive(Debug)]
+#[derive(Debug, Serialize)]
 pub(crate) struct Line {
+    /// When: seconds since the robot started, or the log's UTC time of day.
+    pub at: String,
     /// The event kind, or the log level.
     pub kind: String,
+    /// The publisher, or the log's target.
+    pub origin: String,
+    /// The event as JSON, or the log message.
+    pub what: String,
+    /// All of it as JSON, for the streams.
+    #[serde(skip)]
     pub json: String,
+}
+
+impl Line {
+    fn new(at: String, kind: String, origin: String, what: String) -> Line {
+        let mut line = Line { at, kind, origin, what, json: String::new() };
+        line.json = serde_json::to_string(&line).unwrap_or_default();
+        line
+    }
 }
 
 /// What the handlers share.
@@ -199,14 +215,24 @@ impl Console {
     }
 
     fn log_line(&self, line: &LogLine) {
-        let json = serde_json::json!({
-            "level": format!("{:?}", line.level).to_uppercase(),
-            "target": line.target,
-            "message": line.message,
-            "time_ns": line.time_ns,
-        });
-        let kind = format!("{:?}", line.level).to_lowercase();
-        Console::keep(&self.recent_logs, &self.logs, Line { kind, json: json.to_string() });
+        let of_day = line.time_ns / 1_000_000 % 86_400_000;
+        let at = format!(
+            "{:02}:{:02}:{:02}.{:03}",
+            of_day / 3_600_000,
+            of_day / 60_000 % 60,
+            of_day / 1000 % 60,
+            of_day % 1000
+        );
+        let level = format!("{:?}", line.level).to_lowercase();
+        let line = Line::new(at, level, line.target.clone(), line.message.clone());
+        Console::keep(&self.recent_logs, &self.logs, line);
+    }
+
+    fn event_line(&self, envelope: &botronka_bus::Envelope) {
+        let what = serde_json::to_string(&envelope.event).unwrap_or_default();
+        let at = format!("{:.3}", envelope.since_start().as_secs_f64());
+        let line = Line::new(at, envelope.event.type_name().to_owned(), envelope.source.name().to_owned(), what);
+        Console::keep(&self.recent_events, &self.events, line);
     }
 }
 
@@ -268,10 +294,7 @@ pub async fn serve(
             delivery = bus.recv() => match delivery {
                 Some(Delivery::Event(envelope)) => {
                     lock(&console.seen).observe(&envelope);
-                    if let Ok(json) = serde_json::to_string(&*envelope) {
-                        let kind = envelope.event.type_name().to_owned();
-                        Console::keep(&console.recent_events, &console.events, Line { kind, json });
-                    }
+                    console.event_line(&envelope);
                     console.refresh_live();
                 }
                 Some(Delivery::Resync { .. }) => console.refresh_live(),

@@ -237,9 +237,7 @@ pub(crate) fn events(csrf: &str, kind: Option<&str>, recent: &[Arc<Line>]) -> Ma
                 } }
                 button type="submit" { "Show" }
             }
-            table id="lines" data-page="events" data-stream={ "/events/stream" @if let Some(kind) = kind { "?kind=" (kind) } } {
-                tbody { @for line in recent { tr { td { code { (line.json) } } } } }
-            }
+            (lines("events", &{ let mut stream = "/events/stream".to_owned(); if let Some(kind) = kind { stream.push_str("?kind="); stream.push_str(kind); } stream }, ["t (s)", "kind", "from", "event"], recent))
         },
     )
 }
@@ -250,9 +248,21 @@ pub(crate) fn logs(csrf: &str, recent: &[Arc<Line>]) -> Markup {
         Some(csrf),
         html! {
             h1 { "Log" }
-            table id="lines" data-page="logs" data-stream="/logs/stream" {
-                tbody { @for line in recent { tr class=(line.kind) { td { code { (line.json) } } } } }
-            }
+            (lines("logs", "/logs/stream", ["time (UTC)", "level", "target", "message"], recent))
         },
     )
+}
+
+/// A table of lines, newest first; the script adds new ones at the top.
+fn lines(page: &str, stream: &str, heads: [&str; 4], recent: &[Arc<Line>]) -> Markup {
+    html! {
+        table id="lines" data-page=(page) data-stream=(stream) {
+            thead { tr { @for head in heads { th { (head) } } } }
+            tbody {
+                @for line in recent.iter().rev() {
+                    tr class=(line.kind) { td { (line.at) } td { (line.kind) } td { (line.origin) } td { code { (line.what) } } }
+                }
+            }
+        }
+    }
 }
