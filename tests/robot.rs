@@ -1701,6 +1701,52 @@ at 22 s: command \"move forward for twenty seconds\" as owner
 expect by 20 s: recognized \"obama\"
 ";
 
+    /// Fifty browsers that open the live and event streams and never read them: the built-in
+    /// scenario's timing rules still hold (real time: the streams are real sockets).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    #[ignore = "real time: cargo xtask test"]
+    async fn fifty_stalled_browsers_never_change_the_robots_timing() {
+        let data_dir = tempfile::tempdir().expect("temp dir");
+        std::fs::write(data_dir.path().join("console-token"), format!("{TOKEN}\n")).expect("token");
+        let mut settings = settings().as_ref().clone();
+        let port = free_port();
+        (settings.console.enabled, settings.console.port) = (true, port);
+        settings.paths.data_dir = data_dir.path().to_owned();
+        let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
+        let simulation =
+            tokio::spawn(async move { sim::run(Arc::new(settings), &scenario, None, CancellationToken::new()).await });
+        let console = format!("http://127.0.0.1:{port}");
+        let http = reqwest::Client::builder().redirect(reqwest::redirect::Policy::none()).build().expect("client");
+        let login = tokio::time::timeout(WAIT, async {
+            loop {
+                let sent = http
+                    .post(format!("{console}/login"))
+                    .header("content-type", "application/x-www-form-urlencoded")
+                    .body(format!("token={TOKEN}"))
+                    .send()
+                    .await;
+                if let Ok(response) = sent {
+                    return response;
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        });
+        let login = login.await.expect("the console serves");
+        let cookie =
+            login.headers()["set-cookie"].to_str().expect("text").split(';').next().expect("a cookie").to_owned();
+        let mut stalled = Vec::new();
+        for n in 0..50 {
+            let stream = if n % 2 == 0 { "/live/stream" } else { "/events/stream" };
+            let response =
+                http.get(format!("{console}{stream}")).header("cookie", &cookie).send().await.expect("opens");
+            assert_eq!(response.status(), 200);
+            stalled.push(response);
+        }
+        let report = simulation.await.expect("joins").expect("runs");
+        assert!(report.passed(), "{}", report.render());
+        drop(stalled);
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     #[ignore = "real engine: cargo xtask test"]
     async fn a_person_watches_stops_and_manages_the_robot_from_chromium() {
@@ -1779,7 +1825,8 @@ expect by 20 s: recognized \"obama\"
         until_text(&client, "#lines", "distance_measured").await;
         screenshot(&client, "events").await;
         client.goto(&format!("{console}/logs")).await.expect("opens");
-        until_text(&client, "#lines", "console: STOP").await;
+        // A warning passes any log filter another test may have installed first.
+        until_text(&client, "#lines", "a login with a wrong token").await;
         screenshot(&client, "logs").await;
         client.close().await.expect("closed");
 
