@@ -1,4 +1,5 @@
-//! Wiring: the eleven supervised children, built from the settings and a set of devices.
+//! Wiring: the eleven supervised children (and the console and the live view when enabled), built
+//! from the settings and a set of devices.
 
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -1,5 +1,5 @@
-//! The supervisor: starts the children (the eleven of `Source::CHILDREN`, and the live view when
-//! enabled), restarts them when they fail, and escalates.
+//! The supervisor: starts the children (the eleven of `Source::CHILDREN`, then the console and the
+//! live view when enabled), restarts them when they fail, and escalates.
 //!
 //! Modelled on Erlang/OTP's one-for-one supervisor:
 //!
