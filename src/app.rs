@@ -503,6 +503,10 @@ fn console_parts(
     let people_db = settings.paths.people_db.clone();
     let snapshot_every_s = settings.perception.vision.snapshot_every_s;
     let people_timeout = Duration::from_secs_f64(settings.cognition.agent.registration_timeout_s);
+    // A typed turn is answered within the turn's deadline; its motion within actuation's answer time.
+    let talk_timeout = Duration::from_secs_f64(settings.cognition.agent.turn_deadline_s)
+        + botronka_cognition::MOTION_ANSWER_TIMEOUT
+        + Duration::from_secs(1);
     move || {
         let people_db = people_db.clone();
         botronka_console::ConsoleParts {
@@ -528,6 +532,7 @@ fn console_parts(
             camera: Some(camera.clone()),
             snapshot_every_s,
             people_timeout,
+            talk_timeout,
         }
     }
 }

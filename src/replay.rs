@@ -4,7 +4,8 @@
 //! ```text
 //!  envelopes in seq order ──▶ RuntimeState::apply        (gapless seq, time never going back)
 //!                        ├──▶ EmotionCore (as the display child runs it)  ──▶ compared with EmotionShown
-//!                        ├──▶ gate::judge on the turn's requester        ──▶ compared with ReplyDecided.allowed
+//!                        ├──▶ AgentCore (every transcript; an LLM turn answered with the recorded decision)
+//!                        │                                                ──▶ compared with ReplyDecided
 //!                        └──▶ MotionCore (MotionPlanned, Stop, every state change and loop tick as a Tick)
 //!                                                                         ──▶ compared with MotionChanged / MotionRefused
 //! ```
@@ -14,7 +15,6 @@
 //! recordings allow the actors' own reaction time: a replayed output may come up to
 //! `SLACK` before or after the recorded one.
 
-use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::Path;
 use std::process::ExitCode;
@@ -22,13 +22,13 @@ use std::time::Duration;
 
 use botronka_actuation::{Input, MotionCore, Output};
 use botronka_bus::motion::MotionAction;
-use botronka_bus::policy::{MotionPolicy, Requester};
-use botronka_bus::{Emotion, Envelope, Event, RefusalKind, RuntimeState, Source, TurnId};
-use botronka_cognition::gate::judge;
+use botronka_bus::{Emotion, Envelope, Event, RefusalKind, Reply, Route, RuntimeState, Source, TurnId};
+use botronka_cognition::Input as Told;
+use botronka_cognition::{AgentCore, Consultation, CoreSettings, Effect, Heard, Now, TOO_SLOW, clock_at};
 use botronka_feedback::{EmotionCore, EmotionRules};
 use botronka_hal::WheelCommand;
 
-use crate::app::{initial_state, motion_settings};
+use crate::app::{agent_settings, initial_state, motion_settings};
 use crate::settings::Settings;
 
 /// How far apart a replayed and a recorded output may be and still be the same.
@@ -47,7 +47,8 @@ pub struct Divergence {
 pub struct Report {
     pub envelopes: usize,
     pub emotions: usize,
-    pub verdicts: usize,
+    /// Agent replies compared.
+    pub replies: usize,
     pub motion_outputs: usize,
     pub divergence: Option<Divergence>,
 }
@@ -55,8 +56,8 @@ pub struct Report {
 impl Report {
     pub fn render(&self) -> String {
         let mut text = format!(
-            "replayed {} envelopes: {} emotions shown, {} policy verdicts, {} motion outputs compared\n",
-            self.envelopes, self.emotions, self.verdicts, self.motion_outputs
+            "replayed {} envelopes: {} emotions shown, {} agent replies, {} motion outputs compared\n",
+            self.envelopes, self.emotions, self.replies, self.motion_outputs
         );
         match &self.divergence {
             None => text.push_str("no divergence\n"),
@@ -89,8 +90,7 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
     let mut replayed_motion: Vec<(Duration, MotionFact)> = Vec::new();
     let mut recorded_motion: Vec<(Duration, u64, MotionFact)> = Vec::new();
     let mut recorded_emotions: Vec<(Duration, u64, Emotion)> = Vec::new();
-    let mut requesters: HashMap<TurnId, Requester> = HashMap::new();
-    let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
+    let mut agent = Agent::new(settings);
     let mut last_tick = Duration::ZERO;
     let mut previous: Option<&Envelope> = None;
     let diverged = |report: &mut Report, envelope: &Envelope, what: String| {
@@ -172,38 +172,44 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
                 recorded_motion.push((now, envelope.seq, MotionFact::Refused(*action, *kind)));
             }
             Event::EmotionShown { emotion } => recorded_emotions.push((now, envelope.seq, *emotion)),
-            Event::UtteranceTranscribed { .. } => {
-                if let Some(turn) = envelope.turn {
-                    requesters.insert(turn, state.heard_from(Some(turn)).requester());
-                }
+            Event::UtteranceTranscribed { .. } | Event::TextTyped { .. } => agent.heard(envelope, &state),
+            Event::ReplyDecided(reply) if envelope.source == Source::Agent => {
+                agent.recorded(envelope, reply, &state);
             }
-            Event::ReplyDecided(reply) => {
-                let requester = envelope
-                    .turn
-                    .and_then(|turn| requesters.get(&turn).cloned())
-                    .unwrap_or_else(|| state.in_view().requester());
-                let verdict = judge(&reply.decision, &requester, policy, envelope.turn);
-                report.verdicts += 1;
-                if verdict.allowed() != reply.allowed {
-                    let what = format!(
-                        "policy: {:?} for {} was recorded {}, the gate now says {}",
-                        reply.decision.command,
-                        requester.trust,
-                        if reply.allowed { "allowed" } else { "refused" },
-                        if verdict.allowed() { "allowed" } else { "refused" }
-                    );
-                    diverged(&mut report, envelope, what);
-                }
-            }
+            Event::ActorStarted { child: Source::Agent } => agent.restart(),
             Event::ActorStarted { child: Source::Display } => emotions.start(now, &state),
             _ => {}
         }
         emotions.observe(envelope);
     }
 
+    let by_seq = |seq: u64| recording.iter().find(|envelope| envelope.seq == seq);
+    report.replies = agent.recorded.len();
+    for (index, (seq, turn, reply)) in agent.recorded.iter().enumerate() {
+        let replayed = agent.replayed.get(index);
+        let same = |(made_in, made): &(Option<TurnId>, Reply)| {
+            *made_in == *turn
+                && made.route == reply.route
+                && made.allowed == reply.allowed
+                && made.decision.command == reply.decision.command
+        };
+        if !replayed.is_some_and(same) {
+            let what = format!(
+                "agent: {:?} was recorded {:?}, {}; the agent now decides {}",
+                reply.user_text,
+                reply.route,
+                verdict(reply),
+                replayed
+                    .map_or_else(|| "nothing".to_owned(), |(_, made)| format!("{:?}, {}", made.route, verdict(made)))
+            );
+            if let Some(envelope) = by_seq(*seq) {
+                diverged(&mut report, envelope, what);
+            }
+            break;
+        }
+    }
     report.emotions = recorded_emotions.len();
     report.motion_outputs = recorded_motion.len();
-    let by_seq = |seq: u64| recording.iter().find(|envelope| envelope.seq == seq);
     for (index, (at, seq, emotion)) in recorded_emotions.iter().enumerate() {
         let replayed = emotions.shown.get(index);
         let same = replayed.is_some_and(|(when, shown)| shown == emotion && when.abs_diff(*at) <= SLACK);
@@ -234,6 +240,75 @@ pub fn replay(settings: &Settings, recording: &[Envelope]) -> Report {
         }
     }
     report
+}
+
+fn verdict(reply: &Reply) -> String {
+    let command = reply.decision.command.as_ref().map_or_else(|| "no command".to_owned(), |c| format!("{c:?}"));
+    format!("{command} {}", if reply.allowed { "allowed" } else { "refused" })
+}
+
+/// The agent's core as the agent child runs it: every transcript stepped in, an LLM turn answered
+/// with the decision the recording holds for it.
+struct Agent {
+    settings: CoreSettings,
+    core: AgentCore,
+    /// The turn waiting for the LLM's (recorded) answer.
+    consulting: Option<Option<TurnId>>,
+    /// The agent's replies as recorded (seq, turn, reply) and as replayed (turn, reply).
+    recorded: Vec<(u64, Option<TurnId>, Reply)>,
+    replayed: Vec<(Option<TurnId>, Reply)>,
+}
+
+impl Agent {
+    fn new(settings: &Settings) -> Agent {
+        // Every turn the fast path does not answer is consulted: the recording holds the answer.
+        let settings = CoreSettings { llm: true, ..agent_settings(settings).core() };
+        Agent {
+            core: AgentCore::new(settings.clone()),
+            settings,
+            consulting: None,
+            recorded: Vec::new(),
+            replayed: Vec::new(),
+        }
+    }
+
+    /// The agent child started again: it starts clean.
+    fn restart(&mut self) {
+        self.core = AgentCore::new(self.settings.clone());
+        self.consulting = None;
+    }
+
+    fn heard(&mut self, envelope: &Envelope, state: &RuntimeState) {
+        if let Some(heard) = Heard::from_envelope(envelope) {
+            self.step(envelope, Told::Heard(heard), state);
+        }
+    }
+
+    fn recorded(&mut self, envelope: &Envelope, reply: &Reply, state: &RuntimeState) {
+        self.recorded.push((envelope.seq, envelope.turn, reply.clone()));
+        if self.consulting != Some(envelope.turn) {
+            return;
+        }
+        let consultation = match reply.route {
+            Route::Llm => Consultation::Answered(reply.decision.clone()),
+            Route::Fallback if reply.decision.speak == TOO_SLOW => Consultation::Late,
+            _ => Consultation::Failed("as recorded".into()),
+        };
+        self.consulting = None;
+        self.step(envelope, Told::Consulted { consultation, said: String::new() }, state);
+    }
+
+    fn step(&mut self, envelope: &Envelope, input: Told, state: &RuntimeState) {
+        // The clock rules' words are not compared; the time of day is the recording's all the same.
+        let now = Now { since_start: envelope.since_start(), clock: clock_at(envelope.wall_ms) };
+        for effect in self.core.step(now, input, state) {
+            match effect {
+                Effect::Publish { turn, event: Event::ReplyDecided(reply) } => self.replayed.push((turn, reply)),
+                Effect::Consult { turn, .. } => self.consulting = Some(turn),
+                _ => {}
+            }
+        }
+    }
 }
 
 /// The emotion machine as the display child runs it: started with the display, an emotion

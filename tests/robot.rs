@@ -965,25 +965,26 @@ mod real_llm {
         eprintln!("streamed {early:?} before the whole reply {:?}", decision.speak);
         assert!(decision.speak.starts_with(early.trim_end()), "{early:?} / {:?}", decision.speak);
         // Whatever the model says, a guest's motion request through the LLM never moves the robot.
-        let requester = botronka_bus::policy::Requester::alone(None, botronka_bus::Trust::Guest);
+        use botronka_cognition::{AgentCore, Effect, Heard, Input, Now};
         let settings = load(None, &Environ::default()).expect("defaults").settings;
         let agent = botronka::app::agent_settings(&settings);
-        let ask = botronka_cognition::Ask {
-            utterance: "could you roll ahead a bit",
-            requester: &requester,
-            clock: botronka_cognition::clock_now(),
+        let mut core = AgentCore::new(botronka_cognition::CoreSettings { llm: true, ..agent.core() });
+        let now = Now { since_start: Duration::ZERO, clock: botronka_cognition::clock_now() };
+        let state = botronka::app::initial_state(&settings);
+        let guest = botronka_bus::policy::Requester::alone(None, botronka_bus::Trust::Guest);
+        let heard = Heard {
+            text: "could you roll ahead a bit".into(),
             turn: None,
+            speech_ended: Duration::ZERO,
+            typed_by: Some(guest),
         };
-        let outcome = botronka_cognition::decide_with(
-            ask,
-            agent.rules,
-            Some(&client),
-            Duration::from_secs(60),
-            Vec::new(),
-            &sentences,
-        )
-        .await;
-        assert!(outcome.verdict.motion().is_none(), "{outcome:?}");
+        let mut effects = core.step(now, Input::Heard(heard), &state);
+        if let Some(Effect::Consult { request, .. }) = effects.last().cloned() {
+            let consultation =
+                botronka_cognition::consult(&client, &request, Duration::from_secs(60), &sentences, agent.rules).await;
+            effects.extend(core.step(now, Input::Consulted { consultation, said: String::new() }, &state));
+        }
+        assert!(!effects.iter().any(|effect| matches!(effect, Effect::Move { .. })), "{effects:?}");
     }
 }
 
@@ -1234,7 +1235,7 @@ async fn replays_without_divergence_and_catches_tampering(name: &str) {
     assert!(recording.windows(2).all(|pair| pair[0].seq < pair[1].seq), "{name}: in publication order");
     let clean = botronka::replay::replay(&settings(), &recording);
     assert_eq!(clean.divergence, None, "{}", clean.render());
-    assert!(clean.emotions >= 5 && clean.verdicts >= 2 && clean.motion_outputs >= 6, "{}", clean.render());
+    assert!(clean.emotions >= 5 && clean.replies >= 2 && clean.motion_outputs >= 6, "{}", clean.render());
 
     let tampered = |change: &dyn Fn(&mut botronka_bus::Envelope) -> bool| {
         let mut copy = recording.clone();
@@ -1821,6 +1822,28 @@ expect by 20 s: recognized \"obama\"
         until_text(&client, "tr[data-person=Biden] .trust", "FRIEND").await;
         screenshot(&client, "people").await;
 
+        // Typed as a guest, a motion is refused by the gate; typed as Biden, now a friend, it moves.
+        client.goto(&format!("{console}/talk")).await.expect("opens");
+        client.find(Locator::Css("#as")).await.expect("who").select_by_value("guest").await.expect("chosen");
+        client.find(Locator::Css("#text")).await.expect("a text box").send_keys("move forward").await.expect("typed");
+        client.find(Locator::Css("#say")).await.expect("Say").click().await.expect("clicked");
+        until_text(&client, "#policy", "refused").await;
+        until_text(&client, "#motion", "none").await;
+        until_text(&client, "#verdict", "\"allowed\": false").await;
+        client.find(Locator::Css("#as")).await.expect("who").select_by_value("Biden").await.expect("chosen");
+        let text = client.find(Locator::Css("#text")).await.expect("a text box");
+        text.send_keys("turn left for two seconds").await.expect("typed");
+        client.find(Locator::Css("#say")).await.expect("Say").click().await.expect("clicked");
+        until_text(&client, "#motion", "left for 2 s").await;
+        until_text(&client, "#actuation", "accepted").await;
+        screenshot(&client, "talk").await;
+
+        // Both typed turns, and the owner's spoken one, in the latency waterfall.
+        client.goto(&format!("{console}/turns")).await.expect("opens");
+        until_text(&client, "main", "turn left for two seconds").await;
+        until_text(&client, "#spreads [data-stage=decision] .p50", "ms").await;
+        screenshot(&client, "turns").await;
+
         client.goto(&format!("{console}/events")).await.expect("opens");
         until_text(&client, "#lines", "distance_measured").await;
         screenshot(&client, "events").await;
@@ -1849,5 +1872,18 @@ expect by 20 s: recognized \"obama\"
                 if matches!(&answer.outcome, botronka_bus::people::PeopleOutcome::Done { name, trust: Some(botronka_bus::Trust::Friend) } if name.as_str() == "Biden"))
         });
         assert!(promoted, "perception made Biden a FRIEND");
+        let typed = envelopes
+            .iter()
+            .find(|e| matches!(&e.event, Event::TextTyped { text, person: None, .. } if text == "move forward"))
+            .expect("the guest's typed words are on the bus");
+        assert_eq!(typed.source, Source::Console);
+        let refused = envelopes
+            .iter()
+            .any(|e| e.turn == typed.turn && matches!(&e.event, Event::ReplyDecided(reply) if !reply.allowed));
+        assert!(refused, "the gate refused the guest's motion");
+        assert!(
+            !envelopes.iter().any(|e| e.turn == typed.turn && matches!(e.event, Event::MotionPlanned { .. })),
+            "no plan reached actuation for the guest"
+        );
     }
 }

@@ -7,6 +7,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::event::{Event, Identity, Source};
+use crate::policy::Requester;
 
 /// Version of the envelope and event JSON; recordings carry it on every line.
 /// Version 2: a decision's command is typed (a motion plan, a beep or a refusal), its trust a name.
@@ -53,6 +54,18 @@ impl Envelope {
     pub fn observed_identity(&self) -> Option<&Identity> {
         match &self.event {
             Event::IdentityObserved(identity) if self.source == Source::Vision => Some(identity),
+            _ => None,
+        }
+    }
+
+    /// What was typed at the console, and who typed it, if this is the console's `TextTyped`. A
+    /// person chosen at the console holds the console's login, which can already make anyone an
+    /// OWNER; from any other source it is nobody's words.
+    pub fn typed(&self) -> Option<(&str, Requester)> {
+        match &self.event {
+            Event::TextTyped { text, person, trust } if self.source == Source::Console => {
+                Some((text, Requester::alone(person.clone(), *trust)))
+            }
             _ => None,
         }
     }

@@ -53,6 +53,9 @@ pub enum Event {
     TranscriptionFailed { error: String },
     /// A transcript held only the robot's own voice, heard back while it spoke: dropped.
     OwnVoiceHeard { text: String },
+    /// Typed at the console's Talk page, as `person` (`None`: a guest) with their `trust`. The
+    /// agent answers it only from the console (see [`crate::Envelope::typed`]).
+    TextTyped { text: String, person: Option<String>, trust: Trust },
 
     // --- cognition ---
     /// The agent started or stopped waiting on the LLM (original `llm_thinking`).
@@ -133,6 +136,7 @@ impl Event {
             Event::UtteranceTranscribed { .. } => "utterance_transcribed",
             Event::TranscriptionFailed { .. } => "transcription_failed",
             Event::OwnVoiceHeard { .. } => "own_voice_heard",
+            Event::TextTyped { .. } => "text_typed",
             Event::LlmThinkingChanged { .. } => "llm_thinking_changed",
             Event::ReplyDecided(_) => "reply_decided",
             Event::AgentFailed { .. } => "agent_failed",
@@ -180,6 +184,7 @@ impl Event {
         "utterance_transcribed",
         "transcription_failed",
         "own_voice_heard",
+        "text_typed",
         "llm_thinking_changed",
         "reply_decided",
         "agent_failed",
@@ -487,6 +492,28 @@ pub struct Reply {
     pub allowed: bool,
     /// Why the policy refused, spoken to the user.
     pub refusal: Option<String>,
+}
+
+impl Reply {
+    /// The motion the gate allowed, if the decision asked for one.
+    pub fn allowed_motion(&self) -> Option<crate::motion::MotionPlan> {
+        match self.decision.command {
+            Some(Command::Move(plan)) if self.allowed => Some(plan),
+            _ => None,
+        }
+    }
+
+    /// The reply as `botronka chat --json` prints it and the console's Talk page shows it: the
+    /// utterance, its route, the decision, the policy's verdict and the motion allowed.
+    pub fn verdict_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "utterance": self.user_text,
+            "route": self.route,
+            "decision": self.decision,
+            "policy": { "allowed": self.allowed, "reason": self.refusal },
+            "motion": self.allowed_motion(),
+        })
+    }
 }
 
 /// A phrase to speak, being spoken or spoken.

@@ -287,6 +287,7 @@ impl RuntimeState {
             | Event::AudioFailed { .. }
             | Event::TranscriptionFailed { .. }
             | Event::OwnVoiceHeard { .. }
+            | Event::TextTyped { .. }
             | Event::BargeIn
             | Event::ReplyDecided(_)
             | Event::Say(_)

@@ -20,6 +20,7 @@ use std::time::Duration;
 
 use botronka_bus::Trust;
 use botronka_bus::people::{BadName, PeopleChange, PeopleOutcome, PersonName};
+use botronka_bus::policy::Requester;
 
 /// An administration request recognised in an utterance.
 #[derive(Clone, Debug, PartialEq)]
@@ -140,6 +141,21 @@ pub struct Present {
     pub alone: bool,
     /// An OWNER is in view or was within `owner_approval_window_s`.
     pub owner_recently_seen: bool,
+}
+
+impl Present {
+    /// `requester` alone, as when they type to the robot and say who they are.
+    pub fn only(requester: &Requester) -> Present {
+        let is_owner = requester.trust == Trust::Owner;
+        Present {
+            person: requester.person.clone(),
+            trust: requester.trust,
+            owner_in_view: is_owner,
+            owner_alone: is_owner && !requester.company,
+            alone: !requester.company,
+            owner_recently_seen: is_owner,
+        }
+    }
 }
 
 /// Asked when the owner is in view with someone else, who might be the one speaking.

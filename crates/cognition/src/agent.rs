@@ -1,7 +1,5 @@
-//! One conversation turn, decided: fast path first, then the LLM within the turn's budget, else a
-//! spoken fallback; then the gate.
-
-use std::time::Duration;
+//! One conversation turn, decided by the fast path (else a spoken fallback) and judged by the gate.
+//! A turn for the LLM goes through [`crate::core::AgentCore`].
 
 use botronka_bus::motion::GrammarLimits;
 use botronka_bus::policy::{MotionPolicy, Requester};
@@ -9,7 +7,6 @@ use botronka_bus::{Decision, Route, TurnId};
 
 use crate::fast::{ClockTime, answer};
 use crate::gate::{Verdict, judge};
-use crate::llm::{Llm, LlmRequest, Sentences};
 
 /// What the robot says when no rule matched and no LLM could answer.
 pub const FALLBACK: &str = "I can only do simple things right now.";
@@ -63,46 +60,8 @@ pub fn needs_llm(utterance: &str, rules: AgentRules, clock: ClockTime) -> bool {
     answer(utterance.trim(), rules.limits, clock).is_none()
 }
 
-/// Who asks what, and when.
-#[derive(Clone, Copy, Debug)]
-pub struct Ask<'a> {
-    pub utterance: &'a str,
-    pub requester: &'a Requester,
-    pub clock: ClockTime,
-    pub turn: Option<TurnId>,
-}
-
-/// Decides one utterance: the fast path, else the LLM within `budget`, else a spoken fallback.
-/// A failed or late LLM reply is logged and answered aloud; it never acts. A chat reply's whole
-/// sentences go to `sentences` while the LLM still generates the rest.
-pub async fn decide_with(
-    ask: Ask<'_>,
-    rules: AgentRules,
-    llm: Option<&dyn Llm>,
-    budget: Duration,
-    history: Vec<(String, String)>,
-    sentences: &Sentences,
-) -> Outcome {
-    let utterance = ask.utterance.trim();
-    let Some(llm) = llm.filter(|_| needs_llm(utterance, rules, ask.clock)) else {
-        return decide(utterance, ask.requester, rules, ask.clock, ask.turn);
-    };
-    let request = LlmRequest { utterance: utterance.to_owned(), history };
-    let (route, decision) = match tokio::time::timeout(budget, llm.decide(&request, sentences)).await {
-        Ok(Ok(reply)) => (Route::Llm, reply.decision(rules.limits)),
-        Ok(Err(failure)) => {
-            tracing::error!(%failure, utterance, "the LLM gave no usable decision");
-            (Route::Fallback, Decision::chat(FALLBACK))
-        }
-        Err(_) => {
-            tracing::error!(?budget, utterance, "the LLM missed the turn's deadline");
-            (Route::Fallback, Decision::chat(TOO_SLOW))
-        }
-    };
-    finish(utterance, route, decision, ask.requester, rules, ask.turn)
-}
-
-fn finish(
+/// The decided turn: `decision` judged for `requester`.
+pub(crate) fn finish(
     utterance: &str,
     route: Route,
     decision: Decision,

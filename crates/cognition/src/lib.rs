@@ -22,13 +22,18 @@
 //! Failure behaviour: `llm` degrades to `no_llm` (the fast path answers alone); the agent degrades to `no_agent` (only stop requests act); the state store ends THINKING
 //! when the agent fails.
 //!
-//! Built so far: the fast path ([`answer`]: every original intent on words and phrases, and every
-//! phrase the motion grammar knows; system requests become commands the gate refuses), the gate
-//! ([`judge`]: motion through the policy gate, beeps, speech; everything else refused aloud), the
-//! llama-server client ([`llm`]: schema from the Rust type, `json_schema` response format,
-//! defensive parsing, retries only for unreachable servers, readiness through `/health`),
-//! [`decide_with`] for one turn within its deadline, people administration by voice ([`admin`]),
-//! the agent child, and llama-server spawned and supervised as the `llm` child ([`server`]).
+//! The parts, from the pure to the real:
+//! - the fast path ([`answer`]: every original intent on words and phrases, and every phrase the
+//!   motion grammar knows; system requests become commands the gate refuses);
+//! - the gate ([`judge`]: motion through the policy gate, beeps, speech; everything else refused aloud);
+//! - people administration by voice ([`admin`]);
+//! - the agent's pure core ([`AgentCore`]: one turn after another, the LLM consulted within the
+//!   turn's deadline, a stop carried out meanwhile, memory per person), which `botronka chat` and
+//!   `botronka replay` run too;
+//! - the llama-server client ([`llm`]: schema from the Rust type, `json_schema` response format,
+//!   defensive parsing, retries only for unreachable servers, readiness through `/health`);
+//! - the agent child, the core's async shell ([`run_agent`]), and llama-server spawned and
+//!   supervised as the `llm` child ([`server`]).
 
 use botronka_bus::Trust;
 use botronka_bus::config::{Checker, Validate};
@@ -36,6 +41,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod admin;
 mod agent;
+pub mod core;
 mod fast;
 pub mod gate;
 pub mod llm;
@@ -43,10 +49,13 @@ pub mod server;
 mod shell;
 pub mod turn_end;
 
-pub use agent::{AgentRules, Ask, FALLBACK, Outcome, TOO_SLOW, administration, decide, decide_with, needs_llm};
+pub use agent::{AgentRules, FALLBACK, Outcome, TOO_SLOW, administration, decide, needs_llm};
+pub use core::{
+    AgentCore, Consultation, CoreSettings, Effect, Heard, Input, MEMORY, Now, PeopleRules, SPEAKING_RESERVE,
+};
 pub use fast::{ClockTime, FastAnswer, Rule, answer, words};
 pub use gate::{Action, Verdict, judge};
-pub use shell::{AgentSettings, MOTION_ANSWER_TIMEOUT, PeopleRules, SPEAKING_RESERVE, clock_now, run_agent};
+pub use shell::{AgentSettings, MOTION_ANSWER_TIMEOUT, clock_at, clock_now, consult, run_agent};
 
 /// `[cognition]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

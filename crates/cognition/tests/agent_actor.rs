@@ -128,6 +128,26 @@ async fn a_stranger_is_refused_aloud_and_nothing_moves() {
     assert!(received.try_recv().is_err(), "no plan for a stranger");
 }
 
+/// Typed words act for the person the console chose, and only from the console: the same event
+/// from any other publisher is nobody's.
+#[tokio::test(start_paused = true)]
+async fn typed_words_act_for_the_person_chosen_and_only_from_the_console() {
+    let Agent { bus, plans: mut received, .. } = start(settings()).await;
+    let mut probe = Probe::new(&bus);
+    let typed = || Event::TextTyped { text: "move forward".into(), person: Some("Anna".into()), trust: Trust::Friend };
+    for forger in [Source::Vision, Source::Stt, Source::Agent] {
+        bus.publish_in(forger, Some(bus.next_turn()), typed());
+    }
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(received.try_recv().is_err(), "a forged TextTyped moved the robot");
+    let turn = bus.next_turn();
+    bus.publish_in(Source::Console, Some(turn), typed());
+    let plan = received.recv().await.expect("a plan");
+    assert_eq!((plan.plan().action, plan.person(), plan.turn()), (MotionAction::Forward, Some("Anna"), Some(turn)));
+    let reply = probe.expect(Duration::from_secs(1), |event| matches!(event, Event::ReplyDecided(_))).await;
+    assert_eq!((reply.turn, reply.source), (Some(turn), Source::Agent));
+}
+
 mod llm_turns {
     use super::*;
     use std::future::Future;

@@ -21,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 
 use crate::auth::{SESSION_COOKIE, random_token, same_secret};
 use crate::forms::{Form, FormError};
-use crate::{CAMERA_INTEREST, Console, Line, lock, pages};
+use crate::{CAMERA_INTEREST, Console, Line, Person, lock, pages, talk};
 
 /// Bodies larger than this are refused (413): every form is a few fields.
 const BODY_LIMIT: usize = 8 * 1024;
@@ -50,6 +50,8 @@ pub(crate) fn router(console: Arc<Console>, shutdown: CancellationToken) -> Rout
         .route("/people/trust", post(set_trust))
         .route("/people/forget", post(forget))
         .route("/people/enrol", post(enrol))
+        .route("/talk", get(talk_page).post(talk))
+        .route("/turns", get(turns_page))
         .route("/camera", get(camera_page))
         .route("/camera/latest.json", get(camera_json))
         .route("/camera/latest.jpg", get(camera_jpg))
@@ -325,6 +327,77 @@ async fn ask(app: &App, session: &LoggedIn, change: PeopleChange) -> Response {
     };
     people(app, session, status, Some(notice))
 }
+
+async fn talk_page(State(app): State<App>, axum::Extension(session): axum::Extension<LoggedIn>) -> Markup {
+    let people = (app.console.parts.list_people)().unwrap_or_default();
+    pages::talk(&session.csrf, &people, "guest", None, None)
+}
+
+/// A typed line to the agent, as the person chosen (their trust) or as a guest.
+async fn talk(
+    State(app): State<App>,
+    axum::Extension(session): axum::Extension<LoggedIn>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Response {
+    let form = match checked_form(&session, &headers, &body, &["text", "as"]) {
+        Ok(form) => form,
+        Err(response) => return response,
+    };
+    let people = match (app.console.parts.list_people)() {
+        Ok(people) => people,
+        Err(problem) => {
+            let problem = format!("The people database cannot be read: {problem}");
+            return (StatusCode::SERVICE_UNAVAILABLE, pages::talk(&session.csrf, &[], "guest", None, Some(&problem)))
+                .into_response();
+        }
+    };
+    let typed = form.text("text").map_err(bad_form).and_then(|text| {
+        talk::checked_text(text)
+            .map_err(|problem| bad_form(FormError { field: "text".into(), problem: format!("{text:?} {problem}") }))
+    });
+    let speaker = form.text("as").map_err(bad_form).and_then(|chosen| speaker(chosen, &people).map_err(bad_form));
+    let (text, (chosen, person, trust)) = match (typed, speaker) {
+        (Ok(text), Ok(speaker)) => (text, speaker),
+        (Err(response), _) | (_, Err(response)) => return response,
+    };
+    let bus = &app.console.bus;
+    let turn = bus.next_turn();
+    // Subscribed before the words leave, so no reply can be missed.
+    let events = bus.subscribe("console-talk");
+    tracing::info!(%turn, as_person = ?person, %trust, "console: typed to the robot");
+    bus.publish_in(Source::Console, Some(turn), Event::TextTyped { text: text.to_owned(), person, trust });
+    let told = talk::told(events, turn, text, app.console.parts.talk_timeout).await;
+    pages::talk(&session.csrf, &people, &chosen, Some(&told), None).into_response()
+}
+
+/// Who types: "guest", or a known person by name (their trust); the choice as the form had it.
+fn speaker(chosen: &str, people: &[Person]) -> Result<(String, Option<String>, Trust), FormError> {
+    if chosen == "guest" {
+        return Ok((chosen.to_owned(), None, Trust::Guest));
+    }
+    match people.iter().find(|person| person.name.eq_ignore_ascii_case(chosen)) {
+        Some(person) => Ok((person.name.clone(), Some(person.name.clone()), person.trust)),
+        None => {
+            let known: Vec<&str> = people.iter().map(|person| person.name.as_str()).collect();
+            Err(FormError {
+                field: "as".into(),
+                problem: format!("{chosen:?} is nobody known: expected guest or one of [{}]", known.join(", ")),
+            })
+        }
+    }
+}
+
+async fn turns_page(State(app): State<App>, axum::Extension(session): axum::Extension<LoggedIn>) -> Markup {
+    let (latest, spreads) = {
+        let turns = lock(&app.console.turns);
+        (turns.latest(TURNS_SHOWN), turns.spreads())
+    };
+    pages::turns(&session.csrf, &latest, &spreads)
+}
+
+/// Turns the Turns page draws (its figures are over all it keeps).
+const TURNS_SHOWN: usize = 20;
 
 async fn camera_page(State(app): State<App>, axum::Extension(session): axum::Extension<LoggedIn>) -> Markup {
     let parts = &app.console.parts;

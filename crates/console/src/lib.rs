@@ -3,8 +3,9 @@
 //!
 //! A supervised, non-critical child (`console`, degraded mode `NoConsole`), on unless
 //! `[console] enabled = false`. It reads the bus and the state `watch` like any actor, and acts
-//! only through the capabilities the robot already has: `Stop` on the bus, and the people desk
-//! for people (perception stays the only writer of the database).
+//! only through the capabilities the robot already has: `Stop` on the bus, the people desk for
+//! people (perception stays the only writer of the database), and `TextTyped` on the bus, which
+//! the agent answers as it answers speech.
 //!
 //! ```text
 //!  start ── token file read (created, mode 0600, when missing) ──▶ bind (fails: restarted, backoff)
@@ -18,8 +19,9 @@
 //!    └─ shutdown ─▶ the streams end, the server stops
 //! ```
 //!
-//! Pages (all but the login page need a session, see [`auth`]): Live, Camera, People, Events,
-//! Logs. A slow browser never holds back the bus: the Live stream is a `watch` (a browser that
+//! Pages (all but the login page need a session, see [`auth`]): Live, Camera, People, Talk
+//! ([`talk`]: typed words to the agent as a known person or a guest), Turns ([`turns`]: latency
+//! waterfalls), Events, Logs. A slow browser never holds back the bus: the Live stream is a `watch` (a browser that
 //! falls behind gets the newest view), and the Events and Logs streams are bounded broadcasts
 //! whose laggards are told how much they missed.
 
@@ -28,6 +30,8 @@ pub mod forms;
 mod http;
 pub mod live;
 mod pages;
+pub mod talk;
+pub mod turns;
 
 use std::collections::VecDeque;
 use std::net::IpAddr;
@@ -45,6 +49,7 @@ use tokio::time::Instant;
 
 use crate::auth::{LoginLimiter, Sessions};
 use crate::live::{LiveView, Seen};
+use crate::turns::Turns;
 
 /// `[console]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -100,6 +105,8 @@ pub struct ConsoleParts {
     pub snapshot_every_s: f64,
     /// How long a people change may take.
     pub people_timeout: Duration,
+    /// How long the Talk page waits for a typed turn's reply: the turn's deadline and actuation's answer.
+    pub talk_timeout: Duration,
 }
 
 impl std::fmt::Debug for ConsoleParts {
@@ -170,6 +177,7 @@ pub(crate) struct Console {
     pub camera: Mutex<CameraState>,
     /// The last screen drawn, by its `ScreenShown` sequence number.
     pub drawn: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
+    pub turns: Mutex<Turns>,
 }
 
 /// The newest snapshot, and until when someone wants them.
@@ -262,16 +270,13 @@ pub async fn serve(
         tracing::info!(url = %format!("http://{bound}"), "console: open this address in a browser");
     }
     let mut logs = parts.logs.take();
+    let seen = Seen::new(&parts.children);
+    let live = watch::channel(Arc::new(LiveView::of(&ctx.bus.snapshot(), &seen, ctx.bus.since_start()))).0;
     let console = Arc::new(Console {
         bus: ctx.bus.clone(),
         token,
-        seen: Mutex::new(Seen::new(&parts.children)),
-        live: watch::channel(Arc::new(LiveView::of(
-            &ctx.bus.snapshot(),
-            &Seen::new(&parts.children),
-            ctx.bus.since_start(),
-        )))
-        .0,
+        seen: Mutex::new(seen),
+        live,
         parts,
         sessions: Mutex::default(),
         logins: Mutex::default(),
@@ -281,6 +286,7 @@ pub async fn serve(
         recent_logs: Mutex::default(),
         camera: Mutex::default(),
         drawn: Mutex::default(),
+        turns: Mutex::default(),
     });
     let shutdown = ctx.shutdown.clone();
     let server = axum::serve(listener, http::router(Arc::clone(&console), shutdown.clone()))
@@ -294,6 +300,7 @@ pub async fn serve(
             delivery = bus.recv() => match delivery {
                 Some(Delivery::Event(envelope)) => {
                     lock(&console.seen).observe(&envelope);
+                    lock(&console.turns).observe(&envelope);
                     console.event_line(&envelope);
                     console.refresh_live();
                 }

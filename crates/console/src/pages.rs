@@ -6,6 +6,8 @@ use botronka_bus::{RuntimeState, Trust};
 use maud::{DOCTYPE, Markup, PreEscaped, html};
 
 use crate::live::LiveView;
+use crate::talk::Told;
+use crate::turns::{Spread, Stage, Turn};
 use crate::{Line, Person};
 
 const STYLE: &str = include_str!("../assets/console.css");
@@ -27,6 +29,8 @@ fn page(title: &str, csrf: Option<&str>, body: Markup) -> Markup {
                         a href="/" { "Live" }
                         a href="/camera" { "Camera" }
                         a href="/people" { "People" }
+                        a href="/talk" { "Talk" }
+                        a href="/turns" { "Turns" }
                         a href="/events" { "Events" }
                         a href="/logs" { "Logs" }
                         form method="post" action="/logout" class="logout" {
@@ -265,4 +269,97 @@ fn lines(page: &str, stream: &str, heads: [&str; 4], recent: &[Arc<Line>]) -> Ma
             }
         }
     }
+}
+
+/// Talk: a line typed to the agent as someone known or as a guest, and what became of the last one.
+pub(crate) fn talk(csrf: &str, people: &[Person], chosen: &str, told: Option<&Told>, problem: Option<&str>) -> Markup {
+    page(
+        "Talk",
+        Some(csrf),
+        html! {
+            h1 { "Talk to the robot" }
+            p.hint { "Typed words go to the agent as if the chosen person had said them alone in front of the robot: motion still needs the policy gate and the range finder." }
+            @if let Some(problem) = problem {
+                p.problem role="alert" { (problem) }
+            }
+            form method="post" action="/talk" id="talk-form" {
+                input type="hidden" name="csrf" value=(csrf);
+                label { "As " select name="as" id="as" {
+                    option value="guest" selected[chosen == "guest"] { "a guest" }
+                    @for person in people {
+                        option value=(person.name) selected[chosen == person.name] { (person.name) " (" (person.trust) ")" }
+                    }
+                } }
+                input type="text" name="text" id="text" required maxlength=(crate::talk::MAX_TEXT) autofocus placeholder="move forward for two seconds";
+                button type="submit" id="say" { "Say" }
+            }
+            @if let Some(told) = told {
+                section id="told" {
+                    h2 { "“" (told.utterance) "”" }
+                    dl {
+                        dt { "route" } dd id="route" { (told.route()) }
+                        dt { "policy" } dd id="policy" { (told.policy()) }
+                        dt { "motion" } dd id="motion" { (told.motion()) }
+                        dt { "actuation" } dd id="actuation" { (told.actuation.as_deref().unwrap_or("—")) }
+                        dt { "said" } dd id="said" { (told.said.join(" ")) }
+                    }
+                    h3 { "As " code { "botronka chat --json" } " prints it" }
+                    pre id="verdict" { code { (told.json()) } }
+                }
+            }
+        },
+    )
+}
+
+/// Milliseconds, with a decimal below ten.
+fn ms(time: Option<std::time::Duration>) -> String {
+    match time {
+        None => "—".to_owned(),
+        Some(time) if time.as_millis() < 10 => format!("{:.1} ms", time.as_secs_f64() * 1000.0),
+        Some(time) => format!("{} ms", time.as_millis()),
+    }
+}
+
+/// Turns: the latest turns as latency waterfalls, and each stage's spread.
+pub(crate) fn turns(csrf: &str, latest: &[Turn], spreads: &[Spread]) -> Markup {
+    // The bars share one scale: the slowest stage shown.
+    let longest = latest.iter().flat_map(|turn| turn.stages.iter().flatten()).max().copied().unwrap_or_default();
+    let width = |time: std::time::Duration| {
+        if longest.is_zero() { 0.0 } else { 100.0 * time.as_secs_f64() / longest.as_secs_f64() }
+    };
+    page(
+        "Turns",
+        Some(csrf),
+        html! {
+            h1 { "Turns" }
+            p.hint { "Each stage in milliseconds after the end of speech, from the bus's own timestamps." }
+            table id="spreads" {
+                thead { tr { th { "stage" } th { "turns" } th { "p50" } th { "p95" } } }
+                tbody {
+                    @for spread in spreads {
+                        tr data-stage=(spread.stage.label()) { td { (spread.stage.label()) } td { (spread.turns) } td.p50 { (ms(spread.p50)) } td.p95 { (ms(spread.p95)) } }
+                    }
+                }
+            }
+            @if latest.is_empty() {
+                p id="no-turns" { "No turn yet: say something to the robot, or type on the Talk page." }
+            }
+            @for turn in latest {
+                section.turn data-turn=(turn.turn.0) {
+                    h2 { "“" (turn.utterance) "”" small { " " (turn.turn) @if turn.typed { ", typed" } } }
+                    table.waterfall {
+                        @for stage in Stage::ALL {
+                            tr {
+                                th { (stage.label()) }
+                                td.time { (ms(turn.stage(stage))) }
+                                td.bar { @if let Some(time) = turn.stage(stage) {
+                                    span style={ "width:" (format!("{:.1}", width(time))) "%" } {}
+                                } }
+                            }
+                        }
+                    }
+                }
+            }
+        },
+    )
 }

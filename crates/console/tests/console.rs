@@ -69,6 +69,7 @@ async fn console() -> Console {
         camera: Some(camera.clone()),
         snapshot_every_s: 1.0,
         people_timeout: Duration::from_secs(3),
+        talk_timeout: Duration::from_secs(3),
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
@@ -238,6 +239,56 @@ async fn bad_input_is_refused_naming_the_field_and_what_was_expected() {
     let kind = console.get("/events?kind=nonsense", &session).await;
     assert_eq!(kind.status(), StatusCode::BAD_REQUEST);
     assert!(kind.text().await.unwrap().starts_with("field \"kind\": \"nonsense\" is not an event kind"));
+}
+
+/// Typed words go on the bus as the console's `TextTyped`, for the person chosen with their trust
+/// from the database (never a trust the form names); the page shows the agent's reply in that turn.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn talk_types_as_a_known_person_or_a_guest_and_shows_the_turns_reply() {
+    use botronka_bus::{Decision, Reply, Route, Speech, SpeechKind};
+    let console = console().await;
+    let session = console.login().await;
+    let csrf = &session.csrf;
+    for (body, problem) in [
+        (format!("csrf={csrf}&as=guest&text=+++"), "field \"text\": \"   \" is empty: expected something to say"),
+        (
+            format!("csrf={csrf}&as=zed&text=hi"),
+            "field \"as\": \"zed\" is nobody known: expected guest or one of [Anna, Bob]",
+        ),
+        (format!("csrf={csrf}&as=guest&text=hi&trust=OWNER"), "field \"trust\": not a field of this form"),
+    ] {
+        let response = console.post("/talk", Some(&session.cookie), body).await;
+        assert_eq!(response.status(), StatusCode::BAD_REQUEST);
+        let text = response.text().await.unwrap();
+        assert!(text.starts_with(problem), "{text}");
+    }
+    // A stand-in agent answers the console's words in their turn.
+    let mut typed = console.bus.subscribe("agent");
+    let bus = console.bus.clone();
+    tokio::spawn(async move {
+        while let Some(delivery) = typed.recv().await {
+            let botronka_bus::Delivery::Event(envelope) = delivery else { continue };
+            let Event::TextTyped { text, person, trust } = &envelope.event else { continue };
+            assert_eq!((envelope.source, person.as_deref(), *trust), (Source::Console, Some("Bob"), Trust::Guest));
+            let reply = Reply {
+                user_text: text.clone(),
+                route: Route::Fast,
+                decision: Decision::chat("Hi!"),
+                allowed: true,
+                refusal: None,
+            };
+            bus.publish_in(Source::Agent, envelope.turn, Event::ReplyDecided(reply));
+            let said = Speech { text: "Hi!".into(), kind: SpeechKind::Reply };
+            bus.publish_in(Source::Agent, envelope.turn, Event::Say(said));
+        }
+    });
+    let response = console.post("/talk", Some(&session.cookie), format!("csrf={csrf}&as=bob&text=hello+there")).await;
+    assert_eq!(response.status(), StatusCode::OK);
+    let page = response.text().await.unwrap();
+    assert!(page.contains("hello there") && page.contains(r#"<dd id="said">Hi!</dd>"#), "{page}");
+    assert!(page.contains(r#"<dd id="policy">allowed</dd>"#), "{page}");
+    let turns = console.get("/turns", &session).await.text().await.unwrap();
+    assert!(turns.contains("hello there") && turns.contains("typed"), "{turns}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
