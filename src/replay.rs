@@ -23,7 +23,7 @@ use std::time::Duration;
 use botronka_actuation::{Input, MotionCore, Output};
 use botronka_bus::motion::MotionAction;
 use botronka_bus::{Emotion, Envelope, Event, RefusalKind, Reply, Route, RuntimeState, Source, TurnId};
-use botronka_cognition::Input as Told;
+use botronka_cognition::Input as AgentInput;
 use botronka_cognition::{AgentCore, Consultation, CoreSettings, Effect, Heard, Now, TOO_SLOW, clock_at};
 use botronka_feedback::{EmotionCore, EmotionRules};
 use botronka_hal::WheelCommand;
@@ -280,7 +280,7 @@ impl Agent {
 
     fn heard(&mut self, envelope: &Envelope, state: &RuntimeState) {
         if let Some(heard) = Heard::from_envelope(envelope) {
-            self.step(envelope, Told::Heard(heard), state);
+            self.step(envelope, AgentInput::Heard(heard), state);
         }
     }
 
@@ -295,10 +295,10 @@ impl Agent {
             _ => Consultation::Failed("as recorded".into()),
         };
         self.consulting = None;
-        self.step(envelope, Told::Consulted { consultation, said: String::new() }, state);
+        self.step(envelope, AgentInput::Consulted { consultation, said: String::new() }, state);
     }
 
-    fn step(&mut self, envelope: &Envelope, input: Told, state: &RuntimeState) {
+    fn step(&mut self, envelope: &Envelope, input: AgentInput, state: &RuntimeState) {
         // The clock rules' words are not compared; the time of day is the recording's all the same.
         let now = Now { since_start: envelope.since_start(), clock: clock_at(envelope.wall_ms) };
         for effect in self.core.step(now, input, state) {
