@@ -70,7 +70,8 @@ pub async fn run_refitted(
     ));
     let faces: Arc<dyn FaceSource> = match engine {
         Some(engine) => {
-            let camera = PhotoCamera::new(Arc::clone(&world), settings.sim.fixtures());
+            let vision = &settings.perception.vision;
+            let camera = PhotoCamera::new(Arc::clone(&world), settings.sim.fixtures(), (vision.width, vision.height));
             Arc::new(CameraFaces::new(Box::new(camera), engine))
         }
         None => Arc::new(WorldFaces::new(Arc::clone(&world))),

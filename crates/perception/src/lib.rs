@@ -17,8 +17,9 @@
 //! - vision (perception issue): detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
 //!   stability gate `vision.stable_k` of `vision.stable_window`, presence hold `vision.presence_hold_s`,
 //!   database reload every `vision.reload_every_s`, enrolment `vision.enroll_*`; a camera or face
-//!   engine call unanswered after `vision.frame_timeout_s` (2 s) is hung: nobody is in view from
-//!   then on and the child fails (the original kept the last face and its trust for ever).
+//!   engine call unanswered after `vision.frame_timeout_s` (2 s) is late: nobody is in view until
+//!   it answers (the original kept the last face and its trust for ever); unanswered after
+//!   `vision.hung_after_s` (15 s) it is hung, and the child fails.
 //!
 //! Failure behaviour: each child returns an error (or panics) and is restarted by the supervisor;
 //! `range` is critical (motion stops and the process exits when it cannot be kept running; a sensor

@@ -6,7 +6,7 @@
 //! enrolment) is the real code. Faces are listed in the order people appeared, the first the largest.
 //! [`PhotoCamera`] (`sim.camera = "photos"`) shows the people's photos to the real face engine instead.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use botronka_hal::sim::SimWorld;
 
@@ -100,13 +100,17 @@ pub fn sim_embedding(name: &str) -> Vec<f32> {
 }
 
 /// The simulated camera of `sim.camera = "photos"`: each person in view is shown by their photo
-/// (`<name>_1.jpg`, `.jpeg` or `.png` in the fixtures folder), side by side, each fitted into
-/// 640×480. Seen through [`CameraFaces`](crate::camera::CameraFaces), the real face engine sees them.
-/// A person without a photo is not shown (a warning names the folder looked in).
+/// (`<name>_1.jpg`, `.jpeg` or `.png` in the fixtures folder), side by side, each fitted into an
+/// equal share of a frame of the camera's size, as a real camera always gives. Seen through
+/// [`CameraFaces`](crate::camera::CameraFaces), the real face engine sees them. A person without a
+/// photo is not shown (a warning names the folder looked in). The frame is composed again only
+/// when the people in view change.
 #[derive(Debug)]
 pub struct PhotoCamera {
     world: Arc<SimWorld>,
     fixtures: std::path::PathBuf,
+    size: (u32, u32),
+    last: Mutex<Option<(Vec<String>, image::RgbImage)>>,
 }
 
 /// The photo of `name` numbered `number` in `fixtures`, if there is one.
@@ -118,38 +122,88 @@ pub fn person_photo(fixtures: &std::path::Path, name: &str, number: u32) -> Opti
 }
 
 impl PhotoCamera {
-    pub fn new(world: Arc<SimWorld>, fixtures: std::path::PathBuf) -> PhotoCamera {
-        PhotoCamera { world, fixtures }
+    /// A camera of `width`×`height` pixels looking at `world`'s people.
+    pub fn new(world: Arc<SimWorld>, fixtures: std::path::PathBuf, (width, height): (u32, u32)) -> PhotoCamera {
+        PhotoCamera { world, fixtures, size: (width.max(1), height.max(1)), last: Mutex::default() }
+    }
+
+    /// The photo of `name`, if it has one that can be read.
+    fn photo(&self, name: &str) -> Option<image::RgbImage> {
+        let Some(path) = person_photo(&self.fixtures, name, 1) else {
+            tracing::warn!(name, folder = %self.fixtures.display(), "no photo of this simulated person");
+            return None;
+        };
+        image::open(&path)
+            .map(|photo| photo.to_rgb8())
+            .inspect_err(|error| tracing::warn!(%error, path = %path.display(), "unreadable photo"))
+            .ok()
+    }
+
+    /// The frame showing `people`.
+    fn compose(&self, people: &[String]) -> image::RgbImage {
+        let photos: Vec<image::RgbImage> = people.iter().filter_map(|name| self.photo(name)).collect();
+        let (width, height) = self.size;
+        let mut frame = image::RgbImage::new(width, height);
+        let share = width / u32::try_from(photos.len().max(1)).unwrap_or(u32::MAX);
+        for (photo, at) in photos.iter().zip(0u32..) {
+            let scale = (share as f32 / photo.width() as f32).min(height as f32 / photo.height() as f32);
+            let (w, h) = ((photo.width() as f32 * scale) as u32, (photo.height() as f32 * scale) as u32);
+            let fitted = image::imageops::resize(photo, w.max(1), h.max(1), image::imageops::FilterType::Triangle);
+            image::imageops::overlay(&mut frame, &fitted, i64::from(share * at), 0);
+        }
+        frame
     }
 }
 
 impl crate::camera::Camera for PhotoCamera {
     fn frame(&self) -> Result<image::RgbImage, String> {
         let people = self.world.people_at(self.world.now());
-        let photos: Vec<image::RgbImage> = people
-            .iter()
-            .filter_map(|name| {
-                let Some(path) = person_photo(&self.fixtures, name, 1) else {
-                    tracing::warn!(name, folder = %self.fixtures.display(), "no photo of this simulated person");
-                    return None;
-                };
-                image::open(&path).map(|photo| photo.to_rgb8()).ok()
-            })
-            .collect();
-        let mut frame = image::RgbImage::new(640 * photos.len().max(1) as u32, 480);
-        for (at, photo) in photos.iter().enumerate() {
-            let scale = (640.0 / photo.width() as f32).min(480.0 / photo.height() as f32);
-            let (w, h) = ((photo.width() as f32 * scale) as u32, (photo.height() as f32 * scale) as u32);
-            let fitted = image::imageops::resize(photo, w.max(1), h.max(1), image::imageops::FilterType::Triangle);
-            image::imageops::overlay(&mut frame, &fitted, i64::from(640 * at as u32), 0);
+        let mut last = self.last.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        match last.as_ref() {
+            Some((shown, frame)) if *shown == people => Ok(frame.clone()),
+            _ => {
+                let frame = self.compose(&people);
+                *last = Some((people, frame.clone()));
+                Ok(frame)
+            }
         }
-        Ok(frame)
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use std::time::Duration;
+
+    use botronka_hal::sim::{SimConfig, Step, WheelWiring, WorldChange};
+
     use super::*;
+    use crate::camera::Camera;
+
+    #[test]
+    fn the_photo_camera_always_gives_its_own_size_with_each_person_in_an_equal_share() {
+        let fixtures = tempfile::tempdir().expect("temp dir");
+        // A tall red photo and a wide blue one: each is fitted into its share, left to right.
+        image::RgbImage::from_pixel(300, 600, image::Rgb([255, 0, 0])).save(fixtures.path().join("ann_1.png")).unwrap();
+        image::RgbImage::from_pixel(900, 300, image::Rgb([0, 0, 255])).save(fixtures.path().join("bob_1.jpg")).unwrap();
+        let step = |at_s, change| Step { at: Duration::from_secs(at_s), line: 0, change };
+        let timeline = vec![
+            step(0, WorldChange::PersonAppears { name: "Ann".into() }),
+            step(0, WorldChange::PersonAppears { name: "bob".into() }),
+            step(0, WorldChange::PersonAppears { name: "nophoto".into() }),
+        ];
+        let wiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+        let world = Arc::new(SimWorld::new(tokio::time::Instant::now(), SimConfig::default(), wiring, timeline));
+        let camera = PhotoCamera::new(world, fixtures.path().to_owned(), (640, 480));
+        let frame = camera.frame().expect("a frame");
+        assert_eq!(frame.dimensions(), (640, 480), "the camera's size, whoever is in view");
+        assert_eq!(frame.get_pixel(100, 200).0, [255, 0, 0], "Ann fills the left half's height");
+        assert_eq!(frame.get_pixel(100, 479).0, [255, 0, 0]);
+        assert_eq!(frame.get_pixel(260, 10).0, [0, 0, 0], "Ann is 240 wide at most");
+        let blue = frame.get_pixel(480, 50).0;
+        assert!(blue[2] > 200 && blue[0] < 40, "Bob in the right half: {blue:?}");
+        assert_eq!(frame.get_pixel(480, 200).0, [0, 0, 0], "Bob is 320×107");
+        assert_eq!(camera.frame().expect("again"), frame, "the same people, the same frame");
+    }
 
     #[test]
     fn the_same_name_always_looks_the_same_and_two_names_never_alike() {

@@ -51,8 +51,11 @@ pub struct VisionConfig {
     pub recognition_fps: f64,
     /// A face stays "present" this long after it was last seen.
     pub presence_hold_s: f64,
-    /// A call of the face source that has not answered within this is hung.
+    /// A call of the face source that has not answered within this is late: nobody is in view
+    /// until it answers.
     pub frame_timeout_s: f64,
+    /// A call of the face source that has not answered within this is hung: the child fails.
+    pub hung_after_s: f64,
     /// A name is stable when it is the match in `stable_k` of the last `stable_window` frames.
     pub stable_k: u32,
     pub stable_window: u32,
@@ -85,6 +88,7 @@ impl Validate for VisionConfig {
         check.range("recognition_fps", self.recognition_fps, 0.1..=30.0);
         check.range("presence_hold_s", self.presence_hold_s, 0.0..=30.0);
         check.range("frame_timeout_s", self.frame_timeout_s, 0.1..=30.0);
+        check.range("hung_after_s", self.hung_after_s, self.frame_timeout_s..=300.0);
         check.range("stable_window", self.stable_window, 1..=20);
         check.range("stable_k", self.stable_k, 1..=self.stable_window.max(1));
         check.range("detector_score", self.detector_score, 0.1..=1.0);
@@ -267,7 +271,7 @@ pub enum VisionError {
 enum FaceCallError {
     /// It answered with an error.
     Failed(String),
-    /// It has not answered within the frame timeout.
+    /// It has not answered within `hung_after_s`.
     Hung(Duration),
 }
 
@@ -303,7 +307,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
     let mut camera_failed = false;
     let mut reload = Reload::new(config, &db);
     let mut pace = Pace::new(config);
-    let limit = Duration::from_secs_f64(config.frame_timeout_s);
+    let limits = CallLimits::of(config);
     let mut strangers_seen = StrangersSeen::default();
     let mut snapshots = Snapshots::new(config, devices.snapshots.clone());
     let mut in_view: Vec<Face> = Vec::new();
@@ -314,16 +318,21 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                 let now = ctx.bus.since_start();
                 reload.check(&mut db, now);
                 if let Some(snapshots) = snapshots.as_mut().filter(|snapshots| snapshots.due(now)) {
-                    snapshots.take(&source, limit, &in_view, now).await;
+                    snapshots.take(&source, limits, &in_view, now).await;
                 }
+                // A late call leaves nobody in view until it answers (no stale trust meanwhile).
+                let late = || {
+                    tracing::warn!(late = ?limits.late, "the face engine is late: nobody is in view until it answers");
+                    ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
+                };
                 let looked = if pace.presence_first(now) {
-                    blocking(&source, limit, |source| source.count()).await.map(|count| pace.needs_recognition(count))
+                    blocking(&source, limits, late, |source| source.count()).await.map(|count| pace.needs_recognition(count))
                 } else {
                     Ok(true)
                 };
                 let seen = match looked {
                     Ok(false) => continue,
-                    Ok(true) => blocking(&source, limit, |source| source.faces()).await,
+                    Ok(true) => blocking(&source, limits, late, |source| source.faces()).await,
                     Err(error) => Err(error),
                 };
                 match seen {
@@ -339,8 +348,8 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(identity));
                     }
                     Err(FaceCallError::Hung(limit)) => {
-                        // The call may never return: nobody is in view from now on, and a fresh
-                        // child starts over (the supervisor's intensity bounds the threads left hanging).
+                        // The call may never return: a fresh child starts over (the supervisor's
+                        // intensity bounds the threads left hanging).
                         tracing::error!(?limit, "the face engine is hung");
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
                         return Err(VisionError::Hung(limit));
@@ -357,7 +366,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
             }
             job = jobs.recv() => {
                 let Some(job) = job else { return Ok(()) };
-                let enrol = Enrolment { config, seen: &strangers_seen, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limit };
+                let enrol = Enrolment { config, seen: &strangers_seen, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limits };
                 serve(&ctx, &mut db, job, Some(enrol)).await;
                 reload.saw(&db);
             }
@@ -444,16 +453,21 @@ impl Snapshots {
         self.out.receiver_count() > 0 && self.last.is_none_or(|last| now.saturating_sub(last) >= self.every)
     }
 
-    async fn take(&mut self, source: &Arc<dyn FaceSource>, limit: Duration, faces: &[Face], now: Duration) {
+    async fn take(&mut self, source: &Arc<dyn FaceSource>, limits: CallLimits, faces: &[Face], now: Duration) {
         self.last = Some(now);
-        let taken = blocking(source, limit, |source| {
-            let Some(frame) = source.snapshot()? else { return Ok(None) };
-            let mut jpeg = Vec::new();
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
-                .encode_image(&frame)
-                .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
-            Ok(Some((jpeg, frame.width(), frame.height())))
-        });
+        let taken = blocking(
+            source,
+            limits,
+            || {},
+            |source| {
+                let Some(frame) = source.snapshot()? else { return Ok(None) };
+                let mut jpeg = Vec::new();
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
+                    .encode_image(&frame)
+                    .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
+                Ok(Some((jpeg, frame.width(), frame.height())))
+            },
+        );
         match taken.await {
             Ok(Some((jpeg, width, height))) => {
                 let mono_us = u64::try_from(now.as_micros()).unwrap_or(u64::MAX);
@@ -467,18 +481,45 @@ impl Snapshots {
     }
 }
 
-/// Runs a blocking call of the face source off the async runtime, for at most `limit`.
+/// How long a call of the face source may take. A busy machine (a model loading beside it) makes
+/// calls late; only a call that never comes back is hung, and restarting for a late one would
+/// only add a second call beside the first.
+#[derive(Clone, Copy, Debug)]
+struct CallLimits {
+    /// Unanswered this long, the call is late.
+    late: Duration,
+    /// Unanswered this long, the call is hung.
+    hung: Duration,
+}
+
+impl CallLimits {
+    fn of(config: &VisionConfig) -> CallLimits {
+        let late = Duration::from_secs_f64(config.frame_timeout_s);
+        CallLimits { late, hung: Duration::from_secs_f64(config.hung_after_s).max(late) }
+    }
+}
+
+/// Runs a blocking call of the face source off the async runtime: `late` runs once if it has not
+/// answered within `limits.late`, and it is given up as hung after `limits.hung`.
 async fn blocking<T: Send + 'static>(
     source: &Arc<dyn FaceSource>,
-    limit: Duration,
+    limits: CallLimits,
+    late: impl FnOnce(),
     call: impl FnOnce(&dyn FaceSource) -> Result<T, String> + Send + 'static,
 ) -> Result<T, FaceCallError> {
     let source = Arc::clone(source);
-    let answer = tokio::task::spawn_blocking(move || call(source.as_ref()));
-    match tokio::time::timeout(limit, answer).await {
-        Err(_) => Err(FaceCallError::Hung(limit)),
-        Ok(Err(error)) => Err(FaceCallError::Failed(format!("face engine: {error}"))),
-        Ok(Ok(answer)) => answer.map_err(FaceCallError::Failed),
+    let mut answer = tokio::task::spawn_blocking(move || call(source.as_ref()));
+    let answered = match tokio::time::timeout(limits.late, &mut answer).await {
+        Ok(answered) => answered,
+        Err(_) => {
+            late();
+            let rest = limits.hung.saturating_sub(limits.late);
+            tokio::time::timeout(rest, answer).await.map_err(|_| FaceCallError::Hung(limits.hung))?
+        }
+    };
+    match answered {
+        Err(error) => Err(FaceCallError::Failed(format!("face engine: {error}"))),
+        Ok(answer) => answer.map_err(FaceCallError::Failed),
     }
 }
 
@@ -556,7 +597,7 @@ struct Enrolment<'a> {
     source: &'a Arc<dyn FaceSource>,
     recognizer: &'a Recognizer,
     shutdown: &'a tokio_util::sync::CancellationToken,
-    limit: Duration,
+    limits: CallLimits,
 }
 
 impl Enrolment<'_> {
@@ -581,7 +622,7 @@ impl Enrolment<'_> {
                     () = tokio::time::sleep(interval) => {}
                 }
             }
-            let faces = blocking(self.source, self.limit, |source| source.faces()).await?;
+            let faces = blocking(self.source, self.limits, || {}, |source| source.faces()).await?;
             match self.recognizer.strangers(&faces, db).as_slice() {
                 [] => {}
                 [one] => samples.push(one.embedding.clone()),

@@ -27,6 +27,12 @@ impl Scripted {
     fn show(&self, people: &[&'static str]) {
         *self.view.lock().unwrap() = people.to_vec();
     }
+
+    /// Lets a hung frame answer.
+    fn release(&self) {
+        *self.hung.0.lock().unwrap() = false;
+        self.hung.1.notify_all();
+    }
 }
 
 impl FaceSource for Scripted {
@@ -381,33 +387,75 @@ async fn a_database_changed_by_another_writer_is_reloaded() {
     rig.shutdown.cancel();
 }
 
-/// A camera call that never returns: the owner is not "in view" for ever after (the last identity
-/// used to stay with its trust), and the child fails, so the supervisor restarts it.
+/// A camera call that never returns: the owner is not "in view" once it is late (the last identity
+/// used to stay with its trust for ever), and the child fails once it is hung, so the supervisor
+/// restarts it.
 #[tokio::test]
 async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
-    let dir = tempfile::tempdir().unwrap();
-    let db_path = dir.path().join("people.json");
-    let mut db = PeopleDb::load(&db_path).unwrap();
-    db.add(person("owner", Trust::Owner)).unwrap();
-    db.save().unwrap();
-    let bus = test_bus();
-    let mut probe = Probe::new(&bus);
-    let camera = Arc::new(Scripted::default());
-    let (_desk, jobs) = PeopleDesk::channel();
-    let devices =
-        VisionDevices { faces: Some(camera.clone()), people_db: db_path, recovers: true, jobs, snapshots: None };
-    let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
-    let config = VisionConfig { frame_timeout_s: 0.3, detect_fps: 10.0, ..config() };
-    let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });
-    camera.show(&["owner"]);
-    probe.expect(Duration::from_secs(5), |event| identity(event).is_some_and(|i| i.trust == Trust::Owner)).await;
-    *camera.hung.0.lock().unwrap() = true;
-    camera.show(&["hung"]);
-    let outcome = tokio::time::timeout(Duration::from_secs(10), child).await.expect("the child gave up").unwrap();
+    let mut rig =
+        HangRig::start(VisionConfig { frame_timeout_s: 0.3, hung_after_s: 1.0, detect_fps: 10.0, ..config() });
+    rig.hang().await;
+    let outcome = tokio::time::timeout(Duration::from_secs(10), rig.child).await.expect("the child gave up").unwrap();
+    // Failed at the hung limit, not when the call was late.
     let error = outcome.expect_err("a hung camera fails the child").to_string();
-    assert!(error.contains("did not answer within 300ms"), "{error}");
-    let state = bus.snapshot();
+    assert!(error.contains("did not answer within 1s"), "{error}");
+    let state = rig.bus.snapshot();
     assert!(!state.face_present && state.trust == Trust::Unknown, "nobody is in view: {state:?}");
-    *camera.hung.0.lock().unwrap() = false;
-    camera.hung.1.notify_all();
+    rig.camera.release();
+}
+
+/// A camera call that is late but answers (a busy machine): nobody is in view while it is late,
+/// the answer puts the owner back, and the child never fails.
+#[tokio::test]
+async fn a_late_camera_leaves_nobody_in_view_until_it_answers_and_the_child_goes_on() {
+    let mut rig =
+        HangRig::start(VisionConfig { frame_timeout_s: 0.3, hung_after_s: 10.0, detect_fps: 10.0, ..config() });
+    rig.hang().await;
+    rig.camera.show(&["owner"]);
+    rig.camera.release();
+    rig.probe.expect(Duration::from_secs(5), |event| identity(event).is_some_and(|i| i.trust == Trust::Owner)).await;
+    assert!(!rig.child.is_finished(), "a late call is not a hang");
+    rig.child.abort();
+}
+
+/// The vision child with the owner in the database, in front of a camera that can hang.
+struct HangRig {
+    bus: botronka_bus::Bus,
+    probe: Probe,
+    camera: Arc<Scripted>,
+    child: tokio::task::JoinHandle<Result<(), vision::VisionError>>,
+    _desk: PeopleDesk,
+    _dir: tempfile::TempDir,
+}
+
+impl HangRig {
+    fn start(config: VisionConfig) -> HangRig {
+        let dir = tempfile::tempdir().unwrap();
+        let db_path = dir.path().join("people.json");
+        let mut db = PeopleDb::load(&db_path).unwrap();
+        db.add(person("owner", Trust::Owner)).unwrap();
+        db.save().unwrap();
+        let bus = test_bus();
+        let probe = Probe::new(&bus);
+        let camera = Arc::new(Scripted::default());
+        let (desk, jobs) = PeopleDesk::channel();
+        let devices =
+            VisionDevices { faces: Some(camera.clone()), people_db: db_path, recovers: true, jobs, snapshots: None };
+        let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
+        let child = tokio::spawn(async move { vision::run(ctx, &config, devices).await });
+        HangRig { bus, probe, camera, child, _desk: desk, _dir: dir }
+    }
+
+    /// The owner is seen, then the camera hangs: nobody is in view once the call is late.
+    async fn hang(&mut self) {
+        self.camera.show(&["owner"]);
+        self.probe
+            .expect(Duration::from_secs(5), |event| identity(event).is_some_and(|i| i.trust == Trust::Owner))
+            .await;
+        *self.camera.hung.0.lock().unwrap() = true;
+        self.camera.show(&["hung"]);
+        self.probe.expect(Duration::from_secs(5), |event| identity(event).is_some_and(|i| !i.face_present)).await;
+        let state = self.bus.snapshot();
+        assert!(!state.face_present && state.trust == Trust::Unknown, "nobody is in view: {state:?}");
+    }
 }

@@ -133,6 +133,11 @@ impl Backend {
 
 /// The two networks on one backend.
 trait Networks: Send + Sync {
+    /// Readies YuNet for a `[1, 3, height, width]` input, so the first frame of that size costs
+    /// no more than the next (tract plans the network once per input size).
+    fn prepare(&self, _width: usize, _height: usize) -> Result<(), FaceError> {
+        Ok(())
+    }
     /// YuNet on a `[1, 3, height, width]` BGR input: the output named `name`.
     fn detect(&self, input: &[f32], width: usize, height: usize) -> Result<Outputs, FaceError>;
     /// The embedder on a `[1, 3, size, size]` input.
@@ -141,6 +146,28 @@ trait Networks: Send + Sync {
 
 /// The detector's outputs by name.
 type Outputs = HashMap<String, Vec<f32>>;
+
+/// What YuNet is given for an image: scaled to at most [`DETECTION_MAX_SIDE`], then padded with
+/// black to multiples of 32 (its largest stride).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct DetectorInput {
+    scale: f32,
+    scaled: (usize, usize),
+    padded: (usize, usize),
+}
+
+impl DetectorInput {
+    fn of(width: u32, height: u32) -> DetectorInput {
+        let scale = (DETECTION_MAX_SIDE as f32 / width.max(height).max(1) as f32).min(1.0);
+        let scaled = if scale < 1.0 {
+            let side = |pixels: u32| ((pixels as f32 * scale).round() as usize).max(1);
+            (side(width), side(height))
+        } else {
+            (width.max(1) as usize, height.max(1) as usize)
+        };
+        DetectorInput { scale, scaled, padded: (scaled.0.div_ceil(32) * 32, scaled.1.div_ceil(32) * 32) }
+    }
+}
 
 /// Detector and embedder, loaded once and shared.
 pub struct FaceEngine {
@@ -168,7 +195,14 @@ impl FaceEngine {
         let backend = Backend::named(&config.backend).unwrap_or(Backend::Tract);
         let detector = paths.model(&config.detector_model)?;
         let embedder = paths.model(kind.model_file())?;
-        FaceEngine::load(&detector, &embedder, kind, backend, config.detector_score, config.detector_nms)
+        let engine = FaceEngine::load(&detector, &embedder, kind, backend, config.detector_score, config.detector_nms)?;
+        // The vision child's two frame sizes: recognition, and presence at half size. Readied
+        // here, so no call of the child (each timed against a hang) ever pays for it.
+        for (width, height) in [(config.width, config.height), (config.width / 2, config.height / 2)] {
+            let input = DetectorInput::of(width, height);
+            engine.networks.prepare(input.padded.0, input.padded.1)?;
+        }
+        Ok(engine)
     }
 
     /// YuNet and dlib from `models` with the default thresholds (score 0.8, NMS IoU 0.3).
@@ -213,15 +247,12 @@ impl FaceEngine {
     /// Every face in `image` scoring at least the threshold, in `image`'s pixels, largest first.
     pub fn detect(&self, image: &RgbImage) -> Result<Vec<Detection>, FaceError> {
         let (width, height) = image.dimensions();
-        let scale = (DETECTION_MAX_SIDE as f32 / width.max(height) as f32).min(1.0);
+        let DetectorInput { scale, scaled: (w, h), padded: (padded_w, padded_h) } = DetectorInput::of(width, height);
         let scaled = if scale < 1.0 {
-            let (w, h) = (((width as f32) * scale).round() as u32, ((height as f32) * scale).round() as u32);
-            image::imageops::resize(image, w.max(1), h.max(1), image::imageops::FilterType::Triangle)
+            image::imageops::resize(image, w as u32, h as u32, image::imageops::FilterType::Triangle)
         } else {
             image.clone()
         };
-        let (w, h) = (scaled.width() as usize, scaled.height() as usize);
-        let (padded_w, padded_h) = (w.div_ceil(32) * 32, h.div_ceil(32) * 32);
         let mut input = vec![0.0f32; 3 * padded_w * padded_h];
         for (x, y, pixel) in scaled.enumerate_pixels() {
             let at = y as usize * padded_w + x as usize;
@@ -278,5 +309,23 @@ impl FaceEngine {
             .into_iter()
             .map(|(face, embedding)| SeenFace { bbox: face.pixel_box(), embedding })
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_detector_input_is_scaled_to_640_at_most_then_padded_to_multiples_of_32() {
+        let input = |width, height| {
+            let DetectorInput { scale, scaled, padded } = DetectorInput::of(width, height);
+            (scale, scaled, padded)
+        };
+        assert_eq!(input(640, 480), (1.0, (640, 480), (640, 480)));
+        assert_eq!(input(320, 240), (1.0, (320, 240), (320, 256)));
+        assert_eq!(input(1280, 480), (0.5, (640, 240), (640, 256)));
+        assert_eq!(input(910, 1137).2, (512, 640));
+        assert_eq!(input(0, 0), (1.0, (1, 1), (32, 32)));
     }
 }

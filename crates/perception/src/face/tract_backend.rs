@@ -57,6 +57,10 @@ fn floats(value: &TValue) -> Result<Vec<f32>, FaceError> {
 }
 
 impl Networks for TractNetworks {
+    fn prepare(&self, width: usize, height: usize) -> Result<(), FaceError> {
+        self.detector_for(width, height).map(drop)
+    }
+
     fn detect(&self, input: &[f32], width: usize, height: usize) -> Result<Outputs, FaceError> {
         let plan = self.detector_for(width, height)?;
         let tensor = Tensor::from_shape(&[1, 3, height, width], input).map_err(inference)?;
