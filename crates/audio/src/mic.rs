@@ -98,6 +98,9 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
             let mut classifier = Classifier::new(aggressiveness);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
             let mut last_at: Option<Instant> = None;
+            // Frames dropped because `audio_io` fell behind, said at 1, 2, 4, 8, … so a long stall
+            // is visible without flooding the log.
+            let mut dropped: u64 = 0;
             while let Ok(raw) = raw_in.recv() {
                 match raw {
                     Raw::Samples { samples, at } => {
@@ -111,7 +114,13 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
                             let at = *last_at.insert(last_at.map_or(at, |last| at.max(last)));
                             let frame = classifier.classify(chunk.to_vec());
                             match frames.try_send(Captured::Frame { frame, at }) {
-                                Ok(()) | Err(mpsc::error::TrySendError::Full(_)) => {}
+                                Ok(()) => {}
+                                Err(mpsc::error::TrySendError::Full(_)) => {
+                                    dropped += 1;
+                                    if dropped.is_power_of_two() {
+                                        tracing::warn!(dropped, "audio_io is behind: microphone frames dropped");
+                                    }
+                                }
                                 Err(mpsc::error::TrySendError::Closed(_)) => return,
                             }
                         }

@@ -530,11 +530,13 @@ impl LlamaServer {
             let text = self.read_whole(&url, &mut response).await.unwrap_or_default();
             return Err(LlmFailure::Http { status: status.as_u16(), body: clip(&String::from_utf8_lossy(&text)) });
         }
-        let (mut body, mut read, mut events) = (Vec::new(), 0, 0);
+        // `body[read..searched]` holds no newline: each byte is looked at once, however long a
+        // line grows (a line without end used to be scanned again for every chunk).
+        let (mut body, mut read, mut searched, mut events) = (Vec::new(), 0, 0, 0);
         let (mut content, mut finish_reason, mut timings) = (String::new(), None, Value::Null);
         let mut said = 0;
         // A stream that breaks off is what it said so far: the reply is judged on that.
-        loop {
+        'stream: loop {
             let chunk = match response.chunk().await {
                 Ok(Some(chunk)) => chunk,
                 Ok(None) => break,
@@ -547,13 +549,14 @@ impl LlamaServer {
                 return Err(LlmFailure::TooLarge { limit: MAX_STREAM_BYTES });
             }
             body.extend_from_slice(&chunk);
-            while let Some(end) = body[read..].iter().position(|&b| b == b'\n') {
-                let line = String::from_utf8_lossy(&body[read..read + end]).into_owned();
-                read += end + 1;
+            while let Some(at) = body[searched..].iter().position(|&b| b == b'\n') {
+                let end = searched + at;
+                let line = String::from_utf8_lossy(&body[read..end]).into_owned();
+                (read, searched) = (end + 1, end + 1);
                 let Some(data) = line.trim().strip_prefix("data:").map(str::trim) else { continue };
                 events += 1;
                 if data == "[DONE]" {
-                    break;
+                    break 'stream;
                 }
                 let event: Value = serde_json::from_str(data)
                     .map_err(|error| LlmFailure::Malformed(format!("stream event {:?}: {error}", clip(data))))?;
@@ -573,6 +576,7 @@ impl LlamaServer {
                     }
                 }
             }
+            searched = body.len();
         }
         if events == 0 {
             // Not a stream at all: a server that ignores `stream` sends the whole completion.
