@@ -1781,7 +1781,7 @@ expect by 20 s: recognized \"obama\"
         });
         up.await.expect("the console serves");
 
-        // A wrong token is refused; the right one opens the Live page.
+        // A wrong token is refused; the right one opens the page asked for.
         client.goto(&format!("{console}/people")).await.expect("opens");
         client
             .find(Locator::Css("#token"))
@@ -1795,6 +1795,9 @@ expect by 20 s: recognized \"obama\"
         screenshot(&client, "login").await;
         client.find(Locator::Css("#token")).await.expect("the login page").send_keys(TOKEN).await.expect("typed");
         client.find(Locator::Css("#login")).await.expect("button").click().await.expect("clicked");
+        // Logged in, the page first asked for opens.
+        until_text(&client, "tr[data-person=Biden] .trust", "GUEST").await;
+        client.goto(&format!("{console}/")).await.expect("opens");
         until_text(&client, "[data-field=mode]", "").await;
 
         // The owner appears: the face greets them, live.

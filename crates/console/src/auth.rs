@@ -2,9 +2,9 @@
 //! failed logins. Pure, apart from drawing random tokens and reading the token file.
 //!
 //! ```text
-//!  no session ──GET any page──▶ the login page (nothing else is served)
+//!  no session ──GET any page──▶ the login page (nothing else is served), which remembers the page
 //!      │ POST /login with the token ──wrong──▶ 401; the 5th failure in a minute locks logins (429)
-//!      ▼ right (and not locked)
+//!      ▼ right (and not locked): to the page first asked for, only ever one of the console's own
 //!  session: an HttpOnly, SameSite=Strict cookie; every state-changing form carries its CSRF token
 //!      │ idle for SESSION_IDLE, logged out, or pushed out by the MAX_SESSIONS+1st
 //!      ▼

@@ -47,6 +47,11 @@ impl Form {
             .ok_or_else(|| refused(field, "missing"))
     }
 
+    /// The field's text, if the form has it.
+    pub fn optional(&self, field: &str) -> Option<&str> {
+        self.fields.iter().find(|(name, _)| name == field).map(|(_, value)| value.as_str())
+    }
+
     pub fn name(&self, field: &str) -> Result<PersonName, FormError> {
         PersonName::parse(self.text(field)?).map_err(|bad| refused(field, bad.to_string()))
     }

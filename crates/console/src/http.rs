@@ -93,7 +93,7 @@ async fn require_session(State(app): State<App>, mut request: Request, next: Nex
             request.extensions_mut().insert(session);
             next.run(request).await
         }
-        None if request.method() == axum::http::Method::GET => Redirect::to("/login").into_response(),
+        None if request.method() == axum::http::Method::GET => to_login(request.uri().path()),
         None => (StatusCode::UNAUTHORIZED, "log in first").into_response(),
     }
 }
@@ -105,29 +105,48 @@ async fn not_found(State(app): State<App>, headers: HeaderMap) -> Response {
     }
 }
 
-async fn login_page() -> Markup {
-    pages::login(None)
+/// To the login page, which sends the browser back to `path` if it is a page.
+fn to_login(path: &str) -> Response {
+    match pages::page_path(path) {
+        Some(page) if page != "/" => {
+            let query: String = form_urlencoded::Serializer::new(String::new()).append_pair("next", page).finish();
+            Redirect::to(&format!("/login?{query}")).into_response()
+        }
+        _ => Redirect::to("/login").into_response(),
+    }
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct LoginQuery {
+    next: Option<String>,
+}
+
+async fn login_page(Query(query): Query<LoginQuery>) -> Markup {
+    pages::login(None, query.next.as_deref().and_then(pages::page_path).unwrap_or("/"))
 }
 
 async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Response {
     let console = &app.console;
     if let Some(wait) = lock(&console.logins).locked_for(Instant::now()) {
         let seconds = wait.as_secs().max(1);
-        let mut response = (StatusCode::TOO_MANY_REQUESTS, pages::login(Some("Too many wrong tokens: wait a minute.")))
-            .into_response();
+        let mut response =
+            (StatusCode::TOO_MANY_REQUESTS, pages::login(Some("Too many wrong tokens: wait a minute."), "/"))
+                .into_response();
         response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(seconds));
         return response;
     }
-    let token = match form(&headers, &body, &["token"])
-        .and_then(|form| form.text("token").map(str::to_owned).map_err(bad_form))
-    {
-        Ok(token) => token,
+    let (token, back_to) = match form(&headers, &body, &["token", "next"]).and_then(|form| {
+        let token = form.text("token").map_err(bad_form)?.to_owned();
+        Ok((token, back_to(&form).map_err(bad_form)?))
+    }) {
+        Ok(read) => read,
         Err(response) => return response,
     };
     if !same_secret(token.trim(), &console.token) {
         lock(&console.logins).failed(Instant::now());
         tracing::warn!("console: a login with a wrong token");
-        return (StatusCode::UNAUTHORIZED, pages::login(Some("That is not the console's token."))).into_response();
+        let page = pages::login(Some("That is not the console's token."), back_to);
+        return (StatusCode::UNAUTHORIZED, page).into_response();
     }
     let (Ok(id), Ok(csrf)) = (random_token(), random_token()) else {
         return (StatusCode::INTERNAL_SERVER_ERROR, "no random numbers for a session").into_response();
@@ -135,11 +154,25 @@ async fn login(State(app): State<App>, headers: HeaderMap, body: Bytes) -> Respo
     lock(&console.sessions).open(id.clone(), csrf, Instant::now());
     tracing::info!("console: logged in");
     let cookie = format!("{SESSION_COOKIE}={id}; HttpOnly; SameSite=Strict; Path=/");
-    let mut response = Redirect::to("/").into_response();
+    let mut response = Redirect::to(back_to).into_response();
     if let Ok(cookie) = HeaderValue::from_str(&cookie) {
         response.headers_mut().insert(header::SET_COOKIE, cookie);
     }
     response
+}
+
+/// The page a login form sends the browser to: its `next`, one of the pages, else Live.
+fn back_to(form: &Form) -> Result<&'static str, FormError> {
+    match form.optional("next") {
+        None => Ok("/"),
+        Some(next) => pages::page_path(next).ok_or_else(|| FormError {
+            field: "next".into(),
+            problem: format!(
+                "{next:?} is not a page of the console: expected one of {}",
+                pages::PAGES.map(|(path, _)| path).join(", ")
+            ),
+        }),
+    }
 }
 
 /// The form in `body`, with only `fields` (and `csrf` for a session's forms); 415 or 400 otherwise.

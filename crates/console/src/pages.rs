@@ -12,6 +12,22 @@ use crate::{Line, Person};
 
 const STYLE: &str = include_str!("../assets/console.css");
 
+/// The pages a person browses to, with their names in the menu.
+pub(crate) const PAGES: [(&str, &str); 7] = [
+    ("/", "Live"),
+    ("/camera", "Camera"),
+    ("/people", "People"),
+    ("/talk", "Talk"),
+    ("/turns", "Turns"),
+    ("/events", "Events"),
+    ("/logs", "Logs"),
+];
+
+/// `path` if it is one of the [`PAGES`]: the only places a login sends a browser back to.
+pub(crate) fn page_path(path: &str) -> Option<&'static str> {
+    PAGES.iter().map(|&(page, _)| page).find(|&page| page == path)
+}
+
 fn page(title: &str, csrf: Option<&str>, body: Markup) -> Markup {
     html! {
         (DOCTYPE)
@@ -26,13 +42,9 @@ fn page(title: &str, csrf: Option<&str>, body: Markup) -> Markup {
                 @if let Some(csrf) = csrf {
                     nav {
                         strong { "Botronka" }
-                        a href="/" { "Live" }
-                        a href="/camera" { "Camera" }
-                        a href="/people" { "People" }
-                        a href="/talk" { "Talk" }
-                        a href="/turns" { "Turns" }
-                        a href="/events" { "Events" }
-                        a href="/logs" { "Logs" }
+                        @for (path, name) in PAGES {
+                            a href=(path) { (name) }
+                        }
                         form method="post" action="/logout" class="logout" {
                             input type="hidden" name="csrf" value=(csrf);
                             button type="submit" { "Log out" }
@@ -48,7 +60,8 @@ fn page(title: &str, csrf: Option<&str>, body: Markup) -> Markup {
     }
 }
 
-pub(crate) fn login(problem: Option<&str>) -> Markup {
+/// The login page; `back_to` is the page to open once logged in.
+pub(crate) fn login(problem: Option<&str>, back_to: &str) -> Markup {
     page(
         "Log in",
         None,
@@ -59,6 +72,7 @@ pub(crate) fn login(problem: Option<&str>) -> Markup {
                 p.problem role="alert" { (problem) }
             }
             form method="post" action="/login" {
+                input type="hidden" name="next" value=(back_to);
                 input type="password" name="token" id="token" autocomplete="current-password" required autofocus;
                 button type="submit" id="login" { "Log in" }
             }

@@ -126,10 +126,18 @@ impl Console {
 async fn without_a_session_only_the_login_page_is_served() {
     let console = console().await;
     let mut probe = Probe::new(&console.bus);
-    for page in ["/", "/people", "/events", "/live/stream", "/display.png", "/console.js", "/no-such-page"] {
+    for (page, login) in [
+        ("/", "/login"),
+        ("/people", "/login?next=%2Fpeople"),
+        ("/events", "/login?next=%2Fevents"),
+        ("/live/stream", "/login"),
+        ("/display.png", "/login"),
+        ("/console.js", "/login"),
+        ("/no-such-page", "/login"),
+    ] {
         let response = console.http.get(console.url(page)).send().await.unwrap();
         assert_eq!(response.status(), StatusCode::SEE_OTHER, "{page}");
-        assert_eq!(response.headers()[LOCATION], "/login", "{page}");
+        assert_eq!(response.headers()[LOCATION], login, "a page is opened again after logging in: {page}");
     }
     let forged = "botronka_session=0000; other=1";
     let response = console.http.get(console.url("/")).header(COOKIE, forged).send().await.unwrap();
@@ -143,6 +151,26 @@ async fn without_a_session_only_the_login_page_is_served() {
     assert!(login.text().await.unwrap().contains("name=\"token\""));
     let events = probe.collect_for(Duration::from_millis(300)).await;
     assert!(!events.iter().any(|e| matches!(e.event, Event::Stop { .. })), "{events:?}");
+}
+
+/// Logging in opens the page first asked for, and only ever one of the console's own pages.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn logging_in_opens_the_page_first_asked_for_and_never_another_site() {
+    let console = console().await;
+    let page = console.http.get(console.url("/login?next=%2Fpeople")).send().await.unwrap().text().await.unwrap();
+    assert!(page.contains(r#"name="next" value="/people""#), "{page}");
+    let page = console.http.get(console.url("/login?next=https://example.com/")).send().await.unwrap();
+    assert!(page.text().await.unwrap().contains(r#"name="next" value="/""#), "another site is never a way back");
+    let response = console.post("/login", None, format!("token={TOKEN}&next=%2Fpeople")).await;
+    assert_eq!(response.status(), StatusCode::SEE_OTHER);
+    assert_eq!(response.headers()[LOCATION], "/people");
+    for elsewhere in ["https%3A%2F%2Fexample.com%2F", "%2F%2Fexample.com", "%2Fpeople%2F..%2Flogout"] {
+        let response = console.post("/login", None, format!("token={TOKEN}&next={elsewhere}")).await;
+        assert_eq!(response.status(), StatusCode::BAD_REQUEST, "{elsewhere}");
+        assert!(response.headers().get(SET_COOKIE).is_none(), "no session for a bad form");
+        let problem = response.text().await.unwrap();
+        assert!(problem.starts_with("field \"next\":") && problem.contains("expected one of /, /camera"), "{problem}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
