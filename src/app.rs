@@ -226,8 +226,8 @@ impl botronka_hal::Wheels for DryRun {
 
 #[cfg(feature = "rpi")]
 impl botronka_hal::Steering for DryRun {
-    fn step_towards(&mut self, side: i8) -> Result<bool, HalError> {
-        tracing::debug!(side, "dry run: steering");
+    fn step_towards(&mut self, side: botronka_hal::SteerSide) -> Result<bool, HalError> {
+        tracing::debug!(?side, "dry run: steering");
         Ok(false)
     }
 

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_bus::RangeReading;
-use botronka_hal::{FRAME_HEIGHT, FRAME_WIDTH, Frame, WheelCommand};
+use botronka_hal::{FRAME_HEIGHT, FRAME_WIDTH, Frame, SteerSide, WheelCommand};
 
 use crate::app::Devices;
 use crate::settings::Settings;
@@ -180,7 +180,7 @@ async fn motors_pulse(devices: &Devices) -> Result<String, String> {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     let mut steps = 0;
-    for side in [-1, 1, 0] {
+    for side in [SteerSide::Left, SteerSide::Right, SteerSide::Centre] {
         while motors.steering.step_towards(side).map_err(|e| e.to_string())? {
             steps += 1;
             tokio::time::sleep(Duration::from_millis(10)).await;

@@ -9,7 +9,7 @@ use botronka_actuation::{MotionDevices, MotionRules, MotionSettings, plan_channe
 use botronka_bus::motion::{GrammarLimits, parse_motion};
 use botronka_bus::policy::{MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Bus, Event, RangeReading, RuntimeState, Source, Trust};
-use botronka_hal::{HalError, Steering, WheelCommand, Wheels};
+use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, Wheels};
 use tokio_util::sync::CancellationToken;
 
 /// Reports the instant every command reaches the wheels.
@@ -26,7 +26,7 @@ impl Wheels for TimedWheels {
 struct NoSteering;
 
 impl Steering for NoSteering {
-    fn step_towards(&mut self, _side: i8) -> Result<bool, HalError> {
+    fn step_towards(&mut self, _side: SteerSide) -> Result<bool, HalError> {
         Ok(false)
     }
     fn release(&mut self) -> Result<(), HalError> {

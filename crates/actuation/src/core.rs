@@ -25,7 +25,7 @@ use std::time::Duration;
 
 use botronka_bus::motion::{MotionAction, MotionPlan};
 use botronka_bus::{RangeReading, RefusalKind, StopReason, TimedRange};
-use botronka_hal::WheelCommand;
+use botronka_hal::{SteerSide, WheelCommand};
 
 /// The timing and distance rules, from `[actuation.motion]` and the sensor period.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -144,8 +144,8 @@ pub enum Input {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Output {
     Wheels(WheelCommand),
-    /// Move the steering to a side: −1 left, 0 centre, +1 right.
-    Steer(i8),
+    /// Move the steering to a side.
+    Steer(SteerSide),
     /// A plan was refused or cut short.
     Refused {
         action: MotionAction,
@@ -281,16 +281,16 @@ impl MotionCore {
         // Every other action ends follow mode (seed §9.3).
         self.follow = None;
         match plan.action {
-            MotionAction::SteerLeft => out.push(Output::Steer(-1)),
-            MotionAction::SteerRight => out.push(Output::Steer(1)),
-            MotionAction::SteerCenter => out.push(Output::Steer(0)),
+            MotionAction::SteerLeft => out.push(Output::Steer(SteerSide::Left)),
+            MotionAction::SteerRight => out.push(Output::Steer(SteerSide::Right)),
+            MotionAction::SteerCenter => out.push(Output::Steer(SteerSide::Centre)),
             MotionAction::Follow => {
                 if let Some(reason) = plan.follow_target_cm.and_then(|target| self.rules.unfollowable(target)) {
                     out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
                     return;
                 }
                 self.halt(out);
-                out.push(Output::Steer(0));
+                out.push(Output::Steer(SteerSide::Centre));
                 let target_cm = plan
                     .follow_target_cm
                     .or_else(|| fresh_cm(now, range, &self.rules).map(|cm| self.rules.kept_distance(cm)));
@@ -298,10 +298,10 @@ impl MotionCore {
             }
             MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right => {
                 let (command, side, default) = match plan.action {
-                    MotionAction::Forward => (WheelCommand::Forward, 0, self.rules.move_duration),
-                    MotionAction::Backward => (WheelCommand::Backward, 0, self.rules.move_duration),
-                    MotionAction::Left => (WheelCommand::SpinLeft, -1, self.rules.turn_duration),
-                    _ => (WheelCommand::SpinRight, 1, self.rules.turn_duration),
+                    MotionAction::Forward => (WheelCommand::Forward, SteerSide::Centre, self.rules.move_duration),
+                    MotionAction::Backward => (WheelCommand::Backward, SteerSide::Centre, self.rules.move_duration),
+                    MotionAction::Left => (WheelCommand::SpinLeft, SteerSide::Left, self.rules.turn_duration),
+                    _ => (WheelCommand::SpinRight, SteerSide::Right, self.rules.turn_duration),
                 };
                 if command == WheelCommand::Forward {
                     // Judged at the speed the drive would have, as `check` will judge it the moment
@@ -550,7 +550,7 @@ mod tests {
         let mut core = MotionCore::new(rules());
         let out = core.step(MS(0), plan(MotionAction::Forward, None), Some(&at(100.0, 0)));
         assert_eq!(wheels(&out), [WheelCommand::Forward]);
-        assert!(out.contains(&Output::Steer(0)), "forward centres the steering");
+        assert!(out.contains(&Output::Steer(SteerSide::Centre)), "forward centres the steering");
         assert_eq!(core.next_deadline(Some(&at(100.0, 700))), Some(MS(800)), "far and fresh: the lease ends first");
         assert!(wheels(&core.step(MS(799), Input::Tick, Some(&at(100.0, 700)))).is_empty());
         assert_eq!(wheels(&core.step(MS(800), Input::Tick, Some(&at(100.0, 800)))), [WheelCommand::Stop]);
@@ -564,7 +564,7 @@ mod tests {
         assert_eq!(core.next_deadline(None), Some(Duration::from_secs(5)));
         let out = core.step(MS(0), plan(MotionAction::Left, None), None);
         assert_eq!(wheels(&out), [WheelCommand::SpinLeft]);
-        assert!(out.contains(&Output::Steer(-1)));
+        assert!(out.contains(&Output::Steer(SteerSide::Left)));
         assert_eq!(core.next_deadline(None), Some(MS(600)));
     }
 
@@ -630,7 +630,10 @@ mod tests {
             assert!(!core.driving() && !core.following());
         }
         let mut core = MotionCore::new(rules());
-        assert_eq!(core.step(MS(1000), plan(MotionAction::SteerLeft, None), Some(&fault)), [Output::Steer(-1)]);
+        assert_eq!(
+            core.step(MS(1000), plan(MotionAction::SteerLeft, None), Some(&fault)),
+            [Output::Steer(SteerSide::Left)]
+        );
         core.step(MS(1000), plan(MotionAction::Backward, None), Some(&at(100.0, 1000)));
         assert!(core.driving());
         let out = core.step(MS(1100), Input::Tick, Some(&TimedRange { at: MS(1100), ..fault.clone() }));
@@ -895,7 +898,7 @@ mod tests {
     #[test]
     fn steering_moves_without_driving() {
         let mut core = MotionCore::new(rules());
-        assert_eq!(core.step(MS(0), plan(MotionAction::SteerRight, None), None), [Output::Steer(1)]);
+        assert_eq!(core.step(MS(0), plan(MotionAction::SteerRight, None), None), [Output::Steer(SteerSide::Right)]);
         assert!(!core.driving());
     }
 

@@ -1,7 +1,7 @@
 //! Motor drivers, generic over `embedded-hal` output pins: rppal's on the robot, the `SimWorld`'s in
 //! the simulator, `embedded-hal-mock`'s in the truth-table tests.
 
-use botronka_hal::{HalError, Steering, WheelCommand, Wheels};
+use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, Wheels};
 use embedded_hal::digital::{OutputPin, PinState};
 
 /// An L298N dual H-bridge driving the left (IN1/IN2) and right (IN3/IN4) wheels at full speed
@@ -93,9 +93,9 @@ impl<P: OutputPin + Send> StepperSteering<P> {
         self.position
     }
 
-    /// The position of a side: −1 left, 0 centre, +1 right.
-    pub fn target(&self, side: i8) -> i32 {
-        i32::from(side.clamp(-1, 1)) * self.limit
+    /// The position of a side, in steps from centre.
+    pub fn target(&self, side: SteerSide) -> i32 {
+        side.sign() * self.limit
     }
 
     /// One full step towards `target`; returns whether it moved (false once there).
@@ -138,7 +138,7 @@ impl<P: OutputPin + Send> StepperSteering<P> {
 }
 
 impl<P: OutputPin + Send> Steering for StepperSteering<P> {
-    fn step_towards(&mut self, side: i8) -> Result<bool, HalError> {
+    fn step_towards(&mut self, side: SteerSide) -> Result<bool, HalError> {
         let target = self.target(side);
         StepperSteering::step_towards(self, target)
     }
@@ -223,11 +223,11 @@ mod tests {
         let [a, b, c, d]: [Mock; 4] = mocks.clone().try_into().expect("four pins");
         let mut steering = StepperSteering::new(a, b, c, d, false, 2).expect("released at start");
         assert!(!steering.energised());
-        let right = steering.target(1);
+        let right = steering.target(SteerSide::Right);
         while steering.step_towards(right).expect("steps") {}
         assert_eq!(steering.position(), 2);
-        assert!(!steering.step_towards(steering.target(5)).expect("clamped"), "never beyond +90°");
-        let left = steering.target(-1);
+        assert!(!steering.step_towards(right + 3).expect("clamped"), "never beyond +90°");
+        let left = steering.target(SteerSide::Left);
         while steering.step_towards(left).expect("steps") {}
         assert_eq!(steering.position(), -2);
         for mut mock in mocks {

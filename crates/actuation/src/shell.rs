@@ -12,7 +12,7 @@ use std::time::Duration;
 use botronka_bus::motion::MotionAction;
 use botronka_bus::policy::AuthorizedMotion;
 use botronka_bus::{AbortOnDrop, ActorContext, Delivery, Event, Source, StopReason, TurnId};
-use botronka_hal::{Steering, WheelCommand, Wheels};
+use botronka_hal::{SteerSide, Steering, WheelCommand, Wheels};
 use tokio::sync::mpsc;
 use tokio::time::{Instant, MissedTickBehavior, sleep_until};
 
@@ -161,7 +161,7 @@ pub async fn run_motion(
 /// Where the steering is heading, paced one step per `step_delay`.
 #[derive(Debug)]
 struct SteeringState {
-    target: i8,
+    target: SteerSide,
     busy: bool,
     energised: bool,
     next_step: Instant,
@@ -171,12 +171,12 @@ struct SteeringState {
 impl Default for SteeringState {
     fn default() -> SteeringState {
         let now = Instant::now();
-        SteeringState { target: 0, busy: false, energised: false, next_step: now, release_at: now }
+        SteeringState { target: SteerSide::Centre, busy: false, energised: false, next_step: now, release_at: now }
     }
 }
 
 impl SteeringState {
-    fn aim(&mut self, side: i8) {
+    fn aim(&mut self, side: SteerSide) {
         if side != self.target || !self.busy {
             self.target = side;
             self.busy = true;

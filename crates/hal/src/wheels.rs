@@ -18,11 +18,31 @@ pub trait Wheels: Send {
     fn drive(&mut self, command: WheelCommand) -> Result<(), HalError>;
 }
 
+/// Where the steering points.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SteerSide {
+    Left,
+    #[default]
+    Centre,
+    Right,
+}
+
+impl SteerSide {
+    /// −1 left, 0 centre, +1 right: the sign of its steps from centre (positive: right).
+    pub fn sign(self) -> i32 {
+        match self {
+            SteerSide::Left => -1,
+            SteerSide::Centre => 0,
+            SteerSide::Right => 1,
+        }
+    }
+}
+
 /// The steering motor. Each call moves at most one step, so the caller paces the motion and can
 /// stop at any time.
 pub trait Steering: Send {
-    /// One step towards a side (−1 left, 0 centre, +1 right); `Ok(false)` once there.
-    fn step_towards(&mut self, side: i8) -> Result<bool, HalError>;
+    /// One step towards `side`; `Ok(false)` once there.
+    fn step_towards(&mut self, side: SteerSide) -> Result<bool, HalError>;
     /// De-energises the coils.
     fn release(&mut self) -> Result<(), HalError>;
 }
