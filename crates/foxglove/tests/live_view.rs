@@ -125,9 +125,14 @@ async fn a_client_that_stops_reading_never_holds_back_the_bus() {
     .await;
     assert!(published.is_ok(), "publishing 20 000 readings never finished");
     assert!(!task.is_finished(), "the live view is still serving");
+    // The view may still be working off the backlog: the fresh client is served the new reading
+    // (400 cm, never among the 20 000) once it is through.
     let mut fresh = subscribe(port, RANGE_TOPIC).await;
-    let message = receive_publishing(&bus, reading(7.0), &mut fresh).await;
-    assert_eq!(message["cm"].as_f64(), Some(7.0));
+    let served = tokio::time::timeout(Duration::from_secs(60), async {
+        while receive_publishing(&bus, reading(400.0), &mut fresh).await["cm"].as_f64() != Some(400.0) {}
+    })
+    .await;
+    assert!(served.is_ok(), "a second client is served what is published now");
     shutdown.cancel();
     task.await.expect("joined").expect("ends cleanly");
 }
