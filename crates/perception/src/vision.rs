@@ -318,21 +318,16 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                 let now = ctx.bus.since_start();
                 reload.check(&mut db, now);
                 if let Some(snapshots) = snapshots.as_mut().filter(|snapshots| snapshots.due(now)) {
-                    snapshots.take(&source, limits, &in_view, now).await;
+                    snapshots.take(&source, limits, &ctx.bus, &in_view, now).await;
                 }
-                // A late call leaves nobody in view until it answers (no stale trust meanwhile).
-                let late = || {
-                    tracing::warn!(late = ?limits.late, "the face engine is late: nobody is in view until it answers");
-                    ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
-                };
                 let looked = if pace.presence_first(now) {
-                    blocking(&source, limits, late, |source| source.count()).await.map(|count| pace.needs_recognition(count))
+                    blocking(&source, limits, &ctx.bus, |source| source.count()).await.map(|count| pace.needs_recognition(count))
                 } else {
                     Ok(true)
                 };
                 let seen = match looked {
                     Ok(false) => continue,
-                    Ok(true) => blocking(&source, limits, late, |source| source.faces()).await,
+                    Ok(true) => blocking(&source, limits, &ctx.bus, |source| source.faces()).await,
                     Err(error) => Err(error),
                 };
                 match seen {
@@ -366,7 +361,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
             }
             job = jobs.recv() => {
                 let Some(job) = job else { return Ok(()) };
-                let enrol = Enrolment { config, seen: &strangers_seen, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, limits };
+                let enrol = Enrolment { config, seen: &strangers_seen, source: &source, recognizer: &recognizer, shutdown: &ctx.shutdown, bus: &ctx.bus, limits };
                 serve(&ctx, &mut db, job, Some(enrol)).await;
                 reload.saw(&db);
             }
@@ -453,21 +448,23 @@ impl Snapshots {
         self.out.receiver_count() > 0 && self.last.is_none_or(|last| now.saturating_sub(last) >= self.every)
     }
 
-    async fn take(&mut self, source: &Arc<dyn FaceSource>, limits: CallLimits, faces: &[Face], now: Duration) {
+    async fn take(
+        &mut self,
+        source: &Arc<dyn FaceSource>,
+        limits: CallLimits,
+        bus: &botronka_bus::Bus,
+        faces: &[Face],
+        now: Duration,
+    ) {
         self.last = Some(now);
-        let taken = blocking(
-            source,
-            limits,
-            || {},
-            |source| {
-                let Some(frame) = source.snapshot()? else { return Ok(None) };
-                let mut jpeg = Vec::new();
-                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
-                    .encode_image(&frame)
-                    .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
-                Ok(Some((jpeg, frame.width(), frame.height())))
-            },
-        );
+        let taken = blocking(source, limits, bus, |source| {
+            let Some(frame) = source.snapshot()? else { return Ok(None) };
+            let mut jpeg = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
+                .encode_image(&frame)
+                .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
+            Ok(Some((jpeg, frame.width(), frame.height())))
+        });
         match taken.await {
             Ok(Some((jpeg, width, height))) => {
                 let mono_us = u64::try_from(now.as_micros()).unwrap_or(u64::MAX);
@@ -499,12 +496,14 @@ impl CallLimits {
     }
 }
 
-/// Runs a blocking call of the face source off the async runtime: `late` runs once if it has not
-/// answered within `limits.late`, and it is given up as hung after `limits.hung`.
+/// Runs a blocking call of the face source off the async runtime. Unanswered within
+/// `limits.late`, nobody is in view on `bus` until it answers, whatever the call is for (a frame,
+/// a snapshot, an enrolment sample: no stale trust meanwhile); it is given up as hung after
+/// `limits.hung`.
 async fn blocking<T: Send + 'static>(
     source: &Arc<dyn FaceSource>,
     limits: CallLimits,
-    late: impl FnOnce(),
+    bus: &botronka_bus::Bus,
     call: impl FnOnce(&dyn FaceSource) -> Result<T, String> + Send + 'static,
 ) -> Result<T, FaceCallError> {
     let source = Arc::clone(source);
@@ -512,7 +511,8 @@ async fn blocking<T: Send + 'static>(
     let answered = match tokio::time::timeout(limits.late, &mut answer).await {
         Ok(answered) => answered,
         Err(_) => {
-            late();
+            tracing::warn!(late = ?limits.late, "the face engine is late: nobody is in view until it answers");
+            bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
             let rest = limits.hung.saturating_sub(limits.late);
             tokio::time::timeout(rest, answer).await.map_err(|_| FaceCallError::Hung(limits.hung))?
         }
@@ -597,6 +597,7 @@ struct Enrolment<'a> {
     source: &'a Arc<dyn FaceSource>,
     recognizer: &'a Recognizer,
     shutdown: &'a tokio_util::sync::CancellationToken,
+    bus: &'a botronka_bus::Bus,
     limits: CallLimits,
 }
 
@@ -622,7 +623,7 @@ impl Enrolment<'_> {
                     () = tokio::time::sleep(interval) => {}
                 }
             }
-            let faces = blocking(self.source, self.limits, || {}, |source| source.faces()).await?;
+            let faces = blocking(self.source, self.limits, self.bus, |source| source.faces()).await?;
             match self.recognizer.strangers(&faces, db).as_slice() {
                 [] => {}
                 [one] => samples.push(one.embedding.clone()),
