@@ -1,5 +1,5 @@
-//! Wiring: the eleven supervised children (and the console and the live view when enabled), built
-//! from the settings and a set of devices.
+//! Wiring: the supervised children of the registry (`botronka_bus::CHILDREN`; the console and the
+//! live view only when enabled), built from the settings and a set of devices.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -15,7 +15,7 @@ use botronka_audio::{
 };
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::record::channels::{CameraSnapshot, Feeds};
-use botronka_bus::{ActorContext, BeepPattern, DegradedMode, RuntimeState, Source, StateLimits};
+use botronka_bus::{ActorContext, BeepPattern, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
 use botronka_cognition::server::{ServerSettings, ServerSpec, run_llm_server};
 use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
@@ -393,8 +393,8 @@ pub fn initial_state(settings: &Settings) -> RuntimeState {
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
-/// The children in start order: the eleven of [`Source::CHILDREN`], the console and the live
-/// Foxglove view when enabled. Motion and the range finder are critical, the others degrade.
+/// The children in the registry's start order ([`botronka_bus::CHILDREN`]), the console and the
+/// live Foxglove view only when enabled.
 pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels) -> Vec<ChildSpec> {
     let motion = motion_settings(settings);
     let (plan_sender, plans) = (channels.plans.clone(), Arc::clone(&channels.plan_receiver));
@@ -424,69 +424,53 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         child(settings, Source::Health, move |ctx, s| {
             let body = Arc::clone(&body);
             async move { health::run(ctx, &s.perception.health, body).await }
-        })
-        .degrades_to(DegradedMode::NoHealth),
+        }),
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
         })
-        .critical()
         .beats_within(settings.supervisor.hung_after()),
         device_child(settings, Source::Buzzer, &devices.buzzer, |ctx, s, buzzer| async move {
             run_buzzer(ctx, &s.feedback.buzzer, buzzer).await
-        })
-        .degrades_to(DegradedMode::NoBuzzer),
+        }),
         device_child(settings, Source::Display, &devices.display, |ctx, s, panel| async move {
             run_display(ctx, &s.feedback.display, panel).await
-        })
-        .degrades_to(DegradedMode::NoDisplay),
+        }),
         child(settings, Source::Vision, move |ctx, s| {
             let eyes = eyes.clone();
             async move { vision::run(ctx, &s.perception.vision, eyes).await }
-        })
-        .degrades_to(DegradedMode::NoVision),
+        }),
         child(settings, Source::AudioIo, move |ctx, s| {
             let (microphone, clips, played, turn_end) =
                 (microphone.clone(), clips.clone(), played.clone(), turn_end.clone());
             async move { run_audio_io(ctx, &s.audio, microphone, clips, played, Some(turn_end)).await }
-        })
-        .degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Stt, move |ctx, _| run_stt(ctx, hearing.clone())).degrades_to(DegradedMode::NoHearing),
-        child(settings, Source::Llm, move |ctx, _| run_llm_server(ctx, llm_server.clone()))
-            .degrades_to(DegradedMode::NoLlm),
-        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone()))
-            .degrades_to(DegradedMode::NoAgent),
+        }),
+        child(settings, Source::Stt, move |ctx, _| run_stt(ctx, hearing.clone())),
+        child(settings, Source::Llm, move |ctx, _| run_llm_server(ctx, llm_server.clone())),
+        child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone())),
         child(settings, Source::Tts, move |ctx, s| {
             let voice = voice.clone();
             let playback = Playback { reference: played_back.clone(), barge_in: s.audio.duplex.barge_in };
             async move { run_tts(ctx, &s.audio.tts, voice, playback).await }
-        })
-        .degrades_to(DegradedMode::NoVoice),
+        }),
         device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {
             let plans = Arc::clone(&plans);
             async move { run_motion(ctx, &motion, motors, plans).await }
         })
-        .critical()
         .beats_within(settings.supervisor.hung_after()),
     ];
     if settings.console.enabled {
         let parts = console_parts(settings, channels, children.iter().map(|child| child.id).collect());
-        children.push(
-            child(settings, Source::Console, move |ctx, s| {
-                let parts = parts();
-                async move { botronka_console::run(ctx, &s.console, parts).await }
-            })
-            .degrades_to(DegradedMode::NoConsole),
-        );
+        children.push(child(settings, Source::Console, move |ctx, s| {
+            let parts = parts();
+            async move { botronka_console::run(ctx, &s.console, parts).await }
+        }));
     }
     if settings.interop.foxglove.enabled {
         let channels = channels.clone();
-        children.push(
-            child(settings, Source::Foxglove, move |ctx, s| {
-                let feeds = channels.viewer_feeds();
-                async move { botronka_foxglove::run(ctx, &s.interop.foxglove, feeds).await }
-            })
-            .degrades_to(DegradedMode::NoLiveView),
-        );
+        children.push(child(settings, Source::Foxglove, move |ctx, s| {
+            let feeds = channels.viewer_feeds();
+            async move { botronka_foxglove::run(ctx, &s.interop.foxglove, feeds).await }
+        }));
     }
     children
 }
@@ -571,6 +555,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use botronka_bus::{CHILDREN, Child};
     use botronka_hal::sim::SimConfig;
 
     fn children_of(settings: &Arc<Settings>) -> Vec<ChildSpec> {
@@ -588,31 +573,30 @@ mod tests {
         crate::settings::load(None, &crate::settings::Environ::default()).expect("defaults load").settings
     }
 
+    fn ids(settings: Settings) -> Vec<Source> {
+        children_of(&Arc::new(settings)).iter().map(|child| child.id).collect()
+    }
+
     #[test]
-    fn the_eleven_children_start_in_order_with_motion_and_range_critical_then_the_console() {
-        let settings = Arc::new(default_settings());
-        let children = children_of(&settings);
-        let ids: Vec<Source> = children.iter().map(|child| child.id).collect();
-        assert_eq!(ids[..11], Source::CHILDREN);
-        assert_eq!(ids[11..], [Source::Console], "the console is on unless turned off");
-        for child in &children {
-            let critical = matches!(child.id, Source::Motion | Source::Range);
-            assert_eq!(child.critical, critical, "{}", child.id);
-            assert_eq!(child.degraded.is_none(), critical, "{} has a degraded mode unless critical", child.id);
-        }
-        assert_eq!(children[11].degraded, Some(DegradedMode::NoConsole));
+    fn every_child_of_the_registry_is_wired_in_its_start_order() {
+        let mut settings = default_settings();
+        settings.interop.foxglove.enabled = true;
+        let registry: Vec<Source> = CHILDREN.iter().map(|child| child.source).collect();
+        assert_eq!(ids(settings), registry);
     }
 
     #[test]
     fn the_console_and_the_live_view_are_children_only_when_enabled() {
         let mut settings = default_settings();
+        let always: Vec<Source> = Child::always_started().map(|child| child.source).collect();
+        assert_eq!(
+            ids(settings.clone()),
+            [always.clone(), vec![Source::Console]].concat(),
+            "the console is on by default"
+        );
         settings.console.enabled = false;
-        let ids: Vec<Source> = children_of(&Arc::new(settings.clone())).iter().map(|child| child.id).collect();
-        assert_eq!(ids, Source::CHILDREN);
+        assert_eq!(ids(settings.clone()), always);
         settings.interop.foxglove.enabled = true;
-        let children = children_of(&Arc::new(settings));
-        let live = &children[11];
-        assert_eq!((live.id, live.critical, live.degraded), (Source::Foxglove, false, Some(DegradedMode::NoLiveView)));
-        assert_eq!(children.len(), 12);
+        assert_eq!(ids(settings), [always, vec![Source::Foxglove]].concat());
     }
 }

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use botronka_bus::Source;
+use botronka_bus::{Child, Source};
 use botronka_hal::sim::{Scenario, WorldChange};
 use tokio_util::sync::CancellationToken;
 
@@ -191,7 +191,8 @@ pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
         let (fault, child, bound) = if dice.below(3) == 0 {
             ("hang", *dice.pick(&BEATING), hang_bound)
         } else {
-            ("crash", *dice.pick(&Source::CHILDREN), crash_bound)
+            let children: Vec<Source> = Child::always_started().map(|child| child.source).collect();
+            ("crash", *dice.pick(&children), crash_bound)
         };
         let _ = writeln!(text, "at {fault_at} ms: {fault} {child}");
         expectations.push(format!(

@@ -1,5 +1,5 @@
-//! The supervisor: starts the children (the eleven of `Source::CHILDREN`, then the console and the
-//! live view when enabled), restarts them when they fail, and escalates.
+//! The supervisor: starts the children (the rows of `botronka_bus::CHILDREN` the wiring enables),
+//! restarts them when they fail, and escalates as the registry says.
 //!
 //! Modelled on Erlang/OTP's one-for-one supervisor:
 //!
@@ -26,7 +26,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_bus::config::{Checker, Validate};
-use botronka_bus::{ActorContext, Bus, DegradedMode, Event, Heartbeat, Source, StopReason};
+use botronka_bus::{ActorContext, Bus, Child, DegradedMode, Event, Heartbeat, Source, StopReason};
 use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast;
 use tokio::task::{JoinError, JoinSet};
@@ -86,14 +86,10 @@ pub type ChildError = Box<dyn std::error::Error + Send + Sync>;
 /// Builds a fresh run of a child; called again for every restart.
 pub type ChildStart = Arc<dyn Fn(ActorContext) -> ChildFuture + Send + Sync>;
 
-/// One supervised child.
+/// One supervised child: what the registry ([`botronka_bus::CHILDREN`]) says of it, and how to start it.
 #[derive(Clone)]
 pub struct ChildSpec {
     pub id: Source,
-    /// Exceeding the restart intensity stops the motors and the process.
-    pub critical: bool,
-    /// The mode the robot runs in while this non-critical child is beyond its intensity.
-    pub degraded: Option<DegradedMode>,
     /// A child whose loop must keep turning: silent past the deadline, it is aborted and restarted.
     pub heartbeat: Option<(Heartbeat, Duration)>,
     pub start: ChildStart,
@@ -103,8 +99,8 @@ impl std::fmt::Debug for ChildSpec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ChildSpec")
             .field("id", &self.id)
-            .field("critical", &self.critical)
-            .field("degraded", &self.degraded)
+            .field("critical", &self.is_critical())
+            .field("degraded", &self.degraded())
             .field("heartbeat", &self.heartbeat.as_ref().map(|(_, deadline)| deadline))
             .finish_non_exhaustive()
     }
@@ -120,8 +116,6 @@ impl ChildSpec {
     {
         ChildSpec {
             id,
-            critical: false,
-            degraded: None,
             heartbeat: None,
             start: Arc::new(move |ctx| {
                 let run = start(ctx);
@@ -130,12 +124,14 @@ impl ChildSpec {
         }
     }
 
-    pub fn critical(self) -> ChildSpec {
-        ChildSpec { critical: true, ..self }
+    /// Exceeding the restart intensity stops the motors and the process.
+    pub fn is_critical(&self) -> bool {
+        Child::of(self.id).is_some_and(Child::is_critical)
     }
 
-    pub fn degrades_to(self, mode: DegradedMode) -> ChildSpec {
-        ChildSpec { degraded: Some(mode), ..self }
+    /// The mode the robot runs in while this non-critical child is beyond its intensity.
+    pub fn degraded(&self) -> Option<DegradedMode> {
+        Child::of(self.id).and_then(Child::degraded)
     }
 
     /// The child beats `ctx.heartbeat` every turn of its loop, at most `deadline` apart.
@@ -299,10 +295,10 @@ impl Monitor {
                 failures.pop_front();
             }
             if failures.len() > self.config.max_restarts as usize {
-                if self.spec.critical {
+                if self.spec.is_critical() {
                     return Some(child);
                 }
-                if let (Some(mode), false) = (self.spec.degraded, degraded) {
+                if let (Some(mode), false) = (self.spec.degraded(), degraded) {
                     degraded = true;
                     tracing::warn!(%child, mode = mode.describe(), "entering degraded mode");
                     self.bus.publish(Source::Supervisor, Event::DegradedEntered { mode });
@@ -369,7 +365,7 @@ impl Monitor {
                 }
                 () = sleep_until(stable_at), if *degraded => {
                     *degraded = false;
-                    if let Some(mode) = self.spec.degraded {
+                    if let Some(mode) = self.spec.degraded() {
                         tracing::info!(%child, "leaving degraded mode");
                         self.bus.publish(Source::Supervisor, Event::DegradedLeft { mode });
                     }
@@ -471,8 +467,8 @@ mod tests {
         let tap = bus.tap();
         let shutdown = CancellationToken::new();
         let config = SupervisorConfig { max_restarts: 100, ..config() };
-        let supervisor = Supervisor::new(bus.clone(), config, shutdown.clone(), no_safe_stop())
-            .child(panicking(Source::Display).degrades_to(DegradedMode::NoDisplay));
+        let supervisor =
+            Supervisor::new(bus.clone(), config, shutdown.clone(), no_safe_stop()).child(panicking(Source::Display));
         let run = tokio::spawn(supervisor.run());
         tokio::time::sleep(Duration::from_millis(3_550)).await;
         shutdown.cancel();
@@ -517,7 +513,7 @@ mod tests {
         });
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop())
             .child(ticking)
-            .child(panicking(Source::Vision).degrades_to(DegradedMode::NoVision));
+            .child(panicking(Source::Vision));
         let run = tokio::spawn(supervisor.run());
         tokio::time::sleep(Duration::from_millis(5_050)).await;
         shutdown.cancel();
@@ -552,7 +548,7 @@ mod tests {
         };
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), safe_stop)
             .child(steady(Source::Display))
-            .child(panicking(Source::Motion).critical());
+            .child(panicking(Source::Motion));
         let exit = supervisor.run().await;
         assert_eq!(exit, Exit::Escalated { child: Source::Motion });
         assert_eq!(stopped.load(Ordering::SeqCst), 1);
@@ -580,8 +576,7 @@ mod tests {
                 ctx.shutdown.cancelled().await;
                 Ok(())
             }
-        })
-        .degrades_to(DegradedMode::NoVoice);
+        });
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(flaky);
         let run = tokio::spawn(supervisor.run());
         tokio::time::sleep(Duration::from_secs(20)).await;
@@ -621,7 +616,6 @@ mod tests {
                 beat_until_shutdown(ctx).await
             }
         })
-        .critical()
         .beats_within(Duration::from_secs(1));
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(stalling);
         let run = tokio::spawn(supervisor.run());
@@ -682,7 +676,6 @@ mod tests {
         let tap = bus.tap();
         let shutdown = CancellationToken::new();
         let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| beat_until_shutdown(ctx))
-            .critical()
             .beats_within(Duration::from_secs(1));
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(beating);
         let faults = supervisor.fault_injector();

@@ -21,7 +21,7 @@ use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use botronka_bus::{Bus, Delivery, Envelope, Event, Heartbeat, Source};
+use botronka_bus::{Bus, Child, Delivery, Envelope, Event, Heartbeat, Source};
 use tokio_util::sync::CancellationToken;
 
 /// No range event (a reading or a fault) for this long means the range loop has stopped.
@@ -30,8 +30,8 @@ pub const STALE_RANGE: Duration = Duration::from_secs(2);
 /// What the service manager is told, derived from the bus.
 #[derive(Clone, Debug)]
 pub struct Vitals {
-    /// The robot's children, each with whether it is critical.
-    children: Vec<(Source, bool)>,
+    /// The robot's children (the registry says which are critical).
+    children: Vec<Source>,
     started: std::collections::BTreeSet<Source>,
     down: std::collections::BTreeSet<Source>,
     last_range: Option<Duration>,
@@ -41,9 +41,9 @@ pub struct Vitals {
 }
 
 impl Vitals {
-    /// The vitals of a robot made of `children` (each with whether it is critical: a watchdog ping
-    /// needs every critical child running), whose `hearts` must beat within their deadlines.
-    pub fn new(children: Vec<(Source, bool)>, hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
+    /// The vitals of a robot made of `children` (a watchdog ping needs every critical one running),
+    /// whose `hearts` must beat within their deadlines.
+    pub fn new(children: Vec<Source>, hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
         Vitals {
             children,
             started: Default::default(),
@@ -58,10 +58,10 @@ impl Vitals {
     pub fn of(children: &[crate::supervisor::ChildSpec]) -> Vitals {
         let hearts = children
             .iter()
-            .filter(|child| child.critical)
+            .filter(|child| child.is_critical())
             .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
             .collect();
-        Vitals::new(children.iter().map(|child| (child.id, child.critical)).collect(), hearts)
+        Vitals::new(children.iter().map(|child| child.id).collect(), hearts)
     }
 
     pub fn observe(&mut self, envelope: &Envelope) {
@@ -83,13 +83,13 @@ impl Vitals {
     }
 
     fn critical_running(&self) -> bool {
-        let mut critical = self.children.iter().filter(|(_, critical)| *critical);
-        critical.all(|(child, _)| self.started.contains(child) && !self.down.contains(child))
+        let mut critical = self.children.iter().filter(|&&child| Child::of(child).is_some_and(Child::is_critical));
+        critical.all(|child| self.started.contains(child) && !self.down.contains(child))
     }
 
     /// The robot is up: every child has started and nothing critical is down.
     pub fn ready(&self) -> bool {
-        self.children.iter().all(|(child, _)| self.started.contains(child)) && self.critical_running()
+        self.children.iter().all(|child| self.started.contains(child)) && self.critical_running()
     }
 
     /// The loops whose heartbeat is silent past its deadline.
@@ -219,14 +219,17 @@ mod tests {
     use super::*;
     use botronka_bus::{RangeReading, RuntimeState};
 
-    /// The robot's eleven children, motion and range critical.
+    /// The robot's children that always start.
     fn robot(hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
-        let children = Source::CHILDREN.map(|child| (child, matches!(child, Source::Motion | Source::Range)));
-        Vitals::new(children.to_vec(), hearts)
+        Vitals::new(always_started().collect(), hearts)
+    }
+
+    fn always_started() -> impl Iterator<Item = Source> {
+        Child::always_started().map(|child| child.source)
     }
 
     fn publish_all_started(bus: &Bus) {
-        for child in Source::CHILDREN {
+        for child in always_started() {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
         }
     }
@@ -372,7 +375,7 @@ mod tests {
     fn a_child_that_never_started_keeps_the_robot_not_ready() {
         let bus = Bus::new(64, RuntimeState::default());
         let tap = bus.tap();
-        for child in Source::CHILDREN.into_iter().filter(|&child| child != Source::Tts) {
+        for child in always_started().filter(|&child| child != Source::Tts) {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
         }
         range(&bus);

@@ -212,7 +212,7 @@ impl Event {
     ];
 }
 
-/// Who published an envelope: one of the eleven supervised activities, or the runtime around them.
+/// Who published an envelope: one of the supervised children ([`crate::CHILDREN`]), or the runtime around them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Source {
@@ -237,22 +237,6 @@ pub enum Source {
 }
 
 impl Source {
-    /// The eleven supervised activities, in start order (the original's registration order, the
-    /// health monitor first, the LLM server before the agent, motion last).
-    pub const CHILDREN: [Source; 11] = [
-        Source::Health,
-        Source::Range,
-        Source::Buzzer,
-        Source::Display,
-        Source::Vision,
-        Source::AudioIo,
-        Source::Stt,
-        Source::Llm,
-        Source::Agent,
-        Source::Tts,
-        Source::Motion,
-    ];
-
     pub fn name(self) -> &'static str {
         match self {
             Source::Vision => "vision",

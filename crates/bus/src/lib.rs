@@ -46,6 +46,7 @@
 //! [`Event::ShutdownStarted`].
 
 mod bus;
+mod child;
 mod command;
 pub mod config;
 mod envelope;
@@ -59,6 +60,7 @@ mod state;
 mod trust;
 
 pub use bus::{Bus, DEFAULT_CAPACITY, Delivery, Subscriber};
+pub use child::{BeyondIntensity, CHILDREN, Child, Owned};
 pub use command::Command;
 pub use envelope::{Envelope, SCHEMA_VERSION, TurnId};
 pub use event::{

@@ -25,6 +25,7 @@ use std::time::Duration;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::child::{Child, Owned};
 use crate::envelope::{Envelope, TurnId};
 use crate::event::{DegradedMode, Event, Identity, RangeReading, Source};
 use crate::policy::Requester;
@@ -337,32 +338,25 @@ impl RuntimeState {
 
     /// Clears what a failed child owned: its work has ended with it.
     fn child_failed(&mut self, child: Source, now: Duration) {
-        match child {
-            Source::Vision => {
-                self.face_present = false;
-                self.forget_identity(now);
-                if self.mode != AudioMode::Speaking {
-                    self.settle(now);
+        for owned in Child::of(child).map_or(&[][..], |child| child.owns) {
+            match owned {
+                Owned::InView => {
+                    self.face_present = false;
+                    self.forget_identity(now);
+                    if self.mode != AudioMode::Speaking {
+                        self.settle(now);
+                    }
                 }
+                Owned::Range => self.range = None,
+                Owned::Listening => self.end_listening(now),
+                Owned::Thinking => {
+                    self.llm_thinking = false;
+                    self.end_thinking(now);
+                }
+                Owned::Speaking => self.end_speaking(now),
+                Owned::Moving => self.set_moving(false, now),
+                Owned::Buzzing => self.buzzer_active = false,
             }
-            Source::Range => self.range = None,
-            Source::AudioIo => self.end_listening(now),
-            Source::Agent => {
-                self.llm_thinking = false;
-                self.end_thinking(now);
-            }
-            Source::Tts => self.end_speaking(now),
-            Source::Motion => self.set_moving(false, now),
-            Source::Buzzer => self.buzzer_active = false,
-            // The last health report stands: a crashed monitor must not clear an under-voltage.
-            Source::Health
-            | Source::Stt
-            | Source::Display
-            | Source::Llm
-            | Source::Supervisor
-            | Source::Simulator
-            | Source::Console
-            | Source::Foxglove => {}
         }
     }
 

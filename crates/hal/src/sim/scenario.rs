@@ -26,7 +26,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use botronka_bus::{DegradedMode, Emotion, Envelope, Event, RefusalKind, Source, Trust};
+use botronka_bus::{CHILDREN, Child, DegradedMode, Emotion, Envelope, Event, RefusalKind, Source, Trust};
 
 /// A parsed scenario.
 #[derive(Clone, Debug, PartialEq)]
@@ -431,15 +431,22 @@ fn number(text: &str, what: &str) -> Result<f32, String> {
 }
 
 fn child_named(name: &str) -> Result<Source, String> {
-    Source::from_name(name).filter(|source| Source::CHILDREN.contains(source)).ok_or_else(|| {
-        let names: Vec<&str> = Source::CHILDREN.iter().map(|child| child.name()).collect();
+    Source::from_name(name).filter(|&source| Child::of(source).is_some()).ok_or_else(|| {
+        let names: Vec<&str> = CHILDREN.iter().map(|child| child.source.name()).collect();
         format!("child {name:?}: expected one of {}", names.join(", "))
     })
 }
 
 fn mode_named(name: &str) -> Result<DegradedMode, String> {
     serde_json::from_value(serde_json::Value::String(name.to_owned())).map_err(|_| {
-        format!("degraded mode {name:?}: expected no_vision, no_hearing, no_voice, no_agent, no_display or no_buzzer")
+        let mut modes: Vec<String> = CHILDREN
+            .iter()
+            .filter_map(Child::degraded)
+            .filter_map(|mode| serde_json::to_value(mode).ok()?.as_str().map(str::to_owned))
+            .collect();
+        modes.sort();
+        modes.dedup();
+        format!("degraded mode {name:?}: expected one of {}", modes.join(", "))
     })
 }
 
