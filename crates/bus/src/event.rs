@@ -4,8 +4,6 @@
 //! Each variant names the message of the original it replaces; see the table in the crate docs.
 //! Frames and PCM never ride the bus: audio clips stay inside the audio crate, frames inside perception.
 
-use std::fmt;
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -118,200 +116,118 @@ pub enum Event {
     ShutdownStarted { reason: String },
 }
 
-impl Event {
-    /// The serialised `type` tag, as used in recordings and scenario `expect` lines.
-    pub fn type_name(&self) -> &'static str {
-        match self {
-            Event::DistanceMeasured { .. } => "distance_measured",
-            Event::IdentityObserved(_) => "identity_observed",
-            Event::VisionFailed { .. } => "vision_failed",
-            Event::PeopleRequested(_) => "people_requested",
-            Event::PeopleAnswered(_) => "people_answered",
-            Event::ListeningStarted => "listening_started",
-            Event::ListeningFinished => "listening_finished",
-            Event::UtteranceRecorded { .. } => "utterance_recorded",
-            Event::WakeCandidateRecorded { .. } => "wake_candidate_recorded",
-            Event::WakePhraseDetected { .. } => "wake_phrase_detected",
-            Event::AudioFailed { .. } => "audio_failed",
-            Event::UtteranceTranscribed { .. } => "utterance_transcribed",
-            Event::TranscriptionFailed { .. } => "transcription_failed",
-            Event::OwnVoiceHeard { .. } => "own_voice_heard",
-            Event::TextTyped { .. } => "text_typed",
-            Event::LlmThinkingChanged { .. } => "llm_thinking_changed",
-            Event::ReplyDecided(_) => "reply_decided",
-            Event::AgentFailed { .. } => "agent_failed",
-            Event::Say(_) => "say",
-            Event::SpeechStarted(_) => "speech_started",
-            Event::SpeechFinished(_) => "speech_finished",
-            Event::SpeechFailed { .. } => "speech_failed",
-            Event::BargeIn => "barge_in",
-            Event::SpeechInterrupted(_) => "speech_interrupted",
-            Event::Stop { .. } => "stop",
-            Event::MotionChanged { .. } => "motion_changed",
-            Event::MotionRefused { .. } => "motion_refused",
-            Event::MotionPlanned { .. } => "motion_planned",
-            Event::MotionAccepted { .. } => "motion_accepted",
-            Event::Beep { .. } => "beep",
-            Event::BuzzerChanged { .. } => "buzzer_changed",
-            Event::EmotionShown { .. } => "emotion_shown",
-            Event::ScreenShown(_) => "screen_shown",
-            Event::ActorStarted { .. } => "actor_started",
-            Event::ActorFailed { .. } => "actor_failed",
-            Event::ActorRestarted { .. } => "actor_restarted",
-            Event::DegradedEntered { .. } => "degraded_entered",
-            Event::DegradedLeft { .. } => "degraded_left",
-            Event::ShutdownStarted { .. } => "shutdown_started",
-            Event::HealthChanged(_) => "health_changed",
-            Event::PartMissing { .. } => "part_missing",
+/// `Event::type_name` and `Event::TYPE_NAMES` from one list (each `type` tag is serde's
+/// snake_case name of its variant; a test holds every tag to the schema's).
+macro_rules! event_type_names {
+    ($($variant:ident => $name:literal,)+) => {
+        impl Event {
+            /// The serialised `type` tag, as used in recordings and scenario `expect` lines.
+            pub fn type_name(&self) -> &'static str {
+                match self {
+                    $(Event::$variant { .. } => $name,)+
+                }
+            }
+
+            /// Every `type` tag, for parsers that accept an event name.
+            pub const TYPE_NAMES: &'static [&'static str] = &[$($name),+];
         }
-    }
-
-    /// Every `type` tag, for parsers that accept an event name.
-    pub const TYPE_NAMES: &'static [&'static str] = &[
-        "distance_measured",
-        "identity_observed",
-        "vision_failed",
-        "people_requested",
-        "people_answered",
-        "health_changed",
-        "part_missing",
-        "listening_started",
-        "listening_finished",
-        "utterance_recorded",
-        "wake_candidate_recorded",
-        "wake_phrase_detected",
-        "audio_failed",
-        "utterance_transcribed",
-        "transcription_failed",
-        "own_voice_heard",
-        "text_typed",
-        "llm_thinking_changed",
-        "reply_decided",
-        "agent_failed",
-        "say",
-        "speech_started",
-        "speech_finished",
-        "speech_failed",
-        "barge_in",
-        "speech_interrupted",
-        "stop",
-        "motion_changed",
-        "motion_refused",
-        "motion_planned",
-        "motion_accepted",
-        "beep",
-        "buzzer_changed",
-        "emotion_shown",
-        "screen_shown",
-        "actor_started",
-        "actor_failed",
-        "actor_restarted",
-        "degraded_entered",
-        "degraded_left",
-        "shutdown_started",
-    ];
+    };
 }
 
-/// Who published an envelope: one of the supervised children ([`crate::CHILDREN`]), or the runtime around them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Source {
-    Vision,
-    Range,
-    AudioIo,
-    Stt,
-    Agent,
-    Tts,
-    Motion,
-    Display,
-    Buzzer,
-    /// llama-server, spawned and supervised (or an external service it only reports on).
-    Llm,
-    /// The health monitor: power, throttling, temperature, disk and memory.
-    Health,
-    Supervisor,
-    Simulator,
-    Console,
-    /// The live Foxglove view (optional: only when `[interop.foxglove] enabled`).
-    Foxglove,
+event_type_names! {
+    DistanceMeasured => "distance_measured",
+    IdentityObserved => "identity_observed",
+    VisionFailed => "vision_failed",
+    PeopleRequested => "people_requested",
+    PeopleAnswered => "people_answered",
+    HealthChanged => "health_changed",
+    PartMissing => "part_missing",
+    ListeningStarted => "listening_started",
+    ListeningFinished => "listening_finished",
+    UtteranceRecorded => "utterance_recorded",
+    WakeCandidateRecorded => "wake_candidate_recorded",
+    WakePhraseDetected => "wake_phrase_detected",
+    AudioFailed => "audio_failed",
+    UtteranceTranscribed => "utterance_transcribed",
+    TranscriptionFailed => "transcription_failed",
+    OwnVoiceHeard => "own_voice_heard",
+    TextTyped => "text_typed",
+    LlmThinkingChanged => "llm_thinking_changed",
+    ReplyDecided => "reply_decided",
+    AgentFailed => "agent_failed",
+    Say => "say",
+    SpeechStarted => "speech_started",
+    SpeechFinished => "speech_finished",
+    SpeechFailed => "speech_failed",
+    BargeIn => "barge_in",
+    SpeechInterrupted => "speech_interrupted",
+    Stop => "stop",
+    MotionChanged => "motion_changed",
+    MotionRefused => "motion_refused",
+    MotionPlanned => "motion_planned",
+    MotionAccepted => "motion_accepted",
+    Beep => "beep",
+    BuzzerChanged => "buzzer_changed",
+    EmotionShown => "emotion_shown",
+    ScreenShown => "screen_shown",
+    ActorStarted => "actor_started",
+    ActorFailed => "actor_failed",
+    ActorRestarted => "actor_restarted",
+    DegradedEntered => "degraded_entered",
+    DegradedLeft => "degraded_left",
+    ShutdownStarted => "shutdown_started",
 }
 
-impl Source {
-    pub fn name(self) -> &'static str {
-        match self {
-            Source::Vision => "vision",
-            Source::Range => "range",
-            Source::AudioIo => "audio_io",
-            Source::Stt => "stt",
-            Source::Agent => "agent",
-            Source::Tts => "tts",
-            Source::Motion => "motion",
-            Source::Display => "display",
-            Source::Buzzer => "buzzer",
-            Source::Llm => "llm",
-            Source::Health => "health",
-            Source::Supervisor => "supervisor",
-            Source::Simulator => "simulator",
-            Source::Console => "console",
-            Source::Foxglove => "foxglove",
-        }
-    }
-
-    /// Parses a name as printed by [`Source::name`].
-    pub fn from_name(name: &str) -> Option<Source> {
-        Source::ALL.into_iter().find(|source| source.name() == name)
-    }
-
-    /// Every source, children and others.
-    pub const ALL: [Source; 15] = [
-        Source::Vision,
-        Source::Range,
-        Source::AudioIo,
-        Source::Stt,
-        Source::Agent,
-        Source::Tts,
-        Source::Motion,
-        Source::Display,
-        Source::Buzzer,
-        Source::Llm,
-        Source::Health,
-        Source::Supervisor,
-        Source::Simulator,
-        Source::Console,
-        Source::Foxglove,
-    ];
-}
-
-impl fmt::Display for Source {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+named_enum! {
+    /// Who published an envelope: one of the supervised children ([`crate::CHILDREN`]), or the runtime around them.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
+    pub enum Source {
+        Vision = "vision",
+        Range = "range",
+        AudioIo = "audio_io",
+        Stt = "stt",
+        Agent = "agent",
+        Tts = "tts",
+        Motion = "motion",
+        Display = "display",
+        Buzzer = "buzzer",
+        /// llama-server, spawned and supervised (or an external service it only reports on).
+        Llm = "llm",
+        /// The health monitor: power, throttling, temperature, disk and memory.
+        Health = "health",
+        Supervisor = "supervisor",
+        Simulator = "simulator",
+        Console = "console",
+        /// The live Foxglove view (optional: only when `[interop.foxglove] enabled`).
+        Foxglove = "foxglove",
     }
 }
 
-/// The named ways the robot keeps working without one of its non-critical children.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum DegradedMode {
-    /// Vision is down: everyone is UNKNOWN, so motion is locked.
-    NoVision,
-    /// Microphone or STT is down: the robot cannot be spoken to.
-    NoHearing,
-    /// TTS is down: replies are logged and shown, not spoken.
-    NoVoice,
-    /// The agent is down: nothing is decided, only stop requests act.
-    NoAgent,
-    /// The display is down: emotions are not shown.
-    NoDisplay,
-    /// The buzzer is down: patterns are not played.
-    NoBuzzer,
-    /// llama-server is down: the fast path answers alone.
-    NoLlm,
-    /// The health monitor is down: power and temperature are not watched.
-    NoHealth,
-    /// The live Foxglove view is down: nobody can watch it live.
-    NoLiveView,
-    /// The web console is down: nobody can watch or stop the robot from a browser.
-    NoConsole,
+named_enum! {
+    /// The named ways the robot keeps working without one of its non-critical children.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
+    pub enum DegradedMode {
+        /// Vision is down: everyone is UNKNOWN, so motion is locked.
+        NoVision = "no_vision",
+        /// Microphone or STT is down: the robot cannot be spoken to.
+        NoHearing = "no_hearing",
+        /// TTS is down: replies are logged and shown, not spoken.
+        NoVoice = "no_voice",
+        /// The agent is down: nothing is decided, only stop requests act.
+        NoAgent = "no_agent",
+        /// The display is down: emotions are not shown.
+        NoDisplay = "no_display",
+        /// The buzzer is down: patterns are not played.
+        NoBuzzer = "no_buzzer",
+        /// llama-server is down: the fast path answers alone.
+        NoLlm = "no_llm",
+        /// The health monitor is down: power and temperature are not watched.
+        NoHealth = "no_health",
+        /// The live Foxglove view is down: nobody can watch it live.
+        NoLiveView = "no_live_view",
+        /// The web console is down: nobody can watch or stop the robot from a browser.
+        NoConsole = "no_console",
+    }
 }
 
 impl DegradedMode {
@@ -560,20 +476,21 @@ impl Part {
     }
 }
 
-/// Why motion was refused or cut short.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum RefusalKind {
-    /// The person asking may not do that (policy gate).
-    Policy,
-    /// Something is too close ahead.
-    Obstacle,
-    /// The range reading is missing, stale or faulty.
-    Sensor,
-    /// The power supply is failing (under-voltage): the motors would brown the robot out.
-    Power,
-    /// The plan arrived after its time to live.
-    Late,
+named_enum! {
+    /// Why motion was refused or cut short.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+    pub enum RefusalKind {
+        /// The person asking may not do that (policy gate).
+        Policy = "policy",
+        /// Something is too close ahead.
+        Obstacle = "obstacle",
+        /// The range reading is missing, stale or faulty.
+        Sensor = "sensor",
+        /// The power supply is failing (under-voltage): the motors would brown the robot out.
+        Power = "power",
+        /// The plan arrived after its time to live.
+        Late = "late",
+    }
 }
 
 /// The body's health, as the health monitor last sampled it.
@@ -605,51 +522,17 @@ pub struct Screen {
     pub mic_on: bool,
 }
 
-/// What the OLED face shows (seed §11.2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
-pub enum Emotion {
-    Greeting,
-    Happy,
-    Suspicious,
-    Lonely,
-    Stuck,
-    Angry,
-    Sleepy,
-}
-
-impl Emotion {
-    pub const ALL: [Emotion; 7] = [
-        Emotion::Greeting,
-        Emotion::Happy,
-        Emotion::Suspicious,
-        Emotion::Lonely,
-        Emotion::Stuck,
-        Emotion::Angry,
-        Emotion::Sleepy,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Emotion::Greeting => "GREETING",
-            Emotion::Happy => "HAPPY",
-            Emotion::Suspicious => "SUSPICIOUS",
-            Emotion::Lonely => "LONELY",
-            Emotion::Stuck => "STUCK",
-            Emotion::Angry => "ANGRY",
-            Emotion::Sleepy => "SLEEPY",
-        }
-    }
-
-    /// Parses a name in any case.
-    pub fn from_name(name: &str) -> Option<Emotion> {
-        Emotion::ALL.into_iter().find(|emotion| emotion.as_str().eq_ignore_ascii_case(name))
-    }
-}
-
-impl fmt::Display for Emotion {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
+named_enum! {
+    /// What the OLED face shows (seed §11.2).
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+    pub enum Emotion {
+        Greeting = "GREETING",
+        Happy = "HAPPY",
+        Suspicious = "SUSPICIOUS",
+        Lonely = "LONELY",
+        Stuck = "STUCK",
+        Angry = "ANGRY",
+        Sleepy = "SLEEPY",
     }
 }
 
@@ -694,17 +577,32 @@ mod tests {
         let samples = [
             Event::ListeningStarted,
             Event::Stop { reason: StopReason::Command },
-            Event::ActorStarted { child: Source::Vision },
-            Event::DistanceMeasured { reading: RangeReading::Measured { cm: 12.5 } },
             Event::IdentityObserved(Identity::nobody()),
-            Event::MotionAccepted { action: MotionAction::Forward },
             Event::PartMissing { part: Part::Voice, file: "en_US-lessac-medium.onnx".into() },
         ];
         for event in samples {
             let json = serde_json::to_value(&event).expect("events serialise");
             assert_eq!(json["type"], event.type_name());
-            assert!(Event::TYPE_NAMES.contains(&event.type_name()));
         }
+    }
+
+    #[test]
+    fn the_type_names_are_every_variants_tag_in_declaration_order() {
+        let schema = serde_json::to_value(schemars::schema_for!(Event)).expect("the schema serialises");
+        let variants = schema["oneOf"].as_array().expect("an enum of variants");
+        let tags: Vec<&str> = variants
+            .iter()
+            .map(|variant| crate::record::channels::variant_kind(variant).expect("each variant is tagged"))
+            .collect();
+        assert_eq!(tags, Event::TYPE_NAMES);
+    }
+
+    #[test]
+    fn every_named_variant_is_written_as_its_serde_name_and_parses_back() {
+        crate::names::assert_names_round_trip(&Source::ALL, |source| source.name(), Source::from_name);
+        crate::names::assert_names_round_trip(&DegradedMode::ALL, |mode| mode.name(), DegradedMode::from_name);
+        crate::names::assert_names_round_trip(&Emotion::ALL, |emotion| emotion.name(), Emotion::from_name);
+        crate::names::assert_names_round_trip(&RefusalKind::ALL, |kind| kind.name(), RefusalKind::from_name);
     }
 
     #[test]
@@ -712,14 +610,6 @@ mod tests {
         for part in Part::ALL {
             assert!(part.subtitle().len() <= 16, "{part:?}");
             assert!(part.spoken().ends_with('.'), "{part:?}");
-        }
-    }
-
-    #[test]
-    fn source_names_round_trip() {
-        for source in Source::ALL {
-            assert_eq!(Source::from_name(source.name()), Some(source));
-            assert_eq!(serde_json::to_value(source).expect("serialises"), source.name());
         }
     }
 }

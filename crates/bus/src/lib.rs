@@ -45,6 +45,8 @@
 //! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],
 //! [`Event::ShutdownStarted`].
 
+#[macro_use]
+mod names;
 mod bus;
 mod child;
 mod command;

@@ -15,44 +15,29 @@
 //! "one and a half metres"), because whisper writes small numbers as words. Stated durations are
 //! capped at `max_drive_s`; distances become durations through `cm_per_s`.
 
-use std::fmt;
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-/// What the robot is asked to do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum MotionAction {
-    Forward,
-    Backward,
-    /// Turn left in place (steering to the left, wheels spinning).
-    Left,
-    Right,
-    /// Keep the distance to the person in front.
-    Follow,
-    Stop,
-    /// Steering only, the wheels stay still.
-    SteerLeft,
-    SteerRight,
-    SteerCenter,
+named_enum! {
+    /// What the robot is asked to do.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+    pub enum MotionAction {
+        Forward = "forward",
+        Backward = "backward",
+        /// Turn left in place (steering to the left, wheels spinning).
+        Left = "left",
+        Right = "right",
+        /// Keep the distance to the person in front.
+        Follow = "follow",
+        Stop = "stop",
+        /// Steering only, the wheels stay still.
+        SteerLeft = "steer_left",
+        SteerRight = "steer_right",
+        SteerCenter = "steer_center",
+    }
 }
 
 impl MotionAction {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            MotionAction::Forward => "forward",
-            MotionAction::Backward => "backward",
-            MotionAction::Left => "left",
-            MotionAction::Right => "right",
-            MotionAction::Follow => "follow",
-            MotionAction::Stop => "stop",
-            MotionAction::SteerLeft => "steer_left",
-            MotionAction::SteerRight => "steer_right",
-            MotionAction::SteerCenter => "steer_center",
-        }
-    }
-
     /// The action as a person asks for it, for spoken answers: "I can't move forward: …".
     pub fn verb_phrase(self) -> &'static str {
         match self {
@@ -69,12 +54,6 @@ impl MotionAction {
     /// The wheels turn for this action (steering-only and stop actions do not drive).
     pub fn drives(self) -> bool {
         matches!(self, MotionAction::Forward | MotionAction::Backward | MotionAction::Left | MotionAction::Right)
-    }
-}
-
-impl fmt::Display for MotionAction {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
     }
 }
 
@@ -525,6 +504,11 @@ mod tests {
     /// "go ahead and …" repeated thousands of times once recursed (33 s and 452 MB for 2000, a
     /// stack overflow on a 2 MiB thread): it is a loop now, and a text longer than any command
     /// is no motion at all (but a stop anywhere in it still stops).
+    #[test]
+    fn every_action_is_written_as_its_serde_name_and_parses_back() {
+        crate::names::assert_names_round_trip(&MotionAction::ALL, |action| action.name(), MotionAction::from_name);
+    }
+
     #[test]
     fn repeated_lead_phrases_are_read_in_linear_time_without_recursion() {
         let text = format!("{}move forward", "go ahead and ".repeat(10));

@@ -109,7 +109,7 @@ impl LiveView {
         LiveView {
             uptime_s: now.as_secs(),
             screen,
-            emotion: shown.map_or_else(|| "—".to_owned(), |screen| screen.emotion.as_str().to_owned()),
+            emotion: shown.map_or_else(|| "—".to_owned(), |screen| screen.emotion.name().to_owned()),
             subtitle: shown.map(|screen| screen.subtitle.clone()).unwrap_or_default(),
             mic_on: shown.is_some_and(|screen| screen.mic_on),
             in_view: InView {

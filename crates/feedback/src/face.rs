@@ -35,7 +35,7 @@ pub fn render(screen: &Screen) -> Frame {
     let subtitle: String = screen.subtitle.chars().take(SUBTITLE_CHARS).collect();
     let mic = if screen.mic_on { "MIC: ON" } else { "MIC: OFF" };
     let lines = [
-        (screen.emotion.as_str(), small, Point::new(0, 0)),
+        (screen.emotion.name(), small, Point::new(0, 0)),
         (glyph(screen.emotion), large, Point::new(0, 16)),
         (subtitle.as_str(), small, Point::new(0, 42)),
         (mic, small, Point::new(0, 54)),

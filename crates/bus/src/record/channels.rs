@@ -154,7 +154,7 @@ pub fn foxglove_time(time_ns: u64) -> Value {
 }
 
 /// The `type` tag a variant schema of [`Event`](crate::Event) requires.
-fn variant_kind(variant: &Value) -> Option<&str> {
+pub(crate) fn variant_kind(variant: &Value) -> Option<&str> {
     let tag = &variant["properties"]["type"];
     tag["const"].as_str().or_else(|| tag["enum"][0].as_str())
 }

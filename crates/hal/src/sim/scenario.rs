@@ -378,17 +378,16 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         ["wheels", "stopped"] => Check::Wheels { moving: false },
         ["distance", "below", limit, "cm"] => Check::DistanceBelow(number(limit, "distance")?),
         ["emotion", name] => Check::Emotion(Emotion::from_name(name).ok_or_else(|| {
-            format!("emotion {name:?}: expected GREETING, HAPPY, SUSPICIOUS, LONELY, STUCK, ANGRY or SLEEPY")
+            format!("emotion {name:?}: expected one of {}", Emotion::ALL.map(Emotion::name).join(", "))
         })?),
         ["said", ..] => Check::Said(quoted(check)?.to_lowercase()),
         ["spoke", ..] => Check::Spoke(quoted(check)?.to_lowercase()),
         ["heard", ..] => Check::Heard(plain_words(&quoted(check)?)),
         ["recognized", ..] => Check::Recognized(quoted(check)?),
         ["motion", "refused"] => Check::Refused(None),
-        ["motion", "refused", "for", kind] => Check::Refused(Some(
-            serde_json::from_value(serde_json::Value::String((*kind).to_owned()))
-                .map_err(|_| format!("refusal {kind:?}: expected obstacle, sensor, policy or late"))?,
-        )),
+        ["motion", "refused", "for", kind] => Check::Refused(Some(RefusalKind::from_name(kind).ok_or_else(|| {
+            format!("refusal {kind:?}: expected one of {}", RefusalKind::ALL.map(RefusalKind::name).join(", "))
+        })?)),
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
@@ -438,15 +437,8 @@ fn child_named(name: &str) -> Result<Source, String> {
 }
 
 fn mode_named(name: &str) -> Result<DegradedMode, String> {
-    serde_json::from_value(serde_json::Value::String(name.to_owned())).map_err(|_| {
-        let mut modes: Vec<String> = CHILDREN
-            .iter()
-            .filter_map(Child::degraded)
-            .filter_map(|mode| serde_json::to_value(mode).ok()?.as_str().map(str::to_owned))
-            .collect();
-        modes.sort();
-        modes.dedup();
-        format!("degraded mode {name:?}: expected one of {}", modes.join(", "))
+    DegradedMode::from_name(name).ok_or_else(|| {
+        format!("degraded mode {name:?}: expected one of {}", DegradedMode::ALL.map(DegradedMode::name).join(", "))
     })
 }
 
