@@ -278,7 +278,7 @@ impl MotionCore {
             out.push(Output::Refused { action: plan.action, kind: RefusalKind::Sensor, reason });
             return;
         }
-        // Every other action ends follow mode (seed §9.3).
+        // Every other action ends follow mode: the latest command is the one obeyed.
         self.follow = None;
         match plan.action {
             MotionAction::SteerLeft => out.push(Output::Steer(SteerSide::Left)),

@@ -4,8 +4,8 @@
 use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, Wheels};
 use embedded_hal::digital::{OutputPin, PinState};
 
-/// An L298N dual H-bridge driving the left (IN1/IN2) and right (IN3/IN4) wheels at full speed
-/// (ENA/ENB tied high, seed §9.1).
+/// An L298N dual H-bridge driving the left (IN1/IN2) and right (IN3/IN4) wheels at full speed:
+/// ENA/ENB are tied high, so the four inputs only choose a direction.
 #[derive(Debug)]
 pub struct L298nWheels<P> {
     in1: P,
@@ -22,7 +22,8 @@ impl<P: OutputPin + Send> L298nWheels<P> {
         Ok(wheels)
     }
 
-    /// The levels of IN1–IN4 for a command (seed §9.1 truth table; stop coasts).
+    /// The levels of IN1–IN4 for a command: each side's pair picks its direction, and stop sets all
+    /// four low, which with the enables high is the L298N's fast stop (each motor braked).
     pub fn levels(command: WheelCommand) -> [bool; 4] {
         match command {
             WheelCommand::Forward => [true, false, true, false],
@@ -50,13 +51,15 @@ impl<P: OutputPin + Send> Wheels for L298nWheels<P> {
     }
 }
 
-/// Full-step phases of the bipolar stepper as (coil A, coil B) polarity (seed §9.1).
+/// Full-step phases of the bipolar stepper as (coil A, coil B) polarity, in stepping order: one
+/// coil's polarity flips at each step.
 const PHASES: [(bool, bool); 4] = [(true, true), (false, true), (false, false), (true, false)];
 
 /// The steering stepper: two L9110S boards driven as one bipolar full-step motor.
 ///
-/// Unlike the original, it keeps its phase between moves (no lost steps) and knows its position, so
-/// it never steps past ±90°; `release` de-energises the coils.
+/// It keeps its phase between moves, so a new move never starts on the wrong phase and loses
+/// steps, and it counts its position, so it never steps past ±90°; `release` de-energises the
+/// coils.
 #[derive(Debug)]
 pub struct StepperSteering<P> {
     ia1: P,

@@ -214,7 +214,7 @@ async fn shutdown_stops_the_wheels() {
 }
 
 /// A steering move is motion like a drive: `MotionChanged` on and off around its 50 steps, so the
-/// state store knows the robot moves (the original's steering sent no motion state).
+/// state store knows the robot moves, as it does during a drive.
 #[tokio::test(start_paused = true)]
 async fn a_steering_move_is_reported_as_motion_for_its_half_second() {
     let rig = rig();

@@ -1,10 +1,11 @@
 //! The voice path on the real engines (`cargo xtask bench` sets BOTRONKA_MODELS and the Piper
-//! paths): whisper per short command with the model resident versus loaded per utterance (the
-//! original's way), end of speech → transcript through the `stt` child, and Piper resident versus
-//! a new process per phrase (the original's way). The real-time factor is the resident time over
-//! the clip's length, printed with it. Full duplex: a person's speech onset over the robot's voice
-//! in the simulated room → `BargeIn` through the real `audio_io` child (the original was deaf while
-//! it spoke: it never cut a phrase).
+//! paths), each beside the Python prototype's way where it had one (`botronka_audio::original`,
+//! see docs/porting.md): whisper per short command with the model resident versus loaded per
+//! utterance, end of speech → transcript through the `stt` child, and Piper resident versus a new
+//! process per phrase. The real-time factor is the resident time over the clip's length, printed
+//! with it. Full duplex: a person's speech onset over the robot's voice in the simulated room →
+//! `BargeIn` through the real `audio_io` child (nothing to compare with: a robot deaf while it
+//! speaks never cuts a phrase).
 
 use std::path::Path;
 use std::process::Command;
@@ -214,8 +215,9 @@ fn stt(c: &mut Criterion) {
 
 /// End of speech → transcript through the real `audio_io` and `stt` children, a person speaking
 /// into the simulated microphone: ours (a look at the first pause, a whole request ends after
-/// `complete_silence_ms`, the resident model) beside the original's way (the 0.7 s hangover, the
-/// model loaded per utterance, beam 5), in the same run. Individual utterances, not sample means.
+/// `complete_silence_ms`, the resident model) beside the Python prototype's way (the 0.7 s
+/// hangover, the model loaded per utterance, beam 5), in the same run. Individual utterances, not
+/// sample means.
 #[allow(clippy::disallowed_methods, clippy::print_stdout)] // wall-clock timing, printed as `cargo xtask bench` reads it
 fn end_of_speech_to_transcript(_: &mut Criterion) {
     use botronka_audio::SimMicrophone;

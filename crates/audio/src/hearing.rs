@@ -10,7 +10,8 @@
 //! The transcriber is a [`Transcriber`]: [`ResidentWhisper`] on the robot (the model loaded once,
 //! owned by its own thread; a job dropped before it ends is cancelled through whisper.cpp's abort
 //! callback), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
-//! The wake window is `wake.window_s` + the STT time (at least 1 s), as in seed §6.3.
+//! The wake window is `wake.window_s` + the STT time (at least 1 s), so a slow transcription does
+//! not eat into the time the person has to speak after the name.
 //!
 //! A clip that `audio_io` already heard (a look at the end of the utterance, [`crate::endpoint`])
 //! is published with those words at once; one whose look is still running waits for it, within the

@@ -12,17 +12,20 @@
 //! ```
 //!
 //! Full duplex: the mic stays open while the robot speaks, thinks and moves, so a person can talk
-//! over it and stop it by voice (the original was deaf then, and held the mic open for a while
-//! after its greeting, seed §5.3, which full duplex makes needless). While the buzzer sounds its
-//! frames count as silence (`mic_muted`); frames the robot's own voice explains ([`EchoGate`])
-//! are not speech (their sound is kept, so a person who starts under the robot's voice is heard
-//! whole, and the robot's words in a transcript go to the own-voice filter). Speech its voice does not explain, for `duplex.barge_in_ms` while it plays,
-//! is someone talking over it: `BargeIn`, and the TTS child cuts the phrase. Greetings are spoken when due, never while someone is
-//! already talking. While not recording, captured frames are discarded. The mic permission comes
-//! from the state store ([`RuntimeState::can_open_mic`], [`RuntimeState::can_probe_wake`]); a
-//! probe that has heard nothing yet gives way to listening as soon as that opens.
+//! over it and stop it by voice. Nothing holds the mic open after a greeting: it is open anyway
+//! while the face that was greeted is in view. While the buzzer sounds its frames count as silence
+//! (`mic_muted`); frames the robot's own voice explains ([`EchoGate`]) are not speech (their sound
+//! is kept, so a person who starts under the robot's voice is heard whole, and the robot's words in
+//! a transcript go to the own-voice filter). Speech its voice does not explain, for
+//! `duplex.barge_in_ms` while it plays, is someone talking over it: `BargeIn`, and the TTS child
+//! cuts the phrase. Greetings are spoken when due, never while someone is already talking. While
+//! not recording, captured frames are discarded. The mic permission comes from the state store
+//! ([`RuntimeState::can_open_mic`], [`RuntimeState::can_probe_wake`]); a probe that has heard
+//! nothing yet gives way to listening as soon as that opens.
 //!
-//! Greetings follow seed §5.2 ([`Greeter`]), with one change: when the greeting is due while the
+//! Greetings ([`Greeter`]): `greeting.delay_s` after a face arrives, and again only after
+//! `greeting.idle_s` without one; by name when the person is known (a name recognised while the
+//! greeting waits is used), `greeting.unknown_text` otherwise. When the greeting is due while the
 //! face matches a known person whose name has not passed the stability gate yet, the greeter waits
 //! up to `greeting.settle_s` for it instead of asking a known person who they are.
 
@@ -133,7 +136,7 @@ pub enum MicError {
     Lost(String),
 }
 
-/// The greeting rules (seed §5.2, pure).
+/// The greeting rules: when a face is greeted, and with what words (pure).
 #[derive(Debug)]
 pub struct Greeter {
     config: GreetingConfig,

@@ -1,7 +1,7 @@
-//! The original's way of hearing and speaking, kept so that `cargo xtask bench` measures ours
-//! beside it in the same run: whisper loaded for each utterance (seed §6.1: a `whisper-cli`
-//! process per utterance, beam 5), and a new Piper process for each phrase, through a phrase cache
-//! filled at start-up (seed §10). The robot never uses these.
+//! The Python prototype's way of hearing and speaking, kept so that `cargo xtask bench` measures
+//! ours beside it in the same run (see docs/porting.md): whisper loaded for each utterance (the
+//! prototype ran a `whisper-cli` process per utterance, beam 5), and a new Piper process for each
+//! phrase, through a phrase cache filled at start-up. The robot never uses these.
 
 use std::future::Future;
 use std::path::{Path, PathBuf};
@@ -80,7 +80,7 @@ impl Synthesiser for PiperPerPhrase {
     }
 }
 
-/// The original's voice: [`PiperPerPhrase`] through a phrase cache that start-up fills with the
+/// The prototype's voice: [`PiperPerPhrase`] through a phrase cache that start-up fills with the
 /// common phrases, played by `speaker` (the robot's own voice, for its player).
 pub struct PerPhraseVoice {
     piper: PiperPerPhrase,

@@ -8,7 +8,8 @@
 //! ```
 //!
 //! A reply is stale once a person has been heard in a newer turn (an `UtteranceTranscribed`
-//! after its own): it is dropped, never spoken late (the original's queue was plain FIFO).
+//! after its own): it is dropped, never spoken late, since it answers what nobody is waiting for
+//! any more.
 //! Speech outside a turn (greetings, the start-up announcement) is never stale.
 //!
 //! Barge-in (`duplex.barge_in`): a phrase playing is cut when someone talks over it — `BargeIn`

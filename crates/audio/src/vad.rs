@@ -1,4 +1,4 @@
-//! Voice activity: frames classified by webrtc-vad, and the recording rules of seed §5.6.
+//! Voice activity: frames classified by webrtc-vad, and the rules that start and end a recording.
 //!
 //! ```text
 //!            frame (speech?)          ┌─ max_record reached ───────────────────┐
@@ -50,12 +50,14 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// Normal listening (seed §5.6: every divisor is at least 10 ms).
+    /// Normal listening. Every count divides by a frame of at least 10 ms, so a `frame_ms` of 0
+    /// cannot divide by zero.
     pub fn normal(vad: &VadConfig) -> Limits {
         Limits::with_open(vad, vad.min_open_s, vad.max_record_s)
     }
 
-    /// A wake probe: the normal rules with the probe's shorter open and record times (seed §5.5).
+    /// A wake probe: the normal rules with the probe's shorter open and record times (a wake
+    /// phrase is short).
     pub fn wake_probe(vad: &VadConfig, wake: &WakeConfig) -> Limits {
         Limits::with_open(vad, wake.min_open_s, wake.max_record_s)
     }
@@ -121,8 +123,8 @@ impl Recording {
             self.first_speech.get_or_insert(index);
             self.last_speech = index;
         }
-        // Once someone has spoken, their silence ends the recording (the original waited for
-        // min_open as well: up to 1.3 s more after a quick "stop").
+        // Once someone has spoken, their silence ends the recording, even before min_open:
+        // waiting for min_open as well would hold up a quick "stop" by up to 1.3 s.
         let over = self.frames >= self.limits.max_frames
             || match self.quiet_frames() {
                 Some(quiet) => quiet >= self.limits.end_silence,
@@ -162,7 +164,7 @@ impl Recording {
     }
 }
 
-/// webrtc-vad at 16 kHz, with the original's energy test for frames it cannot judge.
+/// webrtc-vad at 16 kHz, with an energy test for frames it cannot judge.
 pub struct Classifier {
     vad: webrtc_vad::Vad,
 }
@@ -173,7 +175,8 @@ impl std::fmt::Debug for Classifier {
     }
 }
 
-/// The original's fallback: a frame is speech when its RMS amplitude is at least this.
+/// The energy test for a frame webrtc-vad cannot judge: it is speech when its RMS amplitude is at
+/// least this.
 const SPEECH_RMS: f64 = 250.0;
 
 impl Classifier {

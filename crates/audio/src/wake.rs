@@ -1,11 +1,11 @@
 //! The wake phrase: the robot's name (heard fuzzily) together with a greeting or a wake verb.
 //!
-//! The name matches a heard word when their similarity is at least `name_similarity` (0.74), the
-//! ratio the original computed with Python's `difflib.SequenceMatcher` (2 × matching characters ÷
-//! total length, matching blocks found Ratcliff/Obershelp style), so the original's accepted
-//! mishearings ("bodronka", "tronka", "ronka", "botanka") and rejections ("veronica", "matrona",
-//! "bot") stay exactly as they were. Unlike the original, a greeting without the name ("hello",
-//! "hey you") never wakes the robot.
+//! The name matches a heard word when their similarity is at least `name_similarity` (0.74). The
+//! similarity is the ratio of Python's `difflib.SequenceMatcher` (2 × matching characters ÷ total
+//! length, matching blocks found Ratcliff/Obershelp style), the one the Python prototype used, so
+//! the mishearings it accepted ("bodronka", "tronka", "ronka", "botanka") and rejected
+//! ("veronica", "matrona", "bot") stay exactly as they were. A greeting without the name
+//! ("hello", "hey you") never wakes the robot: people greet each other too.
 
 /// Greeting words.
 const GREETINGS: &[&str] = &["hi", "hello", "hey"];

@@ -1,11 +1,12 @@
-//! The buzzer child: every pattern of the original as on/off steps, played on its own task so the
-//! bus is never blocked (the original played them on the dispatcher and delayed a stop by 10.5 s).
+//! The buzzer child: every pattern as on/off steps, played on its own task so the bus is never
+//! blocked (patterns played on the event dispatcher would hold up a stop by as much as 10.5 s).
 //!
 //! Patterns queue in arrival order (at most [`QUEUE`]; more are dropped with a warning).
 //! `BuzzerChanged { active: true }` is published before the first step and `false` after the queue
 //! runs dry, so the state store mutes the microphone exactly while it sounds. The too-close warning
 //! plays once when something comes closer than `too_close_cm`, and again only after it has moved
-//! away past `too_close_cm` + [`TOO_CLOSE_HYSTERESIS_CM`] (the original beeped on every reading).
+//! away past `too_close_cm` + [`TOO_CLOSE_HYSTERESIS_CM`] (a warning lasts longer than a sensor
+//! period, so one for every reading would queue up and fall behind).
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -22,7 +23,8 @@ pub const QUEUE: usize = 8;
 /// How far past the warning distance something must move before the warning can sound again.
 pub const TOO_CLOSE_HYSTERESIS_CM: f32 = 2.0;
 
-/// A pattern as (on, how long) steps (seed §12.1).
+/// A pattern as (on, how long) steps. Each pattern has its own rhythm, so the people around the
+/// robot can tell by ear what it means.
 pub fn timeline(pattern: &BeepPattern) -> Vec<(bool, Duration)> {
     let ms = Duration::from_millis;
     let chirps = |count: u32, on: Duration, off: Duration| -> Vec<(bool, Duration)> {

@@ -13,8 +13,8 @@ use crate::{DisplayConfig, FeedbackError};
 /// The subtitle while the range finder reports a fault.
 pub const RANGE_FAULT: &str = "RANGE FAULT";
 
-/// The subtitle line: a health warning and the missing parts first, then the front distance (or RANGE FAULT), then who is in view and
-/// their trust as the display shows them (seed §11.3).
+/// The subtitle line: a health warning and the missing parts first, then the front distance (or
+/// RANGE FAULT), then who is in view and their trust as the display shows them.
 pub fn subtitle(state: &RuntimeState, in_view: Option<&InView>) -> String {
     let mut parts: Vec<String> = state.health.warning.iter().cloned().collect();
     parts.extend(state.missing.iter().map(|part| part.subtitle().to_owned()));

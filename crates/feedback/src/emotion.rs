@@ -1,12 +1,12 @@
 //! The emotion state machine: pure, time passed in.
 //!
-//! Priority, highest first (seed §11.2, with its defects fixed):
+//! Priority, highest first (the first that holds is shown):
 //!
 //! | emotion | when |
 //! |---|---|
 //! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, the health monitor warns, the range finder is faulty or a model file is missing (the subtitle says what: LOW POWER, HOT 82C, RANGE FAULT, NO WHISPER…) |
 //! | SLEEPY | nobody in view for `lonely_after_s` and nothing happened for `sleepy_after_s` |
-//! | LONELY | nobody in view for `lonely_after_s` (counted from start-up: the robot no longer starts LONELY) |
+//! | LONELY | nobody in view for `lonely_after_s` (counted from start-up, so the robot starts HAPPY, not LONELY) |
 //! | STUCK | forward motion was refused for an obstacle or the sensor (shown `stuck_after_s`), or the distance stayed below `stuck_distance_cm` for `stuck_after_s` |
 //! | SUSPICIOUS | a face is in view and its trust is UNKNOWN |
 //! | GREETING | a known person came into view, for `greeting_show_s` |

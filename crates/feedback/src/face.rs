@@ -1,7 +1,7 @@
 //! Drawing the OLED face: the emotion's name, its glyph, a subtitle and the microphone line.
 //!
 //! Layout (128×64): the name at the top, the glyph in a large font below it, the subtitle and the
-//! mic line at the bottom, on separate rows (the original's overlapped by a pixel or two).
+//! mic line at the bottom, on separate rows, so no two lines overlap even by a pixel.
 
 use botronka_bus::{Emotion, Screen};
 use botronka_hal::Frame;
@@ -11,7 +11,7 @@ use embedded_graphics::pixelcolor::BinaryColor;
 use embedded_graphics::prelude::*;
 use embedded_graphics::text::{Baseline, Text};
 
-/// The face of each emotion (seed §11.4).
+/// The face of each emotion, drawn in the large font below its name.
 pub fn glyph(emotion: Emotion) -> &'static str {
     match emotion {
         Emotion::Greeting => "(^_^)/",

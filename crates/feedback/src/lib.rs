@@ -7,7 +7,7 @@
 //! | `display` | [`run_display`] | state `watch`, `IdentityObserved`, `DistanceMeasured`, audio and error events | the emotion on the OLED |
 //! | `buzzer` | [`run_buzzer`] | `Beep`, `DistanceMeasured` (too close) | `BuzzerChanged` |
 //!
-//! Timing rules and their keys (seed §11, §12):
+//! Timing rules and their keys:
 //! - LONELY after `display.lonely_after_s` without a face; STUCK after `display.stuck_after_s` below
 //!   `display.stuck_distance_cm`; GREETING shown at least `display.greeting_show_s`; SLEEPY after
 //!   `display.sleepy_after_s` idle;
@@ -48,7 +48,7 @@ pub struct FeedbackConfig {
     pub buzzer: BuzzerConfig,
 }
 
-/// `[feedback.display]` (seed §1.3 `oled` and `behavior`).
+/// `[feedback.display]`: the OLED panel on I2C, and the timers that choose the emotion it shows.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisplayConfig {
@@ -61,7 +61,7 @@ pub struct DisplayConfig {
     pub sleepy_after_s: f64,
 }
 
-/// `[feedback.buzzer]` (seed §12).
+/// `[feedback.buzzer]`: the buzzer's pin and the distance that sounds the too-close warning.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BuzzerConfig {

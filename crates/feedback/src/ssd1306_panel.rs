@@ -40,7 +40,8 @@ impl<I: embedded_hal::i2c::I2c> Ssd1306Panel<I> {
 
 #[cfg(feature = "rpi")]
 impl Ssd1306Panel<linux_embedded_hal::I2cdev> {
-    /// Opens `/dev/i2c-<bus>` (the original always used the board's default bus; this honours `i2c_bus`).
+    /// Opens `/dev/i2c-<bus>`: the bus is configured (`i2c_bus`), so the panel may sit on any of the
+    /// board's I2C buses.
     pub fn open(bus: u8, address: u8) -> Result<Self, HalError> {
         let path = format!("/dev/i2c-{bus}");
         let i2c = linux_embedded_hal::I2cdev::new(&path)

@@ -160,7 +160,7 @@ async fn the_too_close_warning_sounds_once_per_approach() {
     tokio::spawn(async move { run_buzzer(ctx, &config, Box::new(buzzer)).await.expect("buzzer runs") });
     sleep(MS(10)).await;
     let reading = |cm| Event::DistanceMeasured { reading: RangeReading::Measured { cm } };
-    // Ten readings within 15 cm (the original beeped for each, and fell seconds behind), then away and back.
+    // Ten readings within 15 cm (a beep for each would fall seconds behind), then away and back.
     for cm in [14.0, 12.0, 11.0, 10.0, 10.0, 9.0, 9.0, 9.0, 9.0, 9.0, 30.0, 14.0] {
         bus.publish(Source::Range, reading(cm));
         sleep(MS(100)).await;

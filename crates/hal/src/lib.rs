@@ -2,9 +2,11 @@
 //!
 //! This crate holds no driver: the real ones live in the crate of the part they serve (motors in
 //! `botronka-actuation`, the only crate that touches motor pins; the range finder in perception;
-//! the OLED and buzzer in feedback), generic over `embedded-hal` pins or buses, with the Raspberry
-//! Pi's own (rppal, linux-embedded-hal) behind those crates' `rpi` feature. Simulations are named
-//! `SimXxx` and are always compiled, so the simulator is the same program with a different HAL.
+//! the OLED and buzzer in feedback), generic over `embedded-hal` pins or buses. The Raspberry Pi's
+//! own pins and buses come with the `rpi` features: the `botronka` binary's hands rppal pins to the
+//! motors and the buzzer, perception's lets `HcSr04` claim its rppal pins, and feedback's opens the
+//! OLED's I2C bus (linux-embedded-hal). Simulations are named `SimXxx` and are always compiled, so
+//! the simulator is the same program with a different HAL.
 //!
 //! | trait | real driver | simulation |
 //! |---|---|---|

@@ -2,7 +2,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::HalError;
 
-/// What the drive wheels do (seed §9.1: direction only, full speed).
+/// What the drive wheels do: a direction only, since they have no speed control (they always run
+/// at full speed).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WheelCommand {

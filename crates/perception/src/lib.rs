@@ -14,12 +14,12 @@
 //! - one range reading per `range.sensor_period_s` (0.1 s); a late tick is not made up; a period
 //!   without a measurement taken within it counts as a missed echo, `range.fault_after_pings` in a
 //!   row are a fault (a stalled sensor thread is a fault, never a fresh-looking old reading);
-//! - vision (perception issue): detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
+//! - vision: detection at `vision.detect_fps`, recognition at `vision.recognition_fps`,
 //!   stability gate `vision.stable_k` of `vision.stable_window`, presence hold `vision.presence_hold_s`,
 //!   database reload every `vision.reload_every_s`, enrolment `vision.enroll_*`; a camera or face
 //!   engine call unanswered after `vision.frame_timeout_s` (2 s) is late: nobody is in view until
-//!   it answers (the original kept the last face and its trust for ever); unanswered after
-//!   `vision.hung_after_s` (15 s) it is hung, and the child fails.
+//!   it answers, so a stalled camera never leaves the last face and its trust in force; unanswered
+//!   after `vision.hung_after_s` (15 s) it is hung, and the child fails.
 //!
 //! Failure behaviour: each child returns an error (or panics) and is restarted by the supervisor;
 //! `range` is critical (motion stops and the process exits when it cannot be kept running; a sensor
@@ -27,7 +27,7 @@
 //! degrades to `no_vision` (everyone UNKNOWN, motion locked), `health` to `no_health` (its last
 //! report stands: a crashed monitor never clears an under-voltage).
 //!
-//! Built: the health monitor ([`health`]); the range loop with its filter and the HC-SR04 driver; the people database
+//! The pieces: the health monitor ([`health`]); the range loop with its filter and the HC-SR04 driver; the people database
 //! ([`people`]) and the vision child ([`vision`]: matching, stability gate, presence hold, people
 //! jobs, reload on change) over a [`FaceSource`](vision::FaceSource): on the robot
 //! [`camera::CameraFaces`] (the Pi camera through `rpicam-vid`, and the [`face`] engine: YuNet +

@@ -11,7 +11,7 @@
 //! Writing is atomic with a backup: the new content goes to a temporary file of this writer's own
 //! (`<file>.tmp-XXXXXX`, mode 0600 or the file's own mode: it holds biometric data), is synced; the
 //! current file becomes `<file>.bak` atomically (a hard link renamed into place, so a full disk
-//! cannot tear it), and the temporary file is renamed over the original (then the folder is
+//! cannot tear it), and the temporary file is renamed over `<file>` (then the folder is
 //! synced). A reader sees the old file or the new one, never half of either; a crash at any point
 //! leaves a whole database at `<file>` or, before the first write finished, at `<file>.bak`. A
 //! database that would not load is never written.
@@ -73,8 +73,8 @@ impl Metric {
         }
     }
 
-    /// The original's 0–100 confidence (seed §4.3): the match quality mapped onto 60–100, capped per
-    /// level (GUEST 80, FRIEND 90), 0 for UNKNOWN.
+    /// The 0–100 trust score published with a recognised face: the match quality in the metric's
+    /// own measure, mapped onto 60–100 and capped per level (GUEST 80, FRIEND 90), 0 for UNKNOWN.
     pub fn trust_score(self, distance: f32, trust: Trust) -> u8 {
         let quality = match self {
             Metric::Euclidean { max } => 1.0 - (distance / max).clamp(0.0, 1.0),
@@ -376,7 +376,7 @@ impl PeopleDb {
     }
 }
 
-/// The element-wise mean, L2-normalised (seed §4.8).
+/// The element-wise mean, L2-normalised: several enrolment samples become one unit-length embedding.
 pub fn mean_unit(samples: &[Vec<f32>]) -> Vec<f32> {
     let dimension = samples[0].len();
     let mut mean = vec![0.0f32; dimension];
@@ -392,13 +392,14 @@ pub fn mean_unit(samples: &[Vec<f32>]) -> Vec<f32> {
     mean
 }
 
-/// The original's face model (SFace): imported embeddings are stored under it.
+/// The face model the Python prototype's database was made with (SFace): imported embeddings are
+/// stored under it.
 pub const ORIGINAL_MODEL: &str = "sface";
 
-/// Reads the original's `face_db.json` (name → 128 floats, raw or normalised) and
+/// Reads the Python prototype's `face_db.json` (name → 128 floats, raw or normalised) and
 /// `trust_map.json` (name → "Guest"/"Friend"/"OWNER"): the people they hold, embeddings
-/// L2-normalised under [`ORIGINAL_MODEL`], trust `default_trust` where the map has none (the
-/// original's default was GUEST).
+/// L2-normalised under [`ORIGINAL_MODEL`], trust `default_trust` where the map has none (GUEST in
+/// the default configuration, as in the prototype).
 pub fn import_original(face_db: &Path, trust_map: &Path, default_trust: Trust) -> Result<Vec<Person>, PeopleDbError> {
     let read = |path: &Path| -> Result<serde_json::Map<String, serde_json::Value>, PeopleDbError> {
         let text =

@@ -9,7 +9,7 @@ use botronka_hal::RangeFinder;
 use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
 
-/// `[perception.range]`: the HC-SR04 ultrasonic sensor (seed §13).
+/// `[perception.range]`: the HC-SR04 ultrasonic sensor at the front of the robot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RangeConfig {

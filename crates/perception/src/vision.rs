@@ -20,9 +20,9 @@
 //! the frames of the [`INTRODUCTION_LOOKBACK`] before they asked, when each of those showed that one
 //! stranger and no other ([`StrangersSeen`], kept in memory for [`STRANGERS_KEPT`] only).
 //!
-//! The face source is the camera and face engine (perception issue) on the robot, and the simulated
-//! world's faces in `botronka sim`; without one the actor still serves the people database and
-//! reports nobody in view.
+//! The face source is the camera and face engine on the robot, and the simulated world's faces in
+//! `botronka sim`; without one the actor still serves the people database and reports nobody in
+//! view.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -38,7 +38,7 @@ use tokio::time::MissedTickBehavior;
 
 use crate::people::{ChangeRefused, LastOwner, Metric, PeopleDb, PeopleDbError, Person, mean_unit};
 
-/// `[perception.vision]` (seed §1.3 `vision`, effective values).
+/// `[perception.vision]`: the camera's frames, face detection and recognition, and enrolment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VisionConfig {

@@ -33,7 +33,8 @@ const STRIDES: [usize; 3] = [8, 16, 32];
 pub enum Embedder {
     /// dlib's ResNet: 150×150 RGB planar 0..255, Euclidean distance < 0.6.
     Dlib,
-    /// SFace 2021dec (the original's): 112×112 BGR planar 0..255, cosine similarity > 0.363.
+    /// SFace 2021dec (the model of the Python prototype's face database, so it can be imported):
+    /// 112×112 BGR planar 0..255, cosine similarity > 0.363.
     Sface,
 }
 
