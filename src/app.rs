@@ -13,7 +13,9 @@ use botronka_audio::{
     Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, TurnEnd, Voice, clip_channel,
     run_audio_io, run_stt, run_tts,
 };
+use botronka_bus::motion::GrammarLimits;
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
+use botronka_bus::policy::MotionPolicy;
 use botronka_bus::record::channels::{CameraSnapshot, Feeds};
 use botronka_bus::{ActorContext, BeepPattern, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
@@ -78,7 +80,7 @@ impl Devices {
         let (motion_world, range_world, stop_world) = (Arc::clone(world), Arc::clone(world), Arc::clone(world));
         let buzzer_world = Arc::clone(world);
         let buzzer_pin = settings.feedback.buzzer.pin;
-        let frames = (!settings.sim.display_dir.is_empty()).then(|| PathBuf::from(&settings.sim.display_dir));
+        let frames = settings.sim.display_dir.clone();
         let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
         let pins = motor_pins(settings);
         Devices {
@@ -264,15 +266,24 @@ pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::channels::View>> {
     vec![Box::new(botronka_bus::record::channels::RangeView), Box::new(botronka_feedback::DisplayView)]
 }
 
+/// Who may move the robot and how a motion request is read: the one place both are built, for the
+/// agent and for the simulator's operator alike.
+pub fn agent_rules(settings: &Settings) -> AgentRules {
+    AgentRules {
+        policy: MotionPolicy::from(&settings.cognition.agent),
+        limits: GrammarLimits::from(&settings.actuation.motion),
+    }
+}
+
 /// The agent's settings: its rules, the LLM client when enabled, the turn deadline, the fillers.
 pub fn agent_settings(settings: &Settings) -> AgentSettings {
-    let (agent, llm, motion) = (&settings.cognition.agent, &settings.cognition.llm, &settings.actuation.motion);
+    let (agent, llm) = (&settings.cognition.agent, &settings.cognition.llm);
     let client = llm.enabled.then(|| LlamaServer::new(llm.client_settings())).transpose().unwrap_or_else(|failure| {
         tracing::error!(%failure, "no LLM client; answering with the fast path only");
         None
     });
     AgentSettings {
-        rules: AgentRules::new(agent, motion.max_drive_s, motion.cm_per_s),
+        rules: agent_rules(settings),
         llm: client.map(|client| Arc::new(client) as Arc<dyn Llm>),
         turn_deadline: Duration::from_secs_f64(agent.turn_deadline_s),
         fillers: if agent.filler_speech { agent.fillers.clone() } else { Vec::new() },

@@ -279,9 +279,11 @@ fn safe_stop(settings: &Settings, named: &[u8], sim: bool) -> anyhow::Result<Exi
     pins.sort_unstable();
     pins.dedup();
     if sim {
-        let file = &settings.sim.gpio_state_file;
-        anyhow::ensure!(!file.is_empty(), "sim.gpio_state_file is not set: there is no simulated GPIO to stop");
-        let path = Path::new(file);
+        let path = settings
+            .sim
+            .gpio_state_file
+            .as_deref()
+            .context("sim.gpio_state_file is not set: there is no simulated GPIO to stop")?;
         let mut levels = match botronka_hal::sim::read_pin_file(path) {
             Ok(levels) => levels,
             Err(error) if error.kind() == std::io::ErrorKind::NotFound => Default::default(),

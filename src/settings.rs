@@ -332,6 +332,8 @@ fn collect_keys(prefix: &str, value: &Value, keys: &mut BTreeSet<String>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use botronka_audio::PlayerKind;
+    use botronka_hal::sim::{SimAudio, SimCamera};
 
     fn write(dir: &tempfile::TempDir, text: &str) -> PathBuf {
         let path = dir.path().join("botronka.toml");
@@ -421,6 +423,21 @@ mod tests {
         let error = load(Some(&path), &Environ::default()).expect_err("unknown keys").to_string();
         assert!(error.contains("actuation.motion.max_speed: unknown key"), "{error}");
         assert!(error.contains("camera.fps: unknown key"), "{error}");
+    }
+
+    #[test]
+    fn a_mode_is_one_of_its_names_and_an_empty_setting_is_unset() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[sim]\ncamera = \"photos\"\naudio = \"speech\"\nspeaker_dir = \"/tmp/replies\"\n");
+        let sim = load(Some(&path), &Environ::default()).expect("loads").settings.sim;
+        assert_eq!((sim.camera, sim.audio), (SimCamera::Photos, SimAudio::Speech));
+        assert_eq!((sim.speaker_dir, sim.display_dir), (Some(PathBuf::from("/tmp/replies")), None));
+        let defaults = load(None, &Environ::default()).expect("defaults load").settings;
+        assert_eq!((defaults.audio.tts.player, defaults.audio.tts.device), (PlayerKind::Cpal, None));
+
+        let path = write(&dir, "[sim]\ncamera = \"video\"\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("no such camera").to_string();
+        assert!(error.contains(r#""video": expected one of names, photos"#) && error.contains("sim.camera"), "{error}");
     }
 
     #[test]

@@ -5,18 +5,18 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
 use botronka_audio::voice::{SpeakingVoice, WavSpeaker};
 use botronka_audio::{SimMicrophone, resident_whisper};
-use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::motion::parse_motion;
 use botronka_bus::people::PersonName;
-use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
+use botronka_bus::policy::{AuthorizedMotion, Requester, authorize};
 use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Speech, SpeechKind, Trust};
-use botronka_hal::sim::{Scenario, SimWorld, WorldChange};
+use botronka_hal::sim::{Scenario, SimAudio, SimCamera, SimWorld, WorldChange};
 use botronka_perception::camera::CameraFaces;
 use botronka_perception::face::FaceEngine;
 use botronka_perception::people::{PeopleDb, Person, mean_unit};
@@ -52,9 +52,9 @@ pub async fn run_refitted(
     interrupt: CancellationToken,
     refit: impl FnOnce(&mut Devices),
 ) -> anyhow::Result<SimReport> {
-    let engine = match settings.sim.camera.as_str() {
-        "photos" => Some(Arc::new(FaceEngine::from_config(&settings.perception.vision, &settings.paths)?)),
-        _ => None,
+    let engine = match settings.sim.camera {
+        SimCamera::Photos => Some(Arc::new(FaceEngine::from_config(&settings.perception.vision, &settings.paths)?)),
+        SimCamera::Names => None,
     };
     let people = tempfile::tempdir().context("cannot create a folder for the simulated people database")?;
     let settings = Arc::new(with_known_people(&settings, scenario, people.path(), engine.as_deref())?);
@@ -77,7 +77,8 @@ pub async fn run_refitted(
         None => Arc::new(WorldFaces::new(Arc::clone(&world))),
     };
     let mut devices = Devices::simulated(&settings, &world, faces);
-    let ears = (settings.sim.audio == "speech").then(|| with_speech(&settings, &bus, &mut devices)).transpose()?;
+    let ears =
+        (settings.sim.audio == SimAudio::Speech).then(|| with_speech(&settings, &bus, &mut devices)).transpose()?;
     refit(&mut devices);
     let shutdown = CancellationToken::new();
     let children = children(&settings, &devices, &channels);
@@ -184,10 +185,9 @@ fn with_known_people(
 /// `sim.audio = "speech"`: the simulated microphone and whisper hear the people, the robot's real
 /// voice speaks into WAV files (kept after the run, so they can be listened to).
 fn with_speech(settings: &Settings, bus: &Bus, devices: &mut Devices) -> anyhow::Result<SimMicrophone> {
-    let speaker_dir = if settings.sim.speaker_dir.is_empty() {
-        tempfile::Builder::new().prefix("botronka-sim-speaker-").tempdir()?.keep()
-    } else {
-        PathBuf::from(&settings.sim.speaker_dir)
+    let speaker_dir = match &settings.sim.speaker_dir {
+        Some(folder) => folder.clone(),
+        None => tempfile::Builder::new().prefix("botronka-sim-speaker-").tempdir()?.keep(),
     };
     tracing::info!(folder = %speaker_dir.display(), "the simulated speaker writes the robot's replies here");
     let microphone = SimMicrophone::in_room(settings.sim.room.clone());
@@ -226,15 +226,13 @@ fn hear(bus: &Bus, text: &str) {
 /// A console operator's command: parsed by the motion grammar, decided by the policy gate for the
 /// operator's trust, and handed to actuation like any authorised plan.
 async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<AuthorizedMotion>, text: &str, trust: Trust) {
-    let motion = &settings.actuation.motion;
-    let limits = GrammarLimits { max_drive_s: motion.max_drive_s, cm_per_s: motion.cm_per_s };
-    let Some(plan) = parse_motion(text, limits) else {
+    let rules = crate::app::agent_rules(settings);
+    let Some(plan) = parse_motion(text, rules.limits) else {
         tracing::info!(text, "operator: not a motion command");
         return;
     };
     let requester = Requester::alone(None, trust);
-    let policy = MotionPolicy { min_motion_trust: settings.cognition.agent.min_motion_trust };
-    match authorize(plan, Trust::Unknown, &requester, policy, None) {
+    match authorize(plan, Trust::Unknown, &requester, rules.policy, None) {
         Ok(authorized) => {
             if plans.send(authorized).await.is_err() {
                 tracing::warn!("operator: the motion child is not listening");

@@ -1017,7 +1017,7 @@ mod real_faces {
     #[ignore = "real engine: cargo xtask test"]
     async fn the_simulator_recognises_people_from_their_photos() {
         let mut settings = settings().as_ref().clone();
-        settings.sim.camera = "photos".into();
+        settings.sim.camera = botronka_hal::sim::SimCamera::Photos;
         settings.sim.fixtures_dir = fixtures().display().to_string();
         settings.paths.models_dir =
             std::env::var_os("BOTRONKA_MODELS").expect("real engine missing: BOTRONKA_MODELS").into();
@@ -1462,7 +1462,7 @@ mod whole_robot {
         let dir = tempfile::tempdir().expect("temp dir");
         let (speaker, file) = (dir.path().join("speaker"), dir.path().join("run.jsonl"));
         let mut settings = common::with_llm(common::speaking(common::test_settings(), &speaker));
-        settings.sim.camera = "photos".into();
+        settings.sim.camera = botronka_hal::sim::SimCamera::Photos;
         settings.sim.fixtures_dir = std::env::var("BOTRONKA_FIXTURES").unwrap_or_else(|_| {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/faces").display().to_string()
         });
@@ -1762,7 +1762,7 @@ expect by 20 s: recognized \"obama\"
         settings.console.enabled = true;
         settings.console.port = port;
         settings.paths.data_dir = data_dir.path().to_owned();
-        settings.sim.camera = "photos".into();
+        settings.sim.camera = botronka_hal::sim::SimCamera::Photos;
         settings.sim.fixtures_dir = real_faces::fixtures().display().to_string();
         settings.paths.models_dir = common::engine("BOTRONKA_MODELS").into();
         settings.perception.vision.snapshot_every_s = 0.5;

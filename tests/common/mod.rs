@@ -19,8 +19,8 @@ pub fn engine(variable: &str) -> String {
 /// `settings` with `sim.audio = "speech"`: espeak-ng people in the simulated room, whisper, and
 /// Piper writing the robot's replies into `speaker`.
 pub fn speaking(mut settings: Settings, speaker: &Path) -> Settings {
-    settings.sim.audio = "speech".into();
-    settings.sim.speaker_dir = speaker.display().to_string();
+    settings.sim.audio = botronka_hal::sim::SimAudio::Speech;
+    settings.sim.speaker_dir = Some(speaker.to_owned());
     settings.paths.models_dir = engine("BOTRONKA_MODELS").into();
     settings.audio.tts.piper_python = engine("BOTRONKA_PIPER_PYTHON");
     settings.audio.tts.voice = engine("BOTRONKA_PIPER_VOICE");

@@ -6,20 +6,21 @@
 //! |---|---|---|---|
 //! | `motion` | [`run_motion`] | authorised motion plans (a private `mpsc`, never the bus), `Stop` from anyone, the range and the body's health from the state `watch` | `MotionPlanned` (a record), `MotionChanged`, `MotionRefused`, the wheel and steering pins |
 //!
-//! Timing rules and their keys (motion issue, seed §9):
+//! Timing rules and their keys:
 //! - a plan older than `motion.command_ttl_s` on arrival is dropped;
 //! - a drive lasts its stated duration, `motion.move_duration_s` / `motion.turn_duration_s` by default,
 //!   never more than `motion.max_drive_s`, and backward never more than `motion.max_backward_s`
-//!   (no sensor looks behind the robot; the original reversed as long as it was told);
+//!   (no sensor looks behind the robot, so a long reversal would be blind);
 //! - the deadman stops the wheels when the loop has not refreshed it within `motion.deadman_s`;
 //! - forward motion stops at `motion.stop_distance_cm` + `motion.cm_per_s` × sensor period, and when the
 //!   reading is older than `motion.stale_after_s` or faulty;
 //! - follow mode pulses `motion.follow_pulse_s`, re-plans every `motion.follow_replan_s`, holds within
 //!   `motion.follow_tolerance_cm`;
-//! - follow mode ends after `motion.follow_max_s` (the original never ended it); its backward
+//! - follow mode ends after `motion.follow_max_s`, so it cannot run on unattended; its backward
 //!   steps last at most `motion.max_backward_s`; a said target outside the forward stop limit ..
-//!   `perception.range.max_distance_cm` is refused aloud (the original followed at 50 m, or at
-//!   infinity), and an unsaid one is where the person stands, brought within that range;
+//!   `perception.range.max_distance_cm` is refused aloud (the robot may not come closer than its
+//!   stop limit, and cannot hold a distance the sensor does not measure), and an unsaid one is
+//!   where the person stands, brought within that range;
 //! - the steering coils are released after `steering.release_after_s` idle;
 //! - while the health monitor reports under-voltage nothing moves: every plan but a stop is refused
 //!   and a drive under way stops.
@@ -58,7 +59,8 @@ pub struct ActuationConfig {
     pub motion: MotionConfig,
 }
 
-/// `[actuation.wheels]`: L298N inputs (seed §9.1); ENA/ENB are tied high.
+/// `[actuation.wheels]`: the L298N's input pins; ENA/ENB are tied high, so the wheels run at full
+/// speed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WheelPins {
@@ -135,6 +137,14 @@ impl Validate for SteeringConfig {
         check.range("steps_per_90", self.steps_per_90, 1..=2000);
         check.range("step_delay_s", self.step_delay_s, 0.001..=0.1);
         check.range("release_after_s", self.release_after_s, 0.0..=60.0);
+    }
+}
+
+/// The motion grammar's limits: a stated duration is capped at `max_drive_s`, a distance becomes
+/// a duration at `cm_per_s`.
+impl From<&MotionConfig> for botronka_bus::motion::GrammarLimits {
+    fn from(motion: &MotionConfig) -> botronka_bus::motion::GrammarLimits {
+        botronka_bus::motion::GrammarLimits { max_drive_s: motion.max_drive_s, cm_per_s: motion.cm_per_s }
     }
 }
 

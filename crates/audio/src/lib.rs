@@ -21,7 +21,7 @@
 //!      ─UtteranceTranscribed─▶ agent ─Say─▶ tts (Piper → cache → speaker; the mic stays open, stt takes the robot's own words out)
 //! ```
 //!
-//! Timing rules and their keys (seed §5, §6, §10):
+//! Timing rules and their keys:
 //! - VAD: `vad.frame_ms` frames, `vad.pre_roll_ms`, end of speech after `vad.silence_ms`, at least
 //!   `vad.min_speech_ms` of speech, recordings at most `vad.max_record_s`, no-speech give-up after `vad.min_open_s`;
 //! - end of turn: a look at `vad.look_ms` of quiet; a whole request ends at `vad.complete_silence_ms`;
@@ -127,13 +127,14 @@ impl Validate for DuplexConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CaptureConfig {
-    /// ALSA device name; empty for the default device.
-    pub device: String,
+    /// ALSA device name; unset (`""`): the default device.
+    #[serde(with = "botronka_bus::config::unset_if_empty")]
+    pub device: Option<String>,
     /// Sample rate everything downstream works at, Hz.
     pub sample_rate: u32,
 }
 
-/// `[audio.vad]` (seed §5.6).
+/// `[audio.vad]`: which frames are speech, and when speech starts and ends a recording.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VadConfig {
@@ -162,7 +163,7 @@ pub struct ListenConfig {
     pub cooldown_s: f64,
 }
 
-/// `[audio.greeting]` (seed §5.2).
+/// `[audio.greeting]`: when a face that arrives is greeted, and with what words.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GreetingConfig {
@@ -176,7 +177,8 @@ pub struct GreetingConfig {
     pub unknown_text: String,
 }
 
-/// `[audio.wake]` (seed §5.4, §5.5, §6.4).
+/// `[audio.wake]`: the probes that listen for the robot's name while normal listening may not
+/// run, and the window a heard name opens.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WakeConfig {
@@ -192,7 +194,7 @@ pub struct WakeConfig {
     pub name_similarity: f64,
 }
 
-/// `[audio.stt]` (seed §6).
+/// `[audio.stt]`: speech to text (whisper.cpp).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SttConfig {
@@ -210,7 +212,20 @@ pub struct SttConfig {
     pub timeout_s: f64,
 }
 
-/// `[audio.tts]` (seed §10).
+botronka_bus::named_enum! {
+    /// What plays the robot's voice (`audio.tts.player`).
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+    #[serde(try_from = "String")]
+    pub enum PlayerKind {
+        /// The sound card through cpal, in process (the voice can be cut at once).
+        Cpal = "cpal",
+        /// Debian's `aplay`, a process per phrase.
+        Aplay = "aplay",
+    }
+}
+
+/// `[audio.tts]`: the robot's voice (Piper, espeak-ng when Piper is unavailable), its phrase cache
+/// and its player.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TtsConfig {
@@ -226,10 +241,10 @@ pub struct TtsConfig {
     pub cache_dir: String,
     /// The phrase cache holds at most this much; the phrases said longest ago go first.
     pub cache_max_mb: u32,
-    /// `cpal` or `aplay`.
-    pub player: String,
-    /// ALSA playback device; empty for the default device.
-    pub device: String,
+    pub player: PlayerKind,
+    /// ALSA playback device; unset (`""`): the default device.
+    #[serde(with = "botronka_bus::config::unset_if_empty")]
+    pub device: Option<String>,
     pub startup_announcement: bool,
     pub startup_text: String,
     /// Synthesised at start-up so they play at once.
@@ -321,9 +336,6 @@ impl Validate for SttConfig {
 
 impl Validate for TtsConfig {
     fn validate(&self, check: &mut Checker) {
-        check.require("player", matches!(self.player.as_str(), "cpal" | "aplay"), || {
-            format!("{:?} is not a player: expected cpal or aplay", self.player)
-        });
         check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
         check.range("threads", self.threads, 0..=64);
         check.require("fallback_voice", !self.fallback_voice.trim().is_empty(), || {

@@ -23,14 +23,14 @@ use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
 use crate::voice::Player;
 use crate::{SAMPLE_RATE, VadConfig};
 
-/// An ALSA device by name (`hw:CARD=…`, `plughw:1,0`, `default`…), or the default one when empty.
-fn device(name: &str, input: bool) -> Result<cpal::Device, String> {
+/// An ALSA device by name (`hw:CARD=…`, `plughw:1,0`, `default`…), or the default one when unset.
+fn device(name: Option<&str>, input: bool) -> Result<cpal::Device, String> {
     let host = cpal::default_host();
     let what = if input { "microphone" } else { "speaker" };
-    if name.is_empty() {
+    let Some(name) = name else {
         let device = if input { host.default_input_device() } else { host.default_output_device() };
         return device.ok_or_else(|| format!("no default {what}"));
-    }
+    };
     let devices = if input { host.input_devices() } else { host.output_devices() }
         .map_err(|error| format!("cannot list the {what}s: {error}"))?;
     let mut known = Vec::new();
@@ -48,7 +48,8 @@ fn device(name: &str, input: bool) -> Result<cpal::Device, String> {
 /// The robot's microphone: `audio.capture.device` through cpal.
 #[derive(Clone, Debug)]
 pub struct CpalMicrophone {
-    pub device: String,
+    /// Unset: the default device.
+    pub device: Option<String>,
 }
 
 /// Device audio handed from the cpal callback to the capture thread.
@@ -67,7 +68,7 @@ impl Microphone for CpalMicrophone {
             .name("mic-capture".into())
             .spawn(move || {
                 let (chunks, incoming) = std::sync::mpsc::sync_channel::<Captured>(64);
-                let started = start_capture(&name, chunks);
+                let started = start_capture(name.as_deref(), chunks);
                 let (stream, rate) = match started {
                     Ok(started) => started,
                     Err(error) => {
@@ -76,7 +77,7 @@ impl Microphone for CpalMicrophone {
                     }
                 };
                 let _ = opened.send(Ok(()));
-                tracing::info!(device = %if name.is_empty() { "default" } else { &name }, rate, "microphone open");
+                tracing::info!(device = name.as_deref().unwrap_or("default"), rate, "microphone open");
                 let mut to_16k = match Resampling::new(rate) {
                     Ok(resampling) => resampling,
                     Err(error) => {
@@ -106,7 +107,10 @@ impl Microphone for CpalMicrophone {
     }
 }
 
-fn start_capture(name: &str, chunks: std::sync::mpsc::SyncSender<Captured>) -> Result<(cpal::Stream, u32), String> {
+fn start_capture(
+    name: Option<&str>,
+    chunks: std::sync::mpsc::SyncSender<Captured>,
+) -> Result<(cpal::Stream, u32), String> {
     let device = device(name, true)?;
     let supported = device.default_input_config().map_err(|error| format!("microphone {name:?}: {error}"))?;
     let (channels, rate) = (usize::from(supported.channels()), supported.sample_rate());
@@ -196,7 +200,8 @@ impl Resampling {
 /// The robot's speaker: `audio.tts.device` through cpal.
 #[derive(Clone, Debug)]
 pub struct CpalPlayer {
-    pub device: String,
+    /// Unset: the default device.
+    pub device: Option<String>,
 }
 
 impl Player for CpalPlayer {
@@ -213,7 +218,7 @@ impl Player for CpalPlayer {
             std::thread::Builder::new()
                 .name("speaker".into())
                 .spawn(move || {
-                    let _ = done.send(play_blocking(&name, &wav, &stopping));
+                    let _ = done.send(play_blocking(name.as_deref(), &wav, &stopping));
                 })
                 .map_err(|error| format!("cannot start the playback thread: {error}"))?;
             // The TTS child's timeout drops this future: the thread then stops the stream.
@@ -233,7 +238,7 @@ impl Drop for StopOnDrop {
 
 // The speaker thread is a device thread: it waits in real time for the sound card.
 #[allow(clippy::disallowed_methods)]
-fn play_blocking(name: &str, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
+fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
     let reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
     let (mut sound, rate) =
         crate::stt::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;

@@ -9,7 +9,7 @@
 //! ```
 //!
 //! The voice id of Piper is the hash of its model file, so a new voice never plays an old
-//! voice's phrases (the original keyed its cache on the text alone). Entries are written to a
+//! voice's phrases, as a cache keyed on the text alone would. Entries are written to a
 //! temporary file, checked by their WAV header and renamed into place, so a failed synthesis never
 //! leaves a file that counts as cached. The Piper helper (`piper_helper.py`, embedded in the
 //! binary) runs in the venv's Python; a helper that died, hung or answered out of turn is
@@ -28,8 +28,8 @@ use sha2::{Digest, Sha256};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
 use tokio::process::{Child, ChildStdin, ChildStdout, Command};
 
-use crate::TtsConfig;
 use crate::speech::{Prepared, Voice};
+use crate::{PlayerKind, TtsConfig};
 use botronka_bus::config::Paths;
 
 type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
@@ -366,10 +366,11 @@ pub(crate) async fn run_tool(command: &mut Command) -> Result<(), String> {
     }
 }
 
-/// `aplay`, as the original played.
+/// `aplay`, a new process for each phrase, on `device`.
 #[derive(Debug)]
 pub struct Aplay {
-    pub device: String,
+    /// Unset: the default device.
+    pub device: Option<String>,
 }
 
 impl Player for Aplay {
@@ -377,8 +378,8 @@ impl Player for Aplay {
         Box::pin(async move {
             let mut command = Command::new("aplay");
             command.arg("-q");
-            if !self.device.is_empty() {
-                command.args(["-D", &self.device]);
+            if let Some(device) = &self.device {
+                command.args(["-D", device]);
             }
             run_tool(command.arg(wav)).await
         })
@@ -475,9 +476,9 @@ impl SpeakingVoice {
 
 /// The player `[audio.tts].player` names.
 pub fn player(tts: &TtsConfig) -> Box<dyn Player> {
-    match tts.player.as_str() {
-        "aplay" => Box::new(Aplay { device: tts.device.clone() }),
-        _ => Box::new(crate::sound_card::CpalPlayer { device: tts.device.clone() }),
+    match tts.player {
+        PlayerKind::Aplay => Box::new(Aplay { device: tts.device.clone() }),
+        PlayerKind::Cpal => Box::new(crate::sound_card::CpalPlayer { device: tts.device.clone() }),
     }
 }
 

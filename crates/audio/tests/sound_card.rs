@@ -67,17 +67,17 @@ fn child() {
     runtime.block_on(async {
         match role.as_str() {
             "capture" => capture().await,
-            "cpal-playback" => play(&CpalPlayer { device: String::new() }).await,
-            "aplay-playback" => play(&Aplay { device: String::new() }).await,
+            "cpal-playback" => play(&CpalPlayer { device: None }).await,
+            "aplay-playback" => play(&Aplay { device: None }).await,
             other => panic!("unknown role {other}"),
         }
     });
 }
 
 async fn capture() {
-    let missing = CpalMicrophone { device: "no-such-card".into() }.open(&vad()).expect_err("no such device");
+    let missing = CpalMicrophone { device: Some("no-such-card".into()) }.open(&vad()).expect_err("no such device");
     assert!(missing.contains("no microphone named \"no-such-card\""), "{missing}");
-    let mut stream = CpalMicrophone { device: String::new() }.open(&vad()).expect("the default microphone opens");
+    let mut stream = CpalMicrophone { device: None }.open(&vad()).expect("the default microphone opens");
     let mut frames = Vec::new();
     while frames.len() < 40 {
         match tokio::time::timeout(Duration::from_secs(5), stream.recv()).await.expect("frames arrive") {

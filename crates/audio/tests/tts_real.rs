@@ -42,7 +42,7 @@ fn words_heard(wav: &Path, said: &str) -> f64 {
 #[ignore = "real engine: cargo xtask test"]
 async fn every_common_phrase_spoken_by_piper_is_understood_by_whisper() {
     let cache = tempfile::tempdir().unwrap();
-    let voice = voice(cache.path(), Box::new(Aplay { device: String::new() }));
+    let voice = voice(cache.path(), Box::new(Aplay { device: None }));
     let started = Instant::now();
     let phrases = default_audio().tts.phrases;
     voice.warm_up(&phrases).await;
@@ -81,7 +81,7 @@ async fn the_cache_is_keyed_by_voice_and_a_broken_entry_is_made_again() {
     assert!(again.cached && again.wav == first.wav);
     let other_voice = cache.get_or_make(&espeak, text).await.expect("synthesised by espeak-ng");
     assert_ne!(other_voice.wav, first.wav, "another voice never plays this voice's phrase");
-    // A truncated entry (a crash mid-write in the original) is not a hit: it is made again.
+    // A truncated entry (what a crash mid-write leaves) is not a hit: it is made again.
     let wav: PathBuf = first.wav.clone().unwrap();
     let bytes = std::fs::read(&wav).unwrap();
     std::fs::write(&wav, &bytes[..bytes.len() / 3]).unwrap();
@@ -105,7 +105,7 @@ async fn without_piper_espeak_speaks_and_a_killed_helper_is_replaced() {
         Some(Arc::new(missing)),
         Espeak::new("en-us"),
         PhraseCache::new(cache.path().to_owned()),
-        Box::new(Aplay { device: String::new() }),
+        Box::new(Aplay { device: None }),
     );
     let prepared = fallback.prepare("Working on it.").await.expect("espeak-ng speaks");
     let wav = prepared.wav.expect("a WAV");
@@ -156,7 +156,7 @@ async fn the_tts_child_speaks_wav_replies_and_a_broken_speaker_ends_playing() {
     let mut probe = Probe::new(&bus);
     let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let config = botronka_audio::TtsConfig { startup_announcement: false, ..default_audio().tts };
-    let broken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(Aplay { device: "no-such-card".into() })));
+    let broken: Arc<dyn Voice> = Arc::new(voice(cache.path(), Box::new(Aplay { device: Some("no-such-card".into()) })));
     tokio::spawn(async move { run_tts(ctx, &config, Some(broken), Playback::default()).await });
     tokio::time::sleep(Duration::from_millis(100)).await;
     bus.publish(Source::Agent, say("Hi, who are you?"));

@@ -19,6 +19,23 @@ pub fn threads_or_automatic(configured: u32) -> u32 {
     u32::try_from(cores.saturating_sub(1).max(1)).unwrap_or(1)
 }
 
+/// A setting that may be left unset, written `""` in TOML (which has no null): `""` reads as
+/// `None`, and `None` is written back as `""`. Use as `#[serde(with = "botronka_bus::config::unset_if_empty")]`.
+pub mod unset_if_empty {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer, T: AsRef<std::ffi::OsStr>>(value: &Option<T>, out: S) -> Result<S::Ok, S::Error> {
+        out.serialize_str(
+            &value.as_ref().map_or_else(String::new, |value| value.as_ref().to_string_lossy().into_owned()),
+        )
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, T: From<String>>(input: D) -> Result<Option<T>, D::Error> {
+        let text = String::deserialize(input)?;
+        Ok((!text.is_empty()).then(|| T::from(text)))
+    }
+}
+
 /// Where the robot keeps its models and data (`[paths]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -124,6 +141,20 @@ impl Checker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_empty_setting_is_unset_and_an_unset_one_is_written_empty() {
+        #[derive(Debug, PartialEq, Serialize, Deserialize)]
+        struct Folder {
+            #[serde(with = "unset_if_empty")]
+            dir: Option<PathBuf>,
+        }
+        let read = |json: &str| serde_json::from_str::<Folder>(json).expect("a folder setting");
+        assert_eq!(read(r#"{"dir": ""}"#), Folder { dir: None });
+        assert_eq!(read(r#"{"dir": "/tmp/frames"}"#), Folder { dir: Some("/tmp/frames".into()) });
+        assert_eq!(serde_json::to_string(&Folder { dir: None }).expect("written"), r#"{"dir":""}"#);
+        assert!(serde_json::from_str::<Folder>(r#"{"dir": 3}"#).is_err(), "a number is no folder");
+    }
 
     #[test]
     fn a_missing_model_names_the_file_and_the_folder_searched() {

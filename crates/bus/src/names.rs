@@ -7,6 +7,10 @@
 //! left out of the list.
 
 /// Defines a fieldless enum whose serde names, `ALL`, `name()` and `from_name()` come from one list.
+///
+/// It also reads from a `String` with an error that names what was given and every name expected:
+/// a config setting adds `#[serde(try_from = "String")]` to get that error instead of serde's.
+#[macro_export]
 macro_rules! named_enum {
     (
         $(#[$meta:meta])*
@@ -36,6 +40,16 @@ macro_rules! named_enum {
             }
         }
 
+        impl ::std::convert::TryFrom<String> for $enum {
+            type Error = String;
+
+            fn try_from(text: String) -> Result<$enum, String> {
+                $enum::from_name(&text).ok_or_else(|| {
+                    format!("{text:?}: expected one of {}", $enum::ALL.map($enum::name).join(", "))
+                })
+            }
+        }
+
         impl ::std::fmt::Display for $enum {
             fn fmt(&self, f: &mut ::std::fmt::Formatter<'_>) -> ::std::fmt::Result {
                 f.write_str(self.name())
@@ -59,4 +73,5 @@ pub(crate) fn assert_names_round_trip<T>(
         assert_eq!(parse(name(variant)).as_ref(), Some(variant), "{variant:?}");
         assert_eq!(parse(&name(variant).to_ascii_uppercase()).as_ref(), Some(variant), "{variant:?} in capitals");
     }
+    assert_eq!(parse("no such name"), None);
 }

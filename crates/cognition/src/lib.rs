@@ -189,12 +189,9 @@ impl Validate for LlmConfig {
     }
 }
 
-impl AgentRules {
-    /// The rules from the configuration; the grammar's limits come from `[actuation.motion]`.
-    pub fn new(config: &AgentConfig, max_drive_s: f64, cm_per_s: f64) -> AgentRules {
-        AgentRules {
-            policy: botronka_bus::policy::MotionPolicy { min_motion_trust: config.min_motion_trust },
-            limits: botronka_bus::motion::GrammarLimits { max_drive_s, cm_per_s },
-        }
+/// The policy gate's rule: who may move the robot.
+impl From<&AgentConfig> for botronka_bus::policy::MotionPolicy {
+    fn from(agent: &AgentConfig) -> botronka_bus::policy::MotionPolicy {
+        botronka_bus::policy::MotionPolicy { min_motion_trust: agent.min_motion_trust }
     }
 }

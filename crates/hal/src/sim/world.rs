@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::f32::consts::PI;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
 use std::time::Duration;
 
@@ -40,24 +40,47 @@ pub struct SimConfig {
     pub beam_half_angle_deg: f32,
     /// Seed of the sensor noise, so every run of a scenario is the same.
     pub seed: u64,
-    /// Mirror the simulated GPIO pin levels to this JSON file ("" = don't), so another process
+    /// Mirror the simulated GPIO pin levels to this JSON file (unset: don't), so another process
     /// (`botronka safe-stop --sim`) can see and change them.
-    pub gpio_state_file: String,
-    /// Write every frame the simulated OLED shows as a PNG into this folder ("" = don't).
-    pub display_dir: String,
-    /// `names`: a person's face is drawn from their name (fast, no models); `photos`: the camera
-    /// shows their photo from `fixtures_dir` and the real face engine sees it.
-    pub camera: String,
+    #[serde(with = "botronka_bus::config::unset_if_empty")]
+    pub gpio_state_file: Option<PathBuf>,
+    /// Write every frame the simulated OLED shows as a PNG into this folder (unset: don't).
+    #[serde(with = "botronka_bus::config::unset_if_empty")]
+    pub display_dir: Option<PathBuf>,
+    pub camera: SimCamera,
     /// Photos of the simulated people (`<name>_1.jpg`, …); `BOTRONKA_FIXTURES` overrides it.
     pub fixtures_dir: String,
-    /// `text`: what people say reaches the agent as a transcript and replies are silent (fast, no
-    /// models); `speech`: people speak (espeak-ng) into the simulated microphone, through the real
-    /// VAD and whisper, and the robot answers with its real voice into WAV files in `speaker_dir`.
-    pub audio: String,
-    /// Where the simulated speaker writes `reply_NNN.wav` ("" = a temporary folder, logged).
-    pub speaker_dir: String,
+    pub audio: SimAudio,
+    /// Where the simulated speaker writes `reply_NNN.wav` (unset: a temporary folder, logged).
+    #[serde(with = "botronka_bus::config::unset_if_empty")]
+    pub speaker_dir: Option<PathBuf>,
     /// What the robot's own sounds do in the room (with `audio = "speech"`).
     pub room: RoomConfig,
+}
+
+botronka_bus::named_enum! {
+    /// What the simulated camera shows (`sim.camera`).
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+    #[serde(try_from = "String")]
+    pub enum SimCamera {
+        /// A person's face is drawn from their name (fast, no models).
+        Names = "names",
+        /// The camera shows their photo from `fixtures_dir`, and the real face engine sees it.
+        Photos = "photos",
+    }
+}
+
+botronka_bus::named_enum! {
+    /// How people and the robot are heard in the simulator (`sim.audio`).
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+    #[serde(try_from = "String")]
+    pub enum SimAudio {
+        /// What people say reaches the agent as a transcript, and replies are silent (fast, no models).
+        Text = "text",
+        /// People speak (espeak-ng) into the simulated microphone, through the real VAD and whisper,
+        /// and the robot answers with its real voice into WAV files in `speaker_dir`.
+        Speech = "speech",
+    }
 }
 
 /// The simulated room's acoustics (`[sim.room]`): the robot's voice, its motors and its buzzer
@@ -102,12 +125,12 @@ impl Default for SimConfig {
             max_distance_cm: 300.0,
             beam_half_angle_deg: 15.0,
             seed: 7,
-            gpio_state_file: String::new(),
-            display_dir: String::new(),
-            camera: "names".into(),
+            gpio_state_file: None,
+            display_dir: None,
+            camera: SimCamera::Names,
             fixtures_dir: "../shared/fixtures/faces".into(),
-            audio: "text".into(),
-            speaker_dir: String::new(),
+            audio: SimAudio::Text,
+            speaker_dir: None,
             room: RoomConfig::default(),
         }
     }
@@ -123,12 +146,6 @@ impl botronka_bus::config::Validate for SimConfig {
         check.range("sensor_drop_rate", self.sensor_drop_rate, 0.0..=1.0);
         check.range("max_distance_cm", self.max_distance_cm, 10.0..=1000.0);
         check.range("beam_half_angle_deg", self.beam_half_angle_deg, 1.0..=90.0);
-        check.require("camera", matches!(self.camera.as_str(), "names" | "photos"), || {
-            format!("{:?} is not a simulated camera: expected names or photos", self.camera)
-        });
-        check.require("audio", matches!(self.audio.as_str(), "text" | "speech"), || {
-            format!("{:?} is not a simulated audio mode: expected text or speech", self.audio)
-        });
         check.section("room", &self.room);
     }
 }
@@ -254,10 +271,10 @@ impl SimWorld {
                 self.command_wheels(command);
             }
         }
-        if !self.config.gpio_state_file.is_empty()
-            && let Err(error) = write_pin_file(Path::new(&self.config.gpio_state_file), &levels)
+        if let Some(file) = &self.config.gpio_state_file
+            && let Err(error) = write_pin_file(file, &levels)
         {
-            tracing::warn!(%error, file = self.config.gpio_state_file, "cannot mirror the simulated GPIO");
+            tracing::warn!(%error, file = %file.display(), "cannot mirror the simulated GPIO");
         }
     }
 
@@ -570,7 +587,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("botronka-gpio-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
         let file = dir.join("gpio.json");
-        let config = SimConfig { gpio_state_file: file.display().to_string(), ..quiet() };
+        let config = SimConfig { gpio_state_file: Some(file.clone()), ..quiet() };
         let world = SimWorld::new(Instant::now(), config, WIRING, Vec::new());
         world.set_pin(5, true);
         world.set_pin(17, true);
