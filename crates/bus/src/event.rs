@@ -1,7 +1,7 @@
 //! The one `Event` enum every actor speaks, and its typed payloads.
 //!
 //! Facts are past tense (`DistanceMeasured`), commands imperative (`Say`, `Stop`, `Beep`).
-//! Each variant names the message of the original it replaces; see the table in the crate docs.
+//! Each variant names the Python prototype's message it replaces, if any; see the table in the crate docs.
 //! Frames and PCM never ride the bus: audio clips stay inside the audio crate, frames inside perception.
 
 use schemars::JsonSchema;
@@ -78,7 +78,7 @@ pub enum Event {
     SpeechInterrupted(Speech),
 
     // --- motion and sound ---
-    /// Stop the wheels now; anyone may ask (the stop half of the original `motion_command`).
+    /// Stop the wheels now; anyone may ask (the stop half of original `motion_command`).
     /// Every other motion travels on actuation's authorised channel, never on this bus.
     Stop { reason: StopReason },
     /// The wheels or the steering started or stopped moving (original `motion_state`).
@@ -270,7 +270,7 @@ impl RangeReading {
     }
 }
 
-/// Who vision sees now (the original's `vision_identity` payload, with every face).
+/// Who vision sees now: every face in the frame, and the primary (largest) face's name and trust.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Identity {
     /// A face is in view (or held for the presence hold).
@@ -281,7 +281,8 @@ pub struct Identity {
     pub name: Option<String>,
     /// The primary face's trust; `Unknown` unless its name is stable.
     pub trust: Trust,
-    /// The original's 0–100 confidence score; 0 for UNKNOWN.
+    /// The Python prototype's 0–100 confidence: the match quality mapped onto 60–100 and capped by
+    /// trust (GUEST 80, FRIEND 90, OWNER 100); 0 for UNKNOWN.
     pub trust_score: u8,
     /// The primary face's match quality in the embedder's own measure.
     pub similarity: f32,
@@ -523,7 +524,7 @@ pub struct Screen {
 }
 
 named_enum! {
-    /// What the OLED face shows (seed §11.2).
+    /// The face the OLED shows; `botronka_feedback` picks the most urgent one that holds.
     #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
     pub enum Emotion {
         Greeting = "GREETING",
@@ -552,7 +553,7 @@ pub enum StopReason {
     Doubt,
 }
 
-/// Buzzer patterns of the original (seed §12.1).
+/// The buzzer's patterns, each meaning one thing to the people around it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "pattern", rename_all = "snake_case")]
 pub enum BeepPattern {

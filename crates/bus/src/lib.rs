@@ -11,9 +11,9 @@
 //! [`Subscriber::recv`] turns `Lagged` into [`Delivery::Resync`] with the current state, so a slow
 //! consumer loses old events but never the truth.
 //!
-//! # Messages of the original
+//! # Messages of the Python prototype
 //!
-//! | original (seed §2.2) | here |
+//! | the Python prototype's message | here |
 //! |---|---|
 //! | `distance_cm` | [`Event::DistanceMeasured`] (measured, beyond range, or fault) |
 //! | `vision_identity` | [`Event::IdentityObserved`] (every face) |
@@ -41,9 +41,9 @@
 //! [`Event::EmotionShown`], [`Event::HealthChanged`] (power, throttling, temperature, disk, memory)
 //! and [`Event::PartMissing`] (a model file a part needs is missing).
 //!
-//! System events have no original: [`Event::ActorStarted`], [`Event::ActorFailed`],
-//! [`Event::ActorRestarted`], [`Event::DegradedEntered`], [`Event::DegradedLeft`],
-//! [`Event::ShutdownStarted`].
+//! System events have no counterpart in the prototype: [`Event::ActorStarted`],
+//! [`Event::ActorFailed`], [`Event::ActorRestarted`], [`Event::DegradedEntered`],
+//! [`Event::DegradedLeft`], [`Event::ShutdownStarted`].
 
 #[macro_use]
 mod names;

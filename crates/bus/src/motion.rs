@@ -10,7 +10,8 @@
 //!
 //! "stop", "halt" or "freeze" anywhere is always a stop; "go ahead and `<something>`" is motion only if
 //! the something is.
-//! So "alright", "that's right", "I left my keys" and "copyright" are never motion (seed §19.3).
+//! So "alright", "that's right", "I left my keys" and "copyright" are never motion: the wheels move
+//! for a request, never for a word that happens to contain one.
 //! Durations and distances accept digits and English number words ("two seconds", "half a second",
 //! "one and a half metres"), because whisper writes small numbers as words. Stated durations are
 //! capped at `max_drive_s`; distances become durations through `cm_per_s`.
@@ -552,7 +553,8 @@ mod tests {
         }
     }
 
-    /// Every example of seed §9.2, with the corrected outcome where the original was wrong.
+    /// The Python prototype's grammar examples, with this grammar's outcomes; a comment gives the
+    /// rule where the prototype's outcome was wrong.
     #[test]
     fn the_originals_examples_with_corrected_outcomes() {
         let table: &[(&str, Option<Parsed>)] = &[
@@ -577,12 +579,12 @@ mod tests {
             ("center the head", Some((SteerCenter, None, None))),
             ("pan right", Some((SteerRight, None, None))),
             ("head left", Some((SteerLeft, None, None))),
-            // The original drove here: the head is the steering.
+            // Steering only: the head is the steering.
             ("turn the head left", Some((SteerLeft, None, None))),
             ("turn left", Some((Left, None, None))),
             ("turn right", Some((Right, None, None))),
             ("go left", Some((Left, None, None))),
-            // The original turned left: the first instruction wins.
+            // The first instruction wins.
             ("move forward and turn left", Some((Forward, None, None))),
             ("back left", None),
             ("come back", Some((Backward, None, None))),
@@ -592,9 +594,9 @@ mod tests {
             ("spin around", None),
             ("dance", None),
             ("drive for 3 minutes", None),
-            // The original ignored distances and drove 0.8 s.
+            // A distance becomes a duration at `cm_per_s`.
             ("move forward 10cm", Some((Forward, Some(0.4), None))),
-            // The original drove 100 s.
+            // A stated duration is capped at `max_drive_s`.
             ("forward 100 seconds", Some((Forward, Some(5.0), None))),
             ("forward 0 s", Some((Forward, Some(0.0), None))),
         ];
@@ -603,7 +605,8 @@ mod tests {
         }
     }
 
-    /// The original's trust bypass (seed §19.3): none of these is motion.
+    /// Motion words inside other words or other speech: none of these is motion, so no chat slips
+    /// a drive past the trust gate.
     #[test]
     fn words_inside_other_speech_are_not_motion() {
         for text in [

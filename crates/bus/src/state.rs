@@ -4,20 +4,22 @@
 //! *before* broadcasting, and publishes the result on a `watch`. Everything that depends on time
 //! takes `now` (monotonic time since the bus started) as an argument, so the rules are pure.
 //!
-//! Changes from the original (seed §3, §19):
-//! - Full duplex: the mic stays open while the robot speaks, thinks or moves (the original was
+//! Rules that differ from the Python prototype's (see docs/porting.md):
+//! - Full duplex: the mic stays open while the robot speaks, thinks or moves (the prototype was
 //!   deaf then, so "stop" could not be said while it drove). Only the buzzer mutes it, and
 //!   `mic_muted` is derived from that flag, so it can never outlive it.
-//! - A TTS error ends SPEAKING like a finished phrase (seed §19.11).
-//! - An agent error, or an agent that never answers within `thinking_timeout`, ends THINKING (seed §19.12).
-//! - Asking whether the mic may open changes nothing (seed §19.16).
+//! - A TTS error ends SPEAKING like a finished phrase, so a failed phrase cannot hold the robot in
+//!   SPEAKING.
+//! - An agent error, or an agent that never answers within `thinking_timeout`, ends THINKING, so a
+//!   failed turn cannot hold the robot in THINKING.
+//! - Asking whether the mic may open changes nothing: only `apply` writes the state.
 //! - A failed child's flags are cleared: a crashed TTS cannot stay "speaking", a crashed buzzer
 //!   cannot keep the mic muted, a crashed vision
 //!   cannot leave a trusted person "in view", a crashed motion actor has stopped its wheels.
 //! - Without vision (degraded), everyone is UNKNOWN.
 //! - An utterance acts for whoever was in view while it was spoken ([`RuntimeState::heard_from`]),
 //!   with the lowest trust among the faces (any of them may be the one speaking), not for the
-//!   largest face when its transcript arrives (the original trusted the primary face).
+//!   largest face when its transcript arrives (by then someone else may stand in front).
 
 use std::collections::{BTreeSet, VecDeque};
 use std::time::Duration;
@@ -31,7 +33,8 @@ use crate::event::{DegradedMode, Event, Identity, RangeReading, Source};
 use crate::policy::Requester;
 use crate::trust::Trust;
 
-/// The conversation mode (seed §3.1).
+/// The conversation mode: idle, engaged by a face or a wake phrase, or in a turn (listening,
+/// thinking, speaking).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
 pub enum AudioMode {
@@ -108,7 +111,7 @@ pub struct TimedRange {
     pub at: Duration,
 }
 
-/// What every actor agrees on (seed §3.1).
+/// What every actor agrees on: written only by `apply`, read by everyone through the bus's `watch`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RuntimeState {
     /// Sequence number of the last envelope applied.
@@ -155,9 +158,9 @@ pub struct RuntimeState {
     pub limits: StateLimits,
 }
 
-/// `duration_s` of a wake event that is missing or not a number counts as this (seed §3.2).
+/// A wake event's `window_s` that is no valid duration (negative, not a number, too large) counts as this.
 const MALFORMED_WAKE_WINDOW: Duration = Duration::from_secs(10);
-/// The shortest wake window (seed §3.2).
+/// The shortest wake window: a shorter `window_s`, zero included, is stretched to this.
 const MIN_WAKE_WINDOW: Duration = Duration::from_millis(500);
 
 impl RuntimeState {
@@ -197,14 +200,15 @@ impl RuntimeState {
         }
     }
 
-    /// Normal listening may run (seed §3.3, without its side effect): someone may be talking to the
+    /// Normal listening may run (asking changes nothing): someone may be talking to the
     /// robot — a face is in view, the wake window is open, or the wheels turn (whoever moved it
     /// may need to stop it, in view or not). Full duplex: whatever the robot is doing meanwhile.
     pub fn can_open_mic(&self, now: Duration) -> bool {
         self.face_present || self.wake_active(now) || self.moving
     }
 
-    /// A short wake probe may run instead (seed §5.4; the wake-listening switch is the audio actor's).
+    /// A short wake probe may run instead: normal listening may not. Whether probes run at all
+    /// (`wake.enabled`) is the audio actor's to decide.
     pub fn can_probe_wake(&self, now: Duration) -> bool {
         !self.can_open_mic(now)
     }

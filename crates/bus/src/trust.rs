@@ -7,8 +7,9 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// How far the robot trusts the person in front of it.
 ///
-/// Serialised in upper case (`"FRIEND"`); parsed case-insensitively, so the original's mixed-case
-/// `"Guest"`/`"Friend"` files read back (seed §4.5) and "FRIEND" is not mistaken for UNKNOWN (seed §19.27).
+/// Serialised in upper case (`"FRIEND"`); parsed case-insensitively, so the Python prototype's
+/// mixed-case `"Guest"`/`"Friend"` files read back and no spelling of a level (`"FRIEND"`, `"friend"`)
+/// is mistaken for UNKNOWN.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Trust {
     #[default]

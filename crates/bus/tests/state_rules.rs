@@ -1,4 +1,4 @@
-//! Paused-time tests of every state-store rule (seed §3), through the real bus.
+//! Paused-time tests of every state-store rule, through the real bus.
 
 use std::time::Duration;
 

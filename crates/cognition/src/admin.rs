@@ -367,7 +367,7 @@ mod tests {
 
     #[test]
     fn a_long_sentence_after_my_name_is_is_not_taken_as_a_name() {
-        // The original registered "John and I like cats".
+        // A name is one to three words: "John and I like cats" is not one.
         let Some(AdminIntent::Introduce { name: Err(error) }) = parse_admin("My name is John and I like cats") else {
             panic!("an introduction with a bad name");
         };

@@ -1,9 +1,9 @@
 //! Fast-path rules: instant answers for the common requests, matched on words and phrases.
 //!
-//! The original matched substrings on text with its punctuation kept (seed §7.2, §19.22), so
-//! "alright" turned the robot and "Hello, Botronka." went to the LLM. Here the text is reduced to
-//! lower-case words first, and every rule matches whole words or whole phrases. Every phrase the
-//! motion grammar recognises is a fast-path command, so motion never needs the LLM.
+//! Substrings of the raw text match too much and too little: "alright" would turn the robot, and
+//! "Hello, Botronka." (comma and all) would miss the greeting and go to the LLM. So the text is
+//! reduced to lower-case words first, and every rule matches whole words or whole phrases. Every
+//! phrase the motion grammar recognises is a fast-path command, so motion never needs the LLM.
 
 use botronka_bus::motion::{GrammarLimits, MotionAction, MotionPlan, parse_motion};
 use botronka_bus::{Command, Decision, DecisionKind, Trust};
@@ -44,7 +44,8 @@ pub fn is_stop(text: &str, limits: GrammarLimits) -> bool {
     parse_motion(text, limits).is_some_and(|plan| plan.action == MotionAction::Stop)
 }
 
-/// Answers `text` if a rule matches (seed §7.2 order, with stop first: stopping always wins).
+/// Answers `text` with the first rule that matches. Stop is checked first, so stopping always
+/// wins; the other rules keep the Python prototype's order.
 pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<FastAnswer> {
     let words = words(text);
     if words.is_empty() {
@@ -116,7 +117,7 @@ fn is_greeting_word(word: &str) -> bool {
     matches!(word, "hi" | "hello" | "hey")
 }
 
-/// Questions about the time; "I have no time now" is not one (the original answered it).
+/// Questions about the time, as whole phrases: "I have no time now" is not one.
 fn asks_time(words: &[&str]) -> bool {
     const PHRASES: &[&[&str]] = &[
         &["what", "time", "is", "it"],

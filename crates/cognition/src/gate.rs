@@ -112,7 +112,7 @@ mod tests {
         assert_eq!(rm.refusal.as_deref(), Some("I do not run system commands"));
         let dance = judge_as(&command("dance", Trust::Unknown), Trust::Owner);
         assert_eq!(dance.refusal.as_deref(), Some("that is not something I can do"));
-        // The original denied these because they contain "rm".
+        // Chat is never judged by its letters: "perform" and "warm" contain "rm".
         assert!(judge_as(&Decision::chat("I will perform a warm welcome."), Trust::Unknown).allowed());
     }
 

@@ -7,7 +7,7 @@
 //! | `llm` | [`server::run_llm_server`] | `llm.server` settings, llama-server's `/health` | a spawned llama-server (or only watches an external one) |
 //! | `agent` | [`run_agent`] | `UtteranceTranscribed`, state `watch` (who is here, with what trust, whether an OWNER is in view) | `ReplyDecided`, `Say`, `LlmThinkingChanged`, `AgentFailed`, `Beep`, `PeopleRequested`, `Stop`; authorised motion on actuation's channel; people jobs on the people desk |
 //!
-//! Timing rules and their keys (seed §7):
+//! Timing rules and their keys:
 //! - every turn must be answered within `agent.turn_deadline_s` of the end of speech (thesis FR-4);
 //! - LLM requests time out after `llm.timeout_s`;
 //! - people administration ([`admin`]): a newcomer may introduce themself while an OWNER is in view or
@@ -23,8 +23,8 @@
 //! when the agent fails.
 //!
 //! The parts, from the pure to the real:
-//! - the fast path ([`answer`]: every original intent on words and phrases, and every phrase the
-//!   motion grammar knows; system requests become commands the gate refuses);
+//! - the fast path ([`answer`]: the Python prototype's intents on words and phrases, and every
+//!   phrase the motion grammar knows; system requests become commands the gate refuses);
 //! - the gate ([`judge`]: motion through the policy gate, beeps, speech; everything else refused aloud);
 //! - people administration by voice ([`admin`]);
 //! - the agent's pure core ([`AgentCore`]: one turn after another, the LLM consulted within the
@@ -65,7 +65,7 @@ pub struct CognitionConfig {
     pub llm: LlmConfig,
 }
 
-/// `[cognition.agent]` (seed §1.3 `agent`).
+/// `[cognition.agent]`: who may ask for motion, the turn deadline, people administration, fillers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AgentConfig {
@@ -84,7 +84,7 @@ pub struct AgentConfig {
     pub fillers: Vec<String>,
 }
 
-/// `[cognition.llm]` (seed §7.5).
+/// `[cognition.llm]`: the llama-server the agent asks when no fast-path rule answers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LlmConfig {
@@ -106,7 +106,7 @@ pub struct LlmConfig {
     /// Sampling seed, so the same question gets the same answer.
     pub seed: i64,
     /// Ask for the completion streamed and say a chat reply's whole sentences while the rest is
-    /// generated; off, the whole reply comes first (the original's way).
+    /// generated; off, the whole reply is generated before any of it is said.
     pub stream: bool,
     pub server: server::LlmServerConfig,
 }

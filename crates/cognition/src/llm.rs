@@ -16,7 +16,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-/// The schema the model must follow (the original's prompt described it in words, seed §7.5).
+/// The decision the model must give, defined as a type rather than described in the prompt.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 /// Replies are read into it; the schema sent to the server is `DecisionShape`'s.
 pub struct LlmDecision {
@@ -146,10 +146,10 @@ pub const MAX_REPLY_BYTES: usize = 64 * 1024;
 /// The most a streamed reply may hold: each token comes wrapped in an event of a few hundred bytes.
 pub const MAX_STREAM_BYTES: usize = 1024 * 1024;
 
-/// Speech the original used when the model gave none (seed §7.6).
+/// Said when the model gives no speech (the Python prototype's words, kept).
 const EMPTY_SPEECH: &str = "I heard you.";
 
-/// Reads the model's message (seed §7.6, without ever speaking raw JSON). Wrong types where the
+/// Reads the model's message; raw JSON is never spoken. Wrong types where the
 /// robot could act (a command that is not text) are failures; other fields fall back to safe values.
 pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<LlmDecision, LlmFailure> {
     if finish_reason == Some("length") {
@@ -177,7 +177,7 @@ pub fn parse_reply(content: &str, finish_reason: Option<&str>) -> Result<LlmDeci
         Some(Value::String(level)) => level.trim().parse::<f64>().map_or(0, |level| level.clamp(0.0, 3.0) as u8),
         _ => 0,
     };
-    // A chat reply never carries a command (seed §7.6).
+    // A chat reply never carries a command: only a command reply can make the robot act.
     let command = if kind == LlmKind::Chat { None } else { command };
     Ok(LlmDecision { kind, command, speak, requires_trust })
 }

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::llm::{LlamaServer, LlmFailure, LlmSettings};
 
-/// `[cognition.llm.server]` (seed §1.3 `autostart`).
+/// `[cognition.llm.server]`: whether the robot starts and supervises llama-server itself, and how.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LlmServerConfig {
