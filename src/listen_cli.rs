@@ -11,9 +11,10 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::Context as _;
-use botronka_audio::stt::{SttSettings, Whisper, read_wav};
 use botronka_audio::vad::segments;
 use botronka_audio::wake::WakeRules;
+use botronka_audio::wav::read_wav;
+use botronka_audio::whisper::{SttSettings, Whisper};
 use serde::Serialize;
 
 use crate::settings::Settings;
@@ -58,11 +59,11 @@ fn listen(whisper: &Whisper, rules: &WakeRules, settings: &Settings, file: &Path
         Ok(samples) => samples,
         Err(error) => return Report::Failed { file: name, error },
     };
-    let pcm = botronka_audio::f32_to_pcm(&samples);
+    let pcm = botronka_audio::wav::f32_to_pcm(&samples);
     let mut heard = Vec::new();
     let started = std::time::Instant::now();
     for segment in segments(&pcm, &settings.audio.vad) {
-        let clip = botronka_audio::pcm_to_f32(&segment.samples);
+        let clip = botronka_audio::wav::pcm_to_f32(&segment.samples);
         match whisper.transcribe(&clip, Arc::new(AtomicBool::new(false))) {
             Ok(text) => {
                 let text = text.unwrap_or_default();

@@ -10,7 +10,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
-use botronka_audio::voice::{SpeakingVoice, WavSpeaker};
+use botronka_audio::playback::WavSpeaker;
+use botronka_audio::voice::SpeakingVoice;
 use botronka_audio::{SimMicrophone, resident_whisper};
 use botronka_bus::motion::parse_motion;
 use botronka_bus::people::PersonName;

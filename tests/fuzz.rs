@@ -216,7 +216,7 @@ proptest! {
 
     #[test]
     fn damaged_wavs_read_as_finite_samples_or_an_error(bytes in damaged(wav_samples(), WAV_TOKENS)) {
-        match botronka_audio::stt::decode_wav(Cursor::new(&bytes)) {
+        match botronka_audio::wav::decode_wav(Cursor::new(&bytes)) {
             Ok(samples) => {
                 prop_assert!(samples.iter().all(|s| s.is_finite()), "a sample that is not a number");
                 // The lowest rate taken is 4 kHz with one byte a sample: at most 4 samples a byte.

@@ -14,8 +14,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use botronka_audio::original::{PiperPerPhrase, WhisperPerUtterance};
-use botronka_audio::stt::{SttSettings, Whisper, read_wav};
 use botronka_audio::voice::{Piper, Synthesiser};
+use botronka_audio::wav::read_wav;
+use botronka_audio::whisper::{SttSettings, Whisper};
 use botronka_audio::{AudioConfig, ResidentWhisper, Transcriber, clip_channel};
 use botronka_bus::{ActorContext, Event};
 use botronka_testkit::{Probe, test_bus};
@@ -72,7 +73,7 @@ fn duplex(_: &mut Criterion) {
     let config = default_audio();
     let dir = tempfile::tempdir().unwrap();
     let reply = espeak(dir.path(), "The moon is about three hundred and eighty four thousand kilometres away from us.");
-    let person = botronka_audio::f32_to_pcm(&command(dir.path()));
+    let person = botronka_audio::wav::f32_to_pcm(&command(dir.path()));
     let silent_lead = person.iter().position(|s| s.unsigned_abs() > 300).unwrap_or(0);
     let lead = Duration::from_secs_f64(silent_lead as f64 / 16_000.0);
     let runtime = tokio::runtime::Runtime::new().unwrap();
@@ -227,7 +228,7 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
     let utterances: Vec<(Vec<i16>, Duration)> = said
         .iter()
         .map(|text| {
-            let pcm = botronka_audio::f32_to_pcm(&espeak(dir.path(), text));
+            let pcm = botronka_audio::wav::f32_to_pcm(&espeak(dir.path(), text));
             let last = pcm.iter().rposition(|s| s.unsigned_abs() > 300).unwrap_or(pcm.len());
             let end = Duration::from_secs_f64(last as f64 / 16_000.0);
             (pcm, end)

@@ -4,15 +4,18 @@
 //!
 //! | child | entry | inputs | outputs |
 //! |---|---|---|---|
-//! | `audio_io` | [`run_audio_io`] ([`listen`]) | a [`Microphone`]'s classified frames, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded` (opens a turn), `WakeCandidateRecorded`, `Say` (greetings); clips to `stt` |
-//! | `stt` | [`run_stt`] ([`hearing`]) | clips (an mpsc the app owns, never the bus), `SpeechStarted/Finished/Failed` (its own voice) | `UtteranceTranscribed`, `OwnVoiceHeard`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
-//! | `tts` | [`run_tts`] | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
+//! | `audio_io` | [`run_audio_io`] ([`audio_io`]) | a [`Microphone`]'s classified frames, state `watch` (may the mic open?), `IdentityObserved` (greetings) | `ListeningStarted/Finished`, `UtteranceRecorded` (opens a turn), `WakeCandidateRecorded`, `Say` (greetings); clips to `stt` |
+//! | `stt` | [`run_stt`] ([`stt`]) | clips (an mpsc the app owns, never the bus), `SpeechStarted/Finished/Failed` (its own voice) | `UtteranceTranscribed`, `OwnVoiceHeard`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
+//! | `tts` | [`run_tts`] (`tts`) | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
 //!
-//! The pieces: [`vad`] (the recording rules, pure, webrtc-vad and the noise floor), [`endpoint`]
-//! (the end of turn, pure), [`mic`] (framing thread,
-//! simulated microphone), [`sound_card`] (cpal microphone with rubato, cpal speaker), [`stt`]
-//! (resident whisper, cancellable), [`transcript`] and [`wake`] (pure), [`voice`] (resident Piper,
-//! espeak-ng fallback, phrase cache, players).
+//! The pieces: [`config`](AudioConfig) (the `[audio]` settings), [`vad`] (the recording rules,
+//! pure, webrtc-vad and the noise floor), [`endpoint`] (the end of turn, pure), [`clip`] (the clip
+//! channel from `audio_io` to `stt`), [`mic`] (framing thread, simulated microphone),
+//! [`sound_card`] (cpal microphone with rubato, cpal speaker), [`whisper`] (resident whisper,
+//! cancellable), [`wav`] (WAV and PCM), [`echo`] and [`own_voice`] (the robot's own voice in what
+//! is heard), [`transcript`] and [`wake`] (pure), [`voice`] (resident Piper, espeak-ng fallback,
+//! phrase cache), [`playback`] (the `Player` trait, `aplay`, the simulator's speaker), and
+//! [`original`] (the Python prototype's way, for the benchmark).
 //!
 //! A person's words, end to end:
 //!
@@ -37,311 +40,40 @@
 //! falls back to espeak-ng for that phrase; `tts` degrades to `no_voice`. The state store ends
 //! `tts_playing` when speech fails or `tts` does.
 
-use botronka_bus::config::{Checker, Validate};
-use serde::{Deserialize, Serialize};
-
+pub mod audio_io;
+pub mod clip;
+mod config;
 pub mod echo;
 pub mod endpoint;
-pub mod hearing;
-pub mod listen;
 pub mod mic;
 pub mod original;
 pub mod own_voice;
+pub mod playback;
 pub mod sound_card;
-mod speech;
 pub mod stt;
+mod tool;
 pub mod transcript;
+mod tts;
 pub mod vad;
 pub mod voice;
 pub mod wake;
+pub mod wav;
+pub mod whisper;
 
-pub use hearing::{
+pub use audio_io::{TurnEnd, run_audio_io};
+pub use clip::{Clip, ClipInbox, ClipKind, Heard, clip_channel};
+pub use config::{
+    AudioConfig, CaptureConfig, DuplexConfig, GreetingConfig, ListenConfig, PlayerKind, SttConfig, TtsConfig,
+    VadConfig, WakeConfig,
+};
+pub use mic::{Microphone, SimMicrophone};
+pub use stt::{
     HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt, transcriber_slot,
 };
-pub use listen::{Clip, ClipInbox, ClipKind, Heard, TurnEnd, clip_channel, run_audio_io};
-pub use mic::{Microphone, SimMicrophone};
-pub use speech::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, Voice, run_tts};
+pub use tts::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, Voice, run_tts};
+
+/// A boxed future, as the voice's and the player's trait methods return.
+pub(crate) type Boxed<'a, T> = std::pin::Pin<Box<dyn std::future::Future<Output = T> + Send + 'a>>;
 
 /// The sample rate of every frame, clip and model input: whisper and webrtc-vad work at 16 kHz.
 pub const SAMPLE_RATE: u32 = 16_000;
-
-/// 16-bit PCM (the VAD's and the microphone's) as whisper's f32 in −1..1.
-pub fn pcm_to_f32(samples: &[i16]) -> Vec<f32> {
-    samples.iter().map(|&s| f32::from(s) / 32768.0).collect()
-}
-
-/// f32 audio (a WAV's, whisper's) as 16-bit PCM, clipped to full scale.
-pub fn f32_to_pcm(samples: &[f32]) -> Vec<i16> {
-    samples.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0) as i16).collect()
-}
-
-/// `[audio]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AudioConfig {
-    pub capture: CaptureConfig,
-    pub vad: VadConfig,
-    pub listen: ListenConfig,
-    pub greeting: GreetingConfig,
-    pub wake: WakeConfig,
-    pub stt: SttConfig,
-    pub tts: TtsConfig,
-    pub duplex: DuplexConfig,
-}
-
-/// `[audio.duplex]`: listening while the robot talks ([`echo`], [`own_voice`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DuplexConfig {
-    /// A frame at most this fraction of the speaker's peak is its echo (Geigel; 0.5 = 6 dB).
-    pub echo_ratio: f32,
-    /// How long the speaker's sound may take to reach the mic and die away, ms.
-    pub echo_reach_ms: u32,
-    /// A phrase may reach a recording this long after it stopped playing (room delay, reverberation).
-    pub own_voice_tail_s: f64,
-    /// Someone talking over the robot cuts its playback.
-    pub barge_in: bool,
-    /// After this much speech its own voice does not explain, ms.
-    pub barge_in_ms: u32,
-}
-
-impl DuplexConfig {
-    pub fn echo_gate(&self) -> echo::EchoGate {
-        echo::EchoGate {
-            ratio: self.echo_ratio,
-            reach: std::time::Duration::from_millis(u64::from(self.echo_reach_ms)),
-        }
-    }
-}
-
-impl Validate for DuplexConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.range("echo_ratio", self.echo_ratio, 0.0..=4.0);
-        check.range("echo_reach_ms", self.echo_reach_ms, 0..=2000);
-        check.range("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
-        check.range("barge_in_ms", self.barge_in_ms, 30..=2000);
-    }
-}
-
-/// `[audio.capture]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CaptureConfig {
-    /// ALSA device name; unset (`""`): the default device.
-    #[serde(with = "botronka_bus::config::unset_if_empty")]
-    pub device: Option<String>,
-    /// Sample rate everything downstream works at, Hz.
-    pub sample_rate: u32,
-}
-
-/// `[audio.vad]`: which frames are speech, and when speech starts and ends a recording.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VadConfig {
-    pub frame_ms: u32,
-    /// webrtc-vad aggressiveness, 0 (least) to 3 (most).
-    pub aggressiveness: u8,
-    /// Speech is also this far above the noise floor (the quietest frame of the last second), dB.
-    pub noise_margin_db: f64,
-    /// End of speech after this much silence (the long hangover, for words that may go on).
-    pub silence_ms: u32,
-    /// Quiet after speech that has the words so far transcribed (0: never; the turn ends at `silence_ms`).
-    pub look_ms: u32,
-    /// Quiet that ends an utterance whose words are a whole request.
-    pub complete_silence_ms: u32,
-    pub min_speech_ms: u32,
-    pub min_open_s: f64,
-    pub pre_roll_ms: u32,
-    pub max_record_s: f64,
-}
-
-/// `[audio.listen]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ListenConfig {
-    pub poll_s: f64,
-    pub cooldown_s: f64,
-}
-
-/// `[audio.greeting]`: when a face that arrives is greeted, and with what words.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GreetingConfig {
-    pub idle_s: f64,
-    pub delay_s: f64,
-    /// A face that matches a known person is given this long (after `delay_s`) to be recognised
-    /// stably before the greeting gives up, so a known person is never asked who they are.
-    pub settle_s: f64,
-    /// `{name}` is replaced by the person's name.
-    pub known_template: String,
-    pub unknown_text: String,
-}
-
-/// `[audio.wake]`: the probes that listen for the robot's name while normal listening may not
-/// run, and the window a heard name opens.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WakeConfig {
-    pub enabled: bool,
-    pub poll_s: f64,
-    pub min_open_s: f64,
-    pub max_record_s: f64,
-    pub window_s: f64,
-    pub candidate_max_age_s: f64,
-    /// The robot's names, matched fuzzily.
-    pub names: Vec<String>,
-    /// Minimum similarity of a heard word to a name.
-    pub name_similarity: f64,
-}
-
-/// `[audio.stt]`: speech to text (whisper.cpp).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SttConfig {
-    /// whisper.cpp ggml model, in `paths.models_dir`.
-    pub model: String,
-    pub language: String,
-    /// Decoder threads; 0 = cores − 1, at least 1.
-    pub threads: u32,
-    /// Beam search width; 1 = greedy decoding.
-    pub beam_size: u32,
-    /// Teaches the model the robot's name.
-    pub initial_prompt: String,
-    /// Shorter transcripts are dropped.
-    pub min_text_chars: u32,
-    pub timeout_s: f64,
-}
-
-botronka_bus::named_enum! {
-    /// What plays the robot's voice (`audio.tts.player`).
-    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-    #[serde(try_from = "String")]
-    pub enum PlayerKind {
-        /// The sound card through cpal, in process (the voice can be cut at once).
-        Cpal = "cpal",
-        /// Debian's `aplay`, a process per phrase.
-        Aplay = "aplay",
-    }
-}
-
-/// `[audio.tts]`: the robot's voice (Piper, espeak-ng when Piper is unavailable), its phrase cache
-/// and its player.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TtsConfig {
-    /// Piper voice (`.onnx`, with its `.onnx.json` beside it), in `paths.models_dir` unless absolute.
-    pub voice: String,
-    /// The Python that has `piper-tts` installed (the venv's); Piper runs resident in it.
-    pub piper_python: String,
-    /// Piper's inference threads; 0 = cores − 1, at least 1.
-    pub threads: u32,
-    /// The espeak-ng voice spoken when Piper is unavailable.
-    pub fallback_voice: String,
-    /// Synthesised phrases, in `paths.data_dir` unless absolute.
-    pub cache_dir: String,
-    /// The phrase cache holds at most this much; the phrases said longest ago go first.
-    pub cache_max_mb: u32,
-    pub player: PlayerKind,
-    /// ALSA playback device; unset (`""`): the default device.
-    #[serde(with = "botronka_bus::config::unset_if_empty")]
-    pub device: Option<String>,
-    pub startup_announcement: bool,
-    pub startup_text: String,
-    /// Synthesised at start-up so they play at once.
-    pub phrases: Vec<String>,
-    pub synthesis_timeout_s: f64,
-}
-
-impl Validate for AudioConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.section("capture", &self.capture);
-        check.section("vad", &self.vad);
-        check.section("listen", &self.listen);
-        check.section("greeting", &self.greeting);
-        check.section("wake", &self.wake);
-        check.section("stt", &self.stt);
-        check.section("tts", &self.tts);
-        check.section("duplex", &self.duplex);
-    }
-}
-
-impl Validate for CaptureConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.require("sample_rate", self.sample_rate == 16_000, || {
-            format!("{} is not supported: expected 16000 (whisper and webrtc-vad work at 16 kHz)", self.sample_rate)
-        });
-    }
-}
-
-impl Validate for VadConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.require("frame_ms", matches!(self.frame_ms, 10 | 20 | 30), || {
-            format!("{} is not a webrtc-vad frame length: expected 10, 20 or 30", self.frame_ms)
-        });
-        check.range("aggressiveness", self.aggressiveness, 0..=3);
-        check.range("noise_margin_db", self.noise_margin_db, 0.0..=40.0);
-        check.range("silence_ms", self.silence_ms, 100..=5_000);
-        check.range("look_ms", self.look_ms, 0..=self.complete_silence_ms);
-        check.range("complete_silence_ms", self.complete_silence_ms, 30..=self.silence_ms.max(30));
-        check.range("min_speech_ms", self.min_speech_ms, 30..=5_000);
-        check.range("min_open_s", self.min_open_s, 0.2..=30.0);
-        check.range("pre_roll_ms", self.pre_roll_ms, 0..=2_000);
-        check.range("max_record_s", self.max_record_s, 0.2..=60.0);
-    }
-}
-
-impl Validate for ListenConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.range("poll_s", self.poll_s, 0.01..=5.0);
-        check.range("cooldown_s", self.cooldown_s, 0.0..=5.0);
-    }
-}
-
-impl Validate for GreetingConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.range("idle_s", self.idle_s, 0.0..=3600.0);
-        check.range("delay_s", self.delay_s, 0.0..=30.0);
-        check.range("settle_s", self.settle_s, 0.0..=30.0);
-        check.require("known_template", self.known_template.contains("{name}"), || {
-            format!("{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"", self.known_template)
-        });
-        check.require("unknown_text", !self.unknown_text.trim().is_empty(), || "is empty: expected a phrase".into());
-    }
-}
-
-impl Validate for WakeConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.range("poll_s", self.poll_s, 0.01..=5.0);
-        check.range("min_open_s", self.min_open_s, 0.4..=10.0);
-        check.range("max_record_s", self.max_record_s, 0.6..=10.0);
-        check.range("window_s", self.window_s, 0.5..=120.0);
-        check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
-        check.require("names", !self.names.is_empty(), || "is empty: expected at least the robot's name".into());
-        check.range("name_similarity", self.name_similarity, 0.5..=1.0);
-    }
-}
-
-impl Validate for SttConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.require("model", !self.model.trim().is_empty(), || "is empty: expected a ggml model file".into());
-        check.require("language", self.language.len() == 2, || {
-            format!("{:?}: expected a two-letter language code such as \"en\"", self.language)
-        });
-        check.range("threads", self.threads, 0..=64);
-        check.range("min_text_chars", self.min_text_chars, 0..=100);
-        check.range("timeout_s", self.timeout_s, 1.0..=120.0);
-        check.range("beam_size", self.beam_size, 1..=8);
-    }
-}
-
-impl Validate for TtsConfig {
-    fn validate(&self, check: &mut Checker) {
-        check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
-        check.range("threads", self.threads, 0..=64);
-        check.require("fallback_voice", !self.fallback_voice.trim().is_empty(), || {
-            "is empty: expected an espeak-ng voice such as \"en-us\"".into()
-        });
-        check.require("cache_dir", !self.cache_dir.trim().is_empty(), || "is empty: expected a folder".into());
-        check.range("cache_max_mb", self.cache_max_mb, 1..=100_000);
-    }
-}

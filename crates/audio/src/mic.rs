@@ -258,15 +258,15 @@ impl SimMicrophone {
             .suffix(".wav")
             .tempfile()
             .map_err(|error| format!("cannot make a file for a simulated person's speech: {error}"))?;
-        crate::voice::run_tool(
+        crate::tool::run_tool(
             tokio::process::Command::new("espeak-ng")
                 .args(["-v", "en-us", "-s", "150", "-w"])
                 .arg(wav.path())
                 .args(["--", text]),
         )
         .await?;
-        let speech = crate::stt::read_wav(wav.path())?;
-        self.hear(&crate::f32_to_pcm(&speech));
+        let speech = crate::wav::read_wav(wav.path())?;
+        self.hear(&crate::wav::f32_to_pcm(&speech));
         Ok(())
     }
 

@@ -11,10 +11,11 @@ use std::sync::atomic::AtomicBool;
 
 use tokio::process::Command;
 
-use crate::hearing::Transcriber;
-use crate::speech::{Prepared, Voice};
-use crate::stt::{SttError, SttSettings, Whisper};
-use crate::voice::{PhraseCache, Synthesiser, prepare_each, run_tool};
+use crate::stt::Transcriber;
+use crate::tool::run_tool;
+use crate::tts::{Prepared, Voice};
+use crate::voice::{PhraseCache, Synthesiser, prepare_each};
+use crate::whisper::{SttError, SttSettings, Whisper};
 
 type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 

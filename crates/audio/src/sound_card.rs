@@ -20,7 +20,7 @@ use cpal::{FromSample, Sample, SampleFormat, SizedSample};
 use rubato::Resampler;
 
 use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
-use crate::voice::Player;
+use crate::playback::Player;
 use crate::{SAMPLE_RATE, VadConfig};
 
 /// An ALSA device by name (`hw:CARD=…`, `plughw:1,0`, `default`…), or the default one when unset.
@@ -241,7 +241,7 @@ impl Drop for StopOnDrop {
 fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
     let reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
     let (mut sound, rate) =
-        crate::stt::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+        crate::wav::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
     let device = device(name, false)?;
     let at_wav_rate = device
         .supported_output_configs()
@@ -253,7 +253,7 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
         None => device.default_output_config().map_err(|error| format!("speaker {name:?}: {error}"))?,
     };
     if supported.sample_rate() != rate {
-        sound = crate::stt::resample(&sound, rate, supported.sample_rate());
+        sound = crate::wav::resample(&sound, rate, supported.sample_rate());
     }
     let channels = usize::from(supported.channels());
     let total = sound.len();

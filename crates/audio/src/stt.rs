@@ -1,282 +1,351 @@
-//! Speech to text with whisper.cpp (`whisper-rs`): the model is loaded once and kept; each clip is
-//! transcribed on a fresh state, cancellable through an abort flag, and cleaned ([`transcript`]).
+//! The `stt` child: clips from `audio_io` become transcripts, or open the wake window.
 //!
-//! Whisper always encodes a 30 s window; for a short clip `audio_ctx` is cut to the clip's length
-//! (plus a margin), which is most of the saving on short commands. The decoder gets as many tokens
-//! as the clip can hold ([`max_tokens_for`]): beyond that whisper only repeats itself, which used
-//! to cost seconds on short commands.
+//! ```text
+//!  clip ──▶ utterance FIFO ─┐                      ┌─ utterance ──▶ UtteranceTranscribed (its turn)
+//!       └─▶ wake slot (1) ──┴▶ transcriber (one at a time, ≤ stt.timeout_s) ─┤   failed ──▶ TranscriptionFailed + "Sorry…"
+//!             served first; a new candidate replaces the old;                 └─ wake ──▶ matched? WakePhraseDetected + chirp
+//!             older than wake.candidate_max_age_s: dropped
+//! ```
 //!
-//! Measured on the fixed espeak-ng set (`cargo xtask bench`, "stt configurations"): greedy decoding
-//! with the token cap hears as many words as beam search, in two thirds of the time; the q8_0
-//! model is as good and faster still.
+//! The transcriber is a [`Transcriber`]: [`ResidentWhisper`] on the robot (the model loaded once,
+//! owned by its own thread; a job dropped before it ends is cancelled through whisper.cpp's abort
+//! callback), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
+//! The wake window is `wake.window_s` + the STT time (at least 1 s), so a slow transcription does
+//! not eat into the time the person has to speak after the name.
 //!
-//! [`transcript`]: crate::transcript
+//! A clip that `audio_io` already heard (a look at the end of the utterance, [`crate::endpoint`])
+//! is published with those words at once; one whose look is still running waits for it, within the
+//! same budget, rather than queueing a second transcription behind it. The loaded transcriber is shared for those looks
+//! ([`HearingSettings::loaded`]); its thread takes one job at a time, looks and clips alike.
+//!
+//! Full duplex: the child follows what the robot says (`SpeechStarted`, `SpeechFinished`,
+//! `SpeechFailed`) and takes the robot's own words out of every transcript recorded meanwhile
+//! ([`OwnVoice`]); a transcript with nothing else in it is published as `OwnVoiceHeard` and goes
+//! no further.
 
+use std::collections::VecDeque;
+use std::future::Future;
 use std::path::Path;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
-use whisper_rs::{FullParams, SamplingStrategy, WhisperContext, WhisperContextParameters};
+use botronka_bus::{ActorContext, BeepPattern, Delivery, Event, Source, Speech, SpeechKind, Subscriber};
+use tokio::sync::oneshot;
 
-use crate::SAMPLE_RATE;
-use crate::transcript::clean;
+use crate::clip::{Clip, ClipInbox, ClipKind, Heard};
+use crate::own_voice::OwnVoice;
+use crate::wake::WakeRules;
+use crate::whisper::{SttError, SttSettings, Whisper};
+use crate::{AudioConfig, SAMPLE_RATE};
 
-/// How to transcribe.
-#[derive(Clone, Debug, PartialEq)]
-pub struct SttSettings {
-    pub language: String,
-    /// Decoder threads (already resolved: at least 1).
-    pub threads: u32,
-    /// Beam search width; 1 is greedy decoding.
-    pub beam_size: u32,
-    /// Teaches the model words it does not know ("Botronka is a robot. Hello Botronka.").
-    pub initial_prompt: String,
-    /// Shorter transcripts are nothing.
-    pub min_text_chars: usize,
+/// Turns 16 kHz mono speech into cleaned text (`None`: no words in it).
+pub trait Transcriber: Send + Sync + std::fmt::Debug {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> Pin<Box<dyn Future<Output = Result<Option<String>, SttError>> + Send + '_>>;
 }
 
-impl SttSettings {
-    /// The settings `[audio.stt]` describes (threads 0 resolved to the cores less one).
-    pub fn from_config(stt: &crate::SttConfig) -> SttSettings {
-        SttSettings {
-            language: stt.language.clone(),
-            threads: botronka_bus::config::threads_or_automatic(stt.threads),
-            beam_size: stt.beam_size,
-            initial_prompt: stt.initial_prompt.clone(),
-            min_text_chars: stt.min_text_chars as usize,
-        }
+/// Whisper, loaded once and owned by a dedicated thread that takes one job at a time.
+#[derive(Debug)]
+pub struct ResidentWhisper {
+    jobs: std::sync::mpsc::Sender<Job>,
+}
+
+struct Job {
+    samples: Vec<f32>,
+    cancel: Arc<AtomicBool>,
+    done: oneshot::Sender<Result<Option<String>, SttError>>,
+}
+
+impl ResidentWhisper {
+    /// Loads the model (blocking: call it off the async runtime) and starts its thread.
+    pub fn load(model: &Path, settings: SttSettings) -> Result<ResidentWhisper, SttError> {
+        let whisper = Whisper::load(model, settings)?;
+        let (jobs, inbox) = std::sync::mpsc::channel::<Job>();
+        std::thread::Builder::new()
+            .name("whisper".into())
+            .spawn(move || {
+                for job in inbox {
+                    if job.cancel.load(Ordering::Relaxed) {
+                        continue;
+                    }
+                    let _ = job.done.send(whisper.transcribe(&job.samples, job.cancel));
+                }
+            })
+            .map_err(|error| SttError::Failed(format!("cannot start the whisper thread: {error}")))?;
+        Ok(ResidentWhisper { jobs })
     }
 }
 
-/// A model or a clip whisper could not use.
-#[derive(Debug, thiserror::Error)]
-pub enum SttError {
-    #[error("cannot load the whisper model {path}: {reason}")]
-    Model { path: String, reason: String },
-    #[error("transcription failed: {0}")]
-    Failed(String),
-    #[error("transcription cancelled")]
-    Cancelled,
-}
+/// Sets the job's cancel flag when the waiting future goes away before the answer.
+struct CancelOnDrop(Arc<AtomicBool>);
 
-/// The resident model.
-pub struct Whisper {
-    context: WhisperContext,
-    settings: SttSettings,
-}
-
-impl std::fmt::Debug for Whisper {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Whisper").field("settings", &self.settings).finish_non_exhaustive()
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 
-/// whisper's encoder positions for a 30 s window.
-const FULL_AUDIO_CTX: usize = 1500;
-
-/// The encoder window for a clip of `samples`: its length plus a margin, at least a quarter window.
-pub fn audio_ctx_for(samples: usize) -> usize {
-    let seconds = samples as f64 / f64::from(SAMPLE_RATE);
-    let needed = (seconds / 30.0 * FULL_AUDIO_CTX as f64).ceil() as usize + 128;
-    needed.clamp(FULL_AUDIO_CTX / 4, FULL_AUDIO_CTX)
-}
-
-/// Tokens a clip of `samples` can hold: fast speech is about 4 words (5 tokens with punctuation) a
-/// second; more is whisper repeating itself, which costs a decoder step per token.
-pub fn max_tokens_for(samples: usize) -> usize {
-    let seconds = samples as f64 / f64::from(SAMPLE_RATE);
-    (seconds * 6.0).ceil() as usize + 6
-}
-
-/// whisper.cpp asks this between computations; `true` aborts the transcription.
-#[allow(unsafe_code)]
-unsafe extern "C" fn abort_requested(flag: *mut std::ffi::c_void) -> bool {
-    // SAFETY: `flag` is the AtomicBool that `Whisper::transcribe` keeps alive (see there).
-    let flag = unsafe { &*flag.cast::<AtomicBool>().cast_const() };
-    flag.load(Ordering::Relaxed)
-}
-
-impl Whisper {
-    /// Loads the model once; it stays in memory for every clip.
-    pub fn load(model: &Path, settings: SttSettings) -> Result<Whisper, SttError> {
-        whisper_rs::install_logging_hooks();
-        let path = model.display().to_string();
-        if !model.is_file() {
-            return Err(SttError::Model { path, reason: "no such file".into() });
-        }
-        let context = WhisperContext::new_with_params(&path, WhisperContextParameters::default())
-            .map_err(|error| SttError::Model { path: path.clone(), reason: error.to_string() })?;
-        Ok(Whisper { context, settings })
-    }
-
-    /// The cleaned transcript of 16 kHz mono `samples` (`None`: no speech in it). Setting `cancel`
-    /// stops the decoder at its next check.
-    pub fn transcribe(&self, samples: &[f32], cancel: Arc<AtomicBool>) -> Result<Option<String>, SttError> {
-        let failed = |error: whisper_rs::WhisperError| SttError::Failed(error.to_string());
-        let mut state = self.context.create_state().map_err(failed)?;
-        let strategy = match self.settings.beam_size {
-            0 | 1 => SamplingStrategy::Greedy { best_of: 1 },
-            beam => SamplingStrategy::BeamSearch { beam_size: i32::try_from(beam).unwrap_or(5), patience: -1.0 },
-        };
-        let mut params = FullParams::new(strategy);
-        params.set_n_threads(i32::try_from(self.settings.threads.max(1)).unwrap_or(1));
-        params.set_language(Some(&self.settings.language));
-        params.set_translate(false);
-        params.set_no_timestamps(true);
-        params.set_single_segment(false);
-        params.set_print_special(false);
-        params.set_print_progress(false);
-        params.set_print_realtime(false);
-        params.set_print_timestamps(false);
-        params.set_suppress_blank(true);
-        // Without a cap, a short clip can loop ("Turn left. Turn left. …") to the 224-token limit:
-        // seconds of decoding for two words (the 7.1 s "Move forward." of a stressed run).
-        params.set_max_tokens(i32::try_from(max_tokens_for(samples.len())).unwrap_or(i32::MAX));
-        if !self.settings.initial_prompt.is_empty() {
-            params.set_initial_prompt(&self.settings.initial_prompt);
-        }
-        params.set_audio_ctx(i32::try_from(audio_ctx_for(samples.len())).unwrap_or(1500));
-        // whisper-rs's safe `set_abort_callback_safe` casts its boxed closure to the wrong type and
-        // aborts every encode; the raw callback with our flag is used instead.
-        #[allow(unsafe_code)]
-        // SAFETY: the pointer is to the AtomicBool inside `cancel`, an Arc this function holds until
-        // `state.full` has returned, so it outlives every call whisper.cpp makes to the callback.
-        unsafe {
-            params.set_abort_callback(Some(abort_requested));
-            params.set_abort_callback_user_data(Arc::as_ptr(&cancel).cast_mut().cast());
-        }
-        // whisper needs at least a second of audio: pad short clips with silence.
-        let mut padded;
-        let audio = if samples.len() < SAMPLE_RATE as usize + SAMPLE_RATE as usize / 10 {
-            padded = samples.to_vec();
-            padded.resize(SAMPLE_RATE as usize + SAMPLE_RATE as usize / 10, 0.0);
-            &padded[..]
-        } else {
-            samples
-        };
-        // Cancelled only when whisper.cpp actually stopped: a transcription that finished anyway is
-        // returned (the caller drops a late result by its turn).
-        if let Err(error) = state.full(params, audio) {
-            return Err(if cancel.load(Ordering::Relaxed) { SttError::Cancelled } else { failed(error) });
-        }
-        let text: Vec<String> =
-            state.as_iter().filter_map(|segment| segment.to_str_lossy().ok().map(|text| text.into_owned())).collect();
-        Ok(clean(&text.join(" "), self.settings.min_text_chars))
-    }
-}
-
-/// Reads a WAV file as 16 kHz mono f32 (any rate, any channel count, 16/24/32-bit or float).
-pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
-    let file = std::fs::File::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
-    decode_wav(std::io::BufReader::new(file)).map_err(|error| format!("cannot read {}: {error}", path.display()))
-}
-
-/// A WAV's bytes as 16 kHz mono f32; the error says what in them is wrong.
-pub fn decode_wav<R: std::io::Read>(source: R) -> Result<Vec<f32>, String> {
-    let reader = hound::WavReader::new(source).map_err(|error| error.to_string())?;
-    let (mono, rate) = decode_mono(reader).map_err(|error| error.to_string())?;
-    if !(MIN_WAV_RATE..=MAX_WAV_RATE).contains(&rate) {
-        return Err(format!("its header says {rate} Hz: expected {MIN_WAV_RATE} to {MAX_WAV_RATE} Hz"));
-    }
-    if let Some(at) = mono.iter().position(|sample| !sample.is_finite()) {
-        return Err(format!("sample {at} is {}: expected a number", mono[at]));
-    }
-    Ok(resample(&mono, rate, SAMPLE_RATE))
-}
-
-/// The sample rates a WAV may have (telephone to studio).
-const MIN_WAV_RATE: u32 = 4_000;
-const MAX_WAV_RATE: u32 = 384_000;
-
-/// A WAV's samples as mono f32 at its own rate (channels averaged).
-pub fn decode_mono<R: std::io::Read>(mut reader: hound::WavReader<R>) -> Result<(Vec<f32>, u32), hound::Error> {
-    let spec = reader.spec();
-    let channels = usize::from(spec.channels.max(1));
-    let samples: Vec<f32> = match spec.sample_format {
-        hound::SampleFormat::Float => reader.samples::<f32>().collect::<Result<_, _>>(),
-        hound::SampleFormat::Int => {
-            if !(1..=32).contains(&spec.bits_per_sample) {
-                return Err(hound::Error::FormatError("integer samples must have 1 to 32 bits"));
-            }
-            let scale = 1.0 / (1u64 << (spec.bits_per_sample - 1)) as f32;
-            reader.samples::<i32>().map(|s| s.map(|s| s as f32 * scale)).collect::<Result<_, _>>()
-        }
-    }?;
-    let mono = samples.chunks(channels).map(|frame| frame.iter().sum::<f32>() / frame.len() as f32).collect();
-    Ok((mono, spec.sample_rate))
-}
-
-/// Linear-interpolation resampling (speech band only; enough for whisper).
-pub fn resample(samples: &[f32], from: u32, to: u32) -> Vec<f32> {
-    if from == to || samples.is_empty() {
-        return samples.to_vec();
-    }
-    if from == 0 || to == 0 {
-        return Vec::new();
-    }
-    let ratio = f64::from(from) / f64::from(to);
-    let len = (samples.len() as f64 / ratio).floor() as usize;
-    (0..len)
-        .map(|i| {
-            let position = i as f64 * ratio;
-            let at = position as usize;
-            let fraction = (position - at as f64) as f32;
-            let next = samples.get(at + 1).copied().unwrap_or(samples[at]);
-            samples[at] * (1.0 - fraction) + next * fraction
+impl Transcriber for ResidentWhisper {
+    fn transcribe(
+        &self,
+        samples: Vec<f32>,
+    ) -> Pin<Box<dyn Future<Output = Result<Option<String>, SttError>> + Send + '_>> {
+        Box::pin(async move {
+            let cancel = Arc::new(AtomicBool::new(false));
+            let (done, answer) = oneshot::channel();
+            self.jobs
+                .send(Job { samples, cancel: Arc::clone(&cancel), done })
+                .map_err(|_| SttError::Failed("the whisper thread has stopped".into()))?;
+            // Dropped before the answer: whisper stops; after it: the flag is never read again.
+            let _cancel_on_drop = CancelOnDrop(cancel);
+            answer.await.map_err(|_| SttError::Failed("the whisper thread has stopped".into()))?
         })
-        .collect()
+    }
+}
+
+/// Loads a transcriber; called at every start of the `stt` child, off the runtime.
+pub type LoadTranscriber = Arc<dyn Fn() -> Result<Arc<dyn Transcriber>, SttError> + Send + Sync>;
+
+/// The robot's transcriber: `audio.stt.model` from `models_dir`, resident.
+pub fn resident_whisper(config: &AudioConfig, models_dir: &Path) -> LoadTranscriber {
+    let model = models_dir.join(&config.stt.model);
+    let settings = SttSettings::from_config(&config.stt);
+    Arc::new(move || Ok(Arc::new(ResidentWhisper::load(&model, settings.clone())?) as Arc<dyn Transcriber>))
+}
+
+/// Everything the child needs.
+#[derive(Clone)]
+pub struct HearingSettings {
+    pub audio: AudioConfig,
+    /// `None` where this build cannot hear.
+    pub load: Option<LoadTranscriber>,
+    pub inbox: ClipInbox,
+    /// Where the loaded transcriber is shared with `audio_io`, for its looks at the end of an utterance.
+    pub loaded: Arc<tokio::sync::watch::Sender<Option<Arc<dyn Transcriber>>>>,
+}
+
+/// The slot `stt` shares its loaded transcriber through ([`crate::audio_io::TurnEnd`] reads it).
+pub fn transcriber_slot() -> Arc<tokio::sync::watch::Sender<Option<Arc<dyn Transcriber>>>> {
+    Arc::new(tokio::sync::watch::Sender::new(None))
+}
+
+impl std::fmt::Debug for HearingSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HearingSettings").finish_non_exhaustive()
+    }
+}
+
+/// Spoken when an utterance could not be transcribed in time.
+pub const NOT_CAUGHT: &str = "Sorry, I did not catch that.";
+
+/// Clips waiting for the transcriber.
+#[derive(Debug, Default)]
+struct Waiting {
+    utterances: VecDeque<Clip>,
+    wake: Option<Clip>,
+}
+
+impl Waiting {
+    fn take(&mut self, clip: Clip) {
+        match clip.kind {
+            ClipKind::Utterance => self.utterances.push_back(clip),
+            ClipKind::WakeCandidate => {
+                if self.wake.replace(clip).is_some() {
+                    tracing::debug!("an older wake candidate was replaced by a newer one");
+                }
+            }
+        }
+    }
+
+    /// The wake slot first (if still fresh), then the oldest utterance.
+    fn next(&mut self, now: Duration, max_age: Duration) -> Option<Clip> {
+        if let Some(candidate) = self.wake.take() {
+            if now.saturating_sub(candidate.ended_at) <= max_age {
+                return Some(candidate);
+            }
+            tracing::info!(age_ms = now.saturating_sub(candidate.ended_at).as_millis(), "stale wake candidate dropped");
+        }
+        self.utterances.pop_front()
+    }
+}
+
+/// Runs until shutdown.
+pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(), SttError> {
+    let Some(load) = settings.load.clone() else {
+        ctx.idle_until_shutdown(Source::Stt, "no speech recogniser in this build: the robot cannot hear").await;
+        return Ok(());
+    };
+    let transcriber = tokio::task::spawn_blocking(move || load())
+        .await
+        .map_err(|error| SttError::Failed(format!("loading the model panicked: {error}")))??;
+    settings.loaded.send_replace(Some(Arc::clone(&transcriber)));
+    let config = &settings.audio;
+    let rules = WakeRules::from_config(&config.wake);
+    let max_age = Duration::from_secs_f64(config.wake.candidate_max_age_s);
+    let timeout = Duration::from_secs_f64(config.stt.timeout_s);
+    let mut inbox = settings.inbox.lock().await;
+    let mut waiting = Waiting::default();
+    let mut speech = ctx.bus.subscribe("stt");
+    let mut own_voice = OwnVoice::new(Duration::from_secs_f64(config.duplex.own_voice_tail_s));
+    tracing::info!("speech recogniser ready");
+    loop {
+        while let Ok(clip) = inbox.try_recv() {
+            waiting.take(clip);
+        }
+        let Some(mut clip) = waiting.next(ctx.bus.since_start(), max_age) else {
+            tokio::select! {
+                biased;
+                () = ctx.shutdown.cancelled() => return Ok(()),
+                () = follow(&mut speech, &mut own_voice) => {}
+                clip = inbox.recv() => match clip {
+                    Some(clip) => waiting.take(clip),
+                    None => return Ok(()),
+                },
+            }
+            continue;
+        };
+        let started = ctx.bus.since_start();
+        let samples = crate::wav::pcm_to_f32(&clip.samples);
+        let heard = std::mem::replace(&mut clip.heard, Heard::Nothing);
+        let transcriber = &transcriber;
+        let job = tokio::time::timeout(timeout, async move {
+            // A look's words are the transcript; only a clip no look heard is transcribed.
+            let looked = match heard {
+                Heard::Words(words) => Some(words),
+                Heard::Looking(words) => words.await.ok().flatten(),
+                Heard::Nothing => None,
+            };
+            match looked {
+                Some(words) => Ok(Some(words)),
+                None => transcriber.transcribe(samples).await,
+            }
+        });
+        tokio::pin!(job);
+        let result = loop {
+            // Biased: what the robot said before the job ended is known when its transcript is judged.
+            tokio::select! {
+                biased;
+                () = ctx.shutdown.cancelled() => return Ok(()),
+                () = follow(&mut speech, &mut own_voice) => {}
+                result = &mut job => {
+                    break result.unwrap_or_else(|_| Err(SttError::Failed(format!("took longer than {timeout:?}"))));
+                }
+                clip = inbox.recv() => match clip {
+                    Some(clip) => waiting.take(clip),
+                    None => return Ok(()),
+                },
+            }
+        };
+        let stt = ctx.bus.since_start().saturating_sub(started);
+        let audio_ms = clip.samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE);
+        tracing::info!(
+            kind = ?clip.kind,
+            audio_ms,
+            waited_ms = started.saturating_sub(clip.ended_at).as_millis(),
+            stt_ms = stt.as_millis(),
+            "transcribed"
+        );
+        let result = result.map(|text| text.and_then(|text| without_own_voice(&ctx, &own_voice, &clip, text)));
+        publish(&ctx, config, &rules, clip, result, stt);
+    }
+}
+
+/// Takes in the next event, for what the robot says (never returns once the bus is gone).
+async fn follow(speech: &mut Subscriber, own_voice: &mut OwnVoice) {
+    match speech.recv().await {
+        Some(Delivery::Event(envelope)) => own_voice.follow(&envelope),
+        Some(Delivery::Resync { missed, .. }) => tracing::warn!(missed, "stt missed what the robot said"),
+        None => std::future::pending().await,
+    }
+}
+
+/// The transcript less the robot's own voice; `None` (and `OwnVoiceHeard`) when nothing else is left.
+fn without_own_voice(ctx: &ActorContext, own_voice: &OwnVoice, clip: &Clip, text: String) -> Option<String> {
+    let audio = Duration::from_millis(clip.samples.len() as u64 * 1000 / u64::from(SAMPLE_RATE));
+    match own_voice.strip(&text, clip.ended_at.saturating_sub(audio), clip.ended_at) {
+        Some(left) if left == text => Some(text),
+        Some(left) => {
+            tracing::info!(heard = text, kept = left, "the robot's own words taken out of a transcript");
+            Some(left)
+        }
+        None => {
+            tracing::info!(text, "only the robot's own voice was heard: dropped");
+            ctx.bus.publish_in(Source::Stt, clip.turn, Event::OwnVoiceHeard { text });
+            None
+        }
+    }
+}
+
+fn publish(
+    ctx: &ActorContext,
+    config: &AudioConfig,
+    rules: &WakeRules,
+    clip: Clip,
+    result: Result<Option<String>, SttError>,
+    stt: Duration,
+) {
+    let bus = &ctx.bus;
+    let stt_ms = u32::try_from(stt.as_millis()).unwrap_or(u32::MAX);
+    match (clip.kind, result) {
+        (ClipKind::Utterance, Ok(Some(text))) => {
+            bus.publish_in(Source::Stt, clip.turn, Event::UtteranceTranscribed { text, stt_ms });
+        }
+        (ClipKind::Utterance, Ok(None)) => tracing::info!("no words in the utterance"),
+        (ClipKind::Utterance, Err(error)) => {
+            tracing::warn!(%error, "utterance not transcribed");
+            bus.publish_in(Source::Stt, clip.turn, Event::TranscriptionFailed { error: error.to_string() });
+            let sorry = Speech { text: NOT_CAUGHT.into(), kind: SpeechKind::Reply };
+            bus.publish_in(Source::Stt, clip.turn, Event::Say(sorry));
+        }
+        (ClipKind::WakeCandidate, Ok(Some(text))) if rules.is_wake_phrase(&text) => {
+            let window_s = config.wake.window_s + stt.as_secs_f64().max(1.0);
+            bus.publish(Source::Stt, Event::WakePhraseDetected { text, window_s, stt_ms });
+            bus.publish(Source::Stt, Event::Beep { pattern: BeepPattern::Countdown { steps: 1, interval_s: 0.05 } });
+        }
+        (ClipKind::WakeCandidate, Ok(text)) => tracing::debug!(?text, "not a wake phrase"),
+        (ClipKind::WakeCandidate, Err(error)) => tracing::warn!(%error, "wake candidate not transcribed"),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_wav_whose_header_says_0_hz_is_an_error_naming_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("zero.wav");
-        let spec = hound::WavSpec {
-            channels: 1,
-            sample_rate: 16_000,
-            bits_per_sample: 16,
-            sample_format: hound::SampleFormat::Int,
-        };
-        let mut writer = hound::WavWriter::create(&path, spec).unwrap();
-        for _ in 0..1600 {
-            writer.write_sample(0i16).unwrap();
+    fn clip(kind: ClipKind, ended_at: f64) -> Clip {
+        Clip {
+            kind,
+            samples: Vec::new(),
+            turn: None,
+            ended_at: Duration::from_secs_f64(ended_at),
+            heard: Heard::Nothing,
         }
-        writer.finalize().unwrap();
-        let mut bytes = std::fs::read(&path).unwrap();
-        // The sample rate, and the byte rate that must agree with it.
-        bytes[24..28].copy_from_slice(&0u32.to_le_bytes());
-        bytes[28..32].copy_from_slice(&0u32.to_le_bytes());
-        std::fs::write(&path, bytes).unwrap();
-        let error = read_wav(&path).unwrap_err();
-        assert!(error.contains("zero.wav") && error.contains("0 Hz: expected 4000 to 384000 Hz"), "{error}");
-        assert!(resample(&[0.5; 10], 0, SAMPLE_RATE).is_empty(), "no endless resampling");
     }
 
     #[test]
-    fn short_clips_get_a_short_encoder_window() {
-        assert_eq!(audio_ctx_for(16_000 * 30), 1500);
-        assert_eq!(audio_ctx_for(16_000), 375, "a second: the quarter-window floor");
-        assert_eq!(audio_ctx_for(16_000 * 10), 628);
+    fn the_newest_fresh_wake_candidate_goes_first_then_utterances_in_order() {
+        let mut waiting = Waiting::default();
+        let max_age = Duration::from_secs(4);
+        waiting.take(clip(ClipKind::Utterance, 1.0));
+        waiting.take(clip(ClipKind::WakeCandidate, 1.5));
+        waiting.take(clip(ClipKind::Utterance, 2.0));
+        waiting.take(clip(ClipKind::WakeCandidate, 2.5));
+        let order: Vec<_> = std::iter::from_fn(|| waiting.next(Duration::from_secs(3), max_age))
+            .map(|clip| (clip.kind, clip.ended_at.as_secs_f64()))
+            .collect();
+        assert_eq!(order, [(ClipKind::WakeCandidate, 2.5), (ClipKind::Utterance, 1.0), (ClipKind::Utterance, 2.0)]);
     }
 
     #[test]
-    fn the_token_cap_follows_the_clip() {
-        assert_eq!(max_tokens_for(16_000), 12, "a second: two words and their punctuation, with room");
-        assert_eq!(max_tokens_for(16_000 * 5), 36);
-        assert!(max_tokens_for(0) > 0);
-    }
-
-    #[test]
-    fn resampling_keeps_duration_and_level() {
-        let tone: Vec<f32> =
-            (0..22_050).map(|i| (i as f32 / 22_050.0 * 440.0 * std::f32::consts::TAU).sin() * 0.5).collect();
-        let resampled = resample(&tone, 22_050, 16_000);
-        assert_eq!(resampled.len(), 16_000);
-        let peak = resampled.iter().fold(0.0f32, |m, s| m.max(s.abs()));
-        assert!((peak - 0.5).abs() < 0.02, "{peak}");
+    fn a_stale_wake_candidate_is_dropped_but_utterances_never_age_out() {
+        let mut waiting = Waiting::default();
+        waiting.take(clip(ClipKind::WakeCandidate, 0.0));
+        waiting.take(clip(ClipKind::Utterance, 0.0));
+        let next = waiting.next(Duration::from_secs(60), Duration::from_secs(4)).expect("the utterance");
+        assert_eq!(next.kind, ClipKind::Utterance);
+        assert!(waiting.next(Duration::from_secs(60), Duration::from_secs(4)).is_none());
     }
 }

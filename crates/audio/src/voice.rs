@@ -15,9 +15,7 @@
 //! binary) runs in the venv's Python; a helper that died, hung or answered out of turn is
 //! replaced at the next phrase.
 
-use std::future::Future;
 use std::path::{Path, PathBuf};
-use std::pin::Pin;
 use std::process::Stdio;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -28,22 +26,17 @@ use sha2::{Digest, Sha256};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
 use tokio::process::{Child, ChildStdin, ChildStdout, Command};
 
-use crate::speech::{Prepared, Voice};
-use crate::{PlayerKind, TtsConfig};
+use crate::playback::{Aplay, Player};
+use crate::tool::run_tool;
+use crate::tts::{Prepared, Voice};
+use crate::{Boxed, PlayerKind, TtsConfig};
 use botronka_bus::config::Paths;
-
-type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 
 /// Makes a WAV file for a text.
 pub trait Synthesiser: Send + Sync {
     /// Names the voice in the phrase cache; different voices never share entries.
     fn voice_id(&self) -> &str;
     fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>>;
-}
-
-/// Plays a WAV file to its end.
-pub trait Player: Send + Sync {
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>>;
 }
 
 /// The first 16 hex digits of SHA-256 of `parts`, separated so ("ab", "c") ≠ ("a", "bc").
@@ -352,92 +345,6 @@ pub(crate) async fn prepare_each(voice: &dyn Voice, phrases: &[String]) {
         if let Err(error) = voice.prepare(phrase).await {
             tracing::warn!(%error, phrase, "phrase not pre-synthesised");
         }
-    }
-}
-
-/// Runs a tool to its end (killed if the caller gives up); a failure says what it printed.
-pub(crate) async fn run_tool(command: &mut Command) -> Result<(), String> {
-    let program = command.as_std().get_program().to_string_lossy().into_owned();
-    let output = command.kill_on_drop(true).output().await.map_err(|error| format!("cannot run {program}: {error}"))?;
-    if output.status.success() {
-        Ok(())
-    } else {
-        Err(format!("{program} failed ({}): {}", output.status, String::from_utf8_lossy(&output.stderr).trim()))
-    }
-}
-
-/// `aplay`, a new process for each phrase, on `device`.
-#[derive(Debug)]
-pub struct Aplay {
-    /// Unset: the default device.
-    pub device: Option<String>,
-}
-
-impl Player for Aplay {
-    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), String>> {
-        Box::pin(async move {
-            let mut command = Command::new("aplay");
-            command.arg("-q");
-            if let Some(device) = &self.device {
-                command.args(["-D", device]);
-            }
-            run_tool(command.arg(wav)).await
-        })
-    }
-}
-
-/// The simulator's speaker: every phrase becomes a numbered WAV file in `dir` and a line in the log,
-/// and takes as long as the sound; in a room, the simulated microphone hears it too.
-#[derive(Debug)]
-pub struct WavSpeaker {
-    dir: PathBuf,
-    spoken: AtomicU64,
-    room: Option<crate::SimMicrophone>,
-}
-
-impl WavSpeaker {
-    pub fn new(dir: PathBuf) -> WavSpeaker {
-        WavSpeaker { dir, spoken: AtomicU64::new(0), room: None }
-    }
-
-    /// What it plays reaches `microphone` through the room.
-    pub fn in_room(self, microphone: crate::SimMicrophone) -> WavSpeaker {
-        WavSpeaker { room: Some(microphone), ..self }
-    }
-}
-
-/// Stops the room hearing a phrase whose playback was dropped before its end.
-struct CutInRoom<'a>(Option<&'a crate::SimMicrophone>);
-
-impl Drop for CutInRoom<'_> {
-    fn drop(&mut self) {
-        if let Some(microphone) = self.0 {
-            microphone.robot_stops();
-        }
-    }
-}
-
-impl Player for WavSpeaker {
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>> {
-        Box::pin(async move {
-            // The sound starts first, as a sound card's would: the echo reference was stamped just
-            // before this call, and a slow disk must not push the voice past its reach.
-            let ends = tokio::time::Instant::now() + duration;
-            if let Some(microphone) = &self.room {
-                microphone.robot_plays(&crate::stt::read_wav(wav)?);
-            }
-            let mut cut = CutInRoom(self.room.as_ref());
-            let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;
-            let out = self.dir.join(format!("reply_{number:03}.wav"));
-            tokio::fs::create_dir_all(&self.dir)
-                .await
-                .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
-            tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
-            tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
-            tokio::time::sleep_until(ends).await;
-            cut.0 = None;
-            Ok(())
-        })
     }
 }
 

@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use botronka_audio::echo::EchoReference;
 use botronka_audio::mic::{Captured, FrameStream};
-use botronka_audio::stt::SttError;
 use botronka_audio::vad::Frame;
+use botronka_audio::whisper::SttError;
 use botronka_audio::{
     AudioConfig, Clip, ClipKind, Heard, HearingSettings, LoadTranscriber, Microphone, Transcriber, TurnEnd, VadConfig,
     clip_channel, run_audio_io, run_stt, transcriber_slot,
@@ -119,7 +119,7 @@ struct Robot {
     probe: Probe,
     mic: ScriptedMic,
     shutdown: CancellationToken,
-    audio_io: tokio::task::JoinHandle<Result<(), botronka_audio::listen::MicError>>,
+    audio_io: tokio::task::JoinHandle<Result<(), botronka_audio::audio_io::MicError>>,
 }
 
 async fn start(stt: FakeStt) -> Robot {

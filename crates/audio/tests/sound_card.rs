@@ -10,8 +10,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use botronka_audio::mic::Captured;
+use botronka_audio::playback::{Aplay, Player};
 use botronka_audio::sound_card::{CpalMicrophone, CpalPlayer};
-use botronka_audio::voice::{Aplay, Player};
 use botronka_audio::{Microphone, VadConfig};
 
 const ROLE: &str = "BOTRONKA_ALSA_ROLE";

@@ -8,9 +8,9 @@ mod common;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use botronka_audio::stt::read_wav;
 use botronka_audio::vad::segments;
 use botronka_audio::wake::WakeRules;
+use botronka_audio::wav::read_wav;
 use common::{default_audio, heard, normalised, speak, transcribe, whisper};
 
 #[test]
@@ -37,7 +37,7 @@ fn robot_commands_transcribe_exactly_and_wake_phrases_wake() {
         let audio = with_silence(&[read_wav(&speak(dir.path(), command)).expect("readable")], 0.7);
         let found = segments(&audio, &vad);
         assert_eq!(found.len(), 1, "{command:?}: {} segments", found.len());
-        let samples = botronka_audio::pcm_to_f32(&found[0].samples);
+        let samples = botronka_audio::wav::pcm_to_f32(&found[0].samples);
         let started = std::time::Instant::now();
         let text = transcribe(&whisper, &samples);
         eprintln!("stt: {command:?} → {text:?} in {} ms", started.elapsed().as_millis());
@@ -63,7 +63,7 @@ fn a_cancelled_transcription_stops_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let samples = read_wav(&speak(dir.path(), "move forward for two seconds")).expect("readable");
     let result = whisper.transcribe(&samples, Arc::new(AtomicBool::new(true)));
-    assert!(matches!(result, Err(botronka_audio::stt::SttError::Cancelled)), "{result:?}");
+    assert!(matches!(result, Err(botronka_audio::whisper::SttError::Cancelled)), "{result:?}");
 }
 
 #[test]
@@ -83,7 +83,7 @@ fn a_transcription_cancelled_while_running_is_reported_cancelled() {
     let started = std::time::Instant::now();
     let result = whisper.transcribe(&samples, cancel);
     canceller.join().unwrap();
-    assert!(matches!(result, Err(botronka_audio::stt::SttError::Cancelled)), "{result:?}");
+    assert!(matches!(result, Err(botronka_audio::whisper::SttError::Cancelled)), "{result:?}");
     eprintln!("cancelled after {} ms", started.elapsed().as_millis());
 }
 
@@ -92,7 +92,7 @@ fn with_silence(clips: &[Vec<f32>], gap_s: f64) -> Vec<i16> {
     let gap = vec![0_i16; (16_000.0 * gap_s) as usize];
     let mut audio = gap.clone();
     for clip in clips {
-        audio.extend(botronka_audio::f32_to_pcm(clip));
+        audio.extend(botronka_audio::wav::f32_to_pcm(clip));
         audio.extend_from_slice(&gap);
     }
     audio
@@ -117,7 +117,7 @@ fn three_utterances_separated_by_silence_are_three_segments() {
 
 /// `text` spoken by espeak-ng, without the silence espeak puts around it.
 fn spoken(dir: &std::path::Path, text: &str) -> Vec<i16> {
-    let pcm = botronka_audio::f32_to_pcm(&read_wav(&speak(dir, text)).expect("readable"));
+    let pcm = botronka_audio::wav::f32_to_pcm(&read_wav(&speak(dir, text)).expect("readable"));
     let first = pcm.iter().position(|s| s.unsigned_abs() > 300).unwrap_or(0);
     let last = pcm.iter().rposition(|s| s.unsigned_abs() > 300).map_or(pcm.len(), |at| at + 1);
     pcm[first..last].to_vec()

@@ -11,9 +11,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use botronka_audio::voice::{
-    Aplay, Espeak, PhraseCache, Piper, Player, SpeakingVoice, Synthesiser, WavSpeaker, valid_wav,
-};
+use botronka_audio::playback::{Aplay, Player, WavSpeaker};
+use botronka_audio::voice::{Espeak, PhraseCache, Piper, SpeakingVoice, Synthesiser, valid_wav};
 use botronka_audio::{Playback, Voice, run_tts};
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
 use botronka_testkit::{Probe, test_bus};

@@ -6,7 +6,8 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use botronka_audio::echo::EchoReference;
-use botronka_audio::stt::{SttSettings, Whisper, read_wav};
+use botronka_audio::wav::read_wav;
+use botronka_audio::whisper::{SttSettings, Whisper};
 use botronka_audio::{
     AudioConfig, HearingSettings, LoadTranscriber, SimMicrophone, Transcriber, TurnEnd, clip_channel, run_audio_io,
     run_stt, transcriber_slot,

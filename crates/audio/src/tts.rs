@@ -158,7 +158,7 @@ pub async fn run_tts(
             Ok(Ok(prepared)) => {
                 ctx.bus.publish_in(Source::Tts, turn, Event::SpeechStarted(speech.clone()));
                 if let Some(wav) = &prepared.wav {
-                    match crate::stt::read_wav(wav) {
+                    match crate::wav::read_wav(wav) {
                         Ok(samples) => playback.reference.playing(samples),
                         Err(error) => tracing::warn!(%error, "the echo gate does not know this phrase"),
                     }

@@ -36,75 +36,13 @@ use botronka_bus::{ActorContext, Delivery, Event, Identity, RuntimeState, Source
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
+use crate::clip::{Clip, ClipKind, Heard, Looking};
 use crate::echo::{EchoGate, EchoReference};
 use crate::endpoint::{Endpointer, LookLimits, Step};
-use crate::hearing::Transcriber;
 use crate::mic::{Captured, FrameStream, Microphone};
+use crate::stt::Transcriber;
 use crate::vad::{Limits, NoiseFloor, Outcome};
 use crate::{AudioConfig, GreetingConfig, SAMPLE_RATE};
-
-/// What a recording was for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ClipKind {
-    /// Normal listening: the words go to the agent.
-    Utterance,
-    /// A wake probe: the words are matched against the wake phrases.
-    WakeCandidate,
-}
-
-/// Speech on its way from `audio_io` to `stt` (PCM never rides the bus).
-#[derive(Debug)]
-pub struct Clip {
-    pub kind: ClipKind,
-    pub samples: Vec<i16>,
-    /// The conversation turn an utterance opens.
-    pub turn: Option<botronka_bus::TurnId>,
-    /// Bus time when the recording ended (the end of speech, for staleness and the turn deadline).
-    pub ended_at: Duration,
-    /// What a look at the end of the utterance heard of it ([`crate::endpoint`]).
-    pub heard: Heard,
-}
-
-/// What a look heard of a whole clip.
-#[derive(Debug)]
-pub enum Heard {
-    /// No look covers the whole clip: `stt` transcribes it.
-    Nothing,
-    /// The look's words: the transcript.
-    Words(String),
-    /// The look is still running: its words come here (`None`: it heard none, and `stt`
-    /// transcribes the clip). Dropping the receiver cancels the look.
-    Looking(tokio::sync::oneshot::Receiver<Option<String>>),
-}
-
-impl Heard {
-    /// The look in flight goes on by itself, until its words are taken or no longer wanted.
-    fn looking(look: Looking) -> Heard {
-        let (words, receiver) = tokio::sync::oneshot::channel();
-        let mut words = words;
-        tokio::spawn(async move {
-            tokio::select! {
-                heard = look => {
-                    let _ = words.send(heard);
-                }
-                () = words.closed() => {}
-            }
-        });
-        Heard::Looking(receiver)
-    }
-}
-
-/// Clips waiting for STT; few, because a person says one thing at a time.
-pub const CLIP_QUEUE: usize = 8;
-
-/// The channel between the two children; it outlives their restarts (the app holds both ends).
-pub fn clip_channel() -> (mpsc::Sender<Clip>, ClipInbox) {
-    let (sender, receiver) = mpsc::channel(CLIP_QUEUE);
-    (sender, Arc::new(tokio::sync::Mutex::new(receiver)))
-}
-
-/// The STT side of the clip channel, shared so a restarted `stt` child takes it up again.
-pub type ClipInbox = Arc<tokio::sync::Mutex<mpsc::Receiver<Clip>>>;
 
 /// The transcriber `stt` has loaded (`None` until it has), shared for the looks at the end of an
 /// utterance.
@@ -123,9 +61,6 @@ impl std::fmt::Debug for TurnEnd {
         f.debug_struct("TurnEnd").finish_non_exhaustive()
     }
 }
-
-/// A look in flight: the words so far being transcribed (dropping it cancels the job).
-type Looking = std::pin::Pin<Box<dyn std::future::Future<Output = Option<String>> + Send>>;
 
 /// Why the microphone child stopped.
 #[derive(Debug, thiserror::Error)]
@@ -466,7 +401,7 @@ impl Ear {
                             Step::Look(samples) => {
                                 looking = transcriber.clone().map(|transcriber| -> Looking {
                                     Box::pin(async move {
-                                        transcriber.transcribe(crate::pcm_to_f32(&samples)).await.ok().flatten()
+                                        transcriber.transcribe(crate::wav::pcm_to_f32(&samples)).await.ok().flatten()
                                     })
                                 });
                             }

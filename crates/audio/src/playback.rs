@@ -1,0 +1,91 @@
+//! Playing the robot's voice: the [`Player`] trait, `aplay`, and the simulator's WAV speaker (the
+//! sound card's player is [`crate::sound_card::CpalPlayer`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use tokio::process::Command;
+
+use crate::Boxed;
+use crate::tool::run_tool;
+
+/// Plays a WAV file to its end.
+pub trait Player: Send + Sync {
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>>;
+}
+
+/// `aplay`, a new process for each phrase, on `device`.
+#[derive(Debug)]
+pub struct Aplay {
+    /// Unset: the default device.
+    pub device: Option<String>,
+}
+
+impl Player for Aplay {
+    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            let mut command = Command::new("aplay");
+            command.arg("-q");
+            if let Some(device) = &self.device {
+                command.args(["-D", device]);
+            }
+            run_tool(command.arg(wav)).await
+        })
+    }
+}
+
+/// The simulator's speaker: every phrase becomes a numbered WAV file in `dir` and a line in the log,
+/// and takes as long as the sound; in a room, the simulated microphone hears it too.
+#[derive(Debug)]
+pub struct WavSpeaker {
+    dir: PathBuf,
+    spoken: AtomicU64,
+    room: Option<crate::SimMicrophone>,
+}
+
+impl WavSpeaker {
+    pub fn new(dir: PathBuf) -> WavSpeaker {
+        WavSpeaker { dir, spoken: AtomicU64::new(0), room: None }
+    }
+
+    /// What it plays reaches `microphone` through the room.
+    pub fn in_room(self, microphone: crate::SimMicrophone) -> WavSpeaker {
+        WavSpeaker { room: Some(microphone), ..self }
+    }
+}
+
+/// Stops the room hearing a phrase whose playback was dropped before its end.
+struct CutInRoom<'a>(Option<&'a crate::SimMicrophone>);
+
+impl Drop for CutInRoom<'_> {
+    fn drop(&mut self) {
+        if let Some(microphone) = self.0 {
+            microphone.robot_stops();
+        }
+    }
+}
+
+impl Player for WavSpeaker {
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>> {
+        Box::pin(async move {
+            // The sound starts first, as a sound card's would: the echo reference was stamped just
+            // before this call, and a slow disk must not push the voice past its reach.
+            let ends = tokio::time::Instant::now() + duration;
+            if let Some(microphone) = &self.room {
+                microphone.robot_plays(&crate::wav::read_wav(wav)?);
+            }
+            let mut cut = CutInRoom(self.room.as_ref());
+            let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;
+            let out = self.dir.join(format!("reply_{number:03}.wav"));
+            tokio::fs::create_dir_all(&self.dir)
+                .await
+                .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
+            tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
+            tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
+            tokio::time::sleep_until(ends).await;
+            cut.0 = None;
+            Ok(())
+        })
+    }
+}
