@@ -599,7 +599,7 @@ mod tests {
     #[test]
     fn the_console_and_the_live_view_are_children_only_when_enabled() {
         let mut settings = default_settings();
-        let always: Vec<Source> = Child::always_started().map(|child| child.source).collect();
+        let always: Vec<Source> = Child::always_started().collect();
         assert_eq!(
             ids(settings.clone()),
             [always.clone(), vec![Source::Console]].concat(),

@@ -191,7 +191,7 @@ pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
         let (fault, child, bound) = if dice.below(3) == 0 {
             ("hang", *dice.pick(&BEATING), hang_bound)
         } else {
-            let children: Vec<Source> = Child::always_started().map(|child| child.source).collect();
+            let children: Vec<Source> = Child::always_started().collect();
             ("crash", *dice.pick(&children), crash_bound)
         };
         let _ = writeln!(text, "at {fault_at} ms: {fault} {child}");

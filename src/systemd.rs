@@ -221,15 +221,11 @@ mod tests {
 
     /// The robot's children that always start.
     fn robot(hearts: Vec<(Source, Heartbeat, Duration)>) -> Vitals {
-        Vitals::new(always_started().collect(), hearts)
-    }
-
-    fn always_started() -> impl Iterator<Item = Source> {
-        Child::always_started().map(|child| child.source)
+        Vitals::new(Child::always_started().collect(), hearts)
     }
 
     fn publish_all_started(bus: &Bus) {
-        for child in always_started() {
+        for child in Child::always_started() {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
         }
     }
@@ -375,7 +371,7 @@ mod tests {
     fn a_child_that_never_started_keeps_the_robot_not_ready() {
         let bus = Bus::new(64, RuntimeState::default());
         let tap = bus.tap();
-        for child in always_started().filter(|&child| child != Source::Tts) {
+        for child in Child::always_started().filter(|&child| child != Source::Tts) {
             bus.publish(Source::Supervisor, Event::ActorStarted { child });
         }
         range(&bus);

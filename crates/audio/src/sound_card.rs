@@ -112,6 +112,7 @@ fn start_capture(
     chunks: std::sync::mpsc::SyncSender<Captured>,
 ) -> Result<(cpal::Stream, u32), String> {
     let device = device(name, true)?;
+    let name = name.unwrap_or("default");
     let supported = device.default_input_config().map_err(|error| format!("microphone {name:?}: {error}"))?;
     let (channels, rate) = (usize::from(supported.channels()), supported.sample_rate());
     let config = supported.config();
@@ -243,6 +244,7 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
     let (mut sound, rate) =
         crate::wav::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
     let device = device(name, false)?;
+    let name = name.unwrap_or("default");
     let at_wav_rate = device
         .supported_output_configs()
         .map_err(|error| format!("speaker {name:?}: {error}"))?

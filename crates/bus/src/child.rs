@@ -71,8 +71,8 @@ impl Child {
     }
 
     /// The children that always start, in start order.
-    pub fn always_started() -> impl Iterator<Item = &'static Child> {
-        CHILDREN.iter().filter(|child| !child.optional)
+    pub fn always_started() -> impl Iterator<Item = Source> {
+        CHILDREN.iter().filter(|child| !child.optional).map(|child| child.source)
     }
 }
 
@@ -85,8 +85,8 @@ const fn optional(source: Source, mode: DegradedMode) -> Child {
 }
 
 /// Every child, in start order: the health monitor first, then the range finder (motion waits
-/// for its readings), the LLM server before the agent that asks it, motion last, and the two
-/// windows for people after the robot itself.
+/// for its readings), the LLM server before the agent that asks it, motion last of the robot's
+/// own, and the two windows for people (console, live view) after the robot itself.
 pub const CHILDREN: [Child; 13] = [
     child(Source::Health, Degrade(DegradedMode::NoHealth), &[]),
     child(Source::Range, StopTheRobot, &[Owned::Range]),

@@ -78,7 +78,7 @@ pub enum Event {
     SpeechInterrupted(Speech),
 
     // --- motion and sound ---
-    /// Stop the wheels now; anyone may ask (the stop half of original `motion_command`).
+    /// Stop the wheels now; anyone may ask (the stop half of the prototype's `motion_command`).
     /// Every other motion travels on actuation's authorised channel, never on this bus.
     Stop { reason: StopReason },
     /// The wheels or the steering started or stopped moving (original `motion_state`).
@@ -130,6 +130,10 @@ macro_rules! event_type_names {
 
             /// Every `type` tag, for parsers that accept an event name.
             pub const TYPE_NAMES: &'static [&'static str] = &[$($name),+];
+
+            /// The variant each tag of [`Event::TYPE_NAMES`] names, as written in the list.
+            #[cfg(test)]
+            const TYPE_VARIANTS: &'static [&'static str] = &[$(stringify!($variant)),+];
         }
     };
 }
@@ -578,7 +582,10 @@ mod tests {
         let samples = [
             Event::ListeningStarted,
             Event::Stop { reason: StopReason::Command },
+            Event::ActorStarted { child: Source::Vision },
+            Event::DistanceMeasured { reading: RangeReading::Measured { cm: 12.5 } },
             Event::IdentityObserved(Identity::nobody()),
+            Event::MotionAccepted { action: MotionAction::Forward },
             Event::PartMissing { part: Part::Voice, file: "en_US-lessac-medium.onnx".into() },
         ];
         for event in samples {
@@ -596,6 +603,17 @@ mod tests {
             .map(|variant| crate::record::channels::variant_kind(variant).expect("each variant is tagged"))
             .collect();
         assert_eq!(tags, Event::TYPE_NAMES);
+        let snake_case = |variant: &str| {
+            variant.chars().enumerate().fold(String::new(), |mut name, (index, letter)| {
+                if letter.is_ascii_uppercase() && index > 0 {
+                    name.push('_');
+                }
+                name.push(letter.to_ascii_lowercase());
+                name
+            })
+        };
+        let named: Vec<String> = Event::TYPE_VARIANTS.iter().map(|variant| snake_case(variant)).collect();
+        assert_eq!(named, Event::TYPE_NAMES, "each row names its own variant");
     }
 
     #[test]

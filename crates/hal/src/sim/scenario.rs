@@ -140,7 +140,7 @@ pub enum Check {
     DistanceBelow(f32),
     /// `emotion <NAME>`: the display showed it.
     Emotion(Emotion),
-    /// `motion refused` (any reason), or `motion refused for obstacle|sensor|policy|late`.
+    /// `motion refused` (any reason), or `motion refused for KIND` (a refusal kind: policy, obstacle, sensor, power or late).
     Refused(Option<RefusalKind>),
     /// `said "TEXT"`: the robot was asked to say something containing TEXT (any case).
     Said(String),
@@ -377,17 +377,13 @@ fn parse_claim(text: &str) -> Result<(When, Check), String> {
         ["wheels", "moving"] => Check::Wheels { moving: true },
         ["wheels", "stopped"] => Check::Wheels { moving: false },
         ["distance", "below", limit, "cm"] => Check::DistanceBelow(number(limit, "distance")?),
-        ["emotion", name] => Check::Emotion(Emotion::from_name(name).ok_or_else(|| {
-            format!("emotion {name:?}: expected one of {}", Emotion::ALL.map(Emotion::name).join(", "))
-        })?),
+        ["emotion", name] => Check::Emotion(named("emotion", name)?),
         ["said", ..] => Check::Said(quoted(check)?.to_lowercase()),
         ["spoke", ..] => Check::Spoke(quoted(check)?.to_lowercase()),
         ["heard", ..] => Check::Heard(plain_words(&quoted(check)?)),
         ["recognized", ..] => Check::Recognized(quoted(check)?),
         ["motion", "refused"] => Check::Refused(None),
-        ["motion", "refused", "for", kind] => Check::Refused(Some(RefusalKind::from_name(kind).ok_or_else(|| {
-            format!("refusal {kind:?}: expected one of {}", RefusalKind::ALL.map(RefusalKind::name).join(", "))
-        })?)),
+        ["motion", "refused", "for", kind] => Check::Refused(Some(named("refusal", kind)?)),
         _ => {
             return Err(format!(
                 "check {:?}: expected `event TYPE`, `actor CHILD started|failed|restarted`, `degraded MODE`, \
@@ -437,9 +433,12 @@ fn child_named(name: &str) -> Result<Source, String> {
 }
 
 fn mode_named(name: &str) -> Result<DegradedMode, String> {
-    DegradedMode::from_name(name).ok_or_else(|| {
-        format!("degraded mode {name:?}: expected one of {}", DegradedMode::ALL.map(DegradedMode::name).join(", "))
-    })
+    named("degraded mode", name)
+}
+
+/// A named enum's variant; the error says `what` was given and every name expected.
+fn named<T: TryFrom<String, Error = String>>(what: &str, name: &str) -> Result<T, String> {
+    T::try_from(name.to_owned()).map_err(|error| format!("{what} {error}"))
 }
 
 #[cfg(test)]
