@@ -13,7 +13,7 @@ use botronka_audio::{
     Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, TurnEnd, Voice, clip_channel,
     run_audio_io, run_stt, run_tts,
 };
-use botronka_bus::motion::GrammarLimits;
+use botronka_bus::motion::Grammar;
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::policy::MotionPolicy;
 use botronka_bus::record::channels::{CameraSnapshot, Feeds};
@@ -271,7 +271,7 @@ pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::channels::View>> {
 pub fn agent_rules(settings: &Settings) -> AgentRules {
     AgentRules {
         policy: MotionPolicy::from(&settings.cognition.agent),
-        limits: GrammarLimits::from(&settings.actuation.motion),
+        grammar: Grammar::from(&settings.actuation.motion).with_names(&settings.audio.wake.names),
     }
 }
 
@@ -419,8 +419,10 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         inbox: Arc::clone(&channels.clip_inbox),
         loaded: Arc::clone(&channels.transcriber),
     };
-    let turn_end =
-        TurnEnd { transcriber: channels.transcriber.subscribe(), complete: botronka_cognition::turn_end::is_complete };
+    let turn_end = TurnEnd {
+        transcriber: channels.transcriber.subscribe(),
+        complete: Arc::new(botronka_cognition::turn_end::judge_with(agent_rules(settings).grammar)),
+    };
     let eyes = VisionDevices {
         faces: devices.faces.clone(),
         people_db: settings.paths.people_db.clone(),
@@ -586,6 +588,23 @@ mod tests {
 
     fn ids(settings: Settings) -> Vec<Source> {
         children_of(&Arc::new(settings)).iter().map(|child| child.id).collect()
+    }
+
+    #[test]
+    fn the_robot_answers_to_the_names_it_is_configured_with() {
+        let mut settings = default_settings();
+        settings.audio.wake.names = vec!["Rex".into()];
+        let grammar = agent_rules(&settings).grammar;
+        let plan = botronka_bus::motion::parse_motion("Rex, move forward for two seconds.", &grammar);
+        assert_eq!(plan.map(|plan| plan.action), Some(botronka_bus::motion::MotionAction::Forward));
+        let noon = botronka_cognition::ClockTime { hour: 12, minute: 0 };
+        let greeting = botronka_cognition::answer("Hello, Rex.", &grammar, noon).map(|answer| answer.rule);
+        assert_eq!(greeting, Some(botronka_cognition::Rule::Greeting));
+        let intent = botronka_cognition::admin::parse_admin("Rex, forget me", &grammar);
+        assert_eq!(intent, Some(botronka_cognition::admin::AdminIntent::ForgetMe));
+        assert!(botronka_cognition::turn_end::is_complete("Rex, move forward for two seconds.", &grammar));
+        // The default name is no address of a robot renamed.
+        assert_eq!(botronka_bus::motion::parse_motion("Botronka, move forward.", &grammar), None);
     }
 
     #[test]

@@ -449,7 +449,7 @@ async fn tell(
                     let (sentences, _) = tokio::sync::mpsc::unbounded_channel();
                     let consultation = match &agent.llm {
                         Some(llm) => {
-                            botronka_cognition::consult(&**llm, &request, budget, &sentences, agent.rules).await
+                            botronka_cognition::consult(&**llm, &request, budget, &sentences, &agent.rules).await
                         }
                         None => botronka_cognition::Consultation::Failed("no LLM".into()),
                     };

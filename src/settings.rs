@@ -441,6 +441,14 @@ mod tests {
     }
 
     #[test]
+    fn each_name_of_the_robot_is_one_word() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[audio.wake]\nnames = [\"botronka\", \"little bot\"]\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("two words").to_string();
+        assert!(error.contains(r#"audio.wake.names: "little bot" is not one word: expected letters only"#), "{error}");
+    }
+
+    #[test]
     fn out_of_range_values_name_the_key_and_the_range() {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = write(&dir, "[actuation.motion]\nmax_drive_s = 100.0\n[audio.vad]\naggressiveness = 7\n");

@@ -228,7 +228,7 @@ fn hear(bus: &Bus, text: &str) {
 /// operator's trust, and handed to actuation like any authorised plan.
 async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<AuthorizedMotion>, text: &str, trust: Trust) {
     let rules = crate::app::agent_rules(settings);
-    let Some(plan) = parse_motion(text, rules.limits) else {
+    let Some(plan) = parse_motion(text, &rules.grammar) else {
         tracing::info!(text, "operator: not a motion command");
         return;
     };

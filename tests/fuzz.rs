@@ -11,7 +11,7 @@ use std::sync::{Arc, LazyLock};
 
 use botronka::sim;
 use botronka_bus::Envelope;
-use botronka_bus::motion::{GrammarLimits, MotionAction, parse_motion};
+use botronka_bus::motion::{Grammar, MotionAction, parse_motion};
 use botronka_bus::record::{jsonl, mcap};
 use botronka_cognition::llm::{LlmKind, parse_reply, speech_so_far, whole_sentences};
 use botronka_hal::sim::Scenario;
@@ -265,8 +265,9 @@ proptest! {
 
     #[test]
     fn damaged_commands_parse_within_the_limits(text in damaged_text(COMMANDS, COMMAND_TOKENS), max in 0.5f64..30.0) {
-        let limits = GrammarLimits { max_drive_s: max, cm_per_s: 25.0 };
-        if let Some(plan) = parse_motion(&text, limits) {
+        let mut limits = Grammar::default();
+        limits.max_drive_s = max;
+        if let Some(plan) = parse_motion(&text, &limits) {
             if let Some(duration) = plan.duration_s {
                 prop_assert!((0.0..=max).contains(&duration), "{duration} s for {text:?}");
             }

@@ -896,7 +896,7 @@ mod real_llm {
     #[ignore = "real engine: cargo xtask test"]
     async fn motion_comes_back_as_commands_and_chat_as_chat() {
         let (_process, client) = start().await;
-        let limits = botronka_bus::motion::GrammarLimits::default();
+        let grammar = botronka_bus::motion::Grammar::default();
         let motion = [
             "move forward",
             "turn left",
@@ -937,7 +937,7 @@ mod real_llm {
                 "llm: {utterance:?} → {:?} (prompt {} ms, predicted {} ms, {} tok/s)",
                 completion.content, timings["prompt_ms"], timings["predicted_ms"], timings["predicted_per_second"]
             );
-            let decided = decision.filter(|_| completed).map(|reply| reply.decision(limits));
+            let decided = decision.filter(|_| completed).map(|reply| reply.decision(&grammar));
             let moves = decided.as_ref().is_some_and(|d| d.command.is_some_and(|c| c.plan().is_some()));
             let chats = decided.as_ref().is_some_and(|d| d.command.is_none());
             if (wants_motion && moves) || (!wants_motion && chats) {
@@ -981,7 +981,7 @@ mod real_llm {
         let mut effects = core.step(now, Input::Heard(heard), &state);
         if let Some(Effect::Consult { request, .. }) = effects.last().cloned() {
             let consultation =
-                botronka_cognition::consult(&client, &request, Duration::from_secs(60), &sentences, agent.rules).await;
+                botronka_cognition::consult(&client, &request, Duration::from_secs(60), &sentences, &agent.rules).await;
             effects.extend(core.step(now, Input::Consulted { consultation, said: String::new() }, &state));
         }
         assert!(!effects.iter().any(|effect| matches!(effect, Effect::Move { .. })), "{effects:?}");

@@ -6,7 +6,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use botronka_actuation::{MotionDevices, MotionRules, MotionSettings, plan_channel, run_motion};
-use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::motion::{Grammar, parse_motion};
 use botronka_bus::policy::{MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Bus, Event, RangeReading, RuntimeState, Source, Trust};
 use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, Wheels};
@@ -71,7 +71,7 @@ fn main() {
         let devices = MotionDevices { wheels: Box::new(TimedWheels(commands)), steering: Box::new(NoSteering) };
         let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
         tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await });
-        let forward = parse_motion("move forward for five seconds", GrammarLimits::default()).expect("motion");
+        let forward = parse_motion("move forward for five seconds", &Grammar::default()).expect("motion");
         let owner = Requester::alone(None, Trust::Owner);
         let mut latencies = Vec::with_capacity(samples);
         for _ in 0..samples {

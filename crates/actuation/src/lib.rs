@@ -140,11 +140,13 @@ impl Validate for SteeringConfig {
     }
 }
 
-/// The motion grammar's limits: a stated duration is capped at `max_drive_s`, a distance becomes
-/// a duration at `cm_per_s`.
-impl From<&MotionConfig> for botronka_bus::motion::GrammarLimits {
-    fn from(motion: &MotionConfig) -> botronka_bus::motion::GrammarLimits {
-        botronka_bus::motion::GrammarLimits { max_drive_s: motion.max_drive_s, cm_per_s: motion.cm_per_s }
+/// The motion grammar with these limits: a stated duration is capped at `max_drive_s`, a distance
+/// becomes a duration at `cm_per_s` (the robot's names are the audio settings', added after).
+impl From<&MotionConfig> for botronka_bus::motion::Grammar {
+    fn from(motion: &MotionConfig) -> botronka_bus::motion::Grammar {
+        let mut grammar = botronka_bus::motion::Grammar::default();
+        (grammar.max_drive_s, grammar.cm_per_s) = (motion.max_drive_s, motion.cm_per_s);
+        grammar
     }
 }
 

@@ -6,7 +6,7 @@ use std::time::Duration;
 use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion,
 };
-use botronka_bus::motion::{GrammarLimits, parse_motion};
+use botronka_bus::motion::{Grammar, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust, TurnId};
 use botronka_hal::WheelCommand;
@@ -73,7 +73,7 @@ fn allowed(text: &str) -> AuthorizedMotion {
 }
 
 fn allowed_in(text: &str, turn: Option<TurnId>) -> AuthorizedMotion {
-    let plan = parse_motion(text, GrammarLimits::default()).expect("motion");
+    let plan = parse_motion(text, &Grammar::default()).expect("motion");
     authorize(plan, Trust::Unknown, &Requester::alone(Some("anna".into()), Trust::Owner), MotionPolicy::default(), turn)
         .expect("allowed")
 }

@@ -52,8 +52,9 @@ pub type LoadedTranscriber = watch::Receiver<Option<Arc<dyn Transcriber>>>;
 #[derive(Clone)]
 pub struct TurnEnd {
     pub transcriber: LoadedTranscriber,
-    /// The words so far are a whole request (`botronka_cognition::turn_end::is_complete`).
-    pub complete: fn(&str) -> bool,
+    /// The words so far are a whole request (`botronka_cognition::turn_end::is_complete` with the
+    /// robot's grammar).
+    pub complete: Arc<dyn Fn(&str) -> bool + Send + Sync>,
 }
 
 impl std::fmt::Debug for TurnEnd {

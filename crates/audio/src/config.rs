@@ -245,8 +245,16 @@ impl Validate for WakeConfig {
         check.range("window_s", self.window_s, 0.5..=120.0);
         check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
         check.require("names", !self.names.is_empty(), || "is empty: expected at least the robot's name".into());
+        // A name is heard, addressed and matched as one word ("hey botronka", "botronka, stop").
+        if let Some(name) = self.names.iter().find(|name| !is_one_word(name)) {
+            check.reject("names", format!("{name:?} is not one word: expected letters only, like \"botronka\""));
+        }
         check.range("name_similarity", self.name_similarity, 0.5..=1.0);
     }
+}
+
+fn is_one_word(name: &str) -> bool {
+    !name.is_empty() && name.chars().all(char::is_alphabetic)
 }
 
 impl Validate for SttConfig {

@@ -140,7 +140,7 @@ async fn start_playing(config: AudioConfig, stt: FakeStt, played: EchoReference)
     let (clips, inbox) = clip_channel();
     let transcriber: Arc<dyn Transcriber> = Arc::new(stt);
     let loaded = transcriber_slot();
-    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: whole };
+    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: Arc::new(whole) };
     let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
     let hearing = HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded };
     tokio::spawn(run_stt(ctx.clone(), hearing));

@@ -8,7 +8,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::motion::{GrammarLimits, MotionPlan, parse_motion};
+use crate::motion::{Grammar, MotionPlan, parse_motion};
 
 /// A decided command.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -34,7 +34,7 @@ const SYSTEM_WORDS: &[&str] =
 impl Command {
     /// Parses a command phrase (the LLM's `command` field): a beep when it starts with a beep word, a
     /// motion plan when the motion grammar reads one, else a refusal of the right kind.
-    pub fn parse(text: &str, limits: GrammarLimits) -> Command {
+    pub fn parse(text: &str, grammar: &Grammar) -> Command {
         let words: Vec<String> = text
             .to_lowercase()
             .split(|c: char| !c.is_alphanumeric())
@@ -44,7 +44,7 @@ impl Command {
         if words.first().is_some_and(|word| BEEP_WORDS.contains(&word.as_str())) {
             return Command::Beep;
         }
-        if let Some(plan) = parse_motion(text, limits) {
+        if let Some(plan) = parse_motion(text, grammar) {
             return Command::Move(plan);
         }
         if words.iter().any(|word| SYSTEM_WORDS.contains(&word.as_str())) {
@@ -68,7 +68,7 @@ mod tests {
     use crate::motion::MotionAction;
 
     fn parse(text: &str) -> Command {
-        Command::parse(text, GrammarLimits::default())
+        Command::parse(text, &Grammar::default())
     }
 
     #[test]

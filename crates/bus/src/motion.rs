@@ -1,7 +1,7 @@
 //! The motion grammar: an utterance (or an LLM command) becomes a [`MotionPlan`], or is not motion.
 //!
 //! An utterance is a motion request only when, after leading politeness and address words
-//! ("please", "botronka", "hey", "can you", "could you", "now", …), it
+//! ("please", "hey", "can you", "could you", "now", …, and the robot's names), it
 //! - begins with a motion verb (move, go, drive, turn, rotate, spin, steer, pan, head, reverse,
 //!   back up, come back, follow) or a way of saying stop (stop, halt, freeze, cancel, stopping,
 //!   wait, enough, that's enough, hold on, hold it, don't move, do not move), or
@@ -15,6 +15,8 @@
 //! Durations and distances accept digits and English number words ("two seconds", "half a second",
 //! "one and a half metres"), because whisper writes small numbers as words. Stated durations are
 //! capped at `max_drive_s`; distances become durations through `cm_per_s`.
+
+use std::sync::Arc;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -74,26 +76,46 @@ impl MotionPlan {
     }
 }
 
-/// The limits the grammar applies (from `[actuation.motion]`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct GrammarLimits {
+/// The names the robot answers to when nothing else is configured (`[audio.wake] names`).
+pub const DEFAULT_NAMES: [&str; 2] = ["botronka", "biedronka"];
+
+/// What the grammar reads with: its limits (from `[actuation.motion]`) and the robot's names
+/// (`[audio.wake] names`), which may address a request ("Botronka, stop").
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grammar {
     /// No stated duration is longer.
     pub max_drive_s: f64,
     /// Driving speed, to turn distances into durations.
     pub cm_per_s: f64,
+    /// Lower case; shared, so a clone per turn costs a count.
+    names: Arc<[String]>,
 }
 
-impl Default for GrammarLimits {
-    fn default() -> GrammarLimits {
-        GrammarLimits { max_drive_s: 5.0, cm_per_s: 25.0 }
+impl Default for Grammar {
+    fn default() -> Grammar {
+        Grammar { max_drive_s: 5.0, cm_per_s: 25.0, names: Grammar::lower_case(&DEFAULT_NAMES) }
     }
 }
 
-/// Leading words that address or soften a request without changing it.
+impl Grammar {
+    /// The same grammar answering to `names` (compared in lower case) instead.
+    pub fn with_names<S: AsRef<str>>(self, names: &[S]) -> Grammar {
+        Grammar { names: Grammar::lower_case(names), ..self }
+    }
+
+    /// `word` (lower case) is one of the robot's names.
+    pub fn is_name(&self, word: &str) -> bool {
+        self.names.iter().any(|name| name == word)
+    }
+
+    fn lower_case<S: AsRef<str>>(names: &[S]) -> Arc<[String]> {
+        names.iter().map(|name| name.as_ref().trim().to_lowercase()).collect()
+    }
+}
+
+/// Leading words that soften a request without changing it (the robot's names address it too).
 const LEADING: &[&[&str]] = &[
     &["please"],
-    &["botronka"],
-    &["biedronka"],
     &["hey"],
     &["hi"],
     &["ok"],
@@ -113,7 +135,7 @@ pub const STOP_ANYWHERE: [&str; 3] = ["stop", "halt", "freeze"];
 pub const MAX_COMMAND_WORDS: usize = 48;
 
 /// Parses `text` as a motion request.
-pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
+pub fn parse_motion(text: &str, grammar: &Grammar) -> Option<MotionPlan> {
     let words = normalise(text);
     // Stopping is always safe.
     if words.iter().any(|word| STOP_ANYWHERE.contains(&word.as_str())) {
@@ -133,6 +155,9 @@ pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
             if starts_with(rest, lead) {
                 rest = &rest[lead.len()..];
             }
+        }
+        if rest.first().is_some_and(|word| grammar.is_name(word)) {
+            rest = &rest[1..];
         }
         if starts_with(rest, &["go", "ahead", "and"]) {
             rest = &rest[3..];
@@ -156,28 +181,30 @@ pub fn parse_motion(text: &str, limits: GrammarLimits) -> Option<MotionPlan> {
             if !only_quantity(clause) || first_clause(after).len() != after.len() {
                 return None;
             }
-            Some(plan(action, quantity, limits))
+            Some(plan(action, quantity, grammar))
         }
-        Verb::Drive => drive_direction(clause).map(|action| plan(action, quantity, limits)),
-        Verb::Turn => turn_direction(clause).map(|action| plan(action, quantity, limits)),
-        Verb::Steer => steer_direction(clause).map(|action| plan(action, None, limits)),
+        Verb::Drive => drive_direction(clause).map(|action| plan(action, quantity, grammar)),
+        Verb::Turn => turn_direction(clause).map(|action| plan(action, quantity, grammar)),
+        Verb::Steer => steer_direction(clause).map(|action| plan(action, None, grammar)),
         Verb::Head => steer_direction(clause)
             .or_else(|| drive_direction(clause).filter(|a| matches!(a, MotionAction::Forward | MotionAction::Backward)))
-            .map(|action| plan(action, if action.drives() { quantity } else { None }, limits)),
+            .map(|action| plan(action, if action.drives() { quantity } else { None }, grammar)),
         Verb::Backward => {
             if clause.iter().any(|word| is_direction(word)) && !only_quantity(clause) {
                 None
             } else {
-                Some(plan(MotionAction::Backward, quantity, limits))
+                Some(plan(MotionAction::Backward, quantity, grammar))
             }
         }
     }
 }
 
-fn plan(action: MotionAction, quantity: Option<Quantity>, limits: GrammarLimits) -> MotionPlan {
+fn plan(action: MotionAction, quantity: Option<Quantity>, grammar: &Grammar) -> MotionPlan {
     let duration_s = match action {
         MotionAction::Stop | MotionAction::SteerLeft | MotionAction::SteerRight | MotionAction::SteerCenter => None,
-        _ => quantity.and_then(|quantity| quantity.seconds(limits.cm_per_s)).map(|s| s.clamp(0.0, limits.max_drive_s)),
+        _ => {
+            quantity.and_then(|quantity| quantity.seconds(grammar.cm_per_s)).map(|s| s.clamp(0.0, grammar.max_drive_s))
+        }
     };
     MotionPlan { action, duration_s, follow_target_cm: None }
 }
@@ -499,7 +526,7 @@ mod tests {
     type Parsed = (MotionAction, Option<f64>, Option<f64>);
 
     fn parse(text: &str) -> Option<Parsed> {
-        parse_motion(text, GrammarLimits::default()).map(|plan| (plan.action, plan.duration_s, plan.follow_target_cm))
+        parse_motion(text, &Grammar::default()).map(|plan| (plan.action, plan.duration_s, plan.follow_target_cm))
     }
 
     /// "go ahead and …" repeated thousands of times once recursed (33 s and 452 MB for 2000, a
@@ -658,9 +685,23 @@ mod tests {
 
     #[test]
     fn distances_use_the_calibrated_speed() {
-        let limits = GrammarLimits { max_drive_s: 5.0, cm_per_s: 40.0 };
-        let plan = parse_motion("forward 1 m", limits).expect("motion");
+        let limits = Grammar { cm_per_s: 40.0, ..Grammar::default() };
+        let plan = parse_motion("forward 1 m", &limits).expect("motion");
         assert_eq!(plan.duration_s, Some(2.5));
+    }
+
+    #[test]
+    fn a_request_may_be_addressed_by_the_names_the_robot_answers_to() {
+        let rex = Grammar::default().with_names(&["Rex"]);
+        let action = |text: &str, grammar: &Grammar| parse_motion(text, grammar).map(|plan| plan.action);
+        assert_eq!(action("Rex, move forward.", &rex), Some(MotionAction::Forward));
+        assert_eq!(action("hey rex turn left", &rex), Some(MotionAction::Left));
+        assert_eq!(action("Botronka, move forward.", &Grammar::default()), Some(MotionAction::Forward));
+        assert_eq!(action("Biedronka, move forward.", &Grammar::default()), Some(MotionAction::Forward));
+        // A name the robot does not answer to is not an address: the request is not motion.
+        assert_eq!(action("Botronka, move forward.", &rex), None);
+        // A stop is a stop whoever is named.
+        assert_eq!(action("Botronka, stop!", &rex), Some(MotionAction::Stop));
     }
 }
 
@@ -712,14 +753,14 @@ mod properties {
     proptest! {
         #[test]
         fn never_panics_on_any_text(text in "\\PC{0,40}") {
-            let _ = parse_motion(&text, GrammarLimits::default());
+            let _ = parse_motion(&text, &Grammar::default());
         }
 
         #[test]
         fn durations_stay_within_the_cap(words in proptest::collection::vec(proptest::sample::select(WORDS), 0..10),
                                          max in 0.1f64..30.0) {
-            let limits = GrammarLimits { max_drive_s: max, cm_per_s: 25.0 };
-            if let Some(plan) = parse_motion(&words.join(" "), limits) {
+            let limits = Grammar { max_drive_s: max, ..Grammar::default() };
+            if let Some(plan) = parse_motion(&words.join(" "), &limits) {
                 if let Some(duration) = plan.duration_s {
                     prop_assert!((0.0..=max).contains(&duration), "{duration} for {words:?}");
                 }
@@ -732,7 +773,7 @@ mod properties {
         #[test]
         fn stop_anywhere_is_a_stop(before in "[a-z ]{0,20}", after in "[a-z ]{0,20}") {
             let text = format!("{before} stop {after}");
-            prop_assert_eq!(parse_motion(&text, GrammarLimits::default()).map(|p| p.action), Some(MotionAction::Stop));
+            prop_assert_eq!(parse_motion(&text, &Grammar::default()).map(|p| p.action), Some(MotionAction::Stop));
         }
     }
 }

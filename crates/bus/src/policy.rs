@@ -121,14 +121,14 @@ pub fn authorize(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::{GrammarLimits, parse_motion};
+    use crate::motion::{Grammar, parse_motion};
 
     fn requester(trust: Trust) -> Requester {
         Requester::alone((trust > Trust::Unknown).then(|| "anna".to_owned()), trust)
     }
 
     fn forward() -> MotionPlan {
-        parse_motion("move forward", GrammarLimits::default()).expect("motion")
+        parse_motion("move forward", &Grammar::default()).expect("motion")
     }
 
     #[test]

@@ -6,7 +6,7 @@ use botronka_cognition::{AgentRules, ClockTime, decide};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
 fn fast_path(c: &mut Criterion) {
-    let rules = AgentRules { policy: Default::default(), limits: Default::default() };
+    let rules = AgentRules { policy: Default::default(), grammar: Default::default() };
     let friend = Requester::alone(Some("anna".into()), Trust::Friend);
     let clock = ClockTime { hour: 12, minute: 0 };
     let mut group = c.benchmark_group("fast_path/decide");
@@ -14,7 +14,7 @@ fn fast_path(c: &mut Criterion) {
         ["Hello, Botronka.", "Please move forward for two seconds.", "what time is it", "tell me about ladybugs"]
     {
         group.bench_with_input(BenchmarkId::from_parameter(utterance), utterance, |b, utterance| {
-            b.iter(|| decide(utterance, &friend, rules, clock, None));
+            b.iter(|| decide(utterance, &friend, &rules, clock, None));
         });
     }
     group.finish();
@@ -23,7 +23,7 @@ fn fast_path(c: &mut Criterion) {
     for (name, unit) in [("go ahead and", "go ahead and "), ("words", "please turn the lights on ")] {
         let text = unit.repeat(10_000 / unit.len());
         hostile.bench_with_input(BenchmarkId::from_parameter(name), &text, |b, text| {
-            b.iter(|| decide(text, &friend, rules, clock, None));
+            b.iter(|| decide(text, &friend, &rules, clock, None));
         });
     }
     hostile.finish();

@@ -19,6 +19,7 @@
 use std::time::Duration;
 
 use botronka_bus::Trust;
+use botronka_bus::motion::Grammar;
 use botronka_bus::people::{BadName, PeopleChange, PeopleOutcome, PersonName};
 use botronka_bus::policy::Requester;
 
@@ -49,21 +50,21 @@ pub enum AdminIntent {
     No,
 }
 
-/// Leading words that do not change the request.
-const POLITE: &[&str] = &["please", "botronka", "hey", "hi", "hello", "ok", "okay", "so", "now", "well"];
+/// Leading words that do not change the request (the robot's names neither, wherever they stand).
+const POLITE: &[&str] = &["please", "hey", "hi", "hello", "ok", "okay", "so", "now", "well"];
 
 /// Recognises an administration request; `None` for anything else.
-pub fn parse_admin(utterance: &str) -> Option<AdminIntent> {
+pub fn parse_admin(utterance: &str, grammar: &Grammar) -> Option<AdminIntent> {
     let cleaned: String = utterance
         .chars()
         .map(|c| if c.is_alphabetic() || c == '-' || c == '\'' || c == '’' { c } else { ' ' })
         .collect::<String>()
         .to_lowercase();
     let mut words: Vec<&str> = cleaned.split_whitespace().collect();
-    while words.first().is_some_and(|word| POLITE.contains(word)) {
+    while words.first().is_some_and(|word| POLITE.contains(word) || grammar.is_name(word)) {
         words.remove(0);
     }
-    while words.last().is_some_and(|word| matches!(*word, "please" | "botronka")) {
+    while words.last().is_some_and(|word| *word == "please" || grammar.is_name(word)) {
         words.pop();
     }
     let rest = |from: usize| words[from..].join(" ");
@@ -318,6 +319,10 @@ pub fn result_speech(change: &PeopleChange, outcome: &PeopleOutcome) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn heard(utterance: &str) -> Option<AdminIntent> {
+        parse_admin(utterance, &Grammar::default())
+    }
     use proptest::prelude::*;
 
     fn name(text: &str) -> PersonName {
@@ -342,7 +347,7 @@ mod tests {
             ("no thanks", AdminIntent::No),
         ];
         for (text, intent) in cases {
-            assert_eq!(parse_admin(text), Some(intent), "{text:?}");
+            assert_eq!(heard(text), Some(intent), "{text:?}");
         }
     }
 
@@ -361,14 +366,14 @@ mod tests {
             "forget it",
             "",
         ] {
-            assert_eq!(parse_admin(text), None, "{text:?}");
+            assert_eq!(heard(text), None, "{text:?}");
         }
     }
 
     #[test]
     fn a_long_sentence_after_my_name_is_is_not_taken_as_a_name() {
         // A name is one to three words: "John and I like cats" is not one.
-        let Some(AdminIntent::Introduce { name: Err(error) }) = parse_admin("My name is John and I like cats") else {
+        let Some(AdminIntent::Introduce { name: Err(error) }) = heard("My name is John and I like cats") else {
             panic!("an introduction with a bad name");
         };
         assert_eq!(error.problem, "expected one to three words");
@@ -395,13 +400,8 @@ mod tests {
     fn a_stranger_is_registered_only_after_the_owner_says_yes() {
         let stranger_with_owner = present(None, Trust::Unknown, true, true);
         let mut pending = None;
-        let asked = plan_admin(
-            parse_admin("my name is anna").unwrap(),
-            &stranger_with_owner,
-            &mut pending,
-            Duration::ZERO,
-            TIMEOUT,
-        );
+        let asked =
+            plan_admin(heard("my name is anna").unwrap(), &stranger_with_owner, &mut pending, Duration::ZERO, TIMEOUT);
         assert_eq!(
             asked,
             Some(AdminStep::Ask {
@@ -437,7 +437,7 @@ mod tests {
     fn without_the_owner_nobody_is_registered() {
         let alone = present(None, Trust::Unknown, false, false);
         let mut pending = None;
-        let step = plan_admin(parse_admin("my name is anna").unwrap(), &alone, &mut pending, Duration::ZERO, TIMEOUT);
+        let step = plan_admin(heard("my name is anna").unwrap(), &alone, &mut pending, Duration::ZERO, TIMEOUT);
         assert_eq!(step, Some(AdminStep::Say("I can only meet new people while my owner is here.".into())));
         // The owner was seen recently but has left when "yes" comes: not approved, still pending.
         let owner_left = present(None, Trust::Unknown, false, true);
@@ -456,8 +456,7 @@ mod tests {
     fn a_known_person_is_never_renamed() {
         let anna = present(Some("Anna"), Trust::Guest, true, true);
         let mut pending = None;
-        let as_owner =
-            plan_admin(parse_admin("my name is Yassine").unwrap(), &anna, &mut pending, Duration::ZERO, TIMEOUT);
+        let as_owner = plan_admin(heard("my name is Yassine").unwrap(), &anna, &mut pending, Duration::ZERO, TIMEOUT);
         assert_eq!(as_owner, Some(AdminStep::Say("I already know you as Anna.".into())));
         assert_eq!(pending, None);
     }
@@ -466,12 +465,11 @@ mod tests {
     fn only_the_owner_changes_trust_and_anyone_known_can_be_forgotten() {
         let mut pending = None;
         let friend = present(Some("Bob"), Trust::Friend, false, false);
-        let refused =
-            plan_admin(parse_admin("make Bob an owner").unwrap(), &friend, &mut pending, Duration::ZERO, TIMEOUT);
+        let refused = plan_admin(heard("make Bob an owner").unwrap(), &friend, &mut pending, Duration::ZERO, TIMEOUT);
         assert_eq!(refused, Some(AdminStep::Say("Only my owner can change who I know.".into())));
         let owner = present(Some("Yassine"), Trust::Owner, true, true);
         let promote =
-            plan_admin(parse_admin("promote bob to friend").unwrap(), &owner, &mut pending, Duration::ZERO, TIMEOUT);
+            plan_admin(heard("promote bob to friend").unwrap(), &owner, &mut pending, Duration::ZERO, TIMEOUT);
         assert_eq!(
             promote,
             Some(AdminStep::Change {
@@ -495,7 +493,7 @@ mod tests {
     fn the_owner_alone_registers_at_once_and_beside_someone_who_may_be_asking_confirms_alone() {
         let owner = present(Some("Yassine"), Trust::Owner, true, true);
         let mut pending = None;
-        let register = parse_admin("register Bob as a friend").unwrap();
+        let register = heard("register Bob as a friend").unwrap();
         assert_eq!(
             plan_admin(register, &owner, &mut pending, Duration::ZERO, TIMEOUT),
             Some(AdminStep::Change {
@@ -506,7 +504,7 @@ mod tests {
         // Eve stands beside the owner and asks herself.
         let owner_with_eve = with_someone(owner.clone());
         let asked = plan_admin(
-            parse_admin("register eve as an owner").unwrap(),
+            heard("register eve as an owner").unwrap(),
             &owner_with_eve,
             &mut pending,
             Duration::ZERO,
@@ -529,7 +527,7 @@ mod tests {
         let owner_with_eve = with_someone(present(Some("Yassine"), Trust::Owner, true, true));
         let mut pending = None;
         for text in ["make eve an owner", "promote eve to friend", "demote anna to guest", "forget anna", "forget me"] {
-            let step = plan_admin(parse_admin(text).unwrap(), &owner_with_eve, &mut pending, Duration::ZERO, TIMEOUT);
+            let step = plan_admin(heard(text).unwrap(), &owner_with_eve, &mut pending, Duration::ZERO, TIMEOUT);
             assert!(matches!(step, Some(AdminStep::Say(_))), "{text:?}: {step:?}");
         }
         let anna_with_bob = with_someone(present(Some("Anna"), Trust::Guest, false, false));
@@ -560,7 +558,7 @@ mod tests {
         ) {
             let mut pending = Some(Pending { name: name("Zed"), trust: Trust::Guest, asked_at: Duration::ZERO });
             let who = present((trust != Trust::Unknown).then_some("Bob"), trust, owner_in_view, owner_in_view);
-            if let Some(intent) = parse_admin(&text)
+            if let Some(intent) = heard(&text)
                 && let Some(AdminStep::Change { change, .. }) = plan_admin(intent, &who, &mut pending, Duration::ZERO, TIMEOUT)
             {
                 match change {

@@ -1,7 +1,7 @@
 //! One conversation turn, decided by the fast path (else a spoken fallback) and judged by the gate.
 //! A turn for the LLM goes through [`crate::core::AgentCore`].
 
-use botronka_bus::motion::GrammarLimits;
+use botronka_bus::motion::Grammar;
 use botronka_bus::policy::{MotionPolicy, Requester};
 use botronka_bus::{Decision, Route, TurnId};
 
@@ -23,22 +23,22 @@ pub struct Outcome {
 }
 
 /// The agent's fixed settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct AgentRules {
     pub policy: MotionPolicy,
-    pub limits: GrammarLimits,
+    pub grammar: Grammar,
 }
 
 /// Decides one utterance with the fast path alone (the fallback when no rule matches).
 pub fn decide(
     utterance: &str,
     requester: &Requester,
-    rules: AgentRules,
+    rules: &AgentRules,
     clock: ClockTime,
     turn: Option<TurnId>,
 ) -> Outcome {
     let utterance = utterance.trim();
-    let (route, decision) = match answer(utterance, rules.limits, clock) {
+    let (route, decision) = match answer(utterance, &rules.grammar, clock) {
         Some(fast) => (Route::Fast, fast.decision),
         None => (Route::Fallback, Decision::chat(FALLBACK)),
     };
@@ -56,8 +56,8 @@ pub fn administration(utterance: &str, speech: &str) -> Outcome {
 }
 
 /// Whether a turn needs the LLM: no fast-path rule answers it.
-pub fn needs_llm(utterance: &str, rules: AgentRules, clock: ClockTime) -> bool {
-    answer(utterance.trim(), rules.limits, clock).is_none()
+pub fn needs_llm(utterance: &str, rules: &AgentRules, clock: ClockTime) -> bool {
+    answer(utterance.trim(), &rules.grammar, clock).is_none()
 }
 
 /// The decided turn: `decision` judged for `requester`.
@@ -66,7 +66,7 @@ pub(crate) fn finish(
     route: Route,
     decision: Decision,
     requester: &Requester,
-    rules: AgentRules,
+    rules: &AgentRules,
     turn: Option<TurnId>,
 ) -> Outcome {
     let verdict = judge(&decision, requester, rules.policy, turn);
@@ -84,11 +84,11 @@ mod tests {
     const NOON: ClockTime = ClockTime { hour: 12, minute: 0 };
 
     fn rules() -> AgentRules {
-        AgentRules { policy: MotionPolicy::default(), limits: GrammarLimits::default() }
+        AgentRules { policy: MotionPolicy::default(), grammar: Grammar::default() }
     }
 
     fn as_trust(text: &str, trust: Trust) -> Outcome {
-        decide(text, &Requester::alone(None, trust), rules(), NOON, None)
+        decide(text, &Requester::alone(None, trust), &rules(), NOON, None)
     }
 
     #[test]
@@ -198,8 +198,7 @@ mod tests {
                     1 => text.to_uppercase(),
                     _ => text.split(' ').map(capitalised).collect::<Vec<_>>().join(" "),
                 };
-                let seconds =
-                    if cm_per_unit > 0.0 { value * cm_per_unit / GrammarLimits::default().cm_per_s } else { value };
+                let seconds = if cm_per_unit > 0.0 { value * cm_per_unit / Grammar::default().cm_per_s } else { value };
                 (text, seconds)
             },
         )
@@ -217,10 +216,10 @@ mod tests {
         fn the_plan_actuation_receives_is_the_utterances_plan((text, seconds) in spoken_motion()) {
             let outcome = as_trust(&text, Trust::Friend);
             let received = outcome.verdict.motion().map(|motion| *motion.plan());
-            let parsed = parse_motion(&text, GrammarLimits::default());
+            let parsed = parse_motion(&text, &Grammar::default());
             prop_assert_eq!(received, parsed, "{:?}", text);
             let duration = received.and_then(|plan| plan.duration_s).expect("a stated duration");
-            let expected = seconds.min(GrammarLimits::default().max_drive_s);
+            let expected = seconds.min(Grammar::default().max_drive_s);
             prop_assert!((duration - expected).abs() < 1e-9, "{:?}: {} s, expected {} s", text, duration, expected);
         }
 
@@ -239,7 +238,7 @@ mod tests {
             trust in proptest::sample::select(vec![Trust::Unknown, Trust::Guest]),
         ) {
             let reply = LlmDecision { kind: LlmKind::Command, command, speak: "Ok".into(), requires_trust };
-            let decision = reply.decision(GrammarLimits::default());
+            let decision = reply.decision(&Grammar::default());
             let verdict = judge(&decision, &Requester::alone(None, trust), MotionPolicy::default(), None);
             prop_assert!(verdict.motion().is_none_or(|m| m.plan().action == MotionAction::Stop));
         }

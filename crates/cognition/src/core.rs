@@ -182,7 +182,7 @@ impl AgentCore {
         let mut effects = Vec::new();
         match input {
             Input::Heard(heard) if self.consulting.is_some() => {
-                let stopped = is_stop(&heard.text, self.settings.rules.limits);
+                let stopped = is_stop(&heard.text, &self.settings.rules.grammar);
                 if stopped {
                     self.stop_now(&heard, now.clock, &mut effects);
                 }
@@ -229,14 +229,14 @@ impl AgentCore {
         let (present, requester) = self.speaker(&heard, now.since_start, state);
         let (text, turn) = (heard.text.as_str(), heard.turn);
         let people = &self.settings.people;
-        let admin = parse_admin(text).and_then(|intent| {
+        let admin = parse_admin(text, &self.settings.rules.grammar).and_then(|intent| {
             plan_admin(intent, &present, &mut self.pending, now.since_start, people.approval_timeout)
         });
         if let Some(step) = admin {
             self.administer(turn, text, step, effects);
             return;
         }
-        let rules = self.settings.rules;
+        let rules = &self.settings.rules;
         if !(self.settings.llm && needs_llm(text, rules, now.clock)) {
             let outcome = decide(text, &requester, rules, now.clock, turn);
             self.carry_out(turn, &requester, &outcome, "", effects);
@@ -276,7 +276,7 @@ impl AgentCore {
                 (Route::Fallback, Decision::chat(TOO_SLOW))
             }
         };
-        let outcome = finish(utterance, route, decision, &requester, self.settings.rules, heard.turn);
+        let outcome = finish(utterance, route, decision, &requester, &self.settings.rules, heard.turn);
         effects.push(publish(heard.turn, Event::LlmThinkingChanged { thinking: false }));
         if self.backlog.len() > waiting {
             decided(heard.turn, &outcome, true, effects);
@@ -290,7 +290,7 @@ impl AgentCore {
     /// for anyone.
     fn stop_now(&self, heard: &Heard, clock: ClockTime, effects: &mut Vec<Effect>) {
         let requester = Requester::alone(None, Trust::Unknown);
-        let outcome = decide(&heard.text, &requester, self.settings.rules, clock, heard.turn);
+        let outcome = decide(&heard.text, &requester, &self.settings.rules, clock, heard.turn);
         tracing::info!(utterance = %outcome.utterance, "stop heard while thinking: carried out at once");
         decided(heard.turn, &outcome, false, effects);
         act(heard.turn, outcome.verdict.action.clone(), outcome.verdict.speech(&outcome.decision), effects);
@@ -394,7 +394,7 @@ fn act(turn: Option<TurnId>, action: Option<Action>, speech: String, effects: &m
 #[cfg(test)]
 mod tests {
     use super::*;
-    use botronka_bus::motion::GrammarLimits;
+    use botronka_bus::motion::Grammar;
     use botronka_bus::policy::MotionPolicy;
     use botronka_bus::{Source, StateLimits};
 
@@ -402,7 +402,7 @@ mod tests {
 
     fn settings(llm: bool) -> CoreSettings {
         CoreSettings {
-            rules: AgentRules { policy: MotionPolicy::default(), limits: GrammarLimits::default() },
+            rules: AgentRules { policy: MotionPolicy::default(), grammar: Grammar::default() },
             people: PeopleRules {
                 owner_approval_window: Duration::from_secs(10),
                 approval_timeout: Duration::from_secs(20),

@@ -5,11 +5,8 @@
 //! reduced to lower-case words first, and every rule matches whole words or whole phrases. Every
 //! phrase the motion grammar recognises is a fast-path command, so motion never needs the LLM.
 
-use botronka_bus::motion::{GrammarLimits, MotionAction, MotionPlan, parse_motion};
+use botronka_bus::motion::{Grammar, MotionAction, MotionPlan, parse_motion};
 use botronka_bus::{Command, Decision, DecisionKind, Trust};
-
-/// The robot's names, for greetings.
-const NAMES: &[&str] = &["botronka", "biedronka"];
 
 /// Which rule answered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,23 +37,23 @@ pub struct ClockTime {
 }
 
 /// `text` asks the robot to stop (any stop word of the motion grammar).
-pub fn is_stop(text: &str, limits: GrammarLimits) -> bool {
-    parse_motion(text, limits).is_some_and(|plan| plan.action == MotionAction::Stop)
+pub fn is_stop(text: &str, grammar: &Grammar) -> bool {
+    parse_motion(text, grammar).is_some_and(|plan| plan.action == MotionAction::Stop)
 }
 
 /// Answers `text` with the first rule that matches. Stop is checked first, so stopping always
 /// wins; the other rules keep the Python prototype's order.
-pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<FastAnswer> {
+pub fn answer(text: &str, grammar: &Grammar, clock: ClockTime) -> Option<FastAnswer> {
     let words = words(text);
     if words.is_empty() {
         return None;
     }
     let words: Vec<&str> = words.iter().map(String::as_str).collect();
-    if let Some(plan) = parse_motion(text, limits).filter(|plan| plan.action == MotionAction::Stop) {
+    if let Some(plan) = parse_motion(text, grammar).filter(|plan| plan.action == MotionAction::Stop) {
         return Some(motion(plan));
     }
     let chat = |rule, speak: &str| Some(FastAnswer { rule, decision: Decision::chat(speak) });
-    if is_greeting(&words) {
+    if is_greeting(&words, grammar) {
         return chat(Rule::Greeting, "Hi! Botronka the little ladybug is here to help.");
     }
     if has_phrase(&words, &["your", "name"]) || has_phrase(&words, &["who", "are", "you"]) {
@@ -80,7 +77,7 @@ pub fn answer(text: &str, limits: GrammarLimits, clock: ClockTime) -> Option<Fas
         let decision = command("Beep beep.".into(), Command::Beep, Trust::Unknown);
         return Some(FastAnswer { rule: Rule::Beep, decision });
     }
-    parse_motion(text, limits).map(motion)
+    parse_motion(text, grammar).map(motion)
 }
 
 fn command(speak: String, command: Command, requires_trust: Trust) -> Decision {
@@ -105,10 +102,10 @@ fn motion(plan: MotionPlan) -> FastAnswer {
 }
 
 /// "hi", "hello", "hey", alone or with the robot's name (punctuation is gone: "Hello, Botronka." counts).
-fn is_greeting(words: &[&str]) -> bool {
+fn is_greeting(words: &[&str], grammar: &Grammar) -> bool {
     match words {
         [greeting] => is_greeting_word(greeting),
-        [greeting, name] => is_greeting_word(greeting) && (NAMES.contains(name) || *name == "there"),
+        [greeting, name] => is_greeting_word(greeting) && (grammar.is_name(name) || *name == "there"),
         _ => false,
     }
 }
@@ -175,11 +172,11 @@ mod tests {
     const NOON: ClockTime = ClockTime { hour: 12, minute: 5 };
 
     fn rule(text: &str) -> Option<Rule> {
-        answer(text, GrammarLimits::default(), NOON).map(|answer| answer.rule)
+        answer(text, &Grammar::default(), NOON).map(|answer| answer.rule)
     }
 
     fn speak(text: &str) -> String {
-        answer(text, GrammarLimits::default(), NOON).expect("a rule").decision.speak
+        answer(text, &Grammar::default(), NOON).expect("a rule").decision.speak
     }
 
     #[test]
@@ -239,16 +236,16 @@ mod tests {
     fn stop_always_wins() {
         assert_eq!(rule("stop beeping"), Some(Rule::Motion(MotionAction::Stop)), "the original beeped");
         assert_eq!(rule("thanks, now stop"), Some(Rule::Motion(MotionAction::Stop)));
-        let stop = answer("stop", GrammarLimits::default(), NOON).expect("stop").decision;
+        let stop = answer("stop", &Grammar::default(), NOON).expect("stop").decision;
         assert_eq!((stop.command, stop.requires_trust), (Some(Command::Move(MotionPlan::stop())), Trust::Unknown));
     }
 
     #[test]
     fn motion_commands_carry_their_plan_and_need_a_friend() {
         let decision =
-            answer("Please move forward for two seconds.", GrammarLimits::default(), NOON).expect("motion").decision;
+            answer("Please move forward for two seconds.", &Grammar::default(), NOON).expect("motion").decision;
         assert_eq!(decision.kind, DecisionKind::Command);
-        let expected = parse_motion("move forward for 2 seconds", GrammarLimits::default()).expect("motion");
+        let expected = parse_motion("move forward for 2 seconds", &Grammar::default()).expect("motion");
         assert_eq!(decision.command, Some(Command::Move(expected)));
         assert_eq!(decision.requires_trust, Trust::Friend);
     }
@@ -264,7 +261,7 @@ mod tests {
             ("go back for one and a half seconds", 1.5),
             ("turn right 12.5cm", 0.5),
         ] {
-            let decision = answer(text, GrammarLimits::default(), NOON).expect("motion").decision;
+            let decision = answer(text, &Grammar::default(), NOON).expect("motion").decision;
             let plan = decision.command.and_then(|command| command.plan().copied()).expect("a plan");
             assert_eq!(plan.duration_s, Some(seconds), "{text:?}");
         }

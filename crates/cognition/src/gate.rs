@@ -67,14 +67,14 @@ pub fn judge(decision: &Decision, requester: &Requester, policy: MotionPolicy, t
 #[cfg(test)]
 mod tests {
     use super::*;
-    use botronka_bus::motion::{GrammarLimits, MotionAction};
+    use botronka_bus::motion::{Grammar, MotionAction};
     use botronka_bus::{DecisionKind, Trust};
 
     fn command(text: &str, requires_trust: Trust) -> Decision {
         Decision {
             kind: DecisionKind::Command,
             speak: "On it.".into(),
-            command: Some(Command::parse(text, GrammarLimits::default())),
+            command: Some(Command::parse(text, &Grammar::default())),
             requires_trust,
         }
     }

@@ -10,7 +10,7 @@ use std::pin::Pin;
 use std::time::Duration;
 
 use backon::{ExponentialBuilder, Retryable};
-use botronka_bus::motion::GrammarLimits;
+use botronka_bus::motion::Grammar;
 use botronka_bus::{Command, Decision, DecisionKind, Trust};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -44,9 +44,9 @@ pub enum LlmKind {
 impl LlmDecision {
     /// The robot's decision: the command text parsed once, here, into a typed [`Command`]; the
     /// trust level named. A chat reply never carries a command.
-    pub fn decision(&self, limits: GrammarLimits) -> Decision {
+    pub fn decision(&self, grammar: &Grammar) -> Decision {
         let (kind, command) = match (self.kind, self.command.as_deref()) {
-            (LlmKind::Command, Some(command)) => (DecisionKind::Command, Some(Command::parse(command, limits))),
+            (LlmKind::Command, Some(command)) => (DecisionKind::Command, Some(Command::parse(command, grammar))),
             (LlmKind::Command, None) => (DecisionKind::Command, None),
             (LlmKind::Chat, _) => (DecisionKind::Chat, None),
         };
@@ -624,7 +624,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn parsed(content: &str) -> Decision {
-        parse_reply(content, Some("stop")).expect("a decision").decision(GrammarLimits::default())
+        parse_reply(content, Some("stop")).expect("a decision").decision(&Grammar::default())
     }
 
     #[test]
@@ -632,7 +632,7 @@ mod tests {
         let decision =
             parsed(r#"{"type":"command","speak":"On it!","command":"move forward 10cm","requires_trust":2}"#);
         assert_eq!(decision.kind, DecisionKind::Command);
-        let expected = botronka_bus::motion::parse_motion("move forward 10cm", GrammarLimits::default());
+        let expected = botronka_bus::motion::parse_motion("move forward 10cm", &Grammar::default());
         assert_eq!(decision.command.and_then(|command| command.plan().copied()), expected);
         assert_eq!(decision.requires_trust, Trust::Friend);
         let half =
@@ -767,7 +767,7 @@ mod tests {
         fn parsing_never_panics(content in "\\PC{0,200}", finish in proptest::option::of("(stop|length|[a-z]{0,6})")) {
             if let Ok(reply) = parse_reply(&content, finish.as_deref()) {
                 prop_assert!(reply.requires_trust <= 3);
-                let decision = reply.decision(GrammarLimits::default());
+                let decision = reply.decision(&Grammar::default());
                 prop_assert!(!decision.speak.is_empty());
                 prop_assert!(decision.kind == DecisionKind::Command || decision.command.is_none());
             }

@@ -63,7 +63,7 @@ impl AgentSettings {
     /// What the pure core needs of them.
     pub fn core(&self) -> CoreSettings {
         CoreSettings {
-            rules: self.rules,
+            rules: self.rules.clone(),
             people: self.people.clone(),
             fillers: self.fillers.clone(),
             llm: self.llm.is_some(),
@@ -88,10 +88,10 @@ pub async fn consult(
     request: &LlmRequest,
     budget: Duration,
     sentences: &crate::llm::Sentences,
-    rules: AgentRules,
+    rules: &AgentRules,
 ) -> Consultation {
     match tokio::time::timeout(budget, llm.decide(request, sentences)).await {
-        Ok(Ok(reply)) => Consultation::Answered(reply.decision(rules.limits)),
+        Ok(Ok(reply)) => Consultation::Answered(reply.decision(&rules.grammar)),
         Ok(Err(failure)) => Consultation::Failed(failure.to_string()),
         Err(_) => Consultation::Late,
     }
@@ -204,11 +204,11 @@ async fn apply(
             bus.publish_in(Source::Agent, turn, event);
         }
         Effect::Consult { turn, request, budget } => {
-            let (llm, rules) = (settings.llm.clone(), settings.rules);
+            let (llm, rules) = (settings.llm.clone(), settings.rules.clone());
             let (sentences, streamed) = tokio::sync::mpsc::unbounded_channel();
             let answer = Box::pin(async move {
                 match llm {
-                    Some(llm) => consult(&*llm, &request, budget, &sentences, rules).await,
+                    Some(llm) => consult(&*llm, &request, budget, &sentences, &rules).await,
                     None => Consultation::Failed("no LLM is configured".into()),
                 }
             });

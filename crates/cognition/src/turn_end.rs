@@ -12,7 +12,7 @@
 //! - anything else (for the LLM, or people administration) that whisper ended as a sentence
 //!   ("." "?" "!"), whose last word does not ask for more ("tell me about the", "my name is").
 
-use botronka_bus::motion::{GrammarLimits, MotionAction, MotionPlan, parse_motion};
+use botronka_bus::motion::{Grammar, MotionAction, MotionPlan, parse_motion};
 
 use crate::fast::{Rule, answer, words};
 
@@ -26,20 +26,23 @@ const CONTINUING: &[&str] = &[
 ];
 
 /// `text` (a transcript of the words so far) is a whole request.
-pub fn is_complete(text: &str) -> bool {
+pub fn is_complete(text: &str, grammar: &Grammar) -> bool {
     let said = words(text);
     let Some(last) = said.last() else { return false };
-    // Structure, not quantities: the grammar's limits do not change what parses.
-    let limits = GrammarLimits::default();
-    if let Some(plan) = parse_motion(text, limits) {
+    if let Some(plan) = parse_motion(text, grammar) {
         return motion_is_whole(plan);
     }
-    if let Some(fast) = answer(text, limits, crate::ClockTime { hour: 0, minute: 0 }) {
+    if let Some(fast) = answer(text, grammar, crate::ClockTime { hour: 0, minute: 0 }) {
         return !matches!(fast.rule, Rule::Motion(_));
     }
     let trimmed = text.trim_end();
     let ends_a_sentence = trimmed.ends_with(['.', '?', '!']) && !trimmed.ends_with("..");
     ends_a_sentence && !CONTINUING.contains(&last.as_str())
+}
+
+/// The judgement `audio_io` asks at the first pause, reading with the robot's `grammar`.
+pub fn judge_with(grammar: Grammar) -> impl Fn(&str) -> bool + Send + Sync {
+    move |text| is_complete(text, &grammar)
 }
 
 fn motion_is_whole(plan: MotionPlan) -> bool {
@@ -58,6 +61,10 @@ mod tests {
 
     use super::*;
 
+    fn whole(text: &str) -> bool {
+        is_complete(text, &Grammar::default())
+    }
+
     #[test]
     fn stops_questions_and_whole_commands_are_complete() {
         for text in [
@@ -75,23 +82,23 @@ mod tests {
             "Steer left.",
             "Beep.",
         ] {
-            assert!(is_complete(text), "{text:?} is whole");
+            assert!(whole(text), "{text:?} is whole");
         }
     }
 
     #[test]
     fn motion_that_can_take_more_is_not_complete() {
         for text in ["Move forward.", "Turn left.", "Follow me.", "Go back.", "Move forward for"] {
-            assert!(!is_complete(text), "{text:?} may go on");
+            assert!(!whole(text), "{text:?} may go on");
         }
     }
 
     #[test]
     fn a_sentence_is_complete_unless_it_ends_asking_for_more() {
-        assert!(is_complete("Tell me something about the moon."));
-        assert!(is_complete("Make Anna a friend."));
-        assert!(is_complete("Yes."));
-        assert!(is_complete("My name is Eve."));
+        assert!(whole("Tell me something about the moon."));
+        assert!(whole("Make Anna a friend."));
+        assert!(whole("Yes."));
+        assert!(whole("My name is Eve."));
         for text in [
             "Tell me something about the.",
             "My name is.",
@@ -102,20 +109,20 @@ mod tests {
             "",
             "   ",
         ] {
-            assert!(!is_complete(text), "{text:?} is not whole");
+            assert!(!whole(text), "{text:?} is not whole");
         }
     }
 
     proptest! {
         #[test]
         fn any_text_is_judged_without_panicking(text in "\\PC{0,120}") {
-            let _ = is_complete(&text);
+            let _ = whole(&text);
         }
 
         #[test]
         fn a_stop_anywhere_is_always_complete(before in "[a-z ]{0,30}", after in "[a-z ]{0,30}") {
             let text = format!("{before} stop {after}");
-            prop_assert!(is_complete(&text));
+            prop_assert!(whole(&text));
         }
     }
 }

@@ -11,7 +11,7 @@ use tokio_util::sync::CancellationToken;
 
 fn settings() -> AgentSettings {
     AgentSettings {
-        rules: AgentRules { policy: Default::default(), limits: Default::default() },
+        rules: AgentRules { policy: Default::default(), grammar: Default::default() },
         llm: None,
         turn_deadline: Duration::from_secs(15),
         fillers: Vec::new(),

@@ -12,7 +12,9 @@ use botronka_audio::{
     AudioConfig, HearingSettings, LoadTranscriber, SimMicrophone, Transcriber, TurnEnd, clip_channel, run_audio_io,
     run_stt, transcriber_slot,
 };
+use botronka_bus::motion::Grammar;
 use botronka_bus::{ActorContext, Bus, Event, Identity, Source, Trust};
+use botronka_cognition::turn_end::judge_with;
 use tokio_util::sync::CancellationToken;
 
 /// The shipped `[audio]` section.
@@ -91,7 +93,7 @@ pub fn spawn_hearing(bus: &Bus, config: &AudioConfig, transcriber: Arc<dyn Trans
     let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let (clips, inbox) = clip_channel();
     let loaded = transcriber_slot();
-    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: botronka_cognition::turn_end::is_complete };
+    let turn_end = TurnEnd { transcriber: loaded.subscribe(), complete: Arc::new(judge_with(Grammar::default())) };
     let load: LoadTranscriber = Arc::new(move || Ok(Arc::clone(&transcriber)));
     tokio::spawn(run_stt(ctx.clone(), HearingSettings { audio: config.clone(), load: Some(load), inbox, loaded }));
     let (mic, audio) = (Arc::new(microphone.clone()), config.clone());
