@@ -285,13 +285,16 @@ pub fn agent_settings(settings: &Settings) -> AgentSettings {
     AgentSettings {
         rules: agent_rules(settings),
         llm: client.map(|client| Arc::new(client) as Arc<dyn Llm>),
-        turn_deadline: Duration::from_secs_f64(agent.turn_deadline_s),
+        turn_deadline: agent.turn_deadline_s.duration(),
         fillers: if agent.filler_speech { agent.fillers.clone() } else { Vec::new() },
         people: PeopleRules {
-            owner_approval_window: Duration::from_secs_f64(agent.owner_approval_window_s),
-            approval_timeout: Duration::from_secs_f64(agent.approval_timeout_s),
-            answer_timeout: Duration::from_secs_f64(agent.registration_timeout_s),
-            countdown: BeepPattern::Countdown { steps: agent.countdown_steps, interval_s: agent.countdown_interval_s },
+            owner_approval_window: agent.owner_approval_window_s.duration(),
+            approval_timeout: agent.approval_timeout_s.duration(),
+            answer_timeout: agent.registration_timeout_s.duration(),
+            countdown: BeepPattern::Countdown {
+                steps: agent.countdown_steps,
+                interval_s: agent.countdown_interval_s.as_secs_f64(),
+            },
         },
     }
 }
@@ -311,8 +314,8 @@ pub fn llm_server_settings(settings: &Settings) -> ServerSettings {
     ServerSettings {
         spawn,
         client: llm.client_settings(),
-        startup_timeout: Duration::from_secs_f64(server.startup_timeout_s),
-        health_every: Duration::from_secs_f64(server.health_every_s),
+        startup_timeout: server.startup_timeout_s.duration(),
+        health_every: server.health_every_s.duration(),
     }
 }
 
@@ -373,34 +376,33 @@ const SNAPSHOTS_KEPT: usize = 32;
 /// The motion shell's settings from the configuration.
 pub fn motion_settings(settings: &Settings) -> MotionSettings {
     let motion = &settings.actuation.motion;
-    let seconds = Duration::from_secs_f64;
     MotionSettings {
         rules: MotionRules {
-            move_duration: seconds(motion.move_duration_s),
-            turn_duration: seconds(motion.turn_duration_s),
-            max_drive: seconds(motion.max_drive_s),
-            max_backward: seconds(motion.max_backward_s),
+            move_duration: motion.move_duration_s.duration(),
+            turn_duration: motion.turn_duration_s.duration(),
+            max_drive: motion.max_drive_s.duration(),
+            max_backward: motion.max_backward_s.duration(),
             max_follow_cm: f64::from(settings.perception.range.max_distance_cm),
-            command_ttl: seconds(motion.command_ttl_s),
+            command_ttl: motion.command_ttl_s.duration(),
             stop_distance_cm: motion.stop_distance_cm,
             cm_per_s: motion.cm_per_s,
-            sensor_period: seconds(settings.perception.range.sensor_period_s),
-            stale_after: seconds(motion.stale_after_s),
+            sensor_period: settings.perception.range.sensor_period_s.duration(),
+            stale_after: motion.stale_after_s.duration(),
             follow_tolerance_cm: motion.follow_tolerance_cm,
-            follow_pulse: seconds(motion.follow_pulse_s),
-            follow_replan: seconds(motion.follow_replan_s),
-            follow_max: seconds(motion.follow_max_s),
+            follow_pulse: motion.follow_pulse_s.duration(),
+            follow_replan: motion.follow_replan_s.duration(),
+            follow_max: motion.follow_max_s.duration(),
         },
-        loop_period: seconds(motion.loop_s),
-        deadman: seconds(motion.deadman_s),
-        step_delay: seconds(settings.actuation.steering.step_delay_s),
-        release_after: seconds(settings.actuation.steering.release_after_s),
+        loop_period: motion.loop_s.duration(),
+        deadman: motion.deadman_s.duration(),
+        step_delay: settings.actuation.steering.step_delay_s.duration(),
+        release_after: settings.actuation.steering.release_after_s.duration(),
     }
 }
 
 /// The initial runtime state for these settings.
 pub fn initial_state(settings: &Settings) -> RuntimeState {
-    let thinking_timeout = std::time::Duration::from_secs_f64(settings.cognition.agent.turn_deadline_s);
+    let thinking_timeout = settings.cognition.agent.turn_deadline_s.duration();
     RuntimeState::new(StateLimits { thinking_timeout })
 }
 
@@ -499,9 +501,9 @@ fn console_parts(
     let (people, camera) = (channels.people.clone(), channels.camera.clone());
     let people_db = settings.paths.people_db.clone();
     let snapshot_every_s = settings.perception.vision.snapshot_every_s;
-    let people_timeout = Duration::from_secs_f64(settings.cognition.agent.registration_timeout_s);
+    let people_timeout = settings.cognition.agent.registration_timeout_s.duration();
     // A typed turn is answered within the turn's deadline; its motion within actuation's answer time.
-    let talk_timeout = Duration::from_secs_f64(settings.cognition.agent.turn_deadline_s)
+    let talk_timeout = settings.cognition.agent.turn_deadline_s.duration()
         + botronka_cognition::MOTION_ANSWER_TIMEOUT
         + Duration::from_secs(1);
     move || {

@@ -107,7 +107,7 @@ async fn chirp(devices: &Devices) -> Result<String, String> {
 
 async fn pings(settings: &Settings, devices: &Devices) -> Result<String, String> {
     let mut sensor = (devices.range_finder)().map_err(|e| e.to_string())?;
-    let period = Duration::from_secs_f64(settings.perception.range.sensor_period_s);
+    let period = settings.perception.range.sensor_period_s.duration();
     let mut readings = Vec::new();
     for _ in 0..10 {
         tokio::time::sleep(period).await;

@@ -333,6 +333,7 @@ fn collect_keys(prefix: &str, value: &Value, keys: &mut BTreeSet<String>) {
 mod tests {
     use super::*;
     use botronka_audio::PlayerKind;
+    use botronka_bus::config::Seconds;
     use botronka_hal::sim::{SimAudio, SimCamera};
 
     fn write(dir: &tempfile::TempDir, text: &str) -> PathBuf {
@@ -402,7 +403,7 @@ mod tests {
         assert_eq!(settings.feedback.display.address, 0x3C);
         assert_eq!(settings.audio.vad.silence_ms, 700);
         assert_eq!(settings.perception.vision.stable_k, 3);
-        assert_eq!(settings.actuation.motion.max_drive_s, 5.0);
+        assert_eq!(settings.actuation.motion.max_drive_s, Seconds::new(5.0));
         assert_eq!(settings.paths.models_dir, PathBuf::from("/var/lib/botronka/models"));
     }
 
@@ -411,8 +412,12 @@ mod tests {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = write(&dir, "[actuation.motion]\nmax_drive_s = 3.0\n");
         let loaded = load(Some(&path), &Environ::default()).expect("loads");
-        assert_eq!(loaded.settings.actuation.motion.max_drive_s, 3.0);
-        assert_eq!(loaded.settings.actuation.motion.move_duration_s, 0.8, "untouched keys keep their defaults");
+        assert_eq!(loaded.settings.actuation.motion.max_drive_s, Seconds::new(3.0));
+        assert_eq!(
+            loaded.settings.actuation.motion.move_duration_s,
+            Seconds::new(0.8),
+            "untouched keys keep their defaults"
+        );
         assert_eq!(loaded.files, [path]);
     }
 
@@ -438,6 +443,19 @@ mod tests {
         let path = write(&dir, "[sim]\ncamera = \"video\"\n");
         let error = load(Some(&path), &Environ::default()).expect_err("no such camera").to_string();
         assert!(error.contains(r#""video": expected one of names, photos"#) && error.contains("sim.camera"), "{error}");
+    }
+
+    #[test]
+    fn a_time_is_seconds_whole_or_not_and_never_negative() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = write(&dir, "[actuation.motion]\nmax_drive_s = 3\nloop_s = 0.025\n");
+        let motion = load(Some(&path), &Environ::default()).expect("loads").settings.actuation.motion;
+        assert_eq!(motion.max_drive_s.duration(), std::time::Duration::from_secs(3));
+        assert_eq!(motion.loop_s.duration(), std::time::Duration::from_millis(25));
+        let path = write(&dir, "[actuation.motion]\ndeadman_s = -0.5\n");
+        let error = load(Some(&path), &Environ::default()).expect_err("negative").to_string();
+        assert!(error.contains("-0.5 is not a time: expected a number of seconds, 0 or more"), "{error}");
+        assert!(error.contains("deadman_s"), "{error}");
     }
 
     #[test]
@@ -533,7 +551,7 @@ mod tests {
             ("BOTRONKA_LLAMA_SERVER", "/opt/llama-server"),
         ]);
         let loaded = load(None, &environ).expect("loads");
-        assert_eq!(loaded.settings.actuation.motion.max_drive_s, 4.0);
+        assert_eq!(loaded.settings.actuation.motion.max_drive_s, Seconds::new(4.0));
         assert_eq!(loaded.settings.paths.models_dir, PathBuf::from("../shared/models"));
         assert_eq!(loaded.files, [path]);
         assert_eq!(loaded.env_keys, ["actuation.motion.max_drive_s"]);

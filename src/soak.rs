@@ -163,7 +163,7 @@ const COMMANDS: [&str; 4] = ["move forward for three seconds", "turn right", "go
 /// The scenario of a soak: `minutes` of the world cycle below, one crash a minute.
 pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
     let mut dice = Dice(seed);
-    let first_restart = Duration::from_secs_f64(settings.supervisor.backoff_initial_s);
+    let first_restart = settings.supervisor.backoff_initial_s.duration();
     let crash_bound = first_restart + RECOVERY_MARGIN;
     // A hang is seen when the heartbeat has been silent past its deadline, at the next look.
     let hung_after = settings.supervisor.hung_after();

@@ -25,7 +25,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::{ActorContext, Bus, Child, DegradedMode, Event, Heartbeat, Source, StopReason};
 use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast;
@@ -39,25 +39,25 @@ use tokio_util::sync::CancellationToken;
 pub struct SupervisorConfig {
     /// Restarts allowed within `window_s` before escalating.
     pub max_restarts: u32,
-    pub window_s: f64,
-    pub backoff_initial_s: f64,
-    pub backoff_max_s: f64,
+    pub window_s: Seconds,
+    pub backoff_initial_s: Seconds,
+    pub backoff_max_s: Seconds,
     pub backoff_factor: f64,
     /// How long children get to finish after shutdown is requested.
-    pub shutdown_grace_s: f64,
+    pub shutdown_grace_s: Seconds,
     /// A beating child silent this long is hung.
-    pub hung_after_s: f64,
+    pub hung_after_s: Seconds,
 }
 
 impl Validate for SupervisorConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("max_restarts", self.max_restarts, 0..=100);
-        check.range("window_s", self.window_s, 1.0..=3600.0);
-        check.range("backoff_initial_s", self.backoff_initial_s, 0.0..=60.0);
-        check.range("backoff_max_s", self.backoff_max_s, self.backoff_initial_s.max(0.0)..=600.0);
+        check.seconds("window_s", self.window_s, 1.0..=3600.0);
+        check.seconds("backoff_initial_s", self.backoff_initial_s, 0.0..=60.0);
+        check.seconds("backoff_max_s", self.backoff_max_s, self.backoff_initial_s.as_secs_f64()..=600.0);
         check.range("backoff_factor", self.backoff_factor, 1.0..=10.0);
-        check.range("shutdown_grace_s", self.shutdown_grace_s, 0.0..=30.0);
-        check.range("hung_after_s", self.hung_after_s, 0.2..=30.0);
+        check.seconds("shutdown_grace_s", self.shutdown_grace_s, 0.0..=30.0);
+        check.seconds("hung_after_s", self.hung_after_s, 0.2..=30.0);
     }
 }
 
@@ -65,17 +65,18 @@ impl SupervisorConfig {
     /// The delay before the restart that follows the `consecutive`-th failure (1-based).
     pub fn backoff(&self, consecutive: u32) -> Duration {
         let exponent = i32::try_from(consecutive.saturating_sub(1)).unwrap_or(i32::MAX);
-        let seconds = (self.backoff_initial_s * self.backoff_factor.powi(exponent)).min(self.backoff_max_s);
+        let seconds = (self.backoff_initial_s.as_secs_f64() * self.backoff_factor.powi(exponent))
+            .min(self.backoff_max_s.as_secs_f64());
         Duration::try_from_secs_f64(seconds).unwrap_or(Duration::ZERO)
     }
 
     /// How long a beating child may be silent before it counts as hung.
     pub fn hung_after(&self) -> Duration {
-        Duration::from_secs_f64(self.hung_after_s)
+        self.hung_after_s.duration()
     }
 
     fn window(&self) -> Duration {
-        Duration::from_secs_f64(self.window_s)
+        self.window_s.duration()
     }
 }
 
@@ -356,7 +357,7 @@ impl Monitor {
                     }
                 }
                 () = self.shutdown.cancelled() => {
-                    let grace = Duration::from_secs_f64(self.config.shutdown_grace_s);
+                    let grace = self.config.shutdown_grace_s.duration();
                     if tokio::time::timeout(grace, &mut task).await.is_err() {
                         tracing::warn!(%child, "did not stop within the shutdown grace; aborting");
                         task.abort();
@@ -416,12 +417,12 @@ mod tests {
     fn config() -> SupervisorConfig {
         SupervisorConfig {
             max_restarts: 3,
-            window_s: 10.0,
-            backoff_initial_s: 0.1,
-            backoff_max_s: 1.0,
+            window_s: Seconds::new(10.0),
+            backoff_initial_s: Seconds::new(0.1),
+            backoff_max_s: Seconds::new(1.0),
             backoff_factor: 2.0,
-            shutdown_grace_s: 0.5,
-            hung_after_s: 1.0,
+            shutdown_grace_s: Seconds::new(0.5),
+            hung_after_s: Seconds::new(1.0),
         }
     }
 

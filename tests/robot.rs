@@ -1,5 +1,6 @@
 //! Whole-robot tests: scenarios under paused time with the simulated HAL, and the command line.
 
+use botronka_bus::config::Seconds;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Arc;
@@ -621,7 +622,7 @@ mod interlock {
         let drove = log.iter().any(|(_, command)| *command == botronka_hal::WheelCommand::Forward);
         // The wheels never turn outside the lease: from the command to its stated duration (plus coasting).
         let lease_end = Duration::from_millis(command_at_ms) + Duration::from_secs(drive_s.into());
-        let coast = Duration::from_secs_f64(settings.sim.stop_latency_s);
+        let coast = settings.sim.stop_latency_s.duration();
         let outside = (0..8000u64)
             .step_by(5)
             .map(Duration::from_millis)
@@ -646,7 +647,7 @@ mod interlock {
             prop_assert!(drove_when_it_could, "the robot refused to drive with room ahead");
             let motion = &settings.actuation.motion;
             let bound = motion.stop_distance_cm
-                - motion.cm_per_s * (settings.perception.range.sensor_period_s + settings.sim.stop_latency_s);
+                - motion.cm_per_s * (settings.perception.range.sensor_period_s.as_secs_f64() + settings.sim.stop_latency_s.as_secs_f64());
             prop_assert!(f64::from(closest) >= bound, "closest {closest:.2} cm < bound {bound:.2} cm");
         }
     }
@@ -1285,7 +1286,7 @@ async fn an_mcap_recording_reads_in_the_python_mcap_package_and_every_message_fi
     let file = dir.path().join("run.mcap");
     let scenario = Scenario::parse("built-in", sim::BUILTIN_SCENARIO).expect("parses");
     let mut snapshotting = settings().as_ref().clone();
-    snapshotting.perception.vision.snapshot_every_s = 2.0;
+    snapshotting.perception.vision.snapshot_every_s = Seconds::new(2.0);
     let report =
         sim::run(Arc::new(snapshotting), &scenario, Some(&file), CancellationToken::new()).await.expect("runs");
     assert!(report.passed(), "{}", report.render());
@@ -1519,7 +1520,7 @@ mod whole_robot {
         assert!(drove.abs_diff(Duration::from_secs(2)) <= Duration::from_millis(150), "drove {drove:?}");
 
         // The obstacle: the wheels stop within one sensor period of the reading that showed it close.
-        let period = Duration::from_secs_f64(settings.perception.range.sensor_period_s);
+        let period = settings.perception.range.sensor_period_s.duration();
         let rules = botronka::app::motion_settings(&settings).rules;
         let limit = rules.forward_limit_cm(0.0);
         let refused = first(&recording, Duration::from_secs(19), |e| {
@@ -1579,7 +1580,7 @@ mod whole_robot {
             .rfind(|e| matches!(&e.event, Event::IdentityObserved(identity) if identity.face_present))
             .expect("a face before");
         let alone = lonely.since_start() - last_face.since_start();
-        assert!(alone.as_secs_f64() >= settings.feedback.display.lonely_after_s, "LONELY after {alone:?}");
+        assert!(alone >= settings.feedback.display.lonely_after_s.duration(), "LONELY after {alone:?}");
         let woke = first(&recording, lonely.since_start(), |e| matches!(e, Event::WakePhraseDetected { .. }));
         first(&recording, woke.since_start(), |e| matches!(e, Event::ListeningStarted));
         let replies = std::fs::read_dir(&speaker).expect("the speaker folder").count();
@@ -1765,8 +1766,8 @@ expect by 20 s: recognized \"obama\"
         settings.sim.camera = botronka_hal::sim::SimCamera::Photos;
         settings.sim.fixtures_dir = real_faces::fixtures().display().to_string();
         settings.paths.models_dir = common::engine("BOTRONKA_MODELS").into();
-        settings.perception.vision.snapshot_every_s = 0.5;
-        settings.actuation.motion.max_drive_s = 20.0;
+        settings.perception.vision.snapshot_every_s = Seconds::new(0.5);
+        settings.actuation.motion.max_drive_s = Seconds::new(20.0);
         let scenario = Scenario::parse("console", SCENARIO).expect("parses");
         let interrupt = CancellationToken::new();
         let (stop_sim, record) = (interrupt.clone(), recording.clone());

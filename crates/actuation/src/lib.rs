@@ -38,7 +38,7 @@
 //! the same drivers run on rppal pins on the robot and on `SimPin`s in the simulator.
 #![deny(clippy::unwrap_used)]
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_hal::{HalError, WheelCommand, Wheels};
 use serde::{Deserialize, Serialize};
 
@@ -80,30 +80,30 @@ pub struct SteeringConfig {
     pub ib2: u8,
     pub invert: bool,
     pub steps_per_90: u32,
-    pub step_delay_s: f64,
-    pub release_after_s: f64,
+    pub step_delay_s: Seconds,
+    pub release_after_s: Seconds,
 }
 
 /// `[actuation.motion]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotionConfig {
-    pub move_duration_s: f64,
-    pub turn_duration_s: f64,
-    pub max_drive_s: f64,
+    pub move_duration_s: Seconds,
+    pub turn_duration_s: Seconds,
+    pub max_drive_s: Seconds,
     /// No backward drive lasts longer (no sensor looks behind), nor a backward step in follow mode.
-    pub max_backward_s: f64,
+    pub max_backward_s: Seconds,
     pub cm_per_s: f64,
-    pub loop_s: f64,
-    pub command_ttl_s: f64,
-    pub deadman_s: f64,
+    pub loop_s: Seconds,
+    pub command_ttl_s: Seconds,
+    pub deadman_s: Seconds,
     pub stop_distance_cm: f64,
-    pub stale_after_s: f64,
+    pub stale_after_s: Seconds,
     pub follow_tolerance_cm: f64,
-    pub follow_pulse_s: f64,
-    pub follow_replan_s: f64,
+    pub follow_pulse_s: Seconds,
+    pub follow_replan_s: Seconds,
     /// Follow mode ends after this long; a fresh command continues it.
-    pub follow_max_s: f64,
+    pub follow_max_s: Seconds,
     /// Log motion instead of driving pins (bench testing).
     pub dry_run: bool,
 }
@@ -135,8 +135,8 @@ impl Validate for SteeringConfig {
     fn validate(&self, check: &mut Checker) {
         distinct_pins(check, &[("ia1", self.ia1), ("ia2", self.ia2), ("ib1", self.ib1), ("ib2", self.ib2)]);
         check.range("steps_per_90", self.steps_per_90, 1..=2000);
-        check.range("step_delay_s", self.step_delay_s, 0.001..=0.1);
-        check.range("release_after_s", self.release_after_s, 0.0..=60.0);
+        check.seconds("step_delay_s", self.step_delay_s, 0.001..=0.1);
+        check.seconds("release_after_s", self.release_after_s, 0.0..=60.0);
     }
 }
 
@@ -145,27 +145,27 @@ impl Validate for SteeringConfig {
 impl From<&MotionConfig> for botronka_bus::motion::Grammar {
     fn from(motion: &MotionConfig) -> botronka_bus::motion::Grammar {
         let mut grammar = botronka_bus::motion::Grammar::default();
-        (grammar.max_drive_s, grammar.cm_per_s) = (motion.max_drive_s, motion.cm_per_s);
+        (grammar.max_drive_s, grammar.cm_per_s) = (motion.max_drive_s.as_secs_f64(), motion.cm_per_s);
         grammar
     }
 }
 
 impl Validate for MotionConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("max_drive_s", self.max_drive_s, 0.1..=30.0);
-        check.range("max_backward_s", self.max_backward_s, 0.1..=self.max_drive_s.max(0.1));
-        check.range("move_duration_s", self.move_duration_s, 0.05..=self.max_drive_s.max(0.1));
-        check.range("turn_duration_s", self.turn_duration_s, 0.05..=self.max_drive_s.max(0.1));
+        check.seconds("max_drive_s", self.max_drive_s, 0.1..=30.0);
+        check.seconds("max_backward_s", self.max_backward_s, 0.1..=self.max_drive_s.as_secs_f64().max(0.1));
+        check.seconds("move_duration_s", self.move_duration_s, 0.05..=self.max_drive_s.as_secs_f64().max(0.1));
+        check.seconds("turn_duration_s", self.turn_duration_s, 0.05..=self.max_drive_s.as_secs_f64().max(0.1));
         check.range("cm_per_s", self.cm_per_s, 1.0..=200.0);
-        check.range("loop_s", self.loop_s, 0.01..=0.2);
-        check.range("command_ttl_s", self.command_ttl_s, 0.05..=1.0);
-        check.range("deadman_s", self.deadman_s, 0.05..=2.0);
+        check.seconds("loop_s", self.loop_s, 0.01..=0.2);
+        check.seconds("command_ttl_s", self.command_ttl_s, 0.05..=1.0);
+        check.seconds("deadman_s", self.deadman_s, 0.05..=2.0);
         check.range("stop_distance_cm", self.stop_distance_cm, 5.0..=200.0);
-        check.range("stale_after_s", self.stale_after_s, 0.05..=5.0);
+        check.seconds("stale_after_s", self.stale_after_s, 0.05..=5.0);
         check.range("follow_tolerance_cm", self.follow_tolerance_cm, 0.5..=100.0);
-        check.range("follow_pulse_s", self.follow_pulse_s, 0.05..=5.0);
-        check.range("follow_replan_s", self.follow_replan_s, 0.05..=5.0);
-        check.range("follow_max_s", self.follow_max_s, 1.0..=3600.0);
+        check.seconds("follow_pulse_s", self.follow_pulse_s, 0.05..=5.0);
+        check.seconds("follow_replan_s", self.follow_replan_s, 0.05..=5.0);
+        check.seconds("follow_max_s", self.follow_max_s, 1.0..=3600.0);
     }
 }
 

@@ -6,6 +6,7 @@ use std::time::Duration;
 use botronka_actuation::{
     L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion,
 };
+use botronka_bus::config::Seconds;
 use botronka_bus::motion::{Grammar, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust, TurnId};
@@ -54,7 +55,12 @@ struct Rig {
 fn rig() -> Rig {
     let bus = test_bus();
     let tap = bus.tap();
-    let config = SimConfig { sensor_noise_cm: 0.0, sensor_drop_rate: 0.0, stop_latency_s: 0.0, ..SimConfig::default() };
+    let config = SimConfig {
+        sensor_noise_cm: 0.0,
+        sensor_drop_rate: 0.0,
+        stop_latency_s: Seconds::new(0.0),
+        ..SimConfig::default()
+    };
     let world = Arc::new(SimWorld::new(bus.started(), config, WIRING, Vec::new()));
     let pin = |number| SimPin::new(Arc::clone(&world), number);
     let devices = MotionDevices {

@@ -18,6 +18,7 @@ use botronka_audio::voice::{Piper, Synthesiser};
 use botronka_audio::wav::read_wav;
 use botronka_audio::whisper::{SttSettings, Whisper};
 use botronka_audio::{AudioConfig, ResidentWhisper, Transcriber, clip_channel};
+use botronka_bus::config::Seconds;
 use botronka_bus::{ActorContext, Event};
 use botronka_testkit::{Probe, test_bus};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -237,7 +238,7 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
     let ours = default_audio();
     let mut original = default_audio();
     original.vad.look_ms = 0;
-    original.listen.cooldown_s = 0.2;
+    original.listen.cooldown_s = Seconds::new(0.2);
     let models = models();
     let resident: Arc<dyn Transcriber> =
         Arc::new(ResidentWhisper::load(&models.join(&ours.stt.model), one_thread(&ours)).expect("loads"));

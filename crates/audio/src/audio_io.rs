@@ -100,8 +100,8 @@ impl Greeter {
         let settling = identity.name.is_none() && identity.faces.first().is_some_and(|face| face.name.is_some());
         if identity.face_present && !self.face {
             let idle = self.lost_at.map_or(Duration::MAX, |lost| now.saturating_sub(lost));
-            if !self.greeted || idle >= Duration::from_secs_f64(self.config.idle_s) {
-                let due = now + Duration::from_secs_f64(self.config.delay_s);
+            if !self.greeted || idle >= self.config.idle_s.duration() {
+                let due = now + self.config.delay_s.duration();
                 self.pending = Some(PendingGreeting { due, name: identity.name.clone(), settling });
             }
         } else if !identity.face_present && self.face {
@@ -124,7 +124,7 @@ impl Greeter {
         let text = match &pending.name {
             Some(name) => self.config.known_template.replace("{name}", name),
             None if pending.settling => {
-                if now < pending.due + Duration::from_secs_f64(self.config.settle_s) {
+                if now < pending.due + self.config.settle_s.duration() {
                     return None;
                 }
                 tracing::info!("no greeting: the face looks like someone known, but recognition has not settled");
@@ -172,7 +172,6 @@ async fn listen(
             None
         }
     };
-    let seconds = Duration::from_secs_f64;
     let mut ear = Ear {
         clips,
         identities: ctx.bus.subscribe("audio_io"),
@@ -199,15 +198,15 @@ async fn listen(
         let now = ear.ctx.bus.since_start();
         let state = ear.state.borrow_and_update().clone();
         let rest = if ear.stream.is_none() {
-            seconds(config.listen.poll_s)
+            config.listen.poll_s.duration()
         } else if state.can_open_mic(now) {
             let Some(()) = ear.record(ClipKind::Utterance, normal).await? else { return Ok(()) };
-            seconds(config.listen.cooldown_s)
+            config.listen.cooldown_s.duration()
         } else if config.wake.enabled && state.can_probe_wake(now) {
             let Some(()) = ear.record(ClipKind::WakeCandidate, probe).await? else { return Ok(()) };
-            seconds(config.wake.poll_s)
+            config.wake.poll_s.duration()
         } else {
-            seconds(config.listen.poll_s)
+            config.listen.poll_s.duration()
         };
         if ear.wait(rest).await?.is_none() {
             return Ok(());
@@ -504,12 +503,13 @@ mod tests {
     use botronka_bus::{Face, Trust};
 
     use super::*;
+    use botronka_bus::config::Seconds;
 
     fn config() -> GreetingConfig {
         GreetingConfig {
-            idle_s: 20.0,
-            delay_s: 0.8,
-            settle_s: 2.0,
+            idle_s: Seconds::new(20.0),
+            delay_s: Seconds::new(0.8),
+            settle_s: Seconds::new(2.0),
             known_template: "Greetings {name}.".into(),
             unknown_text: "Hi, who are you?".into(),
         }

@@ -1,6 +1,6 @@
 //! The `[audio]` settings, each validated with the key it came from.
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use serde::{Deserialize, Serialize};
 
 /// `[audio]`.
@@ -26,7 +26,7 @@ pub struct DuplexConfig {
     /// How long the speaker's sound may take to reach the mic and die away, ms.
     pub echo_reach_ms: u32,
     /// A phrase may reach a recording this long after it stopped playing (room delay, reverberation).
-    pub own_voice_tail_s: f64,
+    pub own_voice_tail_s: Seconds,
     /// Someone talking over the robot cuts its playback.
     pub barge_in: bool,
     /// After this much speech its own voice does not explain, ms.
@@ -46,7 +46,7 @@ impl Validate for DuplexConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("echo_ratio", self.echo_ratio, 0.0..=4.0);
         check.range("echo_reach_ms", self.echo_reach_ms, 0..=2000);
-        check.range("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
+        check.seconds("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
         check.range("barge_in_ms", self.barge_in_ms, 30..=2000);
     }
 }
@@ -78,28 +78,28 @@ pub struct VadConfig {
     /// Quiet that ends an utterance whose words are a whole request.
     pub complete_silence_ms: u32,
     pub min_speech_ms: u32,
-    pub min_open_s: f64,
+    pub min_open_s: Seconds,
     pub pre_roll_ms: u32,
-    pub max_record_s: f64,
+    pub max_record_s: Seconds,
 }
 
 /// `[audio.listen]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ListenConfig {
-    pub poll_s: f64,
-    pub cooldown_s: f64,
+    pub poll_s: Seconds,
+    pub cooldown_s: Seconds,
 }
 
 /// `[audio.greeting]`: when a face that arrives is greeted, and with what words.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GreetingConfig {
-    pub idle_s: f64,
-    pub delay_s: f64,
+    pub idle_s: Seconds,
+    pub delay_s: Seconds,
     /// A face that matches a known person is given this long (after `delay_s`) to be recognised
     /// stably before the greeting gives up, so a known person is never asked who they are.
-    pub settle_s: f64,
+    pub settle_s: Seconds,
     /// `{name}` is replaced by the person's name.
     pub known_template: String,
     pub unknown_text: String,
@@ -111,11 +111,11 @@ pub struct GreetingConfig {
 #[serde(deny_unknown_fields)]
 pub struct WakeConfig {
     pub enabled: bool,
-    pub poll_s: f64,
-    pub min_open_s: f64,
-    pub max_record_s: f64,
-    pub window_s: f64,
-    pub candidate_max_age_s: f64,
+    pub poll_s: Seconds,
+    pub min_open_s: Seconds,
+    pub max_record_s: Seconds,
+    pub window_s: Seconds,
+    pub candidate_max_age_s: Seconds,
     /// The robot's names, matched fuzzily.
     pub names: Vec<String>,
     /// Minimum similarity of a heard word to a name.
@@ -137,7 +137,7 @@ pub struct SttConfig {
     pub initial_prompt: String,
     /// Shorter transcripts are dropped.
     pub min_text_chars: u32,
-    pub timeout_s: f64,
+    pub timeout_s: Seconds,
 }
 
 botronka_bus::named_enum! {
@@ -177,7 +177,7 @@ pub struct TtsConfig {
     pub startup_text: String,
     /// Synthesised at start-up so they play at once.
     pub phrases: Vec<String>,
-    pub synthesis_timeout_s: f64,
+    pub synthesis_timeout_s: Seconds,
 }
 
 impl Validate for AudioConfig {
@@ -212,24 +212,24 @@ impl Validate for VadConfig {
         check.range("look_ms", self.look_ms, 0..=self.complete_silence_ms);
         check.range("complete_silence_ms", self.complete_silence_ms, 30..=self.silence_ms.max(30));
         check.range("min_speech_ms", self.min_speech_ms, 30..=5_000);
-        check.range("min_open_s", self.min_open_s, 0.2..=30.0);
+        check.seconds("min_open_s", self.min_open_s, 0.2..=30.0);
         check.range("pre_roll_ms", self.pre_roll_ms, 0..=2_000);
-        check.range("max_record_s", self.max_record_s, 0.2..=60.0);
+        check.seconds("max_record_s", self.max_record_s, 0.2..=60.0);
     }
 }
 
 impl Validate for ListenConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("poll_s", self.poll_s, 0.01..=5.0);
-        check.range("cooldown_s", self.cooldown_s, 0.0..=5.0);
+        check.seconds("poll_s", self.poll_s, 0.01..=5.0);
+        check.seconds("cooldown_s", self.cooldown_s, 0.0..=5.0);
     }
 }
 
 impl Validate for GreetingConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("idle_s", self.idle_s, 0.0..=3600.0);
-        check.range("delay_s", self.delay_s, 0.0..=30.0);
-        check.range("settle_s", self.settle_s, 0.0..=30.0);
+        check.seconds("idle_s", self.idle_s, 0.0..=3600.0);
+        check.seconds("delay_s", self.delay_s, 0.0..=30.0);
+        check.seconds("settle_s", self.settle_s, 0.0..=30.0);
         check.require("known_template", self.known_template.contains("{name}"), || {
             format!("{:?} has no {{name}}: expected a template such as \"Greetings {{name}}.\"", self.known_template)
         });
@@ -239,11 +239,11 @@ impl Validate for GreetingConfig {
 
 impl Validate for WakeConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("poll_s", self.poll_s, 0.01..=5.0);
-        check.range("min_open_s", self.min_open_s, 0.4..=10.0);
-        check.range("max_record_s", self.max_record_s, 0.6..=10.0);
-        check.range("window_s", self.window_s, 0.5..=120.0);
-        check.range("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
+        check.seconds("poll_s", self.poll_s, 0.01..=5.0);
+        check.seconds("min_open_s", self.min_open_s, 0.4..=10.0);
+        check.seconds("max_record_s", self.max_record_s, 0.6..=10.0);
+        check.seconds("window_s", self.window_s, 0.5..=120.0);
+        check.seconds("candidate_max_age_s", self.candidate_max_age_s, 0.1..=30.0);
         check.require("names", !self.names.is_empty(), || "is empty: expected at least the robot's name".into());
         // A name is heard, addressed and matched as one word ("hey botronka", "botronka, stop").
         if let Some(name) = self.names.iter().find(|name| !is_one_word(name)) {
@@ -265,14 +265,14 @@ impl Validate for SttConfig {
         });
         check.range("threads", self.threads, 0..=64);
         check.range("min_text_chars", self.min_text_chars, 0..=100);
-        check.range("timeout_s", self.timeout_s, 1.0..=120.0);
+        check.seconds("timeout_s", self.timeout_s, 1.0..=120.0);
         check.range("beam_size", self.beam_size, 1..=8);
     }
 }
 
 impl Validate for TtsConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
+        check.seconds("synthesis_timeout_s", self.synthesis_timeout_s, 0.5..=60.0);
         check.range("threads", self.threads, 0..=64);
         check.require("fallback_voice", !self.fallback_voice.trim().is_empty(), || {
             "is empty: expected an espeak-ng voice such as \"en-us\"".into()

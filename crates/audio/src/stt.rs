@@ -185,12 +185,12 @@ pub async fn run_stt(ctx: ActorContext, settings: HearingSettings) -> Result<(),
     settings.loaded.send_replace(Some(Arc::clone(&transcriber)));
     let config = &settings.audio;
     let rules = WakeRules::from_config(&config.wake);
-    let max_age = Duration::from_secs_f64(config.wake.candidate_max_age_s);
-    let timeout = Duration::from_secs_f64(config.stt.timeout_s);
+    let max_age = config.wake.candidate_max_age_s.duration();
+    let timeout = config.stt.timeout_s.duration();
     let mut inbox = settings.inbox.lock().await;
     let mut waiting = Waiting::default();
     let mut speech = ctx.bus.subscribe("stt");
-    let mut own_voice = OwnVoice::new(Duration::from_secs_f64(config.duplex.own_voice_tail_s));
+    let mut own_voice = OwnVoice::new(config.duplex.own_voice_tail_s.duration());
     tracing::info!("speech recogniser ready");
     loop {
         while let Ok(clip) = inbox.try_recv() {
@@ -302,7 +302,7 @@ fn publish(
             bus.publish_in(Source::Stt, clip.turn, Event::Say(sorry));
         }
         (ClipKind::WakeCandidate, Ok(Some(text))) if rules.is_wake_phrase(&text) => {
-            let window_s = config.wake.window_s + stt.as_secs_f64().max(1.0);
+            let window_s = config.wake.window_s.as_secs_f64() + stt.as_secs_f64().max(1.0);
             bus.publish(Source::Stt, Event::WakePhraseDetected { text, window_s, stt_ms });
             bus.publish(Source::Stt, Event::Beep { pattern: BeepPattern::Countdown { steps: 1, interval_s: 0.05 } });
         }

@@ -128,7 +128,7 @@ pub async fn run_tts(
     if startup {
         queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Reply }));
     }
-    let synthesis_timeout = Duration::from_secs_f64(config.synthesis_timeout_s);
+    let synthesis_timeout = config.synthesis_timeout_s.duration();
     loop {
         let Some((turn, speech)) = queue.next() else {
             tokio::select! {

@@ -53,13 +53,13 @@ impl Limits {
     /// Normal listening. Every count divides by a frame of at least 10 ms, so a `frame_ms` of 0
     /// cannot divide by zero.
     pub fn normal(vad: &VadConfig) -> Limits {
-        Limits::with_open(vad, vad.min_open_s, vad.max_record_s)
+        Limits::with_open(vad, vad.min_open_s.as_secs_f64(), vad.max_record_s.as_secs_f64())
     }
 
     /// A wake probe: the normal rules with the probe's shorter open and record times (a wake
     /// phrase is short).
     pub fn wake_probe(vad: &VadConfig, wake: &WakeConfig) -> Limits {
-        Limits::with_open(vad, wake.min_open_s, wake.max_record_s)
+        Limits::with_open(vad, wake.min_open_s.as_secs_f64(), wake.max_record_s.as_secs_f64())
     }
 
     fn with_open(vad: &VadConfig, min_open_s: f64, max_record_s: f64) -> Limits {
@@ -296,6 +296,7 @@ pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use botronka_bus::config::Seconds;
 
     fn vad() -> VadConfig {
         VadConfig {
@@ -306,9 +307,9 @@ mod tests {
             look_ms: 120,
             complete_silence_ms: 250,
             min_speech_ms: 250,
-            min_open_s: 2.0,
+            min_open_s: Seconds::new(2.0),
             pre_roll_ms: 180,
-            max_record_s: 5.0,
+            max_record_s: Seconds::new(5.0),
         }
     }
 
@@ -340,11 +341,11 @@ mod tests {
         assert_eq!((limits.min_open, limits.max_frames), (67, 167));
         let wake = WakeConfig {
             enabled: true,
-            poll_s: 0.25,
-            min_open_s: 1.1,
-            max_record_s: 2.2,
-            window_s: 12.0,
-            candidate_max_age_s: 4.0,
+            poll_s: Seconds::new(0.25),
+            min_open_s: Seconds::new(1.1),
+            max_record_s: Seconds::new(2.2),
+            window_s: Seconds::new(12.0),
+            candidate_max_age_s: Seconds::new(4.0),
             names: vec!["botronka".into()],
             name_similarity: 0.74,
         };

@@ -18,6 +18,7 @@ use botronka_audio::{
     AudioConfig, Clip, ClipKind, Heard, HearingSettings, LoadTranscriber, Microphone, Transcriber, TurnEnd, VadConfig,
     clip_channel, run_audio_io, run_stt, transcriber_slot,
 };
+use botronka_bus::config::Seconds;
 use botronka_bus::{ActorContext, Bus, Event, Face, Identity, Source, Speech, SpeechKind, Trust};
 use botronka_testkit::{Probe, test_bus};
 use tokio::sync::mpsc;
@@ -239,7 +240,7 @@ async fn the_buzzer_is_heard_as_silence_without_ending_the_recording() {
 #[tokio::test(start_paused = true)]
 async fn after_a_recording_the_mic_rests_for_the_cooldown() {
     let mut resting = config();
-    resting.listen.cooldown_s = 0.2;
+    resting.listen.cooldown_s = Seconds::new(0.2);
     for (config, expected) in [(config(), Duration::ZERO), (resting, Duration::from_millis(200))] {
         let mut robot = start_with(config, FakeStt { takes: Duration::from_millis(10), answer: "hello" }).await;
         robot.bus.publish(Source::Vision, someone(Some("Anna")));
@@ -350,7 +351,7 @@ async fn a_transcription_over_budget_is_answered_with_sorry() {
     robot.mic.speak(30);
     let recorded = robot.probe.expect(Duration::from_secs(5), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
     let failed = robot.probe.expect(Duration::from_secs(11), |e| matches!(e, Event::TranscriptionFailed { .. })).await;
-    assert_eq!(failed.since_start() - recorded.since_start(), Duration::from_secs_f64(config().stt.timeout_s));
+    assert_eq!(failed.since_start() - recorded.since_start(), config().stt.timeout_s.duration());
     let sorry = robot.probe.expect(Duration::from_millis(10), said("Sorry, I did not catch that.")).await;
     assert_eq!(sorry.turn, recorded.turn);
 }
@@ -371,7 +372,7 @@ async fn a_lost_microphone_fails_the_child_so_the_supervisor_restarts_it() {
 async fn a_wake_candidate_that_waited_too_long_is_dropped() {
     // The transcriber is busy with an utterance for 6 s; a candidate recorded meanwhile is stale.
     let mut config = config();
-    config.wake.candidate_max_age_s = 4.0;
+    config.wake.candidate_max_age_s = Seconds::new(4.0);
     let (clips, inbox) = clip_channel();
     let bus = test_bus();
     let mut probe = Probe::new(&bus);

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_audio::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, TtsConfig, Voice, run_tts};
+use botronka_bus::config::Seconds;
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
 use botronka_testkit::{Probe, test_bus};
 use tokio_util::sync::CancellationToken;
@@ -25,7 +26,7 @@ fn config() -> TtsConfig {
         startup_announcement: false,
         startup_text: "Botronka is waking up".into(),
         phrases: Vec::new(),
-        synthesis_timeout_s: 10.0,
+        synthesis_timeout_s: Seconds::new(10.0),
     }
 }
 

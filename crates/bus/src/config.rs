@@ -6,6 +6,7 @@
 use std::fmt;
 use std::ops::RangeInclusive;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
@@ -33,6 +34,65 @@ pub mod unset_if_empty {
     pub fn deserialize<'de, D: Deserializer<'de>, T: From<String>>(input: D) -> Result<Option<T>, D::Error> {
         let text = String::deserialize(input)?;
         Ok((!text.is_empty()).then(|| T::from(text)))
+    }
+}
+
+/// A span of time in the settings: written in seconds under a key ending in `_s` (`poll_s = 0.25`),
+/// held as a [`Duration`]. The one way the settings hold time. A value that is negative, infinite or
+/// not a number is refused when the file is read, naming the key.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "f64", into = "f64")]
+pub struct Seconds(Duration);
+
+impl Seconds {
+    /// `seconds` as a setting, for defaults and tests written in code: below zero (or not a
+    /// number) is zero, too long for a `Duration` is the longest one.
+    pub fn new(seconds: f64) -> Seconds {
+        let seconds = if seconds.is_nan() { 0.0 } else { seconds.max(0.0) };
+        Seconds(Duration::try_from_secs_f64(seconds).unwrap_or(Duration::MAX))
+    }
+
+    pub fn duration(self) -> Duration {
+        self.0
+    }
+
+    pub fn as_secs_f64(self) -> f64 {
+        self.0.as_secs_f64()
+    }
+}
+
+impl From<Seconds> for Duration {
+    fn from(seconds: Seconds) -> Duration {
+        seconds.0
+    }
+}
+
+impl From<Duration> for Seconds {
+    fn from(duration: Duration) -> Seconds {
+        Seconds(duration)
+    }
+}
+
+impl From<Seconds> for f64 {
+    fn from(seconds: Seconds) -> f64 {
+        seconds.as_secs_f64()
+    }
+}
+
+impl TryFrom<f64> for Seconds {
+    type Error = String;
+
+    fn try_from(seconds: f64) -> Result<Seconds, String> {
+        Duration::try_from_secs_f64(seconds)
+            .map(Seconds)
+            .map_err(|_| format!("{seconds} is not a time: expected a number of seconds, 0 or more"))
+    }
+}
+
+/// As it is written in the settings: `0.25`, `30`.
+impl fmt::Display for Seconds {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.as_secs_f64())
     }
 }
 
@@ -119,6 +179,11 @@ impl Checker {
         }
     }
 
+    /// Records an issue for `key` unless its time is within `allowed` (in seconds).
+    pub fn seconds(&mut self, key: &str, value: Seconds, allowed: RangeInclusive<f64>) {
+        self.range(key, value.as_secs_f64(), allowed);
+    }
+
     /// Rejects the key with `problem` unless `ok`.
     pub fn require(&mut self, key: &str, ok: bool, problem: impl FnOnce() -> String) {
         if !ok {
@@ -154,6 +219,36 @@ mod tests {
         assert_eq!(read(r#"{"dir": "/tmp/frames"}"#), Folder { dir: Some("/tmp/frames".into()) });
         assert_eq!(serde_json::to_string(&Folder { dir: None }).expect("written"), r#"{"dir":""}"#);
         assert!(serde_json::from_str::<Folder>(r#"{"dir": 3}"#).is_err(), "a number is no folder");
+    }
+
+    #[test]
+    fn a_time_is_written_in_seconds_and_read_as_a_duration() {
+        #[derive(Debug, PartialEq, Serialize, Deserialize)]
+        struct Wait {
+            poll_s: Seconds,
+        }
+        let read = |json: &str| serde_json::from_str::<Wait>(json);
+        let wait = read(r#"{"poll_s": 0.25}"#).expect("a time");
+        assert_eq!(wait.poll_s.duration(), Duration::from_millis(250));
+        assert_eq!(read(r#"{"poll_s": 3}"#).expect("whole seconds").poll_s.duration(), Duration::from_secs(3));
+        assert_eq!(serde_json::to_string(&wait).expect("written"), r#"{"poll_s":0.25}"#);
+        let error = read(r#"{"poll_s": -1.5}"#).expect_err("negative").to_string();
+        assert!(error.contains("-1.5 is not a time: expected a number of seconds, 0 or more"), "{error}");
+        assert!(read(r#"{"poll_s": "soon"}"#).is_err(), "words are no time");
+        assert_eq!(wait.poll_s.to_string(), "0.25");
+        assert_eq!((Seconds::new(-2.0), Seconds::new(f64::NAN)), (Seconds::default(), Seconds::default()));
+        assert_eq!(Seconds::new(f64::INFINITY).duration(), Duration::MAX);
+    }
+
+    #[test]
+    fn a_time_out_of_range_names_the_key_and_the_range_in_seconds() {
+        let mut check = Checker::new();
+        check.seconds("poll_s", Seconds::new(9.0), 0.01..=5.0);
+        check.seconds("window_s", Seconds::new(1.5), 0.5..=120.0);
+        assert_eq!(
+            check.issues.iter().map(ToString::to_string).collect::<Vec<_>>(),
+            ["poll_s: 9 is out of range: expected 0.01 to 5"]
+        );
     }
 
     #[test]

@@ -36,7 +36,7 @@
 //!   supervised as the `llm` child ([`server`]).
 
 use botronka_bus::Trust;
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use serde::{Deserialize, Serialize};
 
 pub mod admin;
@@ -71,14 +71,14 @@ pub struct CognitionConfig {
 pub struct AgentConfig {
     /// Motion needs at least this trust.
     pub min_motion_trust: Trust,
-    pub turn_deadline_s: f64,
+    pub turn_deadline_s: Seconds,
     /// A new person may introduce themself while an OWNER is in view or was within this long.
-    pub owner_approval_window_s: f64,
+    pub owner_approval_window_s: Seconds,
     /// The owner's "yes" counts for this long after the robot asked.
-    pub approval_timeout_s: f64,
-    pub registration_timeout_s: f64,
+    pub approval_timeout_s: Seconds,
+    pub registration_timeout_s: Seconds,
     pub countdown_steps: u32,
-    pub countdown_interval_s: f64,
+    pub countdown_interval_s: Seconds,
     /// Speak a filler while the LLM thinks.
     pub filler_speech: bool,
     pub fillers: Vec<String>,
@@ -93,14 +93,14 @@ pub struct LlmConfig {
     /// Base URL of llama-server's OpenAI-compatible API.
     pub url: String,
     pub model: String,
-    pub timeout_s: f64,
+    pub timeout_s: Seconds,
     pub temperature: f64,
     pub max_tokens: u32,
     /// Send the example turns before the user's.
     pub few_shot: bool,
     pub system_prompt: String,
     pub examples: Vec<llm::Example>,
-    pub connect_timeout_s: f64,
+    pub connect_timeout_s: Seconds,
     /// Retries when the server cannot be reached (never for slow or bad answers).
     pub retries: u32,
     /// Sampling seed, so the same question gets the same answer.
@@ -134,8 +134,8 @@ impl LlmConfig {
             temperature: self.temperature,
             max_tokens: self.max_tokens,
             seed: self.seed,
-            connect_timeout: std::time::Duration::from_secs_f64(self.connect_timeout_s),
-            request_timeout: std::time::Duration::from_secs_f64(self.timeout_s),
+            connect_timeout: self.connect_timeout_s.duration(),
+            request_timeout: self.timeout_s.duration(),
             retries: self.retries,
             stream: self.stream,
         }
@@ -154,12 +154,12 @@ impl Validate for AgentConfig {
         check.require("min_motion_trust", self.min_motion_trust >= Trust::Friend, || {
             format!("{} would let strangers drive the robot: expected FRIEND or OWNER", self.min_motion_trust)
         });
-        check.range("owner_approval_window_s", self.owner_approval_window_s, 0.0..=300.0);
-        check.range("approval_timeout_s", self.approval_timeout_s, 1.0..=300.0);
-        check.range("turn_deadline_s", self.turn_deadline_s, 2.0..=120.0);
-        check.range("registration_timeout_s", self.registration_timeout_s, 1.0..=120.0);
+        check.seconds("owner_approval_window_s", self.owner_approval_window_s, 0.0..=300.0);
+        check.seconds("approval_timeout_s", self.approval_timeout_s, 1.0..=300.0);
+        check.seconds("turn_deadline_s", self.turn_deadline_s, 2.0..=120.0);
+        check.seconds("registration_timeout_s", self.registration_timeout_s, 1.0..=120.0);
         check.range("countdown_steps", self.countdown_steps, 1..=10);
-        check.range("countdown_interval_s", self.countdown_interval_s, 0.05..=5.0);
+        check.seconds("countdown_interval_s", self.countdown_interval_s, 0.05..=5.0);
         check.require("fillers", !self.filler_speech || !self.fillers.is_empty(), || {
             "is empty while filler_speech is on: expected at least one phrase".into()
         });
@@ -171,11 +171,11 @@ impl Validate for LlmConfig {
         check.require("url", self.url.starts_with("http://") || self.url.starts_with("https://"), || {
             format!("{:?}: expected an http:// URL such as \"http://127.0.0.1:8080\"", self.url)
         });
-        check.range("timeout_s", self.timeout_s, 1.0..=120.0);
+        check.seconds("timeout_s", self.timeout_s, 1.0..=120.0);
         check.range("temperature", self.temperature, 0.0..=2.0);
         check.range("max_tokens", self.max_tokens, 16..=4096);
         check.require("system_prompt", !self.system_prompt.trim().is_empty(), || "is empty: expected a prompt".into());
-        check.range("connect_timeout_s", self.connect_timeout_s, 0.1..=30.0);
+        check.seconds("connect_timeout_s", self.connect_timeout_s, 0.1..=30.0);
         check.range("retries", self.retries, 0..=10);
         check.section("server", &self.server);
         check.require("url", !self.server.spawn || self.url_is_loopback(), || {

@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::process::Stdio;
 use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::{ActorContext, Source};
 use serde::{Deserialize, Serialize};
 
@@ -40,9 +40,9 @@ pub struct LlmServerConfig {
     /// Context length, tokens.
     pub context: u32,
     /// Loading the model may take this long.
-    pub startup_timeout_s: f64,
+    pub startup_timeout_s: Seconds,
     /// `/health` is asked this often; three failures in a row restart the server.
-    pub health_every_s: f64,
+    pub health_every_s: Seconds,
 }
 
 impl Validate for LlmServerConfig {
@@ -55,8 +55,8 @@ impl Validate for LlmServerConfig {
         });
         check.range("threads", self.threads, 0..=64);
         check.range("context", self.context, 256..=131_072);
-        check.range("startup_timeout_s", self.startup_timeout_s, 1.0..=600.0);
-        check.range("health_every_s", self.health_every_s, 0.5..=600.0);
+        check.seconds("startup_timeout_s", self.startup_timeout_s, 1.0..=600.0);
+        check.seconds("health_every_s", self.health_every_s, 0.5..=600.0);
     }
 }
 

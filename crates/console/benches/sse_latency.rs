@@ -5,6 +5,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use botronka_bus::config::Seconds;
 use botronka_bus::people::PeopleDesk;
 use botronka_bus::{ActorContext, Bus, Event, RuntimeState, Source, Speech, SpeechKind};
 use botronka_console::ConsoleParts;
@@ -43,7 +44,7 @@ fn main() {
             children: Vec::new(),
             logs: None,
             camera: None,
-            snapshot_every_s: 0.0,
+            snapshot_every_s: Seconds::new(0.0),
             people_timeout: Duration::from_secs(1),
             talk_timeout: Duration::from_secs(1),
         };

@@ -434,7 +434,11 @@ const TURNS_SHOWN: usize = 20;
 
 async fn camera_page(State(app): State<App>, axum::Extension(session): axum::Extension<LoggedIn>) -> Markup {
     let parts = &app.console.parts;
-    pages::camera(&session.csrf, parts.camera.is_some() && parts.snapshot_every_s > 0.0, parts.snapshot_every_s)
+    pages::camera(
+        &session.csrf,
+        parts.camera.is_some() && !parts.snapshot_every_s.duration().is_zero(),
+        parts.snapshot_every_s,
+    )
 }
 
 /// The newest snapshot's faces (asking keeps the camera's snapshots coming for a while).

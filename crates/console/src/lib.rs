@@ -39,7 +39,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::people::PeopleDesk;
 use botronka_bus::record::channels::{CameraSnapshot, LogLine, LogLines};
 use botronka_bus::{ActorContext, Bus, Delivery, Screen, Source, Trust};
@@ -102,7 +102,7 @@ pub struct ConsoleParts {
     pub logs: Option<LogLines>,
     /// The camera's snapshots; `None` or `snapshot_every_s = 0`: the camera page says it is off.
     pub camera: Option<broadcast::Sender<Arc<CameraSnapshot>>>,
-    pub snapshot_every_s: f64,
+    pub snapshot_every_s: Seconds,
     /// How long a people change may take.
     pub people_timeout: Duration,
     /// How long the Talk page waits for a typed turn's reply: the turn's deadline and actuation's answer.

@@ -221,14 +221,14 @@ pub(crate) fn people(
     )
 }
 
-pub(crate) fn camera(csrf: &str, on: bool, every_s: f64) -> Markup {
+pub(crate) fn camera(csrf: &str, on: bool, every: botronka_bus::config::Seconds) -> Markup {
     page(
         "Camera",
         Some(csrf),
         html! {
             h1 { "Camera" }
             @if on {
-                p.indicator id="camera-on" { "● Camera snapshots are on: one every " (every_s) " s while this page is open." }
+                p.indicator id="camera-on" { "● Camera snapshots are on: one every " (every) " s while this page is open." }
                 div.camera data-page="camera" {
                     img id="snapshot" alt="the newest camera snapshot";
                     svg id="boxes" {}

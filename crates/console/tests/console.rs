@@ -4,6 +4,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use botronka_bus::config::Seconds;
 use botronka_bus::people::{PeopleChange, PeopleDesk, PeopleOutcome, PersonName};
 use botronka_bus::record::channels::CameraSnapshot;
 use botronka_bus::{ActorContext, Bus, Emotion, Event, Face, Screen, Source, StopReason, Trust};
@@ -67,7 +68,7 @@ async fn console() -> Console {
         children: vec![Source::Vision, Source::Motion],
         logs: None,
         camera: Some(camera.clone()),
-        snapshot_every_s: 1.0,
+        snapshot_every_s: Seconds::new(1.0),
         people_timeout: Duration::from_secs(3),
         talk_timeout: Duration::from_secs(3),
     };

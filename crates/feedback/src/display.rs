@@ -32,13 +32,12 @@ pub fn subtitle(state: &RuntimeState, in_view: Option<&InView>) -> String {
 
 impl EmotionRules {
     pub fn from_config(config: &DisplayConfig) -> EmotionRules {
-        let seconds = Duration::from_secs_f64;
         EmotionRules {
-            lonely_after: seconds(config.lonely_after_s),
+            lonely_after: config.lonely_after_s.duration(),
             stuck_distance_cm: config.stuck_distance_cm,
-            stuck_after: seconds(config.stuck_after_s),
-            greeting_show: seconds(config.greeting_show_s),
-            sleepy_after: seconds(config.sleepy_after_s),
+            stuck_after: config.stuck_after_s.duration(),
+            greeting_show: config.greeting_show_s.duration(),
+            sleepy_after: config.sleepy_after_s.duration(),
         }
     }
 }

@@ -21,7 +21,7 @@
 //! [`render`] draws a [`Screen`] with `embedded-graphics`; `Ssd1306Panel` (feature `rpi`) uploads it
 //! over I2C; [`GpioBuzzer`] switches an `embedded-hal` pin, rppal's on the robot or a `SimPin`.
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_hal::HalError;
 use serde::{Deserialize, Serialize};
 
@@ -54,11 +54,11 @@ pub struct FeedbackConfig {
 pub struct DisplayConfig {
     pub i2c_bus: u8,
     pub address: u8,
-    pub lonely_after_s: f64,
+    pub lonely_after_s: Seconds,
     pub stuck_distance_cm: f32,
-    pub stuck_after_s: f64,
-    pub greeting_show_s: f64,
-    pub sleepy_after_s: f64,
+    pub stuck_after_s: Seconds,
+    pub greeting_show_s: Seconds,
+    pub sleepy_after_s: Seconds,
 }
 
 /// `[feedback.buzzer]`: the buzzer's pin and the distance that sounds the too-close warning.
@@ -81,11 +81,11 @@ impl Validate for DisplayConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("i2c_bus", self.i2c_bus, 0..=22);
         check.range("address", self.address, 0x03..=0x77);
-        check.range("lonely_after_s", self.lonely_after_s, 1.0..=3600.0);
+        check.seconds("lonely_after_s", self.lonely_after_s, 1.0..=3600.0);
         check.range("stuck_distance_cm", self.stuck_distance_cm, 2.0..=300.0);
-        check.range("stuck_after_s", self.stuck_after_s, 0.0..=60.0);
-        check.range("greeting_show_s", self.greeting_show_s, 0.0..=30.0);
-        check.range("sleepy_after_s", self.sleepy_after_s, 1.0..=86_400.0);
+        check.seconds("stuck_after_s", self.stuck_after_s, 0.0..=60.0);
+        check.seconds("greeting_show_s", self.greeting_show_s, 0.0..=30.0);
+        check.seconds("sleepy_after_s", self.sleepy_after_s, 1.0..=86_400.0);
     }
 }
 

@@ -3,6 +3,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use botronka_bus::config::Seconds;
 use botronka_bus::motion::MotionAction;
 use botronka_bus::{ActorContext, BeepPattern, Emotion, Event, RangeReading, RefusalKind, Source, Trust};
 use botronka_feedback::{BuzzerConfig, DisplayConfig, GpioBuzzer, run_buzzer, run_display};
@@ -18,11 +19,11 @@ fn display_config() -> DisplayConfig {
     DisplayConfig {
         i2c_bus: 1,
         address: 0x3C,
-        lonely_after_s: 12.0,
+        lonely_after_s: Seconds::new(12.0),
         stuck_distance_cm: 25.0,
-        stuck_after_s: 2.5,
-        greeting_show_s: 2.0,
-        sleepy_after_s: 300.0,
+        stuck_after_s: Seconds::new(2.5),
+        greeting_show_s: Seconds::new(2.0),
+        sleepy_after_s: Seconds::new(300.0),
     }
 }
 

@@ -13,9 +13,8 @@
 //! `statvfs(paths.data_dir)`; the simulator's body is always healthy.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::{ActorContext, BodyHealth, Event, Source};
 use serde::{Deserialize, Serialize};
 
@@ -24,7 +23,7 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields)]
 pub struct HealthConfig {
     /// How often the body is sampled, seconds.
-    pub period_s: f64,
+    pub period_s: Seconds,
     /// Warn at or above this CPU temperature, °C (the Pi 5 throttles at 85 °C).
     pub hot_c: f32,
     /// Warn below this much free disk under `paths.data_dir`, MB.
@@ -35,7 +34,7 @@ pub struct HealthConfig {
 
 impl Validate for HealthConfig {
     fn validate(&self, check: &mut Checker) {
-        check.range("period_s", self.period_s, 0.5..=600.0);
+        check.seconds("period_s", self.period_s, 0.5..=600.0);
         check.range("hot_c", self.hot_c, 40.0..=110.0);
         check.range("disk_low_mb", self.disk_low_mb, 0..=1_000_000);
         check.range("memory_low_mb", self.memory_low_mb, 0..=1_000_000);
@@ -167,7 +166,7 @@ pub async fn run(
     config: &HealthConfig,
     body: std::sync::Arc<dyn Body>,
 ) -> Result<(), std::convert::Infallible> {
-    let mut every = tokio::time::interval(Duration::from_secs_f64(config.period_s));
+    let mut every = tokio::time::interval(config.period_s.duration());
     every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last: Option<BodyHealth> = None;
     loop {
@@ -191,9 +190,10 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
 
     fn config() -> HealthConfig {
-        HealthConfig { period_s: 5.0, hot_c: 80.0, disk_low_mb: 200, memory_low_mb: 100 }
+        HealthConfig { period_s: Seconds::new(5.0), hot_c: 80.0, disk_low_mb: 200, memory_low_mb: 100 }
     }
 
     fn sample(bits: u32, celsius: f32) -> Sample {

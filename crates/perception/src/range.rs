@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::{ActorContext, Event, RangeReading, Source};
 use botronka_hal::RangeFinder;
 use serde::{Deserialize, Serialize};
@@ -18,7 +18,7 @@ pub struct RangeConfig {
     /// BCM pin of the echo (through a voltage divider).
     pub echo_pin: u8,
     /// One published reading per period, seconds.
-    pub sensor_period_s: f64,
+    pub sensor_period_s: Seconds,
     /// Farther than this reads as "beyond range", cm.
     pub max_distance_cm: f32,
     /// Readings in the median filter.
@@ -38,7 +38,7 @@ impl Validate for RangeConfig {
         check.require("echo_pin", self.echo_pin != self.trigger_pin, || {
             format!("{} is also the trigger pin: expected two different pins", self.echo_pin)
         });
-        check.range("sensor_period_s", self.sensor_period_s, 0.02..=1.0);
+        check.seconds("sensor_period_s", self.sensor_period_s, 0.02..=1.0);
         check.range("max_distance_cm", self.max_distance_cm, 20.0..=400.0);
         check.range("median_window", self.median_window, 1..=15);
         check.range("fault_after_pings", self.fault_after_pings, 1..=20);
@@ -49,7 +49,7 @@ impl Validate for RangeConfig {
 
 impl RangeConfig {
     pub fn period(&self) -> Duration {
-        Duration::from_secs_f64(self.sensor_period_s)
+        self.sensor_period_s.duration()
     }
 }
 
@@ -194,7 +194,7 @@ pub(crate) mod tests {
         RangeConfig {
             trigger_pin: 24,
             echo_pin: 23,
-            sensor_period_s: 0.1,
+            sensor_period_s: Seconds::new(0.1),
             max_distance_cm: 300.0,
             median_window: 3,
             fault_after_pings: 3,

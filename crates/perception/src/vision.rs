@@ -29,7 +29,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_bus::config::{Checker, Validate};
+use botronka_bus::config::{Checker, Seconds, Validate};
 use botronka_bus::people::{PeopleChange, PeopleJob, PeopleJobs, PeopleOutcome, PersonName};
 use botronka_bus::record::channels::CameraSnapshot;
 use botronka_bus::{ActorContext, Event, Face, Identity, PeopleAnswer, Source, Trust};
@@ -50,12 +50,12 @@ pub struct VisionConfig {
     /// Recognition rate of new or changed faces.
     pub recognition_fps: f64,
     /// A face stays "present" this long after it was last seen.
-    pub presence_hold_s: f64,
+    pub presence_hold_s: Seconds,
     /// A call of the face source that has not answered within this is late: nobody is in view
     /// until it answers.
-    pub frame_timeout_s: f64,
+    pub frame_timeout_s: Seconds,
     /// A call of the face source that has not answered within this is hung: the child fails.
-    pub hung_after_s: f64,
+    pub hung_after_s: Seconds,
     /// A name is stable when it is the match in `stable_k` of the last `stable_window` frames.
     pub stable_k: u32,
     pub stable_window: u32,
@@ -71,13 +71,13 @@ pub struct VisionConfig {
     /// Inference backend: `tract` (the robot's) or `opencv` (builds with the `opencv` feature).
     pub backend: String,
     /// The people database is re-read when it changed, at most this often.
-    pub reload_every_s: f64,
+    pub reload_every_s: Seconds,
     /// Enrolment: samples averaged, attempts at most, seconds between attempts.
     pub enroll_samples: u32,
     pub enroll_max_attempts: u32,
-    pub enroll_interval_s: f64,
+    pub enroll_interval_s: Seconds,
     /// A camera snapshot for viewers (a recording, the live view) this often; 0: never.
-    pub snapshot_every_s: f64,
+    pub snapshot_every_s: Seconds,
 }
 
 impl Validate for VisionConfig {
@@ -86,9 +86,9 @@ impl Validate for VisionConfig {
         check.range("height", self.height, 120..=1080);
         check.range("detect_fps", self.detect_fps, 0.1..=30.0);
         check.range("recognition_fps", self.recognition_fps, 0.1..=30.0);
-        check.range("presence_hold_s", self.presence_hold_s, 0.0..=30.0);
-        check.range("frame_timeout_s", self.frame_timeout_s, 0.1..=30.0);
-        check.range("hung_after_s", self.hung_after_s, self.frame_timeout_s..=300.0);
+        check.seconds("presence_hold_s", self.presence_hold_s, 0.0..=30.0);
+        check.seconds("frame_timeout_s", self.frame_timeout_s, 0.1..=30.0);
+        check.seconds("hung_after_s", self.hung_after_s, self.frame_timeout_s.as_secs_f64()..=300.0);
         check.range("stable_window", self.stable_window, 1..=20);
         check.range("stable_k", self.stable_k, 1..=self.stable_window.max(1));
         check.range("detector_score", self.detector_score, 0.1..=1.0);
@@ -102,11 +102,11 @@ impl Validate for VisionConfig {
         check.require("backend", self.backend != "opencv" || cfg!(feature = "opencv"), || {
             "opencv: this build has no opencv backend (build with `--features opencv`)".into()
         });
-        check.range("reload_every_s", self.reload_every_s, 0.25..=3600.0);
+        check.seconds("reload_every_s", self.reload_every_s, 0.25..=3600.0);
         check.range("enroll_samples", self.enroll_samples, 1..=20);
         check.range("enroll_max_attempts", self.enroll_max_attempts, self.enroll_samples.max(1)..=100);
-        check.range("enroll_interval_s", self.enroll_interval_s, 0.0..=5.0);
-        let every = self.snapshot_every_s;
+        check.seconds("enroll_interval_s", self.enroll_interval_s, 0.0..=5.0);
+        let every = self.snapshot_every_s.as_secs_f64();
         check.require("snapshot_every_s", every == 0.0 || (0.5..=60.0).contains(&every), || {
             format!("{every} is out of range: expected 0 (no snapshots) or 0.5 to 60")
         });
@@ -190,7 +190,7 @@ impl Recognizer {
             metric,
             stable_k: config.stable_k as usize,
             window: config.stable_window as usize,
-            presence_hold: Duration::from_secs_f64(config.presence_hold_s),
+            presence_hold: config.presence_hold_s.duration(),
             history: VecDeque::new(),
             owner_history: VecDeque::new(),
             last_face: None,
@@ -379,7 +379,7 @@ struct Reload {
 
 impl Reload {
     fn new(config: &VisionConfig, db: &PeopleDb) -> Reload {
-        let every = Duration::from_secs_f64(config.reload_every_s);
+        let every = config.reload_every_s.duration();
         Reload { every, next: every, seen: PeopleDb::modified(db.path()) }
     }
 
@@ -439,8 +439,8 @@ impl Snapshots {
         config: &VisionConfig,
         out: Option<tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>>,
     ) -> Option<Snapshots> {
-        let out = out.filter(|_| config.snapshot_every_s > 0.0)?;
-        Some(Snapshots { every: Duration::from_secs_f64(config.snapshot_every_s), last: None, out })
+        let out = out.filter(|_| !config.snapshot_every_s.duration().is_zero())?;
+        Some(Snapshots { every: config.snapshot_every_s.duration(), last: None, out })
     }
 
     /// A snapshot is due, and someone (a recording, the live view) takes it: no frame is encoded for nobody.
@@ -491,8 +491,8 @@ struct CallLimits {
 
 impl CallLimits {
     fn of(config: &VisionConfig) -> CallLimits {
-        let late = Duration::from_secs_f64(config.frame_timeout_s);
-        CallLimits { late, hung: Duration::from_secs_f64(config.hung_after_s).max(late) }
+        let late = config.frame_timeout_s.duration();
+        CallLimits { late, hung: config.hung_after_s.duration().max(late) }
     }
 }
 
@@ -614,7 +614,7 @@ impl Enrolment<'_> {
             tracing::info!(samples = looks.len(), "enrolling the newcomer as seen when they asked");
             return Ok((mean_unit(&looks), wanted as u32));
         }
-        let interval = Duration::from_secs_f64(self.config.enroll_interval_s);
+        let interval = self.config.enroll_interval_s.duration();
         let mut samples: Vec<Vec<f32>> = Vec::new();
         for attempt in 0..self.config.enroll_max_attempts {
             if attempt > 0 {

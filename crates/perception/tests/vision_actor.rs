@@ -4,6 +4,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use botronka_bus::config::Seconds;
 use botronka_bus::people::{PeopleChange, PeopleDesk, PeopleOutcome, PersonName};
 use botronka_bus::{ActorContext, Event, Identity, Trust};
 use botronka_perception::people::Metric;
@@ -125,14 +126,17 @@ async fn camera_snapshots_come_at_their_period_with_the_named_faces_and_not_by_d
     off.shutdown.cancel();
 
     let (unwatched, _) = tokio::sync::broadcast::channel(4);
-    let unread = start_with(vec![], VisionConfig { snapshot_every_s: 1.0, ..config() }, Some(unwatched));
+    let unread = start_with(vec![], VisionConfig { snapshot_every_s: Seconds::new(1.0), ..config() }, Some(unwatched));
     tokio::time::sleep(Duration::from_secs(3)).await;
     let asked = unread.camera.snapshots_taken.load(std::sync::atomic::Ordering::Relaxed);
     assert_eq!(asked, 0, "nobody takes snapshots: no frame is encoded");
     unread.shutdown.cancel();
 
-    let rig =
-        start_with(vec![person("anna", Trust::Friend)], VisionConfig { snapshot_every_s: 1.0, ..config() }, Some(out));
+    let rig = start_with(
+        vec![person("anna", Trust::Friend)],
+        VisionConfig { snapshot_every_s: Seconds::new(1.0), ..config() },
+        Some(out),
+    );
     rig.camera.show(&["anna"]);
     tokio::time::sleep(Duration::from_secs(6)).await;
     rig.shutdown.cancel();
@@ -392,8 +396,12 @@ async fn a_database_changed_by_another_writer_is_reloaded() {
 /// restarts it.
 #[tokio::test]
 async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
-    let mut rig =
-        HangRig::start(VisionConfig { frame_timeout_s: 0.3, hung_after_s: 1.0, detect_fps: 10.0, ..config() });
+    let mut rig = HangRig::start(VisionConfig {
+        frame_timeout_s: Seconds::new(0.3),
+        hung_after_s: Seconds::new(1.0),
+        detect_fps: 10.0,
+        ..config()
+    });
     rig.hang().await;
     let outcome = tokio::time::timeout(Duration::from_secs(10), rig.child).await.expect("the child gave up").unwrap();
     // Failed at the hung limit, not when the call was late.
@@ -408,8 +416,12 @@ async fn a_hung_camera_leaves_nobody_in_view_and_fails_the_child() {
 /// the answer puts the owner back, and the child never fails.
 #[tokio::test]
 async fn a_late_camera_leaves_nobody_in_view_until_it_answers_and_the_child_goes_on() {
-    let mut rig =
-        HangRig::start(VisionConfig { frame_timeout_s: 0.3, hung_after_s: 10.0, detect_fps: 10.0, ..config() });
+    let mut rig = HangRig::start(VisionConfig {
+        frame_timeout_s: Seconds::new(0.3),
+        hung_after_s: Seconds::new(10.0),
+        detect_fps: 10.0,
+        ..config()
+    });
     rig.hang().await;
     rig.camera.show(&["owner"]);
     rig.camera.release();

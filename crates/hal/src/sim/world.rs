@@ -12,6 +12,7 @@ use std::sync::{Mutex, PoisonError};
 use std::time::Duration;
 
 use botronka_bus::RangeReading;
+use botronka_bus::config::Seconds;
 use serde::{Deserialize, Serialize};
 use tokio::time::Instant;
 
@@ -27,9 +28,9 @@ pub struct SimConfig {
     /// Spin rate when turning in place, degrees/s.
     pub turn_deg_per_s: f32,
     /// Time from a stop command until the wheels stand still.
-    pub stop_latency_s: f64,
+    pub stop_latency_s: Seconds,
     /// The range finder measures once per period; reads in between return the last measurement.
-    pub sensor_period_s: f64,
+    pub sensor_period_s: Seconds,
     /// Uniform noise added to each measurement, ± cm.
     pub sensor_noise_cm: f32,
     /// Fraction of measurements that get no echo (reported as a fault).
@@ -118,8 +119,8 @@ impl Default for SimConfig {
         SimConfig {
             speed_cm_per_s: 25.0,
             turn_deg_per_s: 90.0,
-            stop_latency_s: 0.05,
-            sensor_period_s: 0.1,
+            stop_latency_s: Seconds::new(0.05),
+            sensor_period_s: Seconds::new(0.1),
             sensor_noise_cm: 1.0,
             sensor_drop_rate: 0.05,
             max_distance_cm: 300.0,
@@ -140,8 +141,8 @@ impl botronka_bus::config::Validate for SimConfig {
     fn validate(&self, check: &mut botronka_bus::config::Checker) {
         check.range("speed_cm_per_s", self.speed_cm_per_s, 0.0..=200.0);
         check.range("turn_deg_per_s", self.turn_deg_per_s, 0.0..=720.0);
-        check.range("stop_latency_s", self.stop_latency_s, 0.0..=2.0);
-        check.range("sensor_period_s", self.sensor_period_s, 0.01..=2.0);
+        check.seconds("stop_latency_s", self.stop_latency_s, 0.0..=2.0);
+        check.seconds("sensor_period_s", self.sensor_period_s, 0.01..=2.0);
         check.range("sensor_noise_cm", self.sensor_noise_cm, 0.0..=50.0);
         check.range("sensor_drop_rate", self.sensor_drop_rate, 0.0..=1.0);
         check.range("max_distance_cm", self.max_distance_cm, 10.0..=1000.0);
@@ -319,7 +320,7 @@ impl SimWorld {
     /// Piecewise-constant wheel motion up to `t`, with the stop latency applied.
     fn segments_until(&self, t: Duration) -> Vec<Segment> {
         let log = self.wheel_log.lock().unwrap_or_else(PoisonError::into_inner);
-        let latency = Duration::try_from_secs_f64(self.config.stop_latency_s).unwrap_or_default();
+        let latency = self.config.stop_latency_s.duration();
         let mut segments: Vec<Segment> = Vec::new();
         for &(at, command) in log.iter() {
             // Stopping coasts for the latency; starting takes hold at once.
@@ -373,7 +374,7 @@ impl SimWorld {
     /// What the range finder reads at `t`: the measurement of the latest sensor period.
     pub fn range_at(&self, t: Duration) -> RangeReading {
         // Whole nanoseconds, so a read exactly on a period boundary belongs to that period.
-        let period = Duration::from_secs_f64(self.config.sensor_period_s.max(0.001));
+        let period = self.config.sensor_period_s.duration().max(Duration::from_millis(1));
         let index = u64::try_from(t.as_nanos() / period.as_nanos().max(1)).unwrap_or(u64::MAX);
         let measured_at = period * u32::try_from(index).unwrap_or(u32::MAX);
         let draw = Draw::new(self.config.seed, index);
@@ -491,7 +492,12 @@ mod tests {
     const WIRING: WheelWiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
 
     fn quiet() -> SimConfig {
-        SimConfig { sensor_noise_cm: 0.0, sensor_drop_rate: 0.0, stop_latency_s: 0.0, ..SimConfig::default() }
+        SimConfig {
+            sensor_noise_cm: 0.0,
+            sensor_drop_rate: 0.0,
+            stop_latency_s: Seconds::new(0.0),
+            ..SimConfig::default()
+        }
     }
 
     fn obstacle(at_s: u64, distance_cm: f32, closing_cm_per_s: f32) -> Step {
@@ -513,7 +519,7 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn a_stop_coasts_for_the_stop_latency() {
-        let config = SimConfig { stop_latency_s: 0.2, ..quiet() };
+        let config = SimConfig { stop_latency_s: Seconds::new(0.2), ..quiet() };
         let world = SimWorld::new(Instant::now(), config, WIRING, Vec::new());
         world.command_wheels(WheelCommand::Forward);
         advance(Duration::from_secs(1)).await;
