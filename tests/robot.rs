@@ -125,13 +125,16 @@ async fn a_recording_of_the_run_reads_back() {
     assert!(recording.windows(2).all(|pair| pair[1].seq == pair[0].seq + 1), "gapless, in order");
 }
 
+/// The robot's binary with its console off: every run of it would serve the console on the same
+/// port, so a run still shutting down (or a robot running beside the tests) would fail the next.
+fn robot_process() -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_botronka"));
+    command.env("BOTRONKA__CONSOLE__ENABLED", "false");
+    command
+}
+
 fn botronka(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_botronka"))
-        .args(args)
-        .env_remove("BOTRONKA_CONFIG")
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("botronka runs")
+    robot_process().args(args).env_remove("BOTRONKA_CONFIG").env_remove("RUST_LOG").output().expect("botronka runs")
 }
 
 fn path(name: &str) -> String {
@@ -168,7 +171,7 @@ fn sim_rejects_a_malformed_scenario_naming_the_line() {
 fn console_token_prints_the_token_it_made_once() {
     let dir = tempfile::tempdir().expect("temp dir");
     let token = || {
-        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        let out = robot_process()
             .args(["--config", &path("test.toml"), "console-token"])
             .env("BOTRONKA__PATHS__DATA_DIR", dir.path())
             .output()
@@ -209,7 +212,7 @@ fn check_config_prints_the_merged_config_and_the_files() {
 #[test]
 fn check_config_warns_about_each_missing_model() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let out = robot_process()
         .args(["check-config", "--config", &path("test.toml")])
         .env("BOTRONKA_MODELS", dir.path())
         .output()
@@ -223,7 +226,7 @@ fn check_config_warns_about_each_missing_model() {
 
 #[test]
 fn an_out_of_range_environment_value_exits_78() {
-    let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let out = robot_process()
         .args(["check-config", "--config", &path("test.toml")])
         .env("BOTRONKA__ACTUATION__MOTION__MAX_DRIVE_S", "100")
         .output()
@@ -264,7 +267,7 @@ fn driving_sim_with(
     std::fs::write(&scenario, "duration 30 s\nat 200 ms: command \"move forward for five seconds\" as owner\n")
         .expect("scenario written");
     let config = config.display().to_string();
-    let sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let sim = robot_process()
         .args(["--config", &config, "sim", "--scenario", &scenario.display().to_string()])
         .envs(environment.iter().copied())
         .stdout(std::process::Stdio::null())
@@ -426,7 +429,7 @@ fn safe_stop_lowers_the_pins_whatever_the_configuration() {
     let missing = dir.path().join("missing.toml");
     for (config, code) in [(&broken, 78), (&not_toml, 78), (&missing, 78), (&changed, 0)] {
         botronka_hal::sim::write_pin_file(&gpio, &driving).expect("pins high");
-        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        let out = robot_process()
             .args(["--config", &config.display().to_string(), "safe-stop", "--sim"])
             .env("BOTRONKA__SIM__GPIO_STATE_FILE", &gpio)
             .output()
@@ -554,7 +557,7 @@ fn output_into_a_closed_pipe_ends_quietly() {
         .collect();
     let listed: Vec<(&str, &str)> = people.iter().map(|name| (name.as_str(), "GUEST")).collect();
     std::fs::write(&db, people_file(&listed)).expect("written");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let mut child = robot_process()
         .args(["--config", &path("test.toml"), "people", "--db"])
         .arg(&db)
         .arg("list")
@@ -663,7 +666,7 @@ mod interlock {
 /// `botronka chat --json --no-llm ARGS` on `lines`, with the people database at `people_db`.
 fn chat_as(args: &[&str], people_db: &Path, lines: &str) -> std::process::Output {
     use std::io::Write as _;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let mut child = robot_process()
         .args(["--config", &path("test.toml"), "chat", "--json", "--no-llm"])
         .args(args)
         .env("BOTRONKA__PATHS__PEOPLE_DB", people_db)
@@ -1003,7 +1006,7 @@ mod real_faces {
     fn people(db: &Path, args: &[&str]) -> std::process::Output {
         let models = std::env::var_os("BOTRONKA_MODELS")
             .expect("real engine missing: BOTRONKA_MODELS (cargo xtask test sets it)");
-        Command::new(env!("CARGO_BIN_EXE_botronka"))
+        robot_process()
             .args(["--config", &path("test.toml"), "people", "--db"])
             .arg(db)
             .args(args)
@@ -1170,7 +1173,7 @@ mod real_voice {
             (spoken(dir.path(), "turn.wav", "turn left"), spoken(dir.path(), "wake.wav", "hello, botronka"));
         let three = joined(dir.path(), "three.wav", &[turn.clone(), wake, turn], 1.5, 44_100, 2);
         let models = std::env::var_os("BOTRONKA_MODELS").expect("real engine missing: BOTRONKA_MODELS");
-        let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+        let out = robot_process()
             .args(["--config", &path("test.toml"), "listen", "--json"])
             .arg(&three)
             .arg("/nonexistent/recording.wav")
@@ -1200,7 +1203,7 @@ mod real_voice {
 #[test]
 fn selftest_checks_every_simulated_part_and_passes() {
     let data = tempfile::tempdir().expect("temp dir");
-    let out = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let out = robot_process()
         .args(["--config", &path("test.toml"), "selftest", "--sim", "--motors"])
         .env_remove("RUST_LOG")
         .env("BOTRONKA__PATHS__DATA_DIR", data.path())
@@ -1357,7 +1360,7 @@ fn a_foxglove_client_watches_the_simulator_live() {
     .expect("scenario written");
     let port =
         std::net::TcpListener::bind("127.0.0.1:0").and_then(|free| free.local_addr()).expect("a free port").port();
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_botronka"))
+    let mut sim = robot_process()
         .args(["--config", &path("test.toml"), "sim", "--scenario", &scenario.display().to_string()])
         .env_remove("RUST_LOG")
         .env("BOTRONKA__INTEROP__FOXGLOVE__ENABLED", "true")
