@@ -5,9 +5,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_actuation::{
-    L298nWheels, MotionDevices, MotionRules, MotionSettings, PlanReceiver, StepperSteering, run_motion,
-};
+use botronka_actuation::{MotionDevices, MotionRules, MotionSettings, PlanReceiver, run_motion};
 use botronka_audio::echo::EchoReference;
 use botronka_audio::{
     Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, TurnEnd, Voice, clip_channel,
@@ -22,7 +20,7 @@ use botronka_cognition::llm::{LlamaServer, Llm};
 use botronka_cognition::server::{ServerSettings, ServerSpec, run_llm_server};
 use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
 use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
-use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld, WheelWiring};
+use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld};
 use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
 use botronka_perception::health::{Body, SimBody};
 use botronka_perception::vision::{FaceSource, VisionDevices};
@@ -61,12 +59,6 @@ impl std::fmt::Debug for Devices {
     }
 }
 
-/// How the simulated robot's wheels are wired, from `[actuation.wheels]`.
-pub fn wheel_wiring(settings: &Settings) -> WheelWiring {
-    let pins = &settings.actuation.wheels;
-    WheelWiring { in1: pins.in1, in2: pins.in2, in3: pins.in3, in4: pins.in4 }
-}
-
 /// Every motor pin: the four wheel inputs and the four steering inputs.
 pub fn motor_pins(settings: &Settings) -> [u8; 8] {
     let (w, s) = (&settings.actuation.wheels, &settings.actuation.steering);
@@ -81,27 +73,11 @@ impl Devices {
         let buzzer_world = Arc::clone(world);
         let buzzer_pin = settings.feedback.buzzer.pin;
         let frames = settings.sim.display_dir.clone();
-        let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
+        let (wheels, steering) = (settings.actuation.wheels, settings.actuation.steering.clone());
         let pins = motor_pins(settings);
         Devices {
             motion: Arc::new(move || {
-                let pin = |number| SimPin::new(Arc::clone(&motion_world), number);
-                Ok(MotionDevices {
-                    wheels: Box::new(L298nWheels::new(
-                        pin(wheels.in1),
-                        pin(wheels.in2),
-                        pin(wheels.in3),
-                        pin(wheels.in4),
-                    )?),
-                    steering: Box::new(StepperSteering::new(
-                        pin(steering.ia1),
-                        pin(steering.ia2),
-                        pin(steering.ib1),
-                        pin(steering.ib2),
-                        steering.invert,
-                        steering.steps_per_90,
-                    )?),
-                })
+                MotionDevices::wired(&wheels, &steering, |number| Ok(SimPin::new(Arc::clone(&motion_world), number)))
             }),
             range_finder: Arc::new(move || {
                 Ok(Box::new(SimRangeFinder::new(Arc::clone(&range_world))) as Box<dyn RangeFinder>)
@@ -139,7 +115,7 @@ impl Devices {
         let output = move |number: u8| -> Result<rppal::gpio::OutputPin, HalError> {
             Ok(rppal::gpio::Gpio::new().map_err(gpio_error)?.get(number).map_err(gpio_error)?.into_output_low())
         };
-        let (wheels, steering) = (settings.actuation.wheels.clone(), settings.actuation.steering.clone());
+        let (wheels, steering) = (settings.actuation.wheels, settings.actuation.steering.clone());
         let dry_run = settings.actuation.motion.dry_run;
         let range = settings.perception.range.clone();
         let display = settings.feedback.display.clone();
@@ -150,22 +126,7 @@ impl Devices {
                 if dry_run {
                     return Ok(MotionDevices { wheels: Box::new(DryRun), steering: Box::new(DryRun) });
                 }
-                Ok(MotionDevices {
-                    wheels: Box::new(L298nWheels::new(
-                        output(wheels.in1)?,
-                        output(wheels.in2)?,
-                        output(wheels.in3)?,
-                        output(wheels.in4)?,
-                    )?),
-                    steering: Box::new(StepperSteering::new(
-                        output(steering.ia1)?,
-                        output(steering.ia2)?,
-                        output(steering.ib1)?,
-                        output(steering.ib2)?,
-                        steering.invert,
-                        steering.steps_per_90,
-                    )?),
-                })
+                MotionDevices::wired(&wheels, &steering, output)
             }),
             range_finder: Arc::new(move || {
                 let sensor = HcSr04::open(&range)
@@ -577,7 +538,7 @@ mod tests {
         let world = Arc::new(SimWorld::new(
             tokio::time::Instant::now(),
             SimConfig::default(),
-            wheel_wiring(settings),
+            settings.actuation.wheels,
             Vec::new(),
         ));
         let faces = Arc::new(botronka_perception::sim_faces::WorldFaces::new(Arc::clone(&world)));

@@ -223,7 +223,7 @@ fn sim_devices(settings: &Settings) -> anyhow::Result<Devices> {
     let world = Arc::new(SimWorld::new(
         tokio::time::Instant::now(),
         settings.sim.clone(),
-        crate::app::wheel_wiring(settings),
+        settings.actuation.wheels,
         Vec::new(),
     ));
     let faces = Arc::new(botronka_perception::sim_faces::WorldFaces::new(Arc::clone(&world)));

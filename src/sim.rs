@@ -27,7 +27,7 @@ use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
 
-use crate::app::{Channels, Devices, children, initial_state, wheel_wiring};
+use crate::app::{Channels, Devices, children, initial_state};
 use crate::settings::Settings;
 use crate::supervisor::{Exit, Supervisor};
 
@@ -66,7 +66,7 @@ pub async fn run_refitted(
     let world = Arc::new(SimWorld::new(
         bus.started(),
         settings.sim.clone(),
-        wheel_wiring(&settings),
+        settings.actuation.wheels,
         scenario.timeline.clone(),
     ));
     let faces: Arc<dyn FaceSource> = match engine {

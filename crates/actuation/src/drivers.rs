@@ -1,8 +1,25 @@
 //! Motor drivers, generic over `embedded-hal` output pins: rppal's on the robot, the `SimWorld`'s in
 //! the simulator, `embedded-hal-mock`'s in the truth-table tests.
 
-use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, Wheels};
+use botronka_hal::{HalError, SteerSide, Steering, WheelCommand, WheelPins, Wheels};
 use embedded_hal::digital::{OutputPin, PinState};
+
+use crate::{MotionDevices, SteeringConfig};
+
+impl MotionDevices {
+    /// The L298N on `wheels` and the stepper on `steering`'s pins, each opened by `pin`: the one
+    /// wiring of the motors, on the robot's GPIO and on the simulated world's alike.
+    pub fn wired<P: OutputPin + Send + 'static>(
+        wheels: &WheelPins,
+        steering: &SteeringConfig,
+        mut pin: impl FnMut(u8) -> Result<P, HalError>,
+    ) -> Result<MotionDevices, HalError> {
+        let wheels = L298nWheels::new(pin(wheels.in1)?, pin(wheels.in2)?, pin(wheels.in3)?, pin(wheels.in4)?)?;
+        let (ia1, ia2, ib1, ib2) = (pin(steering.ia1)?, pin(steering.ia2)?, pin(steering.ib1)?, pin(steering.ib2)?);
+        let steering = StepperSteering::new(ia1, ia2, ib1, ib2, steering.invert, steering.steps_per_90)?;
+        Ok(MotionDevices { wheels: Box::new(wheels), steering: Box::new(steering) })
+    }
+}
 
 /// An L298N dual H-bridge driving the left (IN1/IN2) and right (IN3/IN4) wheels at full speed:
 /// ENA/ENB are tied high, so the four inputs only choose a direction.

@@ -39,7 +39,7 @@
 #![deny(clippy::unwrap_used)]
 
 use botronka_bus::config::{Checker, Seconds, Validate};
-use botronka_hal::{HalError, WheelCommand, Wheels};
+use botronka_hal::{HalError, WheelCommand, WheelPins, Wheels};
 use serde::{Deserialize, Serialize};
 
 mod core;
@@ -57,17 +57,6 @@ pub struct ActuationConfig {
     pub wheels: WheelPins,
     pub steering: SteeringConfig,
     pub motion: MotionConfig,
-}
-
-/// `[actuation.wheels]`: the L298N's input pins; ENA/ENB are tied high, so the wheels run at full
-/// speed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WheelPins {
-    pub in1: u8,
-    pub in2: u8,
-    pub in3: u8,
-    pub in4: u8,
 }
 
 /// `[actuation.steering]`: two L9110S boards driven as one bipolar stepper.
@@ -116,24 +105,9 @@ impl Validate for ActuationConfig {
     }
 }
 
-fn distinct_pins(check: &mut Checker, pins: &[(&str, u8)]) {
-    for (index, &(key, pin)) in pins.iter().enumerate() {
-        check.range(key, pin, 0..=27);
-        if let Some((other, _)) = pins[..index].iter().find(|(_, earlier)| *earlier == pin) {
-            check.reject(key, format!("{pin} is also {other}: expected a pin of its own"));
-        }
-    }
-}
-
-impl Validate for WheelPins {
-    fn validate(&self, check: &mut Checker) {
-        distinct_pins(check, &[("in1", self.in1), ("in2", self.in2), ("in3", self.in3), ("in4", self.in4)]);
-    }
-}
-
 impl Validate for SteeringConfig {
     fn validate(&self, check: &mut Checker) {
-        distinct_pins(check, &[("ia1", self.ia1), ("ia2", self.ia2), ("ib1", self.ib1), ("ib2", self.ib2)]);
+        check.distinct_pins(&[("ia1", self.ia1), ("ia2", self.ia2), ("ib1", self.ib1), ("ib2", self.ib2)]);
         check.range("steps_per_90", self.steps_per_90, 1..=2000);
         check.seconds("step_delay_s", self.step_delay_s, 0.001..=0.1);
         check.seconds("release_after_s", self.release_after_s, 0.0..=60.0);

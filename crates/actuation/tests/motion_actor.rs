@@ -11,13 +11,14 @@ use botronka_bus::motion::{Grammar, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust, TurnId};
 use botronka_hal::WheelCommand;
-use botronka_hal::sim::{SimConfig, SimPin, SimWorld, WheelWiring};
+use botronka_hal::WheelPins;
+use botronka_hal::sim::{SimConfig, SimPin, SimWorld};
 use botronka_testkit::test_bus;
 use tokio::time::{Instant, advance, sleep};
 use tokio_util::sync::CancellationToken;
 
 const MS: fn(u64) -> Duration = Duration::from_millis;
-const WIRING: WheelWiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+const WIRING: WheelPins = WheelPins { in1: 5, in2: 6, in3: 13, in4: 19 };
 
 fn settings() -> MotionSettings {
     MotionSettings {

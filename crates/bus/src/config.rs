@@ -184,6 +184,16 @@ impl Checker {
         self.range(key, value.as_secs_f64(), allowed);
     }
 
+    /// Records an issue for each key whose pin is no BCM GPIO (0–27) or is also an earlier key's.
+    pub fn distinct_pins(&mut self, pins: &[(&str, u8)]) {
+        for (index, &(key, pin)) in pins.iter().enumerate() {
+            self.range(key, pin, 0..=27);
+            if let Some((other, _)) = pins[..index].iter().find(|(_, earlier)| *earlier == pin) {
+                self.reject(key, format!("{pin} is also {other}: expected a pin of its own"));
+            }
+        }
+    }
+
     /// Rejects the key with `problem` unless `ok`.
     pub fn require(&mut self, key: &str, ok: bool, problem: impl FnOnce() -> String) {
         if !ok {

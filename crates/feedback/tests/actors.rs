@@ -8,7 +8,8 @@ use botronka_bus::motion::MotionAction;
 use botronka_bus::{ActorContext, BeepPattern, Emotion, Event, RangeReading, RefusalKind, Source, Trust};
 use botronka_feedback::{BuzzerConfig, DisplayConfig, GpioBuzzer, run_buzzer, run_display};
 use botronka_hal::SimDisplay;
-use botronka_hal::sim::{SimConfig, SimPin, SimWorld, WheelWiring};
+use botronka_hal::WheelPins;
+use botronka_hal::sim::{SimConfig, SimPin, SimWorld};
 use botronka_testkit::test_bus;
 use tokio::time::sleep;
 use tokio_util::sync::CancellationToken;
@@ -121,7 +122,7 @@ async fn buzzer_patterns_play_on_their_own_time_and_mute_while_they_sound() {
     let world = Arc::new(SimWorld::new(
         bus.started(),
         SimConfig::default(),
-        WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 },
+        WheelPins { in1: 5, in2: 6, in3: 13, in4: 19 },
         Vec::new(),
     ));
     let buzzer = GpioBuzzer::new(SimPin::new(Arc::clone(&world), 17)).expect("buzzer");
@@ -152,7 +153,7 @@ async fn the_too_close_warning_sounds_once_per_approach() {
     let world = Arc::new(SimWorld::new(
         bus.started(),
         SimConfig::default(),
-        WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 },
+        WheelPins { in1: 5, in2: 6, in3: 13, in4: 19 },
         Vec::new(),
     ));
     let buzzer = GpioBuzzer::new(SimPin::new(Arc::clone(&world), 17)).expect("buzzer");

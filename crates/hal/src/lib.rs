@@ -26,7 +26,7 @@ mod wheels;
 
 pub use display::{Buzzer, Display, FRAME_HEIGHT, FRAME_WIDTH, Frame, SimDisplay};
 pub use range::{RangeFinder, RangeSample};
-pub use wheels::{SteerSide, Steering, WheelCommand, Wheels};
+pub use wheels::{SteerSide, Steering, WheelCommand, WheelPins, Wheels};
 
 /// A device could not do what it was asked.
 #[derive(Debug, thiserror::Error)]

@@ -1,6 +1,25 @@
 use serde::{Deserialize, Serialize};
 
+use botronka_bus::config::{Checker, Validate};
+
 use crate::HalError;
+
+/// `[actuation.wheels]`: the GPIO pins of the L298N's inputs IN1–IN4, read by the real driver and
+/// by the simulated world alike; ENA/ENB are tied high, so the wheels run at full speed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelPins {
+    pub in1: u8,
+    pub in2: u8,
+    pub in3: u8,
+    pub in4: u8,
+}
+
+impl Validate for WheelPins {
+    fn validate(&self, check: &mut Checker) {
+        check.distinct_pins(&[("in1", self.in1), ("in2", self.in2), ("in3", self.in3), ("in4", self.in4)]);
+    }
+}
 
 /// What the drive wheels do: a direction only, since they have no speed control (they always run
 /// at full speed).

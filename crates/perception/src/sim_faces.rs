@@ -174,7 +174,8 @@ impl crate::camera::Camera for PhotoCamera {
 mod tests {
     use std::time::Duration;
 
-    use botronka_hal::sim::{SimConfig, Step, WheelWiring, WorldChange};
+    use botronka_hal::WheelPins;
+    use botronka_hal::sim::{SimConfig, Step, WorldChange};
 
     use super::*;
     use crate::camera::Camera;
@@ -191,7 +192,7 @@ mod tests {
             step(0, WorldChange::PersonAppears { name: "bob".into() }),
             step(0, WorldChange::PersonAppears { name: "nophoto".into() }),
         ];
-        let wiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+        let wiring = WheelPins { in1: 5, in2: 6, in3: 13, in4: 19 };
         let world = Arc::new(SimWorld::new(tokio::time::Instant::now(), SimConfig::default(), wiring, timeline));
         let camera = PhotoCamera::new(world, fixtures.path().to_owned(), (640, 480));
         let frame = camera.frame().expect("a frame");

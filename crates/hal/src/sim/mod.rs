@@ -7,9 +7,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 pub use scenario::{ActorFact, Check, Expectation, Scenario, ScenarioError, Step, When, WorldChange};
-pub use world::{
-    Pose, RoomConfig, SimAudio, SimCamera, SimConfig, SimWorld, WheelWiring, read_pin_file, write_pin_file,
-};
+pub use world::{Pose, RoomConfig, SimAudio, SimCamera, SimConfig, SimWorld, read_pin_file, write_pin_file};
 
 use crate::{RangeFinder, RangeSample};
 

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use tokio::time::Instant;
 
 use crate::sim::scenario::{Step, WorldChange};
-use crate::wheels::WheelCommand;
+use crate::wheels::{WheelCommand, WheelPins};
 
 /// Physical parameters of the simulated robot and its sensor (`[sim]` in the config).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -209,22 +209,13 @@ impl Obstacle {
 /// The shortest distance an ultrasonic sensor reports.
 const MIN_RANGE_CM: f32 = 2.0;
 
-/// The L298N inputs of the simulated robot: which GPIO pins drive the wheels (IN1–IN4).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct WheelWiring {
-    pub in1: u8,
-    pub in2: u8,
-    pub in3: u8,
-    pub in4: u8,
-}
-
 /// The simulated world shared by the simulated devices.
 #[derive(Debug)]
 pub struct SimWorld {
     started: Instant,
     config: SimConfig,
     timeline: Vec<Step>,
-    wiring: WheelWiring,
+    wiring: WheelPins,
     /// Wheel commands in time order, as (time since start, command).
     wheel_log: Mutex<Vec<(Duration, WheelCommand)>>,
     /// Levels of the GPIO pins that have been driven.
@@ -236,7 +227,7 @@ pub struct SimWorld {
 impl SimWorld {
     /// A world whose clock starts at `started` (the bus's start), whose wheels are wired as `wiring`,
     /// and which follows `timeline`.
-    pub fn new(started: Instant, config: SimConfig, wiring: WheelWiring, timeline: Vec<Step>) -> SimWorld {
+    pub fn new(started: Instant, config: SimConfig, wiring: WheelPins, timeline: Vec<Step>) -> SimWorld {
         SimWorld {
             started,
             config,
@@ -264,7 +255,7 @@ impl SimWorld {
             pins.clone()
         };
         self.pin_log.lock().unwrap_or_else(PoisonError::into_inner).push((self.now(), pin, high));
-        let WheelWiring { in1, in2, in3, in4 } = self.wiring;
+        let WheelPins { in1, in2, in3, in4 } = self.wiring;
         if [in1, in2, in3, in4].contains(&pin) {
             let level = |pin| levels.get(&pin).copied().unwrap_or(false);
             let command = wheels_from_inputs(side(level(in1), level(in2)), side(level(in3), level(in4)));
@@ -489,7 +480,7 @@ mod tests {
     use super::*;
     use tokio::time::advance;
 
-    const WIRING: WheelWiring = WheelWiring { in1: 5, in2: 6, in3: 13, in4: 19 };
+    const WIRING: WheelPins = WheelPins { in1: 5, in2: 6, in3: 13, in4: 19 };
 
     fn quiet() -> SimConfig {
         SimConfig {
