@@ -126,7 +126,7 @@ pub struct RuntimeState {
     pub faces_in_view: usize,
     /// The lowest trust among those faces (UNKNOWN during the presence hold).
     pub lowest_trust: Trust,
-    /// Who was in view since when, changes only, the newest last, for [`IN_VIEW_KEPT`].
+    /// Who was in view since when, changes only, the newest last, for `IN_VIEW_KEPT` (a minute).
     pub in_view_since: VecDeque<(Duration, InView)>,
     /// Who each recent utterance was heard from, the newest last.
     pub heard: VecDeque<(TurnId, InView)>,
