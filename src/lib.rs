@@ -5,13 +5,11 @@
 
 pub mod app;
 pub mod cli;
-pub mod listen_cli;
+mod commands;
 pub mod logging;
 pub mod output;
 pub mod parts;
-pub mod people_cli;
 pub mod replay;
-pub mod selftest;
 pub mod settings;
 pub mod sim;
 pub mod soak;

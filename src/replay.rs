@@ -16,8 +16,6 @@
 //! `SLACK` before or after the recorded one.
 
 use std::fmt::Write as _;
-use std::path::Path;
-use std::process::ExitCode;
 use std::time::Duration;
 
 use botronka_actuation::{Input, MotionCore, Output};
@@ -362,12 +360,4 @@ impl Emotions {
             self.shown.push((now, emotion));
         }
     }
-}
-
-/// `botronka replay FILE`.
-pub fn main(settings: &Settings, file: &Path) -> anyhow::Result<ExitCode> {
-    let recording = botronka_bus::read_recording(file)?;
-    let report = replay(settings, &recording);
-    crate::output::print_stdout(&report.render());
-    Ok(if report.divergence.is_none() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
