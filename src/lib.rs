@@ -1,7 +1,8 @@
 //! The `botronka` binary's library: settings, supervisor, wiring, simulator and command line.
 //!
 //! `main.rs` only calls [`cli::main`]; everything else lives here so the integration tests in
-//! `tests/` can drive the same code.
+//! `tests/` can drive the same code (the subcommands' bodies, private in `commands`, through the
+//! binary).
 
 pub mod app;
 pub mod cli;

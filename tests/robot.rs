@@ -649,8 +649,8 @@ mod interlock {
             let (closest, settings, drove_when_it_could) = approach(cm_per_s, distance_cm, obstacle_cm_per_s, command_at_ms, drive_s);
             prop_assert!(drove_when_it_could, "the robot refused to drive with room ahead");
             let motion = &settings.actuation.motion;
-            let bound = motion.stop_distance_cm
-                - motion.cm_per_s * (settings.perception.range.sensor_period_s.as_secs_f64() + settings.sim.stop_latency_s.as_secs_f64());
+            let blind = settings.perception.range.sensor_period_s.duration() + settings.sim.stop_latency_s.duration();
+            let bound = motion.stop_distance_cm - motion.cm_per_s * blind.as_secs_f64();
             prop_assert!(f64::from(closest) >= bound, "closest {closest:.2} cm < bound {bound:.2} cm");
         }
     }

@@ -242,6 +242,7 @@ async fn robot(settings: &Settings, motors: bool) -> anyhow::Result<Vec<Check>> 
 }
 
 /// Every model file a part needs is there and readable; a failure names each missing file.
+#[cfg(feature = "rpi")]
 pub fn models(settings: &Settings) -> Result<String, String> {
     let missing = crate::parts::missing_parts(settings);
     if missing.is_empty() {

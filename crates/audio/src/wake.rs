@@ -46,9 +46,10 @@ pub struct WakeRules {
 }
 
 impl WakeRules {
-    /// The rules `[audio.wake]` describes.
+    /// The rules `[audio.wake]` describes; the names in lower case, as transcripts are judged.
     pub fn from_config(wake: &crate::WakeConfig) -> WakeRules {
-        WakeRules { names: wake.names.clone(), name_similarity: wake.name_similarity }
+        let names = wake.names.iter().map(|name| name.trim().to_lowercase()).collect();
+        WakeRules { names, name_similarity: wake.name_similarity }
     }
 
     /// Whether `word` is one of the names, heard well enough.
@@ -100,6 +101,24 @@ mod tests {
             let ratio = similarity(word, "botronka").max(similarity(word, "biedronka"));
             assert!((ratio - expected).abs() < 0.001, "{word}: {ratio} vs {expected}");
         }
+    }
+
+    #[test]
+    fn a_name_configured_in_capitals_is_heard_in_any_case() {
+        use botronka_bus::config::Seconds;
+        let wake = crate::WakeConfig {
+            enabled: true,
+            poll_s: Seconds::new(0.25),
+            min_open_s: Seconds::new(1.1),
+            max_record_s: Seconds::new(2.2),
+            window_s: Seconds::new(12.0),
+            candidate_max_age_s: Seconds::new(4.0),
+            names: vec!["Rex".into()],
+            name_similarity: 0.74,
+        };
+        let rules = WakeRules::from_config(&wake);
+        assert!(rules.is_wake_phrase("Hello, Rex."));
+        assert!(rules.is_wake_phrase("hey REX"));
     }
 
     #[test]

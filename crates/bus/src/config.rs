@@ -83,9 +83,13 @@ impl TryFrom<f64> for Seconds {
     type Error = String;
 
     fn try_from(seconds: f64) -> Result<Seconds, String> {
-        Duration::try_from_secs_f64(seconds)
-            .map(Seconds)
-            .map_err(|_| format!("{seconds} is not a time: expected a number of seconds, 0 or more"))
+        Duration::try_from_secs_f64(seconds).map(Seconds).map_err(|_| {
+            if seconds > 0.0 {
+                format!("{seconds} is too long a time: expected a number of seconds no larger than {}", u64::MAX)
+            } else {
+                format!("{seconds} is not a time: expected a number of seconds, 0 or more")
+            }
+        })
     }
 }
 
@@ -245,6 +249,8 @@ mod tests {
         let error = read(r#"{"poll_s": -1.5}"#).expect_err("negative").to_string();
         assert!(error.contains("-1.5 is not a time: expected a number of seconds, 0 or more"), "{error}");
         assert!(read(r#"{"poll_s": "soon"}"#).is_err(), "words are no time");
+        let error = read(r#"{"poll_s": 1e20}"#).expect_err("too long").to_string();
+        assert!(error.contains("is too long a time: expected a number of seconds no larger than"), "{error}");
         assert_eq!(wait.poll_s.to_string(), "0.25");
         assert_eq!((Seconds::new(-2.0), Seconds::new(f64::NAN)), (Seconds::default(), Seconds::default()));
         assert_eq!(Seconds::new(f64::INFINITY).duration(), Duration::MAX);

@@ -50,7 +50,7 @@ pub enum AdminIntent {
     No,
 }
 
-/// Leading words that do not change the request (the robot's names neither, wherever they stand).
+/// Leading words that do not change the request (nor do the robot's names, at the start or the end).
 const POLITE: &[&str] = &["please", "hey", "hi", "hello", "ok", "okay", "so", "now", "well"];
 
 /// Recognises an administration request; `None` for anything else.
