@@ -122,6 +122,23 @@ pub struct WakeConfig {
     pub name_similarity: f64,
 }
 
+#[cfg(test)]
+impl WakeConfig {
+    /// The shipped `[audio.wake]` values, answering to `names`.
+    pub(crate) fn shipped_with_names(names: &[&str]) -> WakeConfig {
+        WakeConfig {
+            enabled: true,
+            poll_s: Seconds::new(0.25),
+            min_open_s: Seconds::new(1.1),
+            max_record_s: Seconds::new(2.2),
+            window_s: Seconds::new(12.0),
+            candidate_max_age_s: Seconds::new(4.0),
+            names: names.iter().map(|name| (*name).to_owned()).collect(),
+            name_similarity: 0.74,
+        }
+    }
+}
+
 /// `[audio.stt]`: speech to text (whisper.cpp).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -339,16 +339,7 @@ mod tests {
         let limits = Limits::normal(&vad());
         assert_eq!((limits.frame_samples, limits.pre_roll, limits.hangover, limits.min_speech), (480, 6, 23, 8));
         assert_eq!((limits.min_open, limits.max_frames), (67, 167));
-        let wake = WakeConfig {
-            enabled: true,
-            poll_s: Seconds::new(0.25),
-            min_open_s: Seconds::new(1.1),
-            max_record_s: Seconds::new(2.2),
-            window_s: Seconds::new(12.0),
-            candidate_max_age_s: Seconds::new(4.0),
-            names: vec!["botronka".into()],
-            name_similarity: 0.74,
-        };
+        let wake = WakeConfig::shipped_with_names(&["botronka"]);
         let probe = Limits::wake_probe(&vad(), &wake);
         assert_eq!((probe.min_open, probe.max_frames), (37, 74));
     }

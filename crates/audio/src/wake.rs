@@ -105,18 +105,7 @@ mod tests {
 
     #[test]
     fn a_name_configured_in_capitals_is_heard_in_any_case() {
-        use botronka_bus::config::Seconds;
-        let wake = crate::WakeConfig {
-            enabled: true,
-            poll_s: Seconds::new(0.25),
-            min_open_s: Seconds::new(1.1),
-            max_record_s: Seconds::new(2.2),
-            window_s: Seconds::new(12.0),
-            candidate_max_age_s: Seconds::new(4.0),
-            names: vec!["Rex".into()],
-            name_similarity: 0.74,
-        };
-        let rules = WakeRules::from_config(&wake);
+        let rules = WakeRules::from_config(&crate::WakeConfig::shipped_with_names(&["Rex"]));
         assert!(rules.is_wake_phrase("Hello, Rex."));
         assert!(rules.is_wake_phrase("hey REX"));
     }
