@@ -25,7 +25,7 @@ use botronka_hal::sim::Scenario;
 use criterion::{Criterion, criterion_group, criterion_main};
 use tokio_util::sync::CancellationToken;
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/integration/common.rs"]
 mod common;
 
 /// `cargo bench` measures; under `cargo test` (the real-engine phase) one round of ours and the
@@ -73,7 +73,7 @@ fn the_originals(mut settings: Settings) -> Settings {
 
 /// The original's whisper (the f16 model, loaded per utterance) and voice (a Piper process per
 /// phrase, its cache kept between runs as the original's /tmp cache was).
-fn refit_the_originals(settings: &Settings) -> impl FnOnce(&mut botronka::app::Devices) + use<> {
+fn refit_the_originals(settings: &Settings) -> impl FnOnce(&mut botronka::devices::Devices) + use<> {
     let stt = SttSettings::from_config(&settings.audio.stt);
     let model = settings.paths.models_dir.join("ggml-tiny.en.bin");
     let piper =

@@ -1,226 +1,35 @@
 //! Wiring: the supervised children of the registry (`botronka_bus::CHILDREN`; the console and the
-//! live view only when enabled), built from the settings and a set of devices.
+//! live view only when enabled), built from the settings and a set of [`Devices`], and the robot
+//! they make, started and stopped the same way by `botronka run` and `botronka sim`
+//! ([`start_robot`]).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use botronka_actuation::{MotionDevices, MotionRules, MotionSettings, PlanReceiver, run_motion};
+use botronka_actuation::{MotionRules, MotionSettings, PlanReceiver, run_motion};
 use botronka_audio::echo::EchoReference;
 use botronka_audio::{
-    Clip, ClipInbox, HearingSettings, LoadTranscriber, Microphone, Playback, SimVoice, TurnEnd, Voice, clip_channel,
-    run_audio_io, run_stt, run_tts,
+    Clip, ClipInbox, HearingSettings, Playback, TurnEnd, clip_channel, run_audio_io, run_stt, run_tts,
 };
 use botronka_bus::motion::Grammar;
 use botronka_bus::people::{PeopleDesk, PeopleJobs};
 use botronka_bus::policy::MotionPolicy;
 use botronka_bus::record::channels::{CameraSnapshot, Feeds};
-use botronka_bus::{ActorContext, BeepPattern, RuntimeState, Source, StateLimits};
+use botronka_bus::{ActorContext, BeepPattern, Bus, Event, Recorder, RuntimeState, Source, StateLimits};
 use botronka_cognition::llm::{LlamaServer, Llm};
 use botronka_cognition::server::{ServerSettings, ServerSpec, run_llm_server};
 use botronka_cognition::{AgentRules, AgentSettings, PeopleRules, run_agent};
-use botronka_feedback::{GpioBuzzer, run_buzzer, run_display};
-use botronka_hal::sim::{SimPin, SimRangeFinder, SimWorld};
-use botronka_hal::{Buzzer, Display, HalError, RangeFinder, SimDisplay};
-use botronka_perception::health::{Body, SimBody};
-use botronka_perception::vision::{FaceSource, VisionDevices};
+use botronka_feedback::{run_buzzer, run_display};
+use botronka_perception::vision::VisionDevices;
 use botronka_perception::{health, range, vision};
+use tokio::task::JoinHandle;
+use tokio_util::sync::CancellationToken;
 
+use crate::devices::{Devices, Open};
+use crate::parts::MissingFile;
 use crate::settings::Settings;
-use crate::supervisor::{ChildError, ChildSpec, SafeStop};
-
-/// Opens a device afresh; called again whenever its child restarts.
-pub type Open<T> = Arc<dyn Fn() -> Result<T, HalError> + Send + Sync>;
-
-/// The hardware (or its simulation) the children drive.
-#[derive(Clone)]
-pub struct Devices {
-    pub motion: Open<MotionDevices>,
-    pub range_finder: Open<Box<dyn RangeFinder>>,
-    pub display: Open<Box<dyn Display>>,
-    pub buzzer: Open<Box<dyn Buzzer>>,
-    /// The camera and face engine; `None` where this build has none.
-    pub faces: Option<Arc<dyn FaceSource>>,
-    /// Speech synthesis and the speaker; `None` where this build has none.
-    pub voice: Option<Arc<dyn Voice>>,
-    /// The microphone and the speech recogniser; `None` where this build has none (the
-    /// simulator's text hearing hands transcripts to the agent directly).
-    pub microphone: Option<Arc<dyn Microphone>>,
-    pub transcriber: Option<LoadTranscriber>,
-    /// Power, temperature, disk and memory readings.
-    pub body: Arc<dyn Body>,
-    /// Sets every motor pin low by the shortest path (escalation, `safe-stop`).
-    pub safe_stop: SafeStop,
-}
-
-impl std::fmt::Debug for Devices {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Devices").finish_non_exhaustive()
-    }
-}
-
-/// Every motor pin: the four wheel inputs and the four steering inputs.
-pub fn motor_pins(settings: &Settings) -> [u8; 8] {
-    let (w, s) = (&settings.actuation.wheels, &settings.actuation.steering);
-    [w.in1, w.in2, w.in3, w.in4, s.ia1, s.ia2, s.ib1, s.ib2]
-}
-
-impl Devices {
-    /// The real motor drivers on pins of the simulated world, the simulated range finder, and
-    /// `faces`, the simulated camera (see `sim::camera`).
-    pub fn simulated(settings: &Settings, world: &Arc<SimWorld>, faces: Arc<dyn FaceSource>) -> Devices {
-        let (motion_world, range_world, stop_world) = (Arc::clone(world), Arc::clone(world), Arc::clone(world));
-        let buzzer_world = Arc::clone(world);
-        let buzzer_pin = settings.feedback.buzzer.pin;
-        let frames = settings.sim.display_dir.clone();
-        let (wheels, steering) = (settings.actuation.wheels, settings.actuation.steering.clone());
-        let pins = motor_pins(settings);
-        Devices {
-            motion: Arc::new(move || {
-                MotionDevices::wired(&wheels, &steering, |number| Ok(SimPin::new(Arc::clone(&motion_world), number)))
-            }),
-            range_finder: Arc::new(move || {
-                Ok(Box::new(SimRangeFinder::new(Arc::clone(&range_world))) as Box<dyn RangeFinder>)
-            }),
-            display: Arc::new(move || Ok(Box::new(SimDisplay::new(frames.clone())) as Box<dyn Display>)),
-            buzzer: Arc::new(move || {
-                Ok(Box::new(GpioBuzzer::new(SimPin::new(Arc::clone(&buzzer_world), buzzer_pin))?) as Box<dyn Buzzer>)
-            }),
-            faces: Some(faces),
-            voice: Some(Arc::new(SimVoice::default())),
-            microphone: None,
-            transcriber: None,
-            body: Arc::new(SimBody),
-            safe_stop: Arc::new(move || {
-                for pin in pins {
-                    stop_world.set_pin(pin, false);
-                }
-            }),
-        }
-    }
-}
-
-#[cfg(feature = "rpi")]
-impl Devices {
-    /// The robot's real parts: L298N and stepper on rppal pins, HC-SR04, SSD1306 on I2C, GPIO buzzer,
-    /// the Pi camera, the sound card (cpal), whisper and Piper.
-    /// With `actuation.motion.dry_run` the motors are only logged.
-    pub fn robot(settings: &Settings) -> Devices {
-        use botronka_audio::sound_card::CpalMicrophone;
-        use botronka_audio::voice::SpeakingVoice;
-        use botronka_feedback::Ssd1306Panel;
-        use botronka_perception::hc_sr04::HcSr04;
-
-        let gpio_error = |error: rppal::gpio::Error| HalError::Device { device: "GPIO", reason: error.to_string() };
-        let output = move |number: u8| -> Result<rppal::gpio::OutputPin, HalError> {
-            Ok(rppal::gpio::Gpio::new().map_err(gpio_error)?.get(number).map_err(gpio_error)?.into_output_low())
-        };
-        let (wheels, steering) = (settings.actuation.wheels, settings.actuation.steering.clone());
-        let dry_run = settings.actuation.motion.dry_run;
-        let range = settings.perception.range.clone();
-        let display = settings.feedback.display.clone();
-        let buzzer_pin = settings.feedback.buzzer.pin;
-        let pins = motor_pins(settings);
-        Devices {
-            motion: Arc::new(move || {
-                if dry_run {
-                    return Ok(MotionDevices { wheels: Box::new(DryRun), steering: Box::new(DryRun) });
-                }
-                MotionDevices::wired(&wheels, &steering, output)
-            }),
-            range_finder: Arc::new(move || {
-                let sensor = HcSr04::open(&range)
-                    .map_err(|error| HalError::Device { device: "HC-SR04", reason: error.to_string() })?;
-                Ok(Box::new(sensor) as Box<dyn RangeFinder>)
-            }),
-            display: Arc::new(move || {
-                Ok(Box::new(Ssd1306Panel::open(display.i2c_bus, display.address)?) as Box<dyn Display>)
-            }),
-            buzzer: Arc::new(move || Ok(Box::new(GpioBuzzer::new(output(buzzer_pin)?)?) as Box<dyn Buzzer>)),
-            faces: robot_faces(settings),
-            voice: Some(Arc::new(SpeakingVoice::from_config(
-                &settings.audio.tts,
-                &settings.paths,
-                botronka_audio::voice::player(&settings.audio.tts),
-            ))),
-            microphone: Some(Arc::new(CpalMicrophone { device: settings.audio.capture.device.clone() })),
-            body: Arc::new(botronka_perception::health::PiBody { data_dir: settings.paths.data_dir.clone() }),
-            transcriber: Some(botronka_audio::resident_whisper(&settings.audio, &settings.paths.models_dir)),
-            safe_stop: Arc::new(move || {
-                if let Err(error) = lower_motor_pins(&pins) {
-                    tracing::error!(%error, "safe stop could not lower the motor pins");
-                }
-            }),
-        }
-    }
-}
-
-/// The Pi camera and the face engine; without their models nobody is ever in view (motion stays
-/// locked) and the reason is logged.
-#[cfg(feature = "rpi")]
-fn robot_faces(settings: &Settings) -> Option<Arc<dyn FaceSource>> {
-    use botronka_perception::camera::{CameraFaces, PipeCamera};
-    use botronka_perception::face::FaceEngine;
-
-    let vision = &settings.perception.vision;
-    match FaceEngine::from_config(vision, &settings.paths) {
-        Ok(engine) => {
-            let camera = PipeCamera::rpicam(vision.width, vision.height, vision.detect_fps);
-            Some(Arc::new(CameraFaces::new(Box::new(camera), Arc::new(engine))))
-        }
-        Err(error) => {
-            tracing::error!(%error, "no face engine: nobody will be recognised");
-            None
-        }
-    }
-}
-
-/// Motors that only log what they are told (`actuation.motion.dry_run`, for bench testing).
-#[cfg(feature = "rpi")]
-struct DryRun;
-
-#[cfg(feature = "rpi")]
-impl botronka_hal::Wheels for DryRun {
-    fn drive(&mut self, command: botronka_hal::WheelCommand) -> Result<(), HalError> {
-        tracing::info!(?command, "dry run: wheels");
-        Ok(())
-    }
-}
-
-#[cfg(feature = "rpi")]
-impl botronka_hal::Steering for DryRun {
-    fn step_towards(&mut self, side: botronka_hal::SteerSide) -> Result<bool, HalError> {
-        tracing::debug!(?side, "dry run: steering");
-        Ok(false)
-    }
-
-    fn release(&mut self) -> Result<(), HalError> {
-        Ok(())
-    }
-}
-
-/// Sets the motor pins low on the real GPIO and leaves them so when the process exits.
-#[cfg(feature = "rpi")]
-pub fn lower_motor_pins(pins: &[u8]) -> anyhow::Result<()> {
-    use anyhow::Context as _;
-    let gpio = rppal::gpio::Gpio::new().context("cannot open the GPIO")?;
-    // Every pin is tried: one that cannot be claimed must not leave the others driving.
-    let mut failed = Vec::new();
-    for &number in pins {
-        match gpio.get(number) {
-            Ok(pin) => pin.into_output_low().set_reset_on_drop(false),
-            Err(error) => failed.push(format!("GPIO {number}: {error}")),
-        }
-    }
-    anyhow::ensure!(failed.is_empty(), "could not lower {}", failed.join("; "));
-    Ok(())
-}
-
-/// Without the `rpi` feature there are no real pins to lower.
-#[cfg(not(feature = "rpi"))]
-pub fn lower_motor_pins(_pins: &[u8]) -> anyhow::Result<()> {
-    anyhow::bail!("this build has no GPIO access (built without the `rpi` feature); use --sim for the simulator")
-}
+use crate::supervisor::{ChildError, ChildSpec, Exit, FaultInjector, Supervisor};
 
 /// The channels an MCAP recording (`--record FILE.mcap`) and the live view add for viewers, derived from the events.
 pub fn recording_views() -> Vec<Box<dyn botronka_bus::record::channels::View>> {
@@ -451,6 +260,83 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     children
 }
 
+/// The robot running: the [`children`] under one supervisor on its bus, told to systemd when
+/// started by it, recorded when asked.
+#[derive(Debug)]
+pub struct Robot {
+    bus: Bus,
+    shutdown: CancellationToken,
+    faults: FaultInjector,
+    supervised: JoinHandle<Exit>,
+    /// Ends the systemd notifier (after the children have stopped, so STOPPING comes last).
+    told: CancellationToken,
+    systemd: Option<JoinHandle<()>>,
+    recorder: Option<Recorder>,
+    /// Says which parts are missing once the voice is up ([`crate::parts::announce`]).
+    announcing: Option<JoinHandle<()>>,
+}
+
+/// Starts the robot made of `devices` on `bus`, recording it to `record` (MCAP) when given and
+/// announcing the parts `missing` (the simulator's are checked where it builds them).
+pub fn start_robot(
+    settings: &Arc<Settings>,
+    bus: &Bus,
+    devices: &Devices,
+    channels: &Channels,
+    record: Option<&Path>,
+    missing: &[MissingFile],
+) -> anyhow::Result<Robot> {
+    let recorder = record.map(|path| Recorder::start(path, bus.tap(), channels.viewer_feeds())).transpose()?;
+    // Before the children start, so the recording keeps the announcement and it hears the voice start.
+    let announcing = crate::parts::announce(bus, missing);
+    let shutdown = CancellationToken::new();
+    let children = children(settings, devices, channels);
+    // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
+    let told = shutdown.child_token();
+    let systemd = crate::systemd::attend(bus, &children, told.clone());
+    let supervisor = children.into_iter().fold(
+        Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
+        Supervisor::child,
+    );
+    let faults = supervisor.fault_injector();
+    let supervised = tokio::spawn(supervisor.run());
+    Ok(Robot { bus: bus.clone(), shutdown, faults, supervised, told, systemd, recorder, announcing })
+}
+
+impl Robot {
+    /// Breaks running children on request (the simulator's `crash` and `hang` lines).
+    pub fn faults(&self) -> &FaultInjector {
+        &self.faults
+    }
+
+    /// Runs until the supervisor ends by itself (a critical child kept failing) or `stop` gives
+    /// the reason to shut down, which is published; then every child stops, systemd is told, and
+    /// the recording is finished.
+    pub async fn run_until(self, stop: impl Future<Output = String>) -> anyhow::Result<Exit> {
+        let Robot { bus, shutdown, mut supervised, told, systemd, recorder, announcing, faults: _ } = self;
+        let exit = tokio::select! {
+            exit = &mut supervised => exit?,
+            reason = stop => {
+                bus.publish(Source::Supervisor, Event::ShutdownStarted { reason });
+                shutdown.cancel();
+                supervised.await?
+            }
+        };
+        if let Some(announcing) = announcing {
+            announcing.abort();
+        }
+        told.cancel();
+        if let Some(systemd) = systemd {
+            let _ = systemd.await;
+        }
+        bus.close_taps();
+        if let Some(recorder) = recorder {
+            recorder.finish()?;
+        }
+        Ok(exit)
+    }
+}
+
 /// What each run of the console child is given: the robot's own capabilities (the people desk,
 /// the bus), the database read only, the panel's renderer, the log and the camera's snapshots.
 fn console_parts(
@@ -532,7 +418,7 @@ where
 mod tests {
     use super::*;
     use botronka_bus::{CHILDREN, Child};
-    use botronka_hal::sim::SimConfig;
+    use botronka_hal::sim::{SimConfig, SimWorld};
 
     fn children_of(settings: &Arc<Settings>) -> Vec<ChildSpec> {
         let world = Arc::new(SimWorld::new(

@@ -1,4 +1,4 @@
-//! The `botronka` binary's library: settings, supervisor, wiring, simulator and command line.
+//! The `botronka` binary's library: settings, devices, supervisor, wiring, simulator and command line.
 //!
 //! `main.rs` only calls [`cli::main`]; everything else lives here so the integration tests in
 //! `tests/` can drive the same code (the subcommands' bodies, private in `commands`, through the
@@ -7,6 +7,7 @@
 pub mod app;
 pub mod cli;
 mod commands;
+pub mod devices;
 pub mod logging;
 pub mod output;
 pub mod parts;

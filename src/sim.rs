@@ -16,7 +16,7 @@ use botronka_audio::{SimMicrophone, resident_whisper};
 use botronka_bus::motion::parse_motion;
 use botronka_bus::people::PersonName;
 use botronka_bus::policy::{AuthorizedMotion, Requester, authorize};
-use botronka_bus::{Bus, Envelope, Event, Recorder, RefusalKind, Source, Speech, SpeechKind, Trust};
+use botronka_bus::{Bus, Envelope, Event, RefusalKind, Source, Speech, SpeechKind, Trust};
 use botronka_hal::sim::{Scenario, SimAudio, SimCamera, SimWorld, WorldChange};
 use botronka_perception::camera::CameraFaces;
 use botronka_perception::face::FaceEngine;
@@ -27,9 +27,10 @@ use tokio::sync::mpsc::Sender;
 use tokio::time::{MissedTickBehavior, sleep_until};
 use tokio_util::sync::CancellationToken;
 
-use crate::app::{Channels, Devices, children, initial_state};
+use crate::app::{Channels, initial_state, start_robot};
+use crate::devices::Devices;
 use crate::settings::Settings;
-use crate::supervisor::{Exit, Supervisor};
+use crate::supervisor::Exit;
 
 /// The scenario `botronka sim` runs without `--scenario`; it grows with each capability.
 pub const BUILTIN_SCENARIO: &str = include_str!("builtin.scenario");
@@ -62,7 +63,6 @@ pub async fn run_refitted(
     let bus = Bus::new(settings.bus.capacity, initial_state(&settings));
     let tap = bus.tap();
     let channels = Channels::new();
-    let recorder = record.map(|path| Recorder::start(path, bus.tap(), channels.viewer_feeds())).transpose()?;
     let world = Arc::new(SimWorld::new(
         bus.started(),
         settings.sim.clone(),
@@ -81,17 +81,9 @@ pub async fn run_refitted(
     let ears =
         (settings.sim.audio == SimAudio::Speech).then(|| with_speech(&settings, &bus, &mut devices)).transpose()?;
     refit(&mut devices);
-    let shutdown = CancellationToken::new();
-    let children = children(&settings, &devices, &channels);
     // A simulator run by systemd is watched like the robot (READY, the watchdog).
-    let told = shutdown.child_token();
-    let systemd = crate::systemd::attend(&bus, &children, told.clone());
-    let supervisor = children.into_iter().fold(
-        Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
-        Supervisor::child,
-    );
-    let faults = supervisor.fault_injector();
-    let mut supervised = tokio::spawn(supervisor.run());
+    let robot = start_robot(&settings, &bus, &devices, &channels, record, &[])?;
+    let faults = robot.faults().clone();
     tracing::info!(scenario = %scenario.origin, seconds = scenario.duration.as_secs_f64(), "simulation started");
 
     let timeline = async {
@@ -116,29 +108,18 @@ pub async fn run_refitted(
         }
         sleep_until(bus.started() + scenario.duration).await;
     };
-    let mut early_exit = None;
-    tokio::select! {
-        () = timeline => {}
-        () = log_world(&world) => {}
-        () = interrupt.cancelled() => tracing::warn!("interrupted"),
-        exit = &mut supervised => early_exit = Some(exit?),
-    }
-    let exit = match early_exit {
-        Some(exit) => exit,
-        None => {
-            bus.publish(Source::Simulator, Event::ShutdownStarted { reason: "scenario finished".into() });
-            shutdown.cancel();
-            supervised.await?
+    let stop = async {
+        tokio::select! {
+            () = timeline => "scenario finished",
+            never = log_world(&world) => match never {},
+            () = interrupt.cancelled() => {
+                tracing::warn!("interrupted");
+                "interrupted"
+            }
         }
+        .to_owned()
     };
-    told.cancel();
-    if let Some(systemd) = systemd {
-        let _ = systemd.await;
-    }
-    bus.close_taps();
-    if let Some(recorder) = recorder {
-        recorder.finish()?;
-    }
+    let exit = robot.run_until(stop).await?;
     let recording: Vec<Envelope> = tap.try_iter().map(|envelope| envelope.as_ref().clone()).collect();
     let mut report = SimReport::measure(scenario, &recording, exit, bus.since_start(), world);
     if let Some(microphone) = &ears {
@@ -249,7 +230,7 @@ async fn operator_command(bus: &Bus, settings: &Settings, plans: &Sender<Authori
 }
 
 /// A line per simulated second describing the world, for the live log.
-async fn log_world(world: &SimWorld) {
+async fn log_world(world: &SimWorld) -> std::convert::Infallible {
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
     every_second.set_missed_tick_behavior(MissedTickBehavior::Skip);
     loop {

@@ -57,7 +57,7 @@ fn listen(whisper: &Whisper, rules: &WakeRules, settings: &Settings, file: &Path
     let name = file.display().to_string();
     let samples = match read_wav(file) {
         Ok(samples) => samples,
-        Err(error) => return Report::Failed { file: name, error },
+        Err(error) => return Report::Failed { file: name, error: error.to_string() },
     };
     let pcm = botronka_audio::wav::f32_to_pcm(&samples);
     let mut heard = Vec::new();

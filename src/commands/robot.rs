@@ -53,43 +53,23 @@ pub(crate) fn run_robot(_settings: Arc<Settings>, _record: Option<&Path>) -> any
 /// The robot on its hardware until SIGINT/SIGTERM, telling systemd how it is when run as a unit.
 #[cfg(feature = "rpi")]
 pub(crate) fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyhow::Result<ExitCode> {
-    use crate::app::{Devices, children, initial_state};
-    use crate::supervisor::{Exit, Supervisor};
+    use crate::app::{Channels, initial_state, start_robot};
+    use crate::devices::Devices;
+    use crate::supervisor::Exit;
 
     runtime()?.block_on(async {
         let bus = botronka_bus::Bus::new(settings.bus.capacity, initial_state(&settings));
-        let channels = crate::app::Channels::new();
-        let recorder =
-            record.map(|path| botronka_bus::Recorder::start(path, bus.tap(), channels.viewer_feeds())).transpose()?;
-        let devices = Devices::robot(&settings);
-        let shutdown = CancellationToken::new();
-        tokio::spawn(cancel_on_signal(shutdown.clone()));
-        let children = children(&settings, &devices, &channels);
-        // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
-        let told = shutdown.child_token();
-        let systemd = crate::systemd::attend(&bus, &children, told.clone());
-        let announcing = crate::parts::announce(&bus, &crate::parts::missing_parts(&settings));
-        let supervisor = children.into_iter().fold(
-            Supervisor::new(
-                bus.clone(),
-                settings.supervisor.clone(),
-                shutdown,
-                std::sync::Arc::clone(&devices.safe_stop),
-            ),
-            Supervisor::child,
-        );
-        let exit = supervisor.run().await;
-        if let Some(announcing) = announcing {
-            announcing.abort();
-        }
-        told.cancel();
-        if let Some(systemd) = systemd {
-            let _ = systemd.await;
-        }
-        bus.close_taps();
-        if let Some(recorder) = recorder {
-            recorder.finish()?;
-        }
+        let interrupt = CancellationToken::new();
+        tokio::spawn(cancel_on_signal(interrupt.clone()));
+        let (devices, channels) = (Devices::robot(&settings), Channels::new());
+        let missing = crate::parts::missing_parts(&settings);
+        let robot = start_robot(&settings, &bus, &devices, &channels, record, &missing)?;
+        let exit = robot
+            .run_until(async {
+                interrupt.cancelled().await;
+                "signal received".to_owned()
+            })
+            .await?;
         Ok(match exit {
             Exit::Shutdown => ExitCode::SUCCESS,
             Exit::Escalated { .. } => ExitCode::FAILURE,
@@ -104,8 +84,8 @@ pub(crate) fn run_robot(settings: Arc<Settings>, record: Option<&Path>) -> anyho
 /// configuration must not leave the old pins driving).
 pub(crate) fn safe_stop(settings: &Settings, named: &[u8], sim: bool) -> anyhow::Result<ExitCode> {
     let defaults = load(None, &Environ::default()).context("the built-in configuration does not load")?;
-    let mut pins: Vec<u8> = crate::app::motor_pins(settings).to_vec();
-    pins.extend(crate::app::motor_pins(&defaults.settings));
+    let mut pins: Vec<u8> = crate::devices::motor_pins(settings).to_vec();
+    pins.extend(crate::devices::motor_pins(&defaults.settings));
     pins.extend(named);
     pins.sort_unstable();
     pins.dedup();
@@ -123,7 +103,7 @@ pub(crate) fn safe_stop(settings: &Settings, named: &[u8], sim: bool) -> anyhow:
         levels.extend(pins.iter().map(|pin| (*pin, false)));
         botronka_hal::sim::write_pin_file(path, &levels).with_context(|| format!("cannot write {}", path.display()))?;
     } else {
-        crate::app::lower_motor_pins(&pins)?;
+        crate::devices::lower_motor_pins(&pins)?;
     }
     let listed: Vec<String> = pins.iter().map(u8::to_string).collect();
     print_stdout(&format!("motor pins {} set low\n", listed.join(", ")));

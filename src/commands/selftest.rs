@@ -21,8 +21,9 @@ use std::time::Duration;
 
 use botronka_bus::RangeReading;
 use botronka_hal::{FRAME_HEIGHT, FRAME_WIDTH, Frame, SteerSide, WheelCommand};
+use botronka_perception::vision::SightError;
 
-use crate::app::Devices;
+use crate::devices::Devices;
 use crate::settings::Settings;
 
 /// One part's result.
@@ -126,9 +127,11 @@ async fn pings(settings: &Settings, devices: &Devices) -> Result<String, String>
 
 async fn camera(settings: &Settings, devices: &Devices) -> Result<String, String> {
     let faces = devices.faces.clone().ok_or("no camera or face engine in this build")?;
-    let (count, snapshot) = tokio::task::spawn_blocking(move || Ok::<_, String>((faces.count()?, faces.snapshot()?)))
-        .await
-        .map_err(|e| e.to_string())??;
+    let (count, snapshot) =
+        tokio::task::spawn_blocking(move || Ok::<_, SightError>((faces.count()?, faces.snapshot()?)))
+            .await
+            .map_err(|e| e.to_string())?
+            .map_err(|e| e.to_string())?;
     let saved = match snapshot {
         Some(frame) => {
             let path = settings.paths.data_dir.join("selftest-frame.png");
@@ -142,7 +145,7 @@ async fn camera(settings: &Settings, devices: &Devices) -> Result<String, String
 
 async fn microphone(settings: &Settings, devices: &Devices) -> Result<String, String> {
     let microphone = devices.microphone.clone().ok_or("no microphone in this build")?;
-    let mut stream = microphone.open(&settings.audio.vad)?;
+    let mut stream = microphone.open(&settings.audio.vad).map_err(|e| e.to_string())?;
     let frames_wanted = 2000 / settings.audio.vad.frame_ms as usize;
     let (mut squares, mut samples, mut peak, mut speech) = (0.0_f64, 0_usize, 0_i32, 0);
     for _ in 0..frames_wanted {
@@ -164,10 +167,11 @@ async fn microphone(settings: &Settings, devices: &Devices) -> Result<String, St
 async fn speaker(devices: &Devices) -> Result<String, String> {
     let voice = devices.voice.clone().ok_or("no voice in this build")?;
     let text = "Self test.";
-    let prepared = voice.prepare(text).await?;
+    let prepared = voice.prepare(text).await.map_err(|e| e.to_string())?;
     tokio::time::timeout(prepared.duration + botronka_audio::PLAYBACK_MARGIN, voice.play(&prepared, text))
         .await
-        .map_err(|_| "playback hung".to_owned())??;
+        .map_err(|_| "playback hung".to_owned())?
+        .map_err(|e| e.to_string())?;
     Ok(format!("\"{text}\" spoken ({:.1} s)", prepared.duration.as_secs_f64()))
 }
 

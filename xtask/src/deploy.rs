@@ -85,6 +85,7 @@ pub fn deploy(options: &Deploy<'_>) -> anyhow::Result<()> {
 /// Builds the robot binary; returns its path.
 fn cross_build(root: &Path, profile: &str) -> anyhow::Result<PathBuf> {
     let target_dir = cache_dir()?.join("target-aarch64");
+    crate::claim_target(&target_dir, root)?;
     let mut cargo = match rustup_has_target() {
         true => Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into())),
         // Debian's cargo and rustc 1.96 with the arm64 standard library (rustc-web).

@@ -285,15 +285,21 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     })?;
     let fast = phases
         .run("tests", || run_counting(cargo(&env).args(["test", "--workspace", "--all-features", "--no-fail-fast"])))?;
-    // The fuzz targets (tests/fuzz.rs) again, far longer than the plain `cargo test` does: the case
-    // count, not the clock, bounds the run (about a minute here).
+    // The fuzz targets (tests/integration/fuzz.rs) again, far longer than the plain `cargo test`
+    // does: the case count, not the clock, bounds the run (about a minute here).
     // The binary the build phase made, run directly: `cargo test -p botronka` would resolve other
     // features and build the crates again.
     let fuzzed = phases.run("fuzz", || {
         let binaries = test_binaries(&env)?;
-        let fuzz = binaries.iter().find(|binary| binary.target == "fuzz").context("no fuzz test binary")?;
-        let mut command = with_env(Command::new(&fuzz.executable), &env);
-        command.current_dir(&fuzz.package_dir).env("PROPTEST_CASES", FUZZ_CASES.to_string()).arg("--quiet");
+        let robot = binaries
+            .iter()
+            .find(|binary| binary.package == "botronka" && binary.target == "integration")
+            .context("no integration test binary of the botronka package")?;
+        let mut command = with_env(Command::new(&robot.executable), &env);
+        command
+            .current_dir(&robot.package_dir)
+            .env("PROPTEST_CASES", FUZZ_CASES.to_string())
+            .args(["--quiet", "fuzz::"]);
         run_counting(&mut command)
     })?;
     // R21: ten minutes of the simulator with a fault a minute, in real time.
@@ -409,11 +415,81 @@ fn prepare(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<Env> {
     let engines = locate_engines(&venv)?;
     let models = find_models(root)?;
     let target_dir = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| cache.join("target"), PathBuf::from);
+    claim_target(&target_dir, root)?;
     eprintln!("xtask: models from {}, builds in {}", models.display(), target_dir.display());
     for (variable, value) in &engines {
         eprintln!("xtask: {variable}={value}");
     }
     Ok(Env { models, target_dir, engines })
+}
+
+/// Makes `target_dir` build `root`'s own crates afresh when another checkout built there last.
+///
+/// Cargo names a workspace crate's artifacts after its path inside the workspace, so every clone
+/// shares them in a shared target folder, and it takes them as up to date when the sources are
+/// older than the artifacts: a checkout whose files are older than another clone's last build
+/// would run that clone's code. Forgetting the workspace crates' fingerprints when the checkout
+/// changes rebuilds only them; the compiled dependencies stay shared.
+fn claim_target(target_dir: &Path, root: &Path) -> anyhow::Result<()> {
+    let here = root.canonicalize().with_context(|| format!("cannot resolve {}", root.display()))?;
+    let here = here.display().to_string();
+    let marker = target_dir.join("checkout");
+    if std::fs::read_to_string(&marker).is_ok_and(|last| last == here) {
+        return Ok(());
+    }
+    let own = workspace_packages(root)?;
+    for fingerprints in fingerprint_dirs(target_dir) {
+        for entry in std::fs::read_dir(&fingerprints)?.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let package = name.rsplit_once('-').map_or(name.as_str(), |(package, _hash)| package);
+            if own.contains(package) {
+                std::fs::remove_dir_all(entry.path())
+                    .with_context(|| format!("cannot forget {}", entry.path().display()))?;
+            }
+        }
+    }
+    std::fs::create_dir_all(target_dir)?;
+    std::fs::write(&marker, &here).with_context(|| format!("cannot write {}", marker.display()))?;
+    Ok(())
+}
+
+/// The fingerprint folders of every profile and target in `target_dir` (`debug/.fingerprint`,
+/// `aarch64-unknown-linux-gnu/cross-check/.fingerprint`, …).
+fn fingerprint_dirs(target_dir: &Path) -> Vec<PathBuf> {
+    let children = |dir: &Path| -> Vec<PathBuf> {
+        std::fs::read_dir(dir).map_or_else(|_| Vec::new(), |entries| entries.flatten().map(|e| e.path()).collect())
+    };
+    let mut found = Vec::new();
+    for first in children(target_dir).into_iter().filter(|path| path.is_dir()) {
+        for second in children(&first) {
+            if second.file_name().is_some_and(|name| name == ".fingerprint") {
+                found.push(second);
+            } else if second.join(".fingerprint").is_dir() {
+                found.push(second.join(".fingerprint"));
+            }
+        }
+    }
+    found
+}
+
+/// The names of the workspace's own packages, as cargo writes them in fingerprint folders.
+fn workspace_packages(root: &Path) -> anyhow::Result<std::collections::BTreeSet<String>> {
+    let mut packages = std::collections::BTreeSet::new();
+    let crates = std::fs::read_dir(root.join("crates")).with_context(|| format!("no crates/ in {}", root.display()))?;
+    for manifest in std::iter::once(root.join("Cargo.toml"))
+        .chain(crates.flatten().map(|entry| entry.path().join("Cargo.toml")))
+        .chain(std::iter::once(root.join("xtask/Cargo.toml")))
+    {
+        let Ok(text) = std::fs::read_to_string(&manifest) else { continue };
+        let name = text
+            .lines()
+            .skip_while(|line| line.trim() != "[package]")
+            .find_map(|line| line.trim().strip_prefix("name = ").map(|name| name.trim_matches('"').to_owned()));
+        if let Some(name) = name {
+            packages.insert(name);
+        }
+    }
+    Ok(packages)
 }
 
 fn cache_dir() -> anyhow::Result<PathBuf> {
@@ -578,7 +654,7 @@ fn package_names(env: &Env) -> anyhow::Result<BTreeMap<String, String>> {
 /// A compiled test binary and the package it belongs to.
 struct TestBinary {
     package: String,
-    /// The test target's name (`fuzz` for tests/fuzz.rs).
+    /// The test target's name (`integration` for a crate's tests/integration/main.rs).
     target: String,
     package_dir: PathBuf,
     executable: PathBuf,
@@ -650,6 +726,49 @@ impl Phases {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn another_checkout_rebuilds_its_own_crates_in_a_shared_target_and_keeps_the_dependencies() {
+        let make = |dir: &Path| {
+            std::fs::create_dir_all(dir.join("crates/bus")).unwrap();
+            std::fs::write(dir.join("Cargo.toml"), "[workspace]\n\n[package]\nname = \"botronka\"\n").unwrap();
+            std::fs::write(dir.join("crates/bus/Cargo.toml"), "[package]\nname = \"botronka-bus\"\n").unwrap();
+        };
+        let (first, second, target) =
+            (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        make(first.path());
+        make(second.path());
+        let built = |names: &[&str]| {
+            for name in names {
+                std::fs::create_dir_all(target.path().join("debug/.fingerprint").join(name)).unwrap();
+                std::fs::create_dir_all(
+                    target.path().join("aarch64-unknown-linux-gnu/cross-check/.fingerprint").join(name),
+                )
+                .unwrap();
+            }
+        };
+        let left = || -> Vec<String> {
+            let mut names: Vec<String> = fingerprint_dirs(target.path())
+                .iter()
+                .flat_map(|dir| std::fs::read_dir(dir).unwrap().flatten())
+                .map(|entry| entry.file_name().to_string_lossy().into_owned())
+                .collect();
+            names.sort();
+            names
+        };
+        built(&["botronka-bus-1a2b", "botronka-3c4d", "serde-5e6f", "botronka-busy-7a8b"]);
+        claim_target(target.path(), first.path()).unwrap();
+        assert_eq!(
+            left(),
+            ["botronka-busy-7a8b", "botronka-busy-7a8b", "serde-5e6f", "serde-5e6f"],
+            "only its own crates"
+        );
+        built(&["botronka-bus-1a2b"]);
+        claim_target(target.path(), first.path()).unwrap();
+        assert_eq!(left().len(), 6, "the same checkout keeps what it built");
+        claim_target(target.path(), second.path()).unwrap();
+        assert_eq!(left().len(), 4, "another checkout builds its own crates afresh");
+    }
 
     #[test]
     fn reads_the_passed_count() {

@@ -56,13 +56,15 @@ impl<P: OutputPin + Send> Wheels for L298nWheels<P> {
     fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
         let [a, b, c, d] = Self::levels(command);
         // Lower the pins that go low first, so a reversal never passes through both inputs high.
-        let mut pins = [(&mut self.in1, a), (&mut self.in2, b), (&mut self.in3, c), (&mut self.in4, d)];
-        pins.sort_by_key(|(_, high)| *high);
-        for (pin, high) in pins {
-            pin.set_state(PinState::from(high)).map_err(|error| HalError::Device {
-                device: "L298N",
-                reason: format!("cannot set an input pin: {error:?}"),
-            })?;
+        let mut pins = [
+            ("IN1", &mut self.in1, a),
+            ("IN2", &mut self.in2, b),
+            ("IN3", &mut self.in3, c),
+            ("IN4", &mut self.in4, d),
+        ];
+        pins.sort_by_key(|(_, _, high)| *high);
+        for (name, pin, high) in pins {
+            pin.set_state(PinState::from(high)).map_err(|error| HalError::pin("L298N", name, &error))?;
         }
         Ok(())
     }
@@ -135,8 +137,10 @@ impl<P: OutputPin + Send> StepperSteering<P> {
 
     /// De-energises both coils (all four inputs low).
     pub fn release(&mut self) -> Result<(), HalError> {
-        for pin in [&mut self.ia1, &mut self.ia2, &mut self.ib1, &mut self.ib2] {
-            pin.set_low().map_err(pin_error)?;
+        for (name, pin) in
+            [("IA1", &mut self.ia1), ("IA2", &mut self.ia2), ("IB1", &mut self.ib1), ("IB2", &mut self.ib2)]
+        {
+            pin.set_low().map_err(|error| coil_error(name, &error))?;
         }
         self.energised = false;
         Ok(())
@@ -148,10 +152,10 @@ impl<P: OutputPin + Send> StepperSteering<P> {
 
     fn energise(&mut self, (a, b): (bool, bool)) -> Result<(), HalError> {
         // Coil A positive: IA1 high, IA2 low; negative: the reverse. Coil B likewise on IB1/IB2.
-        self.ia1.set_state(PinState::from(a)).map_err(pin_error)?;
-        self.ia2.set_state(PinState::from(!a)).map_err(pin_error)?;
-        self.ib1.set_state(PinState::from(b)).map_err(pin_error)?;
-        self.ib2.set_state(PinState::from(!b)).map_err(pin_error)?;
+        self.ia1.set_state(PinState::from(a)).map_err(|error| coil_error("IA1", &error))?;
+        self.ia2.set_state(PinState::from(!a)).map_err(|error| coil_error("IA2", &error))?;
+        self.ib1.set_state(PinState::from(b)).map_err(|error| coil_error("IB1", &error))?;
+        self.ib2.set_state(PinState::from(!b)).map_err(|error| coil_error("IB2", &error))?;
         self.energised = true;
         Ok(())
     }
@@ -168,8 +172,8 @@ impl<P: OutputPin + Send> Steering for StepperSteering<P> {
     }
 }
 
-fn pin_error(error: impl std::fmt::Debug) -> HalError {
-    HalError::Device { device: "stepper", reason: format!("cannot set a coil pin: {error:?}") }
+fn coil_error(pin: &'static str, error: &impl std::fmt::Debug) -> HalError {
+    HalError::pin("stepper", pin, error)
 }
 
 #[cfg(test)]
@@ -218,6 +222,21 @@ mod tests {
         for command in commands {
             wheels.drive(command).expect("drives");
         }
+        for mock in &mut mocks {
+            mock.done();
+        }
+    }
+
+    #[test]
+    fn a_pin_that_fails_is_named_by_its_part_and_role_with_its_cause() {
+        use embedded_hal_mock::eh1::MockError;
+        let failing = Mock::new(&[Transaction::set(State::Low).with_error(MockError::Io(std::io::ErrorKind::Other))]);
+        let mut mocks = [failing, Mock::new(&[]), Mock::new(&[]), Mock::new(&[])];
+        let [a, b, c, d] = mocks.clone();
+        let error = L298nWheels::new(a, b, c, d).expect_err("IN1 cannot be set");
+        assert!(matches!(error, HalError::Pin { device: "L298N", pin: "IN1", .. }), "{error:?}");
+        assert_eq!(error.to_string(), "L298N: cannot switch IN1: Io(Other)");
+        assert!(std::error::Error::source(&error).is_some(), "the pin's own error is kept");
         for mock in &mut mocks {
             mock.done();
         }

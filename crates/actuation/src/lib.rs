@@ -189,7 +189,7 @@ mod tests {
 
     impl Wheels for Log {
         fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
-            self.0.lock().map_err(|_| HalError::Device { device: "log", reason: "poisoned".into() })?.push(command);
+            self.0.lock().expect("not poisoned").push(command);
             Ok(())
         }
     }

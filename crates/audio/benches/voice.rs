@@ -24,7 +24,7 @@ use botronka_testkit::{Probe, test_bus};
 use criterion::{Criterion, criterion_group, criterion_main};
 use tokio_util::sync::CancellationToken;
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/integration/common.rs"]
 mod common;
 
 use common::{default_audio, engine, models};

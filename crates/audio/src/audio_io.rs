@@ -67,7 +67,7 @@ impl std::fmt::Debug for TurnEnd {
 #[derive(Debug, thiserror::Error)]
 pub enum MicError {
     #[error("the microphone could not be opened: {0}")]
-    Open(String),
+    Open(#[source] crate::AudioError),
     #[error("the microphone was lost: {0}")]
     Lost(String),
 }

@@ -8,7 +8,8 @@
 //! | `stt` | [`run_stt`] ([`stt`]) | clips (an mpsc the app owns, never the bus), `SpeechStarted/Finished/Failed` (its own voice) | `UtteranceTranscribed`, `OwnVoiceHeard`, `TranscriptionFailed` + "Sorry, I did not catch that.", `WakePhraseDetected`, `Beep` (wake acknowledgement) |
 //! | `tts` | [`run_tts`] (`tts`) | `Say` | `SpeechStarted`, `SpeechFinished`, `SpeechFailed` |
 //!
-//! The pieces: [`config`](AudioConfig) (the `[audio]` settings), [`vad`] (the recording rules,
+//! The pieces: [`config`](AudioConfig) (the `[audio]` settings), [`error`](AudioError) (what goes
+//! wrong with sound, naming the device, voice, tool or file), [`vad`] (the recording rules,
 //! pure, webrtc-vad and the noise floor), [`endpoint`] (the end of turn, pure), [`clip`] (the clip
 //! channel from `audio_io` to `stt`), [`mic`] (framing thread, simulated microphone),
 //! [`sound_card`] (cpal microphone with rubato, cpal speaker), [`whisper`] (resident whisper,
@@ -45,6 +46,7 @@ pub mod clip;
 mod config;
 pub mod echo;
 pub mod endpoint;
+mod error;
 pub mod mic;
 pub mod original;
 pub mod own_voice;
@@ -66,6 +68,7 @@ pub use config::{
     AudioConfig, CaptureConfig, DuplexConfig, GreetingConfig, ListenConfig, PlayerKind, SttConfig, TtsConfig,
     VadConfig, WakeConfig,
 };
+pub use error::{AudioError, Cause, WavError};
 pub use mic::{Microphone, SimMicrophone};
 pub use stt::{
     HearingSettings, LoadTranscriber, ResidentWhisper, Transcriber, resident_whisper, run_stt, transcriber_slot,

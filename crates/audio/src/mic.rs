@@ -20,7 +20,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
 use crate::vad::{Classifier, Frame};
-use crate::{SAMPLE_RATE, VadConfig};
+use crate::{AudioError, SAMPLE_RATE, VadConfig};
 
 /// What a microphone delivers.
 #[derive(Clone, Debug, PartialEq)]
@@ -71,7 +71,7 @@ impl FrameStream {
 
 /// A microphone the `audio_io` child opens at every (re)start.
 pub trait Microphone: Send + Sync {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, String>;
+    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError>;
 }
 
 /// Raw 16 kHz mono audio for the framing thread.
@@ -87,7 +87,9 @@ pub enum Raw {
 
 /// Starts a framing thread: raw audio in (`SyncSender`, never blocks a device callback when
 /// used with `try_send`), classified frames out.
-pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>, mpsc::Receiver<Captured>), String> {
+pub fn spawn_framer(
+    vad: &VadConfig,
+) -> Result<(std::sync::mpsc::SyncSender<Raw>, mpsc::Receiver<Captured>), AudioError> {
     let (raw, raw_in) = std::sync::mpsc::sync_channel::<Raw>(256);
     let (frames, frames_out) = mpsc::channel(FRAME_QUEUE);
     let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;
@@ -133,7 +135,10 @@ pub fn spawn_framer(vad: &VadConfig) -> Result<(std::sync::mpsc::SyncSender<Raw>
                 }
             }
         })
-        .map_err(|error| format!("cannot start the microphone's framing thread: {error}"))?;
+        .map_err(|error| AudioError::Thread {
+            thread: "microphone's framing",
+            problem: format!("cannot start: {error}"),
+        })?;
     Ok((raw, frames_out))
 }
 
@@ -252,12 +257,13 @@ impl SimMicrophone {
     }
 
     /// Says `text` in a person's voice (espeak-ng, en-us, 150 words a minute) into the microphone.
-    pub async fn say(&self, text: &str) -> Result<(), String> {
+    pub async fn say(&self, text: &str) -> Result<(), AudioError> {
         // A file, not --stdout: espeak-ng cannot fill in a streamed WAV header's sizes.
-        let wav = tempfile::Builder::new()
-            .suffix(".wav")
-            .tempfile()
-            .map_err(|error| format!("cannot make a file for a simulated person's speech: {error}"))?;
+        let wav = tempfile::Builder::new().suffix(".wav").tempfile().map_err(|source| AudioError::File {
+            action: "make a file for a simulated person's speech in",
+            path: std::env::temp_dir(),
+            source,
+        })?;
         crate::tool::run_tool(
             tokio::process::Command::new("espeak-ng")
                 .args(["-v", "en-us", "-s", "150", "-w"])
@@ -319,7 +325,7 @@ impl SimMicrophone {
 }
 
 impl Microphone for SimMicrophone {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
+    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError> {
         let (raw, frames) = spawn_framer(vad)?;
         let sound = Arc::clone(&self.sound);
         let period = Duration::from_millis(u64::from(vad.frame_ms));

@@ -11,6 +11,7 @@ use std::sync::atomic::AtomicBool;
 
 use tokio::process::Command;
 
+use crate::AudioError;
 use crate::stt::Transcriber;
 use crate::tool::run_tool;
 use crate::tts::{Prepared, Voice};
@@ -66,11 +67,14 @@ impl Synthesiser for PiperPerPhrase {
         &self.voice_id
     }
 
-    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             let input = out.with_extension("txt");
-            std::fs::write(&input, format!("{}\n", text.trim()))
-                .map_err(|error| format!("cannot write {}: {error}", input.display()))?;
+            std::fs::write(&input, format!("{}\n", text.trim())).map_err(|source| AudioError::File {
+                action: "write",
+                path: input.clone(),
+                source,
+            })?;
             let made = run_tool(
                 Command::new(&self.command).arg("-m").arg(&self.voice).arg("-i").arg(&input).arg("-f").arg(out),
             )
@@ -106,11 +110,11 @@ impl Voice for PerPhraseVoice {
         Box::pin(prepare_each(self, phrases))
     }
 
-    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, String>> {
+    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, AudioError>> {
         Box::pin(self.cache.get_or_make(&self.piper, text))
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), String>> {
+    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
         self.speaker.play(prepared, text)
     }
 }

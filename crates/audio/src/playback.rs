@@ -7,12 +7,12 @@ use std::time::Duration;
 
 use tokio::process::Command;
 
-use crate::Boxed;
 use crate::tool::run_tool;
+use crate::{AudioError, Boxed};
 
 /// Plays a WAV file to its end.
 pub trait Player: Send + Sync {
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>>;
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), AudioError>>;
 }
 
 /// `aplay`, a new process for each phrase, on `device`.
@@ -23,7 +23,7 @@ pub struct Aplay {
 }
 
 impl Player for Aplay {
-    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), String>> {
+    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             let mut command = Command::new("aplay");
             command.arg("-q");
@@ -67,7 +67,7 @@ impl Drop for CutInRoom<'_> {
 }
 
 impl Player for WavSpeaker {
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), String>> {
+    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             // The sound starts first, as a sound card's would: the echo reference was stamped just
             // before this call, and a slow disk must not push the voice past its reach.
@@ -78,10 +78,16 @@ impl Player for WavSpeaker {
             let mut cut = CutInRoom(self.room.as_ref());
             let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;
             let out = self.dir.join(format!("reply_{number:03}.wav"));
-            tokio::fs::create_dir_all(&self.dir)
-                .await
-                .map_err(|error| format!("cannot create the speaker folder {}: {error}", self.dir.display()))?;
-            tokio::fs::copy(wav, &out).await.map_err(|error| format!("cannot write {}: {error}", out.display()))?;
+            tokio::fs::create_dir_all(&self.dir).await.map_err(|source| AudioError::File {
+                action: "create the speaker folder",
+                path: self.dir.clone(),
+                source,
+            })?;
+            tokio::fs::copy(wav, &out).await.map_err(|source| AudioError::File {
+                action: "write",
+                path: out.clone(),
+                source,
+            })?;
             tracing::info!(target: "world", text, wav = %out.display(), "the robot says");
             tokio::time::sleep_until(ends).await;
             cut.0 = None;

@@ -21,18 +21,30 @@ use rubato::Resampler;
 
 use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
 use crate::playback::Player;
-use crate::{SAMPLE_RATE, VadConfig};
+use crate::{AudioError, SAMPLE_RATE, VadConfig};
+
+/// How errors name a device: `microphone "hw:1"`, or `the default speaker` when unset.
+fn label(name: Option<&str>, input: bool) -> String {
+    let what = if input { "microphone" } else { "speaker" };
+    name.map_or_else(|| format!("the default {what}"), |name| format!("{what} {name:?}"))
+}
+
+/// `device`'s library failed at `action`.
+fn failed(device: &str, action: &'static str, source: impl std::error::Error + Send + Sync + 'static) -> AudioError {
+    AudioError::DeviceFailed { device: device.to_owned(), action, source: Box::new(source) }
+}
 
 /// An ALSA device by name (`hw:CARD=…`, `plughw:1,0`, `default`…), or the default one when unset.
-fn device(name: Option<&str>, input: bool) -> Result<cpal::Device, String> {
+fn device(name: Option<&str>, input: bool) -> Result<cpal::Device, AudioError> {
     let host = cpal::default_host();
     let what = if input { "microphone" } else { "speaker" };
     let Some(name) = name else {
         let device = if input { host.default_input_device() } else { host.default_output_device() };
-        return device.ok_or_else(|| format!("no default {what}"));
+        return device
+            .ok_or_else(|| AudioError::Device { device: label(None, input), problem: "there is none".into() });
     };
     let devices = if input { host.input_devices() } else { host.output_devices() }
-        .map_err(|error| format!("cannot list the {what}s: {error}"))?;
+        .map_err(|error| failed(&label(Some(name), input), "list the devices", error))?;
     let mut known = Vec::new();
     for device in devices {
         let id = device.id().map(|id| id.to_string()).unwrap_or_default();
@@ -42,7 +54,10 @@ fn device(name: Option<&str>, input: bool) -> Result<cpal::Device, String> {
         }
         known.push(pcm);
     }
-    Err(format!("no {what} named {name:?}: expected one of {}", known.join(", ")))
+    Err(AudioError::Device {
+        device: label(Some(name), input),
+        problem: format!("there is no {what} of that name: expected one of {}", known.join(", ")),
+    })
 }
 
 /// The robot's microphone: `audio.capture.device` through cpal.
@@ -60,9 +75,9 @@ enum Captured {
 }
 
 impl Microphone for CpalMicrophone {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, String> {
+    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError> {
         let (raw, frames) = spawn_framer(vad)?;
-        let (opened, open_result) = std::sync::mpsc::channel::<Result<(), String>>();
+        let (opened, open_result) = std::sync::mpsc::channel::<Result<(), AudioError>>();
         let name = self.device.clone();
         std::thread::Builder::new()
             .name("mic-capture".into())
@@ -81,7 +96,7 @@ impl Microphone for CpalMicrophone {
                 let mut to_16k = match Resampling::new(rate) {
                     Ok(resampling) => resampling,
                     Err(error) => {
-                        let _ = raw.send(Raw::Lost(error));
+                        let _ = raw.send(Raw::Lost(error.to_string()));
                         return;
                     }
                 };
@@ -101,8 +116,10 @@ impl Microphone for CpalMicrophone {
                 }
                 drop(stream);
             })
-            .map_err(|error| format!("cannot start the capture thread: {error}"))?;
-        open_result.recv().map_err(|_| "the capture thread stopped while opening".to_owned())??;
+            .map_err(|error| AudioError::Thread { thread: "capture", problem: format!("cannot start: {error}") })?;
+        open_result
+            .recv()
+            .map_err(|_| AudioError::Thread { thread: "capture", problem: "stopped while opening".into() })??;
         Ok(FrameStream::new(frames, Box::new(())))
     }
 }
@@ -110,19 +127,19 @@ impl Microphone for CpalMicrophone {
 fn start_capture(
     name: Option<&str>,
     chunks: std::sync::mpsc::SyncSender<Captured>,
-) -> Result<(cpal::Stream, u32), String> {
+) -> Result<(cpal::Stream, u32), AudioError> {
+    let label = label(name, true);
     let device = device(name, true)?;
-    let name = name.unwrap_or("default");
-    let supported = device.default_input_config().map_err(|error| format!("microphone {name:?}: {error}"))?;
+    let supported = device.default_input_config().map_err(|error| failed(&label, "tell its format", error))?;
     let (channels, rate) = (usize::from(supported.channels()), supported.sample_rate());
     let config = supported.config();
-    let failed = chunks.clone();
+    let report = chunks.clone();
     let on_error = move |error: cpal::Error| {
         tracing::warn!(%error, "microphone error");
         if matches!(error.kind(), cpal::ErrorKind::Xrun) {
             return;
         }
-        let _ = failed.try_send(Captured::Failed(error.to_string()));
+        let _ = report.try_send(Captured::Failed(error.to_string()));
     };
     fn build<T: SizedSample + Send + 'static>(
         device: &cpal::Device,
@@ -152,10 +169,13 @@ fn start_capture(
         SampleFormat::I16 => build::<i16>(&device, config, channels, chunks, on_error),
         SampleFormat::I32 => build::<i32>(&device, config, channels, chunks, on_error),
         SampleFormat::U8 => build::<u8>(&device, config, channels, chunks, on_error),
-        other => return Err(format!("microphone {name:?} delivers {other:?} samples: expected f32, i16, i32 or u8")),
+        other => {
+            let problem = format!("it delivers {other:?} samples: expected f32, i16, i32 or u8");
+            return Err(AudioError::Device { device: label, problem });
+        }
     }
-    .map_err(|error| format!("cannot open microphone {name:?}: {error}"))?;
-    stream.play().map_err(|error| format!("cannot start microphone {name:?}: {error}"))?;
+    .map_err(|error| failed(&label, "open", error))?;
+    stream.play().map_err(|error| failed(&label, "start", error))?;
     Ok((stream, rate))
 }
 
@@ -166,12 +186,15 @@ enum Resampling {
 }
 
 impl Resampling {
-    fn new(rate: u32) -> Result<Resampling, String> {
+    fn new(rate: u32) -> Result<Resampling, AudioError> {
         if rate == SAMPLE_RATE {
             return Ok(Resampling::None);
         }
         let resampler = rubato::Fft::<f32>::new(rate as usize, SAMPLE_RATE as usize, 1024, 1, rubato::FixedSync::Input)
-            .map_err(|error| format!("cannot resample {rate} Hz to {SAMPLE_RATE} Hz: {error}"))?;
+            .map_err(|error| AudioError::Device {
+                device: "the microphone's resampler".into(),
+                problem: format!("cannot resample {rate} Hz to {SAMPLE_RATE} Hz: {error}"),
+            })?;
         let out = vec![0.0; resampler.output_frames_max()];
         Ok(Resampling::Fft { resampler: Box::new(resampler), pending: Vec::new(), out })
     }
@@ -211,7 +234,7 @@ impl Player for CpalPlayer {
         wav: &'a Path,
         _text: &'a str,
         _duration: Duration,
-    ) -> std::pin::Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
+    ) -> std::pin::Pin<Box<dyn Future<Output = Result<(), AudioError>> + Send + 'a>> {
         Box::pin(async move {
             let (done, finished) = tokio::sync::oneshot::channel();
             let stop = Arc::new(AtomicBool::new(false));
@@ -221,10 +244,15 @@ impl Player for CpalPlayer {
                 .spawn(move || {
                     let _ = done.send(play_blocking(name.as_deref(), &wav, &stopping));
                 })
-                .map_err(|error| format!("cannot start the playback thread: {error}"))?;
+                .map_err(|error| AudioError::Thread {
+                    thread: "playback",
+                    problem: format!("cannot start: {error}"),
+                })?;
             // The TTS child's timeout drops this future: the thread then stops the stream.
             let _stop_on_drop = StopOnDrop(stop);
-            finished.await.map_err(|_| "the playback thread stopped".to_owned())?
+            finished
+                .await
+                .map_err(|_| AudioError::Thread { thread: "playback", problem: "stopped without an answer".into() })?
         })
     }
 }
@@ -239,20 +267,20 @@ impl Drop for StopOnDrop {
 
 // The speaker thread is a device thread: it waits in real time for the sound card.
 #[allow(clippy::disallowed_methods)]
-fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<(), String> {
-    let reader = hound::WavReader::open(wav).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<(), AudioError> {
+    let unreadable = |error: hound::Error| AudioError::Wav { path: wav.to_owned(), source: error.into() };
     let (mut sound, rate) =
-        crate::wav::decode_mono(reader).map_err(|error| format!("cannot read {}: {error}", wav.display()))?;
+        crate::wav::decode_mono(hound::WavReader::open(wav).map_err(unreadable)?).map_err(unreadable)?;
+    let label = label(name, false);
     let device = device(name, false)?;
-    let name = name.unwrap_or("default");
     let at_wav_rate = device
         .supported_output_configs()
-        .map_err(|error| format!("speaker {name:?}: {error}"))?
+        .map_err(|error| failed(&label, "list its formats", error))?
         .filter(|range| range.sample_format() == SampleFormat::F32 || range.sample_format() == SampleFormat::I16)
         .find_map(|range| range.try_with_sample_rate(rate));
     let supported = match at_wav_rate {
         Some(supported) => supported,
-        None => device.default_output_config().map_err(|error| format!("speaker {name:?}: {error}"))?,
+        None => device.default_output_config().map_err(|error| failed(&label, "tell its format", error))?,
     };
     if supported.sample_rate() != rate {
         sound = crate::wav::resample(&sound, rate, supported.sample_rate());
@@ -261,9 +289,9 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
     let total = sound.len();
     let sound = Arc::new(sound);
     let position = Arc::new(AtomicUsize::new(0));
-    let (failed, failure) = std::sync::mpsc::channel::<String>();
+    let (errors, failure) = std::sync::mpsc::channel::<cpal::Error>();
     let on_error = move |error: cpal::Error| {
-        let _ = failed.send(error.to_string());
+        let _ = errors.send(error);
     };
     fn build<T: SizedSample + FromSample<f32> + Send + 'static>(
         device: &cpal::Device,
@@ -292,16 +320,19 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
         SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), on_error),
         SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), on_error),
         SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), on_error),
-        other => return Err(format!("speaker {name:?} takes {other:?} samples: expected i16, f32 or i32")),
+        other => {
+            let problem = format!("it takes {other:?} samples: expected i16, f32 or i32");
+            return Err(AudioError::Device { device: label, problem });
+        }
     }
-    .map_err(|error| format!("cannot open speaker {name:?}: {error}"))?;
-    stream.play().map_err(|error| format!("cannot start speaker {name:?}: {error}"))?;
+    .map_err(|error| failed(&label, "open", error))?;
+    stream.play().map_err(|error| failed(&label, "start", error))?;
     while position.load(Ordering::Relaxed) < total {
         if stop.load(Ordering::Relaxed) {
-            return Err("playback stopped".into());
+            return Err(AudioError::Device { device: label, problem: "playback was stopped".into() });
         }
         if let Ok(error) = failure.try_recv() {
-            return Err(format!("speaker {name:?} failed: {error}"));
+            return Err(failed(&label, "keep playing", error));
         }
         std::thread::sleep(Duration::from_millis(10));
     }

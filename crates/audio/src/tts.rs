@@ -31,8 +31,8 @@ use std::time::Duration;
 
 use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind, TurnId};
 
-use crate::TtsConfig;
 use crate::echo::EchoReference;
+use crate::{AudioError, TtsConfig};
 
 type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 
@@ -56,9 +56,9 @@ pub trait Voice: Send + Sync {
         Box::pin(async {})
     }
     /// Makes the sound for `text`.
-    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, String>>;
+    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, AudioError>>;
     /// Plays it to the end.
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), String>>;
+    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>>;
 }
 
 /// The simulated speaker: silent, but busy as long as the words would take.
@@ -82,11 +82,11 @@ impl SimVoice {
 }
 
 impl Voice for SimVoice {
-    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, String>> {
+    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, AudioError>> {
         Box::pin(async move { Ok(Prepared { wav: None, duration: self.duration(text), cached: true }) })
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, _text: &'a str) -> Boxed<'a, Result<(), String>> {
+    fn play<'a>(&'a self, prepared: &'a Prepared, _text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             tokio::time::sleep(prepared.duration).await;
             Ok(())
@@ -149,7 +149,7 @@ pub async fn run_tts(
             return Ok(());
         };
         let spoken = match prepared {
-            Err(_) => Err(format!("synthesis took longer than {synthesis_timeout:?}")),
+            Err(_) => Err(AudioError::TimedOut { what: "synthesis", limit: synthesis_timeout }),
             Ok(Err(error)) => Err(error),
             Ok(Ok(_)) if queue.stale(turn) => {
                 tracing::info!(text, "reply dropped: the person has said something newer meanwhile");
@@ -170,7 +170,7 @@ pub async fn run_tts(
                 playback.reference.stopped();
                 match served {
                     Served::Done(played) => {
-                        played.unwrap_or_else(|_| Err(format!("playback took longer than {limit:?}")))
+                        played.unwrap_or_else(|_| Err(AudioError::TimedOut { what: "playback", limit }))
                     }
                     Served::Cut => {
                         tracing::info!(text, "cut: someone is talking over the robot");
@@ -186,7 +186,7 @@ pub async fn run_tts(
             Ok(()) => ctx.bus.publish_in(Source::Tts, turn, Event::SpeechFinished(speech)),
             Err(error) => {
                 tracing::warn!(%error, text, "speech failed");
-                ctx.bus.publish_in(Source::Tts, turn, Event::SpeechFailed { speech, error })
+                ctx.bus.publish_in(Source::Tts, turn, Event::SpeechFailed { speech, error: error.to_string() })
             }
         };
     }

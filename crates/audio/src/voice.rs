@@ -23,20 +23,20 @@ use std::time::Duration;
 
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
-use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
+use tokio::io::{AsyncBufRead, AsyncBufReadExt, AsyncWrite, AsyncWriteExt, BufReader, Lines};
 use tokio::process::{Child, ChildStdin, ChildStdout, Command};
 
 use crate::playback::{Aplay, Player};
 use crate::tool::run_tool;
 use crate::tts::{Prepared, Voice};
-use crate::{Boxed, PlayerKind, TtsConfig};
+use crate::{AudioError, Boxed, PlayerKind, TtsConfig};
 use botronka_bus::config::Paths;
 
 /// Makes a WAV file for a text.
 pub trait Synthesiser: Send + Sync {
     /// Names the voice in the phrase cache; different voices never share entries.
     fn voice_id(&self) -> &str;
-    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>>;
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>>;
 }
 
 /// The first 16 hex digits of SHA-256 of `parts`, separated so ("ab", "c") ≠ ("a", "bc").
@@ -112,7 +112,7 @@ impl PhraseCache {
     }
 
     /// The cached WAV for `text`, made by `synth` when missing or invalid.
-    pub async fn get_or_make(&self, synth: &dyn Synthesiser, text: &str) -> Result<Prepared, String> {
+    pub async fn get_or_make(&self, synth: &dyn Synthesiser, text: &str) -> Result<Prepared, AudioError> {
         let path = self.path(synth.voice_id(), text);
         if let Some(duration) = valid_wav(&path) {
             // Said again: the last to go.
@@ -121,9 +121,11 @@ impl PhraseCache {
             }
             return Ok(Prepared { wav: Some(path), duration, cached: true });
         }
-        tokio::fs::create_dir_all(&self.dir)
-            .await
-            .map_err(|error| format!("cannot create the phrase cache {}: {error}", self.dir.display()))?;
+        tokio::fs::create_dir_all(&self.dir).await.map_err(|source| AudioError::File {
+            action: "create the phrase cache",
+            path: self.dir.clone(),
+            source,
+        })?;
         let temporary = self.dir.join(format!(
             ".phrase-{}-{}.tmp.wav",
             std::process::id(),
@@ -131,7 +133,10 @@ impl PhraseCache {
         ));
         let made = synth.synthesise(text.trim(), &temporary).await;
         let checked = made.and_then(|()| {
-            valid_wav(&temporary).ok_or_else(|| format!("{} made no valid WAV for {text:?}", synth.voice_id()))
+            valid_wav(&temporary).ok_or_else(|| AudioError::Synthesis {
+                voice: synth.voice_id().to_owned(),
+                problem: format!("made no valid WAV for {text:?}"),
+            })
         });
         let duration = match checked {
             Ok(duration) => duration,
@@ -140,9 +145,11 @@ impl PhraseCache {
                 return Err(error);
             }
         };
-        tokio::fs::rename(&temporary, &path)
-            .await
-            .map_err(|error| format!("cannot store {} in the phrase cache: {error}", path.display()))?;
+        tokio::fs::rename(&temporary, &path).await.map_err(|source| AudioError::File {
+            action: "store in the phrase cache",
+            path: path.clone(),
+            source,
+        })?;
         self.prune(&path);
         Ok(Prepared { wav: Some(path), duration, cached: false })
     }
@@ -172,10 +179,53 @@ const HELPER_STARTUP: Duration = Duration::from_secs(60);
 
 struct Helper {
     child: Child,
-    stdin: ChildStdin,
-    stdout: Lines<BufReader<ChildStdout>>,
+    link: HelperLink<ChildStdin, BufReader<ChildStdout>>,
+}
+
+/// The helper's line protocol: one JSON request per line on its stdin (`{"text": …, "wav": …}`),
+/// one JSON answer per line on its stdout: `{"ready": true}` once the voice has loaded (or
+/// `{"ready": false, "error": …}`), then `{"ok": true}` or `{"ok": false, "error": …}` per request.
+struct HelperLink<W, R> {
+    requests: W,
+    answers: Lines<R>,
     /// A request was written and its answer not read (the caller gave up): the helper is out of step.
     in_flight: bool,
+}
+
+impl<W: AsyncWrite + Unpin, R: AsyncBufRead + Unpin> HelperLink<W, R> {
+    fn new(requests: W, answers: R) -> HelperLink<W, R> {
+        HelperLink { requests, answers: answers.lines(), in_flight: false }
+    }
+
+    /// Asks for `text` spoken into `out` and waits for the answer.
+    async fn ask(&mut self, text: &str, out: &Path) -> Result<Answer, AudioError> {
+        let request = serde_json::json!({ "text": text, "wav": out });
+        self.in_flight = true;
+        self.requests
+            .write_all(format!("{request}\n").as_bytes())
+            .await
+            .map_err(|error| piper_failed(format!("cannot write to the helper: {error}")))?;
+        let answer = self.answer().await?;
+        self.in_flight = false;
+        Ok(answer)
+    }
+
+    /// The helper's next line, as an answer.
+    async fn answer(&mut self) -> Result<Answer, AudioError> {
+        let line = self
+            .answers
+            .next_line()
+            .await
+            .map_err(|error| piper_failed(format!("cannot read the helper: {error}")))?
+            .ok_or_else(|| piper_failed("the helper exited (is piper-tts installed in that Python?)"))?;
+        serde_json::from_str(&line)
+            .map_err(|error| piper_failed(format!("the helper said {line:?}, not an answer: {error}")))
+    }
+}
+
+/// Piper could not speak: `problem` says why.
+fn piper_failed(problem: impl Into<String>) -> AudioError {
+    AudioError::Synthesis { voice: "Piper".into(), problem: problem.into() }
 }
 
 #[derive(Debug, Deserialize)]
@@ -190,11 +240,14 @@ struct Answer {
 
 impl Piper {
     /// Checks that the voice files are there (the model is read later, to name it in the cache).
-    pub fn new(python: PathBuf, model: PathBuf, threads: u32) -> Result<Piper, String> {
+    pub fn new(python: PathBuf, model: PathBuf, threads: u32) -> Result<Piper, AudioError> {
         let config = PathBuf::from(format!("{}.json", model.display()));
         for file in [&model, &config] {
             if !file.is_file() {
-                return Err(format!("Piper voice file {} not found (the .onnx and its .onnx.json)", file.display()));
+                return Err(piper_failed(format!(
+                    "voice file {} not found (the .onnx and its .onnx.json)",
+                    file.display()
+                )));
             }
         }
         Ok(Piper { python, model, threads, voice_id: OnceLock::new(), helper: tokio::sync::Mutex::new(None) })
@@ -211,7 +264,7 @@ impl Piper {
     }
 
     /// Hashes the model (off the runtime) and starts the helper now rather than at the first phrase.
-    pub async fn start(&self) -> Result<(), String> {
+    pub async fn start(&self) -> Result<(), AudioError> {
         if self.voice_id.get().is_none() {
             let model = self.model.clone();
             if let Ok(id) = tokio::task::spawn_blocking(move || Piper::identify(&model)).await {
@@ -227,20 +280,21 @@ impl Piper {
         self.helper.lock().await.as_ref().and_then(|helper| helper.child.id())
     }
 
-    async fn ensure<'h>(&self, slot: &'h mut Option<Helper>) -> Result<&'h mut Helper, String> {
-        let usable =
-            slot.as_mut().is_some_and(|helper| !helper.in_flight && helper.child.try_wait().ok().flatten().is_none());
+    async fn ensure<'h>(&self, slot: &'h mut Option<Helper>) -> Result<&'h mut Helper, AudioError> {
+        let usable = slot
+            .as_mut()
+            .is_some_and(|helper| !helper.link.in_flight && helper.child.try_wait().ok().flatten().is_none());
         if usable {
-            return slot.as_mut().ok_or_else(|| "the Piper helper vanished".to_owned());
+            return slot.as_mut().ok_or_else(|| piper_failed("the helper vanished"));
         }
-        if slot.as_ref().is_some_and(|helper| helper.in_flight) {
+        if slot.as_ref().is_some_and(|helper| helper.link.in_flight) {
             tracing::warn!("the Piper helper is out of step (a phrase was abandoned): starting a new one");
         }
         *slot = None;
         Ok(slot.insert(self.spawn().await?))
     }
 
-    async fn spawn(&self) -> Result<Helper, String> {
+    async fn spawn(&self) -> Result<Helper, AudioError> {
         let mut child = Command::new(&self.python)
             .args(["-u", "-c", HELPER])
             .arg(&self.model)
@@ -250,15 +304,16 @@ impl Piper {
             .stderr(Stdio::inherit())
             .kill_on_drop(true)
             .spawn()
-            .map_err(|error| format!("cannot start Piper with {}: {error}", self.python.display()))?;
-        let stdin = child.stdin.take().ok_or("the Piper helper has no stdin")?;
-        let stdout = BufReader::new(child.stdout.take().ok_or("the Piper helper has no stdout")?).lines();
-        let mut helper = Helper { child, stdin, stdout, in_flight: false };
-        let ready = tokio::time::timeout(HELPER_STARTUP, read_answer(&mut helper.stdout))
+            .map_err(|source| AudioError::ToolMissing { program: self.python.display().to_string(), source })?;
+        let stdin = child.stdin.take().ok_or_else(|| piper_failed("the helper has no stdin"))?;
+        let stdout = BufReader::new(child.stdout.take().ok_or_else(|| piper_failed("the helper has no stdout"))?);
+        let mut helper = Helper { child, link: HelperLink::new(stdin, stdout) };
+        let ready = tokio::time::timeout(HELPER_STARTUP, helper.link.answer())
             .await
-            .map_err(|_| format!("Piper did not load {} within {HELPER_STARTUP:?}", self.model.display()))??;
+            .map_err(|_| piper_failed(format!("did not load {} within {HELPER_STARTUP:?}", self.model.display())))??;
         if !ready.ready {
-            return Err(format!("Piper could not load {}: {}", self.model.display(), ready.error.unwrap_or_default()));
+            let why = ready.error.unwrap_or_default();
+            return Err(piper_failed(format!("could not load {}: {why}", self.model.display())));
         }
         tracing::info!(model = %self.model.display(), "Piper voice loaded");
         Ok(helper)
@@ -266,28 +321,9 @@ impl Piper {
 }
 
 impl Piper {
-    async fn ask(&self, slot: &mut Option<Helper>, text: &str, out: &Path) -> Result<Answer, String> {
-        let helper = self.ensure(slot).await?;
-        let request = serde_json::json!({ "text": text, "wav": out });
-        helper.in_flight = true;
-        helper
-            .stdin
-            .write_all(format!("{request}\n").as_bytes())
-            .await
-            .map_err(|error| format!("cannot write to the Piper helper: {error}"))?;
-        let answer = read_answer(&mut helper.stdout).await?;
-        helper.in_flight = false;
-        Ok(answer)
+    async fn ask(&self, slot: &mut Option<Helper>, text: &str, out: &Path) -> Result<Answer, AudioError> {
+        self.ensure(slot).await?.link.ask(text, out).await
     }
-}
-
-async fn read_answer(stdout: &mut Lines<BufReader<ChildStdout>>) -> Result<Answer, String> {
-    let line = stdout
-        .next_line()
-        .await
-        .map_err(|error| format!("cannot read the Piper helper: {error}"))?
-        .ok_or("the Piper helper exited (is piper-tts installed in that Python?)")?;
-    serde_json::from_str(&line).map_err(|error| format!("the Piper helper said {line:?}, not an answer: {error}"))
 }
 
 impl Synthesiser for Piper {
@@ -295,7 +331,7 @@ impl Synthesiser for Piper {
         self.voice_id.get_or_init(|| Piper::identify(&self.model))
     }
 
-    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             let mut slot = self.helper.lock().await;
             // A helper that died since the last phrase is found out by this one: one new helper
@@ -309,7 +345,7 @@ impl Synthesiser for Piper {
                 answered => answered,
             };
             let answer = answer.inspect_err(|_| *slot = None)?;
-            if answer.ok { Ok(()) } else { Err(format!("Piper failed: {}", answer.error.unwrap_or_default())) }
+            if answer.ok { Ok(()) } else { Err(piper_failed(answer.error.unwrap_or_default())) }
         })
     }
 }
@@ -332,7 +368,7 @@ impl Synthesiser for Espeak {
         &self.voice_id
     }
 
-    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+    fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             run_tool(Command::new("espeak-ng").args(["-v", &self.voice, "-w"]).arg(out).arg("--").arg(text)).await
         })
@@ -401,7 +437,7 @@ impl Voice for SpeakingVoice {
         })
     }
 
-    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, String>> {
+    fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, AudioError>> {
         Box::pin(async move {
             if let Some(piper) = &self.preferred {
                 match self.cache.get_or_make(piper.as_ref(), text).await {
@@ -413,9 +449,12 @@ impl Voice for SpeakingVoice {
         })
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), String>> {
+    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
-            let wav = prepared.wav.as_deref().ok_or("nothing to play: no WAV was made")?;
+            let wav = prepared.wav.as_deref().ok_or_else(|| AudioError::Synthesis {
+                voice: "the robot's voice".into(),
+                problem: "nothing to play: no WAV was made".into(),
+            })?;
             self.player.play(wav, text, prepared.duration).await
         })
     }
@@ -424,6 +463,55 @@ impl Voice for SpeakingVoice {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn link(
+        requests: tokio_test::io::Mock,
+        answers: tokio_test::io::Mock,
+    ) -> HelperLink<tokio_test::io::Mock, BufReader<tokio_test::io::Mock>> {
+        HelperLink::new(requests, BufReader::new(answers))
+    }
+
+    #[tokio::test]
+    async fn the_helper_is_asked_in_one_line_and_answers_in_one_line() {
+        let requests = tokio_test::io::Builder::new().write(b"{\"text\":\"Hello.\",\"wav\":\"/tmp/a.wav\"}\n").build();
+        let answers = tokio_test::io::Builder::new()
+            .read(b"{\"ready\":true}\n")
+            .read(b"{\"ok\":true}\n{\"ok\":false,\"error\":\"no space\"}\n")
+            .build();
+        let mut link = link(requests, answers);
+        assert!(link.answer().await.expect("loaded").ready);
+        assert!(link.ask("Hello.", Path::new("/tmp/a.wav")).await.expect("answered").ok);
+        assert!(!link.in_flight, "in step");
+        let failed = link.answer().await.expect("an answer");
+        assert_eq!((failed.ok, failed.error.as_deref()), (false, Some("no space")));
+    }
+
+    #[tokio::test]
+    async fn a_helper_that_exits_or_says_something_else_is_an_error_naming_what_it_said() {
+        let exited = link(tokio_test::io::Builder::new().build(), tokio_test::io::Builder::new().build())
+            .answer()
+            .await
+            .expect_err("no answer")
+            .to_string();
+        assert!(exited.contains("exited"), "{exited}");
+        let answers = tokio_test::io::Builder::new().read(b"Traceback (most recent call last):\n").build();
+        let garbled =
+            link(tokio_test::io::Builder::new().build(), answers).answer().await.expect_err("not JSON").to_string();
+        assert!(
+            garbled.contains("\"Traceback (most recent call last):\"") && garbled.contains("not an answer"),
+            "{garbled}"
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_request_given_up_on_leaves_the_helper_out_of_step() {
+        let requests = tokio_test::io::Builder::new().write(b"{\"text\":\"Hi.\",\"wav\":\"/tmp/b.wav\"}\n").build();
+        let answers = tokio_test::io::Builder::new().wait(Duration::from_secs(30)).build();
+        let mut link = link(requests, answers);
+        let gave_up = tokio::time::timeout(Duration::from_secs(5), link.ask("Hi.", Path::new("/tmp/b.wav"))).await;
+        assert!(gave_up.is_err(), "the answer never came");
+        assert!(link.in_flight, "its late answer would be taken for the next phrase's, so the helper is replaced");
+    }
 
     #[test]
     fn the_cache_key_depends_on_voice_and_text() {
@@ -443,7 +531,7 @@ mod tests {
             "silence:1"
         }
 
-        fn synthesise<'a>(&'a self, _text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), String>> {
+        fn synthesise<'a>(&'a self, _text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>> {
             Box::pin(async move {
                 let spec = hound::WavSpec {
                     channels: 1,
@@ -451,11 +539,13 @@ mod tests {
                     bits_per_sample: 16,
                     sample_format: hound::SampleFormat::Int,
                 };
-                let mut writer = hound::WavWriter::create(out, spec).map_err(|error| error.to_string())?;
+                let failed =
+                    |error: hound::Error| AudioError::Synthesis { voice: "silence".into(), problem: error.to_string() };
+                let mut writer = hound::WavWriter::create(out, spec).map_err(failed)?;
                 for _ in 0..16_000 {
-                    writer.write_sample(0i16).map_err(|error| error.to_string())?;
+                    writer.write_sample(0i16).map_err(failed)?;
                 }
-                writer.finalize().map_err(|error| error.to_string())
+                writer.finalize().map_err(failed)
             })
         }
     }

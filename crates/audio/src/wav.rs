@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::SAMPLE_RATE;
+use crate::{AudioError, SAMPLE_RATE, WavError};
 
 /// 16-bit PCM (the VAD's and the microphone's) as whisper's f32 in −1..1.
 pub fn pcm_to_f32(samples: &[i16]) -> Vec<f32> {
@@ -16,27 +16,28 @@ pub fn f32_to_pcm(samples: &[f32]) -> Vec<i16> {
 }
 
 /// Reads a WAV file as 16 kHz mono f32 (any rate, any channel count, 16/24/32-bit or float).
-pub fn read_wav(path: &Path) -> Result<Vec<f32>, String> {
-    let file = std::fs::File::open(path).map_err(|error| format!("cannot read {}: {error}", path.display()))?;
-    decode_wav(std::io::BufReader::new(file)).map_err(|error| format!("cannot read {}: {error}", path.display()))
+pub fn read_wav(path: &Path) -> Result<Vec<f32>, AudioError> {
+    let decoded = std::fs::File::open(path)
+        .map_err(|error| WavError::Format(error.into()))
+        .and_then(|file| decode_wav(std::io::BufReader::new(file)));
+    decoded.map_err(|source| AudioError::Wav { path: path.to_owned(), source })
 }
 
 /// A WAV's bytes as 16 kHz mono f32; the error says what in them is wrong.
-pub fn decode_wav<R: std::io::Read>(source: R) -> Result<Vec<f32>, String> {
-    let reader = hound::WavReader::new(source).map_err(|error| error.to_string())?;
-    let (mono, rate) = decode_mono(reader).map_err(|error| error.to_string())?;
+pub fn decode_wav<R: std::io::Read>(source: R) -> Result<Vec<f32>, WavError> {
+    let (mono, rate) = decode_mono(hound::WavReader::new(source)?)?;
     if !(MIN_WAV_RATE..=MAX_WAV_RATE).contains(&rate) {
-        return Err(format!("its header says {rate} Hz: expected {MIN_WAV_RATE} to {MAX_WAV_RATE} Hz"));
+        return Err(WavError::Rate { rate });
     }
     if let Some(at) = mono.iter().position(|sample| !sample.is_finite()) {
-        return Err(format!("sample {at} is {}: expected a number", mono[at]));
+        return Err(WavError::NotANumber { at, value: mono[at] });
     }
     Ok(resample(&mono, rate, SAMPLE_RATE))
 }
 
 /// The sample rates a WAV may have (telephone to studio).
-const MIN_WAV_RATE: u32 = 4_000;
-const MAX_WAV_RATE: u32 = 384_000;
+pub(crate) const MIN_WAV_RATE: u32 = 4_000;
+pub(crate) const MAX_WAV_RATE: u32 = 384_000;
 
 /// A WAV's samples as mono f32 at its own rate (channels averaged).
 pub fn decode_mono<R: std::io::Read>(mut reader: hound::WavReader<R>) -> Result<(Vec<f32>, u32), hound::Error> {
@@ -102,7 +103,9 @@ mod tests {
         bytes[28..32].copy_from_slice(&0u32.to_le_bytes());
         std::fs::write(&path, bytes).unwrap();
         let error = read_wav(&path).unwrap_err();
-        assert!(error.contains("zero.wav") && error.contains("0 Hz: expected 4000 to 384000 Hz"), "{error}");
+        assert!(matches!(error, AudioError::Wav { source: WavError::Rate { rate: 0 }, .. }), "{error:?}");
+        let message = error.to_string();
+        assert!(message.contains("zero.wav") && message.contains("0 Hz: expected 4000 to 384000 Hz"), "{message}");
         assert!(resample(&[0.5; 10], 0, SAMPLE_RATE).is_empty(), "no endless resampling");
     }
 

@@ -716,7 +716,7 @@ mod tests {
         assert_eq!(whole_sentences("No end yet"), 0);
     }
 
-    /// Found by fuzzing (tests/fuzz.rs): a repeated key, prose or a nested object could make a
+    /// Found by fuzzing (tests/integration/fuzz.rs): a repeated key, prose or a nested object could make a
     /// command's reply look like a chat while it streamed.
     #[test]
     fn only_the_objects_own_distinct_fields_are_streamed_or_read() {

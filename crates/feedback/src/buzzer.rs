@@ -65,7 +65,7 @@ impl<P: OutputPin + Send> Buzzer for GpioBuzzer<P> {
 }
 
 fn buzzer_error(error: impl std::fmt::Debug) -> HalError {
-    HalError::Device { device: "buzzer", reason: format!("cannot switch the pin: {error:?}") }
+    HalError::pin("buzzer", "its pin", &error)
 }
 
 /// Silences the buzzer however the child ends.

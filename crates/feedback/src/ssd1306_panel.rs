@@ -4,7 +4,7 @@
 //! Generic over `embedded-hal` I2C: `linux-embedded-hal`'s `I2cdev` on the robot, a recording bus in
 //! the tests (which check the contract, not the crate's private byte order).
 
-use botronka_hal::{Display, Frame, HalError};
+use botronka_hal::{Described, Display, Frame, HalError};
 use ssd1306::command::AddrMode;
 use ssd1306::mode::BasicMode;
 use ssd1306::prelude::{DisplayRotation, DisplaySize128x64, I2CInterface};
@@ -44,8 +44,11 @@ impl Ssd1306Panel<linux_embedded_hal::I2cdev> {
     /// board's I2C buses.
     pub fn open(bus: u8, address: u8) -> Result<Self, HalError> {
         let path = format!("/dev/i2c-{bus}");
-        let i2c = linux_embedded_hal::I2cdev::new(&path)
-            .map_err(|error| HalError::Device { device: "SSD1306", reason: format!("cannot open {path}: {error}") })?;
+        let i2c = linux_embedded_hal::I2cdev::new(&path).map_err(|error| HalError::Bus {
+            device: "SSD1306",
+            action: format!("opening {path}"),
+            source: Box::new(error),
+        })?;
         Ssd1306Panel::new(i2c, address)
     }
 }
@@ -57,7 +60,7 @@ impl<I: embedded_hal::i2c::I2c + Send> Display for Ssd1306Panel<I> {
 }
 
 fn panel_error(error: display_interface::DisplayError) -> HalError {
-    HalError::Device { device: "SSD1306", reason: format!("I2C transfer failed: {error:?}") }
+    HalError::Bus { device: "SSD1306", action: "an I2C transfer".into(), source: Box::new(Described::of(&error)) }
 }
 
 #[cfg(test)]

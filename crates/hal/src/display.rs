@@ -6,7 +6,7 @@ use embedded_graphics::Pixel;
 use embedded_graphics::pixelcolor::BinaryColor;
 use embedded_graphics::prelude::{DrawTarget, OriginDimensions, Size};
 
-use crate::HalError;
+use crate::{Cause, HalError};
 
 pub const FRAME_WIDTH: u32 = 128;
 pub const FRAME_HEIGHT: u32 = 64;
@@ -54,18 +54,19 @@ impl Frame {
 
     /// Writes the frame as a PNG, each pixel `scale`×`scale`, lit pixels white on black.
     pub fn write_png(&self, path: &Path, scale: u32) -> Result<(), HalError> {
-        let failed = |error: String| HalError::Device { device: "PNG", reason: format!("{}: {error}", path.display()) };
-        std::fs::write(path, self.to_png(scale).map_err(failed)?).map_err(|error| failed(error.to_string()))
+        let failed = |source: Cause| HalError::File { device: "simulated display", path: path.to_owned(), source };
+        let png = self.to_png(scale).map_err(|error| failed(Box::new(error)))?;
+        std::fs::write(path, png).map_err(|error| failed(Box::new(error)))
     }
 
     /// The frame as a grayscale PNG, each pixel `scale` × `scale`.
-    pub fn to_png(&self, scale: u32) -> Result<Vec<u8>, String> {
+    pub fn to_png(&self, scale: u32) -> Result<Vec<u8>, image::ImageError> {
         let scale = scale.max(1);
         let image = image::GrayImage::from_fn(FRAME_WIDTH * scale, FRAME_HEIGHT * scale, |x, y| {
             image::Luma([if self.get(x / scale, y / scale) { 255 } else { 0 }])
         });
         let mut png = std::io::Cursor::new(Vec::new());
-        image.write_to(&mut png, image::ImageFormat::Png).map_err(|error| error.to_string())?;
+        image.write_to(&mut png, image::ImageFormat::Png)?;
         Ok(png.into_inner())
     }
 

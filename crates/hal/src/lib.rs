@@ -28,9 +28,45 @@ pub use display::{Buzzer, Display, FRAME_HEIGHT, FRAME_WIDTH, Frame, SimDisplay}
 pub use range::{RangeFinder, RangeSample};
 pub use wheels::{SteerSide, Steering, WheelCommand, WheelPins, Wheels};
 
-/// A device could not do what it was asked.
+/// The error a device's own library gave, kept as the cause of a [`HalError`].
+pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A device could not do what it was asked. Each names the device and keeps what its library said.
 #[derive(Debug, thiserror::Error)]
 pub enum HalError {
-    #[error("{device}: {reason}")]
-    Device { device: &'static str, reason: String },
+    /// A pin of the board could not be claimed (the Pi's GPIO, by number).
+    #[error("cannot claim GPIO {pin} for the {device}: {source}")]
+    Gpio { device: &'static str, pin: u8, source: Cause },
+    /// A pin a driver holds could not be switched; `pin` is its role on the part (`IN1`, `coil A`).
+    #[error("{device}: cannot switch {pin}: {source}")]
+    Pin { device: &'static str, pin: &'static str, source: Described },
+    /// A bus (I2C) could not be opened, or a transfer on it failed.
+    #[error("{device}: {action} failed: {source}")]
+    Bus { device: &'static str, action: String, source: Cause },
+    /// The device could not be started at all.
+    #[error("{device} is not available: {source}")]
+    Unavailable { device: &'static str, source: Cause },
+    /// A file the device writes (the simulated panel's PNG frames).
+    #[error("{device}: cannot write {}: {source}", path.display())]
+    File { device: &'static str, path: std::path::PathBuf, source: Cause },
+}
+
+impl HalError {
+    /// `pin` of `device` could not be switched; `error` is the pin's own (`embedded-hal` promises
+    /// only that it is `Debug`).
+    pub fn pin(device: &'static str, pin: &'static str, error: &impl std::fmt::Debug) -> HalError {
+        HalError::Pin { device, pin, source: Described::of(error) }
+    }
+}
+
+/// An error its library describes only with `Debug` (embedded-hal's pin errors, display-interface's),
+/// kept as that description.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct Described(String);
+
+impl Described {
+    pub fn of(error: &impl std::fmt::Debug) -> Described {
+        Described(format!("{error:?}"))
+    }
 }

@@ -14,11 +14,29 @@ use image::RgbImage;
 
 use crate::face::FaceEngine;
 use crate::people::Metric;
-use crate::vision::{FaceSource, SeenFace};
+use crate::vision::{FaceSource, SeenFace, SightError};
 
 /// Something that gives the newest frame.
 pub trait Camera: Send + Sync + std::fmt::Debug {
-    fn frame(&self) -> Result<RgbImage, String>;
+    fn frame(&self) -> Result<RgbImage, CameraError>;
+}
+
+/// Why a camera gave no frame; names the camera's program.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraError {
+    #[error("no camera command configured")]
+    NotConfigured,
+    #[error("cannot start the camera ({program}): {source}")]
+    Start { program: String, source: std::io::Error },
+    #[error("cannot start the camera ({program}): {problem}")]
+    Started { program: String, problem: &'static str },
+    #[error("cannot tell whether the camera ({program}) still runs: {source}")]
+    Process { program: String, source: std::io::Error },
+    #[error("no frame from the camera for {0:?}")]
+    NoFrame(Duration),
+    /// Its output ended (`reason`: what reading it said).
+    #[error("the camera ({program}) stopped: {reason}")]
+    Stopped { program: String, reason: String },
 }
 
 /// I420 (planar YUV 4:2:0, BT.601 limited range) to RGB.
@@ -122,26 +140,29 @@ impl PipeCamera {
     }
 
     /// Starts the producer and its reader thread when none runs.
-    fn ensure_running(&self) -> Result<(), String> {
+    fn ensure_running(&self) -> Result<(), CameraError> {
         let mut child = self.child.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let ended = self.state.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner).ended.is_some();
         if let Some(running) = child.as_mut() {
-            if !ended && running.try_wait().map_err(|error| error.to_string())?.is_none() {
+            let exited =
+                running.try_wait().map_err(|source| CameraError::Process { program: self.program(), source })?;
+            if !ended && exited.is_none() {
                 return Ok(());
             }
             // Its output ended: make sure it is gone before the next run.
             let _ = running.kill();
             let _ = running.wait();
         }
-        let (program, args) = self.command.split_first().ok_or("no camera command configured")?;
+        let (program, args) = self.command.split_first().ok_or(CameraError::NotConfigured)?;
         let mut started = Command::new(program)
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
-            .map_err(|error| format!("cannot start the camera ({program}): {error}"))?;
-        let mut stdout = started.stdout.take().ok_or("the camera has no output")?;
+            .map_err(|source| CameraError::Start { program: program.clone(), source })?;
+        let no_output = || CameraError::Started { program: program.clone(), problem: "it has no output" };
+        let mut stdout = started.stdout.take().ok_or_else(no_output)?;
         let frame_len = self.width * self.height + 2 * self.width.div_ceil(2) * self.height.div_ceil(2);
         let state = Arc::clone(&self.state);
         let run = {
@@ -150,7 +171,6 @@ impl PipeCamera {
             latest.run += 1;
             latest.run
         };
-        let program = program.clone();
         std::thread::Builder::new()
             .name("camera".into())
             .spawn(move || {
@@ -162,7 +182,7 @@ impl PipeCamera {
                         return;
                     }
                     if let Err(error) = read {
-                        latest.ended = Some(format!("the camera ({program}) stopped: {error}"));
+                        latest.ended = Some(error.to_string());
                         state.1.notify_all();
                         return;
                     }
@@ -172,15 +192,20 @@ impl PipeCamera {
                     state.1.notify_all();
                 }
             })
-            .map_err(|error| format!("cannot start the camera reader: {error}"))?;
+            .map_err(|source| CameraError::Start { program: format!("{program}'s reader thread"), source })?;
         *child = Some(started);
         Ok(())
+    }
+
+    /// The producer's program, naming the camera in errors.
+    fn program(&self) -> String {
+        self.command.first().cloned().unwrap_or_default()
     }
 }
 
 impl Camera for PipeCamera {
     /// The newest frame not yet taken, waiting up to the timeout for it.
-    fn frame(&self) -> Result<RgbImage, String> {
+    fn frame(&self) -> Result<RgbImage, CameraError> {
         self.ensure_running()?;
         let mut taken = self.taken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (lock, arrived) = &*self.state;
@@ -195,8 +220,11 @@ impl Camera for PipeCamera {
                 *taken = *count;
                 Ok(yuv420_to_rgb(yuv, self.width, self.height))
             }
-            _ if timed_out.timed_out() => Err(format!("no frame from the camera for {:?}", self.timeout)),
-            _ => Err(latest.ended.clone().unwrap_or_else(|| "the camera stopped".into())),
+            _ if timed_out.timed_out() => Err(CameraError::NoFrame(self.timeout)),
+            _ => Err(CameraError::Stopped {
+                program: self.program(),
+                reason: latest.ended.clone().unwrap_or_else(|| "its output ended".into()),
+            }),
         }
     }
 }
@@ -232,21 +260,21 @@ impl FaceSource for CameraFaces {
         self.engine.embedder().metric()
     }
 
-    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+    fn faces(&self) -> Result<Vec<SeenFace>, SightError> {
         let frame = self.camera.frame()?;
-        self.engine.seen(&frame).map_err(|error| error.to_string())
+        Ok(self.engine.seen(&frame)?)
     }
 
-    fn snapshot(&self) -> Result<Option<RgbImage>, String> {
-        self.camera.frame().map(Some)
+    fn snapshot(&self) -> Result<Option<RgbImage>, SightError> {
+        Ok(self.camera.frame().map(Some)?)
     }
 
     /// Detection only, on the frame at half size (320×240 from the default 640×480).
-    fn count(&self) -> Result<usize, String> {
+    fn count(&self) -> Result<usize, SightError> {
         let frame = self.camera.frame()?;
         let (width, height) = ((frame.width() / 2).max(1), (frame.height() / 2).max(1));
         let small = image::imageops::resize(&frame, width, height, image::imageops::FilterType::Triangle);
-        self.engine.detect(&small).map(|faces| faces.len()).map_err(|error| error.to_string())
+        Ok(self.engine.detect(&small).map(|faces| faces.len())?)
     }
 }
 

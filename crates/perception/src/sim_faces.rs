@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use botronka_hal::sim::SimWorld;
 
 use crate::people::Metric;
-use crate::vision::{FaceSource, SeenFace};
+use crate::vision::{FaceSource, SeenFace, SightError};
 
 /// Numbers in a simulated embedding (dlib's size).
 pub const SIM_EMBEDDING_LEN: usize = 128;
@@ -40,7 +40,7 @@ impl FaceSource for WorldFaces {
         Metric::Euclidean { max: 0.6 }
     }
 
-    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+    fn faces(&self) -> Result<Vec<SeenFace>, SightError> {
         let people = self.world.people_at(self.world.now());
         Ok(people
             .iter()
@@ -50,7 +50,7 @@ impl FaceSource for WorldFaces {
     }
 
     /// The room at 640×480: a wall, a floor, and each person in view as a plain face in its box.
-    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, SightError> {
         let people = self.world.people_at(self.world.now());
         let boxes: Vec<[i32; 4]> = people.iter().zip(0..).map(|(_, at)| face_box(at)).collect();
         let inside = |x: i32, y: i32, [left, top, width, height]: [i32; 4]| {
@@ -156,7 +156,7 @@ impl PhotoCamera {
 }
 
 impl crate::camera::Camera for PhotoCamera {
-    fn frame(&self) -> Result<image::RgbImage, String> {
+    fn frame(&self) -> Result<image::RgbImage, crate::camera::CameraError> {
         let people = self.world.people_at(self.world.now());
         let mut last = self.last.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         match last.as_ref() {

@@ -133,15 +133,30 @@ pub trait FaceSource: Send + Sync {
     fn model(&self) -> &str;
     fn metric(&self) -> Metric;
     /// The faces of the newest frame with their embeddings (recognition, at 640×480).
-    fn faces(&self) -> Result<Vec<SeenFace>, String>;
+    fn faces(&self) -> Result<Vec<SeenFace>, SightError>;
     /// Only how many faces the newest frame holds (presence, cheaper: 320×240, no embeddings).
-    fn count(&self) -> Result<usize, String> {
+    fn count(&self) -> Result<usize, SightError> {
         self.faces().map(|faces| faces.len())
     }
     /// The newest frame as a picture, where the source has pictures (`botronka selftest` saves it).
-    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, SightError> {
         Ok(None)
     }
+}
+
+/// Why a face source saw nothing: the camera gave no frame, or the face engine failed on it.
+#[derive(Debug, thiserror::Error)]
+pub enum SightError {
+    #[error(transparent)]
+    Camera(#[from] crate::camera::CameraError),
+    #[error("face engine: {0}")]
+    Engine(#[from] crate::face::FaceError),
+    /// The call panicked (in the camera or the engine).
+    #[error("face engine: {0}")]
+    Crashed(#[from] tokio::task::JoinError),
+    /// The frame could not be kept as a picture for viewers.
+    #[error("cannot encode the snapshot as JPEG: {0}")]
+    Snapshot(#[source] image::ImageError),
 }
 
 /// What the vision child works with.
@@ -270,7 +285,7 @@ pub enum VisionError {
 #[derive(Debug)]
 enum FaceCallError {
     /// It answered with an error.
-    Failed(String),
+    Failed(SightError),
     /// It has not answered within `hung_after_s`.
     Hung(Duration),
 }
@@ -278,7 +293,7 @@ enum FaceCallError {
 impl From<FaceCallError> for String {
     fn from(error: FaceCallError) -> String {
         match error {
-            FaceCallError::Failed(reason) => reason,
+            FaceCallError::Failed(error) => error.to_string(),
             FaceCallError::Hung(limit) => format!("the camera did not answer within {limit:?}"),
         }
     }
@@ -354,7 +369,7 @@ pub async fn run(ctx: ActorContext, config: &VisionConfig, devices: VisionDevice
                             tracing::warn!(%error, "the camera failed");
                         }
                         in_view.clear();
-                        ctx.bus.publish(Source::Vision, Event::VisionFailed { error });
+                        ctx.bus.publish(Source::Vision, Event::VisionFailed { error: error.to_string() });
                         ctx.bus.publish(Source::Vision, Event::IdentityObserved(Identity::nobody()));
                     }
                 }
@@ -462,7 +477,7 @@ impl Snapshots {
             let mut jpeg = Vec::new();
             image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, SNAPSHOT_QUALITY)
                 .encode_image(&frame)
-                .map_err(|error| format!("cannot encode the snapshot as JPEG: {error}"))?;
+                .map_err(SightError::Snapshot)?;
             Ok(Some((jpeg, frame.width(), frame.height())))
         });
         match taken.await {
@@ -504,7 +519,7 @@ async fn blocking<T: Send + 'static>(
     source: &Arc<dyn FaceSource>,
     limits: CallLimits,
     bus: &botronka_bus::Bus,
-    call: impl FnOnce(&dyn FaceSource) -> Result<T, String> + Send + 'static,
+    call: impl FnOnce(&dyn FaceSource) -> Result<T, SightError> + Send + 'static,
 ) -> Result<T, FaceCallError> {
     let source = Arc::clone(source);
     let mut answer = tokio::task::spawn_blocking(move || call(source.as_ref()));
@@ -518,7 +533,7 @@ async fn blocking<T: Send + 'static>(
         }
     };
     match answered {
-        Err(error) => Err(FaceCallError::Failed(format!("face engine: {error}"))),
+        Err(error) => Err(FaceCallError::Failed(error.into())),
         Ok(answer) => answer.map_err(FaceCallError::Failed),
     }
 }

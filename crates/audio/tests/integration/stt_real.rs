@@ -3,7 +3,7 @@
 // Real engines take real time: these tests log wall-clock durations (never assert on them).
 #![allow(clippy::disallowed_methods)]
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;

@@ -1,4 +1,4 @@
-//! Helpers shared by the audio crate's test binaries (each uses some of them).
+//! Helpers shared by the audio crate's integration tests and its voice bench (which uses some of them).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};

@@ -16,7 +16,7 @@ use botronka_audio::{Microphone, VadConfig};
 
 const ROLE: &str = "BOTRONKA_ALSA_ROLE";
 
-mod common;
+use crate::common;
 
 fn vad() -> VadConfig {
     common::default_audio().vad
@@ -45,7 +45,7 @@ fn with_test_card(role: &str) -> tempfile::TempDir {
     let home = tempfile::tempdir().unwrap();
     write_asoundrc(home.path());
     let output = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child", "--nocapture", "--test-threads=1"])
+        .args(["--exact", "sound_card::child", "--nocapture", "--test-threads=1"])
         .env(ROLE, role)
         .env("HOME", home.path())
         .output()
@@ -75,8 +75,9 @@ fn child() {
 }
 
 async fn capture() {
-    let missing = CpalMicrophone { device: Some("no-such-card".into()) }.open(&vad()).expect_err("no such device");
-    assert!(missing.contains("no microphone named \"no-such-card\""), "{missing}");
+    let missing =
+        CpalMicrophone { device: Some("no-such-card".into()) }.open(&vad()).expect_err("no such device").to_string();
+    assert!(missing.starts_with("microphone \"no-such-card\": there is no microphone of that name"), "{missing}");
     let mut stream = CpalMicrophone { device: None }.open(&vad()).expect("the default microphone opens");
     let mut frames = Vec::new();
     while frames.len() < 40 {

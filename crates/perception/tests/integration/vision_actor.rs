@@ -7,10 +7,11 @@ use std::time::Duration;
 use botronka_bus::config::Seconds;
 use botronka_bus::people::{PeopleChange, PeopleDesk, PeopleOutcome, PersonName};
 use botronka_bus::{ActorContext, Event, Identity, Trust};
+use botronka_perception::camera::CameraError;
 use botronka_perception::people::Metric;
 use botronka_perception::people::{PeopleDb, Person};
 use botronka_perception::sim_faces::{SIM_MODEL, sim_embedding};
-use botronka_perception::vision::{self, FaceSource, SeenFace, VisionConfig, VisionDevices};
+use botronka_perception::vision::{self, FaceSource, SeenFace, SightError, VisionConfig, VisionDevices};
 use botronka_testkit::{Probe, test_bus};
 use tokio_util::sync::CancellationToken;
 
@@ -45,14 +46,15 @@ impl FaceSource for Scripted {
         Metric::Euclidean { max: 0.6 }
     }
 
-    fn faces(&self) -> Result<Vec<SeenFace>, String> {
+    fn faces(&self) -> Result<Vec<SeenFace>, SightError> {
         if self.view.lock().unwrap().contains(&"hung") {
             let (hung, released) = &self.hung;
             drop(released.wait_while(hung.lock().unwrap(), |hung| *hung).unwrap());
         }
         let view = self.view.lock().unwrap();
         if view.contains(&"broken") {
-            return Err("camera unplugged".into());
+            let reason = "unplugged".into();
+            return Err(CameraError::Stopped { program: "the scripted camera".into(), reason }.into());
         }
         Ok(view
             .iter()
@@ -61,14 +63,14 @@ impl FaceSource for Scripted {
             .collect())
     }
 
-    fn snapshot(&self) -> Result<Option<image::RgbImage>, String> {
+    fn snapshot(&self) -> Result<Option<image::RgbImage>, SightError> {
         self.snapshots_taken.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         Ok(Some(image::RgbImage::from_pixel(64, 48, image::Rgb([200, 100, 50]))))
     }
 }
 
 fn config() -> VisionConfig {
-    let defaults = include_str!("../../../config/default.toml");
+    let defaults = include_str!("../../../../config/default.toml");
     let table: toml::Table = toml::from_str(defaults).unwrap();
     table["perception"]["vision"].clone().try_into().unwrap()
 }
@@ -334,7 +336,7 @@ async fn a_failing_camera_reports_and_shows_nobody_then_recovers() {
     probe
         .expect(
             Duration::from_secs(1),
-            |event| matches!(event, Event::VisionFailed { error } if error == "camera unplugged"),
+            |event| matches!(event, Event::VisionFailed { error } if error == "the camera (the scripted camera) stopped: unplugged"),
         )
         .await;
     rig.camera.show(&["anna"]);

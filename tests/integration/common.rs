@@ -1,6 +1,6 @@
-//! The real engines for the whole-robot tests (`tests/robot.rs`) and the conversation bench
+//! The real engines for the whole-robot tests (`tests/integration/robot.rs`) and the conversation bench
 //! (`benches/conversation.rs`): each comes from the variable `cargo xtask test` sets.
-#![allow(dead_code)] // each binary uses some of them
+#![allow(dead_code)] // the bench uses some of them
 
 use std::path::Path;
 

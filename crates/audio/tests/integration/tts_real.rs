@@ -5,7 +5,7 @@
 // Real engines take real time: these tests log wall-clock durations (never assert on them).
 #![allow(clippy::disallowed_methods)]
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

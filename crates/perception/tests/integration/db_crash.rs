@@ -10,7 +10,7 @@ use botronka_bus::people::PersonName;
 use botronka_perception::people::{PeopleDb, Person};
 
 const WRITER: &str = "BOTRONKA_DB_WRITER";
-const TEST: &str = "writers_killed_at_random_points_never_leave_a_broken_database";
+const TEST: &str = "db_crash::writers_killed_at_random_points_never_leave_a_broken_database";
 
 /// The child's side: rewrite the database forever (nine people, long embeddings, so a write takes
 /// a while), printing each committed version.

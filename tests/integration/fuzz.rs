@@ -20,7 +20,7 @@ use proptest::prelude::*;
 use proptest::test_runner::{FileFailurePersistence, TestCaseError};
 use tokio_util::sync::CancellationToken;
 
-mod common;
+use crate::common;
 
 /// Short WAVs of every sample format the reader takes.
 fn wav_samples() -> Vec<Vec<u8>> {
@@ -222,7 +222,7 @@ proptest! {
                 // The lowest rate taken is 4 kHz with one byte a sample: at most 4 samples a byte.
                 prop_assert!(samples.len() <= 4 * bytes.len() + 4, "{} samples from {} bytes", samples.len(), bytes.len());
             }
-            Err(error) => prop_assert!(!error.is_empty()),
+            Err(error) => prop_assert!(!error.to_string().is_empty()),
         }
     }
 

@@ -11,7 +11,7 @@ use botronka::supervisor::Exit;
 use botronka_hal::sim::Scenario;
 use tokio_util::sync::CancellationToken;
 
-mod common;
+use crate::common;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)

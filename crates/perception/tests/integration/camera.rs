@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use botronka_perception::camera::{Camera, CameraFaces, PipeCamera, rgb_to_yuv420};
+use botronka_perception::camera::{Camera, CameraError, CameraFaces, PipeCamera, rgb_to_yuv420};
 use botronka_perception::face::{Backend, FaceEngine};
 use botronka_perception::vision::FaceSource;
 use image::RgbImage;
@@ -34,7 +34,7 @@ fn frames_arrive_decoded_and_the_newest_wins() {
     assert_eq!(frame.dimensions(), (64, 48));
     let pixel = frame.get_pixel(10, 10);
     assert!(pixel[2] > 150 && pixel[0] < 80, "{pixel:?}");
-    let stalled = camera.frame().unwrap_err();
+    let stalled = camera.frame().unwrap_err().to_string();
     assert!(stalled.contains("no frame from the camera"), "{stalled}");
 }
 
@@ -47,7 +47,7 @@ fn a_producer_that_exits_is_started_again_and_one_that_gives_nothing_is_reported
     // Its end may be reported once ("stopped"); then it is started afresh and frames come again.
     assert!((0..3).any(|_| once.frame().is_ok()), "started afresh");
     let nothing = PipeCamera::new(vec!["true".into()], 32, 32, Duration::from_secs(2));
-    let error = nothing.frame().unwrap_err();
+    let error = nothing.frame().unwrap_err().to_string();
     assert!(error.contains("the camera (true) stopped"), "{error}");
 }
 
@@ -55,7 +55,8 @@ fn a_producer_that_exits_is_started_again_and_one_that_gives_nothing_is_reported
 fn a_missing_camera_program_is_named() {
     let camera = PipeCamera::new(vec!["/nonexistent/rpicam-vid".into()], 32, 32, Duration::from_secs(1));
     let error = camera.frame().unwrap_err();
-    assert!(error.contains("cannot start the camera (/nonexistent/rpicam-vid)"), "{error}");
+    assert!(matches!(&error, CameraError::Start { program, .. } if program == "/nonexistent/rpicam-vid"), "{error:?}");
+    assert!(error.to_string().starts_with("cannot start the camera (/nonexistent/rpicam-vid): "), "{error}");
 }
 
 #[test]

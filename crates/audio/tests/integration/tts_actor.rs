@@ -62,7 +62,10 @@ struct Hanging {
 }
 
 impl Voice for Hanging {
-    fn prepare<'a>(&'a self, _text: &'a str) -> Pin<Box<dyn Future<Output = Result<Prepared, String>> + Send + 'a>> {
+    fn prepare<'a>(
+        &'a self,
+        _text: &'a str,
+    ) -> Pin<Box<dyn Future<Output = Result<Prepared, botronka_audio::AudioError>> + Send + 'a>> {
         if self.in_playback {
             Box::pin(async { Ok(Prepared { wav: None, duration: Duration::from_secs(3), cached: false }) })
         } else {
@@ -74,7 +77,7 @@ impl Voice for Hanging {
         &'a self,
         _: &'a Prepared,
         _: &'a str,
-    ) -> Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>> {
+    ) -> Pin<Box<dyn Future<Output = Result<(), botronka_audio::AudioError>> + Send + 'a>> {
         Box::pin(std::future::pending())
     }
 }

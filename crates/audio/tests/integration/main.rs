@@ -1,0 +1,8 @@
+//! audio's integration tests, in one binary so whisper.cpp and cpal are linked once.
+
+mod common;
+mod hearing_actor;
+mod sound_card;
+mod stt_real;
+mod tts_actor;
+mod tts_real;
