@@ -32,7 +32,7 @@ use crate::devices::Devices;
 use crate::settings::Settings;
 use crate::supervisor::Exit;
 
-/// The scenario `botronka sim` runs without `--scenario`; it grows with each capability.
+/// The scenario `botronka sim` runs without `--scenario`: a tour of what the robot does.
 pub const BUILTIN_SCENARIO: &str = include_str!("builtin.scenario");
 
 /// Runs `scenario` to its end (or until `interrupt` is cancelled) and reports on it.

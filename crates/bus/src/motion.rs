@@ -108,6 +108,12 @@ impl Grammar {
         self.names.iter().any(|name| name == word)
     }
 
+    /// The name the robot calls itself: the first it answers to, capitalised ("Botronka").
+    pub fn own_name(&self) -> String {
+        let mut letters = self.names.first().map_or("", String::as_str).chars();
+        letters.next().map_or_else(String::new, |first| first.to_uppercase().chain(letters).collect())
+    }
+
     fn lower_case<S: AsRef<str>>(names: &[S]) -> Arc<[String]> {
         names.iter().map(|name| name.as_ref().trim().to_lowercase()).collect()
     }
@@ -702,6 +708,7 @@ mod tests {
         assert_eq!(action("Botronka, move forward.", &rex), None);
         // A stop is a stop whoever is named.
         assert_eq!(action("Botronka, stop!", &rex), Some(MotionAction::Stop));
+        assert_eq!((rex.own_name(), Grammar::default().own_name()), ("Rex".into(), "Botronka".into()));
     }
 }
 

@@ -54,10 +54,11 @@ pub fn answer(text: &str, grammar: &Grammar, clock: ClockTime) -> Option<FastAns
     }
     let chat = |rule, speak: &str| Some(FastAnswer { rule, decision: Decision::chat(speak) });
     if is_greeting(&words, grammar) {
-        return chat(Rule::Greeting, "Hi! Botronka the little ladybug is here to help.");
+        let name = grammar.own_name();
+        return chat(Rule::Greeting, &format!("Hi! {name} the little ladybug is here to help."));
     }
     if has_phrase(&words, &["your", "name"]) || has_phrase(&words, &["who", "are", "you"]) {
-        return chat(Rule::Identity, "I am Botronka, your tiny biedronka helper.");
+        return chat(Rule::Identity, &format!("I am {}, your tiny biedronka helper.", grammar.own_name()));
     }
     if has_phrase(&words, &["thank", "you"]) || has_word(&words, "thanks") || has_word(&words, "thx") {
         return chat(Rule::Thanks, "You are welcome. Happy to help.");
@@ -195,6 +196,14 @@ mod tests {
         assert_eq!(speak("go back"), "Moving backward.");
         assert_eq!(speak("turn left"), "Turning left.");
         assert_eq!(speak("turn right"), "Turning right.");
+    }
+
+    #[test]
+    fn a_renamed_robot_introduces_itself_by_its_name() {
+        let rex = Grammar::default().with_names(&["rex", "biedronka"]);
+        let speak = |text| answer(text, &rex, NOON).expect("a rule").decision.speak;
+        assert_eq!(speak("Hello, Rex."), "Hi! Rex the little ladybug is here to help.");
+        assert_eq!(speak("what is your name"), "I am Rex, your tiny biedronka helper.");
     }
 
     #[test]
