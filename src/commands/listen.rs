@@ -35,7 +35,7 @@ struct Heard {
     wake: bool,
 }
 
-pub fn run(settings: &Settings, files: &[PathBuf], json: bool) -> anyhow::Result<ExitCode> {
+pub(crate) fn run(settings: &Settings, files: &[PathBuf], json: bool) -> anyhow::Result<ExitCode> {
     let audio = &settings.audio;
     let model = settings.paths.model(&audio.stt.model)?;
     let whisper = Whisper::load(&model, SttSettings::from_config(&audio.stt))

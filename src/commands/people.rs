@@ -14,7 +14,7 @@ use clap::Subcommand;
 use crate::settings::Settings;
 
 #[derive(Debug, Subcommand)]
-pub enum PeopleCommand {
+pub(crate) enum PeopleCommand {
     /// Everyone the robot knows, with their trust.
     List,
     /// Enrol a person from photos (the largest face of each image is theirs).
@@ -56,7 +56,7 @@ fn open_for_writing(path: &Path) -> anyhow::Result<(PeopleDb, botronka_perceptio
 }
 
 /// Runs a `people` subcommand against `db` (or `paths.people_db`).
-pub fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> anyhow::Result<ExitCode> {
+pub(crate) fn run(settings: &Settings, db: Option<PathBuf>, command: PeopleCommand) -> anyhow::Result<ExitCode> {
     let path = db.unwrap_or_else(|| settings.paths.people_db.clone());
     let out = |text: String| crate::output::print_stdout(&text);
     match command {

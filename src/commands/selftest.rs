@@ -28,7 +28,7 @@ use crate::settings::Settings;
 
 /// One part's result.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Check {
+pub(crate) struct Check {
     pub part: &'static str,
     pub passed: bool,
     pub detail: String,
@@ -42,7 +42,7 @@ fn check(part: &'static str, outcome: Result<String, String>) -> Check {
 }
 
 /// The panel's test pattern: a border and a checkerboard of 8-pixel squares.
-pub fn test_pattern() -> Frame {
+pub(crate) fn test_pattern() -> Frame {
     let (width, height) = (FRAME_WIDTH, FRAME_HEIGHT);
     let mut frame = Frame::default();
     for y in 0..height {
@@ -63,7 +63,7 @@ fn echo_cm(reading: &RangeReading) -> Option<f32> {
 }
 
 /// Minimum, median and maximum of the echoes that came back, and how many pings failed.
-pub fn ping_statistics(readings: &[RangeReading]) -> (Option<(f32, f32, f32)>, usize) {
+pub(crate) fn ping_statistics(readings: &[RangeReading]) -> (Option<(f32, f32, f32)>, usize) {
     let mut measured: Vec<f32> = readings.iter().filter_map(echo_cm).collect();
     let failed = readings.iter().filter(|reading| matches!(reading, RangeReading::Fault { .. })).count();
     measured.sort_by(f32::total_cmp);
@@ -73,12 +73,17 @@ pub fn ping_statistics(readings: &[RangeReading]) -> (Option<(f32, f32, f32)>, u
 }
 
 /// Level in dBFS of 16-bit samples (−∞ for silence is reported as −120).
-pub fn dbfs(value: f64) -> f64 {
+pub(crate) fn dbfs(value: f64) -> f64 {
     if value <= 0.0 { -120.0 } else { 20.0 * (value / 32768.0).log10() }
 }
 
 /// Runs every check on `devices`.
-pub async fn run(settings: &Settings, devices: &Devices, motors: bool, i2c: Result<String, String>) -> Vec<Check> {
+pub(crate) async fn run(
+    settings: &Settings,
+    devices: &Devices,
+    motors: bool,
+    i2c: Result<String, String>,
+) -> Vec<Check> {
     let mut checks = vec![check("i2c", i2c)];
     checks.push(check(
         "display",
@@ -195,7 +200,7 @@ async fn motors_pulse(devices: &Devices) -> Result<String, String> {
 }
 
 /// The report, a line per part.
-pub fn render(checks: &[Check]) -> String {
+pub(crate) fn render(checks: &[Check]) -> String {
     let mut text = String::new();
     for c in checks {
         let _ = writeln!(text, "{:<5} {:<11} {}", if c.passed { "ok" } else { "FAIL" }, c.part, c.detail);
@@ -206,7 +211,7 @@ pub fn render(checks: &[Check]) -> String {
 }
 
 /// `botronka selftest`.
-pub fn main(settings: Arc<Settings>, motors: bool, sim: bool) -> anyhow::Result<ExitCode> {
+pub(crate) fn main(settings: Arc<Settings>, motors: bool, sim: bool) -> anyhow::Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let checks = runtime.block_on(async {
         if sim {
@@ -247,7 +252,7 @@ async fn robot(settings: &Settings, motors: bool) -> anyhow::Result<Vec<Check>> 
 
 /// Every model file a part needs is there and readable; a failure names each missing file.
 #[cfg(feature = "rpi")]
-pub fn models(settings: &Settings) -> Result<String, String> {
+pub(crate) fn models(settings: &Settings) -> Result<String, String> {
     let missing = crate::parts::missing_parts(settings);
     if missing.is_empty() {
         return Ok(format!("every model file is in {}", settings.paths.models_dir.display()));

@@ -11,7 +11,7 @@ use anyhow::Context;
 
 /// One row of the table.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Row {
+pub(crate) struct Row {
     pub component: String,
     pub figure: String,
     pub median: String,
@@ -19,7 +19,7 @@ pub struct Row {
 }
 
 /// A duration in nanoseconds, in the unit that reads best.
-pub fn human(nanoseconds: f64) -> String {
+pub(crate) fn human(nanoseconds: f64) -> String {
     match nanoseconds {
         n if n >= 1e9 => format!("{:.2} s", n / 1e9),
         n if n >= 1e6 => format!("{:.1} ms", n / 1e6),
@@ -29,7 +29,7 @@ pub fn human(nanoseconds: f64) -> String {
 }
 
 /// The `q` quantile (0–1) of `values`, nearest rank.
-pub fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
+pub(crate) fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
     if values.is_empty() {
         return None;
     }
@@ -39,7 +39,7 @@ pub fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
 }
 
 /// Rows from criterion's result folders under `criterion`.
-pub fn criterion_rows(criterion: &Path) -> anyhow::Result<Vec<Row>> {
+pub(crate) fn criterion_rows(criterion: &Path) -> anyhow::Result<Vec<Row>> {
     let mut rows = Vec::new();
     let Ok(groups) = std::fs::read_dir(criterion) else { return Ok(rows) };
     // `<group>/<bench>/new` for grouped benches, `<bench>/new` for single ones.
@@ -83,7 +83,7 @@ pub fn criterion_rows(criterion: &Path) -> anyhow::Result<Vec<Row>> {
 }
 
 /// `component/figure: median 14.3 µs, p99 104.4 µs, …` → a row.
-pub fn printed_row(line: &str) -> Option<Row> {
+pub(crate) fn printed_row(line: &str) -> Option<Row> {
     let (name, rest) = line.split_once(": median ")?;
     let (component, figure) = name.split_once('/')?;
     let (median, rest) = rest.split_once(", p99 ")?;
@@ -97,10 +97,10 @@ pub fn printed_row(line: &str) -> Option<Row> {
 }
 
 /// The benches' output of the last run, kept in the target folder for `--table`.
-pub const PRINTED: &str = "bench-output.txt";
+pub(crate) const PRINTED: &str = "bench-output.txt";
 
 /// The table of the last run in `target`: criterion's results and the figures the benches printed.
-pub fn table(target: &Path) -> anyhow::Result<String> {
+pub(crate) fn table(target: &Path) -> anyhow::Result<String> {
     let mut rows = criterion_rows(&target.join("criterion"))?;
     let printed = std::fs::read_to_string(target.join(PRINTED)).unwrap_or_default();
     rows.extend(printed.lines().filter_map(printed_row));
@@ -108,7 +108,7 @@ pub fn table(target: &Path) -> anyhow::Result<String> {
 }
 
 /// The table as Markdown.
-pub fn render(rows: &[Row]) -> String {
+pub(crate) fn render(rows: &[Row]) -> String {
     let mut text = String::from("| component | figure | median | p99 |\n|---|---|---|---|\n");
     for row in rows {
         text.push_str(&format!("| {} | {} | {} | {} |\n", row.component, row.figure, row.median, row.p99));

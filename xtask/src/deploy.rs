@@ -22,10 +22,10 @@ use anyhow::{Context, bail};
 
 use crate::{cache_dir, install_apt_packages, run};
 
-pub const TARGET: &str = "aarch64-unknown-linux-gnu";
+pub(crate) const TARGET: &str = "aarch64-unknown-linux-gnu";
 
 /// Debian's route to an aarch64 build on a machine where rustup cannot add the target.
-pub const CROSS_APT_PACKAGES: &[&str] = &[
+pub(crate) const CROSS_APT_PACKAGES: &[&str] = &[
     "rustc-web",
     "cargo-web",
     "libstd-rust-web-dev:arm64",
@@ -43,7 +43,7 @@ const SYSTEM_LIBRARIES: &[&str] =
 
 /// Where to deploy.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Destination {
+pub(crate) enum Destination {
     /// A folder standing for the robot's `/` (CI and tests).
     Folder(PathBuf),
     /// An ssh host (`pi@botronka.local`).
@@ -52,7 +52,7 @@ pub enum Destination {
 
 impl Destination {
     /// A path-looking argument (absolute, `./…`, or an existing folder) is a folder; anything else a host.
-    pub fn parse(argument: &str) -> Destination {
+    pub(crate) fn parse(argument: &str) -> Destination {
         let path = Path::new(argument);
         if path.is_absolute() || argument.starts_with('.') || path.is_dir() {
             Destination::Folder(path.to_owned())
@@ -62,7 +62,7 @@ impl Destination {
     }
 }
 
-pub struct Deploy<'a> {
+pub(crate) struct Deploy<'a> {
     pub root: &'a Path,
     pub destination: Destination,
     pub dry_run: bool,
@@ -71,7 +71,7 @@ pub struct Deploy<'a> {
     pub yes: bool,
 }
 
-pub fn deploy(options: &Deploy<'_>) -> anyhow::Result<()> {
+pub(crate) fn deploy(options: &Deploy<'_>) -> anyhow::Result<()> {
     install_apt_packages(CROSS_APT_PACKAGES, options.yes, &["arm64"])?;
     let binary = cross_build(options.root, &options.profile)?;
     check(options.root, &binary)?;
@@ -120,12 +120,12 @@ fn rustup_has_target() -> bool {
 }
 
 /// The ELF header's machine field (`e_machine`, little-endian at offset 18).
-pub fn elf_machine(bytes: &[u8]) -> Option<u16> {
+pub(crate) fn elf_machine(bytes: &[u8]) -> Option<u16> {
     (bytes.len() >= 20 && bytes.starts_with(b"\x7fELF")).then(|| u16::from_le_bytes([bytes[18], bytes[19]]))
 }
 
 /// `EM_AARCH64`.
-pub const AARCH64: u16 = 183;
+pub(crate) const AARCH64: u16 = 183;
 
 /// The `NEEDED` entries of an ELF file, from the cross binutils' `readelf -d`.
 fn needed_libraries(binary: &Path) -> anyhow::Result<Vec<String>> {

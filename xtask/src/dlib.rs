@@ -108,7 +108,7 @@ use std::fmt;
 /// Why a `.dat` file could not be converted. Every variant names the byte offset in the
 /// input where the problem was found and what was expected there.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ConvertError {
+pub(crate) enum ConvertError {
     /// The file ended while `expected` was being read.
     UnexpectedEof { offset: usize, expected: &'static str },
     /// An integer whose control byte is invalid, or whose value does not fit the field.
@@ -355,7 +355,7 @@ fn ldexp(mut x: f64, mut e: i32) -> f64 {
 
 /// One layer of the network type, as written in dlib's template (the expected values).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Arch {
+pub(crate) enum Arch {
     /// `con<filters, size, size, stride, stride>` with dlib's default padding.
     Con {
         filters: i64,
@@ -392,11 +392,11 @@ pub enum Arch {
 }
 
 /// The input layer of `anet_type`: `input_rgb_image_sized<150>`.
-pub const INPUT_SIZE: i64 = 150;
+pub(crate) const INPUT_SIZE: i64 = 150;
 
 /// `anet_type` in forward order, from the layer just above the input to the one just
 /// below the loss.
-pub fn anet_type() -> Vec<Arch> {
+pub(crate) fn anet_type() -> Vec<Arch> {
     use Arch::*;
     fn block(v: &mut Vec<Arch>, n: i64, stride: i64) {
         v.extend([Con { filters: n, size: 3, stride }, Affine, Relu, Con { filters: n, size: 3, stride: 1 }, Affine]);
@@ -894,12 +894,12 @@ fn window_out(offset: usize, field: &'static str, input: i64, size: i64, stride:
 
 /// `ModelProto.producer_name` (the same as in the project's reference model, so that
 /// the converted file is byte-identical to it).
-pub const PRODUCER: &str = "dlib2onnx (own converter)";
+pub(crate) const PRODUCER: &str = "dlib2onnx (own converter)";
 
 /// Name of the graph input.
-pub const INPUT_NAME: &str = "input";
+pub(crate) const INPUT_NAME: &str = "input";
 /// Name of the graph output.
-pub const OUTPUT_NAME: &str = "descriptor";
+pub(crate) const OUTPUT_NAME: &str = "descriptor";
 
 fn build_onnx(dat: &[u8], net: &Net) -> Result<Vec<u8>> {
     let mut g = Graph { dat, nodes: Pb::default(), initializers: Pb::default(), counter: 0 };
@@ -1048,7 +1048,7 @@ fn build_onnx(dat: &[u8], net: &Net) -> Result<Vec<u8>> {
 
 /// Converts dlib's `dlib_face_recognition_resnet_model_v1.dat` into an ONNX model
 /// (input `input` `[N,3,150,150]` raw RGB 0..255, output `descriptor` `[N,128]`).
-pub fn convert(dat: &[u8]) -> std::result::Result<Vec<u8>, ConvertError> {
+pub(crate) fn convert(dat: &[u8]) -> std::result::Result<Vec<u8>, ConvertError> {
     let net = parse(dat)?;
     build_onnx(dat, &net)
 }

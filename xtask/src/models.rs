@@ -27,7 +27,7 @@ use anyhow::{Context, bail};
 
 /// One model file of the robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Model {
+pub(crate) struct Model {
     /// Its name in the models folder.
     pub file: &'static str,
     /// Its upstream home; `None`: only copied with `--from`.
@@ -40,7 +40,7 @@ pub struct Model {
 
 /// What is downloaded for a model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Form {
+pub(crate) enum Form {
     /// The model file itself.
     AsIs,
     /// dlib's own serialisation of its face network, bzip2-compressed: `archive` upstream (and in
@@ -51,7 +51,7 @@ pub enum Form {
 /// dlib's face recognition network as dlib publishes it.
 const DLIB_ARCHIVE: &str = "dlib_face_recognition_resnet_model_v1.dat.bz2";
 
-pub const MODELS: &[Model] = &[
+pub(crate) const MODELS: &[Model] = &[
     Model {
         file: "ggml-tiny.en.bin",
         url: Some("https://huggingface.co/ggerganov/whisper.cpp/resolve/main/ggml-tiny.en.bin"),
@@ -115,7 +115,7 @@ pub const MODELS: &[Model] = &[
 
 /// Where the files come from.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Origin {
+pub(crate) enum Origin {
     /// Their upstream homes, or every file from one base URL.
     Download { base_url: Option<String> },
     /// Copied from a folder; nothing is downloaded.
@@ -124,7 +124,7 @@ pub enum Origin {
 
 /// What happened to each model.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct Outcome {
+pub(crate) struct Outcome {
     pub kept: Vec<&'static str>,
     pub fetched: Vec<&'static str>,
     pub missing: Vec<String>,
@@ -158,7 +158,7 @@ fn write_sums(into: &Path, sums: &BTreeMap<String, String>) -> anyhow::Result<()
 }
 
 /// Fetches `models` into `into` from `origin`.
-pub fn fetch(models: &[Model], into: &Path, origin: &Origin) -> anyhow::Result<Outcome> {
+pub(crate) fn fetch(models: &[Model], into: &Path, origin: &Origin) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(into).with_context(|| format!("cannot create {}", into.display()))?;
     let mut sums = read_sums(into);
     let mut outcome = Outcome::default();

@@ -37,7 +37,7 @@ pub struct ClockTime {
 }
 
 /// `text` asks the robot to stop (any stop word of the motion grammar).
-pub fn is_stop(text: &str, grammar: &Grammar) -> bool {
+pub(crate) fn is_stop(text: &str, grammar: &Grammar) -> bool {
     parse_motion(text, grammar).is_some_and(|plan| plan.action == MotionAction::Stop)
 }
 

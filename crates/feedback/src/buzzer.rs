@@ -19,9 +19,9 @@ use tokio::time::{Instant, sleep_until};
 use crate::{BuzzerConfig, FeedbackError};
 
 /// Patterns waiting at most.
-pub const QUEUE: usize = 8;
+pub(crate) const QUEUE: usize = 8;
 /// How far past the warning distance something must move before the warning can sound again.
-pub const TOO_CLOSE_HYSTERESIS_CM: f32 = 2.0;
+pub(crate) const TOO_CLOSE_HYSTERESIS_CM: f32 = 2.0;
 
 /// A pattern as (on, how long) steps. Each pattern has its own rhythm, so the people around the
 /// robot can tell by ear what it means.

@@ -11,7 +11,7 @@ use crate::face::{glyph, render};
 use crate::{DisplayConfig, FeedbackError};
 
 /// The subtitle while the range finder reports a fault.
-pub const RANGE_FAULT: &str = "RANGE FAULT";
+pub(crate) const RANGE_FAULT: &str = "RANGE FAULT";
 
 /// The subtitle line: a health warning and the missing parts first, then the front distance (or
 /// RANGE FAULT), then who is in view and their trust as the display shows them.

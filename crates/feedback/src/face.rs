@@ -25,7 +25,7 @@ pub fn glyph(emotion: Emotion) -> &'static str {
 }
 
 /// The subtitle fits the panel's width in the small font.
-pub const SUBTITLE_CHARS: usize = 21;
+pub(crate) const SUBTITLE_CHARS: usize = 21;
 
 /// Renders a screen into a frame.
 pub fn render(screen: &Screen) -> Frame {

@@ -18,13 +18,13 @@ use botronka_cognition::turn_end::judge_with;
 use tokio_util::sync::CancellationToken;
 
 /// The shipped `[audio]` section.
-pub fn default_audio() -> AudioConfig {
+pub(crate) fn default_audio() -> AudioConfig {
     let defaults: toml::Table =
         toml::from_str(include_str!("../../../../config/default.toml")).expect("defaults parse");
     defaults["audio"].clone().try_into().expect("the default [audio] section")
 }
 
-pub fn models() -> PathBuf {
+pub(crate) fn models() -> PathBuf {
     let dir = std::env::var_os("BOTRONKA_MODELS")
         .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/models"), PathBuf::from);
     assert!(dir.is_dir(), "real engine missing: models folder {} (set BOTRONKA_MODELS)", dir.display());
@@ -32,7 +32,7 @@ pub fn models() -> PathBuf {
 }
 
 /// A path `cargo xtask test` locates in its venv and passes as `variable`.
-pub fn engine(variable: &str) -> PathBuf {
+pub(crate) fn engine(variable: &str) -> PathBuf {
     let path = std::env::var_os(variable)
         .map(PathBuf::from)
         .unwrap_or_else(|| panic!("real engine missing: {variable} (cargo xtask test sets it)"));
@@ -41,17 +41,17 @@ pub fn engine(variable: &str) -> PathBuf {
 }
 
 /// The robot's shipped STT settings on one thread.
-pub fn whisper_settings() -> SttSettings {
+pub(crate) fn whisper_settings() -> SttSettings {
     SttSettings { threads: 1, ..SttSettings::from_config(&default_audio().stt) }
 }
 
 /// The shipped whisper model with the shipped settings, one thread.
-pub fn whisper() -> Whisper {
+pub(crate) fn whisper() -> Whisper {
     Whisper::load(&models().join(default_audio().stt.model), whisper_settings()).expect("the real model loads")
 }
 
 /// `text` spoken by espeak-ng into a WAV in `dir`.
-pub fn speak(dir: &Path, text: &str) -> PathBuf {
+pub(crate) fn speak(dir: &Path, text: &str) -> PathBuf {
     let path = dir.join(format!("{}.wav", text.replace([' ', ','], "_")));
     let status = std::process::Command::new("espeak-ng")
         .args(["-v", "en-us", "-s", "150", "-w"])
@@ -65,7 +65,7 @@ pub fn speak(dir: &Path, text: &str) -> PathBuf {
 
 /// Lower case, no punctuation, small numbers as words (whisper writes "2 seconds"; the motion
 /// grammar reads both).
-pub fn normalised(text: &str) -> String {
+pub(crate) fn normalised(text: &str) -> String {
     const NUMBERS: [&str; 11] = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten"];
     let plain: String =
         text.to_lowercase().chars().filter(|c| c.is_alphanumeric() || c.is_whitespace() || *c == '-').collect();
@@ -77,19 +77,24 @@ pub fn normalised(text: &str) -> String {
 }
 
 /// What whisper hears in 16 kHz samples.
-pub fn transcribe(whisper: &Whisper, samples: &[f32]) -> String {
+pub(crate) fn transcribe(whisper: &Whisper, samples: &[f32]) -> String {
     whisper.transcribe(samples, Arc::new(AtomicBool::new(false))).expect("transcribed").unwrap_or_default()
 }
 
 /// What whisper hears in a WAV file (any rate).
-pub fn heard(whisper: &Whisper, wav: &Path) -> String {
+pub(crate) fn heard(whisper: &Whisper, wav: &Path) -> String {
     transcribe(whisper, &read_wav(wav).expect("readable"))
 }
 
 /// The real `audio_io` and `stt` children on `bus` (spawned on the current runtime), hearing
 /// `microphone` through `transcriber` with cognition's end-of-turn judgement, and a friend in
 /// view, so the mic is open.
-pub fn spawn_hearing(bus: &Bus, config: &AudioConfig, transcriber: Arc<dyn Transcriber>, microphone: &SimMicrophone) {
+pub(crate) fn spawn_hearing(
+    bus: &Bus,
+    config: &AudioConfig,
+    transcriber: Arc<dyn Transcriber>,
+    microphone: &SimMicrophone,
+) {
     let ctx = ActorContext::new(bus.clone(), CancellationToken::new());
     let (clips, inbox) = clip_channel();
     let loaded = transcriber_slot();
