@@ -9,6 +9,7 @@
 //! process per phrase through a phrase cache, the LLM's reply generated whole before it is said,
 //! no filler. Speech ends are the simulated microphone's (the frame with the last audible sample);
 //! "first audio" is `SpeechStarted`, when the player begins. Each figure is over individual turns.
+#![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -94,12 +94,17 @@ pub fn llm_server_settings(settings: &Settings) -> ServerSettings {
 /// answers) and speech clips (`audio_io` records, `stt` transcribes). Their ends outlive child restarts.
 #[derive(Clone, Debug)]
 pub struct Channels {
+    /// Sending end of authorised motion: the agent and the simulator's operator queue plans here.
     pub plans: tokio::sync::mpsc::Sender<botronka_bus::policy::AuthorizedMotion>,
+    /// Receiving end of [`Channels::plans`], taken up by each run of the motion child.
     pub plan_receiver: PlanReceiver,
+    /// Asking end of the people jobs (the agent and the console): enrol, set trust or forget, then await the answer.
     pub people: PeopleDesk,
+    /// The vision child's end of the people jobs: it applies each change to the people DB and answers.
     pub people_jobs: PeopleJobs,
     /// Speech from `audio_io` to `stt`.
     pub clips: tokio::sync::mpsc::Sender<Clip>,
+    /// Receiving end of [`Channels::clips`], taken up by each run of `stt`.
     pub clip_inbox: ClipInbox,
     /// What the speaker plays (TTS), for the echo gate (`audio_io`).
     pub played: EchoReference,
@@ -110,6 +115,7 @@ pub struct Channels {
 }
 
 impl Channels {
+    /// Opens every channel; build it once per robot and clone it into the children, so both ends outlive restarts.
     pub fn new() -> Channels {
         let (plans, plan_receiver) = botronka_actuation::plan_channel();
         let (people, people_jobs) = PeopleDesk::channel();

@@ -20,9 +20,13 @@ pub type Open<T> = Arc<dyn Fn() -> Result<T, HalError> + Send + Sync>;
 /// The hardware (or its simulation) the children drive.
 #[derive(Clone)]
 pub struct Devices {
+    /// The wheel driver and the steering stepper, opened at each start of the motion child.
     pub motion: Open<MotionDevices>,
+    /// The front distance sensor (HC-SR04 on the robot), opened at each start of the range child.
     pub range_finder: Open<Box<dyn RangeFinder>>,
+    /// The OLED face panel (SSD1306 on the robot, PNG frames in the simulator), for the display child.
     pub display: Open<Box<dyn Display>>,
+    /// The GPIO buzzer on `feedback.buzzer.pin`, for the buzzer child.
     pub buzzer: Open<Box<dyn Buzzer>>,
     /// The camera and face engine; `None` where this build has none.
     pub faces: Option<Arc<dyn FaceSource>>,
@@ -31,6 +35,7 @@ pub struct Devices {
     /// The microphone and the speech recogniser; `None` where this build has none (the
     /// simulator's text hearing hands transcripts to the agent directly).
     pub microphone: Option<Arc<dyn Microphone>>,
+    /// Loads the speech recogniser (whisper) at each start of `stt`; `None` and `stt` idles, the robot deaf.
     pub transcriber: Option<LoadTranscriber>,
     /// Power, temperature, disk and memory readings.
     pub body: Arc<dyn Body>,

@@ -22,7 +22,9 @@ use crate::settings::Settings;
 /// A model file a part needs that is not there (or cannot be read).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct MissingFile {
+    /// The part left without its model (and so degraded) while the file is missing.
     pub part: Part,
+    /// The file as configured: a name looked up in `paths.models_dir`, or an absolute path.
     pub file: PathBuf,
     /// What went wrong, naming the file and where it was looked for.
     pub problem: String,

@@ -35,23 +35,32 @@ pub const SLACK: Duration = Duration::from_millis(150);
 /// Where the cores would now decide differently.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Divergence {
+    /// `seq` of the recorded envelope where the replay first disagrees (or the stream breaks).
     pub seq: u64,
+    /// That envelope's time since the bus started (its `mono_us`).
     pub at: Duration,
+    /// What differs, in words: the recorded and the replayed output, or what is wrong with the stream.
     pub what: String,
 }
 
 /// What was replayed, and the first divergence.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Report {
+    /// Envelopes in the recording (the replay itself stops at a gap of over an hour).
     pub envelopes: usize,
+    /// `EmotionShown` events recorded, compared in order with what the replayed emotion machine shows.
     pub emotions: usize,
     /// Agent replies compared.
     pub replies: usize,
+    /// The motion child's own `MotionChanged` and `MotionRefused` events recorded, compared with the motion core's.
     pub motion_outputs: usize,
+    /// The first divergence found (a broken stream, then replies, emotions, motion, in that order of checking);
+    /// `None` when the replay agrees throughout.
     pub divergence: Option<Divergence>,
 }
 
 impl Report {
+    /// The counts and the first divergence (or "no divergence"), as `botronka replay` prints them.
     pub fn render(&self) -> String {
         let mut text = format!(
             "replayed {} envelopes: {} emotions shown, {} agent replies, {} motion outputs compared\n",

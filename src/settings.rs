@@ -39,17 +39,30 @@ pub const SYSTEM_CONFIG: &str = "/etc/botronka/botronka.toml";
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Settings {
+    /// `[paths]`: the models folder (`BOTRONKA_MODELS` overrides it), the data folder and the people DB file.
     pub paths: Paths,
+    /// `[log]`: the `tracing` filter and the stderr format.
     pub log: LogConfig,
+    /// `[bus]`: how far a subscriber may lag before it must resync.
     pub bus: BusConfig,
+    /// `[supervisor]`: restart budget and backoff, shutdown grace, and the hang watchdog for the children.
     pub supervisor: SupervisorConfig,
+    /// `[perception.*]`: camera and face recognition, body health readings, the front range finder.
     pub perception: PerceptionConfig,
+    /// `[audio.*]`: capture, VAD, listening, greeting, wake phrase, STT, duplex echo handling and TTS.
     pub audio: AudioConfig,
+    /// `[cognition.*]`: the agent's rules (motion trust, turn deadline, registration) and the LLM.
     pub cognition: CognitionConfig,
+    /// `[actuation.*]`: wheel and steering pins, and the motion rules and timings.
     pub actuation: ActuationConfig,
+    /// `[feedback.*]`: the OLED face panel and the buzzer.
     pub feedback: FeedbackConfig,
+    /// `[interop.*]`: the live Foxglove view.
     pub interop: InteropConfig,
+    /// `[console]`: the web console's switch and listen address.
     pub console: ConsoleConfig,
+    /// `[sim]`: the simulated world (speeds, sensor noise, camera and audio modes), used by `sim`, `soak`,
+    /// `selftest --sim` and `safe-stop --sim`, never by `run`.
     pub sim: SimConfig,
 }
 
@@ -57,6 +70,7 @@ pub struct Settings {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InteropConfig {
+    /// `[interop.foxglove]`: the live Foxglove WebSocket view; off by default, on loopback, with no login.
     pub foxglove: FoxgloveConfig,
 }
 
@@ -70,12 +84,17 @@ pub struct LogConfig {
     pub format: LogFormat,
 }
 
+/// Where and how log lines are written (`log.format`, or `--log-format`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum LogFormat {
+    /// Journald when systemd runs the process (`JOURNAL_STREAM` is set), else human.
     Auto,
+    /// Plain text lines on stderr.
     Human,
+    /// One JSON object per line on stderr.
     Json,
+    /// Straight to the systemd journal; human on stderr when the journal cannot be reached.
     Journald,
 }
 
@@ -163,6 +182,7 @@ impl Settings {
 /// Where the settings came from.
 #[derive(Clone, Debug)]
 pub struct Loaded {
+    /// The merged and validated configuration.
     pub settings: Settings,
     /// Files merged over the defaults, in order.
     pub files: Vec<PathBuf>,

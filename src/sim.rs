@@ -254,22 +254,32 @@ async fn log_world(world: &SimWorld) -> std::convert::Infallible {
 /// What a simulation run did, measured from the bus.
 #[derive(Debug)]
 pub struct SimReport {
+    /// The scenario's origin: its file as given to `--scenario`, or `built-in`.
     pub origin: String,
     /// The world as it ended, for checks against the ground truth.
     pub world: Arc<SimWorld>,
+    /// Bus time when the run ended: the scenario's duration, or less when interrupted.
     pub simulated: Duration,
+    /// How the supervisor ended: `Shutdown`, or `Escalated` when a critical child kept failing.
     pub exit: Exit,
+    /// Every `expect` line of the scenario, in file order, checked against the recorded bus.
     pub expectations: Vec<ExpectationResult>,
+    /// One summary line per aspect (envelopes, starts, failures, degraded modes, range, wheels, display,
+    /// buzzer), measured from the recording.
     pub facts: Vec<String>,
     /// With `sim.audio = "speech"`: when each utterance a person said ended (since the bus
     /// started), in the order they were said; empty otherwise.
     pub speech_ends: Vec<Duration>,
 }
 
+/// One `expect` line of a scenario and whether the recorded bus bore it out.
 #[derive(Debug)]
 pub struct ExpectationResult {
+    /// 1-based line of the expectation in the scenario file.
     pub line: usize,
+    /// The line as written, for the report.
     pub text: String,
+    /// `Ok` when it held; `Err` says what was seen instead.
     pub outcome: Result<(), String>,
 }
 

@@ -39,19 +39,28 @@ pub const RECOVERY_MARGIN: Duration = Duration::from_secs(3);
 /// One look at the process.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sample {
+    /// Time since the sampler started, at the start of the soak.
     pub at: Duration,
+    /// Resident memory (`VmRSS`) in kB; 0 when `/proc/self/status` cannot be read.
     pub resident_kb: u64,
+    /// Live tokio tasks on the runtime: the figure a leak shows in.
     pub tasks: usize,
+    /// OS threads of the process (`Threads`); 0 when `/proc/self/status` cannot be read.
     pub threads: u64,
 }
 
 /// What a soak measured.
 #[derive(Debug)]
 pub struct SoakReport {
+    /// Length asked for (`--minutes`), in minutes of real time; the generated scenario lasts 5 s more.
     pub minutes: u32,
+    /// Seed of the generated world and its faults (`--seed`): the same seed, the same scenario.
     pub seed: u64,
+    /// The simulator's report on the generated scenario, its expectations included.
     pub sim: SimReport,
+    /// Crashes and hangs scheduled in the scenario, one a minute.
     pub faults: usize,
+    /// The process sampled every [`SAMPLE_PERIOD`], in time order.
     pub samples: Vec<Sample>,
     /// Each probe tick's lateness, sorted.
     pub lateness: Vec<Duration>,
@@ -66,6 +75,8 @@ impl SoakReport {
         Some((baseline, later.unwrap_or(baseline)))
     }
 
+    /// Every expectation held, no critical child escalated, and the live tasks stayed within [`TASK_SLACK`]
+    /// of the first minute's most.
     pub fn passed(&self) -> bool {
         self.sim.passed() && self.task_growth().is_none_or(|(baseline, most)| most <= baseline + TASK_SLACK)
     }
@@ -75,6 +86,7 @@ impl SoakReport {
         self.lateness.get(at).copied().unwrap_or_default()
     }
 
+    /// The simulator's summary, then memory growth, live tasks, threads, tick lateness and the verdict, for stdout.
     pub fn render(&self) -> String {
         let mut out = self.sim.render();
         let _ = writeln!(out, "soak: {} min, seed {}, {} faults injected", self.minutes, self.seed, self.faults);

@@ -39,9 +39,15 @@ use tokio_util::sync::CancellationToken;
 pub struct SupervisorConfig {
     /// Restarts allowed within `window_s` before escalating.
     pub max_restarts: u32,
+    /// Sliding window (seconds, 1..=3600) the failures are counted in; a run this long without failing also
+    /// resets the backoff and ends a degraded mode.
     pub window_s: Seconds,
+    /// Restart delay after a first failure (the first ever, or the first after a run of `window_s`), in seconds
+    /// (0..=60).
     pub backoff_initial_s: Seconds,
+    /// Cap on the restart delay, in seconds (`backoff_initial_s`..=600).
     pub backoff_max_s: Seconds,
+    /// Growth of the delay with each consecutive failure (1..=10; 1 keeps it at `backoff_initial_s`).
     pub backoff_factor: f64,
     /// How long children get to finish after shutdown is requested.
     pub shutdown_grace_s: Seconds,
@@ -90,9 +96,12 @@ pub type ChildStart = Arc<dyn Fn(ActorContext) -> ChildFuture + Send + Sync>;
 /// One supervised child: what the registry ([`botronka_bus::CHILDREN`]) says of it, and how to start it.
 #[derive(Clone)]
 pub struct ChildSpec {
+    /// Which child this is: its row in the registry (critical, degraded mode), its name on the bus, and the
+    /// target of injected faults.
     pub id: Source,
     /// A child whose loop must keep turning: silent past the deadline, it is aborted and restarted.
     pub heartbeat: Option<(Heartbeat, Duration)>,
+    /// Builds each run of the child with a fresh [`ActorContext`]: at the first start and at every restart.
     pub start: ChildStart,
 }
 
@@ -147,7 +156,10 @@ pub enum Exit {
     /// Shutdown was requested and every child stopped.
     Shutdown,
     /// A critical child failed beyond its restart intensity.
-    Escalated { child: Source },
+    Escalated {
+        /// The critical child that failed more than `max_restarts` times within `window_s`.
+        child: Source,
+    },
 }
 
 /// What an injected fault does to a running child.
@@ -168,10 +180,14 @@ pub struct FaultInjector {
 }
 
 impl FaultInjector {
+    /// Makes the current run of `child` panic, a failure the supervisor counts and restarts; a child not
+    /// running at that moment is left alone.
     pub fn crash(&self, child: Source) {
         self.inject(child, Fault::Crash);
     }
 
+    /// Stops polling the current run of `child` ([`Fault::Hang`]); only a child with a heartbeat is then
+    /// caught as hung and restarted.
     pub fn hang(&self, child: Source) {
         self.inject(child, Fault::Hang);
     }
@@ -208,11 +224,13 @@ impl Supervisor {
         Supervisor { bus, config, children: Vec::new(), shutdown, safe_stop, faults }
     }
 
+    /// Adds a child; [`Supervisor::run`] starts the children in the order they were added.
     pub fn child(mut self, spec: ChildSpec) -> Supervisor {
         self.children.push(spec);
         self
     }
 
+    /// A handle that crashes or hangs this supervisor's children on request (simulator, tests).
     pub fn fault_injector(&self) -> FaultInjector {
         FaultInjector { faults: self.faults.clone() }
     }

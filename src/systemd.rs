@@ -64,6 +64,8 @@ impl Vitals {
         Vitals::new(children.iter().map(|child| child.id).collect(), hearts)
     }
 
+    /// Takes in one bus envelope: child starts and failures, and range events (readings or faults), stamped
+    /// with the envelope's bus time.
     pub fn observe(&mut self, envelope: &Envelope) {
         match &envelope.event {
             Event::ActorStarted { child } => {
@@ -135,6 +137,8 @@ impl Notifier {
         Ok(Notifier { socket, address })
     }
 
+    /// Sends `state`, newline-separated `KEY=value` assignments such as `READY=1` or `WATCHDOG=1`, in one
+    /// datagram; a failure (a full queue included) is logged and dropped, never waited on.
     pub fn notify(&self, state: &str) {
         if let Err(error) = self.socket.send_to(state.as_bytes(), &self.address) {
             tracing::warn!(%error, state, "cannot notify systemd");

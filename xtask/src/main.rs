@@ -17,7 +17,7 @@
 // xtask's summary tables are its output.
 #![allow(clippy::print_stdout)]
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader, IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -290,7 +290,7 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     // The binary the build phase made, run directly: `cargo test -p botronka` would resolve other
     // features and build the crates again.
     let fuzzed = phases.run("fuzz", || {
-        let binaries = test_binaries(&env)?;
+        let binaries = test_binaries(&env, root)?;
         let robot = binaries
             .iter()
             .find(|binary| binary.package == "botronka" && binary.target == "integration")
@@ -310,7 +310,7 @@ fn test(root: &Path, yes: bool, phases: &mut Phases) -> anyhow::Result<()> {
     // engine gets the cores.
     let real = phases.run("real-engine tests", || {
         let mut counts = BTreeMap::new();
-        for binary in test_binaries(&env)? {
+        for binary in test_binaries(&env, root)? {
             let mut command = with_env(Command::new(&binary.executable), &env);
             // RUST_TEST_THREADS rather than --test-threads: criterion's bench binaries reject the flag.
             command.current_dir(&binary.package_dir).env("RUST_TEST_THREADS", "1").args(["--ignored", "--quiet"]);
@@ -437,7 +437,7 @@ fn claim_target(target_dir: &Path, root: &Path) -> anyhow::Result<()> {
     if std::fs::read_to_string(&marker).is_ok_and(|last| last == here) {
         return Ok(());
     }
-    let own = workspace_packages(root)?;
+    let own: BTreeSet<String> = package_names(root)?.into_values().collect();
     for fingerprints in fingerprint_dirs(target_dir) {
         for entry in std::fs::read_dir(&fingerprints)?.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
@@ -470,26 +470,6 @@ fn fingerprint_dirs(target_dir: &Path) -> Vec<PathBuf> {
         }
     }
     found
-}
-
-/// The names of the workspace's own packages, as cargo writes them in fingerprint folders.
-fn workspace_packages(root: &Path) -> anyhow::Result<std::collections::BTreeSet<String>> {
-    let mut packages = std::collections::BTreeSet::new();
-    let crates = std::fs::read_dir(root.join("crates")).with_context(|| format!("no crates/ in {}", root.display()))?;
-    for manifest in std::iter::once(root.join("Cargo.toml"))
-        .chain(crates.flatten().map(|entry| entry.path().join("Cargo.toml")))
-        .chain(std::iter::once(root.join("xtask/Cargo.toml")))
-    {
-        let Ok(text) = std::fs::read_to_string(&manifest) else { continue };
-        let name = text
-            .lines()
-            .skip_while(|line| line.trim() != "[package]")
-            .find_map(|line| line.trim().strip_prefix("name = ").map(|name| name.trim_matches('"').to_owned()));
-        if let Some(name) = name {
-            packages.insert(name);
-        }
-    }
-    Ok(packages)
 }
 
 fn cache_dir() -> anyhow::Result<PathBuf> {
@@ -635,9 +615,12 @@ fn run_counting(command: &mut Command) -> anyhow::Result<u64> {
     Ok(passed)
 }
 
-/// Package names by manifest path, from `cargo metadata`.
-fn package_names(env: &Env) -> anyhow::Result<BTreeMap<String, String>> {
-    let output = cargo(env).args(["metadata", "--no-deps", "--format-version", "1"]).output()?;
+/// The workspace's package names by manifest path, from `cargo metadata`.
+fn package_names(root: &Path) -> anyhow::Result<BTreeMap<String, String>> {
+    let output = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()))
+        .args(["metadata", "--no-deps", "--format-version", "1", "--manifest-path"])
+        .arg(root.join("Cargo.toml"))
+        .output()?;
     if !output.status.success() {
         bail!("cargo metadata failed: {}", String::from_utf8_lossy(&output.stderr));
     }
@@ -661,7 +644,7 @@ struct TestBinary {
 }
 
 /// The workspace's test binaries, from cargo's build messages (builds nothing new after the build phase).
-fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
+fn test_binaries(env: &Env, root: &Path) -> anyhow::Result<Vec<TestBinary>> {
     let output = cargo(env)
         .args(["test", "--workspace", "--all-targets", "--all-features", "--no-run", "--message-format=json"])
         .stderr(Stdio::inherit())
@@ -669,7 +652,7 @@ fn test_binaries(env: &Env) -> anyhow::Result<Vec<TestBinary>> {
     if !output.status.success() {
         bail!("cargo test --no-run failed");
     }
-    let names = package_names(env)?;
+    let names = package_names(root)?;
     let mut binaries = Vec::new();
     for line in output.stdout.split(|&byte| byte == b'\n').filter(|line| !line.is_empty()) {
         let message: serde_json::Value =
@@ -730,9 +713,15 @@ mod tests {
     #[test]
     fn another_checkout_rebuilds_its_own_crates_in_a_shared_target_and_keeps_the_dependencies() {
         let make = |dir: &Path| {
-            std::fs::create_dir_all(dir.join("crates/bus")).unwrap();
-            std::fs::write(dir.join("Cargo.toml"), "[workspace]\n\n[package]\nname = \"botronka\"\n").unwrap();
-            std::fs::write(dir.join("crates/bus/Cargo.toml"), "[package]\nname = \"botronka-bus\"\n").unwrap();
+            let package = |dir: &Path, name: &str, workspace: &str| {
+                std::fs::create_dir_all(dir.join("src")).unwrap();
+                std::fs::write(dir.join("src/lib.rs"), "").unwrap();
+                let manifest =
+                    format!("{workspace}[package]\nname = \"{name}\"\nversion = \"0.1.0\"\nedition = \"2024\"\n");
+                std::fs::write(dir.join("Cargo.toml"), manifest).unwrap();
+            };
+            package(dir, "botronka", "[workspace]\nmembers = [\"crates/bus\"]\n\n");
+            package(&dir.join("crates/bus"), "botronka-bus", "");
         };
         let (first, second, target) =
             (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());

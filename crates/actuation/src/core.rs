@@ -30,21 +30,33 @@ use botronka_hal::{SteerSide, WheelCommand};
 /// The timing and distance rules, from `[actuation.motion]` and the sensor period.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MotionRules {
+    /// Lease of a forward or backward drive whose plan states no duration.
     pub move_duration: Duration,
+    /// Lease of a left or right spin whose plan states no duration.
     pub turn_duration: Duration,
+    /// No drive's lease is longer, whatever duration the plan states.
     pub max_drive: Duration,
     /// No backward drive lasts longer: no sensor looks behind the robot.
     pub max_backward: Duration,
     /// The farthest follow target: what the range finder can measure.
     pub max_follow_cm: f64,
+    /// A plan older than this on arrival is refused as late; a stop is never dropped.
     pub command_ttl: Duration,
+    /// Closest an obstacle ahead may get, cm; [`Self::forward_limit_cm`] adds the travel in one sensor period.
     pub stop_distance_cm: f64,
+    /// The robot's calibrated driving speed, cm/s: its own approach in the forward limit and the gap prediction.
     pub cm_per_s: f64,
+    /// Time between two range readings (from `[perception.range]`), the reaction delay the forward limit allows.
     pub sensor_period: Duration,
+    /// A range reading older than this blocks forward motion and holds follow mode still.
     pub stale_after: Duration,
+    /// Follow mode drives only when the measured distance is off the target by more than this, cm.
     pub follow_tolerance_cm: f64,
+    /// Lease of one follow-mode drive towards the target; a backward one is capped at `max_backward`.
     pub follow_pulse: Duration,
+    /// Follow mode starts a new pulse at most this often (measured from the start of the last one).
     pub follow_replan: Duration,
+    /// Follow mode ends this long after it started, so it cannot run on unattended.
     pub follow_max: Duration,
 }
 
@@ -133,7 +145,12 @@ impl MotionRules {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Input {
     /// An authorised plan, `age` after the gate allowed it.
-    Plan { plan: MotionPlan, age: Duration },
+    Plan {
+        /// What to do; a `Stop` action is obeyed whatever its age.
+        plan: MotionPlan,
+        /// Time since the policy gate issued the plan; above `command_ttl` the plan is refused as late.
+        age: Duration,
+    },
     /// Stop now, whoever asks.
     Stop(StopReason),
     /// Time passed or the range changed: check leases, the interlock and follow mode.
@@ -143,13 +160,17 @@ pub enum Input {
 /// What the shell must do.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Output {
+    /// Set the wheels to this command; emitted only when the command changes.
     Wheels(WheelCommand),
     /// Move the steering to a side.
     Steer(SteerSide),
     /// A plan was refused or cut short.
     Refused {
+        /// The refused plan's action, or the action of the drive cut short (`Follow` for follow mode).
         action: MotionAction,
+        /// Which rule refused it: the interlock, the sensor, lateness or power.
         kind: RefusalKind,
+        /// A first-person sentence the agent can say aloud ("there is something 12 cm ahead").
         reason: String,
     },
 }
@@ -184,6 +205,7 @@ pub struct MotionCore {
 const POWER_LOW: &str = "my power supply is too weak to move safely (under-voltage)";
 
 impl MotionCore {
+    /// An idle core: no drive, no follow mode, power assumed fine until told otherwise.
     pub fn new(rules: MotionRules) -> MotionCore {
         MotionCore { rules, drive: None, follow: None, approach: Approach::default(), power_low: false }
     }
@@ -208,15 +230,12 @@ impl MotionCore {
         self.drive.is_some_and(|drive| drive.command == WheelCommand::Forward)
     }
 
-    pub fn rules(&self) -> &MotionRules {
-        &self.rules
-    }
-
     /// The wheels are commanded to turn.
     pub fn driving(&self) -> bool {
         self.drive.is_some()
     }
 
+    /// Follow mode is on (it may be holding still between pulses or while the person is lost).
     pub fn following(&self) -> bool {
         self.follow.is_some()
     }

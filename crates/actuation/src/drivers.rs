@@ -146,6 +146,7 @@ impl<P: OutputPin + Send> StepperSteering<P> {
         Ok(())
     }
 
+    /// Whether a coil is driven: true after a step, false after [`Self::release`].
     pub fn energised(&self) -> bool {
         self.energised
     }

@@ -54,8 +54,11 @@ pub use shell::{MotionDevices, MotionSettings, PlanReceiver, plan_channel, run_m
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActuationConfig {
+    /// `[actuation.wheels]`: the GPIO pins of the L298N's four inputs.
     pub wheels: WheelPins,
+    /// `[actuation.steering]`: the stepper's pins, travel and pacing.
     pub steering: SteeringConfig,
+    /// `[actuation.motion]`: drive leases, the interlock, the deadman and follow mode.
     pub motion: MotionConfig,
 }
 
@@ -63,13 +66,21 @@ pub struct ActuationConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SteeringConfig {
+    /// GPIO pin (BCM) of coil A's first input; the four pins must differ.
     pub ia1: u8,
+    /// GPIO pin (BCM) of coil A's second input.
     pub ia2: u8,
+    /// GPIO pin (BCM) of coil B's first input.
     pub ib1: u8,
+    /// GPIO pin (BCM) of coil B's second input.
     pub ib2: u8,
+    /// Reverse the phase sequence, for a stepper that turns the wrong way as wired.
     pub invert: bool,
+    /// Full steps from centre to either side (1..=2000); the stepper never steps past them.
     pub steps_per_90: u32,
+    /// Pause after each steering step, 0.001..=0.1 s: sets how fast the steering swings.
     pub step_delay_s: Seconds,
+    /// The coils are de-energised after this long without a steering move, 0..=60 s.
     pub release_after_s: Seconds,
 }
 
@@ -77,19 +88,32 @@ pub struct SteeringConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotionConfig {
+    /// Duration of a forward or backward drive when none was said, 0.05 s..=`max_drive_s`.
     pub move_duration_s: Seconds,
+    /// Duration of a left or right spin when none was said, 0.05 s..=`max_drive_s`.
     pub turn_duration_s: Seconds,
+    /// No drive lasts longer, whatever was said, 0.1..=30 s.
     pub max_drive_s: Seconds,
     /// No backward drive lasts longer (no sensor looks behind), nor a backward step in follow mode.
     pub max_backward_s: Seconds,
+    /// How far the robot drives per second, 1..=200 cm/s (calibrated per robot): turns said distances
+    /// into durations and predicts the gap ahead between range readings.
     pub cm_per_s: f64,
+    /// Period of the motion loop's tick, 0.01..=0.2 s.
     pub loop_s: Seconds,
+    /// A plan older than this on arrival is dropped, 0.05..=1 s.
     pub command_ttl_s: Seconds,
+    /// The watchdog stops the wheels when the motion loop has not fed it within this, 0.05..=2 s.
     pub deadman_s: Seconds,
+    /// Closest an obstacle ahead may get, 5..=200 cm, before adding one sensor period of travel.
     pub stop_distance_cm: f64,
+    /// A range reading older than this counts as none, 0.05..=5 s.
     pub stale_after_s: Seconds,
+    /// Follow mode holds the target distance within this, 0.5..=100 cm.
     pub follow_tolerance_cm: f64,
+    /// Length of one follow-mode drive towards the target distance, 0.05..=5 s.
     pub follow_pulse_s: Seconds,
+    /// Follow mode starts a new pulse at most this often, 0.05..=5 s.
     pub follow_replan_s: Seconds,
     /// Follow mode ends after this long; a fresh command continues it.
     pub follow_max_s: Seconds,
@@ -155,10 +179,12 @@ impl std::fmt::Debug for StopOnDrop {
 }
 
 impl StopOnDrop {
+    /// Takes the wheels without driving them: the first command comes from [`Self::drive`].
     pub fn new(wheels: Box<dyn Wheels>) -> StopOnDrop {
         StopOnDrop { wheels }
     }
 
+    /// Sets the wheels to `command`, which holds until the next call or the drop.
     pub fn drive(&mut self, command: WheelCommand) -> Result<(), HalError> {
         self.wheels.drive(command)
     }
@@ -175,6 +201,7 @@ impl Drop for StopOnDrop {
 /// Why the motion child stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum MotionError {
+    /// A wheel or steering pin could not be set (the steering's errors are wrapped here too).
     #[error("wheels: {0}")]
     Wheels(#[from] HalError),
 }

@@ -30,7 +30,9 @@ pub fn plan_channel() -> (mpsc::Sender<AuthorizedMotion>, PlanReceiver) {
 
 /// The motors the child owns for one run.
 pub struct MotionDevices {
+    /// The drive wheels; the child wraps them in a [`StopOnDrop`] guard and the deadman.
     pub wheels: Box<dyn Wheels>,
+    /// The steering motor, stepped one step per `step_delay` and released when idle.
     pub steering: Box<dyn Steering>,
 }
 
@@ -43,10 +45,15 @@ impl std::fmt::Debug for MotionDevices {
 /// Everything the shell needs to know, derived from the configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MotionSettings {
+    /// The state machine's timing and distance rules.
     pub rules: MotionRules,
+    /// Period of the loop's own tick, which re-checks leases, the interlock and follow mode.
     pub loop_period: Duration,
+    /// The watchdog stops turning wheels when the loop has not fed it for this long.
     pub deadman: Duration,
+    /// Pause after each steering step: sets how fast the steering swings.
     pub step_delay: Duration,
+    /// The steering coils are de-energised after this long without a steering move.
     pub release_after: Duration,
 }
 

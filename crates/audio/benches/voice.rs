@@ -6,6 +6,7 @@
 //! with it. Full duplex: a person's speech onset over the robot's voice in the simulated room →
 //! `BargeIn` through the real `audio_io` child (nothing to compare with: a robot deaf while it
 //! speaks never cuts a phrase).
+#![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use std::path::Path;
 use std::process::Command;

@@ -51,6 +51,8 @@ pub type LoadedTranscriber = watch::Receiver<Option<Arc<dyn Transcriber>>>;
 /// What ends a turn early: the transcriber for looks, and cognition's judgement of the words.
 #[derive(Clone)]
 pub struct TurnEnd {
+    /// Where `stt` shares its loaded transcriber; a recording looks at the words so far only once one is
+    /// loaded.
     pub transcriber: LoadedTranscriber,
     /// The words so far are a whole request (`botronka_cognition::turn_end::is_complete` with the
     /// robot's grammar).
@@ -66,8 +68,10 @@ impl std::fmt::Debug for TurnEnd {
 /// Why the microphone child stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum MicError {
+    /// The microphone could not be opened when the child started.
     #[error("the microphone could not be opened: {0}")]
     Open(#[source] crate::AudioError),
+    /// The device failed, or its capture stream ended, while the child ran (the reason, for the log).
     #[error("the microphone was lost: {0}")]
     Lost(String),
 }
@@ -91,6 +95,7 @@ struct PendingGreeting {
 }
 
 impl Greeter {
+    /// Greeting rules from `[audio.greeting]`, before any face has been seen or greeted.
     pub fn new(config: &GreetingConfig) -> Greeter {
         Greeter { config: config.clone(), greeted: false, face: false, lost_at: None, pending: None }
     }

@@ -18,7 +18,9 @@ pub enum ClipKind {
 /// Speech on its way from `audio_io` to `stt` (PCM never rides the bus).
 #[derive(Debug)]
 pub struct Clip {
+    /// Whether the words go to the agent or are matched against the wake phrases.
     pub kind: ClipKind,
+    /// The recorded speech, 16 kHz mono PCM, pre-roll and trailing silence included.
     pub samples: Vec<i16>,
     /// The conversation turn an utterance opens.
     pub turn: Option<botronka_bus::TurnId>,

@@ -7,13 +7,21 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AudioConfig {
+    /// `[audio.capture]`: the microphone device and the sample rate.
     pub capture: CaptureConfig,
+    /// `[audio.vad]`: which frames are speech, and when a recording starts and ends.
     pub vad: VadConfig,
+    /// `[audio.listen]`: how often the mic permission is checked, and the rest after a recording.
     pub listen: ListenConfig,
+    /// `[audio.greeting]`: when and with what words a face that arrives is greeted.
     pub greeting: GreetingConfig,
+    /// `[audio.wake]`: the wake probes, and the window a heard wake phrase opens.
     pub wake: WakeConfig,
+    /// `[audio.stt]`: speech to text with whisper.cpp.
     pub stt: SttConfig,
+    /// `[audio.tts]`: the robot's voice, its phrase cache and its player.
     pub tts: TtsConfig,
+    /// `[audio.duplex]`: listening while the robot talks (echo gate, own voice, barge-in).
     pub duplex: DuplexConfig,
 }
 
@@ -34,6 +42,7 @@ pub struct DuplexConfig {
 }
 
 impl DuplexConfig {
+    /// The echo gate these settings describe: `echo_ratio`, reaching back `echo_reach_ms`.
     pub fn echo_gate(&self) -> crate::echo::EchoGate {
         crate::echo::EchoGate {
             ratio: self.echo_ratio,
@@ -66,6 +75,7 @@ pub struct CaptureConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VadConfig {
+    /// webrtc-vad frame length, ms: 10, 20 or 30.
     pub frame_ms: u32,
     /// webrtc-vad aggressiveness, 0 (least) to 3 (most).
     pub aggressiveness: u8,
@@ -77,9 +87,13 @@ pub struct VadConfig {
     pub look_ms: u32,
     /// Quiet that ends an utterance whose words are a whole request.
     pub complete_silence_ms: u32,
+    /// A recording with less speech than this, ms, holds no speech and is discarded.
     pub min_speech_ms: u32,
+    /// A recording without any speech gives up after this long.
     pub min_open_s: Seconds,
+    /// Audio kept before the first speech frame, ms, so the start of the first word is not lost.
     pub pre_roll_ms: u32,
+    /// A recording never lasts longer, even while the speech goes on.
     pub max_record_s: Seconds,
 }
 
@@ -87,7 +101,9 @@ pub struct VadConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ListenConfig {
+    /// How often the mic permission is checked while the mic may not open (and without a microphone).
     pub poll_s: Seconds,
+    /// Rest after each recording; what is said meanwhile is not heard (0: recordings follow each other).
     pub cooldown_s: Seconds,
 }
 
@@ -95,13 +111,16 @@ pub struct ListenConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GreetingConfig {
+    /// A face is greeted again only after this long without any face in view.
     pub idle_s: Seconds,
+    /// A greeting is due this long after a face arrives (time for recognition to name it).
     pub delay_s: Seconds,
     /// A face that matches a known person is given this long (after `delay_s`) to be recognised
     /// stably before the greeting gives up, so a known person is never asked who they are.
     pub settle_s: Seconds,
     /// `{name}` is replaced by the person's name.
     pub known_template: String,
+    /// Said to a face that is not recognised as anyone known (it asks who they are).
     pub unknown_text: String,
 }
 
@@ -110,11 +129,18 @@ pub struct GreetingConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WakeConfig {
+    /// Wake probes run while normal listening may not (nobody in view, no wake window, not moving).
     pub enabled: bool,
+    /// Pause between one wake probe and the next.
     pub poll_s: Seconds,
+    /// A probe gives up after this long without speech (a wake phrase is short).
     pub min_open_s: Seconds,
+    /// A probe never records longer than this.
     pub max_record_s: Seconds,
+    /// A detected wake phrase lets the mic open without a face for this long, plus the STT time (at
+    /// least 1 s).
     pub window_s: Seconds,
+    /// A wake candidate still waiting this long after its recording ended is dropped, not transcribed.
     pub candidate_max_age_s: Seconds,
     /// The robot's names, matched fuzzily.
     pub names: Vec<String>,
@@ -145,6 +171,7 @@ impl WakeConfig {
 pub struct SttConfig {
     /// whisper.cpp ggml model, in `paths.models_dir`.
     pub model: String,
+    /// Two-letter code of the language whisper transcribes ("en").
     pub language: String,
     /// Decoder threads; 0 = cores − 1, at least 1.
     pub threads: u32,
@@ -154,6 +181,7 @@ pub struct SttConfig {
     pub initial_prompt: String,
     /// Shorter transcripts are dropped.
     pub min_text_chars: u32,
+    /// A transcription (or the wait for a look's words) that takes longer fails.
     pub timeout_s: Seconds,
 }
 
@@ -186,14 +214,18 @@ pub struct TtsConfig {
     pub cache_dir: String,
     /// The phrase cache holds at most this much; the phrases said longest ago go first.
     pub cache_max_mb: u32,
+    /// What plays the voice: the sound card through cpal, or `aplay`.
     pub player: PlayerKind,
     /// ALSA playback device; unset (`""`): the default device.
     #[serde(with = "botronka_bus::config::unset_if_empty")]
     pub device: Option<String>,
+    /// Say `startup_text` each time the TTS child starts, once the phrases are warmed up.
     pub startup_announcement: bool,
+    /// The start-up announcement (warmed up with `phrases` when it is to be said); blank: none.
     pub startup_text: String,
     /// Synthesised at start-up so they play at once.
     pub phrases: Vec<String>,
+    /// Making one phrase's sound may take at most this long; past it the phrase fails (`SpeechFailed`).
     pub synthesis_timeout_s: Seconds,
 }
 

@@ -24,7 +24,10 @@ use crate::vad::{Frame, Limits, Outcome, Recording};
 /// When to look and when a complete utterance ends, in frames of quiet after speech.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LookLimits {
+    /// Frames of quiet after speech before the words so far are transcribed (`look_ms`; at least 1).
     pub look_after: usize,
+    /// Frames of quiet that end an utterance whose looked words are a whole request
+    /// (`complete_silence_ms`; at least 1).
     pub complete_end: usize,
 }
 
@@ -74,6 +77,7 @@ pub struct Endpointer {
 }
 
 impl Endpointer {
+    /// A recording under `limits`; with `looks` `None` it never looks and is a plain [`Recording`].
     pub fn new(limits: Limits, looks: Option<LookLimits>) -> Endpointer {
         Endpointer { recording: Recording::new(limits), looks, look: Look::Idle }
     }

@@ -27,7 +27,12 @@ use crate::{AudioError, SAMPLE_RATE, VadConfig};
 pub enum Captured {
     /// A frame, and when its last sample was captured (the echo gate compares it with what the
     /// speaker played then, however late `audio_io` reads it).
-    Frame { frame: Frame, at: Instant },
+    Frame {
+        /// The classified frame, `vad.frame_ms` of 16 kHz audio.
+        frame: Frame,
+        /// When its last sample was captured (tokio's clock), however late it is read.
+        at: Instant,
+    },
     /// The device failed; no frames follow.
     Lost(String),
 }
@@ -71,6 +76,8 @@ impl FrameStream {
 
 /// A microphone the `audio_io` child opens at every (re)start.
 pub trait Microphone: Send + Sync {
+    /// Opens the device and frames what it captures with `vad`'s frame length and aggressiveness;
+    /// dropping the stream closes the device.
     fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError>;
 }
 
@@ -79,9 +86,12 @@ pub trait Microphone: Send + Sync {
 pub enum Raw {
     /// Samples, and when the last of them was captured.
     Samples {
+        /// 16 kHz mono PCM in capture order, any number of samples (the framer cuts the frames).
         samples: Vec<i16>,
+        /// When the last of them was captured (tokio's clock).
         at: Instant,
     },
+    /// The device failed (its error, for the log): the framer passes it on as [`Captured::Lost`] and stops.
     Lost(String),
 }
 

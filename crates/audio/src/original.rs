@@ -28,6 +28,7 @@ pub struct WhisperPerUtterance {
 }
 
 impl WhisperPerUtterance {
+    /// Loads the ggml `model` afresh, with `settings`, for every clip it transcribes.
     pub fn new(model: PathBuf, settings: SttSettings) -> WhisperPerUtterance {
         WhisperPerUtterance { model, settings }
     }
@@ -100,6 +101,7 @@ impl std::fmt::Debug for PerPhraseVoice {
 }
 
 impl PerPhraseVoice {
+    /// `piper` makes the phrases missing from `cache`; `speaker` plays them.
     pub fn new(piper: PiperPerPhrase, cache: PhraseCache, speaker: Arc<dyn Voice>) -> PerPhraseVoice {
         PerPhraseVoice { piper, cache, speaker }
     }

@@ -35,6 +35,8 @@ pub struct OwnVoice {
 const KEPT: usize = 16;
 
 impl OwnVoice {
+    /// Nothing said yet; a phrase may reach a recording until `tail` after it ends
+    /// (`duplex.own_voice_tail_s`).
     pub fn new(tail: Duration) -> OwnVoice {
         OwnVoice { said: VecDeque::new(), tail }
     }

@@ -12,6 +12,8 @@ use crate::{AudioError, Boxed};
 
 /// Plays a WAV file to its end.
 pub trait Player: Send + Sync {
+    /// Plays `wav` to its end; `text` is the phrase it holds (for the log) and `duration` the
+    /// sound's length.
     fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), AudioError>>;
 }
 
@@ -45,6 +47,7 @@ pub struct WavSpeaker {
 }
 
 impl WavSpeaker {
+    /// Writes `reply_001.wav`, `reply_002.wav`, … into `dir` (made when first needed); no room hears it.
     pub fn new(dir: PathBuf) -> WavSpeaker {
         WavSpeaker { dir, spoken: AtomicU64::new(0), room: None }
     }

@@ -42,6 +42,8 @@ use crate::{AudioConfig, SAMPLE_RATE};
 
 /// Turns 16 kHz mono speech into cleaned text (`None`: no words in it).
 pub trait Transcriber: Send + Sync + std::fmt::Debug {
+    /// The cleaned transcript of `samples` (16 kHz mono, −1..1); `None` when they hold no words.
+    /// Dropping the future gives up on the job ([`ResidentWhisper`] stops whisper at its next check).
     fn transcribe(
         &self,
         samples: Vec<f32>,
@@ -120,9 +122,11 @@ pub fn resident_whisper(config: &AudioConfig, models_dir: &Path) -> LoadTranscri
 /// Everything the child needs.
 #[derive(Clone)]
 pub struct HearingSettings {
+    /// The `[audio]` settings; the child reads `stt`, `wake` and `duplex`.
     pub audio: AudioConfig,
     /// `None` where this build cannot hear.
     pub load: Option<LoadTranscriber>,
+    /// The receiving end of the clip channel from `audio_io` ([`crate::clip::clip_channel`]).
     pub inbox: ClipInbox,
     /// Where the loaded transcriber is shared with `audio_io`, for its looks at the end of an utterance.
     pub loaded: Arc<tokio::sync::watch::Sender<Option<Arc<dyn Transcriber>>>>,

@@ -41,6 +41,8 @@ type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
 pub struct Prepared {
     /// The WAV file, where the voice makes one.
     pub wav: Option<PathBuf>,
+    /// How long the sound lasts (the WAV's length, or the simulated speaking time); playback may
+    /// take [`PLAYBACK_MARGIN`] longer.
     pub duration: Duration,
     /// It came from the phrase cache.
     pub cached: bool,
@@ -64,6 +66,7 @@ pub trait Voice: Send + Sync {
 /// The simulated speaker: silent, but busy as long as the words would take.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SimVoice {
+    /// Speaking rate, words per second.
     pub words_per_s: f64,
 }
 
@@ -75,6 +78,7 @@ impl Default for SimVoice {
 }
 
 impl SimVoice {
+    /// How long `text` would take to say: 0.2 s plus its words (at least one) at `words_per_s`.
     pub fn duration(&self, text: &str) -> Duration {
         let words = text.split_whitespace().count().max(1) as f64;
         Duration::from_secs_f64(0.2 + words / self.words_per_s)
@@ -126,7 +130,7 @@ pub async fn run_tts(
         () = voice.warm_up(&phrases) => {}
     }
     if startup {
-        queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Reply }));
+        queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Startup }));
     }
     let synthesis_timeout = config.synthesis_timeout_s.duration();
     loop {

@@ -22,7 +22,9 @@ use crate::{SAMPLE_RATE, VadConfig, WakeConfig};
 /// One classified frame of 16 kHz mono audio.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
+    /// The frame's audio, 16 kHz mono PCM, `frame_ms` long.
     pub samples: Vec<i16>,
+    /// The frame is speech: webrtc-vad's verdict, narrowed by the noise floor (and in `audio_io` the echo gate).
     pub speech: bool,
 }
 
@@ -37,13 +39,17 @@ impl Frame {
 /// The recording rules, in frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Limits {
+    /// Samples in a frame (16 kHz × `frame_ms`).
     pub frame_samples: usize,
+    /// Frames kept before the first speech frame (`pre_roll_ms`).
     pub pre_roll: usize,
     /// Trailing silence kept after the last speech frame.
     pub hangover: usize,
+    /// A recording with fewer speech frames holds no speech (`min_speech_ms`; at least 1).
     pub min_speech: usize,
     /// Without speech, the recording gives up after this many frames.
     pub min_open: usize,
+    /// The recording ends at this many frames, speech or not (`max_record_s`).
     pub max_frames: usize,
     /// Quiet frames after speech that end the recording.
     pub end_silence: usize,
@@ -82,7 +88,14 @@ impl Limits {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outcome {
     /// Speech was found: the kept audio and where it lies in the recording, in frames.
-    Speech { samples: Vec<i16>, first_frame: usize, end_frame: usize },
+    Speech {
+        /// The kept audio: from the pre-roll before the first speech frame to the hangover after the last.
+        samples: Vec<i16>,
+        /// Index of the first kept frame in the recording.
+        first_frame: usize,
+        /// Index one past the last kept frame in the recording.
+        end_frame: usize,
+    },
     /// Nothing long enough to be speech.
     NoSpeech,
 }
@@ -99,6 +112,7 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// An empty recording, ended by `limits`.
     pub fn new(limits: Limits) -> Recording {
         Recording { limits, samples: Vec::new(), frames: 0, speech_frames: 0, first_speech: None, last_speech: 0 }
     }
@@ -180,6 +194,7 @@ impl std::fmt::Debug for Classifier {
 const SPEECH_RMS: f64 = 250.0;
 
 impl Classifier {
+    /// webrtc-vad at `aggressiveness` 0 (least) to 3 (most); anything above 3 is 3.
     pub fn new(aggressiveness: u8) -> Classifier {
         let mode = match aggressiveness {
             0 => webrtc_vad::VadMode::Quality,
@@ -190,6 +205,8 @@ impl Classifier {
         Classifier { vad: webrtc_vad::Vad::new_with_rate_and_mode(webrtc_vad::SampleRate::Rate16kHz, mode) }
     }
 
+    /// Judges one frame of 16 kHz PCM; a length webrtc-vad cannot take (not 10, 20 or 30 ms) is judged
+    /// by its RMS.
     pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
         let speech = self.vad.is_voice_segment(&samples).unwrap_or_else(|()| rms(&samples) >= SPEECH_RMS);
         Frame { samples, speech }
@@ -213,6 +230,7 @@ pub struct NoiseFloor {
 }
 
 impl NoiseFloor {
+    /// A floor that has heard no frame yet; speech must be `noise_margin_db` above it.
     pub fn new(noise_margin_db: f64) -> NoiseFloor {
         NoiseFloor {
             recent: std::collections::VecDeque::with_capacity(NOISE_WINDOW + 1),
@@ -254,8 +272,11 @@ fn rms(samples: &[i16]) -> f64 {
 /// A stretch of speech found in a longer recording.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Segment {
+    /// Where it starts, seconds from the start of the audio.
     pub start_s: f64,
+    /// Where it ends (exclusive), seconds from the start of the audio.
     pub end_s: f64,
+    /// Its audio, 16 kHz mono PCM, pre-roll and hangover included.
     pub samples: Vec<i16>,
 }
 

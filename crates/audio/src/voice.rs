@@ -36,6 +36,8 @@ use botronka_bus::config::Paths;
 pub trait Synthesiser: Send + Sync {
     /// Names the voice in the phrase cache; different voices never share entries.
     fn voice_id(&self) -> &str;
+    /// Writes the sound of `text` to `out` as a WAV file (the phrase cache checks it and renames it
+    /// into place).
     fn synthesise<'a>(&'a self, text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>>;
 }
 
@@ -358,6 +360,7 @@ pub struct Espeak {
 }
 
 impl Espeak {
+    /// espeak-ng speaking with `voice`, an espeak-ng voice name such as "en-us".
     pub fn new(voice: &str) -> Espeak {
         Espeak { voice: voice.to_owned(), voice_id: format!("espeak-ng:{voice}") }
     }
@@ -399,6 +402,8 @@ impl std::fmt::Debug for SpeakingVoice {
 }
 
 impl SpeakingVoice {
+    /// `preferred` (Piper; `None`: espeak-ng only) falling back to `fallback`, through `cache`, played by
+    /// `player`.
     pub fn new(preferred: Option<Arc<Piper>>, fallback: Espeak, cache: PhraseCache, player: Box<dyn Player>) -> Self {
         SpeakingVoice { preferred, fallback, cache, player }
     }

@@ -42,6 +42,7 @@ fn matching(a: &[char], b: &[char]) -> usize {
 pub struct WakeRules {
     /// The robot's names ("botronka", "biedronka").
     pub names: Vec<String>,
+    /// A heard word with at least this [`similarity`] to a name is that name (0.5 to 1).
     pub name_similarity: f64,
 }
 

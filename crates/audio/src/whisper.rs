@@ -24,6 +24,7 @@ use crate::transcript::clean;
 /// How to transcribe.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SttSettings {
+    /// Two-letter code of the language whisper transcribes ("en").
     pub language: String,
     /// Decoder threads (already resolved: at least 1).
     pub threads: u32,
@@ -51,10 +52,18 @@ impl SttSettings {
 /// A model or a clip whisper could not use.
 #[derive(Debug, thiserror::Error)]
 pub enum SttError {
+    /// The model file is missing, or whisper.cpp could not load it.
     #[error("cannot load the whisper model {path}: {reason}")]
-    Model { path: String, reason: String },
+    Model {
+        /// The model file, as given.
+        path: String,
+        /// Why it could not be loaded ("no such file", or whisper's error).
+        reason: String,
+    },
+    /// The transcription did not finish: whisper failed, its thread stopped, or it took too long.
     #[error("transcription failed: {0}")]
     Failed(String),
+    /// The caller gave up on the job and whisper.cpp stopped before the end.
     #[error("transcription cancelled")]
     Cancelled,
 }

@@ -1,4 +1,5 @@
 //! Bus latency and throughput: one publisher, nine subscribers (about one per supervised child).
+#![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use std::time::{Duration, Instant};
 

@@ -138,7 +138,12 @@ pub enum Delivery {
     /// The next envelope, in publication order.
     Event(Arc<Envelope>),
     /// The subscriber fell behind and `missed` envelopes are gone; `state` is the current truth to resync from.
-    Resync { missed: u64, state: Box<RuntimeState> },
+    Resync {
+        /// Envelopes dropped for this subscriber by this lag alone (the running total is [`Subscriber::missed`]).
+        missed: u64,
+        /// The state as it is now, read after the lag was seen.
+        state: Box<RuntimeState>,
+    },
 }
 
 /// A bus receiver that turns lag into an explicit resync instead of an error.

@@ -41,7 +41,9 @@ pub enum Owned {
 /// One supervised child.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Child {
+    /// The actor this row describes; also the source of every envelope it publishes.
     pub source: Source,
+    /// What the supervisor does once the child fails more often than its restart intensity allows.
     pub beyond_intensity: BeyondIntensity,
     /// What it owns in the runtime state; the health monitor owns nothing, so that a crashed
     /// monitor does not clear an under-voltage.

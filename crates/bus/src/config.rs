@@ -25,12 +25,14 @@ pub fn threads_or_automatic(configured: u32) -> u32 {
 pub mod unset_if_empty {
     use serde::{Deserialize, Deserializer, Serializer};
 
+    /// Writes `None` as `""` and a value as its (lossily UTF-8) text.
     pub fn serialize<S: Serializer, T: AsRef<std::ffi::OsStr>>(value: &Option<T>, out: S) -> Result<S::Ok, S::Error> {
         out.serialize_str(
             &value.as_ref().map_or_else(String::new, |value| value.as_ref().to_string_lossy().into_owned()),
         )
     }
 
+    /// Reads `""` as `None` and any other string as `Some`; a value that is not a string is an error.
     pub fn deserialize<'de, D: Deserializer<'de>, T: From<String>>(input: D) -> Result<Option<T>, D::Error> {
         let text = String::deserialize(input)?;
         Ok((!text.is_empty()).then(|| T::from(text)))
@@ -52,10 +54,12 @@ impl Seconds {
         Seconds(Duration::try_from_secs_f64(seconds).unwrap_or(Duration::MAX))
     }
 
+    /// The span as a [`Duration`], for timers and deadlines.
     pub fn duration(self) -> Duration {
         self.0
     }
 
+    /// The span in seconds, as it is written in the settings and compared against allowed ranges.
     pub fn as_secs_f64(self) -> f64 {
         self.0.as_secs_f64()
     }
@@ -116,7 +120,9 @@ pub struct Paths {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("model {file} not found; searched {searched} (set paths.models_dir or BOTRONKA_MODELS)")]
 pub struct MissingModel {
+    /// The model file as the configuration names it (relative to `models_dir`, or absolute).
     pub file: String,
+    /// The folder that was looked in, for display: `models_dir`, or the absolute path's parent.
     pub searched: String,
 }
 
@@ -157,10 +163,13 @@ pub struct Checker {
 
 /// A config section that can check its own values.
 pub trait Validate {
+    /// Records an issue on `check` for every value of this section that is out of bounds; keys are
+    /// relative to the section, whose name the caller of [`Checker::section`] supplies.
     fn validate(&self, check: &mut Checker);
 }
 
 impl Checker {
+    /// A checker at the top level (no key prefix) with no issues yet.
     pub fn new() -> Checker {
         Checker::default()
     }
@@ -212,6 +221,7 @@ impl Checker {
         self.issues.push(ConfigIssue { key: path.join("."), problem });
     }
 
+    /// Every issue recorded, in the order found; empty when the configuration is valid.
     pub fn into_issues(self) -> Vec<ConfigIssue> {
         self.issues
     }

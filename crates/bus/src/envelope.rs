@@ -35,10 +35,12 @@ pub struct Envelope {
     pub mono_us: u64,
     /// Wall-clock time of publication, in milliseconds since the Unix epoch (for humans and logs only).
     pub wall_ms: u64,
+    /// Who published it; facts such as `IdentityObserved` and `TextTyped` count only from their own source.
     pub source: Source,
     /// The conversation turn this event belongs to, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub turn: Option<TurnId>,
+    /// The message itself: a fact that happened or a command to act on.
     pub event: Event,
 }
 

@@ -18,11 +18,17 @@ use crate::trust::Trust;
 pub enum Event {
     // --- perception ---
     /// A front range reading (original `distance_cm`).
-    DistanceMeasured { reading: RangeReading },
+    DistanceMeasured {
+        /// The range child's median-filtered reading, at most one per sensor period.
+        reading: RangeReading,
+    },
     /// Who is in view (original `vision_identity`).
     IdentityObserved(Identity),
     /// The camera or the face engine failed on this tick (original `vision_error`).
-    VisionFailed { error: String },
+    VisionFailed {
+        /// What failed, for the log: the camera's or face engine's error, or a people DB recovery report.
+        error: String,
+    },
     /// A request to change the people database (original `vision_register_request`, plus promote/demote/forget).
     PeopleRequested(PeopleRequest),
     /// The answer to a `PeopleRequested` (original `vision_register_result`).
@@ -30,7 +36,12 @@ pub enum Event {
     /// The body's health changed: power, throttling, temperature, disk, memory (new).
     HealthChanged(BodyHealth),
     /// A part cannot work: a file it needs is missing or unreadable (checked at start-up).
-    PartMissing { part: Part, file: String },
+    PartMissing {
+        /// The part left without its model until the robot is restarted with the file.
+        part: Part,
+        /// The file as configured: a name looked up in `paths.models_dir`, or an absolute path.
+        file: String,
+    },
 
     // --- audio ---
     /// The microphone opened for a normal recording (original `audio_listening_started`).
@@ -38,30 +49,71 @@ pub enum Event {
     /// The normal recording ended, with or without speech (original `audio_listening_finished`).
     ListeningFinished,
     /// A recording held speech; the clip goes to STT inside the audio crate (original `audio_utterance`).
-    UtteranceRecorded { duration_ms: u32 },
+    UtteranceRecorded {
+        /// Length of the speech clip, ms; the state dates the start of speech by it, to know who was in view.
+        duration_ms: u32,
+    },
     /// A wake probe held speech (original `audio_wake_candidate`).
-    WakeCandidateRecorded { duration_ms: u32 },
+    WakeCandidateRecorded {
+        /// Length of the probe's speech clip, ms.
+        duration_ms: u32,
+    },
     /// A wake phrase was heard; the mic may open without a face for `window_s` (original `audio_wake_detected`).
-    WakePhraseDetected { text: String, window_s: f64, stt_ms: u32 },
+    WakePhraseDetected {
+        /// The wake candidate's transcript, which holds a wake phrase.
+        text: String,
+        /// How long the mic may open without a face, seconds: `audio.wake.window_s` plus the STT time
+        /// (at least 1 s); the state stretches a shorter or malformed window to a safe one.
+        window_s: f64,
+        /// How long whisper took to transcribe the candidate, ms.
+        stt_ms: u32,
+    },
     /// Recording failed (original `audio_error`).
-    AudioFailed { error: String },
+    AudioFailed {
+        /// The microphone error that ended the audio child's run; the supervisor restarts it.
+        error: String,
+    },
     /// Speech became text (original `stt_text`).
-    UtteranceTranscribed { text: String, stt_ms: u32 },
+    UtteranceTranscribed {
+        /// What the person said, with any of the robot's own words heard back taken out.
+        text: String,
+        /// How long whisper took on the clip, ms (0 when the simulator hands in a transcript).
+        stt_ms: u32,
+    },
     /// Speech could not become text (original `stt_error`).
-    TranscriptionFailed { error: String },
+    TranscriptionFailed {
+        /// Whisper's error; the STT child then says, in the same turn, that it did not catch that.
+        error: String,
+    },
     /// A transcript held only the robot's own voice, heard back while it spoke: dropped.
-    OwnVoiceHeard { text: String },
+    OwnVoiceHeard {
+        /// The dropped transcript: every word of it was the robot's own, said at the time.
+        text: String,
+    },
     /// Typed at the console's Talk page, as `person` (`None`: a guest) with their `trust`. The
     /// agent answers it only from the console (see [`crate::Envelope::typed`]).
-    TextTyped { text: String, person: Option<String>, trust: Trust },
+    TextTyped {
+        /// The typed line, trimmed; the console has checked it is one non-empty line of bounded length.
+        text: String,
+        /// Who the operator typed as, spelled as in the people DB; `None` for a guest.
+        person: Option<String>,
+        /// That person's trust in the people DB (GUEST for a guest); the policy gate judges by it.
+        trust: Trust,
+    },
 
     // --- cognition ---
     /// The agent started or stopped waiting on the LLM (original `llm_thinking`).
-    LlmThinkingChanged { thinking: bool },
+    LlmThinkingChanged {
+        /// `true` when a turn goes to the LLM; `false` once it answered, failed or missed the deadline.
+        thinking: bool,
+    },
     /// The agent decided a reply (original `agent_reply`).
     ReplyDecided(Reply),
     /// The agent failed on a turn (original `agent_error`).
-    AgentFailed { error: String },
+    AgentFailed {
+        /// What went wrong in the turn, for the log; the state leaves its thinking mode.
+        error: String,
+    },
 
     // --- speech ---
     /// Speak this (original `tts_request`).
@@ -71,7 +123,12 @@ pub enum Event {
     /// Playback of a phrase ended (original `tts_finished`).
     SpeechFinished(Speech),
     /// Synthesis or playback failed (original `tts_error`).
-    SpeechFailed { speech: Speech, error: String },
+    SpeechFailed {
+        /// The phrase that was not spoken to its end; it is not tried again.
+        speech: Speech,
+        /// The synthesis or playback error, a timeout included.
+        error: String,
+    },
     /// Someone talked over the robot: speech its own voice does not explain (barge-in).
     BargeIn,
     /// Playback of a phrase was cut because someone talked over it; it is not said again.
@@ -80,40 +137,97 @@ pub enum Event {
     // --- motion and sound ---
     /// Stop the wheels now; anyone may ask (the stop half of the prototype's `motion_command`).
     /// Every other motion travels on actuation's authorised channel, never on this bus.
-    Stop { reason: StopReason },
+    Stop {
+        /// Why the stop was asked, for the log and the record; actuation stops alike for every reason.
+        reason: StopReason,
+    },
     /// The wheels or the steering started or stopped moving (original `motion_state`).
-    MotionChanged { moving: bool },
+    MotionChanged {
+        /// `true` while the wheels drive or the steering moves; `false` once both are still.
+        moving: bool,
+    },
     /// A motion plan was refused or cut short: by the policy gate, the obstacle interlock, a stale or
     /// faulty range reading, or because it arrived too late.
-    MotionRefused { action: MotionAction, kind: RefusalKind, reason: String },
+    MotionRefused {
+        /// The action of the plan that was refused or cut short.
+        action: MotionAction,
+        /// What refused it; the agent words an `Obstacle` refusal itself and speaks `reason` for the rest.
+        kind: RefusalKind,
+        /// Why, as the phrase the robot speaks after "I can't move forward:" ("my distance reading is too old").
+        reason: String,
+    },
     /// Actuation received an authorised plan, `age_ms` after the gate allowed it (a record for
     /// replay: plans travel only on actuation's private channel).
-    MotionPlanned { plan: crate::motion::MotionPlan, age_ms: u64 },
+    MotionPlanned {
+        /// The plan as the policy gate authorised it.
+        plan: crate::motion::MotionPlan,
+        /// Time from the gate's authorisation to actuation's receipt, ms; past `motion.command_ttl_s`
+        /// the plan is refused as late.
+        age_ms: u64,
+    },
     /// Actuation accepted a plan and is carrying it out; published in the plan's turn, so the agent
     /// says "Moving forward." only once it is true (a refusal is a `MotionRefused` in that turn).
-    MotionAccepted { action: MotionAction },
+    MotionAccepted {
+        /// The action of the plan actuation is now carrying out.
+        action: MotionAction,
+    },
     /// Play a buzzer pattern (original `buzzer_countdown`).
-    Beep { pattern: BeepPattern },
+    Beep {
+        /// The pattern the buzzer child is to play.
+        pattern: BeepPattern,
+    },
     /// The buzzer started or stopped sounding (original `buzzer_state`).
-    BuzzerChanged { active: bool },
+    BuzzerChanged {
+        /// `true`: a pattern started (the mic takes what it hears meanwhile as silence); `false`: it ended.
+        active: bool,
+    },
     /// The display shows a new emotion.
-    EmotionShown { emotion: Emotion },
+    EmotionShown {
+        /// The emotion now on the display; published only when it differs from the one before.
+        emotion: Emotion,
+    },
     /// The display shows a new screen: any change of emotion, subtitle or mic line.
     ScreenShown(Screen),
 
     // --- system ---
     /// A supervised child started (first start and every restart).
-    ActorStarted { child: Source },
+    ActorStarted {
+        /// The child now running; the display counts an earlier failure of it as recovered.
+        child: Source,
+    },
     /// A supervised child returned an error or panicked.
-    ActorFailed { child: Source, error: String, panicked: bool },
+    ActorFailed {
+        /// The child that failed; the reducer clears the state it owned.
+        child: Source,
+        /// Its error, its panic's message, "returned before shutdown", or how long its heartbeat was silent.
+        error: String,
+        /// `true` for a panic (an injected crash included); `false` for an error, an early return or a hang.
+        panicked: bool,
+    },
     /// A failed child is started again after `after_ms` of backoff.
-    ActorRestarted { child: Source, restart: u32, after_ms: u64 },
+    ActorRestarted {
+        /// The child started again (an `ActorStarted` follows).
+        child: Source,
+        /// How many times this child has been restarted since the process started, from 1.
+        restart: u32,
+        /// The backoff waited before this restart, ms; it grows with consecutive failures, up to a cap.
+        after_ms: u64,
+    },
     /// A non-critical child exceeded its restart intensity; the robot runs without it.
-    DegradedEntered { mode: DegradedMode },
+    DegradedEntered {
+        /// The mode the robot now runs in, until its child has run stably for a restart window.
+        mode: DegradedMode,
+    },
     /// The child of a degraded mode has run stably again.
-    DegradedLeft { mode: DegradedMode },
+    DegradedLeft {
+        /// The mode the robot no longer runs in.
+        mode: DegradedMode,
+    },
     /// The process is shutting down.
-    ShutdownStarted { reason: String },
+    ShutdownStarted {
+        /// Why, for the log: "signal received", the scenario's end, or a critical child that kept failing.
+        reason: String,
+    },
 }
 
 /// `Event::type_name` and `Event::TYPE_NAMES` from one list (each `type` tag is serde's
@@ -186,21 +300,34 @@ named_enum! {
     /// Who published an envelope: one of the supervised children ([`crate::CHILDREN`]), or the runtime around them.
     #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
     pub enum Source {
+        /// The camera and the face engine (perception); the only source whose `IdentityObserved` counts.
         Vision = "vision",
+        /// The front HC-SR04 range finder (perception); critical: its failing stops the robot.
         Range = "range",
+        /// The microphone (audio): recordings, wake probes, barge-in and greetings.
         AudioIo = "audio_io",
+        /// Whisper (audio): transcripts, wake phrases, and the robot's own voice heard back.
         Stt = "stt",
+        /// The agent (cognition): decides each turn by the fast path or the LLM, judged by the policy gate.
         Agent = "agent",
+        /// The voice (audio): synthesis and playback of `Say`.
         Tts = "tts",
+        /// Actuation: the wheels and the steering; critical: its failing stops the robot.
         Motion = "motion",
+        /// The OLED display (feedback): `ScreenShown` and `EmotionShown`.
         Display = "display",
+        /// The buzzer (feedback): plays `Beep` patterns and reports `BuzzerChanged`.
         Buzzer = "buzzer",
         /// llama-server, spawned and supervised (or an external service it only reports on).
         Llm = "llm",
         /// The health monitor: power, throttling, temperature, disk and memory.
         Health = "health",
+        /// The runtime around the children: their starts, failures, restarts and degraded modes, missing
+        /// parts and shutdown.
         Supervisor = "supervisor",
+        /// The simulator's script: lines the robot is made to say, and transcripts in its text mode.
         Simulator = "simulator",
+        /// The web console: the stop button, typed text and people administration (and simulated operator refusals).
         Console = "console",
         /// The live Foxglove view (optional: only when `[interop.foxglove] enabled`).
         Foxglove = "foxglove",
@@ -235,6 +362,7 @@ named_enum! {
 }
 
 impl DegradedMode {
+    /// A short line for the log and the console's live view: the mode and what the robot lacks in it.
     pub fn describe(self) -> &'static str {
         match self {
             DegradedMode::NoVision => "no vision: everyone is UNKNOWN, motion locked",
@@ -256,11 +384,20 @@ impl DegradedMode {
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum RangeReading {
     /// An echo came back from `cm` away.
-    Measured { cm: f32 },
+    Measured {
+        /// Distance to the nearest echo, cm; after the range child's filter, 0 up to the range limit.
+        cm: f32,
+    },
     /// An echo rose but came back later than the range limit: nothing within `max_cm`.
-    BeyondRange { max_cm: f32 },
+    BeyondRange {
+        /// The range limit, cm (`perception.range.max_distance_cm`).
+        max_cm: f32,
+    },
     /// No usable echo: the sensor or its wiring is faulty.
-    Fault { reason: String },
+    Fault {
+        /// What is wrong, in words for the log ("no echo: check the sensor's wiring and power").
+        reason: String,
+    },
 }
 
 impl RangeReading {
@@ -328,7 +465,9 @@ impl Identity {
 pub struct Face {
     /// `[x, y, w, h]` in frame pixels.
     pub bbox: [i32; 4],
+    /// The people DB's closest match, when close enough, from this frame alone (no stability gate).
     pub name: Option<String>,
+    /// That person's trust in the people DB; `Unknown` when the face matches nobody.
     pub trust: Trust,
     /// Distance to the best database match, in the embedder's measure.
     pub distance: Option<f32>,
@@ -337,14 +476,18 @@ pub struct Face {
 /// A change asked of perception, as recorded on the bus (the job itself travels on the people desk).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PeopleRequest {
+    /// Numbered by the people desk from 1, unique per run; the `PeopleAnswer` to it carries the same id.
     pub request_id: u64,
+    /// What is to change in the people database.
     pub change: PeopleChange,
 }
 
 /// Perception's answer to a `PeopleRequest`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PeopleAnswer {
+    /// The id of the `PeopleRequest` this answers.
     pub request_id: u64,
+    /// Whether the change was made, with the person's trust now, or why not.
     pub outcome: PeopleOutcome,
 }
 
@@ -364,15 +507,19 @@ pub enum Route {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DecisionKind {
+    /// Conversation only: no command, the robot just speaks.
     Chat,
+    /// A request for an action: the decision's `command` holds it, or is `None` when the LLM named none.
     Command,
 }
 
 /// The agent's decision, from the fast path or from the LLM's reply.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Decision {
+    /// Chat or command, serialised as `type` as in the LLM's reply; a chat never carries a command.
     #[serde(rename = "type")]
     pub kind: DecisionKind,
+    /// What the robot says once the decision is carried out; a refusal is spoken instead.
     pub speak: String,
     /// What to do, parsed once where the request entered; `None` for chat.
     pub command: Option<Command>,
@@ -390,8 +537,11 @@ impl Decision {
 /// The agent's reply to one turn (original `agent_reply`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Reply {
+    /// The utterance this turn answers, trimmed (transcribed or typed).
     pub user_text: String,
+    /// Which path decided it: a fast-path rule, the LLM, or the fallback.
     pub route: Route,
+    /// What was decided, before the policy gate's verdict below.
     pub decision: Decision,
     /// The policy gate's verdict on the decision's command.
     pub allowed: bool,
@@ -424,10 +574,13 @@ impl Reply {
 /// A phrase to speak, being spoken or spoken.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Speech {
+    /// The words, as handed to the synthesiser.
     pub text: String,
+    /// Why it is spoken; the console's Talk page shows only the agent's `Reply` phrases.
     pub kind: SpeechKind,
 }
 
+/// Why a phrase is spoken: a label for logs, recordings and the console; TTS speaks every kind alike.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SpeechKind {
@@ -437,10 +590,8 @@ pub enum SpeechKind {
     Filler,
     /// A greeting for someone who came into view.
     Greeting,
-    /// The start-up announcement.
+    /// A sentence about the robot itself: its start-up announcement, the parts it misses.
     Startup,
-    /// A cached fallback when a stage missed its deadline.
-    Fallback,
 }
 
 /// A part of the robot that needs a model file.
@@ -458,6 +609,7 @@ pub enum Part {
 }
 
 impl Part {
+    /// Every part, in declaration order (tests walk it to cover each one).
     pub const ALL: [Part; 4] = [Part::FaceModel, Part::SpeechModel, Part::Voice, Part::LanguageModel];
 
     /// The display's subtitle while the part is missing.
@@ -511,8 +663,11 @@ pub struct BodyHealth {
     pub soft_temperature_limit: bool,
     /// Under-voltage happened since boot (bit 16).
     pub under_voltage_occurred: bool,
+    /// CPU temperature, °C (`thermal_zone0` on the Pi); `None` where it cannot be read.
     pub cpu_temperature_c: Option<f32>,
+    /// Free disk under `paths.data_dir`, MB of 2^20 bytes; `None` where it cannot be read.
     pub disk_free_mb: Option<u64>,
+    /// `MemAvailable` of `/proc/meminfo`, MB of 2^20 bytes; `None` where it cannot be read.
     pub memory_available_mb: Option<u64>,
     /// Something is wrong enough to show: under-voltage, throttling, too hot, disk or memory low.
     pub warning: Option<String>,
@@ -522,8 +677,12 @@ pub struct BodyHealth {
 /// `botronka_feedback::render` draws it into the panel's frame, the same pixels wherever it is shown.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Screen {
+    /// The face drawn: the most urgent emotion that holds.
     pub emotion: Emotion,
+    /// The line under the face: health warning, missing parts, distance, who is in view and their trust;
+    /// cut to the panel's width (21 characters) when drawn.
     pub subtitle: String,
+    /// The audio mode is `Listening` now: drawn as "MIC: ON", else "MIC: OFF".
     pub mic_on: bool,
 }
 
@@ -531,12 +690,21 @@ named_enum! {
     /// The face the OLED shows; `botronka_feedback` picks the most urgent one that holds.
     #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
     pub enum Emotion {
+        /// A known person came into view: shown for `greeting_show_s`.
         Greeting = "GREETING",
+        /// Nothing else holds: the default.
         Happy = "HAPPY",
+        /// A face is in view and its trust is UNKNOWN.
         Suspicious = "SUSPICIOUS",
+        /// Nobody has been in view for `lonely_after_s` (counted from start-up or the last face).
         Lonely = "LONELY",
+        /// Forward motion was refused for an obstacle or the sensor, or the distance stayed below
+        /// `stuck_distance_cm` for `stuck_after_s`.
         Stuck = "STUCK",
+        /// The most urgent: a part failed and has not recovered, the body warns, the range finder is
+        /// faulty or a model file is missing.
         Angry = "ANGRY",
+        /// Lonely, and nothing has happened for `sleepy_after_s` either.
         Sleepy = "SLEEPY",
     }
 }
@@ -562,7 +730,10 @@ pub enum StopReason {
 #[serde(tag = "pattern", rename_all = "snake_case")]
 pub enum BeepPattern {
     /// On for `on_s`, then off.
-    Chirp { on_s: f64 },
+    Chirp {
+        /// How long the buzzer sounds, seconds (a value that is no valid duration plays 80 ms).
+        on_s: f64,
+    },
     /// Three short chirps.
     Stuck,
     /// Two long tones.
@@ -570,7 +741,12 @@ pub enum BeepPattern {
     /// Six very short chirps: something is closer than the warning distance.
     TooClose,
     /// `steps` chirps `interval_s` apart (registration countdown; 1 step at 0.05 s acknowledges a wake phrase).
-    Countdown { steps: u32, interval_s: f64 },
+    Countdown {
+        /// Number of 90 ms chirps (0 still plays one).
+        steps: u32,
+        /// Silence after each chirp, seconds (at least 0.05).
+        interval_s: f64,
+    },
 }
 
 #[cfg(test)]

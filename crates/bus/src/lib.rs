@@ -71,12 +71,13 @@ pub use event::{
 };
 pub use heartbeat::Heartbeat;
 pub use record::{Recorder, RecordingError, read_recording};
-pub use state::{AudioMode, RuntimeState, StateLimits, TimedRange};
+pub use state::{AudioMode, InView, RuntimeState, StateLimits, TimedRange};
 pub use trust::{Trust, UnknownTrust};
 
 /// What every actor entry point receives from the supervisor.
 #[derive(Clone, Debug)]
 pub struct ActorContext {
+    /// The robot's one bus: the actor publishes and subscribes on it and reads the state `watch` from it.
     pub bus: Bus,
     /// Cancelled when the process shuts down; an actor returns `Ok(())` promptly after.
     pub shutdown: tokio_util::sync::CancellationToken,

@@ -25,17 +25,23 @@ named_enum! {
     /// What the robot is asked to do.
     #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
     pub enum MotionAction {
+        /// Drive forward for the requested time; the obstacle limit and the deadman still apply.
         Forward = "forward",
+        /// Drive backward for the requested time (the range finder looks forward only).
         Backward = "backward",
         /// Turn left in place (steering to the left, wheels spinning).
         Left = "left",
+        /// Turn right in place (steering to the right, wheels spinning).
         Right = "right",
         /// Keep the distance to the person in front.
         Follow = "follow",
+        /// Stop the wheels now; allowed to anyone, whatever their trust.
         Stop = "stop",
         /// Steering only, the wheels stay still.
         SteerLeft = "steer_left",
+        /// Steer to the right; the wheels stay still.
         SteerRight = "steer_right",
+        /// Steering back to straight ahead; the wheels stay still.
         SteerCenter = "steer_center",
     }
 }
@@ -63,6 +69,7 @@ impl MotionAction {
 /// A parsed motion request.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct MotionPlan {
+    /// What the robot is asked to do; decides which of the other fields apply.
     pub action: MotionAction,
     /// The stated duration (or distance as time), after the cap; `None`: the action's default applies.
     pub duration_s: Option<f64>,
@@ -71,6 +78,7 @@ pub struct MotionPlan {
 }
 
 impl MotionPlan {
+    /// A plain stop: no duration, no follow distance.
     pub fn stop() -> MotionPlan {
         MotionPlan { action: MotionAction::Stop, duration_s: None, follow_target_cm: None }
     }

@@ -31,7 +31,9 @@ pub struct PersonName(String);
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{text:?} is not a name: {problem}")]
 pub struct BadName {
+    /// The text exactly as it was given, untrimmed.
     pub text: String,
+    /// What is wrong with it, in words that follow "is not a name:" ("it is empty").
     pub problem: &'static str,
 }
 
@@ -62,6 +64,7 @@ impl PersonName {
         Ok(PersonName(name))
     }
 
+    /// The validated, capitalised name ("Anna Smith"), as stored and spoken.
     pub fn as_str(&self) -> &str {
         &self.0
     }
@@ -143,15 +146,26 @@ pub enum PeopleChange {
     /// the one vision saw in the seconds before `introduced_at_ms` (bus time), when the newcomer
     /// asked and then stepped aside for the owner's "yes".
     Register {
+        /// The name to enrol under; refused if someone of that name (in any case) is already known.
         name: PersonName,
+        /// The trust the new person starts with.
         trust: Trust,
+        /// When the newcomer asked, in ms since the bus started; `None`: enrol the face in view now.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         introduced_at_ms: Option<u64>,
     },
     /// Change the trust of an existing person.
-    SetTrust { name: PersonName, trust: Trust },
+    SetTrust {
+        /// Who to change, matched case-insensitively against the database.
+        name: PersonName,
+        /// Their new trust; demoting the last owner is refused.
+        trust: Trust,
+    },
     /// Remove a person.
-    Forget { name: PersonName },
+    Forget {
+        /// Who to remove, matched case-insensitively; forgetting the last owner is refused.
+        name: PersonName,
+    },
 }
 
 /// How a change ended.
@@ -159,16 +173,27 @@ pub enum PeopleChange {
 #[serde(tag = "outcome", rename_all = "snake_case")]
 pub enum PeopleOutcome {
     /// Done; `trust` is the person's trust now (`None` once forgotten).
-    Done { name: PersonName, trust: Option<Trust> },
+    Done {
+        /// The person changed, spelled as the database holds the name.
+        name: PersonName,
+        /// Their trust after the change; `None` once forgotten.
+        trust: Option<Trust>,
+    },
     /// Not done; `reason` is spoken after "I could not …".
-    Refused { reason: String },
+    Refused {
+        /// Why, as a phrase the robot speaks ("the face database did not answer in time").
+        reason: String,
+    },
 }
 
 /// One change in flight: the request and where its answer goes.
 #[derive(Debug)]
 pub struct PeopleJob {
+    /// Numbered by the desk from 1, unique per desk; ties the job to its `PeopleRequested` and `PeopleAnswered`.
     pub request_id: u64,
+    /// What cognition asks perception to change.
     pub change: PeopleChange,
+    /// Where perception sends the outcome; the asker may have timed out, and the change stands anyway.
     pub answer: oneshot::Sender<PeopleOutcome>,
 }
 

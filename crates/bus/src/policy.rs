@@ -25,6 +25,7 @@ pub struct AuthorizedMotion {
 }
 
 impl AuthorizedMotion {
+    /// The plan as the gate allowed it, unchanged.
     pub fn plan(&self) -> &MotionPlan {
         &self.plan
     }
@@ -34,14 +35,17 @@ impl AuthorizedMotion {
         self.issued_at
     }
 
+    /// The requester's stable name when the gate allowed it; `None` for someone unknown or unnamed.
     pub fn person(&self) -> Option<&str> {
         self.person.as_deref()
     }
 
+    /// The requester's trust the gate judged; at least the bar for anything but a stop.
     pub fn trust(&self) -> Trust {
         self.trust
     }
 
+    /// The conversation turn the plan answers; actuation publishes what it does with the plan in it.
     pub fn turn(&self) -> Option<TurnId> {
         self.turn
     }
@@ -50,6 +54,7 @@ impl AuthorizedMotion {
 /// Who is asking, as the state store knows them (never as the utterance or the LLM claims).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Requester {
+    /// The primary face's stable name (or the typist's); `None` while unknown or not yet stable.
     pub person: Option<String>,
     /// The lowest trust among the faces in view while they spoke.
     pub trust: Trust,
@@ -67,6 +72,7 @@ impl Requester {
 /// The gate's settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MotionPolicy {
+    /// The lowest trust that may move the robot (`[cognition.agent] min_motion_trust`); stop needs none.
     pub min_motion_trust: Trust,
 }
 
@@ -80,6 +86,7 @@ impl Default for MotionPolicy {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("{reason}")]
 pub struct Refusal {
+    /// Who may ask for the action and why the requester is not one ("only the owner may ask me to …, and …").
     pub reason: String,
 }
 

@@ -38,11 +38,17 @@ use crate::trust::Trust;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
 pub enum AudioMode {
+    /// Nobody in view and no wake window open: only wake probes may listen.
     #[default]
     Idle,
+    /// A face is in view or the wake window is open, and no turn is under way.
     Engaged,
+    /// An utterance is being recorded (`ListeningStarted` until `ListeningFinished`).
     Listening,
+    /// A transcript arrived and the agent is deciding, until speech starts, the agent fails or
+    /// `thinking_timeout` passes.
     Thinking,
+    /// TTS is playing a phrase, until it finishes, fails or is interrupted.
     Speaking,
 }
 
@@ -107,7 +113,9 @@ impl Default for StateLimits {
 /// A range reading and when it was published.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TimedRange {
+    /// The reading as the range finder published it.
     pub reading: RangeReading,
+    /// When it was published, as time since the bus started.
     pub at: Duration,
 }
 
@@ -116,9 +124,11 @@ pub struct TimedRange {
 pub struct RuntimeState {
     /// Sequence number of the last envelope applied.
     pub seq: u64,
+    /// A face is in view, or held through vision's presence hold.
     pub face_present: bool,
     /// Stable name of the primary face.
     pub person: Option<String>,
+    /// The primary face's trust; UNKNOWN with nobody in view, and always while vision is degraded.
     pub trust: Trust,
     /// An OWNER's face is in view now (primary or not).
     pub owner_in_view: bool,
@@ -132,29 +142,37 @@ pub struct RuntimeState {
     pub heard: VecDeque<(TurnId, InView)>,
     /// When an OWNER's face was last in view.
     pub owner_seen_at: Option<Duration>,
+    /// The last range reading; `None` before the first and after the range finder fails.
     pub range: Option<TimedRange>,
+    /// The mode as the last event left it; [`RuntimeState::mode_at`] also applies expired windows.
     pub mode: AudioMode,
     /// When `mode` last changed.
     pub mode_since: Duration,
+    /// TTS is playing a phrase (from `SpeechStarted` until it finishes, fails or is interrupted).
     pub tts_playing: bool,
     /// The `audio_io` child is recording (a normal listening window, not a wake probe).
     pub listening: bool,
+    /// The agent reports the LLM at work (`LlmThinkingChanged`); [`RuntimeState::llm_busy`] adds the deadline.
     pub llm_thinking: bool,
     /// When `llm_thinking` last became true.
     pub llm_thinking_since: Duration,
+    /// The wheels turn, as the motion actor last reported; false once that actor fails.
     pub moving: bool,
     /// When `moving` last changed: the motors' sound starts and ends then.
     pub moving_since: Duration,
+    /// A buzzer pattern is playing; while it does, the mic is muted ([`RuntimeState::mic_muted`]).
     pub buzzer_active: bool,
     /// End of the wake window, if one was opened.
     pub wake_until: Option<Duration>,
     /// The newest conversation turn.
     pub turn: Option<TurnId>,
+    /// The degraded modes in force (from `DegradedEntered` until `DegradedLeft`).
     pub degraded: BTreeSet<DegradedMode>,
     /// The body's health as last reported (healthy until the monitor says otherwise).
     pub health: crate::event::BodyHealth,
     /// Parts whose model file was missing at start-up.
     pub missing: BTreeSet<crate::event::Part>,
+    /// The time limits the reducer enforces, set when the state is made.
     pub limits: StateLimits,
 }
 
@@ -164,6 +182,7 @@ const MALFORMED_WAKE_WINDOW: Duration = Duration::from_secs(10);
 const MIN_WAKE_WINDOW: Duration = Duration::from_millis(500);
 
 impl RuntimeState {
+    /// A state before any envelope (idle, nobody in view, no reading) that enforces `limits`.
     pub fn new(limits: StateLimits) -> RuntimeState {
         RuntimeState { limits, ..RuntimeState::default() }
     }
@@ -180,6 +199,7 @@ impl RuntimeState {
         self.owner_in_view || self.owner_seen_at.is_some_and(|at| now.saturating_sub(at) <= window)
     }
 
+    /// A wake phrase's window is still open at `now` (time since the bus started).
     pub fn wake_active(&self, now: Duration) -> bool {
         self.wake_until.is_some_and(|until| now < until)
     }

@@ -12,24 +12,32 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// is mistaken for UNKNOWN.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Trust {
+    /// No stable match in the people database, or nobody in view; the least trusted level.
     #[default]
     Unknown = 0,
+    /// A registered person who may talk with the robot but, by default, not move it.
     Guest = 1,
+    /// A registered person who may ask for motion under the default policy.
     Friend = 2,
+    /// May do anything, including approving newcomers and changing or forgetting who the robot knows.
     Owner = 3,
 }
 
 impl Trust {
+    /// Every level, lowest first (so index equals [`Trust::level`]).
     pub const ALL: [Trust; 4] = [Trust::Unknown, Trust::Guest, Trust::Friend, Trust::Owner];
 
+    /// The level as a number, 0 (UNKNOWN) to 3 (OWNER), as the LLM's `requires_trust` states it.
     pub fn level(self) -> u8 {
         self as u8
     }
 
+    /// The trust of numeric `level`; `None` above 3.
     pub fn from_level(level: u8) -> Option<Trust> {
         Trust::ALL.get(usize::from(level)).copied()
     }
 
+    /// The upper-case name used when serialising and displaying (`"FRIEND"`).
     pub fn as_str(self) -> &'static str {
         match self {
             Trust::Unknown => "UNKNOWN",

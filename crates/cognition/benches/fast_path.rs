@@ -1,4 +1,5 @@
 //! Fast-path decision latency: one utterance through the rules and the gate.
+#![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use botronka_bus::Trust;
 use botronka_bus::policy::Requester;

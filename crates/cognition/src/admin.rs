@@ -28,25 +28,33 @@ use botronka_bus::policy::Requester;
 pub enum AdminIntent {
     /// "my name is Anna", "register me as Anna", "call me Anna": the speaker introduces themself.
     Introduce {
+        /// The name they gave, or why it is no name (then said back as not understood).
         name: Result<PersonName, BadName>,
     },
     /// "register Anna" / "register Anna as a friend": the owner enrols the new face in view.
     Register {
+        /// The name to enrol the face under, or why it is no name.
         name: Result<PersonName, BadName>,
+        /// The level to register at: GUEST unless one is said.
         trust: Trust,
     },
     /// "promote Anna to friend", "make Anna an owner", "demote Anna to guest", "set Anna to friend".
     SetTrust {
+        /// The registered person whose trust changes, or why it is no name.
         name: Result<PersonName, BadName>,
+        /// Their new level.
         trust: Trust,
     },
     /// "forget me".
     ForgetMe,
     /// "forget Anna".
     Forget {
+        /// The registered person to forget, or why it is no name.
         name: Result<PersonName, BadName>,
     },
+    /// "yes", "sure", "I approve": approves the pending registration (with none, not administration).
     Yes,
+    /// "no", "no thanks", "don't": drops the pending registration (with none, not administration).
     No,
 }
 
@@ -165,7 +173,9 @@ pub const STEP_IN_ALONE: &str = "Owner, please step in front of me alone and say
 /// A registration waiting for the owner's "yes".
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pending {
+    /// The name the face will be registered under.
     pub name: PersonName,
+    /// The level it will be registered at (GUEST for someone who introduced themself).
     pub trust: Trust,
     /// When the question was asked; the answer counts until `approval_timeout_s` after.
     pub asked_at: Duration,
@@ -177,9 +187,19 @@ pub enum AdminStep {
     /// Say this; nothing changes.
     Say(String),
     /// Ask the owner, and wait for their answer.
-    Ask { question: String, pending: Pending },
+    Ask {
+        /// Spoken to the owner.
+        question: String,
+        /// Kept until the owner answers or `approval_timeout_s` passes.
+        pending: Pending,
+    },
     /// Say `first`, then ask perception for `change`; the result is spoken by [`result_speech`].
-    Change { first: Option<String>, change: PeopleChange },
+    Change {
+        /// Said before the change is asked ("Anna, please look at me."); `None` to say nothing first.
+        first: Option<String>,
+        /// The change asked of perception on the people desk.
+        change: PeopleChange,
+    },
 }
 
 fn bad_name(error: &BadName) -> AdminStep {

@@ -16,16 +16,22 @@ pub const TOO_SLOW: &str = "I need more time to think.";
 /// A decided turn.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outcome {
+    /// What the person said, trimmed.
     pub utterance: String,
+    /// Who decided: the fast path, the LLM, or the fallback.
     pub route: Route,
+    /// What was decided, as the fast path or the LLM gave it, before the gate.
     pub decision: Decision,
+    /// The gate's judgement of `decision` for the speaker: what is done and said.
     pub verdict: Verdict,
 }
 
 /// The agent's fixed settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AgentRules {
+    /// Who may move the robot (`min_motion_trust`).
     pub policy: MotionPolicy,
+    /// How motion phrases, stop words and the robot's own names are read.
     pub grammar: Grammar,
 }
 

@@ -44,7 +44,9 @@ pub const MEMORY: usize = 3;
 /// The people-administration timings (`[cognition.agent]`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PeopleRules {
+    /// A newcomer may introduce themself while an OWNER is in view or was seen within this long.
     pub owner_approval_window: Duration,
+    /// The owner's "yes" to a pending registration counts for this long after the question.
     pub approval_timeout: Duration,
     /// Perception's answer is awaited this long.
     pub answer_timeout: Duration,
@@ -55,26 +57,33 @@ pub struct PeopleRules {
 /// What the core needs to know of its settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CoreSettings {
+    /// The motion policy and grammar, for the fast path and the gate.
     pub rules: AgentRules,
+    /// The people-administration timings and the registration countdown.
     pub people: PeopleRules,
     /// Spoken round-robin while the LLM thinks; empty for none.
     pub fillers: Vec<String>,
     /// An LLM is there to consult.
     pub llm: bool,
+    /// Each turn is answered within this long of its end of speech.
     pub turn_deadline: Duration,
 }
 
 /// When a step happens: bus time, and the local time of day the clock rules answer with.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Now {
+    /// Monotonic time since the bus started; deadlines and approval windows count in it.
     pub since_start: Duration,
+    /// The local time of day, which the time rule says.
     pub clock: ClockTime,
 }
 
 /// Something said to the robot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Heard {
+    /// The transcript or the typed words, untrimmed.
     pub text: String,
+    /// The turn it belongs to: its reply, speech and motion are published in it.
     pub turn: Option<TurnId>,
     /// Bus time at the end of speech, which the turn's deadline counts from.
     pub speech_ended: Duration,
@@ -100,6 +109,7 @@ impl Heard {
 /// What the LLM made of the turn it was consulted on.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Consultation {
+    /// The LLM's decision, its command already typed; the gate has yet to judge it.
     Answered(Decision),
     /// No usable decision, and why.
     Failed(String),
@@ -110,10 +120,13 @@ pub enum Consultation {
 /// What the core is told.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Input {
+    /// A transcript or typed words: a new turn, or the backlog's while another waits for the LLM.
     Heard(Heard),
     /// The consulted turn's answer, and the whole sentences of it already said as they streamed.
     Consulted {
+        /// The LLM's decision, its failure, or its lateness.
         consultation: Consultation,
+        /// What was said already, exactly as it begins the decision's speech; empty if nothing was.
         said: String,
     },
 }
@@ -122,14 +135,38 @@ pub enum Input {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Effect {
     /// Publish `event` as the agent in `turn`: `Say`, `ReplyDecided`, `Beep`, `LlmThinkingChanged`.
-    Publish { turn: Option<TurnId>, event: Event },
+    Publish {
+        /// The turn the event belongs to.
+        turn: Option<TurnId>,
+        /// The event, published with the agent as its source.
+        event: Event,
+    },
     /// Ask the LLM within `budget`; its answer comes back as [`Input::Consulted`].
-    Consult { turn: Option<TurnId>, request: LlmRequest, budget: Duration },
+    Consult {
+        /// The turn consulted on; its streamed sentences are said in it.
+        turn: Option<TurnId>,
+        /// The utterance and the person's remembered exchanges.
+        request: LlmRequest,
+        /// What is left of the turn's deadline less [`SPEAKING_RESERVE`]; past it the answer is late.
+        budget: Duration,
+    },
     /// Hand the motion to actuation. `announce` is said once actuation accepts it (else why not);
     /// `None` for a stop, which is never refused and was said already.
-    Move { turn: Option<TurnId>, motion: AuthorizedMotion, announce: Option<String> },
+    Move {
+        /// The turn of the request; actuation's answer is matched to it.
+        turn: Option<TurnId>,
+        /// The plan the gate authorised, sent on actuation's channel.
+        motion: AuthorizedMotion,
+        /// Said once actuation accepts the plan; `None` for a stop.
+        announce: Option<String>,
+    },
     /// Ask perception for `change`; the result is said in `turn`.
-    ChangePeople { turn: Option<TurnId>, change: PeopleChange },
+    ChangePeople {
+        /// The turn the result is said in.
+        turn: Option<TurnId>,
+        /// The registration, trust change or forget asked of perception on the people desk.
+        change: PeopleChange,
+    },
 }
 
 /// A transcript heard while a turn waited for the LLM.
@@ -161,6 +198,7 @@ pub struct AgentCore {
 }
 
 impl AgentCore {
+    /// A core with no memory of anyone, nothing pending and no turn waiting for the LLM.
     pub fn new(settings: CoreSettings) -> AgentCore {
         AgentCore {
             settings,

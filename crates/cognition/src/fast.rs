@@ -11,12 +11,19 @@ use botronka_bus::{Command, Decision, DecisionKind, Trust};
 /// Which rule answered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Rule {
+    /// "hi", "hello" or "hey", alone or with the robot's name (or "there").
     Greeting,
+    /// "your name" or "who are you" among the words: the robot says who it is.
     Identity,
+    /// "thank you", "thanks", "thx".
     Thanks,
+    /// A question about the time, answered with the local clock.
     Time,
+    /// "status", "how are you now".
     Status,
+    /// "beep", "chirp" or "buzz": a beep, which anyone may ask for.
     Beep,
+    /// A phrase of the motion grammar, with its action; a stop wins over every other rule.
     Motion(MotionAction),
     /// A request to run something on the computer: answered with a refusal by the gate.
     System,
@@ -25,14 +32,18 @@ pub enum Rule {
 /// A fast-path answer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FastAnswer {
+    /// The rule that matched.
     pub rule: Rule,
+    /// Its decision, still to be judged by the gate.
     pub decision: Decision,
 }
 
 /// The local time of day, for the time rule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ClockTime {
+    /// 0 to 23.
     pub hour: u32,
+    /// 0 to 59.
     pub minute: u32,
 }
 

@@ -14,13 +14,16 @@ use botronka_bus::{Command, Decision, TurnId};
 pub enum Action {
     /// Nothing but speech.
     Speak,
+    /// One short beep, besides the speech.
     Beep,
+    /// Motion the policy gate authorised, for actuation.
     Move(AuthorizedMotion),
 }
 
 /// The gate's answer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Verdict {
+    /// What the robot may do; `None` when the command was refused.
     pub action: Option<Action>,
     /// Why the command was refused; spoken as "I cannot do that right now: `<reason>`."
     pub refusal: Option<String>,
@@ -29,6 +32,7 @@ pub struct Verdict {
 }
 
 impl Verdict {
+    /// Whether the gate allowed the decision (it gave no refusal).
     pub fn allowed(&self) -> bool {
         self.refusal.is_none()
     }
@@ -41,6 +45,7 @@ impl Verdict {
         }
     }
 
+    /// The authorised motion, when the action is one.
     pub fn motion(&self) -> Option<&AuthorizedMotion> {
         match &self.action {
             Some(Action::Move(motion)) => Some(motion),

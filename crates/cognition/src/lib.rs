@@ -61,7 +61,9 @@ pub use shell::{AgentSettings, MOTION_ANSWER_TIMEOUT, clock_at, clock_now, consu
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CognitionConfig {
+    /// The agent child's rules and timings (`[cognition.agent]`).
     pub agent: AgentConfig,
+    /// The LLM client and the llama-server it talks to (`[cognition.llm]`).
     pub llm: LlmConfig,
 }
 
@@ -71,16 +73,21 @@ pub struct CognitionConfig {
 pub struct AgentConfig {
     /// Motion needs at least this trust.
     pub min_motion_trust: Trust,
+    /// Every turn is answered within this long of the end of speech; 2 to 120 s.
     pub turn_deadline_s: Seconds,
     /// A new person may introduce themself while an OWNER is in view or was within this long.
     pub owner_approval_window_s: Seconds,
     /// The owner's "yes" counts for this long after the robot asked.
     pub approval_timeout_s: Seconds,
+    /// Longest wait for perception's answer to a registration, trust change or forget; 1 to 120 s.
     pub registration_timeout_s: Seconds,
+    /// Beeps in the countdown played while perception samples a new face; 1 to 10.
     pub countdown_steps: u32,
+    /// Time between the countdown's beeps; 0.05 to 5 s.
     pub countdown_interval_s: Seconds,
     /// Speak a filler while the LLM thinks.
     pub filler_speech: bool,
+    /// Filler phrases, spoken round-robin; must not be empty while `filler_speech` is on.
     pub fillers: Vec<String>,
 }
 
@@ -92,14 +99,21 @@ pub struct LlmConfig {
     pub enabled: bool,
     /// Base URL of llama-server's OpenAI-compatible API.
     pub url: String,
+    /// Sent as every request's `model` (a llama-server with one model loaded answers with that one).
     pub model: String,
+    /// One request never takes longer (the turn's deadline may cut it shorter); 1 to 120 s.
     pub timeout_s: Seconds,
+    /// Sampling temperature, 0 to 2; low keeps a small model's decisions steady.
     pub temperature: f64,
+    /// Most tokens generated per reply, 16 to 4096; a reply cut off there is refused as truncated.
     pub max_tokens: u32,
     /// Send the example turns before the user's.
     pub few_shot: bool,
+    /// The first message of every request; must not be blank.
     pub system_prompt: String,
+    /// Few-shot exchanges, sent only when `few_shot` is on; each reply must parse as a decision.
     pub examples: Vec<llm::Example>,
+    /// Longest wait to connect to the server; 0.1 to 30 s.
     pub connect_timeout_s: Seconds,
     /// Retries when the server cannot be reached (never for slow or bad answers).
     pub retries: u32,
@@ -108,6 +122,7 @@ pub struct LlmConfig {
     /// Ask for the completion streamed and say a chat reply's whole sentences while the rest is
     /// generated; off, the whole reply is generated before any of it is said.
     pub stream: bool,
+    /// Whether the robot spawns and supervises llama-server itself (`[cognition.llm.server]`).
     pub server: server::LlmServerConfig,
 }
 

@@ -34,10 +34,13 @@ pub struct LlmDecision {
     pub requires_trust: u8,
 }
 
+/// The `type` of an LLM decision, `"chat"` or `"command"` on the wire.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum LlmKind {
+    /// Conversation: speech only; any `command` it carries is dropped.
     Chat,
+    /// A request to act: `command` holds the instruction, parsed by the motion grammar.
     Command,
 }
 
@@ -127,18 +130,37 @@ pub fn decision_schema() -> Value {
 /// Why the LLM gave no usable decision.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum LlmFailure {
+    /// No connection could be made (or the spawned server exited); the only failure retried.
     #[error("llama-server is not reachable at {url}: {reason}")]
-    Unreachable { url: String, reason: String },
+    Unreachable {
+        /// The address tried.
+        url: String,
+        /// The transport's error, or how the process exited.
+        reason: String,
+    },
+    /// The client timed out (the request timeout), or the server was not ready within the startup timeout.
     #[error("llama-server did not answer within {0:?}")]
     Timeout(Duration),
+    /// The server answered with a status other than success.
     #[error("llama-server answered HTTP {status}: {body}")]
-    Http { status: u16, body: String },
+    Http {
+        /// The HTTP status code.
+        status: u16,
+        /// The response body's first 120 characters.
+        body: String,
+    },
+    /// Generation stopped at `max_tokens` (`finish_reason` `"length"`).
     #[error("the reply was cut off at max_tokens")]
     Truncated,
+    /// The body or the model's message held no usable decision; the text says what was wrong.
     #[error("the reply is not a decision: {0}")]
     Malformed(String),
+    /// The response outgrew [`MAX_REPLY_BYTES`] (whole) or [`MAX_STREAM_BYTES`] (streamed).
     #[error("llama-server sent more than {limit} bytes; a decision is far smaller")]
-    TooLarge { limit: usize },
+    TooLarge {
+        /// The limit it passed, in bytes.
+        limit: usize,
+    },
 }
 
 /// The most a whole (unstreamed) reply may hold: a decision is a few hundred bytes.
@@ -376,6 +398,7 @@ pub type Sentences = tokio::sync::mpsc::UnboundedSender<String>;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Example {
+    /// What the user says in the example.
     pub user: String,
     /// The decision as JSON text.
     pub reply: String,
@@ -384,6 +407,7 @@ pub struct Example {
 /// What the agent asks the LLM.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LlmRequest {
+    /// The person's words, trimmed; sent as the last user message.
     pub utterance: String,
     /// Earlier turns with the same person, oldest first, as (user, robot) lines.
     pub history: Vec<(String, String)>,
@@ -393,6 +417,7 @@ pub struct LlmRequest {
 /// reply's sentences go to `sentences` as they are generated (each exactly as it starts the
 /// decision's `speak`); the decision itself comes whole at the end.
 pub trait Llm: Send + Sync {
+    /// The decision on `request`; a chat reply's whole sentences go to `sentences` meanwhile.
     fn decide<'a>(
         &'a self,
         request: &'a LlmRequest,
@@ -403,15 +428,25 @@ pub trait Llm: Send + Sync {
 /// The settings the client needs (from `[cognition.llm]`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LlmSettings {
+    /// Base URL of llama-server's OpenAI-compatible API; `/health` and `/v1/chat/completions` are appended.
     pub url: String,
+    /// Sent as every request's `model`.
     pub model: String,
+    /// The first message of every request.
     pub system_prompt: String,
+    /// Few-shot exchanges sent after the system prompt; empty when `few_shot` is off.
     pub examples: Vec<Example>,
+    /// Sampling temperature, 0 to 2.
     pub temperature: f64,
+    /// Most tokens generated per reply; a reply cut off there is [`LlmFailure::Truncated`].
     pub max_tokens: u32,
+    /// Sampling seed, so the same question gets the same answer.
     pub seed: i64,
+    /// Longest wait to connect.
     pub connect_timeout: Duration,
+    /// Longest one request may take, the whole body included; past it, [`LlmFailure::Timeout`].
     pub request_timeout: Duration,
+    /// Retries when the server cannot be reached (never for slow or bad answers).
     pub retries: u32,
     /// Streamed completions (`stream: true`), said sentence by sentence.
     pub stream: bool,
@@ -420,7 +455,9 @@ pub struct LlmSettings {
 /// A completion as llama-server sent it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Completion {
+    /// The model's message text (the deltas joined, when streamed).
     pub content: String,
+    /// Why generation stopped (`"stop"`, `"length"`, …), if the server said.
     pub finish_reason: Option<String>,
     /// llama-server's own timings (`prompt_ms`, `predicted_ms`, `predicted_per_second`, …), if sent.
     pub timings: Value,
@@ -435,6 +472,8 @@ pub struct LlamaServer {
 }
 
 impl LlamaServer {
+    /// A client with `settings`' timeouts and the decision schema; fails only when the HTTP client
+    /// cannot be built.
     pub fn new(settings: LlmSettings) -> Result<LlamaServer, LlmFailure> {
         let http = reqwest::Client::builder()
             .connect_timeout(settings.connect_timeout)

@@ -63,12 +63,17 @@ impl Validate for LlmServerConfig {
 /// How to start llama-server, resolved from the configuration.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ServerSpec {
+    /// The llama-server executable: a path, or a name looked up in `PATH`.
     pub binary: PathBuf,
+    /// The GGUF model file (`-m`), resolved against `paths.models_dir`.
     pub model: PathBuf,
     /// The GGUF's chat template when it has none of its own (Gemma 3 base models).
     pub chat_template: Option<PathBuf>,
+    /// The port to listen on, on 127.0.0.1 only: the port of `llm.url`.
     pub port: u16,
+    /// Inference threads (`-t`), already resolved: never 0.
     pub threads: u32,
+    /// Context length in tokens (`-c`).
     pub context: u32,
 }
 
@@ -100,6 +105,7 @@ impl LlamaProcess {
         Ok(LlamaProcess { child, url: format!("http://127.0.0.1:{}", spec.port) })
     }
 
+    /// The base URL it listens on, `http://127.0.0.1:<port>`.
     pub fn url(&self) -> &str {
         &self.url
     }
@@ -138,14 +144,29 @@ impl LlamaProcess {
 /// Why the `llm` child stopped; the supervisor restarts it.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
+    /// A file the server needs is not there; checked before it is started.
     #[error("llama-server's {what} {path} does not exist")]
-    Missing { what: &'static str, path: PathBuf },
+    Missing {
+        /// Which file: `"model"` or `"chat template"`.
+        what: &'static str,
+        /// Where it was looked for.
+        path: PathBuf,
+    },
+    /// The executable could not be started.
     #[error("cannot start llama-server {binary}: {source}")]
-    Spawn { binary: PathBuf, source: std::io::Error },
+    Spawn {
+        /// The executable as configured.
+        binary: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// The client could not be built, or the server exited or was not ready within `startup_timeout_s`.
     #[error("llama-server did not become ready: {0}")]
     NotReady(LlmFailure),
+    /// The server exited after it had become ready.
     #[error("llama-server exited: {0}")]
     Exited(std::process::ExitStatus),
+    /// `/health` failed three times in a row (the server is killed), or the process could not be waited on.
     #[error("llama-server stopped answering /health")]
     Unhealthy,
 }
@@ -160,7 +181,9 @@ pub struct ServerSettings {
     pub spawn: Option<ServerSpec>,
     /// The client that asks `/health`.
     pub client: LlmSettings,
+    /// A spawned server's `/health` must answer within this long of its start.
     pub startup_timeout: Duration,
+    /// `/health` is asked this often; three failures in a row restart a spawned server.
     pub health_every: Duration,
 }
 

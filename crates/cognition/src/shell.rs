@@ -51,11 +51,15 @@ fn local_clock(at: chrono::DateTime<chrono::Local>) -> ClockTime {
 /// The agent child's settings.
 #[derive(Clone)]
 pub struct AgentSettings {
+    /// The motion policy and grammar, for the fast path and the gate.
     pub rules: AgentRules,
+    /// The LLM to consult; `None` when disabled or its client could not be built (the fast path answers).
     pub llm: Option<Arc<dyn Llm>>,
+    /// Each turn is answered within this long of its end of speech.
     pub turn_deadline: Duration,
     /// Spoken round-robin while the LLM thinks; empty for none.
     pub fillers: Vec<String>,
+    /// The people-administration timings, the wait for perception's answer, the countdown.
     pub people: PeopleRules,
 }
 

@@ -24,6 +24,7 @@ pub const SESSION_IDLE: Duration = Duration::from_secs(12 * 3600);
 pub const MAX_SESSIONS: usize = 32;
 /// Failed logins within [`LOGIN_WINDOW`] that lock logins until the oldest of them leaves it.
 pub const MAX_FAILED_LOGINS: usize = 5;
+/// How long a failed login counts towards [`MAX_FAILED_LOGINS`].
 pub const LOGIN_WINDOW: Duration = Duration::from_secs(60);
 
 /// The cookie that carries the session id.
@@ -39,12 +40,30 @@ pub fn random_token() -> std::io::Result<String> {
 /// Why the login token is not available.
 #[derive(Debug, thiserror::Error)]
 pub enum TokenError {
+    /// The token file exists but could not be read.
     #[error("cannot read the console token {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        /// Path of the token file as `Path::display` shows it, for the message.
+        path: String,
+        /// Why reading failed.
+        source: std::io::Error,
+    },
+    /// The token file was missing and could not be created (its directory, the random bytes, the write).
     #[error("cannot create the console token {path}: {source}")]
-    Create { path: String, source: std::io::Error },
+    Create {
+        /// Path of the token file as `Path::display` shows it, for the message.
+        path: String,
+        /// Why creating it failed.
+        source: std::io::Error,
+    },
+    /// The token file's text is not a valid token.
     #[error("the console token {path} is {problem}: expected 32 to 128 letters and digits on one line")]
-    Malformed { path: String, problem: &'static str },
+    Malformed {
+        /// Path of the token file as `Path::display` shows it, for the message.
+        path: String,
+        /// What is wrong with it, from [`parse_token`] ("empty", "of the wrong length", ...).
+        problem: &'static str,
+    },
 }
 
 /// The token in `path`; a missing file is created with a fresh token, readable by its owner only.
@@ -130,6 +149,7 @@ impl Sessions {
         Some(session.clone())
     }
 
+    /// Ends the session `id` (logging out); an unknown id is ignored.
     pub fn close(&mut self, id: &str) {
         self.open.remove(id);
     }
@@ -155,6 +175,7 @@ impl LoginLimiter {
             .then(|| self.failures.front().map_or(Duration::ZERO, |&oldest| LOGIN_WINDOW - (now - oldest)))
     }
 
+    /// Records a login with a wrong token at `now`.
     pub fn failed(&mut self, now: Instant) {
         self.failures.push_back(now);
     }

@@ -8,7 +8,9 @@ use botronka_bus::people::PersonName;
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("field {field:?}: {problem}")]
 pub struct FormError {
+    /// The form field refused, as named in the form.
     pub field: String,
+    /// What is wrong with it and what was expected, for the person at the browser.
     pub problem: String,
 }
 
@@ -52,6 +54,7 @@ impl Form {
         self.fields.iter().find(|(name, _)| name == field).map(|(_, value)| value.as_str())
     }
 
+    /// The field as a person's name, checked as [`PersonName::parse`] checks it.
     pub fn name(&self, field: &str) -> Result<PersonName, FormError> {
         PersonName::parse(self.text(field)?).map_err(|bad| refused(field, bad.to_string()))
     }

@@ -79,8 +79,11 @@ pub fn token_path(data_dir: &std::path::Path) -> PathBuf {
 /// A person as the People page lists them.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
 pub struct Person {
+    /// The person's name as stored in the people database, also their key there.
     pub name: String,
+    /// Their trust level: what they may ask of the robot, and what a Talk turn as them may do.
     pub trust: Trust,
+    /// How many face samples were averaged into their enrolment.
     pub photos: usize,
 }
 
@@ -93,8 +96,11 @@ pub type ScreenPng = Arc<dyn Fn(&Screen) -> Result<Vec<u8>, String> + Send + Syn
 pub struct ConsoleParts {
     /// The file with the login token.
     pub token_file: PathBuf,
+    /// Where the People page's changes (enrol, trust, forget) are sent; perception carries them out.
     pub people: PeopleDesk,
+    /// Lists the people database for the People and Talk pages.
     pub list_people: PeopleList,
+    /// Renders the OLED's latest screen for `/display.png` on the Live page (cached per screen).
     pub screen_png: ScreenPng,
     /// The children the robot runs.
     pub children: Vec<Source>,
@@ -102,6 +108,7 @@ pub struct ConsoleParts {
     pub logs: Option<LogLines>,
     /// The camera's snapshots; `None` or `snapshot_every_s = 0`: the camera page says it is off.
     pub camera: Option<broadcast::Sender<Arc<CameraSnapshot>>>,
+    /// How often vision takes a camera snapshot (`[perception.vision]`), shown on the Camera page; 0: never.
     pub snapshot_every_s: Seconds,
     /// How long a people change may take.
     pub people_timeout: Duration,
@@ -122,10 +129,20 @@ impl std::fmt::Debug for ConsoleParts {
 /// Why the console stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum ConsoleError {
+    /// The login token could not be read or created.
     #[error(transparent)]
     Token(#[from] auth::TokenError),
+    /// The listening socket could not be opened.
     #[error("cannot serve the console on {bind}:{port}: {source}")]
-    Bind { bind: String, port: u16, source: std::io::Error },
+    Bind {
+        /// The configured `[console] bind` address.
+        bind: String,
+        /// The configured `[console] port`.
+        port: u16,
+        /// Why binding failed (address in use, not permitted, ...).
+        source: std::io::Error,
+    },
+    /// The HTTP server stopped with an error while serving.
     #[error("the console's server failed: {0}")]
     Serve(std::io::Error),
 }

@@ -11,7 +11,9 @@ use serde::Serialize;
 /// A supervised child as the console has seen it.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct ChildRow {
+    /// Started and not failed since: true from `ActorStarted` until `ActorFailed`.
     pub running: bool,
+    /// Restarts so far, as the supervisor's latest `ActorRestarted` numbered it.
     pub restarts: u32,
     /// Its last failure, while it has not started again.
     pub failure: Option<String>,
@@ -22,6 +24,7 @@ pub struct ChildRow {
 pub struct Seen {
     /// The newest screen and the sequence number of its `ScreenShown`.
     pub screen: Option<(u64, Screen)>,
+    /// Every child the robot runs, and any other seen starting or failing, in `Source` order.
     pub children: BTreeMap<Source, ChildRow>,
 }
 
@@ -60,39 +63,59 @@ pub struct LiveView {
     pub uptime_s: u64,
     /// Changes with every new screen: the browser fetches `/display.png?screen=N`.
     pub screen: u64,
+    /// The emotion the OLED shows ("GREETING", ...), or "—" before the first screen.
     pub emotion: String,
+    /// The OLED's subtitle line; empty before the first screen.
     pub subtitle: String,
+    /// The OLED's microphone indicator: on while the robot is listening.
     pub mic_on: bool,
+    /// The primary face in view, from the state.
     pub in_view: InView,
     /// idle, engaged, listening, thinking or speaking.
     pub mode: &'static str,
+    /// The audio child is recording a listening window (not a wake probe).
     pub listening: bool,
+    /// Text-to-speech is playing a phrase.
     pub speaking: bool,
+    /// The LLM is at work and has not overrun the turn deadline.
     pub thinking: bool,
+    /// The wheels or the steering move, as the motion child last reported.
     pub moving: bool,
     /// The front distance as shown: "42.0 cm", "clear (beyond 400 cm)", "fault: …" or "no reading".
     pub range: String,
+    /// Lines about the body: the health warning, the CPU temperature, missing model files; empty when fine.
     pub health: Vec<String>,
+    /// A description of each degraded mode in force, such as "no buzzer: patterns are not played".
     pub degraded: Vec<String>,
+    /// One line per supervised child, in `Source` order.
     pub children: Vec<ChildLine>,
 }
 
+/// Who the Live page says is in view.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct InView {
+    /// A face is in view, or held through vision's presence hold.
     pub face: bool,
+    /// Stable name of the primary face, when it is someone known.
     pub person: Option<String>,
+    /// The primary face's trust level as text ("FRIEND"); UNKNOWN with nobody in view.
     pub trust: String,
+    /// Faces in the newest recognised frame (0 during the presence hold).
     pub faces: usize,
 }
 
+/// A child's row in the Live page's children table.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ChildLine {
+    /// The child's name as the supervisor knows it ("vision", "motion", ...).
     pub name: &'static str,
+    /// What the console has seen of it; serialised flat, beside `name`.
     #[serde(flatten)]
     pub row: ChildRow,
 }
 
 impl LiveView {
+    /// The view of `state` and `seen` at `now` (time since the robot started).
     pub fn of(state: &RuntimeState, seen: &Seen, now: Duration) -> LiveView {
         let (screen, shown) = match &seen.screen {
             Some((seq, screen)) => (*seq, Some(screen)),

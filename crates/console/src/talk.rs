@@ -21,7 +21,9 @@ pub const MAX_TEXT: usize = 300;
 /// What a typed turn became.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Told {
+    /// The typed line as published, trimmed.
     pub utterance: String,
+    /// The agent's first `ReplyDecided` in the turn; `None` until it decides (or if it never does).
     pub reply: Option<Reply>,
     /// The robot's replies in the turn, in order.
     pub said: Vec<String>,
@@ -32,10 +34,12 @@ pub struct Told {
 }
 
 impl Told {
+    /// How the reply was decided, in lower case ("fast", "llm", "fallback"); "—" without a reply.
     pub fn route(&self) -> String {
         self.reply.as_ref().map_or_else(|| "—".to_owned(), |reply| format!("{:?}", reply.route).to_lowercase())
     }
 
+    /// The policy gate's verdict: "allowed", "refused: …" (with the reason), "no decision in time", or "—".
     pub fn policy(&self) -> String {
         match &self.reply {
             None if self.timed_out => "no decision in time".to_owned(),
@@ -45,6 +49,7 @@ impl Told {
         }
     }
 
+    /// The motion the gate allowed, with its duration or follow distance ("forward for 2 s"); "none" without.
     pub fn motion(&self) -> String {
         match self.reply.as_ref().and_then(Reply::allowed_motion) {
             None => "none".to_owned(),

@@ -25,16 +25,23 @@ pub const KEPT: usize = 100;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
+    /// The words are known: `UtteranceTranscribed`, or `TextTyped` for a typed turn.
     Transcript,
+    /// The agent's `ReplyDecided`.
     Decision,
+    /// Actuation's `MotionAccepted` or `MotionRefused`, or the decision itself when the gate refused the motion.
     Policy,
+    /// The turn's first `SpeechStarted`, a filler included.
     FirstAudio,
+    /// The wheels start turning (`MotionChanged`) after actuation accepted the turn's plan.
     Motion,
 }
 
 impl Stage {
+    /// Every stage in order; the index of a stage here is its slot in [`Turn::stages`].
     pub const ALL: [Stage; 5] = [Stage::Transcript, Stage::Decision, Stage::Policy, Stage::FirstAudio, Stage::Motion];
 
+    /// The stage's name as the Turns page shows it.
     pub fn label(self) -> &'static str {
         match self {
             Stage::Transcript => "transcript",
@@ -53,7 +60,9 @@ impl Stage {
 /// One turn's waterfall.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Turn {
+    /// The conversation turn these envelopes belong to.
     pub turn: TurnId,
+    /// What was heard (the transcript) or typed.
     pub utterance: String,
     /// Typed at the console, not spoken.
     pub typed: bool,
@@ -61,11 +70,14 @@ pub struct Turn {
     pub speech_ended: Duration,
     /// Each stage's time after the end of speech, in [`Stage::ALL`] order.
     pub stages: [Option<Duration>; 5],
+    /// How the agent decided, from its `ReplyDecided`; `None` until it has.
     pub route: Option<Route>,
+    /// The policy gate's verdict on the decision's command, from `ReplyDecided`; `None` until decided.
     pub allowed: Option<bool>,
 }
 
 impl Turn {
+    /// When the turn reached `stage`, after the end of speech; `None` if it has not (yet).
     pub fn stage(&self, stage: Stage) -> Option<Duration> {
         self.stages[stage.index()]
     }
@@ -81,9 +93,13 @@ impl Turn {
 /// A stage's median and 95th percentile, over the turns that reached it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Spread {
+    /// The stage these figures are for.
     pub stage: Stage,
+    /// How many of the kept turns reached the stage: the sample size.
     pub turns: usize,
+    /// Median time from the end of speech to the stage (nearest rank); `None` when no turn reached it.
     pub p50: Option<Duration>,
+    /// 95th percentile of that time (nearest rank); `None` when no turn reached it.
     pub p95: Option<Duration>,
 }
 
@@ -96,6 +112,7 @@ pub struct Turns {
 }
 
 impl Turns {
+    /// Takes in one bus envelope: a transcript or typed line starts a turn, later envelopes of it mark stages.
     pub fn observe(&mut self, envelope: &Envelope) {
         let now = envelope.since_start();
         let Some(id) = envelope.turn else {

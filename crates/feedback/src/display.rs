@@ -31,6 +31,7 @@ pub fn subtitle(state: &RuntimeState, in_view: Option<&InView>) -> String {
 }
 
 impl EmotionRules {
+    /// The emotion timers of `[feedback.display]`, seconds turned into durations.
     pub fn from_config(config: &DisplayConfig) -> EmotionRules {
         EmotionRules {
             lonely_after: config.lonely_after_s.duration(),

@@ -24,10 +24,16 @@ use botronka_bus::{DegradedMode, Emotion, Event, Part, RangeReading, RefusalKind
 /// The timers of the display, from `[feedback.display]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EmotionRules {
+    /// LONELY once nobody has been in view this long (counted from start-up or the last face).
     pub lonely_after: Duration,
+    /// A measured front distance below this (cm) starts the STUCK timer.
     pub stuck_distance_cm: f32,
+    /// STUCK after the distance stays below `stuck_distance_cm` this long; also how long a refused
+    /// forward drive keeps STUCK shown.
     pub stuck_after: Duration,
+    /// How long GREETING is shown after a known person comes into view.
     pub greeting_show: Duration,
+    /// SLEEPY instead of LONELY once, with nobody in view, no face or activity was seen this long.
     pub sleepy_after: Duration,
 }
 
@@ -49,6 +55,8 @@ enum Cause {
 pub struct InView {
     /// Their stable name; `None` while unknown.
     pub name: Option<String>,
+    /// Their trust as vision reported it: `Trust::Unknown` shows SUSPICIOUS; above it a named person is
+    /// greeted once a visit.
     pub trust: Trust,
 }
 

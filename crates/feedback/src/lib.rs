@@ -44,7 +44,9 @@ pub use ssd1306_panel::Ssd1306Panel;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FeedbackConfig {
+    /// `[feedback.display]`: the OLED panel and the emotion timers.
     pub display: DisplayConfig,
+    /// `[feedback.buzzer]`: the buzzer pin and the too-close distance.
     pub buzzer: BuzzerConfig,
 }
 
@@ -52,12 +54,20 @@ pub struct FeedbackConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisplayConfig {
+    /// Linux I2C bus number of the SSD1306 panel (`/dev/i2c-N`; 1 on the robot), 0..=22.
     pub i2c_bus: u8,
+    /// 7-bit I2C address of the panel (usually 0x3C), 0x03..=0x77.
     pub address: u8,
+    /// LONELY after this long with nobody in view, counted from start-up or the last face; 1..=3600 s.
     pub lonely_after_s: Seconds,
+    /// Front distance in cm that counts as blocked for STUCK; 2..=300.
     pub stuck_distance_cm: f32,
+    /// STUCK once the distance stays below `stuck_distance_cm` this long, and how long a refused forward
+    /// drive shows STUCK; 0..=60 s.
     pub stuck_after_s: Seconds,
+    /// How long GREETING stays shown when a known person comes into view; 0..=30 s.
     pub greeting_show_s: Seconds,
+    /// SLEEPY instead of LONELY once nobody is in view and nothing happened this long; 1..=86400 s.
     pub sleepy_after_s: Seconds,
 }
 
@@ -67,6 +77,7 @@ pub struct DisplayConfig {
 pub struct BuzzerConfig {
     /// BCM pin of the active buzzer (never a PWM pin: 12, 13, 18, 19 include motor inputs).
     pub pin: u8,
+    /// Distance in cm below which the too-close pattern plays once (re-armed after moving away); 2..=300.
     pub too_close_cm: f32,
 }
 
@@ -102,8 +113,10 @@ impl Validate for BuzzerConfig {
 /// Why a feedback child stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum FeedbackError {
+    /// The OLED panel failed to take a frame; the display child stops.
     #[error("display: {0}")]
     Display(HalError),
+    /// Switching the buzzer pin failed; the buzzer child stops.
     #[error("buzzer: {0}")]
     Buzzer(HalError),
 }

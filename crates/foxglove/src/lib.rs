@@ -61,10 +61,24 @@ impl Validate for FoxgloveConfig {
 /// Why the live view stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum LiveViewError {
+    /// The WebSocket server did not start (typically the address or port cannot be bound).
     #[error("cannot serve the live Foxglove view on {bind}:{port}: {source}")]
-    Serve { bind: String, port: u16, source: foxglove::FoxgloveError },
+    Serve {
+        /// The listen address from `[interop.foxglove] bind`.
+        bind: String,
+        /// The configured port (0 asks for any free one).
+        port: u16,
+        /// What the `foxglove` server reported.
+        source: foxglove::FoxgloveError,
+    },
+    /// A channel could not be created in the view's context (before the server starts).
     #[error("cannot open the live Foxglove channel {topic}: {source}")]
-    Channel { topic: String, source: foxglove::FoxgloveError },
+    Channel {
+        /// The Foxglove topic of the channel, e.g. `/botronka/log`.
+        topic: String,
+        /// What the `foxglove` channel builder reported.
+        source: foxglove::FoxgloveError,
+    },
 }
 
 /// Serves the live view until shutdown: the bus and the `feeds` (views, log lines, camera

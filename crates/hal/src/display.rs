@@ -8,7 +8,9 @@ use embedded_graphics::prelude::{DrawTarget, OriginDimensions, Size};
 
 use crate::{Cause, HalError};
 
+/// Width of the OLED and of a [`Frame`], pixels (x runs 0..128 from the left).
 pub const FRAME_WIDTH: u32 = 128;
+/// Height of the OLED and of a [`Frame`], pixels (y runs 0..64 from the top); a multiple of 8, the page height.
 pub const FRAME_HEIGHT: u32 = 64;
 const PAGES: usize = (FRAME_HEIGHT / 8) as usize;
 
@@ -32,10 +34,12 @@ impl Default for Frame {
 }
 
 impl Frame {
+    /// Whether pixel (`x`, `y`) is lit, counted from the top left; `false` outside the frame.
     pub fn get(&self, x: u32, y: u32) -> bool {
         x < FRAME_WIDTH && y < FRAME_HEIGHT && self.pages[index(x, y)] & (1 << (y % 8)) != 0
     }
 
+    /// Lights (`on`) or clears pixel (`x`, `y`); a pixel outside the frame is ignored.
     pub fn set(&mut self, x: u32, y: u32, on: bool) {
         if x < FRAME_WIDTH && y < FRAME_HEIGHT {
             let bit = 1 << (y % 8);
@@ -117,11 +121,13 @@ impl DrawTarget for Frame {
 
 /// The OLED panel.
 pub trait Display: Send {
+    /// Replaces the whole picture with `frame`, which stays shown until the next call.
     fn show(&mut self, frame: &Frame) -> Result<(), HalError>;
 }
 
 /// The buzzer: on or off (an active buzzer has its own tone).
 pub trait Buzzer: Send {
+    /// Sounds the buzzer (`true`) or silences it (`false`) until the next call.
     fn set(&mut self, on: bool) -> Result<(), HalError>;
 }
 
@@ -134,10 +140,13 @@ pub struct SimDisplay {
 }
 
 impl SimDisplay {
+    /// A blank display; with a `folder` (which must exist), each frame shown is also written there
+    /// as `frame_NNNNN.png` (counted from 1, 4× scale).
     pub fn new(folder: Option<PathBuf>) -> SimDisplay {
         SimDisplay { folder, shown: 0, last: Frame::default() }
     }
 
+    /// The frame shown most recently (blank before the first).
     pub fn last(&self) -> &Frame {
         &self.last
     }

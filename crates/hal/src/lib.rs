@@ -36,19 +36,52 @@ pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
 pub enum HalError {
     /// A pin of the board could not be claimed (the Pi's GPIO, by number).
     #[error("cannot claim GPIO {pin} for the {device}: {source}")]
-    Gpio { device: &'static str, pin: u8, source: Cause },
+    Gpio {
+        /// The part that wanted the pin, as messages name it (`motors`, `buzzer`).
+        device: &'static str,
+        /// The pin's BCM GPIO number, as configured.
+        pin: u8,
+        /// The GPIO library's error (rppal's on the Pi).
+        source: Cause,
+    },
     /// A pin a driver holds could not be switched; `pin` is its role on the part (`IN1`, `coil A`).
     #[error("{device}: cannot switch {pin}: {source}")]
-    Pin { device: &'static str, pin: &'static str, source: Described },
+    Pin {
+        /// The part whose driver holds the pin (`L298N`, `stepper`).
+        device: &'static str,
+        /// The pin's role on the part, not its GPIO number.
+        pin: &'static str,
+        /// The pin error's `Debug` text.
+        source: Described,
+    },
     /// A bus (I2C) could not be opened, or a transfer on it failed.
     #[error("{device}: {action} failed: {source}")]
-    Bus { device: &'static str, action: String, source: Cause },
+    Bus {
+        /// The part on the bus (`SSD1306`).
+        device: &'static str,
+        /// What was being done, as a phrase for the message: `opening /dev/i2c-1`, `an I2C transfer`.
+        action: String,
+        /// What the bus library reported.
+        source: Cause,
+    },
     /// The device could not be started at all.
     #[error("{device} is not available: {source}")]
-    Unavailable { device: &'static str, source: Cause },
+    Unavailable {
+        /// The part that could not be started (`HC-SR04`).
+        device: &'static str,
+        /// What its driver reported.
+        source: Cause,
+    },
     /// A file the device writes (the simulated panel's PNG frames).
     #[error("{device}: cannot write {}: {source}", path.display())]
-    File { device: &'static str, path: std::path::PathBuf, source: Cause },
+    File {
+        /// The part that writes the file (`simulated display`).
+        device: &'static str,
+        /// The file that could not be written.
+        path: std::path::PathBuf,
+        /// The encoder's or the file system's error.
+        source: Cause,
+    },
 }
 
 impl HalError {
@@ -66,6 +99,7 @@ impl HalError {
 pub struct Described(String);
 
 impl Described {
+    /// Keeps `error`'s `Debug` text (`{error:?}`) as the description.
     pub fn of(error: &impl std::fmt::Debug) -> Described {
         Described(format!("{error:?}"))
     }

@@ -9,9 +9,13 @@ use crate::HalError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WheelPins {
+    /// BCM GPIO of IN1: high (with IN2 low) turns the left wheel forward.
     pub in1: u8,
+    /// BCM GPIO of IN2: high (with IN1 low) turns the left wheel backward.
     pub in2: u8,
+    /// BCM GPIO of IN3: high (with IN4 low) turns the right wheel forward.
     pub in3: u8,
+    /// BCM GPIO of IN4: high (with IN3 low) turns the right wheel backward.
     pub in4: u8,
 }
 
@@ -26,24 +30,33 @@ impl Validate for WheelPins {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WheelCommand {
+    /// Both wheels forward.
     Forward,
+    /// Both wheels backward.
     Backward,
+    /// Turn left in place: left wheel backward, right wheel forward.
     SpinLeft,
+    /// Turn right in place: left wheel forward, right wheel backward.
     SpinRight,
+    /// Both wheels braked to a standstill (the L298N driver sets all four inputs low).
     Stop,
 }
 
 /// The drive wheels. Implementations must make `Stop` work in any state, and stop on drop.
 pub trait Wheels: Send {
+    /// Sets the wheels to `command` at once; they keep doing it until the next call.
     fn drive(&mut self, command: WheelCommand) -> Result<(), HalError>;
 }
 
 /// Where the steering points.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum SteerSide {
+    /// Turned fully left: 90° from centre (`steps_per_90` steps).
     Left,
+    /// Straight ahead; the stepper driver counts its steps from here, assuming it starts centred.
     #[default]
     Centre,
+    /// Turned fully right: 90° from centre (`steps_per_90` steps).
     Right,
 }
 

@@ -1,5 +1,6 @@
 //! Face engine speed on the real models and photos (`cargo xtask bench` sets BOTRONKA_MODELS):
 //! YuNet at 640×480 and 320×240, one dlib embedding, and a whole frame → identity.
+#![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -18,25 +18,51 @@ use crate::vision::{FaceSource, SeenFace, SightError};
 
 /// Something that gives the newest frame.
 pub trait Camera: Send + Sync + std::fmt::Debug {
+    /// The newest frame as RGB; [`PipeCamera`] waits up to its timeout for one it has not given yet.
     fn frame(&self) -> Result<RgbImage, CameraError>;
 }
 
 /// Why a camera gave no frame; names the camera's program.
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
+    /// The producer command is empty, so there is no program to run.
     #[error("no camera command configured")]
     NotConfigured,
+    /// Spawning the producer, or its reader thread, failed.
     #[error("cannot start the camera ({program}): {source}")]
-    Start { program: String, source: std::io::Error },
+    Start {
+        /// The producer's program; for a reader thread that did not start, `<program>'s reader thread`.
+        program: String,
+        /// Why spawning failed (e.g. the program is not installed).
+        source: std::io::Error,
+    },
+    /// The producer was spawned but cannot be used.
     #[error("cannot start the camera ({program}): {problem}")]
-    Started { program: String, problem: &'static str },
+    Started {
+        /// The producer's program.
+        program: String,
+        /// What is wrong with it, e.g. "it has no output".
+        problem: &'static str,
+    },
+    /// Polling the running producer for its exit failed.
     #[error("cannot tell whether the camera ({program}) still runs: {source}")]
-    Process { program: String, source: std::io::Error },
+    Process {
+        /// The producer's program.
+        program: String,
+        /// What `try_wait` on the child process returned.
+        source: std::io::Error,
+    },
+    /// No new frame arrived within the camera's timeout (the value carried).
     #[error("no frame from the camera for {0:?}")]
     NoFrame(Duration),
     /// Its output ended (`reason`: what reading it said).
     #[error("the camera ({program}) stopped: {reason}")]
-    Stopped { program: String, reason: String },
+    Stopped {
+        /// The producer's program, or a fake camera's description.
+        program: String,
+        /// Why reading stopped, e.g. the read error, or "its output ended".
+        reason: String,
+    },
 }
 
 /// I420 (planar YUV 4:2:0, BT.601 limited range) to RGB.
@@ -246,6 +272,7 @@ pub struct CameraFaces {
 }
 
 impl CameraFaces {
+    /// Faces found by `engine` on the frames of `camera`.
     pub fn new(camera: Box<dyn Camera>, engine: Arc<FaceEngine>) -> CameraFaces {
         CameraFaces { camera, engine }
     }

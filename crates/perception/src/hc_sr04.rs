@@ -54,6 +54,7 @@ pub struct ThreadClock {
 }
 
 impl ThreadClock {
+    /// A clock whose origin is now.
     // Echo timing needs the wall clock of this thread, not tokio's.
     #[allow(clippy::disallowed_methods)]
     pub fn new() -> ThreadClock {

@@ -7,7 +7,7 @@
 //! ```
 //!
 //! The state store keeps the last report; actuation refuses to drive while `under_voltage` is set
-//! (the thesis's highest risk: the motors brown the Pi out), and the display shows ANGRY with the
+//! (the motors can brown the Pi out), and the display shows ANGRY with the
 //! warning. On the Pi the flags are the firmware's `get_throttled` (`vcgencmd get_throttled`),
 //! the temperature `/sys/class/thermal/thermal_zone0/temp`, memory `/proc/meminfo`, disk
 //! `statvfs(paths.data_dir)`; the simulator's body is always healthy.
@@ -46,13 +46,17 @@ impl Validate for HealthConfig {
 pub struct Sample {
     /// The firmware's `get_throttled` bits.
     pub throttled_bits: Option<u32>,
+    /// CPU temperature, °C (thermal zone 0 on the Pi).
     pub cpu_temperature_c: Option<f32>,
+    /// Disk space available to unprivileged writers under `paths.data_dir`, MB.
     pub disk_free_mb: Option<u64>,
+    /// `MemAvailable` of `/proc/meminfo`, MB.
     pub memory_available_mb: Option<u64>,
 }
 
 /// Where the readings come from.
 pub trait Body: Send + Sync {
+    /// Reads everything now. May block (the Pi's runs `vcgencmd`): the monitor calls it on a blocking thread.
     fn sample(&self) -> Sample;
 }
 

@@ -49,8 +49,11 @@ pub mod vision;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PerceptionConfig {
+    /// `[perception.vision]`: the camera, face detection and recognition, enrolment.
     pub vision: vision::VisionConfig,
+    /// `[perception.range]`: the front HC-SR04 range finder and its filter.
     pub range: range::RangeConfig,
+    /// `[perception.health]`: how often the body is sampled and when it warns.
     pub health: health::HealthConfig,
 }
 

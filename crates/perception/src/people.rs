@@ -51,9 +51,15 @@ impl Person {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Metric {
     /// Same person when the Euclidean distance is below `max` (dlib ResNet: 0.6).
-    Euclidean { max: f32 },
+    Euclidean {
+        /// Distances below this (exclusive) are the same person.
+        max: f32,
+    },
     /// Same person when the cosine similarity is above `min` (SFace).
-    Cosine { min: f32 },
+    Cosine {
+        /// Similarities above this (exclusive) are the same person; 0.363 for SFace.
+        min: f32,
+    },
 }
 
 impl Metric {
@@ -105,7 +111,10 @@ pub const PEOPLE_SCHEMA: u32 = 1;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Person {
+    /// How they are called and shown; unique in the database however it is capitalised.
     pub name: PersonName,
+    /// Their trust level, published once their face is recognised; by voice the last OWNER cannot
+    /// be demoted or removed.
     pub trust: Trust,
     /// Per face model, the mean of the enrolment samples, L2-normalised.
     pub embeddings: BTreeMap<String, Vec<f32>>,
@@ -125,14 +134,33 @@ struct PeopleFile {
 /// A database that could not be read or written; names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum PeopleDbError {
+    /// A file could not be read: the database, or a prototype file being imported.
     #[error("cannot read the people database {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        /// The file that could not be read.
+        path: PathBuf,
+        /// Why reading it failed.
+        source: std::io::Error,
+    },
+    /// A file's content is not a database (bad JSON, another schema, a broken invariant such as a
+    /// name listed twice or an embedding of the wrong length); nothing overwrites it.
     #[error(
         "the people database {path} is not valid: {problem} (expected {{\"schema\": 1, \"people\": [{{\"name\", \"trust\", \"embeddings\": {{MODEL: [numbers]}}, \"samples\", \"enrolled_ms\"}}]}})"
     )]
-    Invalid { path: PathBuf, problem: String },
+    Invalid {
+        /// The file whose content is wrong.
+        path: PathBuf,
+        /// What is wrong with it, for the message.
+        problem: String,
+    },
+    /// Locking, moving aside or saving the database failed; the last saved file stays in place.
     #[error("cannot write the people database {path}: {}", describe_write(source))]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        /// The database file (also for a failure on its lock or temporary file).
+        path: PathBuf,
+        /// The I/O error; a full disk gets its own message.
+        source: std::io::Error,
+    },
 }
 
 fn describe_write(error: &std::io::Error) -> String {
@@ -151,10 +179,13 @@ pub struct WriteLock {
 /// Why a change was not made; spoken after "I could not …".
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum ChangeRefused {
+    /// Someone already has this name (compared case-insensitively); registration never overwrites.
     #[error("{0} is already registered")]
     AlreadyRegistered(PersonName),
+    /// Nobody has this name, so there is no trust to change or person to remove.
     #[error("{0} is not registered")]
     NotRegistered(PersonName),
+    /// The change would leave no OWNER and was asked under [`LastOwner::Protect`] (by voice).
     #[error("there must always be an owner, so the last owner can only be changed from the command line")]
     LastOwner,
 }
@@ -276,10 +307,12 @@ impl PeopleDb {
         PeopleDb { path: path.to_owned(), people: Vec::new() }
     }
 
+    /// The file this database was loaded from and is saved to.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// Everyone in the database, in file order (people added here come last).
     pub fn people(&self) -> &[Person] {
         &self.people
     }

@@ -48,6 +48,7 @@ impl Validate for RangeConfig {
 }
 
 impl RangeConfig {
+    /// `sensor_period_s` as a duration: the period of both the pings and the published readings.
     pub fn period(&self) -> Duration {
         self.sensor_period_s.duration()
     }
@@ -95,6 +96,7 @@ pub struct RangeFilter {
 }
 
 impl RangeFilter {
+    /// An empty filter with the `median_window`, `max_distance_cm` and `fault_after_pings` of `config`.
     pub fn new(config: &RangeConfig) -> RangeFilter {
         let size = usize::try_from(config.median_window.max(1)).unwrap_or(1);
         RangeFilter {
@@ -139,6 +141,7 @@ impl RangeFilter {
 /// Why the range loop stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum RangeError {
+    /// The GPIO pins could not be claimed or the measuring thread not started; the message says why.
     #[error("range finder unavailable: {0}")]
     Unavailable(String),
 }

@@ -23,6 +23,7 @@ pub struct WorldFaces {
 }
 
 impl WorldFaces {
+    /// The faces of whoever `world` puts in view, read at each call.
     pub fn new(world: Arc<SimWorld>) -> WorldFaces {
         WorldFaces { world }
     }

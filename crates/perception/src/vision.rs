@@ -42,10 +42,11 @@ use crate::people::{ChangeRefused, LastOwner, Metric, PeopleDb, PeopleDbError, P
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VisionConfig {
-    /// Recognition frame size, pixels.
+    /// Recognition frame width, pixels.
     pub width: u32,
+    /// Recognition frame height, pixels; presence detection uses half of width and height.
     pub height: u32,
-    /// Presence detection rate at 320×240 (thesis FR-1: at least 5).
+    /// Presence detection rate at 320×240, frames per second, 0.1..=30 (at 5 a person is noticed within 0.2 s).
     pub detect_fps: f64,
     /// Recognition rate of new or changed faces.
     pub recognition_fps: f64,
@@ -58,11 +59,13 @@ pub struct VisionConfig {
     pub hung_after_s: Seconds,
     /// A name is stable when it is the match in `stable_k` of the last `stable_window` frames.
     pub stable_k: u32,
+    /// How many recent frames the stability gate and the owner-in-view count look at; 1..=20.
     pub stable_window: u32,
     /// Trust of a recognised name that has none recorded.
     pub default_trust: Trust,
-    /// YuNet score threshold and NMS IoU.
+    /// YuNet keeps a face whose score reaches this, 0.1..=1.
     pub detector_score: f32,
+    /// NMS drops the lower-scoring of two detections overlapping by more than this IoU; 0.05..=0.95.
     pub detector_nms: f32,
     /// YuNet model file, in `paths.models_dir`.
     pub detector_model: String,
@@ -72,9 +75,12 @@ pub struct VisionConfig {
     pub backend: String,
     /// The people database is re-read when it changed, at most this often.
     pub reload_every_s: Seconds,
-    /// Enrolment: samples averaged, attempts at most, seconds between attempts.
+    /// Face samples averaged into one enrolment.
     pub enroll_samples: u32,
+    /// Frames looked at, at most, to collect `enroll_samples` samples before registration gives up;
+    /// at least `enroll_samples`.
     pub enroll_max_attempts: u32,
+    /// Pause between two enrolment frames; 0..=5 s.
     pub enroll_interval_s: Seconds,
     /// A camera snapshot for viewers (a recording, the live view) this often; 0: never.
     pub snapshot_every_s: Seconds,
@@ -118,6 +124,7 @@ impl Validate for VisionConfig {
 pub struct SeenFace {
     /// `[x, y, w, h]` in frame pixels.
     pub bbox: [i32; 4],
+    /// The face's embedding by the source's model, matched against the database under [`FaceSource::model`].
     pub embedding: Vec<f32>,
 }
 
@@ -131,6 +138,7 @@ impl SeenFace {
 pub trait FaceSource: Send + Sync {
     /// The face model whose embeddings these are (`dlib`, `sface`, `sim`): the database key.
     fn model(&self) -> &str;
+    /// How this source's embeddings compare, with the threshold of its model.
     fn metric(&self) -> Metric;
     /// The faces of the newest frame with their embeddings (recognition, at 640×480).
     fn faces(&self) -> Result<Vec<SeenFace>, SightError>;
@@ -147,8 +155,10 @@ pub trait FaceSource: Send + Sync {
 /// Why a face source saw nothing: the camera gave no frame, or the face engine failed on it.
 #[derive(Debug, thiserror::Error)]
 pub enum SightError {
+    /// The camera gave no frame.
     #[error(transparent)]
     Camera(#[from] crate::camera::CameraError),
+    /// The face engine failed on the frame.
     #[error("face engine: {0}")]
     Engine(#[from] crate::face::FaceError),
     /// The call panicked (in the camera or the engine).
@@ -164,10 +174,12 @@ pub enum SightError {
 pub struct VisionDevices {
     /// `None` where this build has no camera pipeline: nobody is ever in view.
     pub faces: Option<Arc<dyn FaceSource>>,
+    /// The people database file (`paths.people_db`): loaded at start, changed by the people jobs.
     pub people_db: PathBuf,
     /// The robot's own database: a corrupt file is moved aside and recovered from its backup.
     /// Otherwise (`botronka chat`) it is an error, and the file is left as it is.
     pub recovers: bool,
+    /// People jobs (register, trust, forget) from cognition; the receiver outlives restarts of the child.
     pub jobs: PeopleJobs,
     /// Where camera snapshots go, when `snapshot_every_s` asks for them.
     pub snapshots: Option<tokio::sync::broadcast::Sender<Arc<CameraSnapshot>>>,
@@ -199,6 +211,8 @@ pub struct Recognizer {
 }
 
 impl Recognizer {
+    /// A recognizer for `model`'s embeddings compared by `metric`, with the stability gate and the
+    /// presence hold of `config`, and no history yet.
     pub fn new(config: &VisionConfig, model: &str, metric: Metric) -> Recognizer {
         Recognizer {
             model: model.to_owned(),
@@ -275,8 +289,10 @@ fn remember<T>(history: &mut VecDeque<T>, window: usize, value: T) {
 /// A vision child that cannot go on: the supervisor restarts it.
 #[derive(Debug, thiserror::Error)]
 pub enum VisionError {
+    /// The people database could not be opened (or, for the robot's own, recovered) at start.
     #[error(transparent)]
     Database(#[from] PeopleDbError),
+    /// A face source call did not answer within `hung_after_s` (the value carried).
     #[error("the face engine did not answer within {0:?}: the camera or the engine is hung")]
     Hung(Duration),
 }
@@ -540,7 +556,7 @@ async fn blocking<T: Send + 'static>(
 
 /// When a frame is recognised: every `1/recognition_fps` while faces are in view, at once when
 /// the number of faces changes, and every frame while nobody is (the presence hold runs out on time).
-/// The other frames only count faces (thesis FR-1: presence at `detect_fps`).
+/// The other frames only count faces (presence, at `detect_fps`).
 #[derive(Debug)]
 struct Pace {
     every: Duration,

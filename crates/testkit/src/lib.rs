@@ -35,6 +35,7 @@ pub struct Probe {
 }
 
 impl Probe {
+    /// Subscribes to `bus` (as `probe`): sees only what is published after this call.
     pub fn new(bus: &Bus) -> Probe {
         Probe { subscriber: bus.subscribe("probe") }
     }

@@ -97,8 +97,11 @@ pub trait View: Send {
 /// A channel as a viewer is told of it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ChannelSpec {
+    /// Where its messages are published, such as [`RANGE_TOPIC`] or `/botronka/event/<kind>`.
     pub topic: String,
+    /// The schema's name as viewers know it (`botronka.<kind>`, `foxglove.Log`).
     pub schema_name: String,
+    /// The JSON Schema (schema encoding `jsonschema`) every message on the channel satisfies.
     pub schema: Value,
 }
 
@@ -177,10 +180,14 @@ pub enum ChannelKey {
 /// A message for one channel: JSON, stamped in nanoseconds since the epoch.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Message {
+    /// The channel it goes on.
     pub key: ChannelKey,
     /// The envelope's `seq` (0 for a log line).
     pub sequence: u64,
+    /// Its time on the viewer's timeline, in ns since the Unix epoch (the bus's start plus `mono_us`
+    /// for an envelope or snapshot, the wall clock for a log line).
     pub time_ns: u64,
+    /// The message as JSON bytes (message encoding `json`).
     pub data: Vec<u8>,
 }
 
@@ -199,6 +206,8 @@ impl std::fmt::Debug for Channels {
 }
 
 impl Channels {
+    /// The event, log and camera channels plus one per view, `views[i]` on [`ChannelKey::View`]`(i)`;
+    /// the clock's epoch is taken from the first envelope.
     pub fn new(views: Vec<Box<dyn View>>) -> Channels {
         Channels { views, epoch_ns: None }
     }
@@ -335,8 +344,11 @@ pub struct CameraSnapshot {
     /// When it was taken, in µs since the bus started (as an envelope's `mono_us`), so it sits on
     /// the events' timeline.
     pub mono_us: u64,
+    /// The picture, JPEG-encoded by vision.
     pub jpeg: Vec<u8>,
+    /// The picture's width in pixels.
     pub width: u32,
+    /// The picture's height in pixels.
     pub height: u32,
     /// Boxes in this picture's pixels, names and trust.
     pub faces: Vec<Face>,
@@ -460,21 +472,28 @@ pub const LOG_TOPIC: &str = "/botronka/log";
 pub struct LogLine {
     /// Nanoseconds since the epoch.
     pub time_ns: u64,
+    /// Its severity, mapped from `tracing`'s level.
     pub level: LogLevel,
     /// Where it was logged from (the module path, or a target such as `world`).
     pub target: String,
     /// The message with its fields (`name=value`).
     pub message: String,
+    /// The source file that logged it, when `tracing` knows it.
     pub file: Option<String>,
+    /// The line in `file` that logged it, when known.
     pub line: Option<u32>,
 }
 
 /// The levels of `foxglove.LogLevel` a log line can have (`tracing`'s TRACE reads as DEBUG).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LogLevel {
+    /// `tracing`'s DEBUG and TRACE; the value is Foxglove's number for the level, as are the others.
     Debug = 1,
+    /// `tracing`'s INFO.
     Info = 2,
+    /// `tracing`'s WARN.
     Warning = 3,
+    /// `tracing`'s ERROR.
     Error = 4,
 }
 
@@ -544,6 +563,7 @@ mod tests {
         }
         let range = channel_schema("distance_measured");
         assert!(range["$defs"].get("RangeReading").is_some() && range["$defs"].get("Identity").is_none(), "{range}");
-        assert!(range.to_string().len() < 4_000, "{} bytes", range.to_string().len());
+        // The doc comments ride along as descriptions; the whole Event schema would be far larger.
+        assert!(range.to_string().len() < 8_000, "{} bytes", range.to_string().len());
     }
 }

@@ -37,30 +37,92 @@ pub struct Recorder {
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
+    /// The recording's name ends in neither `.jsonl` nor `.mcap`, so no format could be chosen.
     #[error("cannot record to {path}: expected a file name ending in .jsonl or .mcap")]
-    UnknownFormat { path: PathBuf },
+    UnknownFormat {
+        /// The recording asked for.
+        path: PathBuf,
+    },
+    /// The file could not be created, its MCAP header written, or the writer thread started.
     #[error("cannot create recording {path}: {source}")]
-    Create { path: PathBuf, source: io::Error },
+    Create {
+        /// The recording being started.
+        path: PathBuf,
+        /// What the file system or the thread spawn said.
+        source: io::Error,
+    },
+    /// Writing, flushing or syncing failed on the writer thread (or that thread panicked).
     #[error("cannot write recording {path}: {source}")]
-    Write { path: PathBuf, source: io::Error },
+    Write {
+        /// The recording being written.
+        path: PathBuf,
+        /// What the disk said.
+        source: io::Error,
+    },
+    /// The file could not be read back.
     #[error("cannot read recording {path}: {source}")]
-    Read { path: PathBuf, source: io::Error },
+    Read {
+        /// The recording being read.
+        path: PathBuf,
+        /// What the file system said.
+        source: io::Error,
+    },
+    /// A JSON-lines record that does not parse as an [`Envelope`].
     #[error("{path} line {line}: expected a bus envelope as JSON: {source}")]
-    Malformed { path: PathBuf, line: usize, source: serde_json::Error },
+    Malformed {
+        /// The recording being read.
+        path: PathBuf,
+        /// The offending line, counted from 1.
+        line: usize,
+        /// Why the JSON is not an envelope.
+        source: serde_json::Error,
+    },
+    /// A JSON-lines record with a number too large for its field, which a recorder could not have written.
     #[error("{path} line {line}: a number is too large for its field: expected a finite value")]
-    OutOfRange { path: PathBuf, line: usize },
+    OutOfRange {
+        /// The recording being read.
+        path: PathBuf,
+        /// The offending line, counted from 1.
+        line: usize,
+    },
+    /// A JSON-lines record written under another envelope schema version.
     #[error("{path} line {line}: schema version {found} is not supported (expected {SCHEMA_VERSION})")]
-    Version { path: PathBuf, line: usize, found: u16 },
+    Version {
+        /// The recording being read.
+        path: PathBuf,
+        /// The offending line, counted from 1.
+        line: usize,
+        /// The `schema` the record carries.
+        found: u16,
+    },
+    /// A file that starts like MCAP but whose records cannot be read.
     #[error("{path}: not a readable MCAP file: {source}")]
-    Mcap { path: PathBuf, source: ::mcap::McapError },
+    Mcap {
+        /// The recording being read.
+        path: PathBuf,
+        /// What the MCAP reader said.
+        source: ::mcap::McapError,
+    },
+    /// An MCAP message that is not a supported envelope on its event's channel.
     #[error("{path} message {index} on {topic}: {problem}")]
-    MalformedMessage { path: PathBuf, index: usize, topic: String, problem: String },
+    MalformedMessage {
+        /// The recording being read.
+        path: PathBuf,
+        /// The message's place among all the file's messages, every channel counted, from 1.
+        index: usize,
+        /// Its channel's topic, or `channel <id>` when the channel was never announced.
+        topic: String,
+        /// What is wrong with it (not JSON, wrong schema version, wrong channel, …).
+        problem: String,
+    },
 }
 
 /// The formats a recording can have.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Format {
+    /// One envelope as JSON per line (`.jsonl`).
     JsonLines,
+    /// MCAP with a channel per event kind, the views, the log and the camera (`.mcap`).
     Mcap,
 }
 

@@ -19,6 +19,7 @@ pub struct SimPin {
 }
 
 impl SimPin {
+    /// The output `pin` (BCM number) of `world`: switching it calls [`SimWorld::set_pin`].
     pub fn new(world: Arc<SimWorld>, pin: u8) -> SimPin {
         SimPin { world, pin }
     }
@@ -47,6 +48,7 @@ pub struct SimRangeFinder {
 }
 
 impl SimRangeFinder {
+    /// A range finder on `world`: every read returns [`SimWorld::range_at`] now, with age zero.
     pub fn new(world: Arc<SimWorld>) -> SimRangeFinder {
         SimRangeFinder { world }
     }

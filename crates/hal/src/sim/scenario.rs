@@ -37,6 +37,7 @@ pub struct Scenario {
     pub duration: Duration,
     /// World changes and faults, in time order.
     pub timeline: Vec<Step>,
+    /// The `expect` lines, in file order, checked against the recorded bus when the run ends.
     pub expectations: Vec<Expectation>,
     /// People the robot knows at the start (`known "NAME" as TRUST`): the simulated people database.
     pub known: Vec<(String, Trust)>,
@@ -45,44 +46,61 @@ pub struct Scenario {
 /// One timed line of the timeline.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Step {
+    /// When the change happens, measured from the simulation's start (the bus's start).
     pub at: Duration,
     /// 1-based line in the scenario file.
     pub line: usize,
+    /// The world change or fault written after the colon.
     pub change: WorldChange,
 }
 
 /// What happens in the world (or to the runtime) at a step.
 #[derive(Clone, Debug, PartialEq)]
 pub enum WorldChange {
+    /// `person "NAME" appears`: the person comes into the camera's view (after those already there).
     PersonAppears {
+        /// Who: the simulated face is made from the name, or is the photo `<name>_1.*` in `fixtures_dir`.
         name: String,
     },
+    /// `person "NAME" leaves`: the person goes out of view.
     PersonLeaves {
+        /// As it was given to [`WorldChange::PersonAppears`].
         name: String,
     },
+    /// `says "TEXT"`: someone in the room speaks to the robot.
     Says {
+        /// The words: a transcript for the agent, or speech into the microphone with `sim.audio = "speech"`.
         text: String,
     },
     /// The robot is made to say something (as if it had decided to): its own voice in the room.
     RobotSays {
+        /// Published as a reply `Say`, so the robot's real voice speaks it.
         text: String,
     },
+    /// `obstacle at N cm [closing at N cm/s]`: an obstacle appears straight ahead, replacing any other.
     Obstacle {
+        /// How far ahead of the robot it appears, cm.
         distance_cm: f32,
+        /// How fast it moves towards where the robot stood when it appeared, cm/s (0: it stays put).
         closing_cm_per_s: f32,
     },
+    /// `obstacle cleared`: the obstacle is gone; the range finder reads beyond range again.
     ObstacleCleared,
     /// Fault injection: the child panics.
     Crash {
+        /// The supervised child to crash (`crash vision`).
         child: Source,
     },
     /// Fault injection: the child's loop stops turning (only a child with a heartbeat is caught).
     Hang {
+        /// The supervised child to hang (`hang motion`).
         child: Source,
     },
     /// An operator with this trust gives a command through the console (the policy gate decides).
     Command {
+        /// The command as typed, e.g. `move forward for two seconds`.
         text: String,
+        /// The trust the operator is given (`as owner`), which the policy gate checks.
         trust: Trust,
     },
 }
@@ -108,19 +126,28 @@ impl fmt::Display for WorldChange {
 /// A claim about the recorded bus.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Expectation {
+    /// 1-based line in the scenario file.
     pub line: usize,
     /// The line as written, for the report.
     pub text: String,
+    /// When the matching envelope must (or must never) be published.
     pub when: When,
+    /// What a matching envelope's event looks like.
     pub check: Check,
 }
 
+/// The time window of an [`Expectation`]; times are measured from the simulation's start.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum When {
     /// A matching envelope is published no later than this.
     By(Duration),
     /// A matching envelope is published between the two times (both included).
-    Between { from: Duration, by: Duration },
+    Between {
+        /// Start of the window; envelopes published earlier are ignored.
+        from: Duration,
+        /// End of the window, never before `from`.
+        by: Duration,
+    },
     /// No matching envelope is ever published.
     Never,
 }
@@ -131,11 +158,24 @@ pub enum Check {
     /// `event <type>`: any event of that type.
     Event(&'static str),
     /// `actor <child> started|failed|restarted`.
-    Actor { child: Source, what: ActorFact },
+    Actor {
+        /// The supervised child the event is about.
+        child: Source,
+        /// Which lifecycle event is wanted.
+        what: ActorFact,
+    },
     /// `degraded <mode>` / `recovered <mode>`.
-    Degraded { mode: DegradedMode, entered: bool },
+    Degraded {
+        /// The degraded mode the event names.
+        mode: DegradedMode,
+        /// `true` for `degraded` (the mode was entered), `false` for `recovered` (it was left).
+        entered: bool,
+    },
     /// `wheels moving` / `wheels stopped`.
-    Wheels { moving: bool },
+    Wheels {
+        /// The `moving` a `MotionChanged` event must report: `true` for `moving`, `false` for `stopped`.
+        moving: bool,
+    },
     /// `distance below <n> cm`: a measurement closer than n.
     DistanceBelow(f32),
     /// `emotion <NAME>`: the display showed it.
@@ -152,14 +192,19 @@ pub enum Check {
     Recognized(String),
 }
 
+/// A supervised child's lifecycle event, as `actor CHILD started|failed|restarted` names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ActorFact {
+    /// `ActorStarted`: the child started, at first or after a restart.
     Started,
+    /// `ActorFailed`: the child returned an error or panicked.
     Failed,
+    /// `ActorRestarted`: the supervisor is starting the failed child again after its backoff.
     Restarted,
 }
 
 impl Check {
+    /// Whether `event` is what this check looks for (the expectation's time window aside).
     pub fn matches(&self, event: &Event) -> bool {
         match (self, event) {
             (Check::Event(name), event) => event.type_name() == *name,
@@ -231,8 +276,11 @@ impl Expectation {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{origin} line {line}: {problem}")]
 pub struct ScenarioError {
+    /// Where the scenario came from (usually its path), as given to [`Scenario::parse`].
     pub origin: String,
+    /// 1-based line of the scenario that was not understood.
     pub line: usize,
+    /// What is wrong with it and what was expected instead.
     pub problem: String,
 }
 

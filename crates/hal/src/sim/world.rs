@@ -48,9 +48,11 @@ pub struct SimConfig {
     /// Write every frame the simulated OLED shows as a PNG into this folder (unset: don't).
     #[serde(with = "botronka_bus::config::unset_if_empty")]
     pub display_dir: Option<PathBuf>,
+    /// Whether the simulated camera draws faces from names or shows the people's photos.
     pub camera: SimCamera,
     /// Photos of the simulated people (`<name>_1.jpg`, …); `BOTRONKA_FIXTURES` overrides it.
     pub fixtures_dir: String,
+    /// Whether people speak as text or as synthesised speech, and whether replies are heard.
     pub audio: SimAudio,
     /// Where the simulated speaker writes `reply_NNN.wav` (unset: a temporary folder, logged).
     #[serde(with = "botronka_bus::config::unset_if_empty")]
@@ -90,6 +92,7 @@ botronka_bus::named_enum! {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RoomConfig {
+    /// Gain of the robot's own voice at the microphone, 0..=2 (1.0: as loud as played).
     pub voice_level: f32,
     /// From the speaker to the microphone, ms.
     pub voice_delay_ms: u32,
@@ -161,8 +164,11 @@ impl SimConfig {
 /// Where the robot is: position in cm from where it started, heading in degrees (0 = initial heading).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
+    /// Distance along the initial heading, cm (negative: behind the start).
     pub x_cm: f32,
+    /// Distance to the left of the initial heading, cm (negative: to the right).
     pub y_cm: f32,
+    /// Heading, degrees counter-clockwise (a left spin adds); not wrapped to ±180°.
     pub heading_deg: f32,
 }
 
@@ -275,6 +281,7 @@ impl SimWorld {
         self.pins.lock().unwrap_or_else(PoisonError::into_inner).get(&pin).copied().unwrap_or(false)
     }
 
+    /// The physical parameters the world was created with.
     pub fn config(&self) -> &SimConfig {
         &self.config
     }

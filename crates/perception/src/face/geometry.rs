@@ -6,12 +6,14 @@
 pub struct Detection {
     /// `[x, y, w, h]`.
     pub bbox: [f32; 4],
+    /// Detector confidence, 0..1: the geometric mean of YuNet's class and objectness scores.
     pub score: f32,
     /// Right eye, left eye, nose tip, right and left mouth corner (image left to right for the eyes).
     pub landmarks: [[f32; 2]; 5],
 }
 
 impl Detection {
+    /// The box's area in pixels² (a negative width or height counts as 0); faces are sorted by it.
     pub fn area(&self) -> f32 {
         self.bbox[2].max(0.0) * self.bbox[3].max(0.0)
     }
@@ -46,10 +48,16 @@ impl Detection {
 /// N = (height / stride) · (width / stride), row-major.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StrideOutputs<'a> {
+    /// Cell size in input pixels: 8, 16 or 32, one for each of YuNet's heads.
     pub stride: usize,
+    /// Per-cell face class score, `[N]`; clamped to 0..1 when decoded.
     pub cls: &'a [f32],
+    /// Per-cell objectness score, `[N]`; clamped to 0..1 when decoded.
     pub obj: &'a [f32],
+    /// Per-cell box `[cx, cy, log w, log h]` in stride units, `[N·4]`; the centre is relative to
+    /// the cell's top-left corner.
     pub bbox: &'a [f32],
+    /// Per-cell five landmarks as `[x, y]` pairs in stride units from the cell's top-left corner, `[N·10]`.
     pub kps: &'a [f32],
 }
 
@@ -90,9 +98,13 @@ pub fn suppress(mut faces: Vec<Detection>, iou: f32) -> Vec<Detection> {
 /// A 2-D similarity transform: `p' = [a -b; b a] p + t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Similarity {
+    /// Scale times the cosine of the rotation angle.
     pub a: f32,
+    /// Scale times the sine of the rotation angle.
     pub b: f32,
+    /// Translation along x, in the target's pixels.
     pub tx: f32,
+    /// Translation along y, in the target's pixels.
     pub ty: f32,
 }
 
@@ -117,6 +129,7 @@ impl Similarity {
         Similarity { a, b, tx: mt[0] - (a * mf[0] - b * mf[1]), ty: mt[1] - (b * mf[0] + a * mf[1]) }
     }
 
+    /// Maps the point `[x, y]`; for a transform from [`Similarity::estimate`], from `from`'s space into `to`'s.
     pub fn apply(&self, [x, y]: [f32; 2]) -> [f32; 2] {
         [self.a * x - self.b * y + self.tx, self.b * x + self.a * y + self.ty]
     }

@@ -48,6 +48,7 @@ impl Embedder {
         }
     }
 
+    /// The configuration's name (`dlib` or `sface`), also the key of its embeddings in the people database.
     pub fn name(self) -> &'static str {
         match self {
             Embedder::Dlib => "dlib",
@@ -98,12 +99,21 @@ impl Embedder {
 /// A model or image the engine could not use; names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum FaceError {
+    /// A model file the configuration names is not in `paths.models_dir`.
     #[error(transparent)]
     Missing(#[from] botronka_bus::config::MissingModel),
+    /// A model file is not at the path given to [`FaceEngine::load`], or the backend cannot load it.
     #[error("cannot load the face model {path}: {reason}")]
-    Model { path: PathBuf, reason: String },
+    Model {
+        /// The detector or embedder file that failed.
+        path: PathBuf,
+        /// Why: "no such file", "not UTF-8", or the backend's error.
+        reason: String,
+    },
+    /// A network failed to run, or the detector lacks an expected output; the backend's message.
     #[error("face inference failed: {0}")]
     Inference(String),
+    /// The configured backend is not compiled into this build; carries its feature's name.
     #[error("this build has no {0} backend (build with `--features {0}`)")]
     NoBackend(&'static str),
 }
@@ -111,6 +121,7 @@ pub enum FaceError {
 /// Which library runs the networks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backend {
+    /// `tract-onnx`, pure Rust, in every build; the robot's.
     Tract,
     /// OpenCV's dnn (`read_net_from_onnx`), in builds with the `opencv` feature.
     OpenCv,
@@ -237,10 +248,12 @@ impl FaceEngine {
         Ok(FaceEngine { networks, backend, kind, score_threshold, nms_iou })
     }
 
+    /// The embedder the engine runs: its name keys the embeddings, its metric compares them.
     pub fn embedder(&self) -> Embedder {
         self.kind
     }
 
+    /// The library the engine's networks run on.
     pub fn backend(&self) -> Backend {
         self.backend
     }
