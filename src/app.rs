@@ -218,8 +218,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         }),
         device_child(settings, Source::Range, &devices.range_finder, |ctx, s, sensor| async move {
             range::run(ctx, &s.perception.range, sensor).await
-        })
-        .beats_within(settings.supervisor.hung_after()),
+        }),
         device_child(settings, Source::Buzzer, &devices.buzzer, |ctx, s, buzzer| async move {
             run_buzzer(ctx, &s.feedback.buzzer, buzzer).await
         }),
@@ -246,8 +245,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {
             let plans = Arc::clone(&plans);
             async move { run_motion(ctx, &motion, motors, plans).await }
-        })
-        .beats_within(settings.supervisor.hung_after()),
+        }),
     ];
     if settings.console.enabled {
         let parts = console_parts(settings, channels, children.iter().map(|child| child.id).collect());
@@ -299,7 +297,7 @@ pub fn start_robot(
     let children = children(settings, devices, channels);
     // Under systemd (Type=notify): READY once the robot is up, the watchdog fed while it is healthy.
     let told = shutdown.child_token();
-    let systemd = crate::systemd::attend(bus, &children, told.clone());
+    let systemd = crate::systemd::attend(bus, &children, settings.supervisor.hung_after(), told.clone());
     let supervisor = children.into_iter().fold(
         Supervisor::new(bus.clone(), settings.supervisor.clone(), shutdown.clone(), Arc::clone(&devices.safe_stop)),
         Supervisor::child,

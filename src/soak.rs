@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use botronka_bus::{Child, Source};
+use botronka_bus::{CHILDREN, Child, Source};
 use botronka_hal::sim::{Scenario, WorldChange};
 use tokio_util::sync::CancellationToken;
 
@@ -152,10 +152,6 @@ impl Dice {
     }
 }
 
-/// The children whose loops beat a heartbeat (`ChildSpec::beats_within` in `app::children`):
-/// only their hangs are caught, so only they are hung.
-const BEATING: [Source; 2] = [Source::Motion, Source::Range];
-
 const PEOPLE: [&str; 3] = ["olek", "anna", "stranger"];
 const TRUSTS: [&str; 4] = ["owner", "friend", "guest", "unknown"];
 const SAYINGS: [&str; 10] = [
@@ -201,7 +197,9 @@ pub fn scenario(minutes: u32, seed: u64, settings: &Settings) -> String {
         // The fault may land while the robot drives (from 10 s) or not; a third are hangs.
         let fault_at = at(11) + dice.below(34_000);
         let (fault, child, bound) = if dice.below(3) == 0 {
-            ("hang", *dice.pick(&BEATING), hang_bound)
+            // Only the children that beat a heartbeat are caught when they hang.
+            let beating: Vec<Source> = CHILDREN.iter().filter(|child| child.beats).map(|child| child.source).collect();
+            ("hang", *dice.pick(&beating), hang_bound)
         } else {
             let children: Vec<Source> = Child::always_started().collect();
             ("crash", *dice.pick(&children), crash_bound)

@@ -99,8 +99,9 @@ pub struct ChildSpec {
     /// Which child this is: its row in the registry (critical, degraded mode), its name on the bus, and the
     /// target of injected faults.
     pub id: Source,
-    /// A child whose loop must keep turning: silent past the deadline, it is aborted and restarted.
-    pub heartbeat: Option<(Heartbeat, Duration)>,
+    /// The heartbeat of a child whose loop must keep turning ([`Child::beats`]): silent past
+    /// `hung_after_s`, it is aborted and restarted.
+    pub heartbeat: Option<Heartbeat>,
     /// Builds each run of the child with a fresh [`ActorContext`]: at the first start and at every restart.
     pub start: ChildStart,
 }
@@ -111,13 +112,14 @@ impl std::fmt::Debug for ChildSpec {
             .field("id", &self.id)
             .field("critical", &self.is_critical())
             .field("degraded", &self.degraded())
-            .field("heartbeat", &self.heartbeat.as_ref().map(|(_, deadline)| deadline))
+            .field("beats", &self.heartbeat.is_some())
             .finish_non_exhaustive()
     }
 }
 
 impl ChildSpec {
-    /// A child whose entry is an async function returning any error type.
+    /// A child whose entry is an async function returning any error type; it beats a heartbeat
+    /// when its registry row says so.
     pub fn new<F, Fut, E>(id: Source, start: F) -> ChildSpec
     where
         F: Fn(ActorContext) -> Fut + Send + Sync + 'static,
@@ -126,7 +128,7 @@ impl ChildSpec {
     {
         ChildSpec {
             id,
-            heartbeat: None,
+            heartbeat: Child::of(id).filter(|child| child.beats).map(|_| Heartbeat::new()),
             start: Arc::new(move |ctx| {
                 let run = start(ctx);
                 Box::pin(async move { run.await.map_err(Into::into) })
@@ -142,11 +144,6 @@ impl ChildSpec {
     /// The mode the robot runs in while this non-critical child is beyond its intensity.
     pub fn degraded(&self) -> Option<DegradedMode> {
         Child::of(self.id).and_then(Child::degraded)
-    }
-
-    /// The child beats `ctx.heartbeat` every turn of its loop, at most `deadline` apart.
-    pub fn beats_within(self, deadline: Duration) -> ChildSpec {
-        ChildSpec { heartbeat: Some((Heartbeat::new(), deadline)), ..self }
     }
 }
 
@@ -339,7 +336,7 @@ impl Monitor {
         let child = self.spec.id;
         let token = self.shutdown.child_token();
         let mut ctx = ActorContext::new(self.bus.clone(), token.clone());
-        if let Some((heart, _)) = &self.spec.heartbeat {
+        if let Some(heart) = &self.spec.heartbeat {
             heart.beat();
             ctx.heartbeat = heart.clone();
         }
@@ -358,14 +355,15 @@ impl Monitor {
             }
         });
         let stable_at = started + self.config.window();
-        let mut pulse = self.spec.heartbeat.as_ref().map(|(_, deadline)| tokio::time::interval(*deadline / 4));
+        let deadline = self.config.hung_after();
+        let mut pulse = self.spec.heartbeat.as_ref().map(|_| tokio::time::interval(deadline / 4));
         loop {
             tokio::select! {
                 joined = &mut task => return self.outcome(joined),
                 _ = async { pulse.as_mut()?.tick().await; Some(()) }, if pulse.is_some() => {
-                    if let Some((heart, deadline)) = &self.spec.heartbeat {
+                    if let Some(heart) = &self.spec.heartbeat {
                         let silent = heart.silent_for();
-                        if silent > *deadline {
+                        if silent > deadline {
                             // An abort takes effect at the task's next await; a loop blocked for good
                             // stays behind, and its replacement finds its devices still taken.
                             task.abort();
@@ -525,7 +523,11 @@ mod tests {
                 loop {
                     tokio::select! {
                         () = ctx.shutdown.cancelled() => return Ok::<(), Boom>(()),
-                        _ = interval.tick() => { counter.fetch_add(1, Ordering::SeqCst); }
+                        _ = interval.tick() => {
+                            // The range finder beats, by its registry row.
+                            ctx.heartbeat.beat();
+                            counter.fetch_add(1, Ordering::SeqCst);
+                        }
                     }
                 }
             }
@@ -613,7 +615,8 @@ mod tests {
         );
     }
 
-    /// A loop that stops turning keeps its task alive: its silence is what fails it.
+    /// A loop that stops turning keeps its task alive: its silence past `hung_after_s` (1 s here)
+    /// is what fails it. Motion beats, by its registry row.
     #[tokio::test(start_paused = true)]
     async fn a_child_silent_past_its_heartbeat_deadline_is_aborted_and_restarted() {
         let bus = test_bus();
@@ -634,8 +637,7 @@ mod tests {
                 }
                 beat_until_shutdown(ctx).await
             }
-        })
-        .beats_within(Duration::from_secs(1));
+        });
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(stalling);
         let run = tokio::spawn(supervisor.run());
         tokio::time::sleep(Duration::from_secs(10)).await;
@@ -694,8 +696,7 @@ mod tests {
         let bus = test_bus();
         let tap = bus.tap();
         let shutdown = CancellationToken::new();
-        let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| beat_until_shutdown(ctx))
-            .beats_within(Duration::from_secs(1));
+        let beating = ChildSpec::new(Source::Motion, |ctx: ActorContext| beat_until_shutdown(ctx));
         let supervisor = Supervisor::new(bus.clone(), config(), shutdown.clone(), no_safe_stop()).child(beating);
         let faults = supervisor.fault_injector();
         let run = tokio::spawn(supervisor.run());

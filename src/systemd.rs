@@ -54,12 +54,13 @@ impl Vitals {
         }
     }
 
-    /// The vitals of the robot the supervisor runs `children` for: the critical ones' heartbeats watched.
-    pub fn of(children: &[crate::supervisor::ChildSpec]) -> Vitals {
+    /// The vitals of the robot the supervisor runs `children` for: the critical ones' heartbeats
+    /// watched, each silent for at most `hung_after`.
+    pub fn of(children: &[crate::supervisor::ChildSpec], hung_after: Duration) -> Vitals {
         let hearts = children
             .iter()
             .filter(|child| child.is_critical())
-            .filter_map(|child| child.heartbeat.as_ref().map(|(heart, deadline)| (child.id, heart.clone(), *deadline)))
+            .filter_map(|child| child.heartbeat.as_ref().map(|heart| (child.id, heart.clone(), hung_after)))
             .collect();
         Vitals::new(children.iter().map(|child| child.id).collect(), hearts)
     }
@@ -158,10 +159,12 @@ pub fn watchdog_period() -> Option<Duration> {
 pub fn attend(
     bus: &Bus,
     children: &[crate::supervisor::ChildSpec],
+    hung_after: Duration,
     shutdown: CancellationToken,
 ) -> Option<tokio::task::JoinHandle<()>> {
     let notifier = Notifier::from_env()?;
-    Some(tokio::spawn(run(bus.clone(), notifier, watchdog_period(), Vitals::of(children), shutdown)))
+    let vitals = Vitals::of(children, hung_after);
+    Some(tokio::spawn(run(bus.clone(), notifier, watchdog_period(), vitals, shutdown)))
 }
 
 /// Tells systemd how the robot is until `shutdown`: READY once, WATCHDOG while healthy, STOPPING at

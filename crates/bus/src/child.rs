@@ -2,7 +2,7 @@
 //!
 //! Everything that depends on which children exist reads [`CHILDREN`]: the supervisor's escalation
 //! (critical or degraded), the reducer's clean-up when a child fails (the state it owns), the
-//! watchdog's readiness, the simulator's `crash` and `hang` names, and the soak's dice. Adding a
+//! heartbeats the supervisor and the watchdog watch, the watchdog's readiness, the simulator's `crash` and `hang` names, and the soak's dice. Adding a
 //! child is a [`Source`] variant, a row here (and a [`DegradedMode`] if it brings a new one), and
 //! its entry point in the binary's wiring, which a test holds to this order.
 
@@ -51,9 +51,18 @@ pub struct Child {
     /// Started only when its config section enables it (`[console] enabled`,
     /// `[interop.foxglove] enabled`); the others always start.
     pub optional: bool,
+    /// Its loop beats [`ActorContext::heartbeat`](crate::ActorContext::heartbeat) every turn: silent
+    /// past `[supervisor] hung_after_s`, it is aborted and restarted, and systemd's watchdog goes
+    /// unfed while a critical one is silent. The loops that can hang where the robot must not.
+    pub beats: bool,
 }
 
 impl Child {
+    /// The same row, for a child whose loop beats a heartbeat.
+    const fn beating(self) -> Child {
+        Child { beats: true, ..self }
+    }
+
     /// The registry's row for `source`, when it is a child.
     pub fn of(source: Source) -> Option<&'static Child> {
         CHILDREN.iter().find(|child| child.source == source)
@@ -79,11 +88,11 @@ impl Child {
 }
 
 const fn child(source: Source, beyond_intensity: BeyondIntensity, owns: &'static [Owned]) -> Child {
-    Child { source, beyond_intensity, owns, optional: false }
+    Child { source, beyond_intensity, owns, optional: false, beats: false }
 }
 
 const fn optional(source: Source, mode: DegradedMode) -> Child {
-    Child { source, beyond_intensity: BeyondIntensity::Degrade(mode), owns: &[], optional: true }
+    Child { source, beyond_intensity: BeyondIntensity::Degrade(mode), owns: &[], optional: true, beats: false }
 }
 
 /// Every child, in start order: the health monitor first, then the range finder (motion waits
@@ -91,7 +100,7 @@ const fn optional(source: Source, mode: DegradedMode) -> Child {
 /// own, and the two windows for people (console, live view) after the robot itself.
 pub const CHILDREN: [Child; 13] = [
     child(Source::Health, Degrade(DegradedMode::NoHealth), &[]),
-    child(Source::Range, StopTheRobot, &[Owned::Range]),
+    child(Source::Range, StopTheRobot, &[Owned::Range]).beating(),
     child(Source::Buzzer, Degrade(DegradedMode::NoBuzzer), &[Owned::Buzzing]),
     child(Source::Display, Degrade(DegradedMode::NoDisplay), &[]),
     child(Source::Vision, Degrade(DegradedMode::NoVision), &[Owned::InView]),
@@ -100,7 +109,7 @@ pub const CHILDREN: [Child; 13] = [
     child(Source::Llm, Degrade(DegradedMode::NoLlm), &[]),
     child(Source::Agent, Degrade(DegradedMode::NoAgent), &[Owned::Thinking]),
     child(Source::Tts, Degrade(DegradedMode::NoVoice), &[Owned::Speaking]),
-    child(Source::Motion, StopTheRobot, &[Owned::Moving]),
+    child(Source::Motion, StopTheRobot, &[Owned::Moving]).beating(),
     optional(Source::Console, DegradedMode::NoConsole),
     optional(Source::Foxglove, DegradedMode::NoLiveView),
 ];
@@ -128,6 +137,13 @@ mod tests {
             let critical = matches!(child.source, Source::Motion | Source::Range);
             assert_eq!(child.is_critical(), critical, "{}", child.source);
             assert_eq!(child.degraded().is_none(), critical, "{}", child.source);
+        }
+    }
+
+    #[test]
+    fn every_critical_child_beats_so_that_its_hang_is_caught() {
+        for child in CHILDREN.iter().filter(|child| child.is_critical()) {
+            assert!(child.beats, "{}", child.source);
         }
     }
 
