@@ -1,6 +1,6 @@
 //! Fault injection for the llama-server client, with a tiny loopback server that misbehaves on
 //! purpose: what the real server cannot do on demand (garbage, hangs, errors, being absent).
-//! Real time, short timeouts; the real server is tested in `llama_server.rs`.
+//! Real time, short timeouts; the real server is tested in `llm_server.rs`.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
