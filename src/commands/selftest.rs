@@ -150,7 +150,7 @@ async fn camera(settings: &Settings, devices: &Devices) -> Result<String, String
 
 async fn microphone(settings: &Settings, devices: &Devices) -> Result<String, String> {
     let microphone = devices.microphone.clone().ok_or("no microphone in this build")?;
-    let mut stream = microphone.open(&settings.audio.vad).map_err(|e| e.to_string())?;
+    let mut stream = microphone.open(&settings.audio.vad, None).map_err(|e| e.to_string())?;
     let frames_wanted = 2000 / settings.audio.vad.frame_ms as usize;
     let (mut squares, mut samples, mut peak, mut speech) = (0.0_f64, 0_usize, 0_i32, 0);
     for _ in 0..frames_wanted {

@@ -5,7 +5,7 @@
 //! process per phrase. The real-time factor is the resident time over the clip's length, printed
 //! with it. Full duplex: a person's speech onset over the robot's voice in the simulated room →
 //! `BargeIn` through the real `audio_io` child (nothing to compare with: a robot deaf while it
-//! speaks never cuts a phrase).
+//! speaks never cuts a phrase), and the echo canceller's cost per frame.
 #![allow(missing_docs, reason = "criterion_group! makes a public function without docs; a bench is no library")]
 
 use std::path::Path;
@@ -116,6 +116,34 @@ fn duplex(_: &mut Criterion) {
         cut_after.len(),
         config.duplex.barge_in_ms
     );
+}
+
+/// The echo canceller's cost: one 30 ms frame of the robot's echo (espeak-ng through the
+/// simulated room's delay and level) cleaned against what the speaker played.
+fn echo_canceller(c: &mut Criterion) {
+    use botronka_audio::canceller::EchoCanceller;
+    use botronka_audio::echo::EchoReference;
+
+    let dir = tempfile::tempdir().unwrap();
+    let reply = espeak(dir.path(), "The moon is about three hundred and eighty four thousand kilometres away from us.");
+    let room = botronka_hal::sim::RoomConfig::default();
+    let delay = (u64::from(room.voice_delay_ms) * 16) as usize;
+    let echo: Vec<f32> =
+        (0..reply.len()).map(|i| if i >= delay { room.voice_level * reply[i - delay] } else { 0.0 }).collect();
+    let frames: Vec<Vec<i16>> = botronka_audio::wav::f32_to_pcm(&echo).chunks_exact(480).map(<[i16]>::to_vec).collect();
+    let reference = EchoReference::default();
+    let mut canceller = EchoCanceller::new(reference.clone());
+    reference.playing(reply);
+    let started = tokio::time::Instant::now();
+    let mut next = 0;
+    c.bench_function("duplex/echo canceller, one 30 ms frame", |b| {
+        b.iter(|| {
+            let frame = &frames[next % frames.len()];
+            let at = started + Duration::from_millis(30) * (next % frames.len() + 1) as u32;
+            next += 1;
+            canceller.clean(frame, at)
+        })
+    });
 }
 
 /// The fixed espeak-ng set for word error rates: the robot's commands, questions and wake phrases.
@@ -299,5 +327,5 @@ fn tts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stt_configurations, stt, end_of_speech_to_transcript, tts, duplex);
+criterion_group!(benches, stt_configurations, stt, end_of_speech_to_transcript, tts, duplex, echo_canceller);
 criterion_main!(benches);

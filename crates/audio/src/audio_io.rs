@@ -171,7 +171,10 @@ async fn listen(
 ) -> Result<(), MicError> {
     let clips = clips.clone();
     let stream = match microphone {
-        Some(microphone) => Some(microphone.open(&config.vad).map_err(MicError::Open)?),
+        Some(microphone) => {
+            let echo = config.duplex.echo_canceller.then(|| played.clone());
+            Some(microphone.open(&config.vad, echo).map_err(MicError::Open)?)
+        }
         None => {
             tracing::info!(child = %Source::AudioIo, "no microphone: the robot greets but cannot hear");
             None

@@ -29,6 +29,9 @@ pub struct AudioConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DuplexConfig {
+    /// The robot's voice is cancelled out of what the mic hears (AEC3, against what the speaker
+    /// played) before anything judges it.
+    pub echo_canceller: bool,
     /// A frame at most this fraction of the speaker's peak is its echo (Geigel; 0.5 = 6 dB).
     pub echo_ratio: f32,
     /// How long the speaker's sound may take to reach the mic and die away, ms.

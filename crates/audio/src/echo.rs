@@ -9,8 +9,10 @@
 //! loses at least that much), and is no speech to the VAD, so echo alone never opens or prolongs
 //! a recording; a louder frame is someone else talking. While the motors run their hum adds to the
 //! echo (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice
-//! over its own hum is still its own. The sound itself is not cancelled: a
-//! recording that a person's words opened keeps the echo under them, whose words
+//! over its own hum is still its own. The gate judges the frames after the
+//! [`canceller`](crate::canceller) took the echo out of them, so what it still explains is the
+//! residue the canceller left (all of it while its filter converges on a new room); a recording
+//! that a person's words opened keeps whatever echo is left under them, whose words
 //! [`own_voice`](crate::own_voice) takes out of the transcript, and the barge-in cuts the phrase
 //! within `barge_in_ms` of their first unexplained speech.
 
@@ -48,6 +50,33 @@ impl EchoReference {
     pub fn stopped(&self) {
         if let Some(playing) = self.lock().as_mut() {
             playing.stopped.get_or_insert_with(Instant::now);
+        }
+    }
+
+    /// What the speaker played from `from` on, one sample per 16 kHz period, into `out`: silence
+    /// where it played nothing (before the phrase, after its end or its cut).
+    pub fn played_from(&self, from: Instant, out: &mut [f32]) {
+        out.fill(0.0);
+        let guard = self.lock();
+        let Some(playing) = guard.as_ref() else { return };
+        let samples_between = |earlier: Instant, later: Instant| {
+            (later.saturating_duration_since(earlier).as_secs_f64() * f64::from(crate::SAMPLE_RATE)).round() as usize
+        };
+        let end = playing.stopped.map_or(playing.samples.len(), |stopped| {
+            samples_between(playing.started, stopped).min(playing.samples.len())
+        });
+        // The phrase's first sample lands `lead` samples into `out`, or `out` starts `skip` into it.
+        let (lead, skip) = if from < playing.started {
+            (samples_between(from, playing.started), 0)
+        } else {
+            (0, samples_between(playing.started, from))
+        };
+        if lead >= out.len() || skip >= end {
+            return;
+        }
+        let played = &playing.samples[skip..end];
+        for (sample, played) in out[lead..].iter_mut().zip(played) {
+            *sample = *played;
         }
     }
 
@@ -144,6 +173,29 @@ mod tests {
         assert!(gate().explains(&reference, &frame(0.3), FRAME, Instant::now(), 0.0), "the tail still reaches the mic");
         tokio::time::advance(Duration::from_millis(100)).await;
         assert!(!gate().explains(&reference, &frame(0.3), FRAME, Instant::now(), 0.0), "past its reach");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn what_was_played_is_read_back_sample_by_sample_with_silence_around_it() {
+        let reference = EchoReference::default();
+        let mut out = [1.0_f32; 8];
+        reference.played_from(Instant::now(), &mut out);
+        assert_eq!(out, [0.0; 8], "nothing played yet");
+        let before = Instant::now();
+        tokio::time::advance(Duration::from_secs(1)).await;
+        reference.playing((1..=16).map(|i| i as f32 / 100.0).collect());
+        let started = Instant::now();
+        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
+        reference.played_from(started - sample * 3, &mut out);
+        assert_eq!(out, [0.0, 0.0, 0.0, 0.01, 0.02, 0.03, 0.04, 0.05], "the phrase starts within the span");
+        reference.played_from(started + sample * 12, &mut out);
+        assert_eq!(out, [0.13, 0.14, 0.15, 0.16, 0.0, 0.0, 0.0, 0.0], "and ends within it");
+        reference.played_from(before, &mut out);
+        assert_eq!(out, [0.0; 8], "a span before the phrase");
+        tokio::time::advance(sample * 4).await;
+        reference.stopped();
+        reference.played_from(started, &mut out);
+        assert_eq!(out, [0.01, 0.02, 0.03, 0.04, 0.0, 0.0, 0.0, 0.0], "nothing after the cut");
     }
 
     #[tokio::test(start_paused = true)]

@@ -42,6 +42,7 @@
 //! `tts_playing` when speech fails or `tts` does.
 
 pub mod audio_io;
+pub mod canceller;
 pub mod clip;
 mod config;
 pub mod echo;

@@ -2,7 +2,8 @@
 //!
 //! ```text
 //!  device thread (cpal callback, or the simulator's speech) ──raw 16 kHz i16──▶ framing thread
-//!      framing thread: cut into `vad.frame_ms` frames, webrtc-vad ──▶ bounded channel ──▶ audio_io
+//!      framing thread: cut into `vad.frame_ms` frames, the robot's voice cancelled (AEC3,
+//!      against what the speaker played), webrtc-vad ──▶ bounded channel ──▶ audio_io
 //! ```
 //!
 //! Capture runs all the time the child does; `audio_io` throws frames away while the mic may not
@@ -19,6 +20,8 @@ use botronka_hal::sim::RoomConfig;
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
+use crate::canceller::EchoCanceller;
+use crate::echo::EchoReference;
 use crate::vad::{Classifier, Frame};
 use crate::{AudioError, SAMPLE_RATE, VadConfig};
 
@@ -76,9 +79,10 @@ impl FrameStream {
 
 /// A microphone the `audio_io` child opens at every (re)start.
 pub trait Microphone: Send + Sync {
-    /// Opens the device and frames what it captures with `vad`'s frame length and aggressiveness;
-    /// dropping the stream closes the device.
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError>;
+    /// Opens the device and frames what it captures with `vad`'s frame length and aggressiveness,
+    /// cancelling what `echo` says the speaker played when given; dropping the stream closes the
+    /// device.
+    fn open(&self, vad: &VadConfig, echo: Option<EchoReference>) -> Result<FrameStream, AudioError>;
 }
 
 /// Raw 16 kHz mono audio for the framing thread.
@@ -96,9 +100,11 @@ pub enum Raw {
 }
 
 /// Starts a framing thread: raw audio in (`SyncSender`, never blocks a device callback when
-/// used with `try_send`), classified frames out.
+/// used with `try_send`), classified frames out, the speaker's sound taken out of them first
+/// when `echo` says what it played.
 pub fn spawn_framer(
     vad: &VadConfig,
+    echo: Option<EchoReference>,
 ) -> Result<(std::sync::mpsc::SyncSender<Raw>, mpsc::Receiver<Captured>), AudioError> {
     let (raw, raw_in) = std::sync::mpsc::sync_channel::<Raw>(256);
     let (frames, frames_out) = mpsc::channel(FRAME_QUEUE);
@@ -108,6 +114,7 @@ pub fn spawn_framer(
         .name("mic-frames".into())
         .spawn(move || {
             let mut classifier = Classifier::new(aggressiveness);
+            let mut canceller = echo.map(EchoCanceller::new);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
             let mut last_at: Option<Instant> = None;
             // Frames dropped because `audio_io` fell behind, said at 1, 2, 4, 8, … so a long stall
@@ -124,7 +131,14 @@ pub fn spawn_framer(
                             // Never before the frame before (a device may hand over audio in bursts).
                             let at = at.checked_sub(samples_last(later)).unwrap_or(at);
                             let at = *last_at.insert(last_at.map_or(at, |last| at.max(last)));
-                            let frame = classifier.classify(chunk.to_vec());
+                            let frame = match canceller.as_mut() {
+                                Some(canceller) => {
+                                    let cleaned = canceller.clean(chunk, at);
+                                    let speech = classifier.classify(cleaned.suppressed).speech;
+                                    Frame { samples: cleaned.linear, speech }
+                                }
+                                None => classifier.classify(chunk.to_vec()),
+                            };
                             match frames.try_send(Captured::Frame { frame, at }) {
                                 Ok(()) => {}
                                 Err(mpsc::error::TrySendError::Full(_)) => {
@@ -153,7 +167,7 @@ pub fn spawn_framer(
 }
 
 /// How long `samples` samples at 16 kHz last.
-fn samples_last(samples: usize) -> Duration {
+pub(crate) fn samples_last(samples: usize) -> Duration {
     Duration::from_secs_f64(samples as f64 / f64::from(SAMPLE_RATE))
 }
 
@@ -335,8 +349,8 @@ impl SimMicrophone {
 }
 
 impl Microphone for SimMicrophone {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError> {
-        let (raw, frames) = spawn_framer(vad)?;
+    fn open(&self, vad: &VadConfig, echo: Option<EchoReference>) -> Result<FrameStream, AudioError> {
+        let (raw, frames) = spawn_framer(vad, echo)?;
         let sound = Arc::clone(&self.sound);
         let period = Duration::from_millis(u64::from(vad.frame_ms));
         let frame_samples = (SAMPLE_RATE * vad.frame_ms / 1000) as usize;

@@ -19,6 +19,7 @@ use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
 use cpal::{FromSample, Sample, SampleFormat, SizedSample};
 use rubato::Resampler;
 
+use crate::echo::EchoReference;
 use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
 use crate::playback::Player;
 use crate::{AudioError, SAMPLE_RATE, VadConfig};
@@ -75,8 +76,8 @@ enum Captured {
 }
 
 impl Microphone for CpalMicrophone {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, AudioError> {
-        let (raw, frames) = spawn_framer(vad)?;
+    fn open(&self, vad: &VadConfig, echo: Option<EchoReference>) -> Result<FrameStream, AudioError> {
+        let (raw, frames) = spawn_framer(vad, echo)?;
         let (opened, open_result) = std::sync::mpsc::channel::<Result<(), AudioError>>();
         let name = self.device.clone();
         std::thread::Builder::new()

@@ -68,7 +68,7 @@ impl ScriptedMic {
 }
 
 impl Microphone for ScriptedMic {
-    fn open(&self, vad: &VadConfig) -> Result<FrameStream, botronka_audio::AudioError> {
+    fn open(&self, vad: &VadConfig, _echo: Option<EchoReference>) -> Result<FrameStream, botronka_audio::AudioError> {
         let (frames, stream) = mpsc::channel(64);
         let (script, lag) = (Arc::clone(&self.script), Arc::clone(&self.lag));
         let period = Duration::from_millis(u64::from(vad.frame_ms));

@@ -75,10 +75,12 @@ fn child() {
 }
 
 async fn capture() {
-    let missing =
-        CpalMicrophone { device: Some("no-such-card".into()) }.open(&vad()).expect_err("no such device").to_string();
+    let missing = CpalMicrophone { device: Some("no-such-card".into()) }
+        .open(&vad(), None)
+        .expect_err("no such device")
+        .to_string();
     assert!(missing.starts_with("microphone \"no-such-card\": there is no microphone of that name"), "{missing}");
-    let mut stream = CpalMicrophone { device: None }.open(&vad()).expect("the default microphone opens");
+    let mut stream = CpalMicrophone { device: None }.open(&vad(), None).expect("the default microphone opens");
     let mut frames = Vec::new();
     while frames.len() < 40 {
         match tokio::time::timeout(Duration::from_secs(5), stream.recv()).await.expect("frames arrive") {

@@ -1,0 +1,277 @@
+//! Echo cancellation: the robot's own voice taken out of what the microphone hears, against what
+//! its speaker played (WebRTC's AEC3, in Rust by the `sonora-aec3` crate).
+//!
+//! ```text
+//!  mic frame (vad.frame_ms) ─▶ 10 ms blocks ─▶ AEC3 ─┬─ linear filter's output ─▶ the frame's samples (gate, whisper)
+//!  EchoReference (what TTS plays), same spans ──────┘ └─ suppressed output ─────▶ webrtc-vad's verdict
+//! ```
+//!
+//! The framing thread runs every captured frame through an [`EchoCanceller`] before the VAD judges
+//! it (`[audio.duplex] echo_canceller`). For each 10 ms block the speaker's samples over the same
+//! span ([`EchoReference::played_from`]) go in as the render stream and the mic's as the capture
+//! stream. The reference is stamped when playback starts; the sound card's latency and the room's
+//! delay come on top, and AEC3 finds that delay itself and adapts its filter to the room.
+//!
+//! AEC3 gives two signals. Its linear filter's output keeps a person talking over the robot whole
+//! (the filter only subtracts its model of the echo); its suppressor takes out what the filter
+//! leaves, but eats into the person's words while both talk. So the frame keeps the linear output
+//! (what the echo gate judges and whisper hears), and the VAD judges the suppressed one, in which
+//! the robot's voice alone is silence.
+//!
+//! The echo gate ([`crate::echo`]) still judges the cleaned frames: what little echo is left is
+//! still explained. The canceller is deterministic: the same audio gives the same frames, in the
+//! simulator under paused time as on the robot.
+//!
+//! Failure: a panic inside AEC3 is caught, the block passes uncancelled (the echo gate and the
+//! own-voice filter still stand), and a fresh canceller takes over from the next block.
+
+use std::panic::AssertUnwindSafe;
+
+use sonora_aec3::block::Block;
+use sonora_aec3::block_framer::BlockFramer;
+use sonora_aec3::block_processor::BlockProcessor;
+use sonora_aec3::config::EchoCanceller3Config;
+use sonora_aec3::frame_blocker::FrameBlocker;
+use tokio::time::Instant;
+
+use crate::SAMPLE_RATE;
+use crate::echo::EchoReference;
+use crate::mic::samples_last;
+
+/// The canceller works on 10 ms blocks: 160 samples at 16 kHz.
+pub const BLOCK: usize = SAMPLE_RATE as usize / 100;
+
+/// AEC3's sub-frame, half a block; it processes 64-sample blocks cut from them.
+const SUB_FRAME: usize = BLOCK / 2;
+
+/// What the canceller made of one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cleaned {
+    /// The linear filter's output: the echo subtracted, a person over it whole.
+    pub linear: Vec<i16>,
+    /// The suppressed output: what the filter left of the echo taken out too.
+    pub suppressed: Vec<i16>,
+}
+
+/// Takes the speaker's sound out of captured frames.
+pub struct EchoCanceller {
+    aec: Aec3,
+    reference: EchoReference,
+    render: [f32; BLOCK],
+}
+
+impl std::fmt::Debug for EchoCanceller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EchoCanceller").field("reference", &self.reference).finish_non_exhaustive()
+    }
+}
+
+impl EchoCanceller {
+    /// A canceller that takes out what `reference` says the speaker played.
+    pub fn new(reference: EchoReference) -> EchoCanceller {
+        EchoCanceller { aec: Aec3::new(), reference, render: [0.0; BLOCK] }
+    }
+
+    /// Cleans `frame` (16 kHz), whose last sample was captured at `at`. A trailing part shorter
+    /// than a block passes as it is (frames are 10, 20 or 30 ms, whole blocks).
+    pub fn clean(&mut self, frame: &[i16], at: Instant) -> Cleaned {
+        let mut cleaned = Cleaned { linear: frame.to_vec(), suppressed: frame.to_vec() };
+        let blocks = frame.len() / BLOCK;
+        for (index, block) in frame.chunks_exact(BLOCK).enumerate() {
+            // The block's first sample was captured this many samples before the frame's last.
+            let before_last = (blocks - index) * BLOCK - 1;
+            let first = at.checked_sub(samples_last(before_last)).unwrap_or(at);
+            let span = index * BLOCK..(index + 1) * BLOCK;
+            self.clean_block(block, first, &mut cleaned.linear[span.clone()], &mut cleaned.suppressed[span]);
+        }
+        cleaned
+    }
+
+    fn clean_block(&mut self, block: &[i16], first: Instant, linear: &mut [i16], suppressed: &mut [i16]) {
+        self.reference.played_from(first, &mut self.render);
+        // AEC3 works on samples in the 16-bit range (its levels are set for it).
+        for sample in &mut self.render {
+            *sample *= 32768.0;
+        }
+        let mut capture = [0.0_f32; BLOCK];
+        for (capture, sample) in capture.iter_mut().zip(block) {
+            *capture = f32::from(*sample);
+        }
+        let (aec, render) = (&mut self.aec, &self.render);
+        let mut outputs = ([0.0_f32; BLOCK], [0.0_f32; BLOCK]);
+        let processed = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            aec.process(render, &capture, &mut outputs.0, &mut outputs.1);
+        }));
+        match processed {
+            Ok(()) => {
+                let pcm = |sample: &f32| sample.clamp(-32768.0, 32767.0) as i16;
+                for (out, sample) in linear.iter_mut().zip(&outputs.0) {
+                    *out = pcm(sample);
+                }
+                for (out, sample) in suppressed.iter_mut().zip(&outputs.1) {
+                    *out = pcm(sample);
+                }
+            }
+            Err(_) => {
+                tracing::error!("the echo canceller panicked; the block passes uncancelled and a fresh one takes over");
+                self.aec = Aec3::new();
+            }
+        }
+    }
+}
+
+/// AEC3's block processor at 16 kHz mono, between the blockers and framers that turn 80-sample
+/// sub-frames into its 64-sample blocks and back (4 ms of delay, as in WebRTC).
+struct Aec3 {
+    processor: BlockProcessor,
+    render_blocker: FrameBlocker,
+    capture_blocker: FrameBlocker,
+    output_framer: BlockFramer,
+    linear_framer: BlockFramer,
+    render_block: Block,
+    capture_block: Block,
+    linear_block: Block,
+    output_view: Vec<Vec<Vec<f32>>>,
+    linear_view: Vec<Vec<Vec<f32>>>,
+}
+
+impl Aec3 {
+    fn new() -> Aec3 {
+        let mut config = EchoCanceller3Config::default();
+        config.filter.export_linear_aec_output = true;
+        config.validate();
+        let view = || vec![vec![vec![0.0_f32; SUB_FRAME]]];
+        Aec3 {
+            processor: BlockProcessor::new(&config, SAMPLE_RATE as usize, 1, 1),
+            render_blocker: FrameBlocker::new(1, 1),
+            capture_blocker: FrameBlocker::new(1, 1),
+            output_framer: BlockFramer::new(1, 1),
+            linear_framer: BlockFramer::new(1, 1),
+            render_block: Block::new(1, 1),
+            capture_block: Block::new(1, 1),
+            linear_block: Block::new(1, 1),
+            output_view: view(),
+            linear_view: view(),
+        }
+    }
+
+    /// One 10 ms block: the speaker's `render` and the mic's `capture` in; the linear filter's
+    /// and the suppressor's outputs out.
+    fn process(
+        &mut self,
+        render: &[f32; BLOCK],
+        capture: &[f32; BLOCK],
+        linear: &mut [f32; BLOCK],
+        suppressed: &mut [f32; BLOCK],
+    ) {
+        for half in render.chunks_exact(SUB_FRAME) {
+            self.render_blocker.insert_sub_frame_and_extract_block(&[vec![half]], &mut self.render_block);
+            self.processor.buffer_render(&self.render_block);
+        }
+        if self.render_blocker.is_block_available() {
+            self.render_blocker.extract_block(&mut self.render_block);
+            self.processor.buffer_render(&self.render_block);
+        }
+        for (index, half) in capture.chunks_exact(SUB_FRAME).enumerate() {
+            self.capture_blocker.insert_sub_frame_and_extract_block(&[vec![half]], &mut self.capture_block);
+            self.processor.process_capture(false, false, Some(&mut self.linear_block), &mut self.capture_block);
+            self.output_framer.insert_block_and_extract_sub_frame(&self.capture_block, &mut self.output_view);
+            self.linear_framer.insert_block_and_extract_sub_frame(&self.linear_block, &mut self.linear_view);
+            let span = index * SUB_FRAME..(index + 1) * SUB_FRAME;
+            suppressed[span.clone()].copy_from_slice(&self.output_view[0][0]);
+            linear[span].copy_from_slice(&self.linear_view[0][0]);
+        }
+        if self.capture_blocker.is_block_available() {
+            self.capture_blocker.extract_block(&mut self.capture_block);
+            self.processor.process_capture(false, false, Some(&mut self.linear_block), &mut self.capture_block);
+            self.output_framer.insert_block(&self.capture_block);
+            self.linear_framer.insert_block(&self.linear_block);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    /// A voice-like test signal: two tones with a slow syllable envelope, and a deterministic hiss.
+    fn voice(seconds: f32, pitch: f32, seed: u32) -> Vec<f32> {
+        let mut noise = seed;
+        (0..(seconds * SAMPLE_RATE as f32) as usize)
+            .map(|i| {
+                let t = i as f32 / SAMPLE_RATE as f32;
+                noise ^= noise << 13;
+                noise ^= noise >> 17;
+                noise ^= noise << 5;
+                let hiss = noise as f32 / u32::MAX as f32 - 0.5;
+                let envelope = 0.5 + 0.5 * (std::f32::consts::TAU * 3.0 * t).sin();
+                let tones =
+                    (std::f32::consts::TAU * pitch * t).sin() + 0.5 * (std::f32::consts::TAU * 2.7 * pitch * t).sin();
+                0.25 * envelope * (tones + 0.3 * hiss)
+            })
+            .collect()
+    }
+
+    fn energy(samples: &[i16]) -> f64 {
+        samples.iter().map(|&s| f64::from(s) * f64::from(s)).sum::<f64>() / samples.len().max(1) as f64
+    }
+
+    /// The room: the speaker's sound 40 ms later at half its level, plus what `near` says.
+    fn capture(played: &[f32], near: &[f32], delay: usize) -> Vec<i16> {
+        (0..played.len())
+            .map(|i| {
+                let echo = if i >= delay { 0.5 * played[i - delay] } else { 0.0 };
+                let near = near.get(i).copied().unwrap_or(0.0);
+                ((echo + near).clamp(-1.0, 1.0) * 32767.0) as i16
+            })
+            .collect()
+    }
+
+    /// Runs `mic` through a canceller 30 ms frame by 30 ms frame, as the framing thread does,
+    /// with `played` starting on the speaker when the first frame is captured.
+    async fn cancelled(played: &[f32], mic: &[i16]) -> Cleaned {
+        let reference = EchoReference::default();
+        let mut canceller = EchoCanceller::new(reference.clone());
+        reference.playing(played.to_vec());
+        let mut out = Cleaned { linear: Vec::with_capacity(mic.len()), suppressed: Vec::with_capacity(mic.len()) };
+        for frame in mic.chunks_exact(3 * BLOCK) {
+            tokio::time::advance(Duration::from_millis(30)).await;
+            let cleaned = canceller.clean(frame, Instant::now() - samples_last(1));
+            out.linear.extend(cleaned.linear);
+            out.suppressed.extend(cleaned.suppressed);
+        }
+        out
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_robots_own_voice_is_taken_out_and_a_person_over_it_is_kept() {
+        let played = voice(8.0, 180.0, 7);
+        let echo_only = capture(&played, &[], 640);
+        let cleaned = cancelled(&played, &echo_only).await;
+        // After two seconds to converge, the echo is down by more than 20 dB where the VAD listens.
+        let (before, after) = (energy(&echo_only[32_000..]), energy(&cleaned.suppressed[32_000..]));
+        let erle_db = 10.0 * (before / after.max(1.0)).log10();
+        assert!(erle_db > 20.0, "echo down by {erle_db:.1} dB");
+
+        // A person starts talking over the robot at 4 s: what they say stays.
+        let person: Vec<f32> = [vec![0.0; 64_000], voice(4.0, 120.0, 99)].concat();
+        let both = capture(&played, &person, 640);
+        let cleaned = cancelled(&played, &both).await;
+        let person_alone: Vec<i16> = person.iter().map(|s| (s * 32767.0) as i16).collect();
+        let (kept, said) = (energy(&cleaned.linear[72_000..]), energy(&person_alone[72_000..]));
+        let kept_db = 10.0 * (kept / said).log10();
+        assert!(kept_db > -3.0, "the person kept at {kept_db:.1} dB of their level where whisper listens");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn with_nothing_played_a_person_passes_unchanged_in_level() {
+        let person = voice(3.0, 140.0, 3);
+        let mic = capture(&vec![0.0; person.len()], &person, 0);
+        let cleaned = cancelled(&[], &mic).await;
+        for (output, samples) in [("linear", &cleaned.linear), ("suppressed", &cleaned.suppressed)] {
+            let kept_db = 10.0 * (energy(&samples[8_000..]) / energy(&mic[8_000..])).log10();
+            assert!(kept_db.abs() < 1.0, "{output}: level changed by {kept_db:.1} dB");
+        }
+    }
+}
