@@ -15,17 +15,22 @@
 //! AEC3 gives two signals. Its linear filter's output keeps a person talking over the robot whole
 //! (the filter only subtracts its model of the echo); its suppressor takes out what the filter
 //! leaves, but eats into the person's words while both talk. So the frame keeps the linear output
-//! (what the echo gate judges and whisper hears), and the VAD judges the suppressed one, in which
-//! the robot's voice alone is silence.
+//! (what whisper hears), and the VAD judges the suppressed one, in which the robot's voice alone
+//! is silence.
+//! The speaker's stream is read continuously, 10 ms a block, and only re-read from a capture
+//! stamp after a gap ([`RESYNC`]): a sound card's jittery stamps must not look like a new room.
 //!
-//! The echo gate ([`crate::echo`]) still judges the cleaned frames: what little echo is left is
-//! still explained. The canceller is deterministic: the same audio gives the same frames, in the
-//! simulator under paused time as on the robot.
+//! The echo gate ([`crate::echo`]) still judges the cleaned frames against what was played (so a
+//! person must still be louder than `echo_ratio` of the robot's voice to barge in): what little
+//! echo is left is explained. On one machine the canceller is deterministic: the same audio gives
+//! the same frames, in the simulator under paused time as on the robot (its SIMD code is chosen
+//! per CPU, so another CPU may differ in the last bits).
 //!
 //! Failure: a panic inside AEC3 is caught, the block passes uncancelled (the echo gate and the
 //! own-voice filter still stand), and a fresh canceller takes over from the next block.
 
 use std::panic::AssertUnwindSafe;
+use std::time::Duration;
 
 use sonora_aec3::block::Block;
 use sonora_aec3::block_framer::BlockFramer;
@@ -44,6 +49,16 @@ pub const BLOCK: usize = SAMPLE_RATE as usize / 100;
 /// AEC3's sub-frame, half a block; it processes 64-sample blocks cut from them.
 const SUB_FRAME: usize = BLOCK / 2;
 
+/// How long a block lasts.
+const BLOCK_TIME: Duration = Duration::from_millis(10);
+
+/// The speaker's stream is read on, 10 ms a block, from where the last block ended; a capture
+/// stamp this far from there is a gap (an overrun, a lost buffer), and the stream is read from the
+/// stamp again. Closer stamps are the sound card's jitter (a callback late by what the resampler
+/// holds): following them would skip or repeat the speaker's samples, which AEC3 takes for a new
+/// echo path and starts over.
+const RESYNC: Duration = Duration::from_millis(60);
+
 /// What the canceller made of one frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cleaned {
@@ -58,6 +73,10 @@ pub struct EchoCanceller {
     aec: Aec3,
     reference: EchoReference,
     render: [f32; BLOCK],
+    /// Where the speaker's stream is read for the next block (see [`RESYNC`]).
+    render_at: Option<Instant>,
+    /// Blocks passed uncancelled because AEC3 panicked (logged at 1, 2, 4, …).
+    panics: u64,
 }
 
 impl std::fmt::Debug for EchoCanceller {
@@ -69,7 +88,7 @@ impl std::fmt::Debug for EchoCanceller {
 impl EchoCanceller {
     /// A canceller that takes out what `reference` says the speaker played.
     pub fn new(reference: EchoReference) -> EchoCanceller {
-        EchoCanceller { aec: Aec3::new(), reference, render: [0.0; BLOCK] }
+        EchoCanceller { aec: Aec3::new(), reference, render: [0.0; BLOCK], render_at: None, panics: 0 }
     }
 
     /// Cleans `frame` (16 kHz), whose last sample was captured at `at`. A trailing part shorter
@@ -80,7 +99,9 @@ impl EchoCanceller {
         for (index, block) in frame.chunks_exact(BLOCK).enumerate() {
             // The block's first sample was captured this many samples before the frame's last.
             let before_last = (blocks - index) * BLOCK - 1;
-            let first = at.checked_sub(samples_last(before_last)).unwrap_or(at);
+            let stamped = at.checked_sub(samples_last(before_last)).unwrap_or(at);
+            let first = read_from(self.render_at, stamped);
+            self.render_at = Some(first + BLOCK_TIME);
             let span = index * BLOCK..(index + 1) * BLOCK;
             self.clean_block(block, first, &mut cleaned.linear[span.clone()], &mut cleaned.suppressed[span]);
         }
@@ -113,10 +134,25 @@ impl EchoCanceller {
                 }
             }
             Err(_) => {
-                tracing::error!("the echo canceller panicked; the block passes uncancelled and a fresh one takes over");
+                self.panics += 1;
+                if self.panics.is_power_of_two() {
+                    tracing::error!(
+                        panics = self.panics,
+                        "the echo canceller panicked; the block passes uncancelled and a fresh one takes over"
+                    );
+                }
                 self.aec = Aec3::new();
             }
         }
+    }
+}
+
+/// Where the speaker's stream is read for a block stamped `stamped`: where the last block ended
+/// (`due`), unless the stamp is a gap away from it.
+fn read_from(due: Option<Instant>, stamped: Instant) -> Instant {
+    match due {
+        Some(due) if due.max(stamped) - due.min(stamped) < RESYNC => due,
+        _ => stamped,
     }
 }
 
@@ -193,7 +229,6 @@ impl Aec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
 
     /// A voice-like test signal: two tones with a slow syllable envelope, and a deterministic hiss.
     fn voice(seconds: f32, pitch: f32, seed: u32) -> Vec<f32> {
@@ -262,6 +297,16 @@ mod tests {
         let (kept, said) = (energy(&cleaned.linear[72_000..]), energy(&person_alone[72_000..]));
         let kept_db = 10.0 * (kept / said).log10();
         assert!(kept_db > -3.0, "the person kept at {kept_db:.1} dB of their level where whisper listens");
+    }
+
+    #[test]
+    fn the_speaker_is_read_on_through_the_sound_cards_jitter_and_from_the_stamp_after_a_gap() {
+        let start = Instant::now();
+        let ms = Duration::from_millis;
+        assert_eq!(read_from(None, start), start, "the first block reads from its stamp");
+        assert_eq!(read_from(Some(start + ms(10)), start + ms(31)), start + ms(10), "21 ms late: jitter");
+        assert_eq!(read_from(Some(start + ms(40)), start + ms(10)), start + ms(40), "a burst stamped early");
+        assert_eq!(read_from(Some(start + ms(10)), start + ms(200)), start + ms(200), "a gap: read from the stamp");
     }
 
     #[tokio::test(start_paused = true)]

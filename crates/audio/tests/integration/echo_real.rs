@@ -45,18 +45,20 @@ fn through_the_room(played: &[f32], len: usize) -> Vec<f32> {
 }
 
 /// `mic` through a canceller 30 ms frame by 30 ms frame, as the framing thread runs it, with
-/// `played` starting on the speaker as the first frame's capture begins: the linear output and
-/// the suppressed one.
-async fn cancelled(played: &[f32], mic: &[f32]) -> (Vec<f32>, Vec<f32>) {
+/// `played` starting on the speaker as the first frame's capture begins, each frame stamped up to
+/// `jitter_ms` late (as a sound card's callbacks are): the linear output and the suppressed one.
+async fn cancelled(played: &[f32], mic: &[f32], jitter_ms: u64) -> (Vec<f32>, Vec<f32>) {
     let reference = EchoReference::default();
     let mut canceller = EchoCanceller::new(reference.clone());
     reference.playing(played.to_vec());
     let last_sample = Duration::from_micros(62) + Duration::from_nanos(500);
     let started = std::time::Instant::now();
     let (mut linear, mut suppressed) = (Vec::with_capacity(mic.len()), Vec::with_capacity(mic.len()));
-    for frame in f32_to_pcm(mic).chunks_exact(480) {
+    for (index, frame) in f32_to_pcm(mic).chunks_exact(480).enumerate() {
         tokio::time::advance(Duration::from_millis(30)).await;
-        let cleaned = canceller.clean(frame, Instant::now() - last_sample);
+        // A fixed pattern of lateness, 0 to `jitter_ms`.
+        let late = Duration::from_millis((index as u64 * 7) % (jitter_ms + 1));
+        let cleaned = canceller.clean(frame, Instant::now() - last_sample + late);
         linear.extend(cleaned.linear);
         suppressed.extend(cleaned.suppressed);
     }
@@ -84,8 +86,8 @@ async fn the_robots_voice_is_cancelled_and_a_person_talking_over_it_is_heard_wor
     let len = robot.len() + RATE;
     let echo = through_the_room(&robot, len);
 
-    // The echo alone: after a second to converge, down by more than 20 dB, and no speech for the VAD.
-    let (linear, suppressed) = cancelled(&robot, &echo).await;
+    // The echo alone: after a second to converge, far down, and no speech for the VAD.
+    let (linear, suppressed) = cancelled(&robot, &echo, 0).await;
     let converged = RATE;
     let down_db = |out: &[f32]| 10.0 * (energy(&echo[converged..]) / energy(&out[converged..]).max(1e-12)).log10();
     let (linear_db, suppressed_db) = (down_db(&linear), down_db(&suppressed));
@@ -94,6 +96,11 @@ async fn the_robots_voice_is_cancelled_and_a_person_talking_over_it_is_heard_wor
     assert!(suppressed_db > 30.0, "the robot's echo is down by only {suppressed_db:.1} dB after suppression");
     let vad = default_audio().vad;
     let heard = segments(&f32_to_pcm(&suppressed[converged..]), &vad);
+    // The same through a sound card whose stamps are up to 12 ms late: the speaker is read on.
+    let (jittered, _) = cancelled(&robot, &echo, 12).await;
+    let jittered_db = down_db(&jittered);
+    eprintln!("echo canceller: echo down by {jittered_db:.1} dB (linear, stamps up to 12 ms late)");
+    assert!(jittered_db > 12.0, "with jittery stamps the echo is down by only {jittered_db:.1} dB");
     assert!(
         heard.is_empty(),
         "the robot's own voice opened recordings: {:?}",
@@ -106,12 +113,13 @@ async fn the_robots_voice_is_cancelled_and_a_person_talking_over_it_is_heard_wor
     for (at, sample) in mic.iter_mut().skip(from).zip(&person) {
         *at += sample;
     }
-    let (cleaned, _) = cancelled(&robot, &mic).await;
+    let (cleaned, _) = cancelled(&robot, &mic, 0).await;
     let whisper = whisper();
-    let span = from - RATE / 4..(from + person.len() + RATE / 2).min(len);
+    let span = from - RATE / 4..(from + person.len() + RATE / 2).min(cleaned.len());
     let raw_text = transcribe(&whisper, &mic[span.clone()]);
     let text = transcribe(&whisper, &cleaned[span]);
     let alone = transcribe(&whisper, &[vec![0.0; RATE / 4], person.clone(), vec![0.0; RATE / 2]].concat());
     eprintln!("echo canceller: heard {text:?} (without it: {raw_text:?}; the person alone: {alone:?})");
+    assert_eq!(normalised(&alone), command, "whisper hears the person alone (else the test proves nothing)");
     assert_eq!(normalised(&text), command, "the person's words under the robot's voice");
 }
