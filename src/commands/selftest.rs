@@ -173,10 +173,13 @@ async fn speaker(devices: &Devices) -> Result<String, String> {
     let voice = devices.voice.clone().ok_or("no voice in this build")?;
     let text = "Self test.";
     let prepared = voice.prepare(text).await.map_err(|e| e.to_string())?;
-    tokio::time::timeout(prepared.duration + botronka_audio::PLAYBACK_MARGIN, voice.play(&prepared, text))
-        .await
-        .map_err(|_| "playback hung".to_owned())?
-        .map_err(|e| e.to_string())?;
+    tokio::time::timeout(
+        prepared.duration + botronka_audio::PLAYBACK_MARGIN,
+        voice.play(&prepared, text, botronka_audio::echo::SoundStarts::unknown()),
+    )
+    .await
+    .map_err(|_| "playback hung".to_owned())?
+    .map_err(|e| e.to_string())?;
     Ok(format!("\"{text}\" spoken ({:.1} s)", prepared.duration.as_secs_f64()))
 }
 

@@ -269,13 +269,20 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
     original.vad.look_ms = 0;
     original.listen.cooldown_s = Seconds::new(0.2);
     let models = models();
-    let resident: Arc<dyn Transcriber> =
-        Arc::new(ResidentWhisper::load(&models.join(&ours.stt.model), one_thread(&ours)).expect("loads"));
+    let resident = |threads: u32| -> Arc<dyn Transcriber> {
+        let settings = SttSettings { threads, ..one_thread(&ours) };
+        Arc::new(ResidentWhisper::load(&models.join(&ours.stt.model), settings).expect("loads"))
+    };
     let per_utterance: Arc<dyn Transcriber> = Arc::new(WhisperPerUtterance::new(
         models.join("ggml-tiny.en.bin"),
         SttSettings { beam_size: 5, ..one_thread(&ours) },
     ));
-    for (way, config, transcriber) in [("ours", ours, resident), ("the original's way", original, per_utterance)] {
+    let ways = [
+        ("ours", ours.clone(), resident(1)),
+        ("ours with whisper on 2 threads", ours.clone(), resident(2)),
+        ("the original's way", original, per_utterance),
+    ];
+    for (way, config, transcriber) in ways {
         let runtime = tokio::runtime::Runtime::new().unwrap();
         let bus = test_bus();
         let microphone = SimMicrophone::default();

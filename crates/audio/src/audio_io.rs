@@ -195,7 +195,7 @@ async fn listen(
         },
         turn_end,
         looks: LookLimits::from_config(&config.vad),
-        floor: NoiseFloor::new(config.vad.noise_margin_db),
+        floor: NoiseFloor::from_config(&config.vad),
         was_moving: false,
         hum_due: None,
         since_speech: u32::MAX,
@@ -385,7 +385,7 @@ impl Ear {
                             let hum = if state.moving { self.floor.peak() } else { 0.0 };
                             let echo = self.echo.gate.explains(
                                 &self.echo.played,
-                                &frame.samples,
+                                &frame,
                                 self.echo.frame,
                                 at,
                                 hum,

@@ -20,9 +20,11 @@
 //! The speaker's stream is read continuously, 10 ms a block, and only re-read from a capture
 //! stamp after a gap ([`RESYNC`]): a sound card's jittery stamps must not look like a new room.
 //!
-//! The echo gate ([`crate::echo`]) still judges the cleaned frames against what was played (so a
-//! person must still be louder than `echo_ratio` of the robot's voice to barge in): what little
-//! echo is left is explained. On one machine the canceller is deterministic: the same audio gives
+//! The echo gate ([`crate::echo`]) still judges the cleaned frames against what was played: what
+//! little echo is left is explained. Each frame says how much echo AEC3 estimates its linear
+//! filter takes out ([`Cleaned::echo_removed_db`], its echo return loss enhancement: 0 dB until
+//! the filter has converged, about 20 dB on espeak-ng's voice through a small room), and the gate
+//! expects that much less echo, so a person quieter than the robot's echo can barge in. On one machine the canceller is deterministic: the same audio gives
 //! the same frames, in the simulator under paused time as on the robot (its SIMD code is chosen
 //! per CPU, so another CPU may differ in the last bits).
 //!
@@ -66,6 +68,10 @@ pub struct Cleaned {
     pub linear: Vec<i16>,
     /// The suppressed output: what the filter left of the echo taken out too.
     pub suppressed: Vec<i16>,
+    /// How much of the echo AEC3 says its linear filter takes out (its echo return loss
+    /// enhancement, smoothed over the blocks in which the speaker played), dB; 0 until the filter
+    /// has converged, and for a frame that passed uncancelled.
+    pub echo_removed_db: f32,
 }
 
 /// Takes the speaker's sound out of captured frames.
@@ -94,8 +100,9 @@ impl EchoCanceller {
     /// Cleans `frame` (16 kHz), whose last sample was captured at `at`. A trailing part shorter
     /// than a block passes as it is (frames are 10, 20 or 30 ms, whole blocks).
     pub fn clean(&mut self, frame: &[i16], at: Instant) -> Cleaned {
-        let mut cleaned = Cleaned { linear: frame.to_vec(), suppressed: frame.to_vec() };
+        let mut cleaned = Cleaned { linear: frame.to_vec(), suppressed: frame.to_vec(), echo_removed_db: 0.0 };
         let blocks = frame.len() / BLOCK;
+        let mut every_block_cancelled = true;
         for (index, block) in frame.chunks_exact(BLOCK).enumerate() {
             // The block's first sample was captured this many samples before the frame's last.
             let before_last = (blocks - index) * BLOCK - 1;
@@ -103,12 +110,17 @@ impl EchoCanceller {
             let first = read_from(self.render_at, stamped);
             self.render_at = Some(first + BLOCK_TIME);
             let span = index * BLOCK..(index + 1) * BLOCK;
-            self.clean_block(block, first, &mut cleaned.linear[span.clone()], &mut cleaned.suppressed[span]);
+            every_block_cancelled &=
+                self.clean_block(block, first, &mut cleaned.linear[span.clone()], &mut cleaned.suppressed[span]);
+        }
+        if every_block_cancelled {
+            cleaned.echo_removed_db = self.aec.echo_removed_db();
         }
         cleaned
     }
 
-    fn clean_block(&mut self, block: &[i16], first: Instant, linear: &mut [i16], suppressed: &mut [i16]) {
+    /// One block; `false` when AEC3 panicked on it (a fresh canceller takes over).
+    fn clean_block(&mut self, block: &[i16], first: Instant, linear: &mut [i16], suppressed: &mut [i16]) -> bool {
         self.reference.played_from(first, &mut self.render);
         // AEC3 works on samples in the 16-bit range (its levels are set for it).
         for sample in &mut self.render {
@@ -132,6 +144,7 @@ impl EchoCanceller {
                 for (out, sample) in suppressed.iter_mut().zip(&outputs.1) {
                     *out = pcm(sample);
                 }
+                true
             }
             Err(_) => {
                 self.panics += 1;
@@ -142,6 +155,7 @@ impl EchoCanceller {
                     );
                 }
                 self.aec = Aec3::new();
+                false
             }
         }
     }
@@ -189,6 +203,11 @@ impl Aec3 {
             output_view: view(),
             linear_view: view(),
         }
+    }
+
+    /// AEC3's estimate of the echo its linear filter takes out, dB (0 or more).
+    fn echo_removed_db(&self) -> f32 {
+        (self.processor.get_metrics().echo_return_loss_enhancement as f32).max(0.0)
     }
 
     /// One 10 ms block: the speaker's `render` and the mic's `capture` in; the linear filter's
@@ -269,7 +288,11 @@ mod tests {
         let reference = EchoReference::default();
         let mut canceller = EchoCanceller::new(reference.clone());
         reference.playing(played.to_vec());
-        let mut out = Cleaned { linear: Vec::with_capacity(mic.len()), suppressed: Vec::with_capacity(mic.len()) };
+        let mut out = Cleaned {
+            linear: Vec::with_capacity(mic.len()),
+            suppressed: Vec::with_capacity(mic.len()),
+            echo_removed_db: 0.0,
+        };
         for frame in mic.chunks_exact(3 * BLOCK) {
             tokio::time::advance(Duration::from_millis(30)).await;
             let cleaned = canceller.clean(frame, Instant::now() - samples_last(1));

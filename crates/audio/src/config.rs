@@ -36,6 +36,9 @@ pub struct DuplexConfig {
     pub echo_ratio: f32,
     /// How long the speaker's sound may take to reach the mic and die away, ms.
     pub echo_reach_ms: u32,
+    /// The echo gate believes the canceller's estimate of the echo it took out of a frame up to
+    /// this much, dB, and expects that much less echo in it (0: the gate ignores the canceller).
+    pub canceller_trust_db: f32,
     /// A phrase may reach a recording this long after it stopped playing (room delay, reverberation).
     pub own_voice_tail_s: Seconds,
     /// Someone talking over the robot cuts its playback.
@@ -45,11 +48,13 @@ pub struct DuplexConfig {
 }
 
 impl DuplexConfig {
-    /// The echo gate these settings describe: `echo_ratio`, reaching back `echo_reach_ms`.
+    /// The echo gate these settings describe: `echo_ratio`, reaching back `echo_reach_ms`,
+    /// lowered by up to `canceller_trust_db` for the frames the canceller cleaned.
     pub fn echo_gate(&self) -> crate::echo::EchoGate {
         crate::echo::EchoGate {
             ratio: self.echo_ratio,
             reach: std::time::Duration::from_millis(u64::from(self.echo_reach_ms)),
+            canceller_trust_db: self.canceller_trust_db,
         }
     }
 }
@@ -58,6 +63,7 @@ impl Validate for DuplexConfig {
     fn validate(&self, check: &mut Checker) {
         check.range("echo_ratio", self.echo_ratio, 0.0..=4.0);
         check.range("echo_reach_ms", self.echo_reach_ms, 0..=2000);
+        check.range("canceller_trust_db", self.canceller_trust_db, 0.0..=30.0);
         check.seconds("own_voice_tail_s", self.own_voice_tail_s, 0.0..=5.0);
         check.range("barge_in_ms", self.barge_in_ms, 30..=2000);
     }
@@ -84,6 +90,8 @@ pub struct VadConfig {
     pub aggressiveness: u8,
     /// Speech is also this far above the noise floor (the quietest frame of the last second), dB.
     pub noise_margin_db: f64,
+    /// For this long after the motors start the floor follows their hum up as they spin up, ms.
+    pub motor_spin_up_ms: u32,
     /// End of speech after this much silence (the long hangover, for words that may go on).
     pub silence_ms: u32,
     /// Quiet after speech that has the words so far transcribed (0: never; the turn ends at `silence_ms`).
@@ -260,6 +268,7 @@ impl Validate for VadConfig {
         });
         check.range("aggressiveness", self.aggressiveness, 0..=3);
         check.range("noise_margin_db", self.noise_margin_db, 0.0..=40.0);
+        check.range("motor_spin_up_ms", self.motor_spin_up_ms, 0..=2000);
         check.range("silence_ms", self.silence_ms, 100..=5_000);
         check.range("look_ms", self.look_ms, 0..=self.complete_silence_ms);
         check.range("complete_silence_ms", self.complete_silence_ms, 30..=self.silence_ms.max(30));

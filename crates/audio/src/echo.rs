@@ -11,7 +11,12 @@
 //! echo (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice
 //! over its own hum is still its own. The gate judges the frames after the
 //! [`canceller`](crate::canceller) took the echo out of them, so what it still explains is the
-//! residue the canceller left (all of it while its filter converges on a new room); a recording
+//! residue the canceller left : a frame the canceller says it took `d` dB of echo out of
+//! ([`Frame::echo_removed_db`], believed up to `canceller_trust_db`) is the robot's voice up to
+//! `echo_ratio` × 10^(−d/20) of what was played, so a person softer than the robot's own voice can
+//! still talk over it. While the canceller's filter converges on a new room (or for a frame that
+//! passed uncancelled) it says 0 dB, and the whole `echo_ratio` stands; so it does for the first
+//! [`CANCELLER_SETTLES`] of each phrase, while the canceller finds the phrase's delay again; a recording
 //! that a person's words opened keeps whatever echo is left under them, whose words
 //! [`own_voice`](crate::own_voice) takes out of the transcript, and the barge-in cuts the phrase
 //! within `barge_in_ms` of their first unexplained speech.
@@ -20,6 +25,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tokio::time::Instant;
+
+use crate::vad::Frame;
 
 /// What the speaker plays, shared by the TTS child (writer) and `audio_io` (reader).
 #[derive(Clone, Debug, Default)]
@@ -43,7 +50,12 @@ impl EchoReference {
 
     /// The speaker starts playing `samples` (16 kHz, −1..1) now.
     pub fn playing(&self, samples: Vec<f32>) {
-        *self.lock() = Some(Playing { samples: samples.into(), started: Instant::now(), stopped: None });
+        self.playing_from(samples.into(), Instant::now());
+    }
+
+    /// The speaker's first sample of `samples` (16 kHz, −1..1) is heard at `started`.
+    fn playing_from(&self, samples: Arc<[f32]>, started: Instant) {
+        *self.lock() = Some(Playing { samples, started, stopped: None });
     }
 
     /// The speaker has stopped (at the end, or cut).
@@ -59,9 +71,6 @@ impl EchoReference {
         out.fill(0.0);
         let guard = self.lock();
         let Some(playing) = guard.as_ref() else { return };
-        let samples_between = |earlier: Instant, later: Instant| {
-            (later.saturating_duration_since(earlier).as_secs_f64() * f64::from(crate::SAMPLE_RATE)).round() as usize
-        };
         let end = playing.stopped.map_or(playing.samples.len(), |stopped| {
             samples_between(playing.started, stopped).min(playing.samples.len())
         });
@@ -80,18 +89,65 @@ impl EchoReference {
         }
     }
 
+    /// When the phrase the speaker plays (or played last) started.
+    pub fn started(&self) -> Option<Instant> {
+        self.lock().as_ref().map(|playing| playing.started)
+    }
+
     /// The loudest sample (absolute, 0..1) the speaker played between `from` and `to`.
     pub fn peak_between(&self, from: Instant, to: Instant) -> Option<f32> {
         let guard = self.lock();
         let playing = guard.as_ref()?;
         let to = playing.stopped.map_or(to, |stopped| stopped.min(to));
-        let index = |at: Instant| {
-            let since = at.saturating_duration_since(playing.started);
-            ((since.as_secs_f64() * f64::from(crate::SAMPLE_RATE)) as usize).min(playing.samples.len())
-        };
+        let index = |at: Instant| samples_between(playing.started, at).min(playing.samples.len());
         let (first, last) = (index(from), index(to));
         (first < last).then(|| playing.samples[first..last].iter().fold(0.0_f32, |peak, s| peak.max(s.abs())))
     }
+}
+
+/// Tells the [`EchoReference`] when a phrase's sound really starts. The TTS child hands one to the
+/// player with each phrase, and the player says when its first sample is heard (a sound card's
+/// first callback plus its latency, the simulated room's first sample): stamped any earlier, each
+/// phrase would come back at its own delay (whatever opening the device or reading the file took),
+/// and the canceller would take every phrase for a new room.
+#[derive(Debug)]
+#[must_use = "the echo reference learns of the phrase only when its start is told"]
+pub struct SoundStarts {
+    phrase: Option<(EchoReference, Arc<[f32]>)>,
+}
+
+impl SoundStarts {
+    /// `samples` (16 kHz, −1..1) are about to play, as `reference` is to learn.
+    pub fn of(reference: &EchoReference, samples: Vec<f32>) -> SoundStarts {
+        SoundStarts { phrase: Some((reference.clone(), samples.into())) }
+    }
+
+    /// A sound the echo reference does not know (it could not be read).
+    pub fn unknown() -> SoundStarts {
+        SoundStarts { phrase: None }
+    }
+
+    /// The first sample is heard now.
+    pub fn now(self) {
+        self.at(Instant::now());
+    }
+
+    /// The first sample is heard at `heard`.
+    pub fn at(self, heard: Instant) {
+        if let Some((reference, samples)) = self.phrase {
+            reference.playing_from(samples, heard);
+        }
+    }
+}
+
+/// How long into a phrase the gate waits before it believes the canceller: AEC3 finds a phrase's
+/// delay again within about half a second of its start (in the simulated room, frames 640 ms in
+/// still held twice the echo the canceller claimed to leave).
+pub const CANCELLER_SETTLES: Duration = Duration::from_millis(800);
+
+/// How many 16 kHz sample periods pass from `earlier` to `later` (0 if `later` is not later).
+fn samples_between(earlier: Instant, later: Instant) -> usize {
+    (later.saturating_duration_since(earlier).as_secs_f64() * f64::from(crate::SAMPLE_RATE)).round() as usize
 }
 
 /// Geigel's rule on one frame.
@@ -101,6 +157,8 @@ pub struct EchoGate {
     pub ratio: f32,
     /// How long the speaker's sound may take to reach the mic and die away.
     pub reach: Duration,
+    /// The most of the canceller's own estimate of the echo it took out that the gate believes, dB.
+    pub canceller_trust_db: f32,
 }
 
 impl EchoGate {
@@ -109,13 +167,26 @@ impl EchoGate {
     pub fn explains(
         &self,
         reference: &EchoReference,
-        frame: &[i16],
+        frame: &Frame,
         frame_length: Duration,
         at: Instant,
         noise_peak: f32,
     ) -> bool {
         let played = reference.peak_between(at.checked_sub(frame_length + self.reach).unwrap_or(at), at);
-        is_echo(frame_peak(frame), played, self.ratio, noise_peak)
+        // Each phrase starts at a slightly different delay (the player's start is stamped, not
+        // heard): until the canceller has found it again, what it says it took out is not believed.
+        let settled =
+            reference.started().is_some_and(|started| at.saturating_duration_since(started) >= CANCELLER_SETTLES);
+        let removed = if settled { frame.echo_removed_db } else { 0.0 };
+        is_echo(frame_peak(&frame.samples), played, self.ratio_after(removed), noise_peak)
+    }
+
+    /// The fraction of the speaker's peak that a frame may hold and still be its echo, once the
+    /// canceller took `echo_removed_db` of that echo out: `ratio`, lowered by as much of it as the
+    /// gate believes.
+    pub fn ratio_after(&self, echo_removed_db: f32) -> f32 {
+        let believed = echo_removed_db.clamp(0.0, self.canceller_trust_db.max(0.0));
+        self.ratio * 10_f32.powf(-believed / 20.0)
     }
 }
 
@@ -137,11 +208,18 @@ mod tests {
     const FRAME: Duration = Duration::from_millis(30);
 
     fn gate() -> EchoGate {
-        EchoGate { ratio: 0.5, reach: Duration::from_millis(250) }
+        EchoGate { ratio: 0.5, reach: Duration::from_millis(250), canceller_trust_db: 12.0 }
     }
 
-    fn frame(level: f32) -> Vec<i16> {
-        (0..480).map(|i| if i % 2 == 0 { (level * 32767.0) as i16 } else { -(level * 32767.0) as i16 }).collect()
+    /// A frame whose samples are ±`level`, that the canceller took `echo_removed_db` out of.
+    fn cleaned(level: f32, echo_removed_db: f32) -> Frame {
+        let samples =
+            (0..480).map(|i| if i % 2 == 0 { (level * 32767.0) as i16 } else { -(level * 32767.0) as i16 }).collect();
+        Frame { samples, speech: true, echo_removed_db }
+    }
+
+    fn frame(level: f32) -> Frame {
+        cleaned(level, 0.0)
     }
 
     #[test]
@@ -158,6 +236,32 @@ mod tests {
         assert!(is_echo(0.55, Some(0.8), 0.5, 0.2), "the robot's voice over its hum");
         assert!(!is_echo(0.65, Some(0.8), 0.5, 0.2), "louder than voice and hum together: someone talks");
         assert!(!is_echo(0.2, None, 0.5, 0.2), "the hum alone is for the noise floor, not the echo gate");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_frame_the_canceller_cleaned_may_hold_only_the_echo_it_left_and_a_softer_voice_is_someone() {
+        let reference = EchoReference::default();
+        reference.playing(vec![0.8; 32_000]);
+        tokio::time::advance(CANCELLER_SETTLES - Duration::from_millis(30)).await;
+        assert!(
+            gate().explains(&reference, &cleaned(0.2, 12.0), FRAME, Instant::now(), 0.0),
+            "early in a phrase the canceller is not believed yet"
+        );
+        tokio::time::advance(Duration::from_millis(30)).await;
+        let now = Instant::now();
+        let explains = |frame: &Frame| gate().explains(&reference, frame, FRAME, now, 0.0);
+        // 12 dB out: the echo left may reach 0.8 × 0.5 × 0.25 = 0.1.
+        assert!(explains(&cleaned(0.09, 12.0)), "the echo the canceller left");
+        assert!(!explains(&cleaned(0.2, 12.0)), "a person half as loud as the robot's echo could be");
+        assert!(explains(&cleaned(0.2, 0.0)), "the same frame, uncancelled: it may be all echo");
+        assert!(explains(&cleaned(0.2, 6.0)), "6 dB out: the echo left may reach 0.2");
+        assert!(
+            !explains(&cleaned(0.11, 40.0)),
+            "believed up to 12 dB (this gate's), however much the canceller claims"
+        );
+        let untrusting = EchoGate { canceller_trust_db: 0.0, ..gate() };
+        assert!(untrusting.explains(&reference, &cleaned(0.2, 12.0), FRAME, now, 0.0), "trust 0: Geigel's 0.5 alone");
+        assert!((gate().ratio_after(-3.0) - 0.5).abs() < 1e-6, "no negative removal");
     }
 
     #[tokio::test(start_paused = true)]

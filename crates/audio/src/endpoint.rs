@@ -160,7 +160,7 @@ mod tests {
     const LOOKS: LookLimits = LookLimits { look_after: 4, complete_end: 9 };
 
     fn frame(speech: bool) -> Frame {
-        Frame { samples: vec![if speech { 3000 } else { 0 }; 480], speech }
+        Frame { samples: vec![if speech { 3000 } else { 0 }; 480], speech, echo_removed_db: 0.0 }
     }
 
     /// Pushes frames until the end; the steps other than `Listen`, with the frame index they came at.

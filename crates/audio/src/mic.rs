@@ -135,7 +135,7 @@ pub fn spawn_framer(
                                 Some(canceller) => {
                                     let cleaned = canceller.clean(chunk, at);
                                     let speech = classifier.classify(cleaned.suppressed).speech;
-                                    Frame { samples: cleaned.linear, speech }
+                                    Frame { samples: cleaned.linear, speech, echo_removed_db: cleaned.echo_removed_db }
                                 }
                                 None => classifier.classify(chunk.to_vec()),
                             };
@@ -230,17 +230,21 @@ impl RoomSound {
         let frame = (0..len)
             .map(|index| {
                 let at = first + samples_last(index);
-                let motor = motor.is_some_and(|(moving, since)| if moving { at >= since } else { at < since });
+                let hum = motor.map_or(0.0, |(moving, since)| match (moving, at >= since) {
+                    (true, true) => self.room.spin_up(at - since),
+                    (false, false) => 1.0,
+                    _ => 0.0,
+                });
                 let person = self.people.pop_front();
                 self.people_played += u64::from(person.is_some());
                 let mut sample = f32::from(person.unwrap_or(0)) / 32768.0;
                 sample += self.voice.pop_front().unwrap_or(0.0);
-                if motor {
+                if hum > 0.0 {
                     // xorshift32: a hum that is the same in every run.
                     self.noise ^= self.noise << 13;
                     self.noise ^= self.noise >> 17;
                     self.noise ^= self.noise << 5;
-                    sample += self.room.motor_level * (self.noise as f32 / u32::MAX as f32 * 2.0 - 1.0);
+                    sample += hum * self.room.motor_level * (self.noise as f32 / u32::MAX as f32 * 2.0 - 1.0);
                 }
                 if buzzer {
                     let high = (self.clock * BUZZER_HZ * 2 / u64::from(SAMPLE_RATE)).is_multiple_of(2);

@@ -12,6 +12,7 @@ use std::sync::atomic::AtomicBool;
 use tokio::process::Command;
 
 use crate::AudioError;
+use crate::echo::SoundStarts;
 use crate::stt::Transcriber;
 use crate::tool::run_tool;
 use crate::tts::{Prepared, Voice};
@@ -116,7 +117,12 @@ impl Voice for PerPhraseVoice {
         Box::pin(self.cache.get_or_make(&self.piper, text))
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
-        self.speaker.play(prepared, text)
+    fn play<'a>(
+        &'a self,
+        prepared: &'a Prepared,
+        text: &'a str,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>> {
+        self.speaker.play(prepared, text, starts)
     }
 }

@@ -7,14 +7,21 @@ use std::time::Duration;
 
 use tokio::process::Command;
 
+use crate::echo::SoundStarts;
 use crate::tool::run_tool;
 use crate::{AudioError, Boxed};
 
 /// Plays a WAV file to its end.
 pub trait Player: Send + Sync {
-    /// Plays `wav` to its end; `text` is the phrase it holds (for the log) and `duration` the
-    /// sound's length.
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), AudioError>>;
+    /// Plays `wav` to its end, telling `starts` when its first sample is heard; `text` is the
+    /// phrase it holds (for the log) and `duration` the sound's length.
+    fn play<'a>(
+        &'a self,
+        wav: &'a Path,
+        text: &'a str,
+        duration: Duration,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>>;
 }
 
 /// `aplay`, a new process for each phrase, on `device`.
@@ -25,13 +32,21 @@ pub struct Aplay {
 }
 
 impl Player for Aplay {
-    fn play<'a>(&'a self, wav: &'a Path, _text: &'a str, _duration: Duration) -> Boxed<'a, Result<(), AudioError>> {
+    fn play<'a>(
+        &'a self,
+        wav: &'a Path,
+        _text: &'a str,
+        _duration: Duration,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             let mut command = Command::new("aplay");
             command.arg("-q");
             if let Some(device) = &self.device {
                 command.args(["-D", device]);
             }
+            // aplay says nothing of when its sound starts: about as it is started.
+            starts.now();
             run_tool(command.arg(wav)).await
         })
     }
@@ -70,13 +85,24 @@ impl Drop for CutInRoom<'_> {
 }
 
 impl Player for WavSpeaker {
-    fn play<'a>(&'a self, wav: &'a Path, text: &'a str, duration: Duration) -> Boxed<'a, Result<(), AudioError>> {
+    fn play<'a>(
+        &'a self,
+        wav: &'a Path,
+        text: &'a str,
+        duration: Duration,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
-            // The sound starts first, as a sound card's would: the echo reference was stamped just
-            // before this call, and a slow disk must not push the voice past its reach.
+            // The sound starts first, as a sound card's would: a slow disk must not push the voice
+            // past its reach. The echo reference is told at the moment the room hears it.
             let ends = tokio::time::Instant::now() + duration;
-            if let Some(microphone) = &self.room {
-                microphone.robot_plays(&crate::wav::read_wav(wav)?);
+            match &self.room {
+                Some(microphone) => {
+                    let sound = crate::wav::read_wav(wav)?;
+                    microphone.robot_plays(&sound);
+                    starts.now();
+                }
+                None => starts.now(),
             }
             let mut cut = CutInRoom(self.room.as_ref());
             let number = self.spoken.fetch_add(1, Ordering::Relaxed) + 1;

@@ -19,7 +19,7 @@ use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
 use cpal::{FromSample, Sample, SampleFormat, SizedSample};
 use rubato::Resampler;
 
-use crate::echo::EchoReference;
+use crate::echo::{EchoReference, SoundStarts};
 use crate::mic::{FrameStream, Microphone, Raw, spawn_framer};
 use crate::playback::Player;
 use crate::{AudioError, SAMPLE_RATE, VadConfig};
@@ -235,6 +235,7 @@ impl Player for CpalPlayer {
         wav: &'a Path,
         _text: &'a str,
         _duration: Duration,
+        starts: SoundStarts,
     ) -> std::pin::Pin<Box<dyn Future<Output = Result<(), AudioError>> + Send + 'a>> {
         Box::pin(async move {
             let (done, finished) = tokio::sync::oneshot::channel();
@@ -243,7 +244,7 @@ impl Player for CpalPlayer {
             std::thread::Builder::new()
                 .name("speaker".into())
                 .spawn(move || {
-                    let _ = done.send(play_blocking(name.as_deref(), &wav, &stopping));
+                    let _ = done.send(play_blocking(name.as_deref(), &wav, &stopping, starts));
                 })
                 .map_err(|error| AudioError::Thread {
                     thread: "playback",
@@ -268,7 +269,7 @@ impl Drop for StopOnDrop {
 
 // The speaker thread is a device thread: it waits in real time for the sound card.
 #[allow(clippy::disallowed_methods)]
-fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<(), AudioError> {
+fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: SoundStarts) -> Result<(), AudioError> {
     let unreadable = |error: hound::Error| AudioError::Wav { path: wav.to_owned(), source: error.into() };
     let (mut sound, rate) =
         crate::wav::decode_mono(hound::WavReader::open(wav).map_err(unreadable)?).map_err(unreadable)?;
@@ -300,11 +301,19 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
         channels: usize,
         sound: Arc<Vec<f32>>,
         position: Arc<AtomicUsize>,
+        starts: SoundStarts,
         on_error: impl FnMut(cpal::Error) + Send + 'static,
     ) -> Result<cpal::Stream, cpal::Error> {
+        let mut starts = Some(starts);
         device.build_output_stream(
             config,
-            move |out: &mut [T], _: &cpal::OutputCallbackInfo| {
+            move |out: &mut [T], info: &cpal::OutputCallbackInfo| {
+                if let Some(starts) = starts.take() {
+                    // The first samples are heard when the device plays what this callback fills.
+                    let timestamp = info.timestamp();
+                    let latency = timestamp.playback.duration_since(timestamp.callback);
+                    starts.at(tokio::time::Instant::now() + latency);
+                }
                 let start = position.load(Ordering::Relaxed);
                 for (index, frame) in out.chunks_mut(channels).enumerate() {
                     let sample = sound.get(start + index).copied().unwrap_or(0.0);
@@ -318,9 +327,9 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool) -> Result<()
     }
     let config = supported.config();
     let stream = match supported.sample_format() {
-        SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), on_error),
-        SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), on_error),
-        SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), on_error),
+        SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
+        SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
+        SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
         other => {
             let problem = format!("it takes {other:?} samples: expected i16, f32 or i32");
             return Err(AudioError::Device { device: label, problem });

@@ -31,7 +31,7 @@ use std::time::Duration;
 
 use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind, TurnId};
 
-use crate::echo::EchoReference;
+use crate::echo::{EchoReference, SoundStarts};
 use crate::{AudioError, TtsConfig};
 
 type Boxed<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
@@ -59,8 +59,13 @@ pub trait Voice: Send + Sync {
     }
     /// Makes the sound for `text`.
     fn prepare<'a>(&'a self, text: &'a str) -> Boxed<'a, Result<Prepared, AudioError>>;
-    /// Plays it to the end.
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>>;
+    /// Plays it to the end, telling `starts` when its first sample is heard.
+    fn play<'a>(
+        &'a self,
+        prepared: &'a Prepared,
+        text: &'a str,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>>;
 }
 
 /// The simulated speaker: silent, but busy as long as the words would take.
@@ -90,8 +95,14 @@ impl Voice for SimVoice {
         Box::pin(async move { Ok(Prepared { wav: None, duration: self.duration(text), cached: true }) })
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, _text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
+    fn play<'a>(
+        &'a self,
+        prepared: &'a Prepared,
+        _text: &'a str,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
+            starts.now();
             tokio::time::sleep(prepared.duration).await;
             Ok(())
         })
@@ -161,14 +172,16 @@ pub async fn run_tts(
             }
             Ok(Ok(prepared)) => {
                 ctx.bus.publish_in(Source::Tts, turn, Event::SpeechStarted(speech.clone()));
-                if let Some(wav) = &prepared.wav {
-                    match crate::wav::read_wav(wav) {
-                        Ok(samples) => playback.reference.playing(samples),
-                        Err(error) => tracing::warn!(%error, "the echo gate does not know this phrase"),
+                let starts = match prepared.wav.as_deref().map(crate::wav::read_wav) {
+                    Some(Ok(samples)) => SoundStarts::of(&playback.reference, samples),
+                    Some(Err(error)) => {
+                        tracing::warn!(%error, "the echo gate does not know this phrase");
+                        SoundStarts::unknown()
                     }
-                }
+                    None => SoundStarts::unknown(),
+                };
                 let limit = prepared.duration + PLAYBACK_MARGIN;
-                let playing = tokio::time::timeout(limit, voice.play(&prepared, &text));
+                let playing = tokio::time::timeout(limit, voice.play(&prepared, &text, starts));
                 let cuts = |heard: &Interruption| playback.barge_in && heard.cuts(turn);
                 let served = serve(&ctx, &mut requests, &mut queue, playing, cuts).await;
                 playback.reference.stopped();

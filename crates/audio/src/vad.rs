@@ -26,6 +26,10 @@ pub struct Frame {
     pub samples: Vec<i16>,
     /// The frame is speech: webrtc-vad's verdict, narrowed by the noise floor (and in `audio_io` the echo gate).
     pub speech: bool,
+    /// How much of the robot's echo the [`canceller`](crate::canceller) says it took out of
+    /// `samples`, dB (0: none, or the frame passed uncancelled); the echo gate expects that much
+    /// less of it.
+    pub echo_removed_db: f32,
 }
 
 impl Frame {
@@ -209,7 +213,7 @@ impl Classifier {
     /// by its RMS.
     pub fn classify(&mut self, samples: Vec<i16>) -> Frame {
         let speech = self.vad.is_voice_segment(&samples).unwrap_or_else(|()| rms(&samples) >= SPEECH_RMS);
-        Frame { samples, speech }
+        Frame { samples, speech, echo_removed_db: 0.0 }
     }
 }
 
@@ -221,26 +225,54 @@ pub const NOISE_WINDOW: usize = 33;
 /// starting (webrtc-vad alone calls it speech). A hum the robot starts itself (its motors) is known
 /// at once: [`NoiseFloor::relearn`] forgets the quiet before it, so not even its first second is
 /// speech (it was: whisper heard "I'm a robot." in the motors' start).
+///
+/// A motor's hum rises while it spins up. For `motor_spin_up_ms` after a relearn the floor follows
+/// it up: it is the loudest frame since the relearn that was no speech, not the quietest, so the
+/// rising hum is never `noise_margin_db` above it; a voice over it still is. Then the floor is
+/// the quietest of the last second again, from the top of the ramp.
 #[derive(Clone, Debug)]
 pub struct NoiseFloor {
-    /// RMS and peak (0..1) of the last frames, newest last.
+    /// RMS and peak (0..1) of the last frames, newest last; while rising, the loudest hum only.
     recent: std::collections::VecDeque<(f64, f32)>,
     /// The factor (in RMS) a frame must be above the floor.
     margin: f64,
+    /// Frames after a relearn in which the floor follows a rising sound.
+    spin_up: usize,
+    /// Frames left in which it still does.
+    rising: usize,
 }
 
 impl NoiseFloor {
-    /// A floor that has heard no frame yet; speech must be `noise_margin_db` above it.
-    pub fn new(noise_margin_db: f64) -> NoiseFloor {
+    /// A floor that has heard no frame yet; speech must be `noise_margin_db` above it, and for
+    /// `spin_up_frames` after a relearn the floor follows the sound up.
+    pub fn new(noise_margin_db: f64, spin_up_frames: usize) -> NoiseFloor {
         NoiseFloor {
             recent: std::collections::VecDeque::with_capacity(NOISE_WINDOW + 1),
             margin: 10f64.powf(noise_margin_db / 20.0),
+            spin_up: spin_up_frames,
+            rising: 0,
         }
+    }
+
+    /// `[audio.vad]`'s floor: `noise_margin_db`, following a spin-up for `motor_spin_up_ms`.
+    pub fn from_config(vad: &crate::VadConfig) -> NoiseFloor {
+        NoiseFloor::new(vad.noise_margin_db, vad.motor_spin_up_ms.div_ceil(vad.frame_ms.max(10)) as usize)
     }
 
     /// Takes the frame's level into the floor; a frame not above it is no speech.
     pub fn judge(&mut self, frame: &mut Frame) {
         let level = rms(&frame.samples);
+        if self.rising > 0 {
+            self.rising -= 1;
+            let hum = self.recent.back().copied();
+            let above = hum.is_some_and(|(floor, _)| level >= floor * self.margin);
+            frame.speech &= above;
+            if !above && hum.is_none_or(|(floor, _)| level > floor) {
+                self.recent.clear();
+                self.recent.push_back((level, crate::echo::frame_peak(&frame.samples)));
+            }
+            return;
+        }
         if self.recent.len() == NOISE_WINDOW {
             self.recent.pop_front();
         }
@@ -256,9 +288,10 @@ impl NoiseFloor {
     }
 
     /// The sound has changed for a known reason (the motors started): the floor is learned anew
-    /// from the next frame.
+    /// from the next frame, following the sound up while the motors spin up.
     pub fn relearn(&mut self) {
         self.recent.clear();
+        self.rising = self.spin_up;
     }
 }
 
@@ -285,7 +318,7 @@ pub struct Segment {
 pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
     let limits = Limits::normal(vad);
     let mut classifier = Classifier::new(vad.aggressiveness);
-    let mut floor = NoiseFloor::new(vad.noise_margin_db);
+    let mut floor = NoiseFloor::from_config(vad);
     let seconds = |frame: usize| (frame * limits.frame_samples) as f64 / f64::from(SAMPLE_RATE);
     let mut found = Vec::new();
     let mut opened_at = 0;
@@ -324,6 +357,7 @@ mod tests {
             frame_ms: 30,
             aggressiveness: 2,
             noise_margin_db: 10.0,
+            motor_spin_up_ms: 300,
             silence_ms: 700,
             look_ms: 120,
             complete_silence_ms: 250,
@@ -340,7 +374,7 @@ mod tests {
         let mut index = 0;
         for &(speech, count) in pattern {
             for _ in 0..count {
-                let frame = Frame { samples: vec![index as i16; limits.frame_samples], speech };
+                let frame = Frame { samples: vec![index as i16; limits.frame_samples], speech, echo_removed_db: 0.0 };
                 index += 1;
                 if let Some(outcome) = recording.push(&frame) {
                     return (outcome, index);
@@ -438,7 +472,7 @@ mod tests {
 
     #[test]
     fn a_hum_the_robot_starts_is_never_speech_once_the_floor_relearns() {
-        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0), noise_source());
+        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0, 0), noise_source());
         for _ in 0..40 {
             heard(&mut classifier, &mut floor, noise(30.0));
         }
@@ -452,8 +486,49 @@ mod tests {
     }
 
     #[test]
+    fn a_motor_spinning_up_is_never_speech_and_a_voice_over_it_is() {
+        // The hum rises 20 dB over its first 300 ms (10 frames), then stays.
+        let ramp = |frame: usize| 300.0 * 10f32.powf(frame.min(10) as f32 / 10.0);
+        let spin_up = |floor: &mut NoiseFloor, classifier: &mut Classifier| -> Vec<bool> {
+            let mut noise = noise_source();
+            for _ in 0..40 {
+                heard(classifier, floor, noise(30.0));
+            }
+            floor.relearn();
+            (0..40).map(|frame| heard(classifier, floor, noise(ramp(frame)))).collect()
+        };
+        let mut classifier = Classifier::new(2);
+        let unfollowed = spin_up(&mut NoiseFloor::new(10.0, 0), &mut classifier);
+        assert!(unfollowed.iter().any(|speech| *speech), "without following it, the ramp is speech: {unfollowed:?}");
+        let followed = spin_up(&mut NoiseFloor::new(10.0, 12), &mut classifier);
+        assert!(followed.iter().all(|speech| !speech), "followed up, the ramp is no speech: {followed:?}");
+
+        // Someone says "stop" as the motors spin up: a voice well above the hum is speech.
+        let mut floor = NoiseFloor::new(10.0, 12);
+        let mut noise = noise_source();
+        floor.relearn();
+        for frame in 0..3 {
+            heard(&mut classifier, &mut floor, noise(ramp(frame)));
+        }
+        let voice = |frame: usize, noise: &mut dyn FnMut(f32) -> Vec<i16>| -> Vec<i16> {
+            noise(ramp(frame))
+                .iter()
+                .enumerate()
+                .map(|(i, n)| n + (12_000.0 * (2.0 * std::f64::consts::PI * 220.0 * i as f64 / 16_000.0).sin()) as i16)
+                .collect()
+        };
+        let over = (3..11).filter(|&frame| heard(&mut classifier, &mut floor, voice(frame, &mut noise))).count();
+        assert!(over >= 6, "a voice over the spinning-up hum is speech ({over} of 8)");
+        let after: Vec<bool> = (11..60).map(|frame| heard(&mut classifier, &mut floor, noise(ramp(frame)))).collect();
+        assert!(
+            after[NOISE_WINDOW..].iter().all(|speech| !speech),
+            "and the hum after it is the floor again: {after:?}"
+        );
+    }
+
+    #[test]
     fn the_noise_peak_is_the_quietest_recent_frames_peak_and_relearning_forgets_it() {
-        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0), noise_source());
+        let (mut classifier, mut floor, mut noise) = (Classifier::new(2), NoiseFloor::new(10.0, 0), noise_source());
         assert_eq!(floor.peak(), 0.0, "nothing heard yet");
         for _ in 0..NOISE_WINDOW {
             heard(&mut classifier, &mut floor, noise(3000.0));
@@ -469,7 +544,7 @@ mod tests {
 
     #[test]
     fn a_steady_hum_stops_being_speech_within_the_noise_window_and_speech_over_it_is_speech() {
-        let (mut classifier, mut floor) = (Classifier::new(2), NoiseFloor::new(10.0));
+        let (mut classifier, mut floor) = (Classifier::new(2), NoiseFloor::new(10.0, 0));
         // Loud broadband noise: webrtc-vad calls much of it speech.
         let mut noise = noise_source();
         let verdicts: Vec<bool> = (0..100).map(|_| heard(&mut classifier, &mut floor, noise(3000.0))).collect();

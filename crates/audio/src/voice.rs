@@ -26,6 +26,7 @@ use sha2::{Digest, Sha256};
 use tokio::io::{AsyncBufRead, AsyncBufReadExt, AsyncWrite, AsyncWriteExt, BufReader, Lines};
 use tokio::process::{Child, ChildStdin, ChildStdout, Command};
 
+use crate::echo::SoundStarts;
 use crate::playback::{Aplay, Player};
 use crate::tool::run_tool;
 use crate::tts::{Prepared, Voice};
@@ -454,13 +455,18 @@ impl Voice for SpeakingVoice {
         })
     }
 
-    fn play<'a>(&'a self, prepared: &'a Prepared, text: &'a str) -> Boxed<'a, Result<(), AudioError>> {
+    fn play<'a>(
+        &'a self,
+        prepared: &'a Prepared,
+        text: &'a str,
+        starts: SoundStarts,
+    ) -> Boxed<'a, Result<(), AudioError>> {
         Box::pin(async move {
             let wav = prepared.wav.as_deref().ok_or_else(|| AudioError::Synthesis {
                 voice: "the robot's voice".into(),
                 problem: "nothing to play: no WAV was made".into(),
             })?;
-            self.player.play(wav, text, prepared.duration).await
+            self.player.play(wav, text, prepared.duration, starts).await
         })
     }
 }

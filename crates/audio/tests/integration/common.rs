@@ -52,9 +52,15 @@ pub(crate) fn whisper() -> Whisper {
 
 /// `text` spoken by espeak-ng into a WAV in `dir`.
 pub(crate) fn speak(dir: &Path, text: &str) -> PathBuf {
-    let path = dir.join(format!("{}.wav", text.replace([' ', ','], "_")));
+    speak_as(dir, "en-us", text)
+}
+
+/// `text` spoken by espeak-ng's `voice` into a WAV in `dir`.
+pub(crate) fn speak_as(dir: &Path, voice: &str, text: &str) -> PathBuf {
+    let name: String = text.chars().take(60).map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+    let path = dir.join(format!("{voice}-{name}-{}.wav", text.len()));
     let status = std::process::Command::new("espeak-ng")
-        .args(["-v", "en-us", "-s", "150", "-w"])
+        .args(["-v", voice, "-s", "150", "-w"])
         .arg(&path)
         .arg(text)
         .status()

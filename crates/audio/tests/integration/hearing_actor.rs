@@ -47,14 +47,17 @@ impl ScriptedMic {
 
     /// Speech frames whose samples are all ±`level`.
     fn speak_at(&self, frames: usize, level: i16) {
+        self.speak_cleaned(frames, level, 0.0);
+    }
+
+    /// Speech frames whose samples are all ±`level`, out of which a canceller took `echo_removed_db`.
+    fn speak_cleaned(&self, frames: usize, level: i16, echo_removed_db: f32) {
         let samples: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { level } else { -level }).collect();
         let mut script = self.script.lock().unwrap();
-        script.extend(
-            (0..frames).map(|_| Captured::Frame {
-                frame: Frame { samples: samples.clone(), speech: true },
-                at: Instant::now(),
-            }),
-        );
+        script.extend((0..frames).map(|_| Captured::Frame {
+            frame: Frame { samples: samples.clone(), speech: true, echo_removed_db },
+            at: Instant::now(),
+        }));
     }
 
     /// Frames captured from now on reach `audio_io` `lag` after their capture.
@@ -80,7 +83,10 @@ impl Microphone for ScriptedMic {
                 let captured = match script.lock().unwrap().pop_front() {
                     Some(Captured::Frame { frame, .. }) => Captured::Frame { frame, at: now },
                     Some(lost) => lost,
-                    None => Captured::Frame { frame: Frame { samples: vec![0; 480], speech: false }, at: now },
+                    None => Captured::Frame {
+                        frame: Frame { samples: vec![0; 480], speech: false, echo_removed_db: 0.0 },
+                        at: now,
+                    },
                 };
                 on_their_way.push_back((now + *lag.lock().unwrap(), captured));
                 while on_their_way.front().is_some_and(|(arrives, _)| *arrives <= now) {
@@ -463,6 +469,43 @@ async fn the_robots_echo_is_no_speech_and_a_louder_voice_over_it_barges_in_and_i
     let Event::UtteranceRecorded { duration_ms } = recorded.event else { unreachable!() };
     assert!(duration_ms >= 900, "the whole 900 ms of their speech: {duration_ms}");
     robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::UtteranceTranscribed { .. })).await;
+}
+
+/// A person quieter than the robot's voice at the mic: the echo gate alone takes them for its echo,
+/// but in frames the canceller cleaned (it says it took 20 dB of echo out) they are someone.
+#[tokio::test(start_paused = true)]
+async fn a_person_softer_than_the_robots_echo_barges_in_once_the_canceller_has_cleaned_the_frames() {
+    let played = EchoReference::default();
+    let mut robot =
+        start_playing(config(), FakeStt { takes: Duration::from_millis(100), answer: "wait" }, played.clone()).await;
+    robot.bus.publish(Source::Vision, someone(Some("Anna")));
+    robot.probe.expect(Duration::from_secs(2), |e| matches!(e, Event::ListeningStarted)).await;
+    let reply = Speech { text: "Let me tell you a long story.".into(), kind: SpeechKind::Reply };
+    robot.bus.publish(Source::Tts, Event::SpeechStarted(reply.clone()));
+    played.playing(vec![0.8; 16_000 * 10]);
+    // The robot's echo comes back at 0.3 of the played level; the person at 0.2 (−12 dB under
+    // what the speaker plays, 3.5 dB under its echo). Uncancelled, Geigel's rule (0.5 × 0.8 = 0.4)
+    // takes them both for the echo.
+    robot.mic.speak_at(30, 7_900);
+    robot.mic.speak_at(30, 6_500);
+    let uncancelled = robot.probe.collect_for(Duration::from_secs(2)).await;
+    assert!(
+        !uncancelled.iter().any(|e| matches!(e.event, Event::BargeIn | Event::UtteranceRecorded { .. })),
+        "uncancelled, a voice under the echo's reach is taken for it: {uncancelled:?}"
+    );
+    // Cleaned: the echo left is 20 dB down (0.03), believed up to 10 dB (the gate allows 0.13).
+    robot.mic.speak_cleaned(30, 800, 20.0);
+    let residue = robot.probe.collect_for(Duration::from_secs(1)).await;
+    assert!(
+        !residue.iter().any(|e| matches!(e.event, Event::BargeIn | Event::UtteranceRecorded { .. })),
+        "what the canceller left of the echo is no speech: {residue:?}"
+    );
+    // The person over the cleaned echo: 0.2 of full scale.
+    robot.mic.speak_cleaned(30, 6_500, 20.0);
+    robot.probe.expect(Duration::from_secs(1), |e| matches!(e, Event::BargeIn)).await;
+    played.stopped();
+    robot.bus.publish(Source::Tts, Event::SpeechInterrupted(reply));
+    robot.probe.expect(Duration::from_secs(3), |e| matches!(e, Event::UtteranceRecorded { .. })).await;
 }
 
 #[tokio::test(start_paused = true)]

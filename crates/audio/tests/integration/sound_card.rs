@@ -9,6 +9,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
+use botronka_audio::echo::{EchoReference, SoundStarts};
 use botronka_audio::mic::Captured;
 use botronka_audio::playback::{Aplay, Player};
 use botronka_audio::sound_card::{CpalMicrophone, CpalPlayer};
@@ -110,7 +111,13 @@ async fn play(player: &dyn Player) {
         writer.write_sample((8000.0 * (f64::from(i) * 0.1).sin()) as i16).unwrap();
     }
     writer.finalize().unwrap();
-    player.play(&wav, "a tone", Duration::from_secs(1)).await.expect("the tone plays");
+    // The echo reference learns when the tone is heard: once the player has started, not before.
+    let reference = EchoReference::default();
+    let asked = tokio::time::Instant::now();
+    let starts = SoundStarts::of(&reference, vec![0.5; 16_000]);
+    player.play(&wav, "a tone", Duration::from_secs(1), starts).await.expect("the tone plays");
+    let started = reference.started().expect("the player said when its sound started");
+    assert!(started >= asked, "the tone's start is stamped after it was asked for");
 }
 
 #[test]

@@ -7,6 +7,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
+use botronka_audio::echo::SoundStarts;
 use botronka_audio::{PLAYBACK_MARGIN, Playback, Prepared, SimVoice, TtsConfig, Voice, run_tts};
 use botronka_bus::config::Seconds;
 use botronka_bus::{ActorContext, Event, Source, Speech, SpeechKind};
@@ -77,6 +78,7 @@ impl Voice for Hanging {
         &'a self,
         _: &'a Prepared,
         _: &'a str,
+        _: SoundStarts,
     ) -> Pin<Box<dyn Future<Output = Result<(), botronka_audio::AudioError>> + Send + 'a>> {
         Box::pin(std::future::pending())
     }

@@ -98,13 +98,24 @@ pub struct RoomConfig {
     pub voice_delay_ms: u32,
     /// Motor hum (noise) while the wheels turn.
     pub motor_level: f32,
+    /// The hum rises from nothing to `motor_level` over this long after the motors start, ms.
+    pub motor_spin_up_ms: u32,
     /// The buzzer's tone while it sounds.
     pub buzzer_level: f32,
 }
 
 impl Default for RoomConfig {
     fn default() -> RoomConfig {
-        RoomConfig { voice_level: 0.3, voice_delay_ms: 40, motor_level: 0.01, buzzer_level: 0.3 }
+        RoomConfig { voice_level: 0.3, voice_delay_ms: 40, motor_level: 0.01, motor_spin_up_ms: 250, buzzer_level: 0.3 }
+    }
+}
+
+impl RoomConfig {
+    /// How much of `motor_level` the hum has reached `running` after the motors started: it rises
+    /// in a straight line over `motor_spin_up_ms`.
+    pub fn spin_up(&self, running: std::time::Duration) -> f32 {
+        let spin_up = std::time::Duration::from_millis(u64::from(self.motor_spin_up_ms));
+        if running >= spin_up { 1.0 } else { running.as_secs_f32() / spin_up.as_secs_f32() }
     }
 }
 
@@ -113,6 +124,7 @@ impl botronka_bus::config::Validate for RoomConfig {
         check.range("voice_level", self.voice_level, 0.0..=2.0);
         check.range("voice_delay_ms", self.voice_delay_ms, 0..=500);
         check.range("motor_level", self.motor_level, 0.0..=1.0);
+        check.range("motor_spin_up_ms", self.motor_spin_up_ms, 0..=2000);
         check.range("buzzer_level", self.buzzer_level, 0.0..=1.0);
     }
 }
