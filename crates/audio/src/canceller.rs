@@ -9,8 +9,9 @@
 //! The framing thread runs every captured frame through an [`EchoCanceller`] before the VAD judges
 //! it (`[audio.duplex] echo_canceller`). For each 10 ms block the speaker's samples over the same
 //! span ([`EchoReference::played_from`]) go in as the render stream and the mic's as the capture
-//! stream. The reference is stamped when playback starts; the sound card's latency and the room's
-//! delay come on top, and AEC3 finds that delay itself and adapts its filter to the room.
+//! stream. The reference is stamped when the player's first sample is heard (a sound card's
+//! latency included); the room's delay comes on top, and AEC3 finds it itself and adapts its
+//! filter to the room.
 //!
 //! AEC3 gives two signals. Its linear filter's output keeps a person talking over the robot whole
 //! (the filter only subtracts its model of the echo); its suppressor takes out what the filter

@@ -90,8 +90,8 @@ pub struct VadConfig {
     pub aggressiveness: u8,
     /// Speech is also this far above the noise floor (the quietest frame of the last second), dB.
     pub noise_margin_db: f64,
-    /// For this long after the motors start the floor follows their hum up as they spin up, ms.
-    pub motor_spin_up_ms: u32,
+    /// For this long after the motors start the noise floor follows their hum up as they spin up, ms.
+    pub hum_follow_ms: u32,
     /// End of speech after this much silence (the long hangover, for words that may go on).
     pub silence_ms: u32,
     /// Quiet after speech that has the words so far transcribed (0: never; the turn ends at `silence_ms`).
@@ -268,7 +268,7 @@ impl Validate for VadConfig {
         });
         check.range("aggressiveness", self.aggressiveness, 0..=3);
         check.range("noise_margin_db", self.noise_margin_db, 0.0..=40.0);
-        check.range("motor_spin_up_ms", self.motor_spin_up_ms, 0..=2000);
+        check.range("hum_follow_ms", self.hum_follow_ms, 0..=2000);
         check.range("silence_ms", self.silence_ms, 100..=5_000);
         check.range("look_ms", self.look_ms, 0..=self.complete_silence_ms);
         check.range("complete_silence_ms", self.complete_silence_ms, 30..=self.silence_ms.max(30));

@@ -1,8 +1,9 @@
 //! The echo gate: what the robot's own voice explains is heard as silence, and a person talking
 //! over it is told apart (barge-in).
 //!
-//! Full duplex keeps the mic open while the speaker plays. The TTS child records what it plays
-//! in an [`EchoReference`] (16 kHz, with the time it started); for every captured frame,
+//! Full duplex keeps the mic open while the speaker plays. What it plays is kept in an
+//! [`EchoReference`] (16 kHz), stamped by the player with when its first sample was heard
+//! ([`SoundStarts`]); for every captured frame,
 //! `audio_io` asks the [`EchoGate`] whether the frame is explained by it: Geigel's double-talk
 //! rule per frame — a frame no louder than `echo_ratio` of the loudest sample the speaker played
 //! within `echo_reach_ms` before it is the robot's own voice coming back (the speaker-to-mic path
@@ -11,7 +12,7 @@
 //! echo (peaks add at most): the gate allows the noise floor's peak on top, so the robot's voice
 //! over its own hum is still its own. The gate judges the frames after the
 //! [`canceller`](crate::canceller) took the echo out of them, so what it still explains is the
-//! residue the canceller left : a frame the canceller says it took `d` dB of echo out of
+//! residue the canceller left: a frame the canceller says it took `d` dB of echo out of
 //! ([`Frame::echo_removed_db`], believed up to `canceller_trust_db`) is the robot's voice up to
 //! `echo_ratio` × 10^(−d/20) of what was played, so a person softer than the robot's own voice can
 //! still talk over it. While the canceller's filter converges on a new room (or for a frame that
@@ -28,10 +29,21 @@ use tokio::time::Instant;
 
 use crate::vad::Frame;
 
-/// What the speaker plays, shared by the TTS child (writer) and `audio_io` (reader).
+/// What the speaker plays, shared by the TTS child and its player (writers) and `audio_io` and
+/// the canceller (readers).
 #[derive(Clone, Debug, Default)]
 pub struct EchoReference {
-    playing: Arc<Mutex<Option<Playing>>>,
+    speaker: Arc<Mutex<Speaker>>,
+}
+
+#[derive(Debug, Default)]
+struct Speaker {
+    /// The phrase playing, or played last.
+    playing: Option<Playing>,
+    /// Counts the phrases handed to a player and the stops: a [`SoundStarts`] stamps its phrase
+    /// only while this is still its number, so a phrase cut before its sound started (a sound
+    /// card still opening) is never stamped as playing.
+    due: u64,
 }
 
 #[derive(Debug)]
@@ -44,23 +56,36 @@ struct Playing {
 }
 
 impl EchoReference {
-    fn lock(&self) -> std::sync::MutexGuard<'_, Option<Playing>> {
-        self.playing.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    fn lock(&self) -> std::sync::MutexGuard<'_, Speaker> {
+        self.speaker.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// The speaker starts playing `samples` (16 kHz, −1..1) now.
     pub fn playing(&self, samples: Vec<f32>) {
-        self.playing_from(samples.into(), Instant::now());
+        SoundStarts::of(self, samples).now();
     }
 
-    /// The speaker's first sample of `samples` (16 kHz, −1..1) is heard at `started`.
-    fn playing_from(&self, samples: Arc<[f32]>, started: Instant) {
-        *self.lock() = Some(Playing { samples, started, stopped: None });
+    /// The number of the next phrase handed to a player.
+    fn hand_out(&self) -> u64 {
+        let mut speaker = self.lock();
+        speaker.due += 1;
+        speaker.due
     }
 
-    /// The speaker has stopped (at the end, or cut).
+    /// Phrase `due`'s first sample (16 kHz, −1..1) is heard at `started`, unless it was stopped
+    /// or another phrase handed out since. The phrase before is dropped after the lock is let go.
+    fn playing_from(&self, samples: Arc<[f32]>, started: Instant, due: u64) {
+        let mut speaker = self.lock();
+        if speaker.due == due {
+            let _before = speaker.playing.replace(Playing { samples, started, stopped: None });
+        }
+    }
+
+    /// The speaker has stopped (at the end, or cut); a phrase whose sound has not started yet never will.
     pub fn stopped(&self) {
-        if let Some(playing) = self.lock().as_mut() {
+        let mut speaker = self.lock();
+        speaker.due += 1;
+        if let Some(playing) = speaker.playing.as_mut() {
             playing.stopped.get_or_insert_with(Instant::now);
         }
     }
@@ -69,8 +94,8 @@ impl EchoReference {
     /// where it played nothing (before the phrase, after its end or its cut).
     pub fn played_from(&self, from: Instant, out: &mut [f32]) {
         out.fill(0.0);
-        let guard = self.lock();
-        let Some(playing) = guard.as_ref() else { return };
+        let speaker = self.lock();
+        let Some(playing) = speaker.playing.as_ref() else { return };
         let end = playing.stopped.map_or(playing.samples.len(), |stopped| {
             samples_between(playing.started, stopped).min(playing.samples.len())
         });
@@ -91,13 +116,13 @@ impl EchoReference {
 
     /// When the phrase the speaker plays (or played last) started.
     pub fn started(&self) -> Option<Instant> {
-        self.lock().as_ref().map(|playing| playing.started)
+        self.lock().playing.as_ref().map(|playing| playing.started)
     }
 
     /// The loudest sample (absolute, 0..1) the speaker played between `from` and `to`.
     pub fn peak_between(&self, from: Instant, to: Instant) -> Option<f32> {
-        let guard = self.lock();
-        let playing = guard.as_ref()?;
+        let speaker = self.lock();
+        let playing = speaker.playing.as_ref()?;
         let to = playing.stopped.map_or(to, |stopped| stopped.min(to));
         let index = |at: Instant| samples_between(playing.started, at).min(playing.samples.len());
         let (first, last) = (index(from), index(to));
@@ -113,13 +138,15 @@ impl EchoReference {
 #[derive(Debug)]
 #[must_use = "the echo reference learns of the phrase only when its start is told"]
 pub struct SoundStarts {
-    phrase: Option<(EchoReference, Arc<[f32]>)>,
+    /// The reference, the phrase's samples and its number there.
+    phrase: Option<(EchoReference, Arc<[f32]>, u64)>,
 }
 
 impl SoundStarts {
     /// `samples` (16 kHz, −1..1) are about to play, as `reference` is to learn.
     pub fn of(reference: &EchoReference, samples: Vec<f32>) -> SoundStarts {
-        SoundStarts { phrase: Some((reference.clone(), samples.into())) }
+        let due = reference.hand_out();
+        SoundStarts { phrase: Some((reference.clone(), samples.into(), due)) }
     }
 
     /// A sound the echo reference does not know (it could not be read).
@@ -132,17 +159,17 @@ impl SoundStarts {
         self.at(Instant::now());
     }
 
-    /// The first sample is heard at `heard`.
+    /// The first sample is heard at `heard` (nothing, if the phrase was stopped before).
     pub fn at(self, heard: Instant) {
-        if let Some((reference, samples)) = self.phrase {
-            reference.playing_from(samples, heard);
+        if let Some((reference, samples, due)) = self.phrase {
+            reference.playing_from(samples, heard, due);
         }
     }
 }
 
-/// How long into a phrase the gate waits before it believes the canceller: AEC3 finds a phrase's
-/// delay again within about half a second of its start (in the simulated room, frames 640 ms in
-/// still held twice the echo the canceller claimed to leave).
+/// How long into a phrase the gate waits before it believes the canceller: its filter adapts to
+/// each phrase's start (a stamp is as good as the player's: aplay's is only about right), and in
+/// the simulated room frames 640 ms into a phrase still held twice the echo it claimed to leave.
 pub const CANCELLER_SETTLES: Duration = Duration::from_millis(800);
 
 /// How many 16 kHz sample periods pass from `earlier` to `later` (0 if `later` is not later).
@@ -173,8 +200,7 @@ impl EchoGate {
         noise_peak: f32,
     ) -> bool {
         let played = reference.peak_between(at.checked_sub(frame_length + self.reach).unwrap_or(at), at);
-        // Each phrase starts at a slightly different delay (the player's start is stamped, not
-        // heard): until the canceller has found it again, what it says it took out is not believed.
+        // Until the canceller has adapted to this phrase, what it says it took out is not believed.
         let settled =
             reference.started().is_some_and(|started| at.saturating_duration_since(started) >= CANCELLER_SETTLES);
         let removed = if settled { frame.echo_removed_db } else { 0.0 };
@@ -310,5 +336,25 @@ mod tests {
         reference.stopped();
         tokio::time::advance(Duration::from_secs(1)).await;
         assert_eq!(reference.peak_between(Instant::now() - Duration::from_millis(280), Instant::now()), None);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_phrase_cut_before_its_sound_started_is_never_stamped_as_playing() {
+        let reference = EchoReference::default();
+        reference.playing(vec![0.3; 16_000]);
+        tokio::time::advance(Duration::from_secs(2)).await;
+        let first = reference.started();
+        // A sound card still opening when the phrase is cut: its first callback comes after the stop.
+        let starts = SoundStarts::of(&reference, vec![0.8; 160_000]);
+        reference.stopped();
+        starts.now();
+        assert_eq!(reference.started(), first, "the cut phrase was never heard");
+        assert_eq!(reference.peak_between(Instant::now() - Duration::from_millis(280), Instant::now()), None);
+        // A phrase handed out after another: only the newer one may start.
+        let (older, newer) = (SoundStarts::of(&reference, vec![0.8; 16]), SoundStarts::of(&reference, vec![0.2; 16]));
+        older.now();
+        assert_eq!(reference.started(), first, "a phrase handed out before the newest is stale");
+        newer.now();
+        assert_eq!(reference.started(), Some(Instant::now()));
     }
 }

@@ -124,3 +124,36 @@ impl Player for WavSpeaker {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::echo::EchoReference;
+
+    /// The simulated speaker stamps the echo reference at the very instant the room hears the
+    /// phrase, however long it took to be asked: each phrase comes back at the room's delay.
+    #[tokio::test(start_paused = true)]
+    async fn the_simulated_speaker_stamps_the_echo_reference_when_the_room_hears_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let wav = dir.path().join("phrase.wav");
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: 16_000,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut writer = hound::WavWriter::create(&wav, spec).unwrap();
+        for i in 0..1_600 {
+            writer.write_sample(if i % 2 == 0 { 8_000_i16 } else { -8_000 }).unwrap();
+        }
+        writer.finalize().unwrap();
+        let speaker = WavSpeaker::new(dir.path().join("out")).in_room(crate::SimMicrophone::default());
+        let reference = EchoReference::default();
+        let starts = crate::echo::SoundStarts::of(&reference, vec![0.25; 1_600]);
+        // Asked, then a while before the player gets to it.
+        tokio::time::advance(Duration::from_millis(70)).await;
+        let heard = tokio::time::Instant::now();
+        speaker.play(&wav, "a phrase", Duration::from_millis(100), starts).await.expect("plays");
+        assert_eq!(reference.started(), Some(heard));
+    }
+}

@@ -11,8 +11,8 @@
 //! (ALSA's `plug`/`dmix` devices do), otherwise at the device's rate with the sound resampled.
 
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
@@ -301,18 +301,18 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: Soun
         channels: usize,
         sound: Arc<Vec<f32>>,
         position: Arc<AtomicUsize>,
-        starts: SoundStarts,
+        heard: Arc<OnceLock<tokio::time::Instant>>,
         on_error: impl FnMut(cpal::Error) + Send + 'static,
     ) -> Result<cpal::Stream, cpal::Error> {
-        let mut starts = Some(starts);
         device.build_output_stream(
             config,
             move |out: &mut [T], info: &cpal::OutputCallbackInfo| {
-                if let Some(starts) = starts.take() {
+                if heard.get().is_none() {
                     // The first samples are heard when the device plays what this callback fills.
+                    // (Only noted here: the speaker thread tells the echo reference.)
                     let timestamp = info.timestamp();
                     let latency = timestamp.playback.duration_since(timestamp.callback);
-                    starts.at(tokio::time::Instant::now() + latency);
+                    let _ = heard.set(tokio::time::Instant::now() + latency);
                 }
                 let start = position.load(Ordering::Relaxed);
                 for (index, frame) in out.chunks_mut(channels).enumerate() {
@@ -325,11 +325,14 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: Soun
             Some(Duration::from_millis(500)),
         )
     }
+    // When the first samples are heard, as the first callback notes it.
+    let heard = Arc::new(OnceLock::new());
+    let first = Arc::clone(&heard);
     let config = supported.config();
     let stream = match supported.sample_format() {
-        SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
-        SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
-        SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), starts, on_error),
+        SampleFormat::I16 => build::<i16>(&device, config, channels, sound, Arc::clone(&position), first, on_error),
+        SampleFormat::F32 => build::<f32>(&device, config, channels, sound, Arc::clone(&position), first, on_error),
+        SampleFormat::I32 => build::<i32>(&device, config, channels, sound, Arc::clone(&position), first, on_error),
         other => {
             let problem = format!("it takes {other:?} samples: expected i16, f32 or i32");
             return Err(AudioError::Device { device: label, problem });
@@ -337,9 +340,18 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: Soun
     }
     .map_err(|error| failed(&label, "open", error))?;
     stream.play().map_err(|error| failed(&label, "start", error))?;
-    while position.load(Ordering::Relaxed) < total {
+    let mut starts = Some(starts);
+    loop {
         if stop.load(Ordering::Relaxed) {
             return Err(AudioError::Device { device: label, problem: "playback was stopped".into() });
+        }
+        if let Some(heard) = heard.get()
+            && let Some(starts) = starts.take()
+        {
+            starts.at(*heard);
+        }
+        if position.load(Ordering::Relaxed) >= total {
+            break;
         }
         if let Ok(error) = failure.try_recv() {
             return Err(failed(&label, "keep playing", error));

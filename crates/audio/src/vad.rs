@@ -226,10 +226,11 @@ pub const NOISE_WINDOW: usize = 33;
 /// at once: [`NoiseFloor::relearn`] forgets the quiet before it, so not even its first second is
 /// speech (it was: whisper heard "I'm a robot." in the motors' start).
 ///
-/// A motor's hum rises while it spins up. For `motor_spin_up_ms` after a relearn the floor follows
-/// it up: it is the loudest frame since the relearn that was no speech, not the quietest, so the
-/// rising hum is never `noise_margin_db` above it; a voice over it still is. Then the floor is
-/// the quietest of the last second again, from the top of the ramp.
+/// A motor's hum rises while it spins up. For `hum_follow_ms` after a relearn the floor follows it
+/// up: it is the loudest frame since the relearn, not the quietest, so the rising hum is never
+/// `noise_margin_db` above it; a voice over it still is (a voice that rises more slowly than
+/// that would carry the floor up with it, but only until its first pause after the spin-up). Then
+/// the floor is the quietest of the last second again, from the top of the ramp.
 #[derive(Clone, Debug)]
 pub struct NoiseFloor {
     /// RMS and peak (0..1) of the last frames, newest last; while rising, the loudest hum only.
@@ -254,9 +255,9 @@ impl NoiseFloor {
         }
     }
 
-    /// `[audio.vad]`'s floor: `noise_margin_db`, following a spin-up for `motor_spin_up_ms`.
+    /// `[audio.vad]`'s floor: `noise_margin_db`, following a spin-up for `hum_follow_ms`.
     pub fn from_config(vad: &crate::VadConfig) -> NoiseFloor {
-        NoiseFloor::new(vad.noise_margin_db, vad.motor_spin_up_ms.div_ceil(vad.frame_ms.max(10)) as usize)
+        NoiseFloor::new(vad.noise_margin_db, vad.hum_follow_ms.div_ceil(vad.frame_ms.max(10)) as usize)
     }
 
     /// Takes the frame's level into the floor; a frame not above it is no speech.
@@ -357,7 +358,7 @@ mod tests {
             frame_ms: 30,
             aggressiveness: 2,
             noise_margin_db: 10.0,
-            motor_spin_up_ms: 300,
+            hum_follow_ms: 300,
             silence_ms: 700,
             look_ms: 120,
             complete_silence_ms: 250,
