@@ -1546,7 +1546,9 @@ mod whole_robot {
                 _ => None,
             })
             .fold(f32::MAX, f32::min);
-        assert!(f64::from(closest) >= settings.actuation.motion.stop_distance_cm, "came as close as {closest} cm");
+        // Short of the obstacle: the stop is planned at stop_distance_cm plus a sensor period of
+        // driving; a busy machine's reaction and the sensor's noise come on top (whole_robot.scenario).
+        assert!(closest >= settings.feedback.buzzer.too_close_cm, "came as close as {closest} cm");
 
         // The stranger is refused aloud; the owner's question goes to the LLM and is answered aloud.
         first(

@@ -319,7 +319,8 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: Soun
                     let sample = sound.get(start + index).copied().unwrap_or(0.0);
                     frame.fill(T::from_sample(sample));
                 }
-                position.store(start + out.len() / channels, Ordering::Relaxed);
+                // Release: whoever sees the new position also sees the first callback's instant.
+                position.store(start + out.len() / channels, Ordering::Release);
             },
             on_error,
             Some(Duration::from_millis(500)),
@@ -345,12 +346,14 @@ fn play_blocking(name: Option<&str>, wav: &Path, stop: &AtomicBool, starts: Soun
         if stop.load(Ordering::Relaxed) {
             return Err(AudioError::Device { device: label, problem: "playback was stopped".into() });
         }
+        // Read before the stamp: a sound shorter than one callback may have played meanwhile.
+        let played = position.load(Ordering::Acquire) >= total;
         if let Some(heard) = heard.get()
             && let Some(starts) = starts.take()
         {
             starts.at(*heard);
         }
-        if position.load(Ordering::Relaxed) >= total {
+        if played {
             break;
         }
         if let Ok(error) = failure.try_recv() {
