@@ -154,6 +154,11 @@ impl SoundStarts {
         SoundStarts { phrase: None }
     }
 
+    /// The phrase's samples (16 kHz, −1..1), when known: a simulated room plays them as they are.
+    pub fn sound(&self) -> Option<&[f32]> {
+        self.phrase.as_ref().map(|(_, samples, _)| &samples[..])
+    }
+
     /// The first sample is heard now.
     pub fn now(self) {
         self.at(Instant::now());

@@ -98,8 +98,11 @@ impl Player for WavSpeaker {
             let ends = tokio::time::Instant::now() + duration;
             match &self.room {
                 Some(microphone) => {
-                    let sound = crate::wav::read_wav(wav)?;
-                    microphone.robot_plays(&sound);
+                    // As the TTS decoded it for the echo reference; read anew only if that failed.
+                    match starts.sound() {
+                        Some(sound) => microphone.robot_plays(sound),
+                        None => microphone.robot_plays(&crate::wav::read_wav(wav)?),
+                    }
                     starts.now();
                 }
                 None => starts.now(),
@@ -136,17 +139,8 @@ mod tests {
     async fn the_simulated_speaker_stamps_the_echo_reference_when_the_room_hears_it() {
         let dir = tempfile::tempdir().unwrap();
         let wav = dir.path().join("phrase.wav");
-        let spec = hound::WavSpec {
-            channels: 1,
-            sample_rate: 16_000,
-            bits_per_sample: 16,
-            sample_format: hound::SampleFormat::Int,
-        };
-        let mut writer = hound::WavWriter::create(&wav, spec).unwrap();
-        for i in 0..1_600 {
-            writer.write_sample(if i % 2 == 0 { 8_000_i16 } else { -8_000 }).unwrap();
-        }
-        writer.finalize().unwrap();
+        let buzz: Vec<i16> = (0..1_600).map(|i| if i % 2 == 0 { 8_000 } else { -8_000 }).collect();
+        crate::wav::write_wav(&wav, 16_000, &buzz).unwrap();
         let speaker = WavSpeaker::new(dir.path().join("out")).in_room(crate::SimMicrophone::default());
         let reference = EchoReference::default();
         let starts = crate::echo::SoundStarts::of(&reference, vec![0.25; 1_600]);

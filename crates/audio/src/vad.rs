@@ -220,6 +220,9 @@ impl Classifier {
 /// Frames the noise floor is the minimum of (about 1 s of 30 ms frames).
 pub const NOISE_WINDOW: usize = 33;
 
+/// The least noise floor, RMS on the 16-bit scale: one step (−90 dBFS), for digital silence.
+const SILENT_RMS: f64 = 1.0;
+
 /// A frame is speech only if it is also `noise_margin_db` above the quietest frame of the last
 /// [`NOISE_WINDOW`] frames, so a steady hum (a fan) stops counting as speech within a second of
 /// starting (webrtc-vad alone calls it speech). A hum the robot starts itself (its motors) is known
@@ -266,7 +269,7 @@ impl NoiseFloor {
         if self.rising > 0 {
             self.rising -= 1;
             let hum = self.recent.back().copied();
-            let above = hum.is_some_and(|(floor, _)| level >= floor * self.margin);
+            let above = hum.is_some_and(|(floor, _)| self.above(level, floor));
             frame.speech &= above;
             if !above && hum.is_none_or(|(floor, _)| level > floor) {
                 self.recent.clear();
@@ -279,7 +282,14 @@ impl NoiseFloor {
         }
         self.recent.push_back((level, crate::echo::frame_peak(&frame.samples)));
         let floor = self.recent.iter().map(|(rms, _)| *rms).fold(f64::INFINITY, f64::min);
-        frame.speech &= level >= floor * self.margin;
+        frame.speech &= self.above(level, floor);
+    }
+
+    /// A frame at `level` is loud enough over `floor` to be speech. A floor of digital silence
+    /// counts as [`SILENT_RMS`], so a silent frame is never above it: webrtc-vad's own hangover
+    /// calls up to 90 ms of zeros after speech speech, which only delayed the end of a turn.
+    fn above(&self, level: f64, floor: f64) -> bool {
+        level >= floor.max(SILENT_RMS) * self.margin
     }
 
     /// The steady noise's peak (0..1): the least of the recent frames' peaks, 0 before any frame.
@@ -557,6 +567,31 @@ mod tests {
             .collect();
         let over = (0..10).filter(|_| heard(&mut classifier, &mut floor, voice.clone())).count();
         assert!(over >= 8, "a voice well above the hum is speech ({over} of 10)");
+    }
+
+    #[test]
+    fn digital_silence_after_speech_is_never_speech_though_webrtc_vad_hangs_over() {
+        let voice: Vec<i16> = (0..480)
+            .map(|i| (12_000.0 * (2.0 * std::f64::consts::PI * 220.0 * i as f64 / 16_000.0).sin()) as i16)
+            .collect();
+        let speak = |classifier: &mut Classifier, floor: &mut NoiseFloor| {
+            for _ in 0..20 {
+                heard(classifier, floor, vec![0; 480]);
+            }
+            for _ in 0..40 {
+                heard(classifier, floor, voice.clone());
+            }
+        };
+        let mut classifier = Classifier::new(2);
+        speak(&mut classifier, &mut NoiseFloor::new(10.0, 0));
+        let hangover = (0..5).filter(|_| classifier.classify(vec![0; 480]).speech).count();
+        assert!(hangover > 0, "webrtc-vad alone calls the zeros after speech speech");
+        let (mut classifier, mut floor) = (Classifier::new(2), NoiseFloor::new(10.0, 0));
+        speak(&mut classifier, &mut floor);
+        let after: Vec<bool> = (0..5).map(|_| heard(&mut classifier, &mut floor, vec![0; 480])).collect();
+        assert!(after.iter().all(|speech| !speech), "the silence after speech is none: {after:?}");
+        let quiet_room: Vec<i16> = (0..480).map(|i| if i % 2 == 0 { 3 } else { -3 }).collect();
+        assert!(!heard(&mut classifier, &mut floor, quiet_room), "nor is a near-silent room");
     }
 
     #[test]

@@ -543,21 +543,7 @@ mod tests {
         }
 
         fn synthesise<'a>(&'a self, _text: &'a str, out: &'a Path) -> Boxed<'a, Result<(), AudioError>> {
-            Box::pin(async move {
-                let spec = hound::WavSpec {
-                    channels: 1,
-                    sample_rate: 16_000,
-                    bits_per_sample: 16,
-                    sample_format: hound::SampleFormat::Int,
-                };
-                let failed =
-                    |error: hound::Error| AudioError::Synthesis { voice: "silence".into(), problem: error.to_string() };
-                let mut writer = hound::WavWriter::create(out, spec).map_err(failed)?;
-                for _ in 0..16_000 {
-                    writer.write_sample(0i16).map_err(failed)?;
-                }
-                writer.finalize().map_err(failed)
-            })
+            Box::pin(async move { crate::wav::write_wav(out, 16_000, &[0; 16_000]) })
         }
     }
 
@@ -583,17 +569,8 @@ mod tests {
     fn a_truncated_or_foreign_file_is_not_a_valid_wav() {
         let dir = tempfile::tempdir().unwrap();
         let good = dir.path().join("good.wav");
-        let spec = hound::WavSpec {
-            channels: 1,
-            sample_rate: 16_000,
-            bits_per_sample: 16,
-            sample_format: hound::SampleFormat::Int,
-        };
-        let mut writer = hound::WavWriter::create(&good, spec).unwrap();
-        for i in 0..16_000 {
-            writer.write_sample((i % 100) as i16).unwrap();
-        }
-        writer.finalize().unwrap();
+        let ramps: Vec<i16> = (0..16_000).map(|i| (i % 100) as i16).collect();
+        crate::wav::write_wav(&good, 16_000, &ramps).unwrap();
         assert_eq!(valid_wav(&good), Some(Duration::from_secs(1)));
         let bytes = std::fs::read(&good).unwrap();
         let truncated = dir.path().join("truncated.wav");

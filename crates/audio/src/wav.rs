@@ -23,6 +23,21 @@ pub fn read_wav(path: &Path) -> Result<Vec<f32>, AudioError> {
     decoded.map_err(|source| AudioError::Wav { path: path.to_owned(), source })
 }
 
+/// Writes 16-bit mono PCM at `rate` as a WAV file; the error names the file.
+pub fn write_wav(path: &Path, rate: u32, samples: &[i16]) -> Result<(), AudioError> {
+    let spec =
+        hound::WavSpec { channels: 1, sample_rate: rate, bits_per_sample: 16, sample_format: hound::SampleFormat::Int };
+    let written = hound::WavWriter::create(path, spec).and_then(|mut writer| {
+        samples.iter().try_for_each(|&sample| writer.write_sample(sample))?;
+        writer.finalize()
+    });
+    written.map_err(|error| AudioError::File {
+        action: "write",
+        path: path.to_owned(),
+        source: std::io::Error::other(error),
+    })
+}
+
 /// A WAV's bytes as 16 kHz mono f32; the error says what in them is wrong.
 pub fn decode_wav<R: std::io::Read>(source: R) -> Result<Vec<f32>, WavError> {
     let (mono, rate) = decode_mono(hound::WavReader::new(source)?)?;
@@ -86,17 +101,7 @@ mod tests {
     fn a_wav_whose_header_says_0_hz_is_an_error_naming_it() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("zero.wav");
-        let spec = hound::WavSpec {
-            channels: 1,
-            sample_rate: 16_000,
-            bits_per_sample: 16,
-            sample_format: hound::SampleFormat::Int,
-        };
-        let mut writer = hound::WavWriter::create(&path, spec).unwrap();
-        for _ in 0..1600 {
-            writer.write_sample(0i16).unwrap();
-        }
-        writer.finalize().unwrap();
+        write_wav(&path, 16_000, &[0; 1600]).unwrap();
         let mut bytes = std::fs::read(&path).unwrap();
         // The sample rate, and the byte rate that must agree with it.
         bytes[24..28].copy_from_slice(&0u32.to_le_bytes());

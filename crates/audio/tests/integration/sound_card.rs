@@ -100,17 +100,8 @@ async fn capture() {
 async fn play(player: &dyn Player) {
     let dir = tempfile::tempdir().unwrap();
     let wav = dir.path().join("tone.wav");
-    let spec = hound::WavSpec {
-        channels: 1,
-        sample_rate: 22_050,
-        bits_per_sample: 16,
-        sample_format: hound::SampleFormat::Int,
-    };
-    let mut writer = hound::WavWriter::create(&wav, spec).unwrap();
-    for i in 0..22_050 {
-        writer.write_sample((8000.0 * (f64::from(i) * 0.1).sin()) as i16).unwrap();
-    }
-    writer.finalize().unwrap();
+    let tone: Vec<i16> = (0..22_050).map(|i| (8000.0 * (f64::from(i) * 0.1).sin()) as i16).collect();
+    botronka_audio::wav::write_wav(&wav, 22_050, &tone).unwrap();
     // The echo reference learns when the tone is heard: once the player has started, not before.
     let reference = EchoReference::default();
     let asked = tokio::time::Instant::now();
