@@ -40,6 +40,9 @@ pub struct EchoReference {
 struct Speaker {
     /// The phrase playing, or played last.
     playing: Option<Playing>,
+    /// The phrase before it. Its tail is still coming back, and still being read by a canceller a
+    /// frame behind, when the next phrase starts right after it (the next sentence of a reply).
+    before: Option<Playing>,
     /// Counts the phrases handed to a player and the stops: a [`SoundStarts`] stamps its phrase
     /// only while this is still its number, so a phrase cut before its sound started (a sound
     /// card still opening) is never stamped as playing.
@@ -53,6 +56,48 @@ struct Playing {
     started: Instant,
     /// When playback ended or was cut (nothing after it was played).
     stopped: Option<Instant>,
+}
+
+impl Playing {
+    /// The samples it played: all of them, or those before its cut.
+    fn played(&self) -> &[f32] {
+        let end = self
+            .stopped
+            .map_or(self.samples.len(), |stopped| samples_between(self.started, stopped).min(self.samples.len()));
+        &self.samples[..end]
+    }
+
+    /// Adds what it played from `from` on into `out`, one sample per 16 kHz period.
+    fn add_from(&self, from: Instant, out: &mut [f32]) {
+        // Its first sample lands `lead` samples into `out`, or `out` starts `skip` into it.
+        let (lead, skip) = if from < self.started {
+            (samples_between(from, self.started), 0)
+        } else {
+            (0, samples_between(self.started, from))
+        };
+        let played = self.played();
+        if lead >= out.len() || skip >= played.len() {
+            return;
+        }
+        for (sample, played) in out[lead..].iter_mut().zip(&played[skip..]) {
+            *sample += *played;
+        }
+    }
+
+    /// Its loudest sample (absolute, 0..1) between `from` and `to`.
+    fn peak_between(&self, from: Instant, to: Instant) -> Option<f32> {
+        let played = self.played();
+        let index = |at: Instant| samples_between(self.started, at).min(played.len());
+        let (first, last) = (index(from), index(to));
+        (first < last).then(|| played[first..last].iter().fold(0.0_f32, |peak, s| peak.max(s.abs())))
+    }
+}
+
+impl Speaker {
+    /// The phrases it remembers, the older first.
+    fn phrases(&self) -> impl Iterator<Item = &Playing> {
+        self.before.iter().chain(&self.playing)
+    }
 }
 
 impl EchoReference {
@@ -73,12 +118,16 @@ impl EchoReference {
     }
 
     /// Phrase `due`'s first sample (16 kHz, −1..1) is heard at `started`, unless it was stopped
-    /// or another phrase handed out since. The phrase before is dropped after the lock is let go.
+    /// or another phrase handed out since. The phrase before last is let go after the lock is.
     fn playing_from(&self, samples: Arc<[f32]>, started: Instant, due: u64) {
         let mut speaker = self.lock();
-        if speaker.due == due {
-            let _before = speaker.playing.replace(Playing { samples, started, stopped: None });
+        if speaker.due != due {
+            return;
         }
+        let newest = speaker.playing.replace(Playing { samples, started, stopped: None });
+        let forgotten = std::mem::replace(&mut speaker.before, newest);
+        drop(speaker);
+        drop(forgotten);
     }
 
     /// The speaker has stopped (at the end, or cut); a phrase whose sound has not started yet never will.
@@ -91,26 +140,11 @@ impl EchoReference {
     }
 
     /// What the speaker played from `from` on, one sample per 16 kHz period, into `out`: silence
-    /// where it played nothing (before the phrase, after its end or its cut).
+    /// where it played nothing (before a phrase, after its end or its cut).
     pub fn played_from(&self, from: Instant, out: &mut [f32]) {
         out.fill(0.0);
-        let speaker = self.lock();
-        let Some(playing) = speaker.playing.as_ref() else { return };
-        let end = playing.stopped.map_or(playing.samples.len(), |stopped| {
-            samples_between(playing.started, stopped).min(playing.samples.len())
-        });
-        // The phrase's first sample lands `lead` samples into `out`, or `out` starts `skip` into it.
-        let (lead, skip) = if from < playing.started {
-            (samples_between(from, playing.started), 0)
-        } else {
-            (0, samples_between(playing.started, from))
-        };
-        if lead >= out.len() || skip >= end {
-            return;
-        }
-        let played = &playing.samples[skip..end];
-        for (sample, played) in out[lead..].iter_mut().zip(played) {
-            *sample = *played;
+        for phrase in self.lock().phrases() {
+            phrase.add_from(from, out);
         }
     }
 
@@ -121,12 +155,7 @@ impl EchoReference {
 
     /// The loudest sample (absolute, 0..1) the speaker played between `from` and `to`.
     pub fn peak_between(&self, from: Instant, to: Instant) -> Option<f32> {
-        let speaker = self.lock();
-        let playing = speaker.playing.as_ref()?;
-        let to = playing.stopped.map_or(to, |stopped| stopped.min(to));
-        let index = |at: Instant| samples_between(playing.started, at).min(playing.samples.len());
-        let (first, last) = (index(from), index(to));
-        (first < last).then(|| playing.samples[first..last].iter().fold(0.0_f32, |peak, s| peak.max(s.abs())))
+        self.lock().phrases().filter_map(|phrase| phrase.peak_between(from, to)).reduce(f32::max)
     }
 }
 
@@ -331,6 +360,32 @@ mod tests {
         reference.stopped();
         reference.played_from(started, &mut out);
         assert_eq!(out, [0.01, 0.02, 0.03, 0.04, 0.0, 0.0, 0.0, 0.0], "nothing after the cut");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_phrase_before_is_still_known_when_the_next_starts_right_after_it() {
+        let reference = EchoReference::default();
+        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
+        reference.playing(vec![0.8; 16]);
+        let first = Instant::now();
+        tokio::time::advance(sample * 16).await;
+        reference.stopped();
+        // The next sentence, soft, at once: a frame a little behind still holds the first's end.
+        reference.playing(vec![0.1; 16]);
+        let mut out = [1.0_f32; 8];
+        reference.played_from(first + sample * 12, &mut out);
+        assert_eq!(out, [0.8, 0.8, 0.8, 0.8, 0.1, 0.1, 0.1, 0.1], "the first's end, then the second");
+        tokio::time::advance(Duration::from_millis(100)).await;
+        let now = Instant::now();
+        assert!(
+            gate().explains(&reference, &frame(0.3), FRAME, now, 0.0),
+            "the first's tail is still within reach, louder than the second could explain"
+        );
+        assert_eq!(reference.started(), Some(first + sample * 16), "the newest phrase's start");
+        reference.stopped();
+        reference.playing(vec![0.2; 16]);
+        reference.played_from(first + sample * 12, &mut out);
+        assert_eq!(out, [0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.1], "two phrases on, the first is forgotten");
     }
 
     #[tokio::test(start_paused = true)]
