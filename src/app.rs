@@ -190,7 +190,9 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
     let desk = channels.people.clone();
     let voice = devices.voice.clone();
     let (microphone, clips) = (devices.microphone.clone(), channels.clips.clone());
-    let (played, played_back) = (channels.played.clone(), channels.played.clone());
+    let played = channels.played.clone();
+    // Kept across the TTS child's restarts: the echo reference, and whether it has announced itself.
+    let playback = Playback { reference: channels.played.clone(), ..Playback::default() };
     let hearing = HearingSettings {
         audio: settings.audio.clone(),
         load: devices.transcriber.clone(),
@@ -239,7 +241,7 @@ pub fn children(settings: &Arc<Settings>, devices: &Devices, channels: &Channels
         child(settings, Source::Agent, move |ctx, _| run_agent(ctx, agent.clone(), plan_sender.clone(), desk.clone())),
         child(settings, Source::Tts, move |ctx, s| {
             let voice = voice.clone();
-            let playback = Playback { reference: played_back.clone(), barge_in: s.audio.duplex.barge_in };
+            let playback = Playback { barge_in: s.audio.duplex.barge_in, ..playback.clone() };
             async move { run_tts(ctx, &s.audio.tts, voice, playback).await }
         }),
         device_child(settings, Source::Motion, &devices.motion, move |ctx, _, motors| {

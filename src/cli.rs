@@ -88,8 +88,8 @@ enum Command {
         #[arg(value_name = "FILE")]
         file: PathBuf,
     },
-    /// Check every part once (I2C, display, buzzer, range, camera, microphone, speaker; the motors
-    /// with --motors): pass or fail each, exit 0 only if all pass.
+    /// Check every part once (I2C, display, buzzer, range, camera, microphone, speaker, the echo
+    /// canceller; the motors with --motors): pass or fail each, exit 0 only if all pass.
     Selftest {
         /// Also pulse each wheel direction for 0.3 s and sweep the steering.
         #[arg(long)]
@@ -97,6 +97,9 @@ enum Command {
         /// Check the simulator's devices instead of the robot's.
         #[arg(long)]
         sim: bool,
+        /// Check only this part (repeatable; the motors still need --motors).
+        #[arg(long = "part", value_name = "PART", value_parser = clap::builder::PossibleValuesParser::new(commands::selftest::PARTS))]
+        parts: Vec<String>,
     },
     /// Draw the seven emotions as PNG files (what `cargo xtask faces` puts in docs/faces).
     Faces {
@@ -147,7 +150,9 @@ pub fn main() -> ExitCode {
         Command::People { db, command } => commands::people::run(&settings, db, command),
         Command::Listen { files, json } => commands::listen::run(&settings, &files, json),
         Command::Replay { file } => commands::replay::run(&settings, &file),
-        Command::Selftest { motors, sim } => commands::selftest::main(Arc::clone(&settings), motors, sim),
+        Command::Selftest { motors, sim, parts } => {
+            commands::selftest::main(Arc::clone(&settings), motors, sim, &parts)
+        }
         Command::Chat { trust, as_person, no_llm, json } => {
             commands::chat::chat(&settings, trust, as_person, no_llm, json)
         }

@@ -10,9 +10,11 @@
 //! | camera | a frame taken (saved as `selftest-frame.png` in `paths.data_dir` where there are pictures), faces counted |
 //! | microphone | 2 s of level: RMS and peak in dBFS, speech frames |
 //! | speaker | "Self test." spoken |
+//! | canceller | a known echo (a test signal heard 40 ms late at half its level) taken out by more than 20 dB on this CPU |
 //! | motors (`--motors` only) | 0.3 s per wheel direction, a stepper sweep left, right and back |
 //!
-//! `--sim` runs the same checks against the simulator's devices.
+//! `--sim` runs the same checks against the simulator's devices; `--part NAME` (repeatable) only
+//! the parts it names.
 
 use std::fmt::Write as _;
 use std::process::ExitCode;
@@ -25,6 +27,20 @@ use botronka_perception::vision::SightError;
 
 use crate::devices::Devices;
 use crate::settings::Settings;
+
+/// The parts `--part` can name, in the order they are checked (`models` on the robot only).
+pub(crate) const PARTS: [&str; 10] =
+    ["models", "i2c", "display", "buzzer", "range", "camera", "microphone", "speaker", "canceller", "motors"];
+
+/// The parts to check: those `--part` named, or all of them.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Wanted<'a>(&'a [String]);
+
+impl Wanted<'_> {
+    fn wants(&self, part: &str) -> bool {
+        self.0.is_empty() || self.0.iter().any(|named| named == part)
+    }
+}
 
 /// One part's result.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,22 +98,41 @@ pub(crate) async fn run(
     settings: &Settings,
     devices: &Devices,
     motors: bool,
-    i2c: Result<String, String>,
+    i2c: impl FnOnce() -> Result<String, String>,
+    wanted: Wanted<'_>,
 ) -> Vec<Check> {
-    let mut checks = vec![check("i2c", i2c)];
-    checks.push(check(
-        "display",
-        (devices.display)().map_err(|e| e.to_string()).and_then(|mut panel| {
-            panel.show(&test_pattern()).map_err(|e| e.to_string())?;
-            Ok(format!("test pattern shown on {FRAME_WIDTH}×{FRAME_HEIGHT}"))
-        }),
-    ));
-    checks.push(check("buzzer", chirp(devices).await));
-    checks.push(check("range", pings(settings, devices).await));
-    checks.push(check("camera", camera(settings, devices).await));
-    checks.push(check("microphone", microphone(settings, devices).await));
-    checks.push(check("speaker", speaker(devices).await));
-    if motors {
+    let mut checks = Vec::new();
+    if wanted.wants("i2c") {
+        checks.push(check("i2c", i2c()));
+    }
+    if wanted.wants("display") {
+        checks.push(check(
+            "display",
+            (devices.display)().map_err(|e| e.to_string()).and_then(|mut panel| {
+                panel.show(&test_pattern()).map_err(|e| e.to_string())?;
+                Ok(format!("test pattern shown on {FRAME_WIDTH}×{FRAME_HEIGHT}"))
+            }),
+        ));
+    }
+    if wanted.wants("buzzer") {
+        checks.push(check("buzzer", chirp(devices).await));
+    }
+    if wanted.wants("range") {
+        checks.push(check("range", pings(settings, devices).await));
+    }
+    if wanted.wants("camera") {
+        checks.push(check("camera", camera(settings, devices).await));
+    }
+    if wanted.wants("microphone") {
+        checks.push(check("microphone", microphone(settings, devices).await));
+    }
+    if wanted.wants("speaker") {
+        checks.push(check("speaker", speaker(devices).await));
+    }
+    if wanted.wants("canceller") {
+        checks.push(check("canceller", echo_canceller().await));
+    }
+    if motors && wanted.wants("motors") {
         checks.push(check("motors", motors_pulse(devices).await));
     }
     checks
@@ -183,6 +218,22 @@ async fn speaker(devices: &Devices) -> Result<String, String> {
     Ok(format!("\"{text}\" spoken ({:.1} s)", prepared.duration.as_secs_f64()))
 }
 
+/// The echo canceller on this CPU (AEC3 picks its SIMD code per CPU): a known echo taken out.
+async fn echo_canceller() -> Result<String, String> {
+    let removed = tokio::task::spawn_blocking(botronka_audio::canceller::echo_removed_from_a_test_echo_db)
+        .await
+        .map_err(|error| format!("the check stopped: {error}"))?;
+    let detail = format!("a test echo down by {removed:.0} dB");
+    if removed > MIN_ECHO_REMOVED_DB {
+        Ok(detail)
+    } else {
+        Err(format!("{detail}: expected more than {MIN_ECHO_REMOVED_DB} dB"))
+    }
+}
+
+/// What the canceller must take out of the test echo.
+const MIN_ECHO_REMOVED_DB: f64 = 20.0;
+
 async fn motors_pulse(devices: &Devices) -> Result<String, String> {
     let mut motors = (devices.motion)().map_err(|e| e.to_string())?;
     for command in [WheelCommand::Forward, WheelCommand::Backward, WheelCommand::SpinLeft, WheelCommand::SpinRight] {
@@ -214,17 +265,22 @@ pub(crate) fn render(checks: &[Check]) -> String {
 }
 
 /// `botronka selftest`.
-pub(crate) fn main(settings: Arc<Settings>, motors: bool, sim: bool) -> anyhow::Result<ExitCode> {
+pub(crate) fn main(settings: Arc<Settings>, motors: bool, sim: bool, parts: &[String]) -> anyhow::Result<ExitCode> {
+    let wanted = Wanted(parts);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let checks = runtime.block_on(async {
         if sim {
             let devices = sim_devices(&settings)?;
-            let i2c = Ok(format!("simulated bus: the OLED at {:#04x}", settings.feedback.display.address));
-            anyhow::Ok(run(&settings, &devices, motors, i2c).await)
+            let i2c = || Ok(format!("simulated bus: the OLED at {:#04x}", settings.feedback.display.address));
+            anyhow::Ok(run(&settings, &devices, motors, i2c, wanted).await)
         } else {
-            robot(&settings, motors).await
+            robot(&settings, motors, wanted).await
         }
     })?;
+    anyhow::ensure!(
+        !checks.is_empty(),
+        "no part checked: the models are checked on the robot only, the motors only with --motors"
+    );
     crate::output::print_stdout(&render(&checks));
     Ok(if checks.iter().all(|c| c.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
@@ -245,11 +301,14 @@ fn sim_devices(settings: &Settings) -> anyhow::Result<Devices> {
 }
 
 #[cfg(feature = "rpi")]
-async fn robot(settings: &Settings, motors: bool) -> anyhow::Result<Vec<Check>> {
+async fn robot(settings: &Settings, motors: bool, wanted: Wanted<'_>) -> anyhow::Result<Vec<Check>> {
     let devices = Devices::robot(settings);
-    let i2c = i2c_scan(settings.feedback.display.i2c_bus, u16::from(settings.feedback.display.address));
-    let mut checks = vec![check("models", models(settings))];
-    checks.extend(run(settings, &devices, motors, i2c).await);
+    let i2c = || i2c_scan(settings.feedback.display.i2c_bus, u16::from(settings.feedback.display.address));
+    let mut checks = Vec::new();
+    if wanted.wants("models") {
+        checks.push(check("models", models(settings)));
+    }
+    checks.extend(run(settings, &devices, motors, i2c, wanted).await);
     Ok(checks)
 }
 
@@ -264,7 +323,7 @@ pub(crate) fn models(settings: &Settings) -> Result<String, String> {
 }
 
 #[cfg(not(feature = "rpi"))]
-async fn robot(_settings: &Settings, _motors: bool) -> anyhow::Result<Vec<Check>> {
+async fn robot(_settings: &Settings, _motors: bool, _wanted: Wanted<'_>) -> anyhow::Result<Vec<Check>> {
     anyhow::bail!("this build has no hardware drivers (built without the `rpi` feature); use --sim")
 }
 

@@ -1211,12 +1211,32 @@ fn selftest_checks_every_simulated_part_and_passes() {
         .expect("botronka runs");
     let report = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{report}{}", String::from_utf8_lossy(&out.stderr));
-    for part in ["i2c", "display", "buzzer", "range", "camera", "microphone", "speaker", "motors"] {
+    for part in ["i2c", "display", "buzzer", "range", "camera", "microphone", "speaker", "canceller", "motors"] {
         assert!(report.lines().any(|line| line.starts_with("ok") && line.contains(part)), "{part}: {report}");
     }
-    assert!(report.ends_with("8 of 8 parts pass\n"), "{report}");
+    assert!(report.ends_with("9 of 9 parts pass\n"), "{report}");
     let frame = image::open(data.path().join("selftest-frame.png")).expect("the simulated camera's frame, saved");
     assert_eq!((frame.width(), frame.height()), (640, 480));
+}
+
+#[test]
+fn selftest_checks_only_the_parts_named_and_refuses_a_part_it_does_not_know() {
+    let selftest = |part: &str| {
+        robot_process()
+            .args(["--config", &path("test.toml"), "selftest", "--sim", "--part", part])
+            .env_remove("RUST_LOG")
+            .output()
+            .expect("botronka runs")
+    };
+    let out = selftest("canceller");
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{report}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(report.starts_with("ok    canceller   a test echo down by "), "{report}");
+    assert!(report.ends_with("1 of 1 parts pass\n"), "{report}");
+    let out = selftest("wheels");
+    let error = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "a usage error: {error}");
+    assert!(error.contains("'wheels'") && error.contains("canceller"), "names the input and the parts: {error}");
 }
 
 /// The built-in scenario recorded (as JSON lines and as MCAP), then replayed into the pure cores:

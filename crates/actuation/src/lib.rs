@@ -201,9 +201,12 @@ impl Drop for StopOnDrop {
 /// Why the motion child stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum MotionError {
-    /// A wheel or steering pin could not be set (the steering's errors are wrapped here too).
+    /// A wheel pin could not be set.
     #[error("wheels: {0}")]
-    Wheels(#[from] HalError),
+    Wheels(HalError),
+    /// A steering pin could not be set.
+    #[error("steering: {0}")]
+    Steering(HalError),
 }
 
 #[cfg(test)]

@@ -120,7 +120,7 @@ pub async fn run_motion(
                 Input::Tick
             }
             () = sleep_until(steer.release_at), if steer.energised && !steer.busy => {
-                steering.release()?;
+                steering.release().map_err(MotionError::Steering)?;
                 steer.energised = false;
                 Input::Tick
             }
@@ -157,7 +157,7 @@ pub async fn run_motion(
         }
     }
     deadman.drive(WheelCommand::Stop)?;
-    steering.release()?;
+    steering.release().map_err(MotionError::Steering)?;
     if published_moving {
         ctx.bus.publish(Source::Motion, Event::MotionChanged { moving: false });
     }
@@ -192,7 +192,7 @@ impl SteeringState {
     }
 
     fn step(&mut self, steering: &mut dyn Steering, settings: &MotionSettings) -> Result<(), MotionError> {
-        if steering.step_towards(self.target)? {
+        if steering.step_towards(self.target).map_err(MotionError::Steering)? {
             self.energised = true;
             self.next_step = Instant::now() + settings.step_delay;
         } else {
@@ -217,7 +217,7 @@ struct DeadmanState {
 
 impl Deadman {
     fn new(mut wheels: StopOnDrop) -> Result<Deadman, MotionError> {
-        wheels.drive(WheelCommand::Stop)?;
+        wheels.drive(WheelCommand::Stop).map_err(MotionError::Wheels)?;
         let state = DeadmanState { wheels, command: WheelCommand::Stop, fed: Instant::now(), tripped: false };
         Ok(Deadman { inner: Mutex::new(state) })
     }
@@ -232,7 +232,7 @@ impl Deadman {
 
     fn drive(&self, command: WheelCommand) -> Result<(), MotionError> {
         let mut state = self.lock();
-        state.wheels.drive(command)?;
+        state.wheels.drive(command).map_err(MotionError::Wheels)?;
         state.command = command;
         Ok(())
     }

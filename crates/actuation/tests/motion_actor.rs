@@ -4,15 +4,14 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botronka_actuation::{
-    L298nWheels, MotionDevices, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion,
+    L298nWheels, MotionDevices, MotionError, MotionRules, MotionSettings, StepperSteering, plan_channel, run_motion,
 };
 use botronka_bus::config::Seconds;
 use botronka_bus::motion::{Grammar, parse_motion};
 use botronka_bus::policy::{AuthorizedMotion, MotionPolicy, Requester, authorize};
 use botronka_bus::{ActorContext, Event, RangeReading, RefusalKind, Source, StopReason, Trust, TurnId};
-use botronka_hal::WheelCommand;
-use botronka_hal::WheelPins;
 use botronka_hal::sim::{SimConfig, SimPin, SimWorld};
+use botronka_hal::{Described, HalError, SteerSide, Steering, WheelCommand, WheelPins};
 use botronka_testkit::test_bus;
 use tokio::time::{Instant, advance, sleep};
 use tokio_util::sync::CancellationToken;
@@ -54,6 +53,11 @@ struct Rig {
 }
 
 fn rig() -> Rig {
+    rig_steering(None).0
+}
+
+/// The rig with `steering` (`None`: the stepper on simulated pins), and the motion child's end.
+fn rig_steering(steering: Option<Box<dyn Steering>>) -> (Rig, tokio::task::JoinHandle<Result<(), MotionError>>) {
     let bus = test_bus();
     let tap = bus.tap();
     let config = SimConfig {
@@ -66,13 +70,15 @@ fn rig() -> Rig {
     let pin = |number| SimPin::new(Arc::clone(&world), number);
     let devices = MotionDevices {
         wheels: Box::new(L298nWheels::new(pin(5), pin(6), pin(13), pin(19)).expect("wheels")),
-        steering: Box::new(StepperSteering::new(pin(12), pin(20), pin(16), pin(21), false, 50).expect("steering")),
+        steering: steering.unwrap_or_else(|| {
+            Box::new(StepperSteering::new(pin(12), pin(20), pin(16), pin(21), false, 50).expect("steering"))
+        }),
     };
     let (plans, receiver) = plan_channel();
     let shutdown = CancellationToken::new();
     let ctx = ActorContext::new(bus.clone(), shutdown.clone());
-    tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await.expect("motion runs") });
-    Rig { bus, world, plans, shutdown, tap }
+    let motion = tokio::spawn(async move { run_motion(ctx, &settings(), devices, receiver).await });
+    (Rig { bus, world, plans, shutdown, tap }, motion)
 }
 
 fn allowed(text: &str) -> AuthorizedMotion {
@@ -218,6 +224,30 @@ async fn shutdown_stops_the_wheels() {
     sleep(MS(10)).await;
     assert_eq!(rig.world.wheel_log().last().map(|c| c.1), Some(WheelCommand::Stop));
     assert!(!rig.world.pin(5) && !rig.world.pin(13));
+}
+
+/// Steering whose coils cannot be switched.
+struct JammedSteering;
+
+impl Steering for JammedSteering {
+    fn step_towards(&mut self, _: SteerSide) -> Result<bool, HalError> {
+        Err(HalError::Pin { device: "stepper", pin: "coil A", source: Described::of(&"jammed") })
+    }
+
+    fn release(&mut self) -> Result<(), HalError> {
+        Ok(())
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_steering_pin_that_fails_ends_the_child_naming_the_steering_with_the_wheels_stopped() {
+    let (rig, motion) = rig_steering(Some(Box::new(JammedSteering)));
+    sleep(MS(1)).await;
+    rig.plans.send(allowed("steer left")).await.expect("sent");
+    let error = motion.await.expect("no panic").expect_err("the steering failed");
+    assert!(matches!(error, MotionError::Steering(_)), "{error:?}");
+    assert!(error.to_string().starts_with("steering: stepper: cannot switch coil A"), "{error}");
+    assert_eq!(rig.world.wheel_log().last().map(|c| c.1), Some(WheelCommand::Stop));
 }
 
 /// A steering move is motion like a drive: `MotionChanged` on and off around its 50 steps, so the

@@ -246,77 +246,88 @@ impl Aec3 {
     }
 }
 
+/// How much of a known echo the canceller takes out on this machine, dB: 8 s of a voice-like test
+/// signal on the speaker, heard 40 ms later at half its level, measured on the suppressed output
+/// after the 2 s AEC3 takes to converge. `botronka selftest` checks it (AEC3 picks its SIMD code
+/// per CPU, so this is the check that it cancels on the robot's); 35 dB on this x86 machine.
+pub fn echo_removed_from_a_test_echo_db() -> f64 {
+    let played = test_voice(8.0, 180.0, 7);
+    let echo_only = test_room(&played, &[], 640);
+    let cleaned = cancel_recording(&played, &echo_only);
+    let (before, after) = (energy(&echo_only[32_000..]), energy(&cleaned.suppressed[32_000..]));
+    10.0 * (before / after.max(1.0)).log10()
+}
+
+/// A voice-like test signal: two tones with a slow syllable envelope, and a deterministic hiss.
+fn test_voice(seconds: f32, pitch: f32, seed: u32) -> Vec<f32> {
+    let mut noise = seed;
+    (0..(seconds * SAMPLE_RATE as f32) as usize)
+        .map(|i| {
+            let t = i as f32 / SAMPLE_RATE as f32;
+            noise ^= noise << 13;
+            noise ^= noise >> 17;
+            noise ^= noise << 5;
+            let hiss = noise as f32 / u32::MAX as f32 - 0.5;
+            let envelope = 0.5 + 0.5 * (std::f32::consts::TAU * 3.0 * t).sin();
+            let tones =
+                (std::f32::consts::TAU * pitch * t).sin() + 0.5 * (std::f32::consts::TAU * 2.7 * pitch * t).sin();
+            0.25 * envelope * (tones + 0.3 * hiss)
+        })
+        .collect()
+}
+
+/// Mean square of 16-bit samples.
+fn energy(samples: &[i16]) -> f64 {
+    samples.iter().map(|&s| f64::from(s) * f64::from(s)).sum::<f64>() / samples.len().max(1) as f64
+}
+
+/// A test room: the speaker's sound `delay` samples later at half its level, plus what `near` says.
+fn test_room(played: &[f32], near: &[f32], delay: usize) -> Vec<i16> {
+    (0..played.len())
+        .map(|i| {
+            let echo = if i >= delay { 0.5 * played[i - delay] } else { 0.0 };
+            let near = near.get(i).copied().unwrap_or(0.0);
+            ((echo + near).clamp(-1.0, 1.0) * 32767.0) as i16
+        })
+        .collect()
+}
+
+/// Runs `mic` through a fresh canceller 30 ms frame by 30 ms frame, as the framing thread does,
+/// with `played` starting on the speaker as the first frame is captured (the frames' capture
+/// stamps are reckoned from there, not waited for).
+fn cancel_recording(played: &[f32], mic: &[i16]) -> Cleaned {
+    let reference = EchoReference::default();
+    let mut canceller = EchoCanceller::new(reference.clone());
+    reference.playing(played.to_vec());
+    let start = Instant::now();
+    let mut out = Cleaned {
+        linear: Vec::with_capacity(mic.len()),
+        suppressed: Vec::with_capacity(mic.len()),
+        echo_removed_db: 0.0,
+    };
+    for (frame, ends) in mic.chunks_exact(3 * BLOCK).zip(1u32..) {
+        let cleaned = canceller.clean(frame, start + 3 * BLOCK_TIME * ends - samples_last(1));
+        out.linear.extend(cleaned.linear);
+        out.suppressed.extend(cleaned.suppressed);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// A voice-like test signal: two tones with a slow syllable envelope, and a deterministic hiss.
-    fn voice(seconds: f32, pitch: f32, seed: u32) -> Vec<f32> {
-        let mut noise = seed;
-        (0..(seconds * SAMPLE_RATE as f32) as usize)
-            .map(|i| {
-                let t = i as f32 / SAMPLE_RATE as f32;
-                noise ^= noise << 13;
-                noise ^= noise >> 17;
-                noise ^= noise << 5;
-                let hiss = noise as f32 / u32::MAX as f32 - 0.5;
-                let envelope = 0.5 + 0.5 * (std::f32::consts::TAU * 3.0 * t).sin();
-                let tones =
-                    (std::f32::consts::TAU * pitch * t).sin() + 0.5 * (std::f32::consts::TAU * 2.7 * pitch * t).sin();
-                0.25 * envelope * (tones + 0.3 * hiss)
-            })
-            .collect()
-    }
-
-    fn energy(samples: &[i16]) -> f64 {
-        samples.iter().map(|&s| f64::from(s) * f64::from(s)).sum::<f64>() / samples.len().max(1) as f64
-    }
-
-    /// The room: the speaker's sound 40 ms later at half its level, plus what `near` says.
-    fn capture(played: &[f32], near: &[f32], delay: usize) -> Vec<i16> {
-        (0..played.len())
-            .map(|i| {
-                let echo = if i >= delay { 0.5 * played[i - delay] } else { 0.0 };
-                let near = near.get(i).copied().unwrap_or(0.0);
-                ((echo + near).clamp(-1.0, 1.0) * 32767.0) as i16
-            })
-            .collect()
-    }
-
-    /// Runs `mic` through a canceller 30 ms frame by 30 ms frame, as the framing thread does,
-    /// with `played` starting on the speaker when the first frame is captured.
-    async fn cancelled(played: &[f32], mic: &[i16]) -> Cleaned {
-        let reference = EchoReference::default();
-        let mut canceller = EchoCanceller::new(reference.clone());
-        reference.playing(played.to_vec());
-        let mut out = Cleaned {
-            linear: Vec::with_capacity(mic.len()),
-            suppressed: Vec::with_capacity(mic.len()),
-            echo_removed_db: 0.0,
-        };
-        for frame in mic.chunks_exact(3 * BLOCK) {
-            tokio::time::advance(Duration::from_millis(30)).await;
-            let cleaned = canceller.clean(frame, Instant::now() - samples_last(1));
-            out.linear.extend(cleaned.linear);
-            out.suppressed.extend(cleaned.suppressed);
-        }
-        out
-    }
-
-    #[tokio::test(start_paused = true)]
-    async fn the_robots_own_voice_is_taken_out_and_a_person_over_it_is_kept() {
-        let played = voice(8.0, 180.0, 7);
-        let echo_only = capture(&played, &[], 640);
-        let cleaned = cancelled(&played, &echo_only).await;
+    #[test]
+    fn the_robots_own_voice_is_taken_out_and_a_person_over_it_is_kept() {
         // After two seconds to converge, the echo is down by more than 20 dB where the VAD listens.
-        let (before, after) = (energy(&echo_only[32_000..]), energy(&cleaned.suppressed[32_000..]));
-        let erle_db = 10.0 * (before / after.max(1.0)).log10();
+        let erle_db = echo_removed_from_a_test_echo_db();
         assert!(erle_db > 20.0, "echo down by {erle_db:.1} dB");
 
         // A person starts talking over the robot at 4 s: what they say stays.
-        let person: Vec<f32> = [vec![0.0; 64_000], voice(4.0, 120.0, 99)].concat();
-        let both = capture(&played, &person, 640);
-        let cleaned = cancelled(&played, &both).await;
+        let played = test_voice(8.0, 180.0, 7);
+        let person: Vec<f32> = [vec![0.0; 64_000], test_voice(4.0, 120.0, 99)].concat();
+        let both = test_room(&played, &person, 640);
+        let cleaned = cancel_recording(&played, &both);
         let person_alone: Vec<i16> = person.iter().map(|s| (s * 32767.0) as i16).collect();
         let (kept, said) = (energy(&cleaned.linear[72_000..]), energy(&person_alone[72_000..]));
         let kept_db = 10.0 * (kept / said).log10();
@@ -333,11 +344,11 @@ mod tests {
         assert_eq!(read_from(Some(start + ms(10)), start + ms(200)), start + ms(200), "a gap: read from the stamp");
     }
 
-    #[tokio::test(start_paused = true)]
-    async fn with_nothing_played_a_person_passes_unchanged_in_level() {
-        let person = voice(3.0, 140.0, 3);
-        let mic = capture(&vec![0.0; person.len()], &person, 0);
-        let cleaned = cancelled(&[], &mic).await;
+    #[test]
+    fn with_nothing_played_a_person_passes_unchanged_in_level() {
+        let person = test_voice(3.0, 140.0, 3);
+        let mic = test_room(&vec![0.0; person.len()], &person, 0);
+        let cleaned = cancel_recording(&[], &mic);
         for (output, samples) in [("linear", &cleaned.linear), ("suppressed", &cleaned.suppressed)] {
             let kept_db = 10.0 * (energy(&samples[8_000..]) / energy(&mic[8_000..])).log10();
             assert!(kept_db.abs() < 1.0, "{output}: level changed by {kept_db:.1} dB");

@@ -1,7 +1,7 @@
 //! The TTS child: `Say` requests are spoken one at a time, in order, by a [`Voice`].
 //!
 //! ```text
-//!  start ──▶ voice.warm_up(tts.phrases) ──▶ start-up announcement (when enabled) first
+//!  start ──▶ voice.warm_up(tts.phrases) ──▶ start-up announcement (when enabled; once, not again after a restart) first
 //!  Say ──▶ queue (FIFO) ──▶ stale? drop ──▶ voice.prepare (≤ synthesis_timeout_s) ──▶ stale? drop
 //!      ──▶ SpeechStarted ──▶ voice.play (≤ duration + 2 s) ──▶ SpeechFinished
 //!           prepare or play: error or timeout ──▶ SpeechFailed
@@ -27,6 +27,7 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use botronka_bus::{ActorContext, Delivery, Event, Source, Speech, SpeechKind, TurnId};
@@ -109,13 +110,15 @@ impl Voice for SimVoice {
     }
 }
 
-/// How the TTS child shares the room with the microphone.
+/// How the TTS child shares the room with the microphone, and what it keeps across its restarts.
 #[derive(Clone, Debug, Default)]
 pub struct Playback {
     /// What the speaker plays, for the echo gate.
     pub reference: EchoReference,
     /// Someone talking over the robot cuts the phrase.
     pub barge_in: bool,
+    /// Set once the start-up announcement is queued: a restarted child does not say it again.
+    pub announced: Arc<AtomicBool>,
 }
 
 /// Runs until shutdown; without a voice it says so and speaks nothing.
@@ -131,7 +134,9 @@ pub async fn run_tts(
     };
     let mut requests = ctx.bus.subscribe("tts");
     let mut queue = Queue::default();
-    let startup = config.startup_announcement && !config.startup_text.trim().is_empty();
+    let startup = config.startup_announcement
+        && !config.startup_text.trim().is_empty()
+        && !playback.announced.load(Ordering::Relaxed);
     let mut phrases = config.phrases.clone();
     if startup && !phrases.contains(&config.startup_text) {
         phrases.push(config.startup_text.clone());
@@ -141,6 +146,7 @@ pub async fn run_tts(
         () = voice.warm_up(&phrases) => {}
     }
     if startup {
+        playback.announced.store(true, Ordering::Relaxed);
         queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Startup }));
     }
     let synthesis_timeout = config.synthesis_timeout_s.duration();

@@ -299,19 +299,21 @@ impl AgentCore {
         self.consulting = Some(Consulting { heard, requester, waiting: self.backlog.len() });
     }
 
-    /// The consulted turn's decision: recorded, and carried out unless it was superseded.
+    /// The consulted turn's decision: recorded, and carried out unless it was superseded. A
+    /// failed or late LLM is answered with a fallback, and then reported (`AgentFailed`: the face
+    /// shows it until the agent next decides a reply).
     fn conclude(&mut self, consulting: Consulting, consultation: Consultation, said: &str, effects: &mut Vec<Effect>) {
         let Consulting { heard, requester, waiting } = consulting;
         let utterance = heard.text.trim();
-        let (route, decision) = match consultation {
-            Consultation::Answered(decision) => (Route::Llm, decision),
+        let (route, decision, failure) = match consultation {
+            Consultation::Answered(decision) => (Route::Llm, decision, None),
             Consultation::Failed(failure) => {
                 tracing::error!(%failure, utterance, "the LLM gave no usable decision");
-                (Route::Fallback, Decision::chat(FALLBACK))
+                (Route::Fallback, Decision::chat(FALLBACK), Some(format!("the LLM gave no usable decision: {failure}")))
             }
             Consultation::Late => {
                 tracing::error!(utterance, "the LLM missed the turn's deadline");
-                (Route::Fallback, Decision::chat(TOO_SLOW))
+                (Route::Fallback, Decision::chat(TOO_SLOW), Some("the LLM missed the turn's deadline".to_owned()))
             }
         };
         let outcome = finish(utterance, route, decision, &requester, &self.settings.rules, heard.turn);
@@ -319,9 +321,12 @@ impl AgentCore {
         if self.backlog.len() > waiting {
             decided(heard.turn, &outcome, true, effects);
             tracing::info!(utterance, "not carried out: the person said something newer meanwhile");
-            return;
+        } else {
+            self.carry_out(heard.turn, &requester, &outcome, said, effects);
         }
-        self.carry_out(heard.turn, &requester, &outcome, said, effects);
+        if let Some(error) = failure {
+            effects.push(publish(heard.turn, Event::AgentFailed { error }));
+        }
     }
 
     /// A stop heard while another turn waits for the LLM: the fast path's answer, carried out now,
@@ -604,12 +609,14 @@ mod tests {
             core.step(at(0), anna("tell me a joke", 1, 0), &nobody());
             let effects = core.step(at(14_000), Input::Consulted { consultation, said: String::new() }, &nobody());
             assert_eq!(words(&effects)[2], said);
+            assert_eq!(words(&effects).last().map(String::as_str), Some("publish: agent_failed"), "and reported");
         }
         core.step(at(0), anna("tell me a joke", 1, 0), &nobody());
         let consultation = Consultation::Answered(Decision::chat("Why not? It walks. Into a bar."));
         let effects =
             core.step(at(2_000), Input::Consulted { consultation, said: "Why not? It walks. ".into() }, &nobody());
         assert_eq!(words(&effects)[2], "say: Into a bar.");
+        assert!(!words(&effects).contains(&"publish: agent_failed".to_owned()), "an answer is no failure");
     }
 
     #[test]

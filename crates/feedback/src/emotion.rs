@@ -4,7 +4,7 @@
 //!
 //! | emotion | when |
 //! |---|---|
-//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, the health monitor warns, the range finder is faulty or a model file is missing (the subtitle says what: LOW POWER, HOT 82C, RANGE FAULT, NO WHISPER…) |
+//! | ANGRY | a subsystem reported an error (or failed, or degraded) and has not recovered since, the health monitor warns, the range finder is faulty or a model file is missing (the subtitle says what: LOW POWER, HOT 82C, RANGE FAULT, NO WHISPER…); not a turn the LLM failed, which was answered with the fallback |
 //! | SLEEPY | nobody in view for `lonely_after_s` and nothing happened for `sleepy_after_s` |
 //! | LONELY | nobody in view for `lonely_after_s` (counted from start-up, so the robot starts HAPPY, not LONELY) |
 //! | STUCK | forward motion was refused for an obstacle or the sensor (shown `stuck_after_s`), or the distance stayed below `stuck_distance_cm` for `stuck_after_s` |
@@ -123,10 +123,11 @@ impl EmotionCore {
             | Event::AudioFailed { .. }
             | Event::TranscriptionFailed { .. }
             | Event::OwnVoiceHeard { .. }
-            | Event::SpeechFailed { .. }
-            | Event::AgentFailed { .. } => {
+            | Event::SpeechFailed { .. } => {
                 self.angry.insert(Cause::Failing(source));
             }
+            // Not `AgentFailed` (a failed or late LLM): the robot has answered with its fallback, and
+            // what comes next may not need the LLM; the console and the recording show the failure.
             Event::ActorFailed { child, .. } => {
                 self.angry.insert(Cause::Failing(*child));
             }
@@ -374,6 +375,14 @@ mod tests {
         core.observe(S(1), Source::Motion, &refusal(RefusalKind::Obstacle));
         assert_eq!(core.emotion(S(1)), Emotion::Stuck);
         assert_eq!(core.emotion(MS(3500)), Emotion::Happy);
+    }
+
+    #[test]
+    fn a_turn_the_llm_failed_is_answered_and_makes_nobody_angry() {
+        let mut core = EmotionCore::new(rules(), S(0));
+        core.observe(S(1), Source::Vision, &seen(Some("anna"), Trust::Friend));
+        core.observe(S(4), Source::Agent, &Event::AgentFailed { error: "the LLM missed the turn's deadline".into() });
+        assert_eq!(core.emotion(S(4)), Emotion::Happy);
     }
 
     #[test]

@@ -56,6 +56,30 @@ async fn requests_are_spoken_in_order_one_at_a_time_while_tts_playing_holds() {
     assert!(!bus.snapshot().tts_playing, "done after the last phrase");
 }
 
+#[tokio::test(start_paused = true)]
+async fn the_start_up_announcement_is_said_once_not_again_after_a_restart() {
+    let bus = test_bus();
+    let mut probe = Probe::new(&bus);
+    let playback = Playback::default();
+    let config = TtsConfig { startup_announcement: true, ..config() };
+    let start = |shutdown: CancellationToken| {
+        let (ctx, config, playback) = (ActorContext::new(bus.clone(), shutdown), config.clone(), playback.clone());
+        tokio::spawn(async move { run_tts(ctx, &config, Some(Arc::new(SimVoice::default())), playback).await })
+    };
+    let first = CancellationToken::new();
+    let child = start(first.clone());
+    let said = probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechFinished(_))).await;
+    assert!(matches!(&said.event, Event::SpeechFinished(s) if s.text == "Botronka is waking up"));
+    first.cancel();
+    child.await.expect("ends").expect("cleanly");
+    // Restarted, as the supervisor does after a failure.
+    start(CancellationToken::new());
+    tokio::task::yield_now().await;
+    bus.publish(Source::Agent, say("Hi there."));
+    let next = probe.expect(Duration::from_secs(5), |e| matches!(e, Event::SpeechStarted(_))).await;
+    assert!(matches!(&next.event, Event::SpeechStarted(s) if s.text == "Hi there."), "{:?}", next.event);
+}
+
 /// A voice that hangs in synthesis, or (with `playing`) in playback: fault injection beside the
 /// simulated one.
 struct Hanging {
