@@ -266,6 +266,9 @@ pub(crate) fn render(checks: &[Check]) -> String {
 
 /// `botronka selftest`.
 pub(crate) fn main(settings: Arc<Settings>, motors: bool, sim: bool, parts: &[String]) -> anyhow::Result<ExitCode> {
+    let named = |part: &str| parts.iter().any(|named| named == part);
+    anyhow::ensure!(!named("motors") || motors, "--part motors needs --motors (it drives the wheels)");
+    anyhow::ensure!(!named("models") || !sim, "--part models is checked on the robot only, not with --sim");
     let wanted = Wanted(parts);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let checks = runtime.block_on(async {
@@ -277,10 +280,6 @@ pub(crate) fn main(settings: Arc<Settings>, motors: bool, sim: bool, parts: &[St
             robot(&settings, motors, wanted).await
         }
     })?;
-    anyhow::ensure!(
-        !checks.is_empty(),
-        "no part checked: the models are checked on the robot only, the motors only with --motors"
-    );
     crate::output::print_stdout(&render(&checks));
     Ok(if checks.iter().all(|c| c.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

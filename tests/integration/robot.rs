@@ -1233,6 +1233,10 @@ fn selftest_checks_only_the_parts_named_and_refuses_a_part_it_does_not_know() {
     assert_eq!(out.status.code(), Some(0), "{report}{}", String::from_utf8_lossy(&out.stderr));
     assert!(report.starts_with("ok    canceller   a test echo down by "), "{report}");
     assert!(report.ends_with("1 of 1 parts pass\n"), "{report}");
+    let out = selftest("motors");
+    let error = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "never skipped silently: {error}");
+    assert!(error.contains("--part motors needs --motors"), "{error}");
     let out = selftest("wheels");
     let error = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "a usage error: {error}");

@@ -226,12 +226,17 @@ async fn shutdown_stops_the_wheels() {
     assert!(!rig.world.pin(5) && !rig.world.pin(13));
 }
 
-/// Steering whose coils cannot be switched.
+/// Steering centred at the start, whose coils cannot be switched once it is asked to steer left.
 struct JammedSteering;
 
 impl Steering for JammedSteering {
-    fn step_towards(&mut self, _: SteerSide) -> Result<bool, HalError> {
-        Err(HalError::Pin { device: "stepper", pin: "coil A", source: Described::of(&"jammed") })
+    fn step_towards(&mut self, side: SteerSide) -> Result<bool, HalError> {
+        match side {
+            SteerSide::Left => {
+                Err(HalError::Pin { device: "stepper", pin: "coil A", source: Described::of(&"jammed") })
+            }
+            _ => Ok(false),
+        }
     }
 
     fn release(&mut self) -> Result<(), HalError> {
@@ -242,7 +247,11 @@ impl Steering for JammedSteering {
 #[tokio::test(start_paused = true)]
 async fn a_steering_pin_that_fails_ends_the_child_naming_the_steering_with_the_wheels_stopped() {
     let (rig, motion) = rig_steering(Some(Box::new(JammedSteering)));
+    let _range = clear_path(&rig.bus);
     sleep(MS(1)).await;
+    rig.plans.send(allowed("move forward for four seconds")).await.expect("sent");
+    sleep(MS(500)).await;
+    assert_eq!(rig.world.wheel_log().last().map(|c| c.1), Some(WheelCommand::Forward), "driving");
     rig.plans.send(allowed("steer left")).await.expect("sent");
     let error = motion.await.expect("no panic").expect_err("the steering failed");
     assert!(matches!(error, MotionError::Steering(_)), "{error:?}");

@@ -298,8 +298,8 @@ fn test_room(played: &[f32], near: &[f32], delay: usize) -> Vec<i16> {
 fn cancel_recording(played: &[f32], mic: &[i16]) -> Cleaned {
     let reference = EchoReference::default();
     let mut canceller = EchoCanceller::new(reference.clone());
-    reference.playing(played.to_vec());
     let start = Instant::now();
+    crate::echo::SoundStarts::of(&reference, played.to_vec()).at(start);
     let mut out = Cleaned {
         linear: Vec::with_capacity(mic.len()),
         suppressed: Vec::with_capacity(mic.len()),

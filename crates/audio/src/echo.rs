@@ -124,7 +124,11 @@ impl EchoReference {
         if speaker.due != due {
             return;
         }
-        let newest = speaker.playing.replace(Playing { samples, started, stopped: None });
+        let mut newest = speaker.playing.replace(Playing { samples, started, stopped: None });
+        if let Some(older) = newest.as_mut() {
+            // One speaker: nothing of it plays after the next began (a child restarted mid-phrase never said it stopped).
+            older.stopped.get_or_insert(started);
+        }
         let forgotten = std::mem::replace(&mut speaker.before, newest);
         drop(speaker);
         drop(forgotten);
@@ -386,6 +390,21 @@ mod tests {
         reference.playing(vec![0.2; 16]);
         reference.played_from(first + sample * 12, &mut out);
         assert_eq!(out, [0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.1], "two phrases on, the first is forgotten");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_phrase_never_said_stopped_ends_where_the_next_begins() {
+        let reference = EchoReference::default();
+        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
+        reference.playing(vec![0.8; 32]);
+        let first = Instant::now();
+        tokio::time::advance(sample * 8).await;
+        // The TTS child restarted mid-phrase: nobody said the first phrase stopped.
+        reference.playing(vec![0.1; 32]);
+        let mut out = [1.0_f32; 12];
+        reference.played_from(first + sample * 4, &mut out);
+        assert_eq!(out, [0.8, 0.8, 0.8, 0.8, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1], "one phrase at a time");
+        assert_eq!(reference.peak_between(first + sample * 9, first + sample * 20), Some(0.1));
     }
 
     #[tokio::test(start_paused = true)]

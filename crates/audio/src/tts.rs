@@ -117,7 +117,8 @@ pub struct Playback {
     pub reference: EchoReference,
     /// Someone talking over the robot cuts the phrase.
     pub barge_in: bool,
-    /// Set once the start-up announcement is queued: a restarted child does not say it again.
+    /// Set once the start-up announcement starts playing: a child restarted after that does not
+    /// say it again (one restarted before it does).
     pub announced: Arc<AtomicBool>,
 }
 
@@ -146,7 +147,6 @@ pub async fn run_tts(
         () = voice.warm_up(&phrases) => {}
     }
     if startup {
-        playback.announced.store(true, Ordering::Relaxed);
         queue.waiting.push_back((None, Speech { text: config.startup_text.clone(), kind: SpeechKind::Startup }));
     }
     let synthesis_timeout = config.synthesis_timeout_s.duration();
@@ -178,6 +178,9 @@ pub async fn run_tts(
             }
             Ok(Ok(prepared)) => {
                 ctx.bus.publish_in(Source::Tts, turn, Event::SpeechStarted(speech.clone()));
+                if speech.kind == SpeechKind::Startup {
+                    playback.announced.store(true, Ordering::Relaxed);
+                }
                 let starts = match prepared.wav.as_deref().map(crate::wav::read_wav) {
                     Some(Ok(samples)) => SoundStarts::of(&playback.reference, samples),
                     Some(Err(error)) => {

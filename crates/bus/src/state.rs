@@ -278,7 +278,12 @@ impl RuntimeState {
                 }
                 self.llm_thinking = *thinking;
             }
-            Event::AgentFailed { .. } => self.end_thinking(now),
+            // Only the turn it is for: a failed older turn must not end the newer one's thinking.
+            Event::AgentFailed { .. } => {
+                if envelope.turn.is_none_or(|turn| Some(turn) == self.turn) {
+                    self.end_thinking(now);
+                }
+            }
             Event::SpeechStarted(_) => {
                 self.tts_playing = true;
                 self.set_mode(AudioMode::Speaking, now);

@@ -300,8 +300,8 @@ impl AgentCore {
     }
 
     /// The consulted turn's decision: recorded, and carried out unless it was superseded. A
-    /// failed or late LLM is answered with a fallback, and then reported (`AgentFailed`: the face
-    /// shows it until the agent next decides a reply).
+    /// failed or late LLM is answered with a fallback, and then reported (`AgentFailed`: the
+    /// console and the recording show it; the face does not).
     fn conclude(&mut self, consulting: Consulting, consultation: Consultation, said: &str, effects: &mut Vec<Effect>) {
         let Consulting { heard, requester, waiting } = consulting;
         let utterance = heard.text.trim();

@@ -12,8 +12,9 @@
 //! | GREETING | a known person came into view, for `greeting_show_s` |
 //! | HAPPY | otherwise |
 //!
-//! ANGRY clears when its cause recovers: vision sees again, the microphone records again, STT,
-//! TTS or the agent succeed again, a failed child is started again, a degraded mode is left.
+//! ANGRY clears when its cause recovers: vision sees again, the microphone records again, STT or
+//! TTS succeed again, the agent decides a reply after its child failed, a failed child is started
+//! again, a degraded mode is left.
 
 use std::collections::BTreeSet;
 use std::time::Duration;

@@ -189,6 +189,27 @@ async fn an_agent_error_ends_thinking() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn an_older_turns_agent_error_leaves_the_newer_turn_thinking() {
+    let bus = bus();
+    bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
+    let (older, newer) = (bus.next_turn(), bus.next_turn());
+    bus.publish_in(
+        Source::Stt,
+        Some(older),
+        Event::UtteranceTranscribed { text: "tell me a joke".into(), stt_ms: 700 },
+    );
+    bus.publish_in(Source::Stt, Some(newer), Event::UtteranceTranscribed { text: "and another".into(), stt_ms: 700 });
+    bus.publish_in(
+        Source::Agent,
+        Some(older),
+        Event::AgentFailed { error: "the LLM missed the turn's deadline".into() },
+    );
+    assert_eq!(bus.snapshot().mode, AudioMode::Thinking, "the newer turn still waits for its answer");
+    bus.publish_in(Source::Agent, Some(newer), Event::AgentFailed { error: "connection refused".into() });
+    assert_eq!(bus.snapshot().mode, AudioMode::Engaged);
+}
+
+#[tokio::test(start_paused = true)]
 async fn thinking_without_an_answer_expires_at_the_turn_deadline() {
     let bus = bus();
     bus.publish(Source::Vision, seen(Some("anna"), Trust::Friend));
