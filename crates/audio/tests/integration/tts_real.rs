@@ -50,11 +50,11 @@ async fn every_common_phrase_spoken_by_piper_is_understood_by_whisper() {
         let prepared = voice.prepare(phrase).await.expect("prepared");
         assert!(prepared.cached, "{phrase:?} was synthesised at start-up");
         // Piper samples its durations and noise, so each synthesis sounds a little different, and
-        // tiny.en sometimes mishears one ("let me think" → "what me think"): the phrase counts as
-        // understood when one of three syntheses is heard back.
+        // tiny.en sometimes mishears one ("let me think" → "what me think", three times in a row
+        // in one CI run): the phrase counts as understood when one of six syntheses is heard back.
         let mut wav = prepared.wav.expect("a WAV");
         let mut share = words_heard(&wav, phrase);
-        for _ in 1..3 {
+        for _ in 1..6 {
             if share >= 0.75 {
                 break;
             }
