@@ -313,6 +313,65 @@ fn end_of_speech_to_transcript(_: &mut Criterion) {
     }
 }
 
+/// The words so far are looked at (transcribed) after `look_ms` of quiet; a pause inside the words
+/// starts a look that the speech after it drops (a cancelled decode: CPU, never a cut turn). On the
+/// fixed espeak set over a faint room noise, for each `look_ms` tried: the looks started, those
+/// dropped, and how many of the last looks heard the command exactly (a whole request's transcript
+/// is its last look). The hearing bench times the shipped `look_ms`.
+#[allow(clippy::print_stdout)] // printed as `cargo xtask bench` shows it
+fn looks(_: &mut Criterion) {
+    use botronka_audio::endpoint::{Endpointer, LookLimits, Step};
+    use botronka_audio::vad::{Classifier, Limits, NoiseFloor};
+
+    let config = default_audio();
+    let whisper = Whisper::load(&models().join(&config.stt.model), one_thread(&config)).expect("the whisper model");
+    let dir = tempfile::tempdir().unwrap();
+    let set = &ESPEAK_SET[..rounds(ESPEAK_SET.len())];
+    let mut noise = 12_345_u32;
+    let clips: Vec<Vec<i16>> = set
+        .iter()
+        .map(|text| {
+            let quiet = |seconds: usize| vec![0_i16; 16_000 * seconds];
+            let said = botronka_audio::wav::f32_to_pcm(&espeak(dir.path(), text));
+            let clip = [quiet(1), said, quiet(2)].concat();
+            clip.into_iter()
+                .map(|sample| {
+                    noise = noise.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    sample.saturating_add((noise >> 16) as i16 % 30)
+                })
+                .collect()
+        })
+        .collect();
+    for look_ms in [60, 90, 120] {
+        let vad = botronka_audio::VadConfig { look_ms, ..config.vad.clone() };
+        let (mut looks, mut dropped, mut exact) = (0, 0, 0);
+        for (text, clip) in set.iter().zip(&clips) {
+            let (mut classifier, mut floor) = (Classifier::new(vad.aggressiveness), NoiseFloor::from_config(&vad));
+            let limits = Limits::normal(&vad);
+            let mut endpointer = Endpointer::new(limits, LookLimits::from_config(&vad));
+            let mut last_look = Vec::new();
+            for samples in clip.chunks_exact(limits.frame_samples) {
+                let mut frame = classifier.classify(samples.to_vec());
+                floor.judge(&mut frame);
+                match endpointer.push(&frame) {
+                    Step::Listen => {}
+                    Step::Look(samples) => (looks, last_look) = (looks + 1, samples),
+                    Step::DropLook => dropped += 1,
+                    Step::End(..) | Step::EndWhenLooked(_) => break,
+                }
+            }
+            let samples = botronka_audio::wav::pcm_to_f32(&last_look);
+            let heard =
+                whisper.transcribe(&samples, Arc::new(AtomicBool::new(false))).expect("text").unwrap_or_default();
+            exact += usize::from(common::normalised(text) == common::normalised(&heard));
+        }
+        println!(
+            "looks/look_ms {look_ms}: {looks} looks, {dropped} dropped by speech that went on, {exact} of {} last looks exact",
+            set.len()
+        );
+    }
+}
+
 fn tts(c: &mut Criterion) {
     let (python, voice) = (engine("BOTRONKA_PIPER_PYTHON"), engine("BOTRONKA_PIPER_VOICE"));
     let dir = tempfile::tempdir().unwrap();
@@ -334,5 +393,5 @@ fn tts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, stt_configurations, stt, end_of_speech_to_transcript, tts, duplex, echo_canceller);
+criterion_group!(benches, stt_configurations, stt, looks, end_of_speech_to_transcript, tts, duplex, echo_canceller);
 criterion_main!(benches);
