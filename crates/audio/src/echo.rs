@@ -270,6 +270,8 @@ mod tests {
     use super::*;
 
     const FRAME: Duration = Duration::from_millis(30);
+    /// One 16 kHz sample period (62.5 µs).
+    const SAMPLE: Duration = Duration::from_nanos(62_500);
 
     fn gate() -> EchoGate {
         EchoGate { ratio: 0.5, reach: Duration::from_millis(250), canceller_trust_db: 12.0 }
@@ -353,14 +355,13 @@ mod tests {
         tokio::time::advance(Duration::from_secs(1)).await;
         reference.playing((1..=16).map(|i| i as f32 / 100.0).collect());
         let started = Instant::now();
-        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
-        reference.played_from(started - sample * 3, &mut out);
+        reference.played_from(started - SAMPLE * 3, &mut out);
         assert_eq!(out, [0.0, 0.0, 0.0, 0.01, 0.02, 0.03, 0.04, 0.05], "the phrase starts within the span");
-        reference.played_from(started + sample * 12, &mut out);
+        reference.played_from(started + SAMPLE * 12, &mut out);
         assert_eq!(out, [0.13, 0.14, 0.15, 0.16, 0.0, 0.0, 0.0, 0.0], "and ends within it");
         reference.played_from(before, &mut out);
         assert_eq!(out, [0.0; 8], "a span before the phrase");
-        tokio::time::advance(sample * 4).await;
+        tokio::time::advance(SAMPLE * 4).await;
         reference.stopped();
         reference.played_from(started, &mut out);
         assert_eq!(out, [0.01, 0.02, 0.03, 0.04, 0.0, 0.0, 0.0, 0.0], "nothing after the cut");
@@ -369,15 +370,14 @@ mod tests {
     #[tokio::test(start_paused = true)]
     async fn the_phrase_before_is_still_known_when_the_next_starts_right_after_it() {
         let reference = EchoReference::default();
-        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
         reference.playing(vec![0.8; 16]);
         let first = Instant::now();
-        tokio::time::advance(sample * 16).await;
+        tokio::time::advance(SAMPLE * 16).await;
         reference.stopped();
         // The next sentence, soft, at once: a frame a little behind still holds the first's end.
         reference.playing(vec![0.1; 16]);
         let mut out = [1.0_f32; 8];
-        reference.played_from(first + sample * 12, &mut out);
+        reference.played_from(first + SAMPLE * 12, &mut out);
         assert_eq!(out, [0.8, 0.8, 0.8, 0.8, 0.1, 0.1, 0.1, 0.1], "the first's end, then the second");
         tokio::time::advance(Duration::from_millis(100)).await;
         let now = Instant::now();
@@ -385,26 +385,25 @@ mod tests {
             gate().explains(&reference, &frame(0.3), FRAME, now, 0.0),
             "the first's tail is still within reach, louder than the second could explain"
         );
-        assert_eq!(reference.started(), Some(first + sample * 16), "the newest phrase's start");
+        assert_eq!(reference.started(), Some(first + SAMPLE * 16), "the newest phrase's start");
         reference.stopped();
         reference.playing(vec![0.2; 16]);
-        reference.played_from(first + sample * 12, &mut out);
+        reference.played_from(first + SAMPLE * 12, &mut out);
         assert_eq!(out, [0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.1], "two phrases on, the first is forgotten");
     }
 
     #[tokio::test(start_paused = true)]
     async fn a_phrase_never_said_stopped_ends_where_the_next_begins() {
         let reference = EchoReference::default();
-        let sample = Duration::from_micros(62_500) / 1000; // one 16 kHz period
         reference.playing(vec![0.8; 32]);
         let first = Instant::now();
-        tokio::time::advance(sample * 8).await;
+        tokio::time::advance(SAMPLE * 8).await;
         // The TTS child restarted mid-phrase: nobody said the first phrase stopped.
         reference.playing(vec![0.1; 32]);
         let mut out = [1.0_f32; 12];
-        reference.played_from(first + sample * 4, &mut out);
+        reference.played_from(first + SAMPLE * 4, &mut out);
         assert_eq!(out, [0.8, 0.8, 0.8, 0.8, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1], "one phrase at a time");
-        assert_eq!(reference.peak_between(first + sample * 9, first + sample * 20), Some(0.1));
+        assert_eq!(reference.peak_between(first + SAMPLE * 9, first + SAMPLE * 20), Some(0.1));
     }
 
     #[tokio::test(start_paused = true)]

@@ -48,6 +48,7 @@ mod config;
 pub mod echo;
 pub mod endpoint;
 mod error;
+pub mod high_pass;
 pub mod mic;
 pub mod original;
 pub mod own_voice;

@@ -2,8 +2,9 @@
 //!
 //! ```text
 //!  device thread (cpal callback, or the simulator's speech) ──raw 16 kHz i16──▶ framing thread
-//!      framing thread: cut into `vad.frame_ms` frames, the robot's voice cancelled (AEC3,
-//!      against what the speaker played), webrtc-vad ──▶ bounded channel ──▶ audio_io
+//!      framing thread: cut into `vad.frame_ms` frames, high-passed (no DC offset or mains hum),
+//!      the robot's voice cancelled (AEC3, against what the speaker played), webrtc-vad
+//!      ──▶ bounded channel ──▶ audio_io
 //! ```
 //!
 //! Capture runs all the time the child does; `audio_io` throws frames away while the mic may not
@@ -22,6 +23,7 @@ use tokio::time::Instant;
 
 use crate::canceller::EchoCanceller;
 use crate::echo::EchoReference;
+use crate::high_pass::HighPass;
 use crate::vad::{Classifier, Frame};
 use crate::{AudioError, SAMPLE_RATE, VadConfig};
 
@@ -100,8 +102,8 @@ pub enum Raw {
 }
 
 /// Starts a framing thread: raw audio in (`SyncSender`, never blocks a device callback when
-/// used with `try_send`), classified frames out, the speaker's sound taken out of them first
-/// when `echo` says what it played.
+/// used with `try_send`), classified frames out: high-passed ([`HighPass`]: no DC offset or mains
+/// hum), then the speaker's sound taken out of them when `echo` says what it played.
 pub fn spawn_framer(
     vad: &VadConfig,
     echo: Option<EchoReference>,
@@ -114,6 +116,7 @@ pub fn spawn_framer(
         .name("mic-frames".into())
         .spawn(move || {
             let mut classifier = Classifier::new(aggressiveness);
+            let mut high_pass = HighPass::default();
             let mut canceller = echo.map(EchoCanceller::new);
             let mut pending: Vec<i16> = Vec::with_capacity(frame_samples * 2);
             let mut last_at: Option<Instant> = None;
@@ -131,13 +134,14 @@ pub fn spawn_framer(
                             // Never before the frame before (a device may hand over audio in bursts).
                             let at = at.checked_sub(samples_last(later)).unwrap_or(at);
                             let at = *last_at.insert(last_at.map_or(at, |last| at.max(last)));
+                            let chunk = high_pass.filter(chunk);
                             let frame = match canceller.as_mut() {
                                 Some(canceller) => {
-                                    let cleaned = canceller.clean(chunk, at);
+                                    let cleaned = canceller.clean(&chunk, at);
                                     let speech = classifier.classify(cleaned.suppressed).speech;
                                     Frame { samples: cleaned.linear, speech, echo_removed_db: cleaned.echo_removed_db }
                                 }
-                                None => classifier.classify(chunk.to_vec()),
+                                None => classifier.classify(chunk),
                             };
                             match frames.try_send(Captured::Frame { frame, at }) {
                                 Ok(()) => {}

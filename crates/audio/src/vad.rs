@@ -17,6 +17,7 @@
 //! [`Classifier`] wraps webrtc-vad. Its detector is not `Send`, so it lives on the thread that
 //! made it: the microphone's framing thread, or the caller of [`segments`].
 
+use crate::high_pass::HighPass;
 use crate::{SAMPLE_RATE, VadConfig, WakeConfig};
 
 /// One classified frame of 16 kHz mono audio.
@@ -329,6 +330,7 @@ pub struct Segment {
 pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
     let limits = Limits::normal(vad);
     let mut classifier = Classifier::new(vad.aggressiveness);
+    let mut high_pass = HighPass::default();
     let mut floor = NoiseFloor::from_config(vad);
     let seconds = |frame: usize| (frame * limits.frame_samples) as f64 / f64::from(SAMPLE_RATE);
     let mut found = Vec::new();
@@ -344,7 +346,7 @@ pub fn segments(audio: &[i16], vad: &VadConfig) -> Vec<Segment> {
         }
     };
     for (index, chunk) in audio.chunks_exact(limits.frame_samples).enumerate() {
-        let mut frame = classifier.classify(chunk.to_vec());
+        let mut frame = classifier.classify(high_pass.filter(chunk));
         floor.judge(&mut frame);
         if let Some(outcome) = recording.push(&frame) {
             collect(outcome, opened_at);
@@ -370,7 +372,7 @@ mod tests {
             noise_margin_db: 10.0,
             hum_follow_ms: 300,
             silence_ms: 700,
-            look_ms: 120,
+            look_ms: 60,
             complete_silence_ms: 250,
             min_speech_ms: 250,
             min_open_s: Seconds::new(2.0),
@@ -595,6 +597,27 @@ mod tests {
         let mut faint = Frame { samples: vec![2; 480], speech: true, echo_removed_db: 0.0 };
         floor.judge(&mut faint);
         assert!(!faint.speech, "nor is a frame a step or two above silence");
+    }
+
+    #[test]
+    fn a_soft_voice_over_a_microphones_dc_offset_is_one_segment() {
+        // A cheap microphone's offset of 4000 steps was the noise floor, and a voice half as loud
+        // was never 10 dB above it: the high-pass filter takes the offset out first.
+        let mut noise = noise_source();
+        let mut second = |voice: bool| -> Vec<i16> {
+            (0..33)
+                .flat_map(|_| noise(30.0))
+                .enumerate()
+                .map(|(i, hiss)| {
+                    let tone = 2_000.0 * (2.0 * std::f64::consts::PI * 220.0 * i as f64 / 16_000.0).sin();
+                    hiss + 4_000 + if voice { tone as i16 } else { 0 }
+                })
+                .collect()
+        };
+        let audio = [second(false), second(true), second(false)].concat();
+        let found = segments(&audio, &vad());
+        assert_eq!(found.len(), 1, "{} segments", found.len());
+        assert!((0.8..=1.2).contains(&found[0].start_s), "starts with the voice: {} s", found[0].start_s);
     }
 
     #[test]

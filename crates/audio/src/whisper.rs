@@ -97,7 +97,8 @@ pub fn max_tokens_for(samples: usize) -> usize {
     (seconds * 6.0).ceil() as usize + 6
 }
 
-/// whisper.cpp asks this between computations; `true` aborts the transcription.
+/// whisper.cpp asks this after the encode and between decoder steps (not inside the encode);
+/// `true` aborts the transcription.
 #[allow(unsafe_code)]
 unsafe extern "C" fn abort_requested(flag: *mut std::ffi::c_void) -> bool {
     // SAFETY: `flag` is the AtomicBool that `Whisper::transcribe` keeps alive (see there).

@@ -624,8 +624,11 @@ impl LlamaServer {
         Ok(Completion { content, finish_reason, timings })
     }
 
+    /// A connection never made (refused, or not accepted within `connect_timeout`) is
+    /// [`LlmFailure::Unreachable`], and retried; a request that ran out of time once connected is
+    /// [`LlmFailure::Timeout`].
     fn transport(&self, url: &str, error: &reqwest::Error) -> LlmFailure {
-        if error.is_timeout() {
+        if error.is_timeout() && !error.is_connect() {
             LlmFailure::Timeout(self.settings.request_timeout)
         } else {
             LlmFailure::Unreachable { url: url.to_owned(), reason: error.to_string() }

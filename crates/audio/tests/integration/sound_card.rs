@@ -23,10 +23,11 @@ fn vad() -> VadConfig {
     common::default_audio().vad
 }
 
-/// A 440 Hz tone at amplitude 8000 (RMS ≈ 5657), 16 kHz mono, 2 s.
+/// A 440 Hz tone at amplitude 8000 (RMS ≈ 5657) over a DC offset of 3000 (a cheap microphone's),
+/// 16 kHz mono, 2 s.
 fn tone() -> Vec<i16> {
     (0..32_000)
-        .map(|i| (8000.0 * (2.0 * std::f64::consts::PI * 440.0 * f64::from(i) / 16_000.0).sin()) as i16)
+        .map(|i| (3000.0 + 8000.0 * (2.0 * std::f64::consts::PI * 440.0 * f64::from(i) / 16_000.0).sin()) as i16)
         .collect()
 }
 
@@ -91,10 +92,13 @@ async fn capture() {
     }
     assert!(frames.iter().all(|(frame, _)| frame.samples.len() == 480), "30 ms frames at 16 kHz");
     assert!(frames.windows(2).all(|pair| pair[0].1 <= pair[1].1), "each frame captured after the one before");
-    // Past the resampler's start-up delay, the tone comes through at its level.
+    // Past the resampler's start-up delay, the tone comes through at its level, and the offset
+    // does not (the framer's high-pass filter).
     let samples: Vec<i16> = frames[10..30].iter().flat_map(|(frame, _)| frame.samples.iter().copied()).collect();
     let rms = (samples.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>() / samples.len() as f64).sqrt();
     assert!((5000.0..6300.0).contains(&rms), "tone RMS {rms:.0}, expected about 5657");
+    let mean = samples.iter().map(|&s| f64::from(s)).sum::<f64>() / samples.len() as f64;
+    assert!(mean.abs() < 100.0, "the DC offset of 3000 is out: mean {mean:.0}");
 }
 
 async fn play(player: &dyn Player) {

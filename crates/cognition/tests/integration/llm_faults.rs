@@ -250,6 +250,23 @@ async fn a_refused_connection_is_retried_then_reported() {
 }
 
 #[tokio::test]
+async fn a_server_that_never_accepts_is_retried_then_reported_unreachable() {
+    // A listener whose accept queue (one connection at backlog 0) is full: the kernel drops every
+    // further handshake, so no connection is made, as with a server too busy to accept.
+    let socket = tokio::net::TcpSocket::new_v4().expect("socket");
+    socket.bind("127.0.0.1:0".parse().expect("address")).expect("loopback port");
+    let listener = socket.listen(0).expect("listens");
+    let address = listener.local_addr().expect("address");
+    let _queued = std::net::TcpStream::connect(address).expect("the one queued connection");
+    let started = tokio::time::Instant::now();
+    let failure = ask(format!("http://{address}")).await.expect_err("never accepted");
+    // Before, a connect timeout counted as a slow answer: not retried, and named the request timeout.
+    assert!(matches!(failure, LlmFailure::Unreachable { .. }), "{failure}");
+    let tries = settings(String::new()).retries + 1;
+    assert!(started.elapsed() >= settings(String::new()).connect_timeout * tries, "{:?}: retried", started.elapsed());
+}
+
+#[tokio::test]
 async fn ready_means_health_answers_200() {
     let loading = serve(Some(http("503 Service Unavailable", r#"{"error":{"message":"Loading model"}}"#))).await;
     assert!(!client(loading).ready().await, "an open port while loading is not ready");
