@@ -8,7 +8,7 @@
 //! | buzzer | one 0.1 s chirp |
 //! | range | 10 pings: at least 8 measured, min / median / max |
 //! | camera | a frame taken (saved as `selftest-frame.png` in `paths.data_dir` where there are pictures), faces counted |
-//! | microphone | 2 s of level: RMS and peak in dBFS, speech frames |
+//! | microphone | 2 s of level as the robot hears it (high-passed): RMS and peak in dBFS, speech frames |
 //! | speaker | "Self test." spoken |
 //! | canceller | a known echo (a test signal heard 40 ms late at half its level) taken out by more than 20 dB on this CPU |
 //! | motors (`--motors` only) | 0.3 s per wheel direction, a stepper sweep left, right and back |
@@ -201,7 +201,11 @@ async fn microphone(settings: &Settings, devices: &Devices) -> Result<String, St
         }
     }
     let rms = (squares / samples.max(1) as f64).sqrt();
-    Ok(format!("2 s: RMS {:.1} dBFS, peak {:.1} dBFS, {speech} speech frame(s)", dbfs(rms), dbfs(f64::from(peak))))
+    Ok(format!(
+        "2 s, high-passed: RMS {:.1} dBFS, peak {:.1} dBFS, {speech} speech frame(s)",
+        dbfs(rms),
+        dbfs(f64::from(peak))
+    ))
 }
 
 async fn speaker(devices: &Devices) -> Result<String, String> {

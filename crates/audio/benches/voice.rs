@@ -347,11 +347,12 @@ fn looks(_: &mut Criterion) {
         let (mut looks, mut dropped, mut exact) = (0, 0, 0);
         for (text, clip) in set.iter().zip(&clips) {
             let (mut classifier, mut floor) = (Classifier::new(vad.aggressiveness), NoiseFloor::from_config(&vad));
+            let mut high_pass = botronka_audio::high_pass::HighPass::default();
             let limits = Limits::normal(&vad);
             let mut endpointer = Endpointer::new(limits, LookLimits::from_config(&vad));
             let mut last_look = Vec::new();
             for samples in clip.chunks_exact(limits.frame_samples) {
-                let mut frame = classifier.classify(samples.to_vec());
+                let mut frame = classifier.classify(high_pass.filter(samples));
                 floor.judge(&mut frame);
                 match endpointer.push(&frame) {
                     Step::Listen => {}

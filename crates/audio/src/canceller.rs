@@ -44,6 +44,7 @@ use tokio::time::Instant;
 
 use crate::SAMPLE_RATE;
 use crate::echo::EchoReference;
+use crate::high_pass::HighPass;
 use crate::mic::samples_last;
 
 /// The canceller works on 10 ms blocks: 160 samples at 16 kHz.
@@ -254,7 +255,9 @@ pub fn echo_removed_from_a_test_echo_db() -> f64 {
     let played = test_voice(8.0, 180.0, 7);
     let echo_only = test_room(&played, &[], 640);
     let cleaned = cancel_recording(&played, &echo_only);
-    let (before, after) = (energy(&echo_only[32_000..]), energy(&cleaned.suppressed[32_000..]));
+    // Against the echo as the canceller got it, high-passed.
+    let heard = HighPass::default().filter(&echo_only);
+    let (before, after) = (energy(&heard[32_000..]), energy(&cleaned.suppressed[32_000..]));
     10.0 * (before / after.max(1.0)).log10()
 }
 
@@ -292,10 +295,11 @@ fn test_room(played: &[f32], near: &[f32], delay: usize) -> Vec<i16> {
         .collect()
 }
 
-/// Runs `mic` through a fresh canceller 30 ms frame by 30 ms frame, as the framing thread does,
-/// with `played` starting on the speaker as the first frame is captured (the frames' capture
-/// stamps are reckoned from there, not waited for).
+/// Runs `mic` high-passed through a fresh canceller 30 ms frame by 30 ms frame, as the framing
+/// thread does, with `played` starting on the speaker as the first frame is captured (the frames'
+/// capture stamps are reckoned from there, not waited for).
 fn cancel_recording(played: &[f32], mic: &[i16]) -> Cleaned {
+    let mic = HighPass::default().filter(mic);
     let reference = EchoReference::default();
     let mut canceller = EchoCanceller::new(reference.clone());
     let start = Instant::now();

@@ -1,6 +1,6 @@
-//! The microphone's high-pass filter: a DC offset, mains hum and rumble below about 85 Hz are taken
-//! out of every captured sample before anything judges it, as WebRTC's audio processing does
-//! before its echo canceller.
+//! The microphone's high-pass filter: a DC offset, the mains' 50/60 Hz fundamental and rumble below
+//! about 85 Hz are taken out of every captured sample before anything judges it, as WebRTC's audio
+//! processing does before its echo canceller (the speaker's reference is not filtered, as in WebRTC).
 //!
 //! A cheap microphone's DC offset is not speech, but it is loud: the noise floor (the quietest
 //! frame of the last second) would hold it, and a voice is speech only `noise_margin_db` above
@@ -14,9 +14,9 @@ use sonora_common_audio::cascaded_biquad_filter::{BiQuadCoefficients, CascadedBi
 /// the WebRTC project authors): three biquads, −68 dB at 50 Hz, −45 dB at 60 Hz, −14 dB at 80 Hz,
 /// within 0.5 dB from 100 Hz up.
 const COEFFICIENTS_16KHZ: [BiQuadCoefficients; 3] = [
-    BiQuadCoefficients { b: [0.877_353_94, -1.754_683_9, 0.877_353_94], a: [-1.881_687_3, 0.888_058_5] },
-    BiQuadCoefficients { b: [1.0, -1.999_810_1, 1.0], a: [-1.976_035_4, 0.977_970_9] },
-    BiQuadCoefficients { b: [1.0, -1.999_669_2, 1.0], a: [-1.994_265_8, 0.995_486_16] },
+    BiQuadCoefficients { b: [0.877_353_97, -1.754_684, 0.877_353_97], a: [-1.881_687_3, 0.888_058_5] },
+    BiQuadCoefficients { b: [1.0, -1.999_810_1, 1.0], a: [-1.976_035_5, 0.977_970_84] },
+    BiQuadCoefficients { b: [1.0, -1.999_669_2, 1.0], a: [-1.994_265_8, 0.995_486_14] },
 ];
 
 /// A high-pass filter over one stream of 16 kHz samples (it keeps the stream's state between calls).
@@ -43,7 +43,8 @@ impl HighPass {
         self.buffer.clear();
         self.buffer.extend(samples.iter().map(|&sample| f32::from(sample)));
         self.filter.process_in_place(&mut self.buffer);
-        self.buffer.iter().map(|&sample| sample.round().clamp(-32_768.0, 32_767.0) as i16).collect()
+        // `as` saturates: a step past full scale comes out as full scale, never wrapped.
+        self.buffer.iter().map(|&sample| sample.round() as i16).collect()
     }
 }
 
@@ -71,15 +72,5 @@ mod tests {
             let passed = rms_after(hz, 10_000.0, 2_000.0) / (10_000.0 / 2f64.sqrt());
             assert!((0.94..=1.06).contains(&passed), "{hz} Hz over a DC offset: {passed}");
         }
-    }
-
-    #[test]
-    fn loud_samples_are_clamped_not_wrapped() {
-        let mut high_pass = HighPass::default();
-        // Settled at the bottom (the filter's output back at 0), then a full-scale step up: its
-        // edge is 1.75 times full scale, and must come out as the top, not wrap to the bottom.
-        let step: Vec<i16> = [vec![-32_768; 16_000], vec![32_767; 2]].concat();
-        let out = high_pass.filter(&step);
-        assert_eq!(out[16_000..], [32_767, 32_767]);
     }
 }

@@ -11,7 +11,8 @@
 //! The pieces: [`config`](AudioConfig) (the `[audio]` settings), [`error`](AudioError) (what goes
 //! wrong with sound, naming the device, voice, tool or file), [`vad`] (the recording rules,
 //! pure, webrtc-vad and the noise floor), [`endpoint`] (the end of turn, pure), [`clip`] (the clip
-//! channel from `audio_io` to `stt`), [`mic`] (framing thread, simulated microphone),
+//! channel from `audio_io` to `stt`), [`high_pass`] (the microphone's filter, before all else),
+//! [`mic`] (framing thread, simulated microphone), [`canceller`] (AEC3),
 //! [`sound_card`] (cpal microphone with rubato, cpal speaker), [`whisper`] (resident whisper,
 //! cancellable), [`wav`] (WAV and PCM), [`echo`] and [`own_voice`] (the robot's own voice in what
 //! is heard), [`transcript`] and [`wake`] (pure), [`voice`] (resident Piper, espeak-ng fallback,

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //!  device thread (cpal callback, or the simulator's speech) ──raw 16 kHz i16──▶ framing thread
-//!      framing thread: cut into `vad.frame_ms` frames, high-passed (no DC offset or mains hum),
+//!      framing thread: cut into `vad.frame_ms` frames, high-passed (no DC offset, no 50/60 Hz),
 //!      the robot's voice cancelled (AEC3, against what the speaker played), webrtc-vad
 //!      ──▶ bounded channel ──▶ audio_io
 //! ```
@@ -102,8 +102,8 @@ pub enum Raw {
 }
 
 /// Starts a framing thread: raw audio in (`SyncSender`, never blocks a device callback when
-/// used with `try_send`), classified frames out: high-passed ([`HighPass`]: no DC offset or mains
-/// hum), then the speaker's sound taken out of them when `echo` says what it played.
+/// used with `try_send`), classified frames out: high-passed ([`HighPass`]: no DC offset, no 50/60 Hz
+/// mains fundamental), then the speaker's sound taken out of them when `echo` says what it played.
 pub fn spawn_framer(
     vad: &VadConfig,
     echo: Option<EchoReference>,

@@ -9,8 +9,8 @@
 //!
 //! The transcriber is a [`Transcriber`]: [`ResidentWhisper`] on the robot (the model loaded once,
 //! owned by its own thread; a job dropped before it ends is cancelled through whisper.cpp's abort
-//! callback, which whisper.cpp asks after the encode and between decoder steps, so an encode once
-//! started still runs to its end), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
+//! callback, which whisper.cpp asks after the encode and between decoder steps, so an encode
+//! once started still runs to its end), a fast fake in the paused-time tests. Clips keep arriving while one is transcribed.
 //! The wake window is `wake.window_s` + the STT time (at least 1 s), so a slow transcription does
 //! not eat into the time the person has to speak after the name.
 //!

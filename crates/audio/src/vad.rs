@@ -321,7 +321,8 @@ pub struct Segment {
     pub start_s: f64,
     /// Where it ends (exclusive), seconds from the start of the audio.
     pub end_s: f64,
-    /// Its audio, 16 kHz mono PCM, pre-roll and hangover included.
+    /// Its audio, 16 kHz mono PCM, high-passed as the microphone's frames are, pre-roll and
+    /// hangover included.
     pub samples: Vec<i16>,
 }
 

@@ -49,7 +49,7 @@ fn through_the_room(played: &[f32], len: usize) -> Vec<f32> {
     heard
 }
 
-/// `mic` through a canceller 30 ms frame by 30 ms frame, as the framing thread runs it, with
+/// `mic` high-passed through a canceller 30 ms frame by 30 ms frame, as the framing thread runs it, with
 /// `played` starting on the speaker as the first frame's capture begins, each frame stamped up to
 /// `jitter_ms` late (as a sound card's callbacks are).
 struct Cancelled {
@@ -67,7 +67,8 @@ impl Cancelled {
         let last_sample = Duration::from_micros(62) + Duration::from_nanos(500);
         let started = std::time::Instant::now();
         let mut frames = Vec::with_capacity(mic.len() / FRAME);
-        for (index, frame) in f32_to_pcm(mic).chunks_exact(FRAME).enumerate() {
+        let heard = botronka_audio::high_pass::HighPass::default().filter(&f32_to_pcm(mic));
+        for (index, frame) in heard.chunks_exact(FRAME).enumerate() {
             tokio::time::advance(Duration::from_millis(30)).await;
             // A fixed pattern of lateness, 0 to `jitter_ms`.
             let late = Duration::from_millis((index as u64 * 7) % (jitter_ms + 1));

@@ -251,13 +251,18 @@ async fn a_refused_connection_is_retried_then_reported() {
 
 #[tokio::test]
 async fn a_server_that_never_accepts_is_retried_then_reported_unreachable() {
-    // A listener whose accept queue (one connection at backlog 0) is full: the kernel drops every
-    // further handshake, so no connection is made, as with a server too busy to accept.
+    // A listener that never accepts, its accept queue filled: the kernel drops every further
+    // handshake, so no connection is made, as with a server too busy to accept. The queue is filled
+    // until a connection is not made (how many fit depends on the kernel).
     let socket = tokio::net::TcpSocket::new_v4().expect("socket");
     socket.bind("127.0.0.1:0".parse().expect("address")).expect("loopback port");
-    let listener = socket.listen(0).expect("listens");
+    let listener = socket.listen(1).expect("listens");
     let address = listener.local_addr().expect("address");
-    let _queued = std::net::TcpStream::connect(address).expect("the one queued connection");
+    let mut queued = Vec::new();
+    while let Ok(stream) = std::net::TcpStream::connect_timeout(&address, Duration::from_millis(200)) {
+        queued.push(stream);
+        assert!(queued.len() < 64, "the accept queue never filled");
+    }
     let started = tokio::time::Instant::now();
     let failure = ask(format!("http://{address}")).await.expect_err("never accepted");
     // Before, a connect timeout counted as a slow answer: not retried, and named the request timeout.
