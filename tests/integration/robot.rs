@@ -1513,6 +1513,17 @@ mod whole_robot {
                 Event::WakeCandidateRecorded { .. } | Event::UtteranceRecorded { .. } => {
                     eprintln!("{:6.2} s {}", at(envelope), envelope.event.type_name())
                 }
+                // What became of each phrase, and what cut or stopped it: a failure says why.
+                Event::SpeechStarted(_)
+                | Event::SpeechFinished(_)
+                | Event::SpeechFailed { .. }
+                | Event::SpeechInterrupted(_)
+                | Event::BargeIn
+                | Event::OwnVoiceHeard { .. }
+                | Event::AgentFailed { .. }
+                | Event::MotionChanged { .. } => {
+                    eprintln!("{:6.2} s {:?} (turn {:?})", at(envelope), envelope.event, envelope.turn)
+                }
                 _ => {}
             }
         }
